@@ -1,0 +1,1 @@
+"""Sylvan mapping."""
