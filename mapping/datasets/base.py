@@ -1,0 +1,207 @@
+"""The common interface of recorded datasets, strict text-file parsing helpers, and layout detection.
+
+Every reader exposes the same :class:`Dataset` interface so that the estimator, the mapper and the CLI's
+``replay`` do not care whether the messages come from EuRoC, KITTI or a Sylvan simulator recording.
+
+Frames kept by the readers (documented per reader too):
+
+* Body: the dataset's own body frame. For EuRoC this is the IMU frame ``B`` (not FLU); for KITTI, which has
+  no IMU in the odometry benchmark, an FLU frame coincident with cam0; for Sylvan recordings, FLU.
+* World: the dataset's ground-truth frame (EuRoC: the Vicon/Leica frame ``R``, z up; KITTI: FLU at frame 0).
+"""
+
+from __future__ import annotations
+
+import abc
+import logging
+from collections.abc import Iterator
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+
+import yaml
+
+from mapping.calibration import StereoRig
+from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame, merge_by_time
+
+logger = logging.getLogger(__name__)
+
+
+class DatasetFormatError(ValueError):
+    """A dataset file is missing or malformed. The message names the file and, where known, the line."""
+
+    def __init__(self, path: Path | str, message: str, line: int | None = None) -> None:
+        self.path = Path(path)
+        self.line = line
+        where = f"{self.path}:{line}" if line is not None else f"{self.path}"
+        super().__init__(f"{where}: {message}")
+
+
+class Dataset(abc.ABC):
+    """A recorded sequence: stereo frames, IMU, GPS and ground truth, each time-ordered by ``t_ns``.
+
+    Attributes:
+        path: the folder the dataset was opened from.
+        rig: stereo calibration, or None when the dataset has no cameras.
+    """
+
+    path: Path
+    rig: StereoRig | None
+
+    @property
+    @abc.abstractmethod
+    def num_frames(self) -> int:
+        """Number of stereo frames."""
+
+    @abc.abstractmethod
+    def stereo_frames(self) -> Iterator[StereoFrame]:
+        """Yields the stereo frames in time order, loading images lazily (grey HxW uint8, colour HxWx3 RGB)."""
+
+    def imu_samples(self) -> Iterator[ImuSample]:
+        """Yields IMU samples in the dataset's body frame, in time order (none by default)."""
+        return iter(())
+
+    def gps_fixes(self) -> Iterator[GpsFix]:
+        """Yields GPS fixes in time order (none by default)."""
+        return iter(())
+
+    def ground_truth(self) -> list[NavState]:
+        """Ground-truth states (T_world_body; velocity and biases when known, else NaN / zeros)."""
+        return []
+
+    def messages(self) -> Iterator[Message]:
+        """All sensor messages (frames, IMU, GPS) merged into one stream ordered by ``t_ns``."""
+        return merge_by_time(self.stereo_frames(), self.imu_samples(), self.gps_fixes())
+
+    def __len__(self) -> int:
+        return self.num_frames
+
+
+# ------------------------------------------------------------------------------------------ strict parsing
+def read_text_lines(path: Path) -> Iterator[tuple[int, str]]:
+    """Yields (1-based line number, stripped line) for the non-blank, non-comment (``#``) lines of a file.
+
+    Raises:
+        DatasetFormatError: when the file does not exist.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetFormatError(path, "file is missing")
+    with path.open("r", encoding="utf-8") as handle:
+        for number, raw in enumerate(handle, start=1):
+            line = raw.strip()
+            if line and not line.startswith("#"):
+                yield number, line
+
+
+def read_csv_rows(path: Path, column_counts: tuple[int, ...]) -> Iterator[tuple[int, list[str]]]:
+    """Yields (line number, fields) of a comma-separated file, checking the number of columns.
+
+    Args:
+        path: the CSV file; ``#`` lines (EuRoC headers) and blank lines are skipped.
+        column_counts: the accepted numbers of columns.
+
+    Raises:
+        DatasetFormatError: naming the file and line when a row has another number of columns.
+    """
+    for number, line in read_text_lines(path):
+        fields = [field.strip() for field in line.split(",")]
+        if len(fields) not in column_counts:
+            expected = " or ".join(str(count) for count in column_counts)
+            raise DatasetFormatError(path, f"expected {expected} columns, got {len(fields)}: {line!r}", number)
+        yield number, fields
+
+
+def parse_int(text: str, path: Path, line: int, what: str = "integer") -> int:
+    """Parses a base-10 integer field strictly, raising :class:`DatasetFormatError` at ``path:line``."""
+    try:
+        return int(text)
+    except ValueError:
+        raise DatasetFormatError(path, f"bad {what} {text!r}", line) from None
+
+
+def parse_float(text: str, path: Path, line: int, what: str = "number") -> float:
+    """Parses a float field strictly (``nan`` allowed), raising :class:`DatasetFormatError` at ``path:line``."""
+    try:
+        return float(text)
+    except ValueError:
+        raise DatasetFormatError(path, f"bad {what} {text!r}", line) from None
+
+
+def seconds_text_to_ns(text: str, path: Path, line: int) -> int:
+    """Converts a decimal seconds string to int nanoseconds exactly (no float rounding), rounding half up."""
+    try:
+        value = Decimal(text)
+    except InvalidOperation:
+        raise DatasetFormatError(path, f"bad time in seconds {text!r}", line) from None
+    if not value.is_finite():
+        raise DatasetFormatError(path, f"time is not finite: {text!r}", line)
+    return int((value * 1_000_000_000).to_integral_value(rounding="ROUND_HALF_UP"))
+
+
+def ns_to_seconds_text(t_ns: int) -> str:
+    """Formats int nanoseconds as exact decimal seconds (``1403715273.262142976``)."""
+    sign = "-" if t_ns < 0 else ""
+    t_abs = abs(int(t_ns))
+    return f"{sign}{t_abs // 1_000_000_000}.{t_abs % 1_000_000_000:09d}"
+
+
+def format_float(value: float) -> str:
+    """Shortest text that reads back to the same float64 (``repr``), so text files round-trip losslessly."""
+    return repr(float(value))
+
+
+def load_yaml(path: Path) -> dict:
+    """Loads an (OpenCV-style) YAML mapping, stripping the ``%YAML:1.0`` header PyYAML rejects.
+
+    Raises:
+        DatasetFormatError: naming the file and line on a syntax error, or when the top level is not a mapping.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetFormatError(path, "file is missing")
+    text = path.read_text(encoding="utf-8")
+    offset = 0
+    if text.startswith("%YAML:"):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+        offset = 1
+    try:
+        content = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as error:
+        line = error.problem_mark.line + 1 + offset if error.problem_mark is not None else None
+        raise DatasetFormatError(path, f"YAML error: {error.problem}", line) from None
+    except yaml.YAMLError as error:
+        raise DatasetFormatError(path, f"YAML error: {error}") from None
+    if content is None:
+        content = {}
+    if not isinstance(content, dict):
+        raise DatasetFormatError(path, "top level is not a mapping")
+    return content
+
+
+# ---------------------------------------------------------------------------------------- layout detection
+def open_dataset(path: Path | str, **kwargs) -> Dataset:
+    """Opens a dataset folder, detecting its layout.
+
+    * EuRoC (and Sylvan recordings): the folder holds ``mav0/``, or is ``mav0`` itself.
+    * KITTI odometry: the folder holds ``calib.txt`` and an image folder (``image_0``/``image_l``).
+
+    Args:
+        path: the dataset folder.
+        **kwargs: passed to the reader (e.g. ``ground_truth_tum=`` for EuRoC, ``rate_hz=`` for KITTI).
+
+    Raises:
+        DatasetFormatError: naming the path when it is missing or no known layout matches.
+    """
+    from mapping.datasets.euroc import EurocDataset
+    from mapping.datasets.kitti import KittiOdometry
+
+    path = Path(path)
+    if not path.is_dir():
+        raise DatasetFormatError(path, "dataset folder is missing")
+    if (path / "mav0").is_dir() or path.name == "mav0":
+        return EurocDataset(path, **kwargs)
+    if (path / "calib.txt").is_file() and any((path / name).is_dir() for name in KittiOdometry.LEFT_FOLDERS):
+        return KittiOdometry(path, **kwargs)
+    raise DatasetFormatError(
+        path, "unknown dataset layout: expected mav0/ (EuRoC) or calib.txt with image_0/ or image_l/ (KITTI)"
+    )

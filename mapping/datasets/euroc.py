@@ -1,0 +1,535 @@
+"""EuRoC MAV layout: reader and writer, with Sylvan's extensions for simulator recordings.
+
+Layout (``<root>/mav0/...``)::
+
+    cam0/, cam1/      data.csv ("#timestamp [ns],filename"), data/<t>.png, sensor.yaml (T_BS, intrinsics, ...)
+    cam0/depth/       Sylvan: <t>.npy float32 metres along the optical axis (also read: 16-bit mm .png, 0 = NaN)
+    cam0/segmentation Sylvan: <t>.npy int32 object ids (also read: 16-bit .png)
+    imu0/             data.csv (t, w_RS_S xyz rad/s, a_RS_S xyz m/s^2), sensor.yaml (noise figures, T_BS)
+    gps0/             Sylvan: data.csv (t, lat, lon, alt, h_acc, v_acc, num_sats[, v_e, v_n, v_u]), sensor.yaml
+    state_groundtruth_estimate0/ (or gt0/)  data.csv (t, p_RS_R xyz, q_RS wxyz, v_RS_R xyz, b_w xyz, b_a xyz)
+
+Frames: the readers keep the dataset's body frame ``B`` as Sylvan's body. In real EuRoC data ``B`` is the IMU
+frame (x up, y right, z forward on the VI-sensor: not FLU); in Sylvan recordings it is FLU. ``T_BS`` of a camera
+maps camera-optical coordinates to ``B``, so it is the rig's ``T_body_cam``. The world is the ground-truth frame
+``R`` (EuRoC: the Vicon frame, z up; Sylvan: local ENU).
+
+Colour images are PNG (RGB on the Sylvan side, BGR in the file as OpenCV writes it). Every float is written
+as its shortest round-trip text, so write -> read reproduces arrays, images, timestamps and calibration exactly
+(ground-truth rotations go through a quaternion and keep ~1e-16).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TextIO
+
+import cv2
+import numpy as np
+
+from mapping.calibration import PinholeCamera, StereoRig
+from mapping.datasets.base import (
+    Dataset,
+    DatasetFormatError,
+    format_float,
+    load_yaml,
+    parse_float,
+    parse_int,
+    read_csv_rows,
+)
+from mapping.datasets.tum import read_tum_states
+from mapping.frames import invert_transform, pose_from_transform, transform_from_pose
+from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
+
+logger = logging.getLogger(__name__)
+
+CAM_HEADER = "#timestamp [ns],filename"
+IMU_HEADER = (
+    "#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+    "a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]"
+)
+GPS_HEADER = (
+    "#timestamp [ns],latitude [deg],longitude [deg],altitude [m],horizontal_accuracy [m],"
+    "vertical_accuracy [m],num_satellites,velocity_east [m s^-1],velocity_north [m s^-1],velocity_up [m s^-1]"
+)
+GT_HEADER = (
+    "#timestamp [ns],p_RS_R_x [m],p_RS_R_y [m],p_RS_R_z [m],q_RS_w [],q_RS_x [],q_RS_y [],q_RS_z [],"
+    "v_RS_R_x [m s^-1],v_RS_R_y [m s^-1],v_RS_R_z [m s^-1],b_w_RS_S_x [rad s^-1],b_w_RS_S_y [rad s^-1],"
+    "b_w_RS_S_z [rad s^-1],b_a_RS_S_x [m s^-2],b_a_RS_S_y [m s^-2],b_a_RS_S_z [m s^-2]"
+)
+GT_FOLDERS = ("state_groundtruth_estimate0", "gt0")
+NOISE_KEYS = (
+    "gyroscope_noise_density",
+    "gyroscope_random_walk",
+    "accelerometer_noise_density",
+    "accelerometer_random_walk",
+)
+
+
+@dataclass(slots=True)
+class ImuNoise:
+    """IMU noise figures as in EuRoC's ``imu0/sensor.yaml``.
+
+    Attributes:
+        gyroscope_noise_density: rad/s/sqrt(Hz).
+        gyroscope_random_walk: rad/s^2/sqrt(Hz).
+        accelerometer_noise_density: m/s^2/sqrt(Hz).
+        accelerometer_random_walk: m/s^3/sqrt(Hz).
+        rate_hz: sample rate, Hz.
+    """
+
+    gyroscope_noise_density: float
+    gyroscope_random_walk: float
+    accelerometer_noise_density: float
+    accelerometer_random_walk: float
+    rate_hz: float
+
+    @classmethod
+    def from_dict(cls, values: dict, path: Path | str = "<dict>") -> ImuNoise:
+        """Builds from a mapping with the EuRoC keys, naming the missing or bad key in the error."""
+        numbers = {}
+        for key in (*NOISE_KEYS, "rate_hz"):
+            if key not in values:
+                raise DatasetFormatError(path, f"missing key {key!r}")
+            numbers[key] = _yaml_float(values[key], path, key)
+        return cls(**numbers)
+
+    def as_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+def _yaml_float(value, path: Path | str, key: str) -> float:
+    # PyYAML 1.1 reads '1e-05' (no dot) as a string: coerce numbers explicitly.
+    if isinstance(value, bool):
+        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}") from None
+
+
+def _yaml_floats(config: dict, key: str, path: Path, size: int | None = None) -> np.ndarray:
+    if key not in config:
+        raise DatasetFormatError(path, f"missing key {key!r}")
+    values = config[key]
+    if not isinstance(values, list) or (size is not None and len(values) != size):
+        raise DatasetFormatError(path, f"key {key!r}: expected a list of {size or 'some'} numbers, got {values!r}")
+    return np.array([_yaml_float(value, path, key) for value in values], dtype=float)
+
+
+def _read_T_BS(config: dict, path: Path) -> np.ndarray:
+    block = config.get("T_BS")
+    if not isinstance(block, dict) or block.get("rows") != 4 or block.get("cols") != 4:
+        raise DatasetFormatError(path, "key 'T_BS': expected a 4x4 block with rows: 4, cols: 4, data: [16]")
+    return _yaml_floats(block, "data", path, 16).reshape(4, 4)
+
+
+def _read_image(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise DatasetFormatError(path, "image is missing or unreadable")
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    return image
+
+
+def read_camera_yaml(path: Path) -> tuple[PinholeCamera, float]:
+    """Reads an EuRoC camera ``sensor.yaml``.
+
+    Returns:
+        The camera (``T_body_cam`` = ``T_BS``, radtan distortion) and its rate in Hz.
+
+    Raises:
+        DatasetFormatError: naming the file and key on a missing or bad entry, or an unsupported model.
+    """
+    config = load_yaml(path)
+    model = config.get("camera_model", "pinhole")
+    if model != "pinhole":
+        raise DatasetFormatError(path, f"key 'camera_model': only 'pinhole' is supported, got {model!r}")
+    distortion_model = config.get("distortion_model", "radial-tangential")
+    if distortion_model not in ("radial-tangential", "radtan", "none"):
+        raise DatasetFormatError(path, f"key 'distortion_model': unsupported {distortion_model!r}")
+    fu, fv, cu, cv = _yaml_floats(config, "intrinsics", path, 4)
+    width, height = (int(value) for value in _yaml_floats(config, "resolution", path, 2))
+    distortion = (
+        _yaml_floats(config, "distortion_coefficients", path)
+        if "distortion_coefficients" in config
+        else np.zeros(4)
+    )
+    if distortion.size not in (4, 5, 8):
+        raise DatasetFormatError(path, f"key 'distortion_coefficients': expected 4, 5 or 8, got {distortion.size}")
+    rate_hz = _yaml_float(config.get("rate_hz", 20.0), path, "rate_hz")
+    try:
+        camera = PinholeCamera(width, height, fu, fv, cu, cv, distortion=distortion, T_body_cam=_read_T_BS(config, path))
+    except ValueError as error:
+        raise DatasetFormatError(path, str(error)) from None
+    return camera, rate_hz
+
+
+# ------------------------------------------------------------------------------------------------ reader
+class EurocDataset(Dataset):
+    """Reader of an EuRoC-layout folder (real EuRoC or a Sylvan recording).
+
+    Attributes:
+        path: the folder given (holding ``mav0/``, or ``mav0`` itself).
+        root: the ``mav0`` folder.
+        rig: stereo calibration from cam0/cam1 ``sensor.yaml``, or None without cameras.
+        imu_noise: noise figures of ``imu0/sensor.yaml``, or None when absent.
+        T_body_imu: ``T_BS`` of the IMU (identity in EuRoC: the IMU frame is the body).
+        gps_info: the parsed ``gps0/sensor.yaml``, or None without GPS.
+    """
+
+    def __init__(self, path: Path | str, ground_truth_tum: Path | str | None = None) -> None:
+        """Opens the folder; CSVs are parsed on first use.
+
+        Args:
+            path: folder holding ``mav0/`` or the ``mav0`` folder itself.
+            ground_truth_tum: optional TUM trajectory of the body in the world, used by ``ground_truth()``
+                when the folder has no ground-truth CSV.
+        """
+        self.path = Path(path)
+        self.root = self.path if self.path.name == "mav0" and not (self.path / "mav0").is_dir() else self.path / "mav0"
+        if not self.root.is_dir():
+            raise DatasetFormatError(self.root, "EuRoC mav0 folder is missing")
+        self._ground_truth_tum = Path(ground_truth_tum) if ground_truth_tum is not None else None
+        self.rig: StereoRig | None = None
+        self._frames: list[tuple[int, Path, Path]] = []
+        if (self.root / "cam0").is_dir():
+            self._open_cameras()
+        self.imu_noise: ImuNoise | None = None
+        self.T_body_imu = np.eye(4)
+        imu_yaml = self.root / "imu0" / "sensor.yaml"
+        if imu_yaml.is_file():
+            config = load_yaml(imu_yaml)
+            if "T_BS" in config:
+                self.T_body_imu = _read_T_BS(config, imu_yaml)
+            if all(key in config for key in NOISE_KEYS):
+                self.imu_noise = ImuNoise.from_dict(config, imu_yaml)
+        gps_yaml = self.root / "gps0" / "sensor.yaml"
+        self.gps_info: dict | None = load_yaml(gps_yaml) if gps_yaml.is_file() else None
+        self._imu: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+    def _open_cameras(self) -> None:
+        cams = []
+        listings = []
+        for name in ("cam0", "cam1"):
+            folder = self.root / name
+            if not folder.is_dir():
+                raise DatasetFormatError(folder, "camera folder is missing (stereo needs cam0 and cam1)")
+            cams.append(read_camera_yaml(folder / "sensor.yaml"))
+            csv_path = folder / "data.csv"
+            listing = {}
+            for number, (t_text, filename) in read_csv_rows(csv_path, (2,)):
+                listing[parse_int(t_text, csv_path, number, "timestamp")] = folder / "data" / filename
+            listings.append(listing)
+        self.rig = StereoRig(cam0=cams[0][0], cam1=cams[1][0], rate_hz=cams[0][1])
+        common = sorted(set(listings[0]) & set(listings[1]))
+        dropped = len(listings[0]) + len(listings[1]) - 2 * len(common)
+        if dropped:
+            logger.warning("%s: %d camera rows without a partner in the other camera are skipped", self.root, dropped)
+        self._frames = [(t_ns, listings[0][t_ns], listings[1][t_ns]) for t_ns in common]
+
+    # ------------------------------------------------------------------------------------------- frames
+    @property
+    def num_frames(self) -> int:
+        return len(self._frames)
+
+    @property
+    def frame_times_ns(self) -> list[int]:
+        """Stereo frame times, ns, ascending."""
+        return [t_ns for t_ns, _, _ in self._frames]
+
+    def read_frame(self, index: int) -> StereoFrame:
+        """Loads frame ``index`` (images, and ground-truth depth and segmentation when recorded)."""
+        t_ns, left_path, right_path = self._frames[index]
+        depth = self._read_extra(t_ns, "depth")
+        segmentation = self._read_extra(t_ns, "segmentation")
+        try:
+            return StereoFrame(t_ns, _read_image(left_path), _read_image(right_path), depth, segmentation)
+        except ValueError as error:
+            if isinstance(error, DatasetFormatError):
+                raise
+            raise DatasetFormatError(left_path, str(error)) from None
+
+    def _read_extra(self, t_ns: int, kind: str) -> np.ndarray | None:
+        folder = self.root / "cam0" / kind
+        if not folder.is_dir():
+            return None
+        npy = folder / f"{t_ns}.npy"
+        if npy.is_file():
+            return np.load(npy, allow_pickle=False)
+        png = folder / f"{t_ns}.png"
+        if not png.is_file():
+            return None
+        image = _read_image(png)
+        if kind == "depth":
+            depth_m = image.astype(np.float32) / np.float32(1000.0)
+            depth_m[image == 0] = np.nan
+            return depth_m
+        return image.astype(np.int32)
+
+    def stereo_frames(self) -> Iterator[StereoFrame]:
+        for index in range(len(self._frames)):
+            yield self.read_frame(index)
+
+    # ---------------------------------------------------------------------------------------------- IMU
+    def imu_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """All IMU rows as arrays: (t_ns (N,) int64, gyro (N, 3) rad/s, specific force (N, 3) m/s^2), body frame.
+
+        When ``imu0``'s ``T_BS`` is not identity the vectors are rotated into the body (lever arm ignored).
+        """
+        if self._imu is None:
+            path = self.root / "imu0" / "data.csv"
+            if not path.is_file():
+                self._imu = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3)))
+                return self._imu
+            times, values = [], []
+            for number, fields in read_csv_rows(path, (7,)):
+                times.append(parse_int(fields[0], path, number, "timestamp"))
+                values.append([parse_float(text, path, number) for text in fields[1:]])
+            array = np.array(values, dtype=float).reshape(-1, 6)
+            gyro, accel = array[:, :3], array[:, 3:]
+            R_body_imu = self.T_body_imu[:3, :3]
+            if not np.array_equal(R_body_imu, np.eye(3)):
+                gyro, accel = gyro @ R_body_imu.T, accel @ R_body_imu.T
+            self._imu = (np.array(times, dtype=np.int64), gyro, accel)
+        return self._imu
+
+    def imu_samples(self) -> Iterator[ImuSample]:
+        t_ns, gyro, accel = self.imu_arrays()
+        for index in range(t_ns.shape[0]):
+            yield ImuSample(int(t_ns[index]), gyro[index], accel[index])
+
+    # ---------------------------------------------------------------------------------------------- GPS
+    def gps_fixes(self) -> Iterator[GpsFix]:
+        path = self.root / "gps0" / "data.csv"
+        if not path.is_file():
+            return
+        for number, fields in read_csv_rows(path, (7, 10)):
+            numbers = [parse_float(text, path, number) for text in fields[1:6]]
+            velocity = None
+            if len(fields) == 10 and any(fields[7:]):
+                velocity = np.array([parse_float(text, path, number, "velocity") for text in fields[7:]])
+            try:
+                yield GpsFix(
+                    t_ns=parse_int(fields[0], path, number, "timestamp"),
+                    latitude_deg=numbers[0],
+                    longitude_deg=numbers[1],
+                    altitude_m=numbers[2],
+                    horizontal_accuracy_m=numbers[3],
+                    vertical_accuracy_m=numbers[4],
+                    velocity_enu_mps=velocity,
+                    num_satellites=parse_int(fields[6], path, number, "num_satellites"),
+                )
+            except ValueError as error:
+                if isinstance(error, DatasetFormatError):
+                    raise
+                raise DatasetFormatError(path, str(error), number) from None
+
+    # ------------------------------------------------------------------------------------- ground truth
+    def ground_truth(self) -> list[NavState]:
+        """Ground truth from ``state_groundtruth_estimate0``/``gt0`` CSV, else the TUM file given, else [].
+
+        ``T_world_body = T_RS @ inv(T_BS)`` with ``T_BS`` from the ground-truth ``sensor.yaml`` (identity in
+        EuRoC). Velocity is the world-frame velocity of S; biases are as estimated in the CSV.
+        """
+        for name in GT_FOLDERS:
+            path = self.root / name / "data.csv"
+            if path.is_file():
+                return self._read_ground_truth_csv(path)
+        if self._ground_truth_tum is not None:
+            return read_tum_states(self._ground_truth_tum)
+        return []
+
+    def _read_ground_truth_csv(self, path: Path) -> list[NavState]:
+        yaml_path = path.parent / "sensor.yaml"
+        T_sensor_body = np.eye(4)
+        if yaml_path.is_file():
+            config = load_yaml(yaml_path)
+            if "T_BS" in config:
+                T_sensor_body = invert_transform(_read_T_BS(config, yaml_path))
+        apply = not np.array_equal(T_sensor_body, np.eye(4))
+        states = []
+        for number, fields in read_csv_rows(path, (17,)):
+            t_ns = parse_int(fields[0], path, number, "timestamp")
+            v = [parse_float(text, path, number) for text in fields[1:]]
+            if not np.linalg.norm(v[3:7]) > 1e-6:
+                raise DatasetFormatError(path, "zero quaternion", number)
+            T = transform_from_pose(np.array(v[0:3]), np.array(v[3:7]))
+            states.append(
+                NavState(
+                    t_ns=t_ns,
+                    T_world_body=T @ T_sensor_body if apply else T,
+                    velocity_world_mps=np.array(v[7:10]),
+                    gyro_bias_radps=np.array(v[10:13]),
+                    accel_bias_mps2=np.array(v[13:16]),
+                )
+            )
+        return states
+
+
+# ------------------------------------------------------------------------------------------------ writer
+def _yaml_list(values) -> str:
+    return "[" + ", ".join(format_float(value) for value in np.asarray(values, dtype=float).reshape(-1)) + "]"
+
+
+def _sensor_yaml(sensor_type: str, comment: str, T_BS: np.ndarray, extra: list[str]) -> str:
+    lines = [
+        "%YAML:1.0",
+        "# General sensor definitions.",
+        f"sensor_type: {sensor_type}",
+        f"comment: {comment}",
+        "",
+        "# Sensor extrinsics wrt. the body-frame.",
+        "T_BS:",
+        "  cols: 4",
+        "  rows: 4",
+        f"  data: {_yaml_list(T_BS)}",
+        "",
+        *extra,
+    ]
+    return "\n".join(lines) + "\n"
+
+
+class EurocWriter:
+    """Writes a dataset in the EuRoC layout under ``<root>/mav0`` (a context manager).
+
+    Example:
+        >>> with EurocWriter(root, rig, imu_noise, gps=True) as writer:  # doctest: +SKIP
+        ...     writer.write_imu(sample)
+    """
+
+    def __init__(
+        self,
+        root: Path | str,
+        rig: StereoRig | None,
+        imu_noise: ImuNoise | dict | None = None,
+        gps: bool = False,
+        *,
+        overwrite: bool = False,
+        gps_rate_hz: float = 5.0,
+        comment: str = "Sylvan recording",
+    ) -> None:
+        """Creates the folders, the ``sensor.yaml`` files and the CSV headers.
+
+        Args:
+            root: dataset folder; ``mav0/`` is created inside.
+            rig: the stereo calibration (``T_body_cam`` -> ``T_BS``), or None to write no cameras.
+            imu_noise: the IMU noise figures (EuRoC keys and ``rate_hz``), or None.
+            gps: whether to create ``gps0/``.
+            overwrite: allow writing into an existing non-empty ``mav0``.
+            gps_rate_hz: nominal GPS rate written to ``gps0/sensor.yaml``, Hz.
+            comment: text of the yaml ``comment`` fields.
+
+        Raises:
+            FileExistsError: when ``mav0`` exists and is not empty and ``overwrite`` is False.
+        """
+        self.root = Path(root) / "mav0"
+        if self.root.is_dir() and any(self.root.iterdir()) and not overwrite:
+            raise FileExistsError(f"{self.root} exists and is not empty (pass overwrite=True)")
+        self.rig = rig
+        self._files: dict[str, TextIO] = {}
+        self._last_t_ns: dict[str, int] = {}
+        self.root.mkdir(parents=True, exist_ok=True)
+        (self.root / "body.yaml").write_text(f"%YAML:1.0\ncomment: {comment}\n", encoding="utf-8")
+        if rig is not None:
+            for name, camera in (("cam0", rig.cam0), ("cam1", rig.cam1)):
+                extra = [
+                    "# Camera specific definitions.",
+                    f"rate_hz: {format_float(rig.rate_hz)}",
+                    f"resolution: [{camera.width_px}, {camera.height_px}]",
+                    "camera_model: pinhole",
+                    f"intrinsics: {_yaml_list([camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px])}"
+                    " #fu, fv, cu, cv",
+                    "distortion_model: radial-tangential",
+                    f"distortion_coefficients: {_yaml_list(camera.distortion)}",
+                ]
+                self._open(name, CAM_HEADER, _sensor_yaml("camera", f"{comment} {name}", camera.T_body_cam, extra))
+                (self.root / name / "data").mkdir(exist_ok=True)
+        extra = []
+        if imu_noise is not None:
+            noise = imu_noise if isinstance(imu_noise, ImuNoise) else ImuNoise.from_dict(imu_noise)
+            extra = [f"{key}: {format_float(value)}" for key, value in noise.as_dict().items()]
+        self._open("imu0", IMU_HEADER, _sensor_yaml("imu", f"{comment} IMU", np.eye(4), extra))
+        if gps:
+            extra = [f"rate_hz: {format_float(gps_rate_hz)}"]
+            self._open("gps0", GPS_HEADER, _sensor_yaml("gps", f"{comment} GNSS antenna", np.eye(4), extra))
+        self._open(GT_FOLDERS[0], GT_HEADER, _sensor_yaml("visual-inertial", f"{comment} ground truth", np.eye(4), []))
+
+    def _open(self, name: str, header: str, sensor_yaml: str) -> None:
+        folder = self.root / name
+        folder.mkdir(exist_ok=True)
+        (folder / "sensor.yaml").write_text(sensor_yaml, encoding="utf-8")
+        handle = (folder / "data.csv").open("w", encoding="utf-8", newline="")
+        handle.write(header + "\n")
+        self._files[name] = handle
+
+    def _check_time(self, stream: str, t_ns: int) -> None:
+        if stream not in self._files:
+            raise ValueError(f"this writer has no {stream} stream (check the rig / gps arguments)")
+        last = self._last_t_ns.get(stream)
+        if last is not None and t_ns <= last:
+            raise ValueError(f"{stream}: t_ns {t_ns} is not after the previous {last}")
+        self._last_t_ns[stream] = t_ns
+
+    def write_frame(self, frame: StereoFrame) -> None:
+        """Writes both images (PNG) and, when present, cam0 depth (.npy float32 m) and segmentation (.npy int32)."""
+        self._check_time("cam0", frame.t_ns)
+        camera = self.rig.cam0
+        if frame.image_left.shape[:2] != (camera.height_px, camera.width_px):
+            raise ValueError(f"image shape {frame.image_left.shape} does not match the rig {camera.width_px}x{camera.height_px}")
+        if frame.image_left.dtype != np.uint8 or frame.image_right.dtype != np.uint8:
+            raise ValueError("images must be uint8")
+        for name, image in (("cam0", frame.image_left), ("cam1", frame.image_right)):
+            if image.ndim == 3:
+                image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+            path = self.root / name / "data" / f"{frame.t_ns}.png"
+            if not cv2.imwrite(str(path), image):
+                raise OSError(f"could not write {path}")
+            self._files[name].write(f"{frame.t_ns},{frame.t_ns}.png\n")
+        for kind, array, dtype in (
+            ("depth", frame.depth_left_m, np.float32),
+            ("segmentation", frame.segmentation_left, np.int32),
+        ):
+            if array is not None:
+                folder = self.root / "cam0" / kind
+                folder.mkdir(exist_ok=True)
+                np.save(folder / f"{frame.t_ns}.npy", np.asarray(array).astype(dtype, copy=False))
+
+    def write_imu(self, sample: ImuSample) -> None:
+        """Appends an IMU row (body-frame gyro rad/s and specific force m/s^2)."""
+        self._check_time("imu0", sample.t_ns)
+        values = (*sample.angular_velocity_body_radps, *sample.specific_force_body_mps2)
+        self._files["imu0"].write(f"{sample.t_ns}," + ",".join(format_float(v) for v in values) + "\n")
+
+    def write_gps(self, fix: GpsFix) -> None:
+        """Appends a GPS row (velocity columns left empty when the fix has none)."""
+        self._check_time("gps0", fix.t_ns)
+        numbers = [fix.latitude_deg, fix.longitude_deg, fix.altitude_m, fix.horizontal_accuracy_m, fix.vertical_accuracy_m]
+        fields = [str(fix.t_ns), *(format_float(v) for v in numbers), str(int(fix.num_satellites))]
+        fields += [format_float(v) for v in fix.velocity_enu_mps] if fix.velocity_enu_mps is not None else ["", "", ""]
+        self._files["gps0"].write(",".join(fields) + "\n")
+
+    def write_ground_truth(self, state: NavState) -> None:
+        """Appends a ground-truth row: position, q_wxyz, velocity, gyro bias, accel bias."""
+        self._check_time(GT_FOLDERS[0], state.t_ns)
+        position, q_wxyz = pose_from_transform(state.T_world_body)
+        values = (*position, *q_wxyz, *state.velocity_world_mps, *state.gyro_bias_radps, *state.accel_bias_mps2)
+        self._files[GT_FOLDERS[0]].write(f"{state.t_ns}," + ",".join(format_float(v) for v in values) + "\n")
+
+    def close(self) -> None:
+        """Flushes and closes every CSV (idempotent)."""
+        for handle in self._files.values():
+            handle.close()
+
+    def __enter__(self) -> EurocWriter:
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.close()
