@@ -1,0 +1,183 @@
+"""A rectified stereo camera rendered with pybullet's TinyRenderer (headless, CPU).
+
+cam0 is the left camera; cam1 sits ``baseline_m`` along cam0's optical x axis (to the right) with the same
+orientation, so the pair is rectified with zero distortion. The rig hangs on the body (FLU) at
+``mount_position_m``, pitched down by ``pitch_down_deg``.
+
+Pixel convention (OpenCV): pixel (0, 0) is the centre of the top-left pixel. OpenGL maps the image edges to
+NDC -1 and +1, so the principal point is ``((W - 1) / 2, (H - 1) / 2)`` and ``fx = fy = (W / 2) / tan(hfov / 2)``
+(checked against rendered geometry in tests/sim/test_camera.py).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from mapping.calibration import PinholeCamera, StereoRig
+from mapping.frames import R_FLU_OPTICAL, make_transform
+from sim.world import World
+
+logger = logging.getLogger(__name__)
+
+
+class StereoCameraConfig(BaseModel):
+    """Stereo camera settings (pixels, degrees, metres, Hz)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    width_px: int = Field(640, ge=16, le=4096)
+    height_px: int = Field(480, ge=16, le=4096)
+    hfov_deg: float = Field(90.0, gt=10.0, lt=170.0)
+    baseline_m: float = Field(0.12, gt=0.0, le=2.0)
+    rate_hz: float = Field(15.0, ge=10.0, le=20.0)
+    mount_position_m: tuple[float, float, float] = (0.1, 0.0, 0.0)
+    pitch_down_deg: float = Field(15.0, ge=-30.0, le=90.0)
+    near_m: float = Field(0.1, gt=0.0)
+    far_m: float = Field(100.0, gt=0.0)
+
+    @model_validator(mode="after")
+    def _near_far(self) -> StereoCameraConfig:
+        if self.far_m <= self.near_m:
+            raise ValueError(f"far_m: {self.far_m} must be larger than near_m {self.near_m}")
+        return self
+
+
+@dataclass(slots=True)
+class RenderedStereo:
+    """One rendered stereo pair.
+
+    Attributes:
+        image_left, image_right: RGB uint8 (H, W, 3).
+        depth_left_m: float32 (H, W), z along cam0's optical axis, metres; inf where nothing was hit (sky).
+        segmentation_left: int32 (H, W), pybullet body id per pixel of the left image, -1 for sky.
+    """
+
+    image_left: np.ndarray
+    image_right: np.ndarray | None
+    depth_left_m: np.ndarray
+    segmentation_left: np.ndarray
+
+
+def rig_from_config(config: StereoCameraConfig) -> StereoRig:
+    """The calibrated :class:`StereoRig` the config describes (cam0 left, rectified, no distortion)."""
+    w, h = config.width_px, config.height_px
+    f = (w / 2.0) / math.tan(math.radians(config.hfov_deg) / 2.0)
+    pitch = math.radians(config.pitch_down_deg)
+    # Rotation about body +y (left) by +pitch tips the forward axis down.
+    R_pitch = np.array([[math.cos(pitch), 0.0, math.sin(pitch)], [0.0, 1.0, 0.0], [-math.sin(pitch), 0.0, math.cos(pitch)]])
+    R_body_cam = R_pitch @ R_FLU_OPTICAL
+    x_optical_body = R_body_cam[:, 0]
+    mount = np.asarray(config.mount_position_m, dtype=float)
+    t0 = mount - 0.5 * config.baseline_m * x_optical_body
+    t1 = mount + 0.5 * config.baseline_m * x_optical_body
+    cams = [
+        PinholeCamera(w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0, np.zeros(4), make_transform(R_body_cam, t))
+        for t in (t0, t1)
+    ]
+    return StereoRig(cams[0], cams[1], rate_hz=config.rate_hz)
+
+
+class StereoCamera:
+    """Renders a :class:`World` from a stereo rig on the body.
+
+    Args:
+        config: camera settings.
+        world: the world to render (its pybullet client is used).
+    """
+
+    def __init__(self, config: StereoCameraConfig, world: World) -> None:
+        self.config = config
+        self.world = world
+        self._rig = rig_from_config(config)
+        vfov_deg = math.degrees(2.0 * math.atan((config.height_px / 2.0) / self._rig.cam0.fy_px))
+        self._projection = p.computeProjectionMatrixFOV(
+            vfov_deg, config.width_px / config.height_px, config.near_m, config.far_m
+        )
+
+    @property
+    def rig(self) -> StereoRig:
+        """The calibration of the rendered images."""
+        return self._rig
+
+    def _view(self, T_world_cam: np.ndarray) -> list[float]:
+        eye = T_world_cam[:3, 3]
+        target = eye + T_world_cam[:3, 2]
+        up = -T_world_cam[:3, 1]
+        return p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
+
+    def _render(self, T_world_cam: np.ndarray, segmentation: bool):
+        c = self.config
+        flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        _, _, rgba, depth, seg = p.getCameraImage(
+            c.width_px,
+            c.height_px,
+            self._view(T_world_cam),
+            self._projection,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
+            flags=flags,
+            physicsClientId=self.world.client_id,
+        )
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)[:, :, :3].copy()
+        return rgb, np.asarray(depth, dtype=np.float32).reshape(c.height_px, c.width_px), seg
+
+    def linearise_depth(self, depth_buffer: np.ndarray, segmentation: np.ndarray | None = None) -> np.ndarray:
+        """OpenGL depth buffer values in [0, 1] -> optical z, metres.
+
+        Sky (segmentation -1, or depth at the far plane: TinyRenderer clears to just below it) is inf.
+        """
+        near, far = self.config.near_m, self.config.far_m
+        d = depth_buffer.astype(np.float64)
+        z = far * near / (far - (far - near) * d)
+        sky = z >= far * (1.0 - 1e-3)
+        if segmentation is not None:
+            sky |= segmentation < 0
+        z[sky] = np.inf
+        return z.astype(np.float32)
+
+    def render(self, T_world_body: np.ndarray, right: bool = True) -> RenderedStereo:
+        """Renders the pair from the body pose.
+
+        Args:
+            T_world_body: 4x4 pose of the body (FLU) in the world (ENU).
+            right: also render the right image (False leaves ``image_right`` None, halving the cost).
+
+        Returns:
+            The images, the left depth (metres) and the left segmentation (body ids).
+        """
+        T_world_body = np.asarray(T_world_body, dtype=float)
+        rgb0, depth0, seg0 = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
+        rgb1 = self._render(T_world_body @ self._rig.cam1.T_body_cam, segmentation=False)[0] if right else None
+        seg = np.asarray(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
+        return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
+
+
+def boxes_from_segmentation(
+    seg: np.ndarray, world: World, min_pixels: int = 20
+) -> list[tuple[int, str, int, int, int, int, int]]:
+    """Detection ground truth: one box per specimen visible in a segmentation image.
+
+    Args:
+        seg: int32 (H, W) body ids (``RenderedStereo.segmentation_left``).
+        world: the world the ids belong to.
+        min_pixels: specimens with fewer visible pixels are left out.
+
+    Returns:
+        (object_id, species_id, x0, y0, x1, y1, visible_pixels) per specimen, x/y in pixel columns/rows,
+        inclusive bounds, sorted by object id.
+    """
+    boxes = []
+    ids, counts = np.unique(seg, return_counts=True)
+    for body_id, count in zip(ids.tolist(), counts.tolist(), strict=True):
+        obj = world.object_by_id(body_id)
+        if obj is None or obj.kind != "specimen" or count < min_pixels:
+            continue
+        rows, cols = np.nonzero(seg == body_id)
+        boxes.append((body_id, obj.species_id, int(cols.min()), int(rows.min()), int(cols.max()), int(rows.max()), count))
+    return boxes

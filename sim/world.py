@@ -1,0 +1,502 @@
+"""The simulated survey world: textured terrain, trees, rocks, bushes and species specimens in pybullet.
+
+A :class:`World` owns its own pybullet DIRECT client and is built reproducibly from a :class:`WorldConfig`
+and a seed: the same pair gives the same objects (same body ids, same poses) and the same rendered images.
+
+Frames: world is local ENU in metres, origin at the home point on the ground (the terrain height at the
+origin is 0), z up.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import pybullet as p
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, field_validator, model_validator
+
+from sim import assets
+from sim.assets import SpeciesInfo
+
+logger = logging.getLogger(__name__)
+
+ObjectKind = Literal["terrain", "tree", "rock", "bush", "specimen"]
+Range = tuple[PositiveFloat, PositiveFloat]
+
+
+def _check_range(value: tuple[float, float]) -> tuple[float, float]:
+    if value[0] > value[1]:
+        raise ValueError(f"min {value[0]} is larger than max {value[1]}")
+    return value
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class TerrainConfig(_Strict):
+    """Square heightfield terrain centred on the origin.
+
+    Attributes:
+        size_m: side of the square, metres.
+        cell_m: heightfield grid spacing, metres (size_m / cell_m must be a whole number).
+        relief_amplitude_m: standard deviation of the relief, metres.
+        relief_wavelength_m: typical wavelength of the hills, metres.
+        texture_px: side of the generated ground texture, pixels.
+    """
+
+    size_m: PositiveFloat = 120.0
+    cell_m: PositiveFloat = 1.0
+    relief_amplitude_m: float = Field(1.5, ge=0.0)
+    relief_wavelength_m: PositiveFloat = 40.0
+    texture_px: int = Field(2048, ge=64, le=8192)
+
+    @model_validator(mode="after")
+    def _whole_cells(self) -> TerrainConfig:
+        cells = self.size_m / self.cell_m
+        if abs(cells - round(cells)) > 1e-6 or round(cells) < 2:
+            raise ValueError(f"cell_m: size_m / cell_m = {cells} must be a whole number >= 2")
+        if round(cells) % 2:
+            raise ValueError(f"cell_m: size_m / cell_m = {cells} must be even so a grid point lies at home")
+        return self
+
+
+class SurveyAreaConfig(_Strict):
+    """Rectangle (ENU metres) the survey flies over and the specimens are scattered in."""
+
+    xmin_m: float = -45.0
+    xmax_m: float = 45.0
+    ymin_m: float = -45.0
+    ymax_m: float = 45.0
+
+    @model_validator(mode="after")
+    def _ordered(self) -> SurveyAreaConfig:
+        if self.xmin_m >= self.xmax_m:
+            raise ValueError(f"xmin_m: {self.xmin_m} must be smaller than xmax_m {self.xmax_m}")
+        if self.ymin_m >= self.ymax_m:
+            raise ValueError(f"ymin_m: {self.ymin_m} must be smaller than ymax_m {self.ymax_m}")
+        return self
+
+
+class TreesConfig(_Strict):
+    """Trees: a textured cylinder trunk with an ellipsoid canopy; sizes are (min, max) in metres."""
+
+    density_per_ha: float = Field(35.0, ge=0.0)
+    trunk_radius_m: Range = (0.15, 0.35)
+    trunk_height_m: Range = (3.0, 6.0)
+    canopy_radius_m: Range = (1.5, 3.0)
+    clear_radius_m: float = Field(8.0, ge=0.0, description="no trees within this distance of home")
+
+    _ranges = field_validator("trunk_radius_m", "trunk_height_m", "canopy_radius_m")(_check_range)
+
+
+class ScatterConfig(_Strict):
+    """Rocks or bushes: how many and their size (min, max) in metres."""
+
+    count: int = Field(20, ge=0)
+    size_m: Range = (0.4, 1.4)
+
+    _ranges = field_validator("size_m")(_check_range)
+
+
+class SpecimensConfig(_Strict):
+    """Species specimens: count, which species (None: all available) and height (min, max) in metres."""
+
+    count: int = Field(12, ge=0)
+    species: list[str] | None = None
+    include_shared: bool = True
+    height_m: Range = (0.6, 1.2)
+
+    _ranges = field_validator("height_m")(_check_range)
+
+    @field_validator("species")
+    @classmethod
+    def _known(cls, value: list[str] | None) -> list[str] | None:
+        if value is not None:
+            known = {s.species_id for s in assets.available_species(include_shared=True)}
+            unknown = [s for s in value if s not in known]
+            if unknown:
+                raise ValueError(f"unknown species {unknown}; available: {sorted(known)}")
+            if not value:
+                raise ValueError("give at least one species, or null for all available")
+        return value
+
+
+class HomeConfig(_Strict):
+    """The home / take-off point, WGS84 (degrees, metres above the ellipsoid); it is the ENU origin."""
+
+    lat_deg: float = Field(46.5, ge=-90.0, le=90.0)
+    lon_deg: float = Field(7.9, ge=-180.0, le=180.0)
+    alt_m: float = 1200.0
+
+
+class WorldConfig(_Strict):
+    """The whole world; validation errors name the bad field (e.g. ``trees.trunk_radius_m``)."""
+
+    terrain: TerrainConfig = TerrainConfig()
+    survey_area: SurveyAreaConfig = SurveyAreaConfig()
+    trees: TreesConfig = TreesConfig()
+    rocks: ScatterConfig = ScatterConfig(count=25, size_m=(0.4, 1.4))
+    bushes: ScatterConfig = ScatterConfig(count=30, size_m=(0.5, 1.3))
+    specimens: SpecimensConfig = SpecimensConfig()
+    home: HomeConfig = HomeConfig()
+
+    @model_validator(mode="after")
+    def _survey_inside_terrain(self) -> WorldConfig:
+        half = self.terrain.size_m / 2.0
+        a = self.survey_area
+        if min(a.xmin_m, a.ymin_m) < -half or max(a.xmax_m, a.ymax_m) > half:
+            raise ValueError(
+                f"survey_area: ({a.xmin_m}, {a.xmax_m}) x ({a.ymin_m}, {a.ymax_m}) m must lie inside the "
+                f"terrain [-{half}, {half}] m"
+            )
+        return self
+
+
+@dataclass(slots=True)
+class WorldObject:
+    """One thing in the world, as ground truth for planners, collision checks and detection labels.
+
+    Attributes:
+        object_id: pybullet body unique id (what segmentation images hold).
+        kind: "terrain", "tree", "rock", "bush" or "specimen".
+        species_id: the species, for specimens only.
+        position_world_m: (3,) ENU point where the object stands on the ground (its footprint centre).
+        radius_m: footprint radius, metres (a tree's canopy radius, the most a planner must keep clear of).
+        height_m: top of the object above ``position_world_m[2]``, metres.
+    """
+
+    object_id: int
+    kind: ObjectKind
+    species_id: str | None
+    position_world_m: np.ndarray
+    radius_m: float
+    height_m: float
+
+
+class World:
+    """A built world; use :meth:`World.build`. Call :meth:`close` (or use it as a context manager)."""
+
+    def __init__(self, client_id: int, config: WorldConfig, seed: int) -> None:
+        self.client_id = client_id
+        self.config = config
+        self.seed = seed
+        self.objects: list[WorldObject] = []
+        self.species: dict[str, SpeciesInfo] = {}
+        self._by_id: dict[int, WorldObject] = {}
+        self.heights_m = np.zeros((0, 0))  # (ny, nx) grid heights, row j = y, column i = x
+        self._textures: dict[str, int] = {}
+
+    # ------------------------------------------------------------------------------------------ building
+    @classmethod
+    def build(cls, config: WorldConfig, seed: int) -> World:
+        """Connects a pybullet DIRECT client and builds the world from ``default_rng(seed)``."""
+        client_id = p.connect(p.DIRECT)
+        world = cls(client_id, config, seed)
+        try:
+            rng = np.random.default_rng(seed)
+            world._build_terrain(rng)
+            world._build_trees(rng)
+            world._build_scatter(rng, "rock")
+            world._build_scatter(rng, "bush")
+            world._build_specimens(rng)
+        except Exception:
+            world.close()
+            raise
+        counts = {k: sum(o.kind == k for o in world.objects) for k in ("tree", "rock", "bush", "specimen")}
+        logger.info("built world seed=%d: %s", seed, counts)
+        return world
+
+    def _texture(self, key: str, path) -> int:
+        if key not in self._textures:
+            self._textures[key] = p.loadTexture(str(path), physicsClientId=self.client_id)
+        return self._textures[key]
+
+    def _add(self, obj: WorldObject) -> WorldObject:
+        self.objects.append(obj)
+        self._by_id[obj.object_id] = obj
+        return obj
+
+    def _build_terrain(self, rng: np.random.Generator) -> None:
+        cfg = self.config.terrain
+        n = round(cfg.size_m / cfg.cell_m) + 1
+        self._n = n
+        self._half_m = cfg.size_m / 2.0
+        axis = np.linspace(-self._half_m, self._half_m, n)
+        x, y = np.meshgrid(axis, axis)
+        # Sum of random plane waves with wavelengths around the configured one: smooth, gentle hills.
+        heights = np.zeros_like(x)
+        waves = 12
+        for _ in range(waves):
+            wavelength = cfg.relief_wavelength_m * rng.uniform(0.5, 2.0)
+            direction = rng.uniform(0.0, 2.0 * np.pi)
+            phase = rng.uniform(0.0, 2.0 * np.pi)
+            k = 2.0 * np.pi / wavelength
+            heights += np.cos(k * (np.cos(direction) * x + np.sin(direction) * y) + phase)
+        heights *= cfg.relief_amplitude_m / np.sqrt(waves / 2.0)
+        heights -= heights[n // 2, n // 2]  # home on the ground at z = 0
+        self.heights_m = heights
+        shape = p.createCollisionShape(
+            p.GEOM_HEIGHTFIELD,
+            meshScale=[cfg.cell_m, cfg.cell_m, 1.0],
+            heightfieldData=heights.ravel().tolist(),
+            numHeightfieldRows=n,
+            numHeightfieldColumns=n,
+            heightfieldTextureScaling=n - 1,
+            physicsClientId=self.client_id,
+        )
+        # Bullet centres the heightfield's height range on the body origin.
+        z_mid = 0.5 * (heights.min() + heights.max())
+        body = p.createMultiBody(0, shape, -1, [0.0, 0.0, z_mid], [0, 0, 0, 1], physicsClientId=self.client_id)
+        texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
+        p.changeVisualShape(
+            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client_id
+        )
+        self.terrain_id = body
+        self._add(WorldObject(body, "terrain", None, np.zeros(3), self._half_m * np.sqrt(2.0), 0.0))
+
+    def _sample_free(
+        self,
+        rng: np.random.Generator,
+        bounds: tuple[float, float, float, float],
+        radius_m: float,
+        clear_radius_m: float,
+        spacing: float = 1.0,
+        tries: int = 200,
+    ) -> np.ndarray | None:
+        """Uniform xy in bounds, outside the home clear zone and not overlapping placed obstacles."""
+        xmin, xmax, ymin, ymax = bounds
+        for _ in range(tries):
+            xy = np.array([rng.uniform(xmin, xmax), rng.uniform(ymin, ymax)])
+            if np.hypot(*xy) < clear_radius_m + radius_m:
+                continue
+            if all(
+                np.hypot(*(xy - o.position_world_m[:2])) >= spacing * (radius_m + o.radius_m)
+                for o in self.obstacles()
+            ):
+                return xy
+        return None
+
+    def _terrain_bounds(self, margin_m: float) -> tuple[float, float, float, float]:
+        h = self._half_m - margin_m
+        return (-h, h, -h, h)
+
+    def _mesh_body(self, scale_xyz, texture: int, rgba, position, q_xyzw, with_collision: bool = True) -> int:
+        mesh = str(assets.ellipsoid_mesh())
+        cid = self.client_id
+        vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, meshScale=list(scale_xyz), physicsClientId=cid)
+        col = (
+            p.createCollisionShape(p.GEOM_MESH, fileName=mesh, meshScale=list(scale_xyz), physicsClientId=cid)
+            if with_collision
+            else -1
+        )
+        body = p.createMultiBody(0, col, vis, list(position), list(q_xyzw), physicsClientId=cid)
+        p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=list(rgba), physicsClientId=cid)
+        return body
+
+    def _build_trees(self, rng: np.random.Generator) -> None:
+        cfg = self.config.trees
+        area_ha = self.config.terrain.size_m**2 / 1e4
+        count = int(round(cfg.density_per_ha * area_ha))
+        cid = self.client_id
+        bark = self._texture("bark", assets.surface_texture("bark", self.seed))
+        leaves = self._texture("leaves", assets.surface_texture("leaves", self.seed + 1))
+        mesh = str(assets.ellipsoid_mesh())
+        placed = 0
+        for _ in range(count):
+            trunk_r = rng.uniform(*cfg.trunk_radius_m)
+            trunk_h = rng.uniform(*cfg.trunk_height_m)
+            canopy_r = rng.uniform(*cfg.canopy_radius_m)
+            canopy_h = canopy_r * rng.uniform(1.1, 1.6)  # vertical semi-axis
+            tint = rng.uniform(0.8, 1.0, 3)
+            xy = self._sample_free(rng, self._terrain_bounds(canopy_r), canopy_r, cfg.clear_radius_m, 0.7)
+            if xy is None:
+                continue
+            z0 = float(self.terrain_height_m(*xy))
+            sink = 0.5  # the trunk starts below ground so slopes never show a gap
+            trunk_len = trunk_h + sink
+            trunk_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=trunk_r, length=trunk_len, physicsClientId=cid)
+            trunk_col = p.createCollisionShape(
+                p.GEOM_CYLINDER, radius=trunk_r, height=trunk_len, physicsClientId=cid
+            )
+            scale = [canopy_r, canopy_r, canopy_h]
+            canopy_vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, meshScale=scale, physicsClientId=cid)
+            canopy_col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, meshScale=scale, physicsClientId=cid)
+            base_z = z0 - sink + trunk_len / 2.0
+            # The canopy's centre sits a little below the trunk top, so the trunk disappears into it.
+            canopy_offset = trunk_len / 2.0 + 0.6 * canopy_h
+            body = p.createMultiBody(
+                0,
+                trunk_col,
+                trunk_vis,
+                [xy[0], xy[1], base_z],
+                [0, 0, 0, 1],
+                linkMasses=[0],
+                linkCollisionShapeIndices=[canopy_col],
+                linkVisualShapeIndices=[canopy_vis],
+                linkPositions=[[0, 0, canopy_offset]],
+                linkOrientations=[[0, 0, 0, 1]],
+                linkInertialFramePositions=[[0, 0, 0]],
+                linkInertialFrameOrientations=[[0, 0, 0, 1]],
+                linkParentIndices=[0],
+                linkJointTypes=[p.JOINT_FIXED],
+                linkJointAxis=[[0, 0, 1]],
+                physicsClientId=cid,
+            )
+            p.changeVisualShape(body, -1, textureUniqueId=bark, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+            p.changeVisualShape(
+                body, 0, textureUniqueId=leaves, rgbaColor=[*tint, 1.0], physicsClientId=cid
+            )
+            height = trunk_h + 0.6 * canopy_h + canopy_h
+            self._add(WorldObject(body, "tree", None, np.array([xy[0], xy[1], z0]), canopy_r, height))
+            placed += 1
+        if placed < count:
+            logger.warning("placed %d of %d trees: the terrain is too crowded", placed, count)
+
+    def _build_scatter(self, rng: np.random.Generator, kind: Literal["rock", "bush"]) -> None:
+        cfg = self.config.rocks if kind == "rock" else self.config.bushes
+        texture = self._texture(kind, assets.surface_texture(kind, self.seed + (2 if kind == "rock" else 3)))
+        clear = self.config.trees.clear_radius_m / 2.0
+        for _ in range(cfg.count):
+            size = rng.uniform(*cfg.size_m)
+            if kind == "rock":
+                semi = size / 2.0 * np.array([rng.uniform(0.8, 1.2), rng.uniform(0.6, 1.0), rng.uniform(0.4, 0.7)])
+                sink = 0.3 * semi[2]
+            else:
+                semi = size / 2.0 * np.array([rng.uniform(0.9, 1.2), rng.uniform(0.9, 1.2), rng.uniform(0.7, 1.0)])
+                sink = 0.2 * semi[2]
+            yaw = rng.uniform(0.0, 2.0 * np.pi)
+            tint = rng.uniform(0.8, 1.0, 3)
+            radius = float(semi[:2].max())
+            xy = self._sample_free(rng, self._terrain_bounds(radius), radius, clear)
+            if xy is None:
+                continue
+            z0 = float(self.terrain_height_m(*xy))
+            q = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+            body = self._mesh_body(semi, texture, [*tint, 1.0], [xy[0], xy[1], z0 + semi[2] - sink], q)
+            self._add(WorldObject(body, kind, None, np.array([xy[0], xy[1], z0]), radius, 2 * semi[2] - sink))
+
+    def _build_specimens(self, rng: np.random.Generator) -> None:
+        cfg = self.config.specimens
+        species = assets.available_species(include_shared=cfg.include_shared)
+        if cfg.species is not None:
+            by_id = {s.species_id: s for s in species}
+            missing = [s for s in cfg.species if s not in by_id]
+            if missing:
+                raise ValueError(f"specimens.species: {missing} not available on this machine")
+            species = [by_id[s] for s in cfg.species]
+        if not species or cfg.count == 0:
+            return
+        order = [species[i % len(species)] for i in range(cfg.count)]
+        order = [order[i] for i in rng.permutation(len(order))]
+        a = self.config.survey_area
+        for info in order:
+            height = rng.uniform(*cfg.height_m)
+            yaw = rng.uniform(0.0, 2.0 * np.pi)
+            body_kwargs = self._specimen_shapes(info, height)
+            radius = body_kwargs.pop("radius_m")
+            xy = self._sample_free(rng, (a.xmin_m, a.xmax_m, a.ymin_m, a.ymax_m), radius, 3.0, 1.2)
+            if xy is None:
+                logger.warning("no free place for a %s specimen", info.species_id)
+                continue
+            z0 = float(self.terrain_height_m(*xy))
+            body = self._place_specimen(info, body_kwargs, xy, z0, yaw)
+            self.species[info.species_id] = info
+            self._add(WorldObject(body, "specimen", info.species_id, np.array([xy[0], xy[1], z0]), radius, height))
+
+    def _specimen_shapes(self, info: SpeciesInfo, height_m: float) -> dict:
+        if info.kind == "photo":
+            w_px, h_px = assets.image_size_px(info.source)
+            width = height_m * w_px / h_px
+            half = np.array([width / 2.0, width / 2.0, height_m / 2.0])
+            return {"half": half, "radius_m": float(np.hypot(*half[:2]))}
+        lo, hi = assets.mesh_bounds(info.source)
+        if info.mesh_up_axis == "y":  # rotate +90 deg about x: mesh y -> world z, mesh z -> world -y
+            lo, hi = np.array([lo[0], -hi[2], lo[1]]), np.array([hi[0], -lo[2], hi[1]])
+        scale = height_m / (hi[2] - lo[2])
+        half = (hi - lo) * scale / 2.0
+        return {"scale": scale, "lo": lo * scale, "hi": hi * scale, "half": half,
+                "radius_m": float(np.hypot(*half[:2]))}
+
+    def _place_specimen(self, info: SpeciesInfo, shapes: dict, xy, z0: float, yaw: float) -> int:
+        cid = self.client_id
+        half = shapes["half"]
+        q_yaw = p.getQuaternionFromEuler([0.0, 0.0, yaw])
+        if info.kind == "photo":
+            vis = p.createVisualShape(
+                p.GEOM_MESH, fileName=str(assets.box_mesh()), meshScale=list(2.0 * half), physicsClientId=cid
+            )
+            col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
+            body = p.createMultiBody(0, col, vis, [xy[0], xy[1], z0 + half[2] - 0.05], q_yaw, physicsClientId=cid)
+            texture = self._texture(info.species_id, assets.photo_texture(info))
+            p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+            return body
+        # Mesh: the visual mesh is placed so that its bounding box centre sits over xy and its bottom on
+        # the ground; the collision box matches those bounds.
+        scale, lo, hi = shapes["scale"], shapes["lo"], shapes["hi"]
+        centre = (lo + hi) / 2.0
+        q_up = p.getQuaternionFromEuler([np.pi / 2.0, 0.0, 0.0]) if info.mesh_up_axis == "y" else [0, 0, 0, 1]
+        # Visual frame offset: the mesh origin relative to the box centre, in the body frame.
+        vis = p.createVisualShape(
+            p.GEOM_MESH,
+            fileName=str(info.source),
+            meshScale=[scale] * 3,
+            visualFramePosition=list(-centre),
+            visualFrameOrientation=q_up,
+            rgbaColor=list(info.mesh_rgba),
+            physicsClientId=cid,
+        )
+        col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
+        body = p.createMultiBody(0, col, vis, [xy[0], xy[1], z0 + half[2] - 0.03], q_yaw, physicsClientId=cid)
+        return body
+
+    # ------------------------------------------------------------------------------------------- queries
+    def object_by_id(self, body_id: int) -> WorldObject | None:
+        """The object a pybullet body id (e.g. a segmentation value) belongs to, or None (sky: -1)."""
+        return self._by_id.get(int(body_id))
+
+    def obstacles(self) -> list[WorldObject]:
+        """Trees, rocks, bushes and specimens (everything but the terrain)."""
+        return [o for o in self.objects if o.kind != "terrain"]
+
+    def terrain_height_m(self, x_m, y_m):
+        """Terrain height (ENU z, metres) at ENU (x, y), exactly the surface pybullet collides with.
+
+        Bullet splits each grid cell along the diagonal from (i+1, j) to (i, j+1); the height is linear on
+        each of the two triangles. Points outside the terrain are clamped to its edge.
+
+        Args:
+            x_m, y_m: scalars or arrays of the same shape, metres.
+
+        Returns:
+            float for scalar input, else an array of the input shape.
+        """
+        cell = self.config.terrain.cell_m
+        fx = (np.clip(np.asarray(x_m, dtype=float), -self._half_m, self._half_m) + self._half_m) / cell
+        fy = (np.clip(np.asarray(y_m, dtype=float), -self._half_m, self._half_m) + self._half_m) / cell
+        i = np.clip(np.floor(fx).astype(int), 0, self._n - 2)
+        j = np.clip(np.floor(fy).astype(int), 0, self._n - 2)
+        u, v = fx - i, fy - j
+        h = self.heights_m
+        h00, h10, h01, h11 = h[j, i], h[j, i + 1], h[j + 1, i], h[j + 1, i + 1]
+        lower = u + v <= 1.0
+        z = np.where(
+            lower,
+            h00 + u * (h10 - h00) + v * (h01 - h00),
+            h11 + (1.0 - u) * (h01 - h11) + (1.0 - v) * (h10 - h11),
+        )
+        return float(z) if z.ndim == 0 else z
+
+    def close(self) -> None:
+        """Disconnects the pybullet client (idempotent)."""
+        if self.client_id >= 0 and p.isConnected(self.client_id):
+            p.disconnect(self.client_id)
+        self.client_id = -1
+
+    def __enter__(self) -> World:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
