@@ -18,6 +18,8 @@ from collections.abc import Iterator
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
+import cv2
+import numpy as np
 import yaml
 
 from mapping.calibration import StereoRig
@@ -54,7 +56,7 @@ class Dataset(abc.ABC):
 
     @abc.abstractmethod
     def stereo_frames(self) -> Iterator[StereoFrame]:
-        """Yields the stereo frames in time order, loading images lazily (grey HxW uint8, colour HxWx3 RGB)."""
+        """Yields the stereo frames in time order, loading images lazily (grey HxW, colour HxWx3 RGB)."""
 
     def imu_samples(self) -> Iterator[ImuSample]:
         """Yields IMU samples in the dataset's body frame, in time order (none by default)."""
@@ -107,7 +109,9 @@ def read_csv_rows(path: Path, column_counts: tuple[int, ...]) -> Iterator[tuple[
         fields = [field.strip() for field in line.split(",")]
         if len(fields) not in column_counts:
             expected = " or ".join(str(count) for count in column_counts)
-            raise DatasetFormatError(path, f"expected {expected} columns, got {len(fields)}: {line!r}", number)
+            raise DatasetFormatError(
+                path, f"expected {expected} columns, got {len(fields)}: {line!r}", number
+            )
         yield number, fields
 
 
@@ -120,7 +124,7 @@ def parse_int(text: str, path: Path, line: int, what: str = "integer") -> int:
 
 
 def parse_float(text: str, path: Path, line: int, what: str = "number") -> float:
-    """Parses a float field strictly (``nan`` allowed), raising :class:`DatasetFormatError` at ``path:line``."""
+    """Parses a float field strictly (``nan`` allowed), raising :class:`DatasetFormatError` at path:line."""
     try:
         return float(text)
     except ValueError:
@@ -154,7 +158,7 @@ def load_yaml(path: Path) -> dict:
     """Loads an (OpenCV-style) YAML mapping, stripping the ``%YAML:1.0`` header PyYAML rejects.
 
     Raises:
-        DatasetFormatError: naming the file and line on a syntax error, or when the top level is not a mapping.
+        DatasetFormatError: naming the file and line on a syntax error, or when the top is not a mapping.
     """
     path = Path(path)
     if not path.is_file():
@@ -176,6 +180,74 @@ def load_yaml(path: Path) -> dict:
     if not isinstance(content, dict):
         raise DatasetFormatError(path, "top level is not a mapping")
     return content
+
+
+# ---------------------------------------------------------------------------------- EuRoC-style YAML, images
+def yaml_float(value, path: Path | str, key: str) -> float:
+    """A YAML number (or numeric string) as float, raising :class:`DatasetFormatError` naming the key."""
+    # PyYAML 1.1 reads '1e-05' (no dot) as a string: coerce numbers explicitly.
+    if isinstance(value, bool):
+        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}") from None
+
+
+def yaml_floats(config: dict, key: str, path: Path, size: int | None = None) -> np.ndarray:
+    """The list of numbers under ``key`` (of length ``size`` when given) as a float array."""
+    if key not in config:
+        raise DatasetFormatError(path, f"missing key {key!r}")
+    values = config[key]
+    if not isinstance(values, list) or (size is not None and len(values) != size):
+        raise DatasetFormatError(
+            path, f"key {key!r}: expected a list of {size or 'some'} numbers, got {values!r}"
+        )
+    return np.array([yaml_float(value, path, key) for value in values], dtype=float)
+
+
+def read_T_BS(config: dict, path: Path) -> np.ndarray:
+    """The 4x4 ``T_BS`` block (sensor -> body) of an EuRoC ``sensor.yaml``."""
+    block = config.get("T_BS")
+    if not isinstance(block, dict) or block.get("rows") != 4 or block.get("cols") != 4:
+        raise DatasetFormatError(path, "key 'T_BS': expected a 4x4 block with rows: 4, cols: 4, data: [16]")
+    return yaml_floats(block, "data", path, 16).reshape(4, 4)
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Reads an image file as stored (grey HxW, 16-bit kept), colour converted to RGB."""
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise DatasetFormatError(path, "image is missing or unreadable")
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    elif image.ndim == 3 and image.shape[2] == 4:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
+    return image
+
+
+def yaml_list(values) -> str:
+    """A flow list of shortest round-trip floats: ``[1.0, 2.5e-05]``."""
+    return "[" + ", ".join(format_float(value) for value in np.asarray(values, dtype=float).reshape(-1)) + "]"
+
+
+def sensor_yaml_text(sensor_type: str, comment: str, T_BS: np.ndarray, extra: list[str]) -> str:
+    """An EuRoC ``sensor.yaml`` text (with the ``%YAML:1.0`` header) holding ``T_BS`` and ``extra`` lines."""
+    lines = [
+        "%YAML:1.0",
+        "# General sensor definitions.",
+        f"sensor_type: {sensor_type}",
+        f"comment: {comment}",
+        "",
+        "# Sensor extrinsics wrt. the body-frame.",
+        "T_BS:",
+        "  cols: 4",
+        "  rows: 4",
+        f"  data: {yaml_list(T_BS)}",
+        "",
+        *extra,
+    ]
+    return "\n".join(lines) + "\n"
 
 
 # ---------------------------------------------------------------------------------------- layout detection

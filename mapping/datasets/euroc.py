@@ -3,20 +3,20 @@
 Layout (``<root>/mav0/...``)::
 
     cam0/, cam1/      data.csv ("#timestamp [ns],filename"), data/<t>.png, sensor.yaml (T_BS, intrinsics, ...)
-    cam0/depth/       Sylvan: <t>.npy float32 metres along the optical axis (also read: 16-bit mm .png, 0 = NaN)
+    cam0/depth/       Sylvan: <t>.npy float32 metres along the optical axis (or 16-bit mm .png, 0 = NaN)
     cam0/segmentation Sylvan: <t>.npy int32 object ids (also read: 16-bit .png)
     imu0/             data.csv (t, w_RS_S xyz rad/s, a_RS_S xyz m/s^2), sensor.yaml (noise figures, T_BS)
-    gps0/             Sylvan: data.csv (t, lat, lon, alt, h_acc, v_acc, num_sats[, v_e, v_n, v_u]), sensor.yaml
+    gps0/             Sylvan: data.csv (t, lat, lon, alt, h_acc, v_acc, num_sats[, v_e, v_n, v_u]), yaml
     state_groundtruth_estimate0/ (or gt0/)  data.csv (t, p_RS_R xyz, q_RS wxyz, v_RS_R xyz, b_w xyz, b_a xyz)
 
 Frames: the readers keep the dataset's body frame ``B`` as Sylvan's body. In real EuRoC data ``B`` is the IMU
-frame (x up, y right, z forward on the VI-sensor: not FLU); in Sylvan recordings it is FLU. ``T_BS`` of a camera
-maps camera-optical coordinates to ``B``, so it is the rig's ``T_body_cam``. The world is the ground-truth frame
-``R`` (EuRoC: the Vicon frame, z up; Sylvan: local ENU).
+frame (x up, y right, z forward on the VI-sensor: not FLU); in Sylvan recordings it is FLU. ``T_BS`` of a
+camera maps camera-optical coordinates to ``B``, so it is the rig's ``T_body_cam``. The world is the ground
+truth frame ``R`` (EuRoC: the Vicon frame, z up; Sylvan: local ENU).
 
 Colour images are PNG (RGB on the Sylvan side, BGR in the file as OpenCV writes it). Every float is written
-as its shortest round-trip text, so write -> read reproduces arrays, images, timestamps and calibration exactly
-(ground-truth rotations go through a quaternion and keep ~1e-16).
+as its shortest round-trip text, so write -> read reproduces arrays, images, timestamps and calibration
+exactly (ground-truth rotations go through a quaternion and keep ~1e-16).
 """
 
 from __future__ import annotations
@@ -39,6 +39,12 @@ from mapping.datasets.base import (
     parse_float,
     parse_int,
     read_csv_rows,
+    read_image,
+    read_T_BS,
+    sensor_yaml_text,
+    yaml_float,
+    yaml_floats,
+    yaml_list,
 )
 from mapping.datasets.tum import read_tum_states
 from mapping.frames import invert_transform, pose_from_transform, transform_from_pose
@@ -94,49 +100,11 @@ class ImuNoise:
         for key in (*NOISE_KEYS, "rate_hz"):
             if key not in values:
                 raise DatasetFormatError(path, f"missing key {key!r}")
-            numbers[key] = _yaml_float(values[key], path, key)
+            numbers[key] = yaml_float(values[key], path, key)
         return cls(**numbers)
 
     def as_dict(self) -> dict[str, float]:
         return asdict(self)
-
-
-# ----------------------------------------------------------------------------------------------- helpers
-def _yaml_float(value, path: Path | str, key: str) -> float:
-    # PyYAML 1.1 reads '1e-05' (no dot) as a string: coerce numbers explicitly.
-    if isinstance(value, bool):
-        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}")
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        raise DatasetFormatError(path, f"key {key!r}: expected a number, got {value!r}") from None
-
-
-def _yaml_floats(config: dict, key: str, path: Path, size: int | None = None) -> np.ndarray:
-    if key not in config:
-        raise DatasetFormatError(path, f"missing key {key!r}")
-    values = config[key]
-    if not isinstance(values, list) or (size is not None and len(values) != size):
-        raise DatasetFormatError(path, f"key {key!r}: expected a list of {size or 'some'} numbers, got {values!r}")
-    return np.array([_yaml_float(value, path, key) for value in values], dtype=float)
-
-
-def _read_T_BS(config: dict, path: Path) -> np.ndarray:
-    block = config.get("T_BS")
-    if not isinstance(block, dict) or block.get("rows") != 4 or block.get("cols") != 4:
-        raise DatasetFormatError(path, "key 'T_BS': expected a 4x4 block with rows: 4, cols: 4, data: [16]")
-    return _yaml_floats(block, "data", path, 16).reshape(4, 4)
-
-
-def _read_image(path: Path) -> np.ndarray:
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if image is None:
-        raise DatasetFormatError(path, "image is missing or unreadable")
-    if image.ndim == 3 and image.shape[2] == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
-    elif image.ndim == 3 and image.shape[2] == 4:
-        image = cv2.cvtColor(image, cv2.COLOR_BGRA2RGB)
-    return image
 
 
 def read_camera_yaml(path: Path) -> tuple[PinholeCamera, float]:
@@ -155,18 +123,22 @@ def read_camera_yaml(path: Path) -> tuple[PinholeCamera, float]:
     distortion_model = config.get("distortion_model", "radial-tangential")
     if distortion_model not in ("radial-tangential", "radtan", "none"):
         raise DatasetFormatError(path, f"key 'distortion_model': unsupported {distortion_model!r}")
-    fu, fv, cu, cv = _yaml_floats(config, "intrinsics", path, 4)
-    width, height = (int(value) for value in _yaml_floats(config, "resolution", path, 2))
+    fu, fv, cu, cv = yaml_floats(config, "intrinsics", path, 4)
+    width, height = (int(value) for value in yaml_floats(config, "resolution", path, 2))
     distortion = (
-        _yaml_floats(config, "distortion_coefficients", path)
+        yaml_floats(config, "distortion_coefficients", path)
         if "distortion_coefficients" in config
         else np.zeros(4)
     )
     if distortion.size not in (4, 5, 8):
-        raise DatasetFormatError(path, f"key 'distortion_coefficients': expected 4, 5 or 8, got {distortion.size}")
-    rate_hz = _yaml_float(config.get("rate_hz", 20.0), path, "rate_hz")
+        raise DatasetFormatError(
+            path, f"key 'distortion_coefficients': expected 4, 5 or 8, got {distortion.size}"
+        )
+    rate_hz = yaml_float(config.get("rate_hz", 20.0), path, "rate_hz")
     try:
-        camera = PinholeCamera(width, height, fu, fv, cu, cv, distortion=distortion, T_body_cam=_read_T_BS(config, path))
+        camera = PinholeCamera(
+            width, height, fu, fv, cu, cv, distortion=distortion, T_body_cam=read_T_BS(config, path)
+        )
     except ValueError as error:
         raise DatasetFormatError(path, str(error)) from None
     return camera, rate_hz
@@ -194,7 +166,11 @@ class EurocDataset(Dataset):
                 when the folder has no ground-truth CSV.
         """
         self.path = Path(path)
-        self.root = self.path if self.path.name == "mav0" and not (self.path / "mav0").is_dir() else self.path / "mav0"
+        self.root = (
+            self.path
+            if self.path.name == "mav0" and not (self.path / "mav0").is_dir()
+            else self.path / "mav0"
+        )
         if not self.root.is_dir():
             raise DatasetFormatError(self.root, "EuRoC mav0 folder is missing")
         self._ground_truth_tum = Path(ground_truth_tum) if ground_truth_tum is not None else None
@@ -208,7 +184,7 @@ class EurocDataset(Dataset):
         if imu_yaml.is_file():
             config = load_yaml(imu_yaml)
             if "T_BS" in config:
-                self.T_body_imu = _read_T_BS(config, imu_yaml)
+                self.T_body_imu = read_T_BS(config, imu_yaml)
             if all(key in config for key in NOISE_KEYS):
                 self.imu_noise = ImuNoise.from_dict(config, imu_yaml)
         gps_yaml = self.root / "gps0" / "sensor.yaml"
@@ -232,7 +208,9 @@ class EurocDataset(Dataset):
         common = sorted(set(listings[0]) & set(listings[1]))
         dropped = len(listings[0]) + len(listings[1]) - 2 * len(common)
         if dropped:
-            logger.warning("%s: %d camera rows without a partner in the other camera are skipped", self.root, dropped)
+            logger.warning(
+                "%s: %d camera rows without a partner in the other camera are skipped", self.root, dropped
+            )
         self._frames = [(t_ns, listings[0][t_ns], listings[1][t_ns]) for t_ns in common]
 
     # ------------------------------------------------------------------------------------------- frames
@@ -251,7 +229,7 @@ class EurocDataset(Dataset):
         depth = self._read_extra(t_ns, "depth")
         segmentation = self._read_extra(t_ns, "segmentation")
         try:
-            return StereoFrame(t_ns, _read_image(left_path), _read_image(right_path), depth, segmentation)
+            return StereoFrame(t_ns, read_image(left_path), read_image(right_path), depth, segmentation)
         except ValueError as error:
             if isinstance(error, DatasetFormatError):
                 raise
@@ -267,7 +245,7 @@ class EurocDataset(Dataset):
         png = folder / f"{t_ns}.png"
         if not png.is_file():
             return None
-        image = _read_image(png)
+        image = read_image(png)
         if kind == "depth":
             depth_m = image.astype(np.float32) / np.float32(1000.0)
             depth_m[image == 0] = np.nan
@@ -280,7 +258,7 @@ class EurocDataset(Dataset):
 
     # ---------------------------------------------------------------------------------------------- IMU
     def imu_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """All IMU rows as arrays: (t_ns (N,) int64, gyro (N, 3) rad/s, specific force (N, 3) m/s^2), body frame.
+        """All IMU rows: (t_ns (N,) int64, gyro (N, 3) rad/s, specific force (N, 3) m/s^2), body frame.
 
         When ``imu0``'s ``T_BS`` is not identity the vectors are rotated into the body (lever arm ignored).
         """
@@ -353,7 +331,7 @@ class EurocDataset(Dataset):
         if yaml_path.is_file():
             config = load_yaml(yaml_path)
             if "T_BS" in config:
-                T_sensor_body = invert_transform(_read_T_BS(config, yaml_path))
+                T_sensor_body = invert_transform(read_T_BS(config, yaml_path))
         apply = not np.array_equal(T_sensor_body, np.eye(4))
         states = []
         for number, fields in read_csv_rows(path, (17,)):
@@ -375,28 +353,6 @@ class EurocDataset(Dataset):
 
 
 # ------------------------------------------------------------------------------------------------ writer
-def _yaml_list(values) -> str:
-    return "[" + ", ".join(format_float(value) for value in np.asarray(values, dtype=float).reshape(-1)) + "]"
-
-
-def _sensor_yaml(sensor_type: str, comment: str, T_BS: np.ndarray, extra: list[str]) -> str:
-    lines = [
-        "%YAML:1.0",
-        "# General sensor definitions.",
-        f"sensor_type: {sensor_type}",
-        f"comment: {comment}",
-        "",
-        "# Sensor extrinsics wrt. the body-frame.",
-        "T_BS:",
-        "  cols: 4",
-        "  rows: 4",
-        f"  data: {_yaml_list(T_BS)}",
-        "",
-        *extra,
-    ]
-    return "\n".join(lines) + "\n"
-
-
 class EurocWriter:
     """Writes a dataset in the EuRoC layout under ``<root>/mav0`` (a context manager).
 
@@ -445,22 +401,32 @@ class EurocWriter:
                     f"rate_hz: {format_float(rig.rate_hz)}",
                     f"resolution: [{camera.width_px}, {camera.height_px}]",
                     "camera_model: pinhole",
-                    f"intrinsics: {_yaml_list([camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px])}"
+                    f"intrinsics: {yaml_list([camera.fx_px, camera.fy_px, camera.cx_px, camera.cy_px])}"
                     " #fu, fv, cu, cv",
                     "distortion_model: radial-tangential",
-                    f"distortion_coefficients: {_yaml_list(camera.distortion)}",
+                    f"distortion_coefficients: {yaml_list(camera.distortion)}",
                 ]
-                self._open(name, CAM_HEADER, _sensor_yaml("camera", f"{comment} {name}", camera.T_body_cam, extra))
+                self._open(
+                    name,
+                    CAM_HEADER,
+                    sensor_yaml_text("camera", f"{comment} {name}", camera.T_body_cam, extra),
+                )
                 (self.root / name / "data").mkdir(exist_ok=True)
         extra = []
         if imu_noise is not None:
             noise = imu_noise if isinstance(imu_noise, ImuNoise) else ImuNoise.from_dict(imu_noise)
             extra = [f"{key}: {format_float(value)}" for key, value in noise.as_dict().items()]
-        self._open("imu0", IMU_HEADER, _sensor_yaml("imu", f"{comment} IMU", np.eye(4), extra))
+        self._open("imu0", IMU_HEADER, sensor_yaml_text("imu", f"{comment} IMU", np.eye(4), extra))
         if gps:
             extra = [f"rate_hz: {format_float(gps_rate_hz)}"]
-            self._open("gps0", GPS_HEADER, _sensor_yaml("gps", f"{comment} GNSS antenna", np.eye(4), extra))
-        self._open(GT_FOLDERS[0], GT_HEADER, _sensor_yaml("visual-inertial", f"{comment} ground truth", np.eye(4), []))
+            self._open(
+                "gps0", GPS_HEADER, sensor_yaml_text("gps", f"{comment} GNSS antenna", np.eye(4), extra)
+            )
+        self._open(
+            GT_FOLDERS[0],
+            GT_HEADER,
+            sensor_yaml_text("visual-inertial", f"{comment} ground truth", np.eye(4), []),
+        )
 
     def _open(self, name: str, header: str, sensor_yaml: str) -> None:
         folder = self.root / name
@@ -479,11 +445,14 @@ class EurocWriter:
         self._last_t_ns[stream] = t_ns
 
     def write_frame(self, frame: StereoFrame) -> None:
-        """Writes both images (PNG) and, when present, cam0 depth (.npy float32 m) and segmentation (.npy int32)."""
+        """Writes both images (PNG) and, when present, cam0 depth (float32 m) and segmentation (int32)."""
         self._check_time("cam0", frame.t_ns)
         camera = self.rig.cam0
         if frame.image_left.shape[:2] != (camera.height_px, camera.width_px):
-            raise ValueError(f"image shape {frame.image_left.shape} does not match the rig {camera.width_px}x{camera.height_px}")
+            raise ValueError(
+                f"image shape {frame.image_left.shape} does not match the rig "
+                f"{camera.width_px}x{camera.height_px}"
+            )
         if frame.image_left.dtype != np.uint8 or frame.image_right.dtype != np.uint8:
             raise ValueError("images must be uint8")
         for name, image in (("cam0", frame.image_left), ("cam1", frame.image_right)):
@@ -511,16 +480,32 @@ class EurocWriter:
     def write_gps(self, fix: GpsFix) -> None:
         """Appends a GPS row (velocity columns left empty when the fix has none)."""
         self._check_time("gps0", fix.t_ns)
-        numbers = [fix.latitude_deg, fix.longitude_deg, fix.altitude_m, fix.horizontal_accuracy_m, fix.vertical_accuracy_m]
+        numbers = [
+            fix.latitude_deg,
+            fix.longitude_deg,
+            fix.altitude_m,
+            fix.horizontal_accuracy_m,
+            fix.vertical_accuracy_m,
+        ]
         fields = [str(fix.t_ns), *(format_float(v) for v in numbers), str(int(fix.num_satellites))]
-        fields += [format_float(v) for v in fix.velocity_enu_mps] if fix.velocity_enu_mps is not None else ["", "", ""]
+        fields += (
+            [format_float(v) for v in fix.velocity_enu_mps]
+            if fix.velocity_enu_mps is not None
+            else ["", "", ""]
+        )
         self._files["gps0"].write(",".join(fields) + "\n")
 
     def write_ground_truth(self, state: NavState) -> None:
         """Appends a ground-truth row: position, q_wxyz, velocity, gyro bias, accel bias."""
         self._check_time(GT_FOLDERS[0], state.t_ns)
         position, q_wxyz = pose_from_transform(state.T_world_body)
-        values = (*position, *q_wxyz, *state.velocity_world_mps, *state.gyro_bias_radps, *state.accel_bias_mps2)
+        values = (
+            *position,
+            *q_wxyz,
+            *state.velocity_world_mps,
+            *state.gyro_bias_radps,
+            *state.accel_bias_mps2,
+        )
         self._files[GT_FOLDERS[0]].write(f"{state.t_ns}," + ",".join(format_float(v) for v in values) + "\n")
 
     def close(self) -> None:

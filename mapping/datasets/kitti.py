@@ -2,7 +2,7 @@
 
 Layout of a sequence folder::
 
-    calib.txt     "P0: 12 numbers" lines (P0..P3, Tr); lines without a key are taken as P0, P1, P2, P3 in order
+    calib.txt     "P0: 12 numbers" lines (P0..P3, Tr); lines without a key are P0, P1, P2, P3 in order
     image_0/ image_1/   (official) or image_l/ image_r/ (some samples): 000000.png ...
     poses.txt     optional, 12 numbers per line: 3x4 row-major T_world_cam0 (KITTI camera frame: x right,
                   y down, z forward; the world is cam0 at frame 0)
@@ -151,10 +151,18 @@ class KittiOdometry(Dataset):
         height, width = first.shape[:2]
         times_path = self.path / "times.txt"
         if times_path.is_file():
-            self._t_ns = [seconds_text_to_ns(line.split()[0], times_path, n) for n, line in read_text_lines(times_path)]
+            self._t_ns = [
+                seconds_text_to_ns(line.split()[0], times_path, n) for n, line in read_text_lines(times_path)
+            ]
             if len(self._t_ns) != len(self._images):
-                raise DatasetFormatError(times_path, f"{len(self._t_ns)} times for {len(self._images)} frames")
-            rate_hz = (len(self._t_ns) - 1) / ((self._t_ns[-1] - self._t_ns[0]) * 1e-9) if len(self._t_ns) > 1 else rate_hz
+                raise DatasetFormatError(
+                    times_path, f"{len(self._t_ns)} times for {len(self._images)} frames"
+                )
+            rate_hz = (
+                (len(self._t_ns) - 1) / ((self._t_ns[-1] - self._t_ns[0]) * 1e-9)
+                if len(self._t_ns) > 1
+                else rate_hz
+            )
         else:
             period_ns = int(round(1e9 / rate_hz))
             self._t_ns = [index * period_ns for index in range(len(self._images))]
@@ -214,6 +222,8 @@ class KittiOdometry(Dataset):
         T_world_kitti = T_BODY_CAM0 @ invert_transform(poses[0])
         T_cam0_body = invert_transform(T_BODY_CAM0)
         return [
-            NavState(t_ns=t_ns, T_world_body=T_world_kitti @ T @ T_cam0_body, velocity_world_mps=np.full(3, np.nan))
+            NavState(
+                t_ns=t_ns, T_world_body=T_world_kitti @ T @ T_cam0_body, velocity_world_mps=np.full(3, np.nan)
+            )
             for t_ns, T in zip(self._t_ns, poses, strict=True)
         ]

@@ -1,9 +1,9 @@
 """TUM RGB-D trajectory files: ``timestamp tx ty tz qx qy qz qw`` per line, seconds and metres.
 
 The pose on each line is ``T_world_body``: the position of the body in the world and its orientation as a
-w-last quaternion. Timestamps are read exactly (decimal text to int nanoseconds, no float rounding) and written
-as exact decimal seconds, so a Sylvan ``write_tum`` -> ``read_tum`` round trip keeps ``t_ns`` and positions
-bit for bit; the rotation goes through a quaternion and keeps ~1e-16.
+w-last quaternion. Timestamps are read exactly (decimal text to int nanoseconds, no float rounding) and
+written as exact decimal seconds, so a Sylvan ``write_tum`` -> ``read_tum`` round trip keeps ``t_ns`` and
+positions bit for bit; the rotation goes through a quaternion and keeps ~1e-16.
 """
 
 from __future__ import annotations
@@ -22,8 +22,13 @@ from mapping.datasets.base import (
     read_text_lines,
     seconds_text_to_ns,
 )
-from mapping.frames import make_transform, quat_wxyz_from_rotation, quat_wxyz_to_xyzw, quat_xyzw_to_wxyz
-from mapping.frames import rotation_from_quat_wxyz
+from mapping.frames import (
+    make_transform,
+    quat_wxyz_from_rotation,
+    quat_wxyz_to_xyzw,
+    quat_xyzw_to_wxyz,
+    rotation_from_quat_wxyz,
+)
 from mapping.messages import NavState
 
 TUM_HEADER = "# timestamp(s) tx ty tz qx qy qz qw"
@@ -54,7 +59,9 @@ class TumTrajectory:
     def to_nav_states(self) -> list[NavState]:
         """One :class:`NavState` per row; velocity is unknown in TUM files and set to NaN."""
         states = []
-        for t_ns, position, q_xyzw in zip(self.t_ns, self.positions_xyz, self.orientations_q_xyzw, strict=True):
+        for t_ns, position, q_xyzw in zip(
+            self.t_ns, self.positions_xyz, self.orientations_q_xyzw, strict=True
+        ):
             T = make_transform(rotation_from_quat_wxyz(quat_xyzw_to_wxyz(q_xyzw)), position)
             states.append(NavState(t_ns=int(t_ns), T_world_body=T, velocity_world_mps=np.full(3, np.nan)))
         return states
@@ -92,7 +99,9 @@ def read_tum(path: Path | str) -> TumTrajectory:
     for number, line in read_text_lines(path):
         fields = line.replace(",", " ").split()
         if len(fields) != 8:
-            raise DatasetFormatError(path, f"expected 8 fields (t tx ty tz qx qy qz qw), got {len(fields)}", number)
+            raise DatasetFormatError(
+                path, f"expected 8 fields (t tx ty tz qx qy qz qw), got {len(fields)}", number
+            )
         t_ns = seconds_text_to_ns(fields[0], path, number)
         row = [parse_float(text, path, number) for text in fields[1:]]
         norm = float(np.linalg.norm(row[3:]))

@@ -32,7 +32,7 @@ def _rig(rng: np.random.Generator) -> StereoRig:
         T_body_cam = make_transform(R, [0.1, 0.05 - offset_m, -0.02] + rng.normal(0.0, 1e-3, 3))
         cameras.append(
             PinholeCamera(
-                WIDTH, HEIGHT, 31.0 + rng.random(), 30.5 + rng.random(), 19.7 + rng.random(), 14.3 + rng.random(),
+                WIDTH, HEIGHT, 31 + rng.random(), 30.5 + rng.random(), 19.7 + rng.random(), 14 + rng.random(),
                 distortion=rng.normal(0.0, 1e-2, 5) * [1, 1, 1e-3, 1e-5, 1], T_body_cam=T_body_cam,
             )
         )  # fmt: skip
@@ -52,7 +52,9 @@ def synthetic(tmp_path):
         colour = [rng.integers(0, 256, (HEIGHT, WIDTH, 3), dtype=np.uint8) for _ in range(2)]
         frames.append(StereoFrame(1_000_000_007 + index * 66_666_667, *colour, depth, segmentation))
     imu = [
-        ImuSample(index * 5_000_000 + 3, rng.normal(0, 0.1, 3) * 10.0 ** rng.integers(-8, 2), rng.normal(0, 9.81, 3))
+        ImuSample(
+            index * 5_000_000 + 3, rng.normal(0, 0.1, 3) * 10.0 ** rng.integers(-8, 2), rng.normal(0, 9.81, 3)
+        )
         for index in range(60)
     ]
     gps = [
@@ -160,7 +162,9 @@ def test_malformed_files_name_file_and_line(synthetic):
     root, *_ = synthetic
     imu_csv = root / "mav0" / "imu0" / "data.csv"
     lines = imu_csv.read_text().splitlines()
-    imu_csv.write_text("\n".join(lines[:5] + [lines[5].rsplit(",", 2)[0]] + lines[6:]) + "\n")  # truncated row
+    imu_csv.write_text(
+        "\n".join(lines[:5] + [lines[5].rsplit(",", 2)[0]] + lines[6:]) + "\n"
+    )  # truncated row
     with pytest.raises(DatasetFormatError, match=r"imu0/data\.csv:6: expected 7 columns, got 5"):
         list(open_dataset(root).imu_samples())
 
