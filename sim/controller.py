@@ -174,7 +174,9 @@ class GuidedController:
         vehicle: the vehicle's physical parameters (mass, thrust range, drag, tilt and rate limits).
     """
 
-    def __init__(self, config: ControllerConfig | None = None, vehicle: QuadrotorConfig | None = None) -> None:
+    def __init__(
+        self, config: ControllerConfig | None = None, vehicle: QuadrotorConfig | None = None
+    ) -> None:
         self.config = config or ControllerConfig()
         self.vehicle = vehicle or QuadrotorConfig()
         self._drag_body = np.asarray(self.vehicle.drag_body_nspm, dtype=float)
@@ -220,8 +222,13 @@ class GuidedController:
             if setpoint.yaw_rad is not None:
                 self._yaw_target = wrap_angle(setpoint.yaw_rad)
             else:
-                yaw_rate_ff = float(np.clip(setpoint.yaw_rate_radps, -self.config.max_yaw_rate_radps,
-                                            self.config.max_yaw_rate_radps))
+                yaw_rate_ff = float(
+                    np.clip(
+                        setpoint.yaw_rate_radps,
+                        -self.config.max_yaw_rate_radps,
+                        self.config.max_yaw_rate_radps,
+                    )
+                )
                 self._yaw_target = wrap_angle(self._yaw_target + yaw_rate_ff * dt_s)
         else:
             raise TypeError(f"unsupported setpoint {type(setpoint).__name__}")
@@ -248,7 +255,9 @@ class GuidedController:
         velocity = np.zeros(3)
         dist_xy = np.hypot(error[0], error[1])
         if dist_xy > 1e-9:
-            velocity[:2] = error[:2] / dist_xy * sqrt_controller(dist_xy, cfg.kp_pos_xy, cfg.position_accel_mps2)
+            velocity[:2] = (
+                error[:2] / dist_xy * sqrt_controller(dist_xy, cfg.kp_pos_xy, cfg.position_accel_mps2)
+            )
         velocity[2] = sqrt_controller(error[2], cfg.kp_pos_z, cfg.position_accel_mps2)
         if setpoint.velocity_world_mps is not None:
             velocity += np.asarray(setpoint.velocity_world_mps, dtype=float)
@@ -261,8 +270,9 @@ class GuidedController:
         R = state.R_world_body
         return -R @ (self._drag_body * (R.T @ state.velocity_world_mps)) / self.vehicle.mass_kg
 
-    def _velocity_to_accel(self, state: QuadrotorState, velocity_sp: np.ndarray, dt_s: float,
-                           horizontal: bool) -> np.ndarray:
+    def _velocity_to_accel(
+        self, state: QuadrotorState, velocity_sp: np.ndarray, dt_s: float, horizontal: bool
+    ) -> np.ndarray:
         """Velocity PI with anti-windup; returns the commanded kinematic acceleration (ENU, m/s^2)."""
         cfg = self.config
         error = velocity_sp - state.velocity_world_mps
@@ -286,8 +296,9 @@ class GuidedController:
             step[:2] = 0.0
         if saturated_z or abs(error[2]) > cfg.integrator_band_mps:
             step[2] = 0.0
-        self._vel_integral = np.clip(self._vel_integral + step, -cfg.integrator_limit_mps2,
-                                     cfg.integrator_limit_mps2)
+        self._vel_integral = np.clip(
+            self._vel_integral + step, -cfg.integrator_limit_mps2, cfg.integrator_limit_mps2
+        )
         return accel
 
     def _thrust_vector(self, state: QuadrotorState, accel_sp: np.ndarray) -> np.ndarray:
@@ -296,7 +307,9 @@ class GuidedController:
         force = m * (accel_sp + np.array([0.0, 0.0, GRAVITY_MPS2]) - self._drag_accel_world(state))
         t_min, t_max = self.vehicle.min_thrust_n, self.vehicle.max_thrust_n
         force[2] = np.clip(force[2], max(t_min, 1e-3), t_max)
-        max_horizontal = min(force[2] * np.tan(self._max_tilt_rad), np.sqrt(max(t_max**2 - force[2] ** 2, 0.0)))
+        max_horizontal = min(
+            force[2] * np.tan(self._max_tilt_rad), np.sqrt(max(t_max**2 - force[2] ** 2, 0.0))
+        )
         horizontal = np.hypot(force[0], force[1])
         if horizontal > max_horizontal:
             force[:2] *= max_horizontal / horizontal
@@ -321,13 +334,17 @@ class GuidedController:
         b2_des /= np.linalg.norm(b2_des)
         b1_des = np.cross(b2_des, b3_des)
         yaw_error = float(np.arctan2(np.cross(tilted_x, b1_des) @ b3_des, tilted_x @ b1_des))
-        yaw_rate = np.clip(cfg.kp_yaw * yaw_error + yaw_rate_ff, -cfg.max_yaw_rate_radps, cfg.max_yaw_rate_radps)
+        yaw_rate = np.clip(
+            cfg.kp_yaw * yaw_error + yaw_rate_ff, -cfg.max_yaw_rate_radps, cfg.max_yaw_rate_radps
+        )
         rate_body += R.T @ (b3_des * yaw_rate)
         limit = self.vehicle.max_body_rate_radps
         return np.clip(rate_body, -limit, limit)
 
     # ------------------------------------------------------------------------------------ sticks
-    def _update_sticks(self, state: QuadrotorState, sticks: StickInput, dt_s: float) -> tuple[float, np.ndarray]:
+    def _update_sticks(
+        self, state: QuadrotorState, sticks: StickInput, dt_s: float
+    ) -> tuple[float, np.ndarray]:
         cfg = self.config
         roll = _stick_fraction(sticks.roll_pwm, cfg.stick_deadzone_pwm) * self._max_tilt_rad
         pitch = -_stick_fraction(sticks.pitch_pwm, cfg.stick_deadzone_pwm) * self._max_tilt_rad
@@ -353,7 +370,9 @@ class GuidedController:
         else:
             if self._z_hold is None:
                 self._z_hold = float(state.position_world_m[2])
-            vz_sp = sqrt_controller(self._z_hold - state.position_world_m[2], cfg.kp_pos_z, cfg.position_accel_mps2)
+            vz_sp = sqrt_controller(
+                self._z_hold - state.position_world_m[2], cfg.kp_pos_z, cfg.position_accel_mps2
+            )
             vz_sp = float(np.clip(vz_sp, -cfg.max_speed_down_mps, cfg.max_speed_up_mps))
         accel = self._velocity_to_accel(state, np.array([0.0, 0.0, vz_sp]), dt_s, horizontal=False)
         m = self.vehicle.mass_kg
@@ -369,4 +388,8 @@ def _rotate(vector: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     if angle < 1e-12:
         return vector.copy()
     k = rotvec / angle
-    return vector * np.cos(angle) + np.cross(k, vector) * np.sin(angle) + k * (k @ vector) * (1.0 - np.cos(angle))
+    return (
+        vector * np.cos(angle)
+        + np.cross(k, vector) * np.sin(angle)
+        + k * (k @ vector) * (1.0 - np.cos(angle))
+    )

@@ -225,8 +225,9 @@ class Quadrotor:
         cfg = self.config
         s = self.state
         thrust_cmd = float(np.clip(thrust_cmd_n, cfg.min_thrust_n, cfg.max_thrust_n))
-        rate_cmd = np.clip(np.asarray(body_rate_cmd_radps, dtype=float), -cfg.max_body_rate_radps,
-                           cfg.max_body_rate_radps)
+        rate_cmd = np.clip(
+            np.asarray(body_rate_cmd_radps, dtype=float), -cfg.max_body_rate_radps, cfg.max_body_rate_radps
+        )
 
         self.last_R_world_body = s.R_world_body.copy()
         if self.landed:

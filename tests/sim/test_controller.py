@@ -26,8 +26,9 @@ def _hovering(position=(0.0, 0.0, 10.0), yaw_rad=0.0) -> tuple[Quadrotor, Guided
     config = QuadrotorConfig()
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    quad = Quadrotor(config, QuadrotorState(position_world_m=position, R_world_body=R,
-                                            thrust_n=config.hover_thrust_n))
+    quad = Quadrotor(
+        config, QuadrotorState(position_world_m=position, R_world_body=R, thrust_n=config.hover_thrust_n)
+    )
     return quad, GuidedController(vehicle=config)
 
 
@@ -64,7 +65,7 @@ def test_position_setpoint_reached_and_held():
     target = np.array([10.0, 5.0, 12.0])
     positions, _, yaws = _fly(quad, controller, PositionSetpoint(target, yaw_rad=2.0), 12.0)
     errors = np.linalg.norm(positions - target, axis=1)
-    settled = errors[int(8.0 / DT_S):]
+    settled = errors[int(8.0 / DT_S) :]
     print(f"position step: error {errors[int(8.0 / DT_S)]:.4f} m at 8 s, max after {settled.max():.4f} m")
     assert settled.max() < 0.05
     assert abs(wrap_angle(yaws[-1] - 2.0)) < 0.01
@@ -78,7 +79,9 @@ def test_hover_holds_altitude():
 
 def test_yaw_setpoint_takes_the_short_way_round():
     quad, controller = _hovering(yaw_rad=3.0)
-    positions, _, yaws = _fly(quad, controller, PositionSetpoint(np.array([0.0, 0.0, 10.0]), yaw_rad=-3.0), 4.0)
+    positions, _, yaws = _fly(
+        quad, controller, PositionSetpoint(np.array([0.0, 0.0, 10.0]), yaw_rad=-3.0), 4.0
+    )
     # -3.0 is 0.283 rad counter-clockwise of 3.0 through +-pi; the long way round would be 5.7 rad.
     assert np.abs([wrap_angle(y - 3.0) for y in yaws]).max() < 0.3
     assert abs(wrap_angle(yaws[-1] + 3.0)) < 0.01
@@ -106,7 +109,7 @@ def test_alt_hold_throttle_climbs_and_centre_holds():
     assert velocities[-1, 2] == pytest.approx(expected_climb, abs=0.05)
     positions, _, _ = _fly(quad, controller, StickInput(throttle_pwm=1500), 6.0)
     # The stick returns to centre while climbing: the vehicle stops and holds the altitude it stopped at.
-    assert np.abs(positions[int(3.0 / DT_S):, 2] - positions[-1, 2]).max() < 0.02
+    assert np.abs(positions[int(3.0 / DT_S) :, 2] - positions[-1, 2]).max() < 0.02
     _, velocities, _ = _fly(quad, controller, StickInput(throttle_pwm=1200), 3.0)
     assert velocities[-1, 2] < -0.5
 

@@ -22,21 +22,29 @@ def _ideal_config(**overrides) -> QuadrotorConfig:
 def test_free_fall_is_exactly_ballistic():
     R0 = rotation_from_rpy(0.3, -0.2, 1.0)
     v0 = np.array([1.0, -2.0, 3.0])
-    quad = Quadrotor(_ideal_config(), QuadrotorState(position_world_m=[1.0, 2.0, 100.0], velocity_world_mps=v0,
-                                                     R_world_body=R0, thrust_n=0.0))
+    quad = Quadrotor(
+        _ideal_config(),
+        QuadrotorState(
+            position_world_m=[1.0, 2.0, 100.0], velocity_world_mps=v0, R_world_body=R0, thrust_n=0.0
+        ),
+    )
     n = 400
     for _ in range(n):
         quad.step(DT_S, 0.0, np.zeros(3))
     t = n * DT_S
     expected = np.array([1.0, 2.0, 100.0]) + v0 * t + 0.5 * np.array([0.0, 0.0, -GRAVITY_MPS2]) * t**2
     np.testing.assert_allclose(quad.state.position_world_m, expected, atol=1e-9)
-    np.testing.assert_allclose(quad.state.velocity_world_mps, v0 + np.array([0, 0, -GRAVITY_MPS2]) * t, atol=1e-9)
+    np.testing.assert_allclose(
+        quad.state.velocity_world_mps, v0 + np.array([0, 0, -GRAVITY_MPS2]) * t, atol=1e-9
+    )
     np.testing.assert_allclose(quad.state.R_world_body, R0, atol=1e-12)
     np.testing.assert_allclose(quad.last_acceleration_world_mps2, [0.0, 0.0, -GRAVITY_MPS2], atol=1e-12)
 
 
 def test_hover_thrust_holds_still():
-    quad = Quadrotor(state=QuadrotorState(position_world_m=[0, 0, 5], thrust_n=QuadrotorConfig().hover_thrust_n))
+    quad = Quadrotor(
+        state=QuadrotorState(position_world_m=[0, 0, 5], thrust_n=QuadrotorConfig().hover_thrust_n)
+    )
     for _ in range(400):
         quad.step(DT_S, quad.hover_thrust_n, np.zeros(3))
     np.testing.assert_allclose(quad.state.position_world_m, [0, 0, 5], atol=1e-12)
@@ -71,8 +79,11 @@ def test_rate_lag_and_rate_limit():
 
 @pytest.mark.parametrize(
     "setpoint",
-    [VelocitySetpoint(np.array([20.0, 0.0, 0.0])), VelocitySetpoint(np.array([-15.0, 15.0, 2.0])),
-     StickInput(throttle_pwm=1500, roll_pwm=2000, pitch_pwm=1000)],
+    [
+        VelocitySetpoint(np.array([20.0, 0.0, 0.0])),
+        VelocitySetpoint(np.array([-15.0, 15.0, 2.0])),
+        StickInput(throttle_pwm=1500, roll_pwm=2000, pitch_pwm=1000),
+    ],
     ids=["velocity-east", "velocity-diagonal", "sticks-corner"],
 )
 def test_tilt_limit_is_respected_by_the_controller(setpoint):
@@ -90,8 +101,13 @@ def test_tilt_limit_is_respected_by_the_controller(setpoint):
 
 
 def test_landed_vehicle_sits_still_until_thrust_lifts_it():
-    quad = Quadrotor(state=QuadrotorState(position_world_m=[3, 4, 0.5], velocity_world_mps=[1, 0, -2],
-                                          R_world_body=rotation_from_rpy(0.1, 0.1, 0.7)))
+    quad = Quadrotor(
+        state=QuadrotorState(
+            position_world_m=[3, 4, 0.5],
+            velocity_world_mps=[1, 0, -2],
+            R_world_body=rotation_from_rpy(0.1, 0.1, 0.7),
+        )
+    )
     quad.land_at(0.2)
     assert quad.landed
     assert quad.state.yaw_rad == pytest.approx(0.7)
@@ -107,7 +123,9 @@ def test_landed_vehicle_sits_still_until_thrust_lifts_it():
 
 
 def test_stop_kills_motion():
-    quad = Quadrotor(state=QuadrotorState(velocity_world_mps=[1, 2, 3], angular_velocity_body_radps=[1, 1, 1]))
+    quad = Quadrotor(
+        state=QuadrotorState(velocity_world_mps=[1, 2, 3], angular_velocity_body_radps=[1, 1, 1])
+    )
     quad.stop()
     assert not quad.state.velocity_world_mps.any() and not quad.state.angular_velocity_body_radps.any()
 
