@@ -291,3 +291,42 @@ def test_v102_ground_truth_state(shared_data):
     finite_difference = np.gradient(positions, t_s, axis=0)
     assert np.median(np.linalg.norm(finite_difference - velocity, axis=1)) < 0.05
     assert len(list(dataset.imu_samples())) == 7999
+
+
+def test_sensor_extrinsics_move_imu_and_ground_truth_into_the_body(synthetic):
+    root, _, _, imu, _, truth = synthetic
+    mav0 = root / "mav0"
+    identity = "data: [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0]"
+    # IMU mounted rotated 90 degrees about z: body = R_BS @ sensor.
+    imu_yaml = mav0 / "imu0" / "sensor.yaml"
+    imu_yaml.write_text(
+        imu_yaml.read_text().replace(identity, "data: [0, -1, 0, 0, 1, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]")
+    )
+    # Ground-truth marker 1 m above the body origin: T_world_body = T_world_marker @ inv(T_body_marker).
+    gt_yaml = mav0 / "state_groundtruth_estimate0" / "sensor.yaml"
+    gt_yaml.write_text(
+        gt_yaml.read_text().replace(identity, "data: [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 1, 0, 0, 0, 1]")
+    )
+    dataset = EurocDataset(root)
+    sample = next(dataset.imu_samples())
+    x, y, z = imu[0].specific_force_body_mps2
+    np.testing.assert_allclose(sample.specific_force_body_mps2, [-y, x, z], atol=1e-12)
+    state = dataset.ground_truth()[3]
+    expected = truth[3].T_world_body[:3, 3] - truth[3].T_world_body[:3, 2]  # minus the body z axis
+    np.testing.assert_allclose(state.position_world_m, expected, atol=1e-12)
+
+
+def test_png_depth_and_segmentation_are_read(synthetic):
+    root, _, frames, *_ = synthetic
+    t_ns = frames[0].t_ns
+    cam0 = root / "mav0" / "cam0"
+    (cam0 / "depth" / f"{t_ns}.npy").unlink()
+    (cam0 / "segmentation" / f"{t_ns}.npy").unlink()
+    depth_mm = np.arange(HEIGHT * WIDTH, dtype=np.uint16).reshape(HEIGHT, WIDTH) * 7
+    cv2.imwrite(str(cam0 / "depth" / f"{t_ns}.png"), depth_mm)
+    cv2.imwrite(str(cam0 / "segmentation" / f"{t_ns}.png"), depth_mm)
+    frame = EurocDataset(root).read_frame(0)
+    assert frame.depth_left_m.dtype == np.float32 and np.isnan(frame.depth_left_m[0, 0])
+    np.testing.assert_allclose(frame.depth_left_m.ravel()[1:], depth_mm.ravel()[1:] / 1000.0, rtol=1e-6)
+    assert frame.segmentation_left.dtype == np.int32
+    np.testing.assert_array_equal(frame.segmentation_left, depth_mm)
