@@ -4,9 +4,11 @@ cam0 is the left camera; cam1 sits ``baseline_m`` along cam0's optical x axis (t
 orientation, so the pair is rectified with zero distortion. The rig hangs on the body (FLU) at
 ``mount_position_m``, pitched down by ``pitch_down_deg``.
 
-Pixel convention (OpenCV): pixel (0, 0) is the centre of the top-left pixel. OpenGL maps the image edges to
-NDC -1 and +1, so the principal point is ``((W - 1) / 2, (H - 1) / 2)`` and ``fx = fy = (W / 2) / tan(hfov / 2)``
-(checked against rendered geometry in tests/sim/test_camera.py).
+Pixel convention (OpenCV): pixel (0, 0) is the centre of the top-left pixel and ``fx = fy = (W / 2) /
+tan(hfov / 2)``. TinyRenderer samples each pixel at its corner rather than its centre and then flips the rows,
+so the principal point of its images is ``(W / 2, H / 2 - 1)``, not the ideal ``((W - 1) / 2, (H - 1) / 2)``:
+measured with sphere markers (mean offset 0.46 px right and 0.49 px up of the ideal, std 0.1 px, at 160x120,
+320x240 and 640x480) and checked in tests/sim/test_camera.py.
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ def rig_from_config(config: StereoCameraConfig) -> StereoRig:
     t0 = mount - 0.5 * config.baseline_m * x_optical_body
     t1 = mount + 0.5 * config.baseline_m * x_optical_body
     cams = [
-        PinholeCamera(w, h, f, f, (w - 1) / 2.0, (h - 1) / 2.0, np.zeros(4), make_transform(R_body_cam, t))
+        PinholeCamera(w, h, f, f, w / 2.0, h / 2.0 - 1.0, np.zeros(4), make_transform(R_body_cam, t))
         for t in (t0, t1)
     ]
     return StereoRig(cams[0], cams[1], rate_hz=config.rate_hz)
