@@ -21,7 +21,8 @@ Setpoints:
 
 Tuning (defaults, for the default :class:`sim.quadrotor.QuadrotorConfig`): attitude P 5 rad/s per rad
 against the 0.05 s rate lag (a critically damped pair of poles at -10 rad/s); horizontal velocity P 2 1/s
-with a small integral (0.2 1/s^2, frozen while the acceleration saturates) and drag feed-forward, which makes
+with an integral (0.5 1/s^2, run only within 0.3 m/s of the target and while the acceleration
+is not saturated, so it trims model errors without storing the transient) and drag feed-forward, which makes
 the velocity loop close to first order with a 0.5 s time constant; position P 1 1/s behind a sqrt
 controller that limits deceleration to ``position_accel_mps2``. Guaranteed (and tested): a 0 -> 3 m/s
 horizontal velocity step reaches within 5 % in under 2.5 s with overshoot <= 5 %; a position step settles
@@ -74,7 +75,7 @@ class ControllerConfig(BaseModel):
     position_accel_mps2: float = Field(2.5, gt=0.0)
     kp_vel_xy: float = Field(2.0, gt=0.0)
     kp_vel_z: float = Field(3.0, gt=0.0)
-    ki_vel_xy: float = Field(0.2, ge=0.0)
+    ki_vel_xy: float = Field(0.5, ge=0.0)
     ki_vel_z: float = Field(1.0, ge=0.0)
     integrator_limit_mps2: float = Field(2.0, ge=0.0)
     integrator_band_mps: float = Field(0.3, gt=0.0)

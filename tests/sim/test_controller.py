@@ -60,6 +60,17 @@ def test_velocity_step_rise_time_and_overshoot(direction_rad):
     assert np.abs(cross).max() < 0.1  # no sideways or vertical excursion to speak of
 
 
+def test_velocity_integral_removes_unmodelled_drag():
+    config = QuadrotorConfig()
+    quad = Quadrotor(config, QuadrotorState(position_world_m=[0, 0, 10], thrust_n=config.hover_thrust_n))
+    # Without the drag feed-forward the drag is an unknown disturbance, as wind or a mis-set model would be.
+    controller = GuidedController(ControllerConfig(drag_feedforward=False), vehicle=config)
+    _, velocities, _ = _fly(quad, controller, VelocitySetpoint(np.array([3.0, 0.0, 0.0])), 12.0)
+    proportional_only_error = config.drag_body_nspm[0] * 3.0 / config.mass_kg / controller.config.kp_vel_xy
+    assert abs(velocities[-1, 0] - 3.0) < 0.1 * proportional_only_error
+    assert velocities[:, 0].max() < 3.0 * (1.0 + OVERSHOOT_BOUND_FRACTION)
+
+
 def test_position_setpoint_reached_and_held():
     quad, controller = _hovering()
     target = np.array([10.0, 5.0, 12.0])
