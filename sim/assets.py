@@ -108,7 +108,9 @@ def available_species(include_shared: bool = True) -> list[SpeciesInfo]:
 def mesh_bounds(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned bounds (min (3,), max (3,)) of the vertices of a Wavefront OBJ, in its own units."""
     vertices = [
-        [float(v) for v in line.split()[1:4]] for line in path.read_text().splitlines() if line.startswith("v ")
+        [float(v) for v in line.split()[1:4]]
+        for line in path.read_text().splitlines()
+        if line.startswith("v ")
     ]
     points = np.asarray(vertices, dtype=float)
     return points.min(axis=0), points.max(axis=0)

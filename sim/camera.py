@@ -72,7 +72,9 @@ def rig_from_config(config: StereoCameraConfig) -> StereoRig:
     f = (w / 2.0) / math.tan(math.radians(config.hfov_deg) / 2.0)
     pitch = math.radians(config.pitch_down_deg)
     # Rotation about body +y (left) by +pitch tips the forward axis down.
-    R_pitch = np.array([[math.cos(pitch), 0.0, math.sin(pitch)], [0.0, 1.0, 0.0], [-math.sin(pitch), 0.0, math.cos(pitch)]])
+    R_pitch = np.array(
+        [[math.cos(pitch), 0.0, math.sin(pitch)], [0.0, 1.0, 0.0], [-math.sin(pitch), 0.0, math.cos(pitch)]]
+    )
     R_body_cam = R_pitch @ R_FLU_OPTICAL
     x_optical_body = R_body_cam[:, 0]
     mount = np.asarray(config.mount_position_m, dtype=float)
@@ -155,7 +157,9 @@ class StereoCamera:
         """
         T_world_body = np.asarray(T_world_body, dtype=float)
         rgb0, depth0, seg0 = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
-        rgb1 = self._render(T_world_body @ self._rig.cam1.T_body_cam, segmentation=False)[0] if right else None
+        rgb1 = (
+            self._render(T_world_body @ self._rig.cam1.T_body_cam, segmentation=False)[0] if right else None
+        )
         seg = np.asarray(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
         return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
 
@@ -181,5 +185,15 @@ def boxes_from_segmentation(
         if obj is None or obj.kind != "specimen" or count < min_pixels:
             continue
         rows, cols = np.nonzero(seg == body_id)
-        boxes.append((body_id, obj.species_id, int(cols.min()), int(rows.min()), int(cols.max()), int(rows.max()), count))
+        boxes.append(
+            (
+                body_id,
+                obj.species_id,
+                int(cols.min()),
+                int(rows.min()),
+                int(cols.max()),
+                int(rows.max()),
+                count,
+            )
+        )
     return boxes

@@ -249,7 +249,9 @@ class World:
         )
         # Bullet centres the heightfield's height range on the body origin.
         z_mid = 0.5 * (heights.min() + heights.max())
-        body = p.createMultiBody(0, shape, -1, [0.0, 0.0, z_mid], [0, 0, 0, 1], physicsClientId=self.client_id)
+        body = p.createMultiBody(
+            0, shape, -1, [0.0, 0.0, z_mid], [0, 0, 0, 1], physicsClientId=self.client_id
+        )
         texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
         p.changeVisualShape(
             body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client_id
@@ -317,13 +319,17 @@ class World:
             z0 = float(self.terrain_height_m(*xy))
             sink = 0.5  # the trunk starts below ground so slopes never show a gap
             trunk_len = trunk_h + sink
-            trunk_vis = p.createVisualShape(p.GEOM_CYLINDER, radius=trunk_r, length=trunk_len, physicsClientId=cid)
+            trunk_vis = p.createVisualShape(
+                p.GEOM_CYLINDER, radius=trunk_r, length=trunk_len, physicsClientId=cid
+            )
             trunk_col = p.createCollisionShape(
                 p.GEOM_CYLINDER, radius=trunk_r, height=trunk_len, physicsClientId=cid
             )
             scale = [canopy_r, canopy_r, canopy_h]
             canopy_vis = p.createVisualShape(p.GEOM_MESH, fileName=mesh, meshScale=scale, physicsClientId=cid)
-            canopy_col = p.createCollisionShape(p.GEOM_MESH, fileName=mesh, meshScale=scale, physicsClientId=cid)
+            canopy_col = p.createCollisionShape(
+                p.GEOM_MESH, fileName=mesh, meshScale=scale, physicsClientId=cid
+            )
             base_z = z0 - sink + trunk_len / 2.0
             # The canopy's centre sits a little below the trunk top, so the trunk disappears into it.
             canopy_offset = trunk_len / 2.0 + 0.6 * canopy_h
@@ -346,9 +352,7 @@ class World:
                 physicsClientId=cid,
             )
             p.changeVisualShape(body, -1, textureUniqueId=bark, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
-            p.changeVisualShape(
-                body, 0, textureUniqueId=leaves, rgbaColor=[*tint, 1.0], physicsClientId=cid
-            )
+            p.changeVisualShape(body, 0, textureUniqueId=leaves, rgbaColor=[*tint, 1.0], physicsClientId=cid)
             height = trunk_h + 0.6 * canopy_h + canopy_h
             self._add(WorldObject(body, "tree", None, np.array([xy[0], xy[1], z0]), canopy_r, height))
             placed += 1
@@ -362,10 +366,18 @@ class World:
         for _ in range(cfg.count):
             size = rng.uniform(*cfg.size_m)
             if kind == "rock":
-                semi = size / 2.0 * np.array([rng.uniform(0.8, 1.2), rng.uniform(0.6, 1.0), rng.uniform(0.4, 0.7)])
+                semi = (
+                    size
+                    / 2.0
+                    * np.array([rng.uniform(0.8, 1.2), rng.uniform(0.6, 1.0), rng.uniform(0.4, 0.7)])
+                )
                 sink = 0.3 * semi[2]
             else:
-                semi = size / 2.0 * np.array([rng.uniform(0.9, 1.2), rng.uniform(0.9, 1.2), rng.uniform(0.7, 1.0)])
+                semi = (
+                    size
+                    / 2.0
+                    * np.array([rng.uniform(0.9, 1.2), rng.uniform(0.9, 1.2), rng.uniform(0.7, 1.0)])
+                )
                 sink = 0.2 * semi[2]
             yaw = rng.uniform(0.0, 2.0 * np.pi)
             tint = rng.uniform(0.8, 1.0, 3)
@@ -404,7 +416,9 @@ class World:
             z0 = float(self.terrain_height_m(*xy))
             body = self._place_specimen(info, body_kwargs, xy, z0, yaw)
             self.species[info.species_id] = info
-            self._add(WorldObject(body, "specimen", info.species_id, np.array([xy[0], xy[1], z0]), radius, height))
+            self._add(
+                WorldObject(body, "specimen", info.species_id, np.array([xy[0], xy[1], z0]), radius, height)
+            )
 
     def _specimen_shapes(self, info: SpeciesInfo, height_m: float) -> dict:
         if info.kind == "photo":
@@ -417,8 +431,13 @@ class World:
             lo, hi = np.array([lo[0], -hi[2], lo[1]]), np.array([hi[0], -lo[2], hi[1]])
         scale = height_m / (hi[2] - lo[2])
         half = (hi - lo) * scale / 2.0
-        return {"scale": scale, "lo": lo * scale, "hi": hi * scale, "half": half,
-                "radius_m": float(np.hypot(*half[:2]))}
+        return {
+            "scale": scale,
+            "lo": lo * scale,
+            "hi": hi * scale,
+            "half": half,
+            "radius_m": float(np.hypot(*half[:2])),
+        }
 
     def _place_specimen(self, info: SpeciesInfo, shapes: dict, xy, z0: float, yaw: float) -> int:
         cid = self.client_id
@@ -429,9 +448,13 @@ class World:
                 p.GEOM_MESH, fileName=str(assets.box_mesh()), meshScale=list(2.0 * half), physicsClientId=cid
             )
             col = p.createCollisionShape(p.GEOM_BOX, halfExtents=list(half), physicsClientId=cid)
-            body = p.createMultiBody(0, col, vis, [xy[0], xy[1], z0 + half[2] - 0.05], q_yaw, physicsClientId=cid)
+            body = p.createMultiBody(
+                0, col, vis, [xy[0], xy[1], z0 + half[2] - 0.05], q_yaw, physicsClientId=cid
+            )
             texture = self._texture(info.species_id, assets.photo_texture(info))
-            p.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+            p.changeVisualShape(
+                body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
+            )
             return body
         # Mesh: the visual mesh is placed so that its bounding box centre sits over xy and its bottom on
         # the ground; the collision box matches those bounds.

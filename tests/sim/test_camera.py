@@ -47,7 +47,9 @@ def markers(world):
 
     Spheres, because the centroid of a sphere's image is its projected centre to well under 0.1 px here.
     """
-    centres = np.array([[6.0, 0.0, 0.0], [5.0, 2.5, 1.5], [7.0, -4.0, -2.0], [4.0, 1.5, -1.2], [6.5, -1.0, 3.0]])
+    centres = np.array(
+        [[6.0, 0.0, 0.0], [5.0, 2.5, 1.5], [7.0, -4.0, -2.0], [4.0, 1.5, -1.2], [6.5, -1.0, 3.0]]
+    )
     centres[:, 2] += MARKER_Z
     ids = [_sphere(world, c, 0.2) for c in centres]
     return centres, ids
@@ -77,7 +79,9 @@ def test_rig_is_rectified(level_camera):
     # Pitched rig: the optical axis points forward and down by the pitch.
     pitched = StereoCamera(StereoCameraConfig(pitch_down_deg=15.0), level_camera.world).rig.cam0
     z_axis_body = pitched.T_body_cam[:3, 2]
-    np.testing.assert_allclose(z_axis_body, [np.cos(np.radians(15)), 0.0, -np.sin(np.radians(15))], atol=1e-12)
+    np.testing.assert_allclose(
+        z_axis_body, [np.cos(np.radians(15)), 0.0, -np.sin(np.radians(15))], atol=1e-12
+    )
 
 
 def _red_centroids(image: np.ndarray, expected_px: np.ndarray, radius: int = 14) -> np.ndarray:

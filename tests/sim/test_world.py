@@ -128,3 +128,19 @@ def test_shared_photos_add_species(shared_data):
     ids = {s.species_id for s in available_species(include_shared=True)}
     assert {"shared:squirrel", "shared:butterfly", "shared:fish", "shared:mandrill", "shared:plant"} <= ids
     assert all(s.source.is_file() for s in available_species(include_shared=True))
+
+
+def test_world_picture(world, tmp_path):
+    import cv2
+
+    from sim.camera import StereoCamera, StereoCameraConfig
+    from sim.picture import default_view_pose, write_world_picture
+
+    camera = StereoCamera(StereoCameraConfig(width_px=160, height_px=120), world)
+    pose = default_view_pose(world)
+    assert pose[2, 3] == pytest.approx(world.terrain_height_m(*pose[:2, 3]) + 12.0)
+    out = write_world_picture(world, tmp_path / "sub" / "world.png", camera=camera)
+    image = cv2.imread(str(out))
+    assert image is not None and image.shape[1] > image.shape[0] > 400
+    right_half = image[:, image.shape[1] // 2 :]
+    assert right_half.std() > 20  # the camera view is there, not a blank panel
