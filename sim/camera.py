@@ -37,7 +37,7 @@ class StereoCameraConfig(BaseModel):
     height_px: int = Field(480, ge=16, le=4096)
     hfov_deg: float = Field(90.0, gt=10.0, lt=170.0)
     baseline_m: float = Field(0.12, gt=0.0, le=2.0)
-    rate_hz: float = Field(15.0, ge=10.0, le=20.0)
+    rate_hz: float = Field(10.0, ge=10.0, le=20.0)
     mount_position_m: tuple[float, float, float] = (0.1, 0.0, 0.0)
     pitch_down_deg: float = Field(15.0, ge=-30.0, le=90.0)
     near_m: float = Field(0.1, gt=0.0)
