@@ -34,7 +34,11 @@ def default_view_pose(world: World, altitude_m: float = 12.0) -> np.ndarray:
 
 
 def write_world_picture(
-    world: World, path: Path, camera: StereoCamera | None = None, T_world_body: np.ndarray | None = None
+    world: World,
+    path: Path,
+    camera: StereoCamera | None = None,
+    T_world_body: np.ndarray | None = None,
+    trajectory_world_m: np.ndarray | None = None,
 ) -> Path:
     """Writes a PNG: the top-down map (terrain heights, objects by kind, species labels, survey area, home)
     and the left camera image from ``T_world_body`` (default: :func:`default_view_pose`).
@@ -44,6 +48,7 @@ def write_world_picture(
         path: output PNG path (parent folders are created).
         camera: the camera to render with (default: a 640x480 StereoCamera with default settings).
         T_world_body: 4x4 body pose (FLU in ENU) for the camera view.
+        trajectory_world_m: optional flown positions (N, 3) in ENU, drawn on the map.
 
     Returns:
         The path written.
@@ -81,6 +86,8 @@ def write_world_picture(
             ls="--",
         )
     )
+    if trajectory_world_m is not None and len(trajectory_world_m):
+        ax_map.plot(trajectory_world_m[:, 0], trajectory_world_m[:, 1], color="black", lw=1.0)
     ax_map.plot(0.0, 0.0, marker="*", ms=16, color="gold", mec="black", ls="none")
     # Camera position and viewing direction.
     T_world_cam = T_world_body @ camera.rig.cam0.T_body_cam
@@ -99,6 +106,8 @@ def write_world_picture(
         ),
         plt.Line2D([], [], color="magenta", label="camera view"),
     ]
+    if trajectory_world_m is not None:
+        handles.append(plt.Line2D([], [], color="black", label="flown (true)"))
     ax_map.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.9)
     h = world.config.home
     ax_map.set_title(

@@ -24,6 +24,7 @@ log = logging.getLogger(__name__)
 
 WAYPOINT_REACHED_M = 1.0
 LANDING_FLARE_M = 2.0
+TRACK_PERIOD_NS = 200_000_000  # the drawn trajectory is sampled at 5 Hz
 LANDING_DESCENT_MPS = 0.5
 CANOPY_CLEARANCE_M = 4.0
 
@@ -118,6 +119,7 @@ def run_scripted_survey(
         bar = tqdm(desc="simulated survey", unit="sim s", disable=not progress, total=None)
         travelled = [0.0]
         last = [home.copy()]
+        track = [home.copy()]
 
         def on_step() -> None:
             recorder.write_ground_truth()
@@ -125,6 +127,8 @@ def run_scripted_survey(
             position = simulator.state.position_world_m
             travelled[0] += float(np.linalg.norm(position - last[0]))
             last[0] = position.copy()
+            if simulator.t_ns % TRACK_PERIOD_NS == 0:
+                track.append(position.copy())
             if simulator.t_ns % 1_000_000_000 == 0:
                 bar.update(1)
 
@@ -143,7 +147,9 @@ def run_scripted_survey(
             _fly_to(simulator, home + [0.0, 0.0, LANDING_FLARE_M], None, 60.0, on_step)
             _land(simulator, on_step)
         bar.close()
-        picture = write_world_picture(simulator.world, out_dir / "world.png", camera=simulator.camera)
+        picture = write_world_picture(
+            simulator.world, out_dir / "world.png", camera=simulator.camera, trajectory_world_m=np.array(track)
+        )
         summary = SurveySummary(
             duration_s=simulator.t_s,
             distance_flown_m=travelled[0],
