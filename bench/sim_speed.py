@@ -60,7 +60,8 @@ def main() -> None:
         render_share = statistics.median(r[1] for r in runs)
         print(
             f"stereo {width}x{height}: {speed:.2f} simulated s per wall s "
-            f"(median of {args.repeats} x {args.seconds:.0f} s; rendering {100 * render_share:.0f} % of wall time)"
+            f"(median of {args.repeats} x {args.seconds:.0f} s; "
+            f"rendering {100 * render_share:.0f} % of wall time)"
         )
 
 

@@ -160,7 +160,7 @@ def transform_ned_frd_to_enu_flu(T_ned_frd: np.ndarray) -> np.ndarray:
 
 
 def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
-    """Heading counter-clockwise from east (ENU) -> heading clockwise from north (NED), wrapped to (-pi, pi]."""
+    """Heading CCW from east (ENU) -> heading clockwise from north (NED), wrapped to (-pi, pi]."""
     return wrap_angle(np.pi / 2.0 - yaw_enu_rad)
 
 

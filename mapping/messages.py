@@ -64,7 +64,9 @@ class StereoFrame:
         for name in ("depth_left_m", "segmentation_left"):
             extra = getattr(self, name)
             if extra is not None and extra.shape != self.image_left.shape[:2]:
-                raise ValueError(f"{name} shape {extra.shape} does not match image {self.image_left.shape[:2]}")
+                raise ValueError(
+                    f"{name} shape {extra.shape} does not match image {self.image_left.shape[:2]}"
+                )
 
 
 @dataclass(slots=True)

@@ -25,8 +25,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         len(summary.collisions),
         summary.landed,
     )
-    log.info("recording: %s   picture: %s   summary: %s", summary.dataset_dir, summary.picture,
-             Path(args.out) / "summary.json")
+    log.info(
+        "recording: %s   picture: %s   summary: %s",
+        summary.dataset_dir,
+        summary.picture,
+        Path(args.out) / "summary.json",
+    )
     return 0 if not summary.collisions and summary.landed else 1
 
 
@@ -58,7 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_cmd_demo)
 
     picture = commands.add_parser("world-picture", help="write a top-down map and a camera view of a world")
-    picture.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default world if omitted)")
+    picture.add_argument(
+        "--scenario", type=Path, default=None, help="scenario YAML (default world if omitted)"
+    )
     picture.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     picture.add_argument("--out", type=Path, default=Path("out/world.png"), help="PNG to write")
     picture.set_defaults(func=_cmd_world_picture)

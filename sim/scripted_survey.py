@@ -63,7 +63,9 @@ def survey_altitude_m(simulator: Simulator) -> float:
     return float(max(tops, default=simulator.world.terrain_height_m(0.0, 0.0)) + CANOPY_CLEARANCE_M)
 
 
-def _fly_to(simulator: Simulator, target: np.ndarray, yaw_rad: float | None, timeout_s: float, on_step) -> bool:
+def _fly_to(
+    simulator: Simulator, target: np.ndarray, yaw_rad: float | None, timeout_s: float, on_step
+) -> bool:
     simulator.set_setpoint(PositionSetpoint(target, yaw_rad))
     for _ in range(round(timeout_s / simulator.dt_s)):
         on_step()
@@ -148,7 +150,10 @@ def run_scripted_survey(
             _land(simulator, on_step)
         bar.close()
         picture = write_world_picture(
-            simulator.world, out_dir / "world.png", camera=simulator.camera, trajectory_world_m=np.array(track)
+            simulator.world,
+            out_dir / "world.png",
+            camera=simulator.camera,
+            trajectory_world_m=np.array(track),
         )
         summary = SurveySummary(
             duration_s=simulator.t_s,

@@ -91,6 +91,9 @@ class Simulator:
         self.landed = True
         self.setpoint: Setpoint | None = None
         self._drone_body = self._make_collision_body(scenario.vehicle.radius_m)
+        self._obstacles = self.world.obstacles()
+        self._obstacle_xy = np.array([obj.position_world_m[:2] for obj in self._obstacles]).reshape(-1, 2)
+        self._obstacle_radius = np.array([obj.radius_m for obj in self._obstacles])
         self.reset_on_ground(0.0, 0.0, yaw_rad=0.0)
 
     @classmethod
@@ -213,7 +216,9 @@ class Simulator:
         s = self.quadrotor.state
         position = s.position_world_m
         client = self.world.client_id
-        p.resetBasePositionAndOrientation(self._drone_body, position.tolist(), [0, 0, 0, 1], physicsClientId=client)
+        p.resetBasePositionAndOrientation(
+            self._drone_body, position.tolist(), [0, 0, 0, 1], physicsClientId=client
+        )
         for obstacle in self._nearby_obstacles(position):
             if p.getClosestPoints(self._drone_body, obstacle.object_id, 0.0, physicsClientId=client):
                 self._record_collision(obstacle.object_id, obstacle.kind)
@@ -235,12 +240,10 @@ class Simulator:
             self.quadrotor.land_at(ground_z + GEAR_HEIGHT_M)
 
     def _nearby_obstacles(self, position: np.ndarray) -> list[WorldObject]:
+        # A footprint test first, vectorised: exact pybullet queries only for the few obstacles close by.
         reach = self.scenario.vehicle.radius_m + 0.5
-        return [
-            obj
-            for obj in self.world.obstacles()
-            if np.hypot(*(obj.position_world_m[:2] - position[:2])) <= obj.radius_m + reach
-        ]
+        distance = np.hypot(*(self._obstacle_xy - position[:2]).T)
+        return [self._obstacles[i] for i in np.flatnonzero(distance <= self._obstacle_radius + reach)]
 
     def _record_collision(self, object_id: int, kind: str) -> None:
         s = self.quadrotor.state

@@ -104,7 +104,9 @@ def test_wgs84_ecef_known_points():
     np.testing.assert_allclose(fr.wgs84_to_ecef(90.0, 0.0, 0.0), [0.0, 0.0, polar_radius], atol=1e-6)
 
 
-@pytest.mark.parametrize("lat_deg,lon_deg,alt_m", [(46.5, 7.9, 1200.0), (-33.9, 151.2, 30.0), (78.2, 15.6, 5.0)])
+@pytest.mark.parametrize(
+    "lat_deg,lon_deg,alt_m", [(46.5, 7.9, 1200.0), (-33.9, 151.2, 30.0), (78.2, 15.6, 5.0)]
+)
 def test_local_tangent_plane_round_trip(lat_deg, lon_deg, alt_m):
     ltp = fr.LocalTangentPlane(lat_deg, lon_deg, alt_m)
     np.testing.assert_allclose(ltp.to_enu(lat_deg, lon_deg, alt_m), np.zeros(3), atol=1e-6)

@@ -40,7 +40,11 @@ def test_same_seed_same_streams_and_rates():
             np.testing.assert_array_equal(a.specific_force_body_mps2, b.specific_force_body_mps2)
             np.testing.assert_array_equal(a.angular_velocity_body_radps, b.angular_velocity_body_radps)
         elif isinstance(a, GpsFix):
-            assert (a.latitude_deg, a.longitude_deg, a.altitude_m) == (b.latitude_deg, b.longitude_deg, b.altitude_m)
+            assert (a.latitude_deg, a.longitude_deg, a.altitude_m) == (
+                b.latitude_deg,
+                b.longitude_deg,
+                b.altitude_m,
+            )
         else:
             np.testing.assert_array_equal(a.image_left, b.image_left)
             np.testing.assert_array_equal(a.image_right, b.image_right)
@@ -56,9 +60,10 @@ def test_same_seed_same_streams_and_rates():
 
 
 def test_different_seed_changes_noise():
-    with Simulator(small_scenario(seed=3), render_stereo=False) as a, Simulator(
-        small_scenario(seed=4), render_stereo=False
-    ) as b:
+    with (
+        Simulator(small_scenario(seed=3), render_stereo=False) as a,
+        Simulator(small_scenario(seed=4), render_stereo=False) as b,
+    ):
         imu_a = [m for m in fly_climb(a, 0.5) if isinstance(m, ImuSample)]
         imu_b = [m for m in fly_climb(b, 0.5) if isinstance(m, ImuSample)]
     assert not np.array_equal(imu_a[-1].specific_force_body_mps2, imu_b[-1].specific_force_body_mps2)
@@ -100,7 +105,9 @@ def test_flying_into_a_tree_is_a_collision():
         # Start 6 m west of the trunk at 1.5 m above its base, then fly east into it.
         ground_z = simulator.world.terrain_height_m(*trunk_xy)
         simulator.reset_on_ground(trunk_xy[0] - 6.0, trunk_xy[1], 0.0)
-        simulator.set_setpoint(PositionSetpoint(np.array([trunk_xy[0] - 6.0, trunk_xy[1], ground_z + 1.5]), 0.0))
+        simulator.set_setpoint(
+            PositionSetpoint(np.array([trunk_xy[0] - 6.0, trunk_xy[1], ground_z + 1.5]), 0.0)
+        )
         simulator.run(6.0)
         assert simulator.collisions == []
         simulator.set_setpoint(VelocitySetpoint(np.array([2.0, 0.0, 0.0])))
@@ -149,7 +156,8 @@ def test_recording_replays_through_the_euroc_reader(tmp_path):
     imu = list(dataset.imu_samples())
     assert len(imu) == 200
     np.testing.assert_array_equal(
-        imu[57].specific_force_body_mps2, [m for m in sent if isinstance(m, ImuSample)][57].specific_force_body_mps2
+        imu[57].specific_force_body_mps2,
+        [m for m in sent if isinstance(m, ImuSample)][57].specific_force_body_mps2,
     )
     assert len(list(dataset.gps_fixes())) == sum(isinstance(m, GpsFix) for m in sent)
     assert len(dataset.ground_truth()) == 200
