@@ -9,6 +9,7 @@ segmentation, IMU, GPS) and reports the median over repeats, plus the share of t
 from __future__ import annotations
 
 import argparse
+import itertools
 import platform
 import statistics
 import time
@@ -20,12 +21,11 @@ from sim.scenario import load_scenario
 from sim.simulator import Simulator
 
 
-def measure(width_px: int, height_px: int, seconds: float) -> tuple[float, float]:
+def measure(width_px: int, height_px: int, seconds: float, parallel: bool) -> tuple[float, float]:
     """Returns (simulated s per wall s, fraction of wall time in StereoCamera.render)."""
     scenario = load_scenario()
-    scenario = scenario.model_copy(
-        update={"camera": scenario.camera.model_copy(update={"width_px": width_px, "height_px": height_px})}
-    )
+    camera = {"width_px": width_px, "height_px": height_px, "parallel_right_image": parallel}
+    scenario = scenario.model_copy(update={"camera": scenario.camera.model_copy(update=camera)})
     with Simulator(scenario) as simulator:
         # Climb first (not timed), then cruise forward at 4 m/s.
         simulator.set_setpoint(VelocitySetpoint(np.array([0.0, 0.0, 2.0])))
@@ -54,12 +54,13 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     print(f"machine: {platform.processor() or platform.machine()}, python {platform.python_version()}")
-    for width, height in ((640, 480), (320, 240)):
-        runs = [measure(width, height, args.seconds) for _ in range(args.repeats)]
+    for (width, height), parallel in itertools.product(((640, 480), (320, 240)), (False, True)):
+        runs = [measure(width, height, args.seconds, parallel) for _ in range(args.repeats)]
         speed = statistics.median(r[0] for r in runs)
         render_share = statistics.median(r[1] for r in runs)
+        mode = "right image in a 2nd process" if parallel else "serial"
         print(
-            f"stereo {width}x{height}: {speed:.2f} simulated s per wall s "
+            f"stereo {width}x{height}, {mode}: {speed:.2f} simulated s per wall s "
             f"(median of {args.repeats} x {args.seconds:.0f} s; "
             f"rendering {100 * render_share:.0f} % of wall time)"
         )

@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.frames import R_FLU_OPTICAL, make_transform
+from sim.render_worker import RightImageWorker
 from sim.world import World
 
 logger = logging.getLogger(__name__)
@@ -42,6 +43,8 @@ class StereoCameraConfig(BaseModel):
     pitch_down_deg: float = Field(15.0, ge=-30.0, le=90.0)
     near_m: float = Field(0.1, gt=0.0)
     far_m: float = Field(100.0, gt=0.0)
+    # Render the right image in a child process on another core (see sim/render_worker.py).
+    parallel_right_image: bool = False
 
     @model_validator(mode="after")
     def _near_far(self) -> StereoCameraConfig:
@@ -103,6 +106,13 @@ class StereoCamera:
         self._projection = p.computeProjectionMatrixFOV(
             vfov_deg, config.width_px / config.height_px, config.near_m, config.far_m
         )
+        self._worker = None
+        if config.parallel_right_image:
+            self._worker = RightImageWorker(
+                world.config.model_dump_json(),
+                world.seed,
+                config.model_dump_json(exclude={"parallel_right_image"}),
+            )
 
     @property
     def rig(self) -> StereoRig:
@@ -156,12 +166,24 @@ class StereoCamera:
             The images, the left depth (metres) and the left segmentation (body ids).
         """
         T_world_body = np.asarray(T_world_body, dtype=float)
+        if right and self._worker is not None:
+            self._worker.submit(T_world_body)
         rgb0, depth0, seg0 = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
-        rgb1 = (
-            self._render(T_world_body @ self._rig.cam1.T_body_cam, segmentation=False)[0] if right else None
-        )
+        rgb1 = None
+        if right:
+            rgb1 = self._worker.collect() if self._worker is not None else self.render_right(T_world_body)
         seg = np.asarray(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
         return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
+
+    def render_right(self, T_world_body: np.ndarray) -> np.ndarray:
+        """The right (cam1) image alone from the body pose: RGB uint8 HxWx3."""
+        return self._render(np.asarray(T_world_body, dtype=float) @ self._rig.cam1.T_body_cam, False)[0]
+
+    def close(self) -> None:
+        """Stops the right-image worker process, if one was started."""
+        if self._worker is not None:
+            self._worker.close()
+            self._worker = None
 
 
 def boxes_from_segmentation(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -95,6 +96,7 @@ def run_scripted_survey(
     line_spacing_m: float = 20.0,
     speed_hint_mps: float = 5.0,
     progress: bool = True,
+    parallel_render: bool | None = None,
 ) -> SurveySummary:
     """Flies the scripted survey of ``scenario`` and writes the recording, a picture and a summary.
 
@@ -104,12 +106,17 @@ def run_scripted_survey(
         line_spacing_m: distance between survey lines, metres.
         speed_hint_mps: used only to size per-waypoint timeouts.
         progress: show a progress bar of simulated time.
+        parallel_render: render the right image on a second core (default: when the machine has two).
 
     Returns:
         The summary, also written as ``summary.json``.
     """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if parallel_render is None:
+        parallel_render = (os.cpu_count() or 1) >= 2
+    camera = scenario.camera.model_copy(update={"parallel_right_image": parallel_render})
+    scenario = scenario.model_copy(update={"camera": camera})
     with Simulator(scenario) as simulator, Recorder(simulator, out_dir / "dataset") as recorder:
         area = scenario.world.survey_area
         altitude_m = survey_altitude_m(simulator)

@@ -107,6 +107,8 @@ class Simulator:
         self.close()
 
     def close(self) -> None:
+        if self.camera is not None:
+            self.camera.close()
         self.world.close()
 
     # ------------------------------------------------------------------------------------------ set-up

@@ -208,3 +208,28 @@ def test_segmentation_maps_to_world_objects(world):
     ids = set(np.unique(frame.segmentation_left).tolist()) - {-1}
     kinds = {world.object_by_id(i).kind for i in ids}
     assert "tree" in kinds and "terrain" in kinds
+
+
+def test_parallel_right_image_matches_serial_render():
+    """The child-process right image is the same image the parent renders itself."""
+    from sim.scenario import load_scenario
+
+    scenario = load_scenario(seed=11)
+    world = World.build(scenario.world, scenario.seed)
+    serial = StereoCamera(scenario.camera.model_copy(update={"width_px": 160, "height_px": 120}), world)
+    parallel = StereoCamera(
+        scenario.camera.model_copy(update={"width_px": 160, "height_px": 120, "parallel_right_image": True}),
+        world,
+    )
+    try:
+        T_world_body = np.eye(4)
+        T_world_body[:3, 3] = [0.0, 0.0, 6.0]
+        for yaw in (0.0, 1.0):
+            T_world_body[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
+            a, b = serial.render(T_world_body), parallel.render(T_world_body)
+            np.testing.assert_array_equal(a.image_right, b.image_right)
+            np.testing.assert_array_equal(a.image_left, b.image_left)
+            assert a.image_right.std() > 5  # a real view, not a blank image
+    finally:
+        parallel.close()
+        world.close()
