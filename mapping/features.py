@@ -1,0 +1,179 @@
+"""Feature detection, KLT tracking and left-right matching on rectified stereo images (OpenCV).
+
+Image coordinates are pixels (u right, v down) of the rectified images; points are float32 arrays (N, 2).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_LK_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 0.03)
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """A uint8 grey copy-free view of a grey, RGB or 16-bit image (16-bit scaled down by 256)."""
+    if image.dtype == np.uint16:
+        image = (image >> 8).astype(np.uint8)
+    elif image.dtype != np.uint8:
+        raise ValueError(f"images must be uint8 or uint16, got {image.dtype}")
+    if image.ndim == 3:
+        code = cv2.COLOR_RGBA2GRAY if image.shape[2] == 4 else cv2.COLOR_RGB2GRAY
+        image = cv2.cvtColor(image, code)
+    return np.ascontiguousarray(image)
+
+
+def image_is_usable(grey: np.ndarray, min_std: float = 3.0) -> bool:
+    """False for black, saturated or flat images (intensity standard deviation below ``min_std``)."""
+    small = grey[::4, ::4]
+    return bool(small.std() >= min_std)
+
+
+def detect_features(
+    grey: np.ndarray,
+    existing_px: np.ndarray,
+    cell_px: int,
+    per_cell: int,
+    fast_threshold: int,
+    border_px: int = 12,
+) -> np.ndarray:
+    """FAST corners spread over a grid: up to ``per_cell`` of the strongest per cell, counting existing ones.
+
+    Args:
+        grey: uint8 image.
+        existing_px: (M, 2) points already tracked; their cells get fewer new corners.
+        cell_px: grid cell side, pixels.
+        per_cell: target number of points per cell.
+        fast_threshold: FAST intensity threshold.
+        border_px: corners closer than this to the edge are dropped.
+
+    Returns:
+        (N, 2) float32 new corner positions.
+    """
+    height, width = grey.shape
+    detector = cv2.FastFeatureDetector_create(threshold=fast_threshold, nonmaxSuppression=True)
+    keypoints = detector.detect(grey)
+    if not keypoints:
+        return np.zeros((0, 2), np.float32)
+    points = np.array([kp.pt for kp in keypoints], dtype=np.float32)
+    response = np.array([kp.response for kp in keypoints], dtype=np.float32)
+    inside = (
+        (points[:, 0] >= border_px) & (points[:, 0] < width - border_px)
+        & (points[:, 1] >= border_px) & (points[:, 1] < height - border_px)
+    )  # fmt: skip
+    points, response = points[inside], response[inside]
+    if points.shape[0] == 0:
+        return points.reshape(0, 2)
+    cols = (width + cell_px - 1) // cell_px
+    cell = (points[:, 1] // cell_px).astype(np.int64) * cols + (points[:, 0] // cell_px).astype(np.int64)
+    budget = np.full((height // cell_px + 1) * cols, per_cell, dtype=np.int64)
+    if existing_px.shape[0]:
+        e = np.clip(existing_px, 0, [width - 1, height - 1]).astype(np.int64)
+        used = np.bincount((e[:, 1] // cell_px) * cols + e[:, 0] // cell_px, minlength=budget.size)
+        budget = budget - used[: budget.size]
+    # Strongest first; rank of each corner within its cell by a stable sort on the cell index.
+    order = np.argsort(-response, kind="stable")
+    order = order[np.argsort(cell[order], kind="stable")]
+    sorted_cells = cell[order]
+    first = np.searchsorted(sorted_cells, sorted_cells, side="left")
+    rank = np.arange(sorted_cells.size) - first
+    keep = order[rank < budget[sorted_cells]]
+    new = points[keep]
+    if existing_px.shape[0] and new.shape[0]:
+        # Avoid duplicating a tracked point: drop corners within 3 px of one (rounded-grid lookup).
+        occupied = set(map(tuple, np.round(existing_px / 3.0).astype(np.int64).tolist()))
+        key = np.round(new / 3.0).astype(np.int64).tolist()
+        new = new[[tuple(k) not in occupied for k in key]]
+    return new.reshape(-1, 2).astype(np.float32)
+
+
+def track_klt(
+    image_from: np.ndarray,
+    image_to: np.ndarray,
+    points_px: np.ndarray,
+    window_px: int,
+    levels: int,
+    fb_max_px: float,
+    predicted_px: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tracks points with pyramidal Lucas-Kanade and a forward-backward consistency check.
+
+    Args:
+        image_from, image_to: uint8 grey images (OpenCV builds the pyramids).
+        points_px: (N, 2) float32 points in the first image.
+        window_px, levels: LK window side and pyramid levels.
+        fb_max_px: a track is kept when tracking it back lands within this distance of where it started.
+        predicted_px: optional (N, 2) initial guesses in the second image (motion prediction).
+
+    Returns:
+        (tracked (N, 2) float32, good (N,) bool).
+    """
+    n = points_px.shape[0]
+    if n == 0:
+        return points_px.reshape(0, 2), np.zeros(0, bool)
+    p0 = np.ascontiguousarray(points_px, dtype=np.float32).reshape(-1, 1, 2)
+    flags = 0
+    guess = None
+    if predicted_px is not None:
+        guess = np.ascontiguousarray(predicted_px, dtype=np.float32).reshape(-1, 1, 2).copy()
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+    p1, status, _ = cv2.calcOpticalFlowPyrLK(
+        image_from, image_to, p0, guess, winSize=(window_px, window_px), maxLevel=levels,
+        criteria=_LK_CRITERIA, flags=flags,
+    )  # fmt: skip
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(
+        image_to, image_from, p1, p0.copy(), winSize=(window_px, window_px), maxLevel=levels,
+        criteria=_LK_CRITERIA, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )  # fmt: skip
+    p1 = p1.reshape(-1, 2)
+    fb = np.linalg.norm(back.reshape(-1, 2) - points_px, axis=1)
+    height, width = image_to.shape[:2]
+    good = (
+        (status.reshape(-1) == 1) & (status_back.reshape(-1) == 1) & (fb < fb_max_px)
+        & (p1[:, 0] >= 0) & (p1[:, 0] <= width - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= height - 1)
+    )  # fmt: skip
+    return p1, good
+
+
+def match_stereo(
+    image_left: np.ndarray,
+    image_right: np.ndarray,
+    points_left_px: np.ndarray,
+    disparity_guess_px: np.ndarray,
+    window_px: int,
+    levels: int,
+    max_row_error_px: float,
+    fb_max_px: float,
+    min_disparity_px: float,
+    max_disparity_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Finds each left point in the rectified right image by KLT seeded on its row.
+
+    The match must stay on the same row (``|v_right - v_left| <= max_row_error_px``), track back to the
+    left point, and have a disparity ``u_left - u_right`` within [min, max].
+
+    Returns:
+        (disparity (N,) float32 pixels, good (N,) bool).
+    """
+    guess = points_left_px.copy()
+    guess[:, 0] -= disparity_guess_px
+    right, good = track_klt(
+        image_left, image_right, points_left_px, window_px, levels, fb_max_px, predicted_px=guess
+    )
+    disparity = points_left_px[:, 0] - right[:, 0]
+    good &= np.abs(right[:, 1] - points_left_px[:, 1]) <= max_row_error_px
+    good &= (disparity >= min_disparity_px) & (disparity <= max_disparity_px)
+    return disparity.astype(np.float32), good
+
+
+def triangulate_rectified(
+    points_px: np.ndarray,
+    disparity_px: np.ndarray,
+    K: np.ndarray,
+    baseline_m: float,
+) -> np.ndarray:
+    """3D points (N, 3) in the rectified cam0 optical frame: ``z = fx * B / d``, metres (K: 3x3)."""
+    z = K[0, 0] * baseline_m / disparity_px.astype(np.float64)
+    x = (points_px[:, 0] - K[0, 2]) * z / K[0, 0]
+    y = (points_px[:, 1] - K[1, 2]) * z / K[1, 1]
+    return np.stack([x, y, z], axis=1)
