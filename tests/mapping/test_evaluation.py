@@ -1,0 +1,110 @@
+"""ATE, RPE and drift against constructed trajectories, and one cross-check against evo (dev only)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.evaluation import (
+    absolute_trajectory_error,
+    associate,
+    end_point_drift_percent,
+    evaluate,
+    path_length_m,
+    relative_pose_error,
+    umeyama_alignment,
+)
+from mapping.frames import make_transform, so3_exp
+from mapping.messages import NavState
+
+
+def trajectory(n: int = 60, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    poses = [np.eye(4)]
+    for _ in range(n - 1):
+        step = make_transform(so3_exp(rng.normal(0, 0.03, 3)), [1.0, rng.normal(0, 0.1), rng.normal(0, 0.05)])
+        poses.append(poses[-1] @ step)
+    return np.array(poses)
+
+
+def test_umeyama_recovers_a_rigid_and_a_similarity_transform():
+    rng = np.random.default_rng(1)
+    source = rng.normal(size=(50, 3))
+    T = make_transform(so3_exp([0.3, -0.5, 1.0]), [1.0, 2.0, -3.0])
+    np.testing.assert_allclose(umeyama_alignment(source, source @ T[:3, :3].T + T[:3, 3]), T, atol=1e-12)
+    S = umeyama_alignment(source, 2.5 * source @ T[:3, :3].T + T[:3, 3], with_scale=True)
+    np.testing.assert_allclose(S[:3, :3], 2.5 * T[:3, :3], atol=1e-12)
+
+
+def test_ate_is_zero_after_alignment_and_measures_offsets():
+    reference = trajectory()
+    moved = np.array([make_transform(so3_exp([0.0, 0.0, 0.7]), [5.0, -2.0, 1.0]) @ T for T in reference])
+    for alignment in ("se3", "first"):
+        ate = absolute_trajectory_error(moved, reference, alignment)
+        assert ate.translation_m.rmse < 1e-9 and ate.rotation_rad.max < 1e-9
+    assert absolute_trajectory_error(moved, reference, "none").translation_m.rmse > 1.0
+    shifted = reference.copy()
+    shifted[:, 2, 3] += 0.3  # a constant 0.3 m offset: first-pose alignment keeps nothing of it...
+    assert absolute_trajectory_error(shifted, reference, "none").translation_m.rmse == pytest.approx(0.3)
+    assert absolute_trajectory_error(shifted, reference, "first").translation_m.rmse < 1e-9
+    with pytest.raises(ValueError, match="alignment"):
+        absolute_trajectory_error(moved, reference, "bogus")
+
+
+def test_rpe_drift_and_path_length():
+    reference = trajectory()
+    estimate = reference.copy()
+    estimate[:, :3, 3] *= 1.01  # 1 % scale error
+    assert path_length_m(reference) == pytest.approx(
+        np.sum(np.linalg.norm(np.diff(reference[:, :3, 3], axis=0), axis=1))
+    )
+    end_error = np.linalg.norm(estimate[-1, :3, 3] - reference[-1, :3, 3])
+    assert end_point_drift_percent(estimate, reference) == pytest.approx(
+        100 * end_error / path_length_m(reference)
+    )
+    rpe = relative_pose_error(estimate, reference, 1)
+    assert rpe.rotation_rad.max < 1e-9
+    assert rpe.translation_m.median == pytest.approx(0.01 * np.median(
+        np.linalg.norm(np.diff(reference[:, :3, 3], axis=0), axis=1)), rel=0.05)  # fmt: skip
+    assert relative_pose_error(reference, reference, 5).translation_m.max < 1e-12
+
+
+def test_association_and_evaluate_on_nav_states():
+    reference = trajectory(30)
+    t_ref = np.arange(30, dtype=np.int64) * 100_000_000
+    t_est = t_ref[::2] + 3_000_000  # half the rate, 3 ms late
+    i_est, i_ref = associate(t_est, t_ref, 5_000_000)
+    np.testing.assert_array_equal(i_ref, np.arange(0, 30, 2))
+    assert associate(t_est, t_ref, 1_000_000)[0].size == 0
+    states_ref = [NavState(int(t), T, np.zeros(3)) for t, T in zip(t_ref, reference, strict=True)]
+    states_est = [NavState(int(t), reference[2 * i], np.zeros(3)) for i, t in enumerate(t_est)]
+    result = evaluate(states_est, states_ref)
+    assert result.matched == 15 and result.ate_se3.translation_m.rmse < 1e-9 and result.drift_percent < 1e-9
+    with pytest.raises(ValueError, match="matched"):
+        evaluate(states_est, states_ref, max_difference_ns=1)
+
+
+def test_ate_agrees_with_evo():
+    evo_trajectory = pytest.importorskip("evo.core.trajectory")
+    evo_metrics = pytest.importorskip("evo.core.metrics")
+    from mapping.frames import quat_wxyz_from_rotation
+
+    reference = trajectory(80, seed=3)
+    rng = np.random.default_rng(4)
+    estimate = np.array(
+        [T @ make_transform(so3_exp(rng.normal(0, 0.01, 3)), rng.normal(0, 0.2, 3)) for T in reference]
+    )
+    estimate = np.array([make_transform(so3_exp([0.1, 0.2, 0.3]), [3, 4, 5]) @ T for T in estimate])
+    ours = absolute_trajectory_error(estimate, reference, "se3").translation_m
+
+    def to_evo(poses):
+        quats = np.array([quat_wxyz_from_rotation(T[:3, :3]) for T in poses])
+        return evo_trajectory.PoseTrajectory3D(poses[:, :3, 3], quats, np.arange(len(poses), dtype=float))
+
+    est, ref = to_evo(estimate), to_evo(reference)
+    est.align(ref, correct_scale=False)
+    ape = evo_metrics.APE(evo_metrics.PoseRelation.translation_part)
+    ape.process_data((ref, est))
+    stats = ape.get_all_statistics()
+    assert ours.rmse == pytest.approx(stats["rmse"], rel=1e-9)
+    assert ours.max == pytest.approx(stats["max"], rel=1e-9)
