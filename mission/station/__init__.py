@@ -1,0 +1,1 @@
+"""The base station: inbox store, review queue, web page behind a login, exports."""
