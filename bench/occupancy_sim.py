@@ -1,0 +1,116 @@
+"""Occupancy grid over a simulated flight against the world's true obstacles.
+
+A low flight (2.5 m above ground) along a loop through a forest world, rendered by the simulator's stereo
+camera from ground-truth poses; prints the fraction of tree trunks that came within 15 m in view and
+are mapped, and the false obstacle cells as a fraction of the observed free cells.
+
+    .venv/bin/python bench/occupancy_sim.py [--frames 60] [--width 320]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from mapping.frames import make_transform, rotation_from_rpy
+from mapping.messages import StereoFrame
+from mapping.obstacle_map import ObstacleMapper
+from sim.camera import StereoCamera, StereoCameraConfig
+from sim.world import World, WorldConfig
+
+WORLD = {
+    "terrain": {"size_m": 60.0, "cell_m": 1.0, "texture_px": 512, "relief_amplitude_m": 0.8},
+    "survey_area": {"xmin_m": -25.0, "xmax_m": 25.0, "ymin_m": -25.0, "ymax_m": 25.0},
+    "trees": {"density_per_ha": 50.0, "clear_radius_m": 4.0},
+    "rocks": {"count": 8},
+    "bushes": {"count": 8},
+    "specimens": {"count": 0},
+}
+
+
+def flight_poses(world: World, frames: int, altitude_m: float = 2.5) -> list[np.ndarray]:
+    """A circle of radius 12 m, heading along the path, at constant height above the terrain."""
+    poses = []
+    for angle in np.linspace(0.0, 2.0 * np.pi, frames, endpoint=False):
+        x, y = 12.0 * np.cos(angle), 12.0 * np.sin(angle)
+        z = world.terrain_height_m(x, y) + altitude_m
+        poses.append(make_transform(rotation_from_rpy(0.0, 0.0, angle + np.pi / 2.0), [x, y, z]))
+    return poses
+
+
+def evaluate(mapper: ObstacleMapper, world: World, poses, seen_range_m: float = 15.0) -> dict:
+    grid = mapper.grid
+    log_odds, origin = grid.to_array()
+    r = grid.config.resolution_m
+    occupied = grid.occupied_mask(log_odds)
+    observed = log_odds != 0
+    ny, nx = log_odds.shape
+    xs = origin[0] + (np.arange(nx) + 0.5) * r
+    ys = origin[1] + (np.arange(ny) + 0.5) * r
+    cx, cy = np.meshgrid(xs, ys)
+    near_obstacle = np.zeros_like(occupied)
+    trees = [o for o in world.obstacles() if o.kind == "tree"]
+    for o in world.obstacles():
+        d = np.hypot(cx - o.position_world_m[0], cy - o.position_world_m[1])
+        near_obstacle |= d <= o.radius_m + 2 * r
+    free_truth = observed & ~near_obstacle
+    false_cells = occupied & free_truth
+    hfov = np.radians(90.0)
+    seen = mapped = 0
+    for tree in trees:
+        in_view = False
+        for T in poses:
+            v = tree.position_world_m[:2] - T[:2, 3]
+            dist = np.hypot(*v)
+            bearing = np.arctan2(v[1], v[0]) - np.arctan2(T[1, 0], T[0, 0])
+            bearing = (bearing + np.pi) % (2 * np.pi) - np.pi
+            if dist <= seen_range_m and abs(bearing) < hfov / 2 - 0.1:
+                in_view = True
+                break
+        if not in_view:
+            continue
+        seen += 1
+        trunk = np.hypot(cx - tree.position_world_m[0], cy - tree.position_world_m[1]) <= 0.35 + 3 * r
+        mapped += bool((occupied & trunk).any())
+    return {
+        "trunks_seen": seen,
+        "trunks_mapped": mapped,
+        "trunks_mapped_percent": 100.0 * mapped / max(seen, 1),
+        "observed_free_cells": int(free_truth.sum()),
+        "false_obstacle_cells": int(false_cells.sum()),
+        "false_percent": 100.0 * false_cells.sum() / max(free_truth.sum(), 1),
+    }
+
+
+def run(frames: int = 60, width: int = 320, seed: int = 4) -> dict:
+    """Flies the loop, maps it, returns the figures."""
+    with World.build(WorldConfig.model_validate(WORLD), seed) as world:
+        camera = StereoCamera(StereoCameraConfig(width_px=width, height_px=width * 3 // 4), world)
+        mapper = ObstacleMapper(camera.rig)
+        poses = flight_poses(world, frames)
+        update_ms = []
+        for k, T in enumerate(poses):
+            rendered = camera.render(T)
+            frame = StereoFrame(k * 100_000_000, rendered.image_left, rendered.image_right)
+            start = time.perf_counter()
+            mapper.update(frame, T)
+            update_ms.append(1000 * (time.perf_counter() - start))
+        result = evaluate(mapper, world, poses)
+        result["median_update_ms"] = float(np.median(update_ms))
+        return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--width", type=int, default=320)
+    args = parser.parse_args()
+    result = run(args.frames, args.width)
+    for key, value in result.items():
+        print(f"{key:24s} {value:.2f}" if isinstance(value, float) else f"{key:24s} {value}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,258 @@
+"""Ground removal: open3d RANSAC plane on the expected ground region, tracked between refits, local planes.
+
+Each frame's world-frame points are split into ground and the rest:
+
+1. A *global* plane is fitted with ``open3d`` ``segment_plane`` on a random subsample of the points where
+   ground is expected (below the camera, within a depth band), every ``refit_every_frames`` frames or when
+   the camera attitude changed by more than ``refit_attitude_change_deg``. In between it is *tracked*: a
+   least-squares refit on the current points near the previous plane (cheap, and it follows slow slopes).
+2. Because real terrain is not one plane, the points are then binned into zones (rings of horizontal
+   distance from the camera x sectors of bearing, as Patchwork does) and a *local* plane is fitted by RANSAC
+   in each zone that holds enough points near the global plane; zones without one use the global plane.
+3. A point is ground when it lies within ``base_distance_m + disparity_noise_px·Z²/(f·B)`` of its zone's
+   plane: the tolerance grows with the stereo depth error.
+
+A plane whose normal is further than ``max_slope_deg`` from world up is refused (a wall, a trunk). A frame
+with no plane (no ground in view, everything invalid) reports ``plane=None`` and no ground; the caller decides
+whether to trust the rest of the frame (the obstacle mapper does not).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+from pydantic import BaseModel, ConfigDict, Field
+
+logger = logging.getLogger(__name__)
+
+
+class GroundConfig(BaseModel):
+    """Ground segmentation settings (metres, degrees, pixels)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    region_min_depth_m: float = Field(1.0, ge=0.0, description="expected-ground band: nearest depth Z")
+    region_max_depth_m: float = Field(10.0, gt=0.0, description="expected-ground band: farthest depth Z")
+    region_below_camera_m: float = Field(
+        0.5, ge=0.0, description="ground lies at least this below the camera"
+    )
+    sample_points: int = Field(1500, ge=50)
+    ransac_distance_m: float = Field(0.1, gt=0.0)
+    ransac_iterations: int = Field(100, ge=10)
+    min_inliers: int = Field(150, ge=3)
+    max_slope_deg: float = Field(35.0, gt=0.0, lt=90.0)
+    refit_every_frames: int = Field(5, ge=1)
+    refit_attitude_change_deg: float = Field(5.0, gt=0.0)
+    track_distance_m: float = Field(0.3, gt=0.0, description="points this near the old plane refine it")
+    base_distance_m: float = Field(0.15, gt=0.0)
+    disparity_noise_px: float = Field(0.2, ge=0.0)
+    zone_rings_m: tuple[float, ...] = (0.0, 3.0, 6.0, 9.0, 12.0, 1e9)
+    zone_sectors: int = Field(4, ge=1, le=32)
+    zone_capture_m: float = Field(
+        2.0, gt=0.0, description="points this near the global plane join a zone fit"
+    )
+    zone_min_points: int = Field(60, ge=3)
+    zone_sample_points: int = Field(300, ge=3)
+    zone_min_inlier_fraction: float = Field(0.3, gt=0.0, le=1.0)
+    zone_iterations: int = Field(40, ge=5)
+    zone_max_tilt_deg: float = Field(20.0, gt=0.0, description="a local plane may tilt this far from global")
+    seed: int = 0
+
+
+@dataclass(slots=True)
+class GroundPlane:
+    """A plane ``normal · p + offset = 0`` in the world frame, normal pointing up (unit)."""
+
+    normal_world: np.ndarray
+    offset_m: float
+
+    def distance_m(self, points_world: np.ndarray) -> np.ndarray:
+        """Signed height of points (N, 3) above the plane, metres."""
+        return points_world @ self.normal_world.astype(points_world.dtype) + np.float32(self.offset_m)
+
+    def tilt_deg(self) -> float:
+        return float(np.degrees(np.arccos(np.clip(self.normal_world[2], -1.0, 1.0))))
+
+
+@dataclass(slots=True)
+class GroundResult:
+    """Ground segmentation of one frame.
+
+    Attributes:
+        is_ground: (N,) bool per input point.
+        height_m: (N,) float32 height of each point above its zone's ground plane (NaN without a plane).
+        plane: the global plane, or None when no ground was found.
+        refitted: whether RANSAC ran this frame (else the plane was tracked).
+    """
+
+    is_ground: np.ndarray
+    height_m: np.ndarray
+    plane: GroundPlane | None
+    refitted: bool
+
+
+def _plane_from_coefficients(abcd) -> GroundPlane:
+    abcd = np.asarray(abcd, dtype=float)
+    norm = np.linalg.norm(abcd[:3])
+    abcd = abcd / norm
+    if abcd[2] < 0:
+        abcd = -abcd
+    return GroundPlane(abcd[:3], float(abcd[3]))
+
+
+def _ransac(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> tuple[GroundPlane, int]:
+    o3d.utility.random.seed(seed)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
+    coefficients, inliers = cloud.segment_plane(distance_m, 3, iterations)
+    return _plane_from_coefficients(coefficients), len(inliers)
+
+
+def _least_squares_plane(points: np.ndarray) -> GroundPlane:
+    centroid = points.mean(axis=0)
+    _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    normal = vt[2]
+    return _plane_from_coefficients([*normal, -float(normal @ centroid)])
+
+
+class GroundSegmenter:
+    """Keeps the ground plane across frames.
+
+    Args:
+        config: settings.
+        focal_baseline_px_m: ``f·B`` of the disparity images the points come from (px·m): scales the
+            distance tolerance with the stereo depth error.
+    """
+
+    def __init__(self, config: GroundConfig | None, focal_baseline_px_m: float) -> None:
+        self.config = config or GroundConfig()
+        self.focal_baseline_px_m = float(focal_baseline_px_m)
+        self.plane: GroundPlane | None = None
+        self._frames_since_fit = 0
+        self._R_fit: np.ndarray | None = None
+        self._rng = np.random.default_rng(self.config.seed)
+
+    def reset(self) -> None:
+        """Forgets the plane (next frame refits)."""
+        self.plane = None
+        self._R_fit = None
+
+    def _needs_refit(self, R_world_cam: np.ndarray) -> bool:
+        if self.plane is None or self._R_fit is None:
+            return True
+        if self._frames_since_fit >= self.config.refit_every_frames:
+            return True
+        cos_angle = (np.trace(self._R_fit.T @ R_world_cam) - 1.0) / 2.0
+        return (
+            float(np.degrees(np.arccos(np.clip(cos_angle, -1.0, 1.0))))
+            > self.config.refit_attitude_change_deg
+        )
+
+    def _global_plane(self, points, depth, T_world_cam) -> tuple[GroundPlane | None, bool]:
+        c = self.config
+        camera = T_world_cam[:3, 3]
+        R = T_world_cam[:3, :3]
+        refit = self._needs_refit(R)
+        if not refit:
+            near = np.abs(self.plane.distance_m(points)) < c.track_distance_m
+            near &= depth < c.region_max_depth_m
+            if near.sum() >= c.min_inliers:
+                chosen = np.flatnonzero(near)
+                if chosen.size > c.sample_points:
+                    chosen = self._rng.choice(chosen, c.sample_points, replace=False)
+                plane = _least_squares_plane(points[chosen].astype(np.float64))
+                if plane.tilt_deg() <= c.max_slope_deg and self._origin_above(plane, camera):
+                    self._frames_since_fit += 1
+                    return plane, False
+            refit = True
+        region = (depth >= c.region_min_depth_m) & (depth <= c.region_max_depth_m)
+        region &= points[:, 2] <= camera[2] - c.region_below_camera_m
+        candidates = np.flatnonzero(region)
+        if candidates.size < c.min_inliers:
+            return None, True
+        if candidates.size > c.sample_points:
+            candidates = self._rng.choice(candidates, c.sample_points, replace=False)
+        seed = int(self._rng.integers(0, 2**31 - 1))
+        plane, inliers = _ransac(points[candidates], c.ransac_distance_m, c.ransac_iterations, seed)
+        if inliers < c.min_inliers * min(1.0, candidates.size / c.sample_points):
+            return None, True
+        if plane.tilt_deg() > c.max_slope_deg or not self._origin_above(plane, camera):
+            return None, True
+        self._frames_since_fit = 0
+        self._R_fit = R.copy()
+        return plane, True
+
+    @staticmethod
+    def _origin_above(plane: GroundPlane, camera_world_m: np.ndarray) -> bool:
+        return float(plane.normal_world @ camera_world_m + plane.offset_m) > 0.0
+
+    def segment(self, points_world: np.ndarray, depth_m: np.ndarray, T_world_cam: np.ndarray) -> GroundResult:
+        """Classifies points as ground or not and updates the tracked plane.
+
+        Args:
+            points_world: (N, 3) float32 world ENU points, metres.
+            depth_m: (N,) their depth Z in the camera, metres.
+            T_world_cam: 4x4 pose of the left camera's optical frame in the world.
+
+        Returns:
+            The classification, heights above ground and the plane (None when no ground was found).
+        """
+        n = len(points_world)
+        no_ground = GroundResult(np.zeros(n, bool), np.full(n, np.nan, np.float32), None, True)
+        if n == 0 or not np.all(np.isfinite(T_world_cam)):
+            return no_ground
+        plane, refitted = self._global_plane(points_world, depth_m, T_world_cam)
+        if plane is None:
+            self.plane = None
+            return no_ground
+        self.plane = plane
+        height = self._zone_heights(points_world, plane, T_world_cam[:3, 3])
+        tolerance = self.config.base_distance_m + self.config.disparity_noise_px * depth_m**2 / max(
+            self.focal_baseline_px_m, 1e-6
+        )
+        is_ground = np.abs(height) <= tolerance
+        return GroundResult(is_ground, height.astype(np.float32), plane, refitted)
+
+    def _zone_heights(self, points: np.ndarray, plane: GroundPlane, camera: np.ndarray) -> np.ndarray:
+        """Height of each point above the local plane of its zone (the global plane where none fits).
+
+        Within each sector the rings are walked outwards and each ring's plane is looked for near the plane of
+        the ring inside it, so the local planes follow hills and dips step by step.
+        """
+        c = self.config
+        height = plane.distance_m(points).astype(np.float32)
+        offset = points[:, :2] - camera[:2].astype(np.float32)
+        distance = np.hypot(offset[:, 0], offset[:, 1])
+        ring = np.clip(np.digitize(distance, c.zone_rings_m) - 1, 0, len(c.zone_rings_m) - 2)
+        sector = ((np.arctan2(offset[:, 1], offset[:, 0]) + np.pi) / (2 * np.pi) * c.zone_sectors).astype(int)
+        zone = ring * c.zone_sectors + np.clip(sector, 0, c.zone_sectors - 1)
+        order = np.argsort(zone, kind="stable")
+        bounds = np.searchsorted(zone[order], np.arange(zone.max() + 2))
+        cos_max = np.cos(np.radians(c.zone_max_tilt_deg))
+        for s in range(c.zone_sectors):
+            reference = plane
+            for r in range(len(c.zone_rings_m) - 1):
+                z = r * c.zone_sectors + s
+                if z + 1 >= len(bounds):
+                    break
+                members = order[bounds[z] : bounds[z + 1]]
+                if members.size < c.zone_min_points:
+                    continue
+                zone_points = points[members]
+                captured = members[np.abs(reference.distance_m(zone_points)) < c.zone_capture_m]
+                if captured.size < c.zone_min_points:
+                    continue
+                if captured.size > c.zone_sample_points:
+                    captured = self._rng.choice(captured, c.zone_sample_points, replace=False)
+                seed = int(self._rng.integers(0, 2**31 - 1))
+                local, inliers = _ransac(points[captured], c.ransac_distance_m, c.zone_iterations, seed)
+                if (
+                    inliers < c.zone_min_inlier_fraction * captured.size
+                    or local.normal_world @ plane.normal_world < cos_max
+                ):
+                    continue
+                height[members] = local.distance_m(zone_points)
+                reference = local
+        return height

@@ -1,0 +1,180 @@
+"""ObstacleMapper: stereo frame + body pose -> occupancy grid and a voxel-downsampled obstacle point cloud.
+
+Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings) -> points in the camera frame
+(range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
+(:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
+ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
+ends a
+free-space ray.
+
+Degraded modes (nothing is written where nothing trustworthy was seen): a non-finite or non-rigid pose, a
+frame with no valid disparity, or a frame where no ground plane can be found (no ground in view, a steeply
+tilted vehicle whose camera sees only sky) leave the grid and the cloud unchanged;
+:class:`MapUpdate` says why.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+from pydantic import BaseModel, ConfigDict, Field
+
+from mapping.calibration import PinholeCamera, StereoRig
+from mapping.disparity import DisparityConfig, StereoMatcher
+from mapping.frames import is_rigid_transform
+from mapping.ground import GroundConfig, GroundSegmenter
+from mapping.messages import StereoFrame
+from mapping.occupancy import OccupancyConfig, OccupancyGrid
+from mapping.pointcloud import disparity_to_points, points_to_world
+
+logger = logging.getLogger(__name__)
+
+# Measured with bench/mapping_speed.py: half resolution, 32 disparities, no left-right check keeps a 640x480
+# frame well inside 40 ms on one core; the left-right check doubles the matching cost.
+FAST_DISPARITY = DisparityConfig(downscale=2, num_disparities=64, lr_check=False, fill_max_gap_px=0)
+
+
+class ObstacleMapperConfig(BaseModel):
+    """Mapper settings; sub-configs keep their own defaults."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    disparity: DisparityConfig = FAST_DISPARITY
+    ground: GroundConfig = GroundConfig()
+    occupancy: OccupancyConfig = OccupancyConfig()
+    max_range_m: float = Field(15.0, gt=0.0)
+    min_range_m: float = Field(0.5, gt=0.0)
+    min_obstacle_height_m: float = Field(0.3, ge=0.0)
+    max_obstacle_above_vehicle_m: float = Field(1.5, ge=0.0)
+    voxel_size_m: float = Field(0.1, gt=0.0)
+    max_cloud_points: int = Field(500_000, ge=1000)
+    max_points: int = Field(15_000, ge=100, description="disparity pixels are thinned to about this many")
+
+
+@dataclass(slots=True)
+class MapUpdate:
+    """What one frame did.
+
+    Attributes:
+        applied: whether the grid was updated.
+        reason: why not, when not ("" when applied).
+        points: valid 3D points in range; ground_points, obstacle_points: their split.
+        timings_ms: stage -> milliseconds.
+    """
+
+    applied: bool
+    reason: str = ""
+    points: int = 0
+    ground_points: int = 0
+    obstacle_points: int = 0
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+
+class ObstacleMapper:
+    """Builds the map the planner trusts from stereo frames and poses.
+
+    Args:
+        rig: the stereo calibration (cam0 left; rectified).
+        config: settings.
+    """
+
+    def __init__(self, rig: StereoRig, config: ObstacleMapperConfig | None = None) -> None:
+        self.rig = rig
+        self.config = config or ObstacleMapperConfig()
+        self.matcher = StereoMatcher(self.config.disparity)
+        scale = 1.0 / self.config.disparity.downscale
+        self.ground = GroundSegmenter(self.config.ground, rig.cam0.fx_px * scale * rig.baseline_m)
+        self.grid = OccupancyGrid(self.config.occupancy)
+        self.cloud = o3d.geometry.PointCloud()
+        self._pending: list[np.ndarray] = []
+        self.last_disparity: np.ndarray | None = None
+
+    def update(self, frame: StereoFrame, T_world_body: np.ndarray) -> MapUpdate:
+        """Adds one frame seen from the body pose ``T_world_body`` (4x4, body FLU in world ENU)."""
+        timings: dict[str, float] = {}
+        T_world_body = np.asarray(T_world_body, dtype=float)
+        if T_world_body.shape != (4, 4) or not is_rigid_transform(T_world_body, atol=1e-3):
+            logger.warning("frame t=%d skipped: the pose is not a finite rigid transform", frame.t_ns)
+            return MapUpdate(False, "bad pose")
+        start = time.perf_counter()
+        disparity = self.matcher.compute(frame.image_left, frame.image_right)
+        self.last_disparity = disparity
+        timings["disparity"] = 1000 * (time.perf_counter() - start)
+        c = self.config
+        t0 = time.perf_counter()
+        # One point per matched pixel (the matcher upsampled to input size), thinned to about max_points.
+        native = c.disparity.downscale
+        height, width = disparity.shape
+        thin = max(1, round(float(np.sqrt(height * width / native**2 / c.max_points))))
+        step = native * thin
+        sparse = disparity[step // 2 :: step, step // 2 :: step] if step > 1 else disparity
+        camera_points = disparity_to_points(
+            sparse / step,
+            _scaled(self.rig.cam0, step, sparse.shape),
+            self.rig.baseline_m,
+            c.max_range_m,
+            c.min_range_m,
+        )
+        if len(camera_points) == 0:
+            return MapUpdate(False, "no valid disparity", timings_ms=timings)
+        T_world_cam = T_world_body @ self.rig.cam0.T_body_cam
+        points_world = points_to_world(camera_points.points_cam_m, T_world_cam)
+        timings["points"] = 1000 * (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        ground = self.ground.segment(points_world, camera_points.points_cam_m[:, 2], T_world_cam)
+        timings["ground"] = 1000 * (time.perf_counter() - t0)
+        if ground.plane is None:
+            return MapUpdate(False, "no ground plane", len(camera_points), timings_ms=timings)
+        t0 = time.perf_counter()
+        ceiling = T_world_body[2, 3] + c.max_obstacle_above_vehicle_m
+        obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
+        obstacle &= points_world[:, 2] <= ceiling
+        observed = ground.is_ground | obstacle
+        self.grid.update(T_world_cam[:3, 3], points_world[obstacle, :2], points_world[observed, :2])
+        timings["grid"] = 1000 * (time.perf_counter() - t0)
+        if obstacle.any():
+            self._pending.append(points_world[obstacle])
+        return MapUpdate(
+            True, "", len(camera_points), int(ground.is_ground.sum()), int(obstacle.sum()), timings
+        )
+
+    def point_cloud(self) -> o3d.geometry.PointCloud:
+        """The obstacle cloud (world ENU), voxel-downsampled with ``voxel_size_m``."""
+        if self._pending:
+            fresh = o3d.geometry.PointCloud(
+                o3d.utility.Vector3dVector(np.concatenate(self._pending).astype(np.float64))
+            )
+            self.cloud = (self.cloud + fresh).voxel_down_sample(self.config.voxel_size_m)
+            self._pending.clear()
+            if len(self.cloud.points) > self.config.max_cloud_points:
+                self.cloud = self.cloud.random_down_sample(
+                    self.config.max_cloud_points / len(self.cloud.points)
+                )
+        return self.cloud
+
+    def save_ply(self, path: str | Path) -> None:
+        """Writes the obstacle cloud as PLY."""
+        if not o3d.io.write_point_cloud(str(path), self.point_cloud()):
+            raise OSError(f"could not write {path}")
+
+
+def _scaled(camera: PinholeCamera, step: int, shape: tuple[int, int]) -> PinholeCamera:
+    """The camera's intrinsics sampled every ``step`` pixels from pixel ``step // 2`` (a copy)."""
+    if step == 1:
+        return camera
+    offset = step // 2
+    return PinholeCamera(
+        shape[1],
+        shape[0],
+        camera.fx_px / step,
+        camera.fy_px / step,
+        (camera.cx_px - offset) / step,
+        (camera.cy_px - offset) / step,
+        camera.distortion,
+        camera.T_body_cam,
+    )

@@ -1,0 +1,342 @@
+"""World-frame 2D occupancy grid with log-odds updates, stored in tiles so memory stays bounded.
+
+* Hits: a cell that receives at least ``min_points_per_cell`` obstacle points in one frame (the seed's
+  point-count threshold, which rejects stray stereo mismatches) gets ``log_odds_hit``.
+* Free space: every cell crossed by a ray from the camera to an observed point (ground or obstacle) and not
+  hit this frame gets ``log_odds_miss``, so moved or false obstacles clear over a few frames.
+* A cell is an obstacle when its log-odds reach ``log_odds_occupied``; unknown cells have log-odds 0.
+* Memory: tiles of ``tile_cells`` x ``tile_cells`` float32; when more than ``max_tiles`` exist, the tiles
+  farthest from the last update are dropped (a rolling neighbourhood over long surveys).
+* Planner queries (:meth:`is_free`, :meth:`distance_to_obstacle`, :meth:`ray_cast`) see obstacles inflated by
+  ``vehicle_radius_m``.
+
+Coordinates are world ENU metres; cell (i, j) covers ``[i·res, (i+1)·res) x [j·res, (j+1)·res)``.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+logger = logging.getLogger(__name__)
+
+
+class OccupancyConfig(BaseModel):
+    """Grid settings (metres, log-odds)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    resolution_m: float = Field(0.25, gt=0.0)
+    tile_cells: int = Field(64, ge=8, le=1024)
+    max_tiles: int = Field(400, ge=1)
+    min_points_per_cell: int = Field(3, ge=1)
+    log_odds_hit: float = Field(0.85, gt=0.0)
+    log_odds_miss: float = Field(0.4, gt=0.0)
+    log_odds_min: float = -2.0
+    log_odds_max: float = 3.5
+    log_odds_occupied: float = Field(0.8, gt=0.0)
+    log_odds_free: float = Field(-0.3, lt=0.0)
+    vehicle_radius_m: float = Field(0.3, ge=0.0)
+    free_bearing_bin_deg: float = Field(0.5, gt=0.0, le=10.0)
+
+
+_KEY_OFFSET = 1 << 30  # cells within +-2^30 of the origin (+-268,000 km at 0.25 m)
+
+
+def _cell_keys(cells: np.ndarray) -> np.ndarray:
+    return (cells[:, 0] + _KEY_OFFSET) * (1 << 31) + (cells[:, 1] + _KEY_OFFSET)
+
+
+def _keys_to_cells(keys: np.ndarray) -> np.ndarray:
+    return np.stack([keys // (1 << 31) - _KEY_OFFSET, keys % (1 << 31) - _KEY_OFFSET], axis=1)
+
+
+class OccupancyGrid:
+    """Tiled log-odds grid. See the module docstring for the update rule."""
+
+    def __init__(self, config: OccupancyConfig | None = None) -> None:
+        self.config = config or OccupancyConfig()
+        self._tiles: dict[tuple[int, int], np.ndarray] = {}
+        self._last_centre = np.zeros(2)
+        self._rng = np.random.default_rng(0)
+        self.updates = 0
+
+    # ---------------------------------------------------------------------------------------- indexing
+    def _cells(self, xy: np.ndarray) -> np.ndarray:
+        return np.floor(np.asarray(xy, dtype=np.float64) / self.config.resolution_m).astype(np.int64)
+
+    def _tile(self, key: tuple[int, int], create: bool) -> np.ndarray | None:
+        tile = self._tiles.get(key)
+        if tile is None and create:
+            n = self.config.tile_cells
+            tile = self._tiles[key] = np.zeros((n, n), np.float32)
+        return tile
+
+    def _add(self, cells: np.ndarray, delta: float) -> None:
+        """Adds ``delta`` to each listed (unique) cell (K, 2), creating tiles as needed, with clamping."""
+        if len(cells) == 0:
+            return
+        n = self.config.tile_cells
+        keys = np.floor_divide(cells, n)
+        local = cells - keys * n
+        order = np.lexsort((keys[:, 1], keys[:, 0]))
+        keys, local = keys[order], local[order]
+        split = np.flatnonzero(np.any(np.diff(keys, axis=0) != 0, axis=1)) + 1
+        for group_keys, group_local in zip(np.split(keys, split), np.split(local, split), strict=True):
+            tile = self._tile((int(group_keys[0, 0]), int(group_keys[0, 1])), create=True)
+            ix, iy = group_local[:, 0], group_local[:, 1]
+            tile[iy, ix] = np.clip(tile[iy, ix] + delta, self.config.log_odds_min, self.config.log_odds_max)
+
+    def log_odds_at(self, x_m, y_m) -> np.ndarray:
+        """Log-odds at world points (scalars or arrays), 0 where never observed."""
+        cells = self._cells(np.stack(np.broadcast_arrays(x_m, y_m), axis=-1).reshape(-1, 2))
+        n = self.config.tile_cells
+        keys = np.floor_divide(cells, n)
+        out = np.zeros(len(cells), np.float32)
+        for k, (key, cell) in enumerate(zip(map(tuple, keys), cells - keys * n, strict=True)):
+            tile = self._tiles.get((int(key[0]), int(key[1])))
+            if tile is not None:
+                out[k] = tile[cell[1], cell[0]]
+        return out.reshape(np.shape(np.broadcast_arrays(x_m, y_m)[0]))
+
+    # ------------------------------------------------------------------------------------------ update
+    def update(
+        self, origin_world_m: np.ndarray, obstacle_xy_m: np.ndarray, free_end_xy_m: np.ndarray
+    ) -> None:
+        """One frame's evidence.
+
+        Args:
+            origin_world_m: (2,) or (3,) camera position (only x, y used), metres.
+            obstacle_xy_m: (N, 2) world x, y of obstacle points (ground removed, inside the height band).
+            free_end_xy_m: (M, 2) world x, y of every observed point (ground and obstacle): the rays from the
+                origin to them are free space up to the cell before their end.
+        """
+        origin = np.asarray(origin_world_m, dtype=np.float64)[:2]
+        if not np.all(np.isfinite(origin)):
+            logger.warning("occupancy update skipped: non-finite origin")
+            return
+        c = self.config
+        obstacle_xy = np.asarray(obstacle_xy_m, dtype=np.float64).reshape(-1, 2)
+        obstacle_xy = obstacle_xy[np.all(np.isfinite(obstacle_xy), axis=1)]
+        ends = np.asarray(free_end_xy_m, dtype=np.float64).reshape(-1, 2)
+        ends = ends[np.all(np.isfinite(ends), axis=1)]
+        hit_cells = np.zeros((0, 2), np.int64)
+        if len(obstacle_xy):
+            keys, counts = np.unique(_cell_keys(self._cells(obstacle_xy)), return_counts=True)
+            hit_cells = _keys_to_cells(keys[counts >= c.min_points_per_cell])
+        if len(ends):
+            lo, free = self._free_mask(origin, ends)
+            if len(hit_cells):
+                # Cells hit this frame are not cleared by rays passing through them.
+                local = hit_cells - lo
+                inside = (local[:, 0] >= 0) & (local[:, 0] < free.shape[1])
+                inside &= (local[:, 1] >= 0) & (local[:, 1] < free.shape[0])
+                free[local[inside, 1], local[inside, 0]] = 0
+            self._add_mask(lo, free.astype(bool), -c.log_odds_miss)
+        self._add(hit_cells, c.log_odds_hit)
+        self._last_centre = origin
+        self.updates += 1
+        self._evict()
+
+    def _free_mask(self, origin: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cells swept by the rays origin -> ends, stopping one cell short of each end.
+
+        The rays are binned by bearing (``free_bearing_bin_deg``); each bin keeps its farthest end and the
+        fan of those is rasterised with ``cv2.fillPoly`` (bins without an end close the fan at the origin).
+
+        Returns:
+            (lo, mask): the cell index of the mask's (0, 0) corner and a uint8 (rows = y, cols = x) mask.
+        """
+        c = self.config
+        r = c.resolution_m
+        vectors = ends - origin
+        lengths = np.hypot(vectors[:, 0], vectors[:, 1])
+        bins = int(np.ceil(360.0 / c.free_bearing_bin_deg))
+        bearing = np.floor((np.arctan2(vectors[:, 1], vectors[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(
+            int
+        )
+        bearing = np.clip(bearing, 0, bins - 1)
+        reach = np.zeros(bins)
+        np.maximum.at(reach, bearing, lengths - r)
+        reach = np.maximum(reach, 0.0)
+        angles = (np.arange(bins) + 0.5) / bins * 2 * np.pi - np.pi
+        radius = float(reach.max()) + 2 * r
+        lo = self._cells(origin - radius)
+        hi = self._cells(origin + radius) + 1
+        mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+        if radius <= 2 * r:
+            return lo, mask
+        # Vertices in mask pixel coordinates (x = column, y = row), in 1/16 px for sub-cell accuracy.
+        origin_px = (origin / r - lo) * 16.0
+        used = reach > 0
+        vertices = np.empty((bins * 2 + 1, 2))
+        half = 0.5 / bins * 2 * np.pi
+        count = 0
+        vertices[count] = origin_px
+        count += 1
+        for index in range(bins):
+            if not used[index]:
+                if count and not np.array_equal(vertices[count - 1], origin_px):
+                    vertices[count] = origin_px
+                    count += 1
+                continue
+            for angle in (angles[index] - half, angles[index] + half):
+                vertices[count] = origin_px + 16.0 * reach[index] / r * np.array(
+                    [np.cos(angle), np.sin(angle)]
+                )
+                count += 1
+        polygon = np.rint(vertices[:count]).astype(np.int32).reshape(-1, 1, 2)
+        cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
+        return lo, mask
+
+    def _add_mask(self, lo: np.ndarray, mask: np.ndarray, delta: float) -> None:
+        """Adds ``delta`` to every cell where ``mask`` is true; ``lo`` is the mask's corner cell."""
+        if not mask.any():
+            return
+        n = self.config.tile_cells
+        hi = lo + np.array([mask.shape[1], mask.shape[0]])
+        for kx in range(int(lo[0]) // n, int(hi[0] - 1) // n + 1):
+            for ky in range(int(lo[1]) // n, int(hi[1] - 1) // n + 1):
+                x0, y0 = max(kx * n, lo[0]), max(ky * n, lo[1])
+                x1, y1 = min((kx + 1) * n, hi[0]), min((ky + 1) * n, hi[1])
+                part = mask[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]]
+                if not part.any():
+                    continue
+                tile = self._tile((kx, ky), create=True)
+                view = tile[y0 - ky * n : y1 - ky * n, x0 - kx * n : x1 - kx * n]
+                view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
+
+    def _evict(self) -> None:
+        excess = len(self._tiles) - self.config.max_tiles
+        if excess <= 0:
+            return
+        size = self.config.tile_cells * self.config.resolution_m
+        keys = list(self._tiles)
+        centres = (np.array(keys, dtype=float) + 0.5) * size
+        distance = np.hypot(*(centres - self._last_centre).T)
+        for index in np.argsort(-distance)[:excess]:
+            del self._tiles[keys[index]]
+
+    # ---------------------------------------------------------------------------------------- raster
+    @property
+    def tile_count(self) -> int:
+        return len(self._tiles)
+
+    def to_array(self) -> tuple[np.ndarray, np.ndarray]:
+        """The whole known map as one array.
+
+        Returns:
+            (log_odds, origin_xy_m): float32 (ny, nx) log-odds with row j = y, column i = x (0 = unknown), and
+            the world x, y of cell (0, 0)'s corner. An empty grid gives a (0, 0) array.
+        """
+        if not self._tiles:
+            return np.zeros((0, 0), np.float32), np.zeros(2)
+        n = self.config.tile_cells
+        keys = np.array(list(self._tiles))
+        lo = keys.min(axis=0)
+        hi = keys.max(axis=0) + 1
+        out = np.zeros(((hi[1] - lo[1]) * n, (hi[0] - lo[0]) * n), np.float32)
+        for (kx, ky), tile in self._tiles.items():
+            out[(ky - lo[1]) * n : (ky - lo[1] + 1) * n, (kx - lo[0]) * n : (kx - lo[0] + 1) * n] = tile
+        return out, lo.astype(float) * n * self.config.resolution_m
+
+    def occupied_mask(self, log_odds: np.ndarray) -> np.ndarray:
+        return log_odds >= self.config.log_odds_occupied
+
+    def inflated_mask(self, log_odds: np.ndarray) -> np.ndarray:
+        """Obstacle cells dilated by the vehicle radius (a disc)."""
+        occupied = self.occupied_mask(log_odds).astype(np.uint8)
+        radius = int(np.ceil(self.config.vehicle_radius_m / self.config.resolution_m))
+        if radius == 0:
+            return occupied.astype(bool)
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        return cv2.dilate(occupied, kernel).astype(bool)
+
+    def save_npz(self, path: str | Path) -> None:
+        """Writes ``log_odds``, ``origin_xy_m`` and ``resolution_m`` to a .npz file."""
+        log_odds, origin = self.to_array()
+        np.savez_compressed(
+            path, log_odds=log_odds, origin_xy_m=origin, resolution_m=self.config.resolution_m
+        )
+
+    def save_png(self, path: str | Path) -> None:
+        """A picture for a person: white free, black obstacle, grey unknown, red the inflation; north up."""
+        log_odds, _ = self.to_array()
+        image = np.full((*log_odds.shape, 3), 128, np.uint8)
+        image[log_odds <= self.config.log_odds_free] = 255
+        image[self.inflated_mask(log_odds) & ~self.occupied_mask(log_odds)] = (80, 80, 255)
+        image[self.occupied_mask(log_odds)] = 0
+        if not cv2.imwrite(str(path), image[::-1]):
+            raise OSError(f"could not write {path}")
+
+    # ---------------------------------------------------------------------------------------- queries
+    def _window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Log-odds of the square around (x, y) (0 where unknown) and the world x, y of its corner."""
+        r = self.config.resolution_m
+        margin = radius_m + self.config.vehicle_radius_m + r
+        lo = self._cells([x_m - margin, y_m - margin])
+        hi = self._cells([x_m + margin, y_m + margin]) + 1
+        window = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.float32)
+        n = self.config.tile_cells
+        for kx in range(lo[0] // n, hi[0] // n + 1):
+            for ky in range(lo[1] // n, hi[1] // n + 1):
+                tile = self._tiles.get((kx, ky))
+                if tile is None:
+                    continue
+                x0, y0 = max(kx * n, lo[0]), max(ky * n, lo[1])
+                x1, y1 = min((kx + 1) * n, hi[0]), min((ky + 1) * n, hi[1])
+                if x1 > x0 and y1 > y0:
+                    window[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = tile[
+                        y0 - ky * n : y1 - ky * n, x0 - kx * n : x1 - kx * n
+                    ]
+        return window, lo.astype(float) * r
+
+    def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
+        """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""
+        if not (np.isfinite(x_m) and np.isfinite(y_m)):
+            return False
+        window, corner = self._window(x_m, y_m, 0.0)
+        r = self.config.resolution_m
+        row, col = int((y_m - corner[1]) // r), int((x_m - corner[0]) // r)
+        if self.inflated_mask(window)[row, col]:
+            return False
+        log_odds = float(window[row, col])
+        return log_odds <= self.config.log_odds_free or (
+            unknown_is_free and log_odds < self.config.log_odds_occupied
+        )
+
+    def distance_to_obstacle(self, x_m: float, y_m: float, max_distance_m: float = 20.0) -> float:
+        """Distance (m) from (x, y) to the nearest obstacle cell centre (not inflated); inf beyond limit."""
+        if not (np.isfinite(x_m) and np.isfinite(y_m)):
+            return float("nan")
+        window, corner = self._window(x_m, y_m, max_distance_m)
+        rows, cols = np.nonzero(self.occupied_mask(window))
+        if rows.size == 0:
+            return float("inf")
+        r = self.config.resolution_m
+        centres_x = corner[0] + (cols + 0.5) * r
+        centres_y = corner[1] + (rows + 0.5) * r
+        distance = float(np.min(np.hypot(centres_x - x_m, centres_y - y_m)))
+        return distance if distance <= max_distance_m else float("inf")
+
+    def ray_cast(self, x_m: float, y_m: float, heading_rad: float, max_range_m: float) -> float:
+        """Free distance (m) along a heading (ENU, CCW from east) to an inflated obstacle, or max_range_m."""
+        if not all(np.isfinite([x_m, y_m, heading_rad, max_range_m])):
+            return 0.0
+        window, corner = self._window(x_m, y_m, max_range_m)
+        mask = self.inflated_mask(window)
+        r = self.config.resolution_m
+        distances = np.arange(0.0, max_range_m + 1e-9, 0.5 * r)
+        xs = x_m + np.cos(heading_rad) * distances
+        ys = y_m + np.sin(heading_rad) * distances
+        cols = np.floor((xs - corner[0]) / r).astype(int)
+        rows = np.floor((ys - corner[1]) / r).astype(int)
+        inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
+        blocked = np.zeros(len(distances), bool)
+        blocked[inside] = mask[rows[inside], cols[inside]]
+        hits = np.flatnonzero(blocked)
+        return float(distances[hits[0]]) if hits.size else float(max_range_m)

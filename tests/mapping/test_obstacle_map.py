@@ -1,0 +1,126 @@
+"""ObstacleMapper on simulated frames: trees mapped, ground free, bad input leaves the grid unchanged."""
+
+from __future__ import annotations
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from mapping.messages import StereoFrame
+from mapping.obstacle_map import ObstacleMapper
+from sim.world import World
+
+from ._sim_frames import camera, pose, world_config
+
+
+@pytest.fixture(scope="module")
+def scene():
+    world = World.build(world_config(0.5), 11)
+    cam = camera(world)
+    # Four headings from the middle of the clearing, a little apart.
+    poses = [pose(world, 0.5 * k, 0.0, yaw) for k, yaw in enumerate(np.linspace(0, 2 * np.pi, 8, False))]
+    frames = []
+    for k, T in enumerate(poses):
+        r = cam.render(T)
+        frames.append(StereoFrame(k * 100_000_000, r.image_left, r.image_right))
+    yield world, cam, poses, frames
+    world.close()
+
+
+@pytest.fixture(scope="module")
+def mapped(scene):
+    world, cam, poses, frames = scene
+    mapper = ObstacleMapper(cam.rig)
+    updates = [mapper.update(f, T) for f, T in zip(frames, poses, strict=True)]
+    return mapper, updates
+
+
+def _snapshot(mapper):
+    return mapper.grid.to_array()[0].copy(), len(mapper.point_cloud().points)
+
+
+@pytest.mark.sim
+def test_near_trees_are_mapped_and_open_ground_is_free(scene, mapped):
+    world, _, poses, _ = scene
+    mapper, updates = mapped
+    assert all(u.applied for u in updates)
+    grid = mapper.grid
+    near = [o for o in world.obstacles() if o.kind == "tree" and np.hypot(*o.position_world_m[:2]) < 10.0]
+    assert near
+    for tree in near:
+        x, y = tree.position_world_m[:2]
+        assert grid.distance_to_obstacle(x, y, 5.0) < 0.35 + 0.75, f"tree at {x:.1f},{y:.1f} not mapped"
+    # Observed cells far from every object are free.
+    log_odds, corner = grid.to_array()
+    r = grid.config.resolution_m
+    rows, cols = np.nonzero(log_odds <= grid.config.log_odds_free)
+    free_cells = len(rows)
+    occupied = grid.occupied_mask(log_odds)
+    orow, ocol = np.nonzero(occupied)
+    ox, oy = corner[0] + (ocol + 0.5) * r, corner[1] + (orow + 0.5) * r
+    clear = np.ones(len(ox), bool)
+    for o in world.obstacles():
+        clear &= np.hypot(ox - o.position_world_m[0], oy - o.position_world_m[1]) > o.radius_m + 2 * r
+    assert clear.sum() <= 0.02 * free_cells, f"{clear.sum()} false obstacle cells of {free_cells} free"
+
+
+def test_point_cloud_and_ply_export(mapped, tmp_path):
+    mapper, _ = mapped
+    cloud = mapper.point_cloud()
+    assert len(cloud.points) > 100
+    path = tmp_path / "obstacles.ply"
+    mapper.save_ply(path)
+    again = o3d.io.read_point_cloud(str(path))
+    assert len(again.points) == len(cloud.points)
+    # Voxel-downsampled: no two points closer than a fraction of the voxel.
+    tree = o3d.geometry.KDTreeFlann(again)
+    _, _, d2 = tree.search_knn_vector_3d(again.points[0], 2)
+    assert np.sqrt(d2[1]) > 0.01
+
+
+def _bad_frames(frame):
+    black = np.zeros_like(frame.image_left)
+    white = np.full_like(frame.image_left, 255)
+    return {
+        "black": StereoFrame(1, black, black.copy()),
+        "saturated": StereoFrame(1, white, white.copy()),
+        "identical": StereoFrame(1, frame.image_left, frame.image_left.copy()),
+    }
+
+
+@pytest.mark.parametrize("name", ["black", "saturated", "identical"])
+def test_bad_frames_leave_the_grid_unchanged(scene, name):
+    _, cam, poses, frames = scene
+    mapper = ObstacleMapper(cam.rig)
+    mapper.update(frames[0], poses[0])
+    before, cloud_before = _snapshot(mapper)
+    update = mapper.update(_bad_frames(frames[0])[name], poses[0])
+    assert not update.applied, name
+    after, cloud_after = _snapshot(mapper)
+    np.testing.assert_array_equal(after, before)
+    assert cloud_after == cloud_before
+
+
+@pytest.mark.parametrize("bad", ["nan", "not_rigid"])
+def test_bad_pose_leaves_the_grid_unchanged(scene, bad):
+    _, cam, poses, frames = scene
+    mapper = ObstacleMapper(cam.rig)
+    T = poses[0].copy()
+    if bad == "nan":
+        T[0, 3] = np.nan
+    else:
+        T[:3, :3] *= 2.0
+    update = mapper.update(frames[0], T)
+    assert not update.applied and update.reason == "bad pose"
+    assert mapper.grid.tile_count == 0
+
+
+@pytest.mark.sim
+def test_steeply_tilted_vehicle_looking_at_the_sky_changes_nothing(scene):
+    world, cam, _, _ = scene
+    mapper = ObstacleMapper(cam.rig)
+    T = pose(world, 0.0, 0.0, 0.0, pitch=-np.radians(80.0))  # nose up: only sky and canopy
+    r = cam.render(T)
+    update = mapper.update(StereoFrame(0, r.image_left, r.image_right), T)
+    assert not update.applied
+    assert mapper.grid.tile_count == 0

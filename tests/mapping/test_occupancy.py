@@ -1,0 +1,102 @@
+"""Occupancy grid: hits, free-space clearing, point-count threshold, queries, bounded memory, exports."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.occupancy import OccupancyConfig, OccupancyGrid
+
+
+def _wall_points(x=5.0, y0=-1.0, y1=1.0, n=400):
+    ys = np.linspace(y0, y1, n)
+    return np.column_stack([np.full(n, x), ys])
+
+
+def _fan(origin, radius, n=720):
+    a = np.linspace(-np.pi / 4, np.pi / 4, n)
+    return origin[:2] + radius * np.column_stack([np.cos(a), np.sin(a)])
+
+
+def test_hits_make_obstacles_and_rays_make_free_space():
+    grid = OccupancyGrid(OccupancyConfig(vehicle_radius_m=0.0))
+    origin = np.array([0.0, 0.0, 2.0])
+    wall = _wall_points()
+    for _ in range(3):
+        grid.update(origin, wall, np.vstack([wall, _fan(origin, 4.0)]))
+    assert grid.log_odds_at(5.1, 0.0) >= grid.config.log_odds_occupied
+    assert grid.is_free(2.0, 0.0)
+    assert not grid.is_free(5.1, 0.0)
+    assert not grid.is_free(-3.0, 0.0)  # never observed
+    assert grid.is_free(-3.0, 0.0, unknown_is_free=True)
+    assert grid.distance_to_obstacle(2.0, 0.0) == pytest.approx(3.0, abs=0.3)
+    assert grid.ray_cast(0.0, 0.0, 0.0, 10.0) == pytest.approx(5.0, abs=0.3)
+    assert grid.ray_cast(0.0, 0.0, np.pi / 2, 3.0) == 3.0
+
+
+def test_point_count_threshold_rejects_stray_points():
+    grid = OccupancyGrid(OccupancyConfig(min_points_per_cell=3))
+    grid.update([0, 0], np.array([[3.1, 0.1], [3.12, 0.11]]), np.zeros((0, 2)))
+    assert grid.log_odds_at(3.1, 0.1) == 0.0
+
+
+def test_false_or_moved_obstacle_clears():
+    grid = OccupancyGrid(OccupancyConfig(vehicle_radius_m=0.0))
+    origin = np.zeros(2)
+    blob = np.random.default_rng(0).normal([4.0, 0.0], 0.05, (50, 2))
+    for _ in range(3):
+        grid.update(origin, blob, blob)
+    assert not grid.is_free(4.0, 0.0)
+    # The obstacle is gone: the ground behind it is seen through where it was.
+    for _ in range(8):
+        grid.update(origin, np.zeros((0, 2)), _fan(origin, 8.0))
+    assert grid.is_free(4.0, 0.0)
+
+
+def test_inflation_by_vehicle_radius():
+    grid = OccupancyGrid(OccupancyConfig(vehicle_radius_m=0.6))
+    origin = np.zeros(2)
+    wall = _wall_points()
+    for _ in range(3):
+        grid.update(origin, wall, np.vstack([wall, _fan(origin, 4.5)]))
+    assert not grid.is_free(4.6, 0.0)  # within the radius of the wall at x = 5
+    assert grid.is_free(3.5, 0.0)
+    assert grid.ray_cast(0.0, 0.0, 0.0, 10.0) == pytest.approx(4.4, abs=0.3)
+
+
+def test_memory_is_bounded_over_a_long_survey():
+    grid = OccupancyGrid(OccupancyConfig(tile_cells=16, max_tiles=30))
+    for x in np.arange(0.0, 2000.0, 10.0):
+        origin = np.array([x, 0.0])
+        grid.update(origin, _wall_points(x + 5.0), _fan(origin, 5.0))
+        assert grid.tile_count <= 30
+    assert grid.log_odds_at(1995.0 + 0.1, 0.0) > 0  # the newest area is kept
+    assert grid.log_odds_at(5.1, 0.0) == 0.0  # the oldest was dropped
+
+
+def test_non_finite_input_changes_nothing():
+    grid = OccupancyGrid()
+    grid.update([np.nan, 0.0], _wall_points(), _wall_points())
+    assert grid.tile_count == 0
+    grid.update([0.0, 0.0], np.full((10, 2), np.nan), np.full((10, 2), np.inf))
+    assert grid.to_array()[0].size == 0 or not grid.to_array()[0].any()
+    assert not grid.is_free(np.nan, 0.0)
+    assert np.isnan(grid.distance_to_obstacle(np.nan, 0.0))
+
+
+def test_png_and_numpy_exports(tmp_path):
+    grid = OccupancyGrid()
+    origin = np.zeros(2)
+    for _ in range(3):
+        grid.update(origin, _wall_points(), np.vstack([_wall_points(), _fan(origin, 4.0)]))
+    grid.save_png(tmp_path / "grid.png")
+    grid.save_npz(tmp_path / "grid.npz")
+    data = np.load(tmp_path / "grid.npz")
+    log_odds, corner = grid.to_array()
+    np.testing.assert_array_equal(data["log_odds"], log_odds)
+    np.testing.assert_allclose(data["origin_xy_m"], corner)
+    import cv2
+
+    image = cv2.imread(str(tmp_path / "grid.png"))
+    assert image.shape[:2] == log_odds.shape
+    assert (image == 0).all(axis=2).any() and (image == 255).all(axis=2).any()
