@@ -1,0 +1,257 @@
+"""The estimator: stereo VO front end -> visual-inertial smoother -> GPS EKF, one message at a time.
+
+``Estimator.process(message)`` takes StereoFrame / ImuSample / GpsFix in time order and returns a
+:class:`NavState` of the body (FLU) in local ENU for every stereo frame (None for the other messages).
+
+Frames: the smoother works in an odometry world (z up, origin at the start, heading ``initial_yaw_enu_rad``);
+the GPS EKF (:class:`mapping.gps_fusion.GpsEkf`) is predicted on the smoother's position increments and
+corrected on GPS, and estimates the odometry world's heading offset. Before the first valid GPS fix, and
+without GPS, the output is the odometry pose rotated by that heading, placed at ``home`` (the start).
+
+Bad input is absorbed, counted in :meth:`Estimator.counters` and visible in the status and the covariance:
+IMU samples non-finite / duplicated / out of order (rejected by the preintegrator), frames out of order
+(dropped), frames before any IMU sample (skipped), frames the front end cannot track (VO LOST: IMU propagation, status degraded, then lost), a front
+end that raises (counted, treated as lost), GPS fixes at 0,0 or NaN (invalid), GPS jumps (gated out), GPS
+dropouts (dead reckoning on VIO, status degraded).
+
+Status: the VIO's status, except that good GPS keeps the estimate ``degraded`` instead of ``lost`` when VIO is
+lost, and a GPS outage (once GPS was in use) makes an ``ok`` VIO ``degraded``.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mapping.calibration import StereoRig
+from mapping.datasets.euroc import ImuNoise
+from mapping.frames import LocalTangentPlane, make_transform
+from mapping.gps_fusion import GpsEkf, GpsFusionConfig
+from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
+from mapping.smoother import SmootherConfig, VisualInertialSmoother
+
+logger = logging.getLogger(__name__)
+
+
+class EstimatorConfig(BaseModel):
+    """Settings of :class:`Estimator`.
+
+    Attributes:
+        smoother: visual-inertial smoother settings.
+        gps: GPS EKF settings.
+        use_gps: fuse GPS fixes (False: VIO only).
+        initial_yaw_enu_rad: heading of the body at the start, counter-clockwise from east (e.g. a compass).
+        initial_yaw_sigma_rad: its uncertainty, used by the GPS EKF's yaw-offset prior.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    smoother: SmootherConfig = Field(default_factory=SmootherConfig)
+    gps: GpsFusionConfig = Field(default_factory=GpsFusionConfig)
+    use_gps: bool = True
+    initial_yaw_enu_rad: float = 0.0
+    initial_yaw_sigma_rad: float = Field(0.1, gt=0.0)
+
+
+def _rz(yaw_rad: float) -> np.ndarray:
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+class Estimator:
+    """Where am I, from stereo, IMU and GPS.
+
+    Args:
+        rig: the stereo rig (cam0 extrinsics in the body).
+        imu_noise: IMU noise densities.
+        home: local ENU origin; None = the first valid GPS fix (or the start, without GPS).
+        config: settings; defaults when None.
+        front_end: anything with ``process(StereoFrame) -> VoResult``; default
+            :class:`mapping.odometry.StereoOdometry` on ``rig``.
+    """
+
+    def __init__(
+        self,
+        rig: StereoRig,
+        imu_noise: ImuNoise,
+        home: LocalTangentPlane | None = None,
+        config: EstimatorConfig | None = None,
+        front_end=None,
+    ) -> None:
+        self.config = config or EstimatorConfig()
+        cfg = self.config
+        if front_end is None:
+            from mapping.odometry import StereoOdometry  # the front end's OpenCV set-up only when used
+
+            front_end = StereoOdometry(rig)
+        self.front_end = front_end
+        self.smoother = VisualInertialSmoother(
+            rig, imu_noise, cfg.smoother, initial_yaw_rad=cfg.initial_yaw_enu_rad
+        )
+        gps_config = cfg.gps.model_copy(update={"initial_yaw_sigma_rad": cfg.initial_yaw_sigma_rad})
+        self.gps = GpsEkf(gps_config, home)
+        self.home = home
+        self._counts: Counter = Counter()
+        self._last_frame_ns: int | None = None
+        self._vio: NavState | None = None
+        self._vio_applied_position: np.ndarray | None = None  # odometry position already given to the EKF
+        self._vio_applied_ns: int | None = None
+        self._gps_used = False
+
+    # ----------------------------------------------------------------------------------------- input
+    def process(self, message: Message) -> NavState | None:
+        """Consumes one message; returns the estimate at each stereo frame, else None."""
+        if isinstance(message, ImuSample):
+            self.smoother.add_imu(message)
+            return None
+        if isinstance(message, GpsFix):
+            self._on_gps(message)
+            return None
+        if isinstance(message, StereoFrame):
+            return self._on_frame(message)
+        self._counts["ignored_messages"] += 1
+        return None
+
+    def _on_frame(self, frame: StereoFrame) -> NavState | None:
+        if self._last_frame_ns is not None and frame.t_ns <= self._last_frame_ns:
+            self._counts["frames_out_of_order"] += 1
+            return None
+        self._last_frame_ns = frame.t_ns
+        self._counts["frames"] += 1
+        if self.smoother.preintegrator.last_t_ns is None:
+            # Nothing to initialise gravity from yet; keep the front end's first keyframe for the first node.
+            self._counts["frames_before_imu"] += 1
+            return None
+        try:
+            vo = self.front_end.process(frame)
+        except Exception as error:  # a front-end bug must not take the vehicle's navigation down
+            self._counts["front_end_errors"] += 1
+            logger.exception("front end failed at t_ns=%d: %s", frame.t_ns, error)
+            vo = None
+        if vo is not None and getattr(vo.status, "name", "") != "OK":
+            self._counts[f"vo_{vo.status.name.lower()}"] += 1
+        if vo is None:
+            vio = self.smoother.nav_state(frame.t_ns) if self.smoother.initialised else None
+        else:
+            vio = self.smoother.add_vo(vo)
+        if vio is None:
+            return None
+        self._vio = vio
+        if self.gps.initialised:
+            self._predict_gps(vio.t_ns)
+        return self._output(vio)
+
+    def _predict_gps(self, t_ns: int) -> None:
+        """Moves the EKF to ``t_ns`` on the odometry increment since the last prediction."""
+        vio = self._vio
+        if self._vio_applied_position is None:
+            self._vio_applied_position = vio.position_world_m.copy()
+            self._vio_applied_ns = vio.t_ns
+            return
+        if t_ns <= (self._vio_applied_ns or 0):
+            return
+        # Between frames extrapolate on the VIO velocity (a fix arrives between two frames).
+        target = vio.position_world_m + vio.velocity_world_mps * (t_ns - vio.t_ns) * 1e-9
+        delta = target - self._vio_applied_position
+        dt_s = (t_ns - self._vio_applied_ns) * 1e-9
+        cov_v = vio.covariance[6:9, 6:9] if vio.covariance is not None else None
+        cov_dp = cov_v * dt_s**2 if cov_v is not None else None
+        if vio.status is not NavStatus.OK:  # IMU propagation: trust the increment less
+            cov_dp = (cov_dp if cov_dp is not None else 0.0) + np.eye(3) * (0.5 * dt_s) ** 2
+        self.gps.predict_odometry(t_ns, delta, vio.velocity_world_mps, cov_dp, cov_v)
+        self._vio_applied_position = target
+        self._vio_applied_ns = t_ns
+
+    def _on_gps(self, fix: GpsFix) -> None:
+        if not self.config.use_gps:
+            return
+        if self.gps.initialised and self._vio is not None:
+            self._predict_gps(fix.t_ns)
+        was_initialised = self.gps.initialised
+        accepted = self.gps.update_gps(fix)
+        if accepted and not was_initialised and self._vio is not None:
+            self._vio_applied_position = self._vio.position_world_m + self._vio.velocity_world_mps * (
+                (fix.t_ns - self._vio.t_ns) * 1e-9
+            )
+            self._vio_applied_ns = fix.t_ns
+        if accepted:
+            self._gps_used = True
+        if self.home is None and self.gps.home is not None:
+            self.home = self.gps.home
+
+    # ---------------------------------------------------------------------------------------- output
+    def _output(self, vio: NavState) -> NavState:
+        yaw = self.gps.yaw_offset_rad
+        Rz = _rz(yaw)
+        R = Rz @ vio.T_world_body[:3, :3]
+        covariance = vio.covariance.copy() if vio.covariance is not None else np.eye(9)
+        if self.gps.initialised:
+            fused = self.gps.state()
+            position = fused.position_enu_m
+            velocity = fused.velocity_enu_mps
+            covariance[0:3, 0:3] = fused.covariance_6x6[:3, :3]
+            covariance[6:9, 6:9] = fused.covariance_6x6[3:, 3:]
+            covariance[0:3, 3:6] = covariance[3:6, 0:3] = 0.0
+            covariance[0:3, 6:9] = fused.covariance_6x6[:3, 3:]
+            covariance[6:9, 0:3] = fused.covariance_6x6[3:, :3]
+            covariance[6:9, 3:6] = covariance[3:6, 6:9] = 0.0
+            # The heading offset's variance adds to the body-frame rotation about world up.
+            up_body = R.T @ np.array([0.0, 0.0, 1.0])
+            covariance[3:6, 3:6] += self.gps.ekf.P[6, 6] * np.outer(up_body, up_body)
+        else:
+            position = Rz @ vio.position_world_m
+            velocity = Rz @ vio.velocity_world_mps
+            J = np.eye(9)
+            J[0:3, 0:3] = Rz
+            J[6:9, 6:9] = Rz
+            covariance = J @ covariance @ J.T
+        return NavState(
+            t_ns=vio.t_ns,
+            T_world_body=make_transform(R, position),
+            velocity_world_mps=velocity,
+            angular_velocity_body_radps=vio.angular_velocity_body_radps,
+            covariance=covariance,
+            gyro_bias_radps=vio.gyro_bias_radps,
+            accel_bias_mps2=vio.accel_bias_mps2,
+            status=self._status(vio),
+        )
+
+    def _status(self, vio: NavState) -> NavStatus:
+        if not (self.config.use_gps and self._gps_used) or vio.status is NavStatus.INITIALISING:
+            return vio.status
+        gps_ok = self.gps.status(vio.t_ns) is NavStatus.OK
+        if vio.status is NavStatus.LOST:
+            return NavStatus.DEGRADED if gps_ok else NavStatus.LOST
+        if vio.status is NavStatus.OK and gps_ok:
+            return NavStatus.OK
+        return NavStatus.DEGRADED
+
+    def wgs84(self, state: NavState) -> tuple[float, float, float] | None:
+        """(lat_deg, lon_deg, alt_m) of an output state, or None without a home."""
+        if self.home is None:
+            return None
+        return self.home.to_wgs84(state.position_world_m)
+
+    def counters(self) -> dict[str, int]:
+        """Every count of absorbed or rejected input, by name."""
+        imu = self.smoother.preintegrator.counters
+        gps = self.gps.counters
+        counts = dict(self._counts)
+        counts.update(
+            imu_accepted=imu.accepted,
+            imu_non_finite=imu.non_finite,
+            imu_duplicate=imu.duplicate,
+            imu_out_of_order=imu.out_of_order,
+            imu_gaps=imu.gaps,
+            gps_accepted=gps.accepted,
+            gps_invalid=gps.invalid,
+            gps_outliers=gps.outliers,
+            gps_out_of_order=gps.out_of_order,
+            gps_resets=gps.resets,
+            vo_unusable=self.smoother.counters.vo_unusable,
+            smoother_failures=self.smoother.counters.optimiser_failures,
+        )
+        return counts
