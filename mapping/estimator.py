@@ -10,9 +10,9 @@ without GPS, the output is the odometry pose rotated by that heading, placed at 
 
 Bad input is absorbed, counted in :meth:`Estimator.counters` and visible in the status and the covariance:
 IMU samples non-finite / duplicated / out of order (rejected by the preintegrator), frames out of order
-(dropped), frames before any IMU sample (skipped), frames the front end cannot track (VO LOST: IMU propagation, status degraded, then lost), a front
-end that raises (counted, treated as lost), GPS fixes at 0,0 or NaN (invalid), GPS jumps (gated out), GPS
-dropouts (dead reckoning on VIO, status degraded).
+(dropped), frames before any IMU sample (skipped), frames the front end cannot track (VO LOST: IMU
+propagation, status degraded, then lost), a front end that raises (counted, treated as lost), GPS fixes at
+0,0 or NaN (invalid), GPS jumps (gated out), GPS dropouts (dead reckoning on VIO, status degraded).
 
 Status: the VIO's status, except that good GPS keeps the estimate ``degraded`` instead of ``lost`` when VIO is
 lost, and a GPS outage (once GPS was in use) makes an ``ok`` VIO ``degraded``.
