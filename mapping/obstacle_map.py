@@ -4,8 +4,7 @@ Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings) -
 (range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
 ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
-ends a
-free-space ray.
+ends a free-space ray.
 
 Degraded modes (nothing is written where nothing trustworthy was seen): a non-finite or non-rigid pose, a
 frame with no valid disparity, or a frame where no ground plane can be found (no ground in view, a steeply
