@@ -1,0 +1,187 @@
+"""Stereo VO front end: real KITTI and EuRoC frames, a simulated flight against ground truth, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.datasets import open_dataset
+from mapping.evaluation import absolute_trajectory_error, end_point_drift_percent, path_length_m
+from mapping.frames import invert_transform, so3_log
+from mapping.messages import StereoFrame
+from mapping.odometry import StereoOdometry, VoResult, VoStatus
+
+
+@pytest.fixture(scope="module")
+def kitti(shared_data):
+    dataset = open_dataset(shared_data / "kitti-seq1")
+    return dataset, list(dataset.stereo_frames())
+
+
+def run_vo(rig, frames) -> tuple[list[VoResult], np.ndarray]:
+    odometry = StereoOdometry(rig)
+    results, poses = [], []
+    for frame in frames:
+        results.append(odometry.process(frame))
+        poses.append(odometry.T_world_cam0)
+    return results, np.array(poses)
+
+
+@pytest.mark.data
+def test_kitti_drift_and_interface(kitti):
+    dataset, frames = kitti
+    results, poses = run_vo(dataset.rig, frames)
+    reference = np.array(dataset.poses_T_world_cam0())
+    assert all(r.status is VoStatus.OK for r in results)
+    drift = end_point_drift_percent(poses, reference)
+    # Regression bound; the issue's target (0.4 %) is tracked by bench/kitti_vo.py.
+    assert drift < 1.0, f"end-point drift {drift:.2f} % of {path_length_m(reference):.0f} m"
+    assert absolute_trajectory_error(poses, reference, "se3").translation_m.rmse < 0.3
+    for result in results[1:]:
+        assert result.num_inliers >= 100 and result.num_tracked >= result.num_inliers
+        assert result.keyframe_t_ns < result.t_ns and result.median_parallax_px > 0.0
+        assert np.all(np.linalg.eigvalsh(result.covariance_6x6) > 0.0)
+        np.testing.assert_allclose(result.covariance_6x6, result.covariance_6x6.T)
+    # The motions chain: a keyframe's pose times the next results' motions gives the accumulated pose.
+    keyframe_poses = {results[0].t_ns: poses[0]}
+    for result, pose in zip(results[1:], poses[1:], strict=True):
+        np.testing.assert_allclose(
+            keyframe_poses[result.keyframe_t_ns] @ result.T_prev_curr_cam0, pose, atol=1e-9
+        )
+        if result.is_keyframe:
+            keyframe_poses[result.t_ns] = pose
+    # Translation sigma is centimetres, not metres or micrometres.
+    sigma_m = np.sqrt(np.diag(results[5].covariance_6x6)[3:])
+    assert np.all((sigma_m > 1e-4) & (sigma_m < 0.1))
+
+
+@pytest.mark.data
+def test_euroc_hover_is_near_zero_motion(shared_data):
+    dataset = open_dataset(shared_data / "euroc-v101-micro")
+    results, poses = run_vo(dataset.rig, list(dataset.stereo_frames()))
+    assert all(r.status is VoStatus.OK for r in results)
+    # Ground truth moves ~2 mm over these frames (the raw rig is rectified inside).
+    assert np.max(np.linalg.norm(poses[:, :3, 3], axis=1)) < 0.01
+    assert max(np.linalg.norm(so3_log(T[:3, :3])) for T in poses) < np.radians(0.3)
+
+
+@pytest.fixture(scope="module")
+def simulated_flight():
+    """A 6 s flight at 3 m/s, 6 m up, 320x240 stereo: (rig, frames, T_world_body at each frame)."""
+    from sim.controller import PositionSetpoint, VelocitySetpoint
+    from sim.scenario import load_scenario
+    from sim.simulator import Simulator
+
+    scenario = load_scenario(seed=3)
+    camera = scenario.camera.model_copy(update={"width_px": 320, "height_px": 240})
+    scenario = scenario.model_copy(update={"camera": camera})
+    frames, truth = [], []
+    with Simulator(scenario) as simulator:
+        start = simulator.state.position_world_m.copy()
+        simulator.set_setpoint(PositionSetpoint(start + [0.0, 0.0, 6.0], 0.0))
+        simulator.run(5.0)
+        simulator.set_setpoint(VelocitySetpoint(np.array([3.0, 0.5, 0.0])))
+        for _ in range(round(6.0 / simulator.dt_s)):
+            before = simulator.ground_truth()
+            for message in simulator.step():
+                if isinstance(message, StereoFrame):
+                    assert message.t_ns == before.t_ns
+                    frames.append(message)
+                    truth.append(before.T_world_body)
+        rig = simulator.camera.rig
+    return rig, frames, np.array(truth)
+
+
+@pytest.mark.sim
+def test_simulated_flight_against_ground_truth(simulated_flight):
+    rig, frames, truth = simulated_flight
+    odometry = StereoOdometry(rig)
+    T_body_cam0 = rig.cam0.T_body_cam
+    odometry.set_initial_pose(truth[0] @ T_body_cam0)
+    estimate = []
+    for frame in frames:
+        result = odometry.process(frame)
+        assert result.status is not VoStatus.LOST
+        estimate.append(odometry.T_world_cam0 @ invert_transform(T_body_cam0))
+    estimate = np.array(estimate)
+    length = path_length_m(truth)
+    assert length > 15.0
+    ate = absolute_trajectory_error(estimate, truth, "first").translation_m
+    # Regression bound: today 0.55 m over 16 m, mostly a vertical drift still to be explained.
+    assert ate.rmse < 0.05 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
+
+
+# ------------------------------------------------------------------------------------------- bad input
+@pytest.mark.data
+def test_bad_frames_degrade_and_recover(kitti):
+    dataset, frames = kitti
+    odometry = StereoOdometry(dataset.rig)
+    for frame in frames[:3]:
+        assert odometry.process(frame).status is VoStatus.OK
+    before = odometry.T_world_cam0
+    shape = frames[0].image_left.shape
+    t_ns = frames[3].t_ns
+    black = StereoFrame(t_ns, np.zeros(shape, np.uint8), np.zeros(shape, np.uint8))
+    saturated = StereoFrame(t_ns + 1, np.full(shape, 255, np.uint8), np.full(shape, 255, np.uint8))
+    for bad in (black, saturated):
+        result = odometry.process(bad)
+        assert result.status is VoStatus.LOST and not result.is_keyframe
+        assert np.all(np.diag(result.covariance_6x6) >= 1.0)
+    # The next good frame tracks from the last good one, and the pose keeps going forward (KITTI z).
+    result = odometry.process(frames[4])
+    assert result.status is VoStatus.OK
+    forward = (invert_transform(before) @ odometry.T_world_cam0)[2, 3]
+    assert forward == pytest.approx(2 * 1.2, abs=0.5)
+    assert odometry.counts[VoStatus.LOST] == 2
+
+
+@pytest.mark.data
+def test_identical_and_dropped_frames(kitti):
+    dataset, frames = kitti
+    odometry = StereoOdometry(dataset.rig)
+    odometry.process(frames[0])
+    repeat = StereoFrame(frames[0].t_ns + 100_000_000, frames[0].image_left, frames[0].image_right)
+    result = odometry.process(repeat)
+    assert result.status is VoStatus.OK
+    assert np.linalg.norm(result.T_prev_curr_cam0[:3, 3]) < 0.01
+    # Frames 2 and 3 dropped: a 0.3 s gap (3.6 m of driving); still tracked (maybe FEW_FEATURES).
+    odometry = StereoOdometry(dataset.rig)
+    results = [odometry.process(frames[i]) for i in (0, 1, 4, 5)]
+    assert all(r.status is not VoStatus.LOST for r in results) and results[-1].status is VoStatus.OK
+    reference = np.array(dataset.poses_T_world_cam0())
+    assert np.linalg.norm(odometry.T_world_cam0[:3, 3] - reference[5, :3, 3]) < 0.2
+    # A 1 s gap (12 m): no crash; when LOST a new keyframe starts there; the next frame is tracked.
+    results = [odometry.process(frames[i]) for i in (15, 16)]
+    assert results[1].status is not VoStatus.LOST
+    if results[0].status is VoStatus.LOST:
+        assert results[0].is_keyframe and results[1].keyframe_t_ns == frames[15].t_ns
+
+
+def test_shape_mismatch_and_colour_input():
+    from mapping.calibration import PinholeCamera, StereoRig
+    from mapping.datasets.kitti import T_BODY_CAM0
+    from mapping.frames import make_transform
+
+    cam0 = PinholeCamera(320, 240, 300.0, 300.0, 160.0, 120.0, np.zeros(4), T_BODY_CAM0)
+    cam1 = PinholeCamera(
+        320,
+        240,
+        300.0,
+        300.0,
+        160.0,
+        120.0,
+        np.zeros(4),
+        T_BODY_CAM0 @ make_transform(np.eye(3), [0.1, 0, 0]),
+    )
+    odometry = StereoOdometry(StereoRig(cam0, cam1))
+    with pytest.raises(ValueError, match="does not match the rig"):
+        odometry.process(StereoFrame(0, np.zeros((480, 640), np.uint8), np.zeros((480, 640), np.uint8)))
+    rng = np.random.default_rng(0)
+    texture = np.kron(rng.integers(0, 255, (120, 165, 3), dtype=np.uint8), np.ones((2, 2, 1), np.uint8))
+    frame = StereoFrame(0, texture[:, :320], texture[:, 10:])  # a textured wall 3 m away: disparity 10 px
+    result = odometry.process(frame)
+    assert result.is_keyframe and result.status is not VoStatus.LOST
+    with pytest.raises(ValueError, match="uint8 or uint16"):
+        odometry.process(
+            StereoFrame(1, texture[:, 10:].astype(np.float32), texture[:, :320].astype(np.float32))
+        )
