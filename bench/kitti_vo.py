@@ -1,0 +1,51 @@
+"""KITTI seq1 VO drift through the replay path: ``sylvan replay kitti-seq1 --output x.txt`` + evaluation.
+
+Prints end-point drift (% of distance), ATE (SE3-aligned and first-pose-aligned), RPE and the median front-end
+time per frame on one core (OpenCV limited to one thread), over several runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from mapping.datasets import open_dataset, read_tum
+from mapping.evaluation import evaluate
+from mapping.paths import shared_data_dir
+from mapping.replay import run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--dataset", type=Path, default=shared_data_dir() / "kitti-seq1")
+    parser.add_argument("--runs", type=int, default=3)
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    timings = []
+    with tempfile.TemporaryDirectory() as folder:
+        output = Path(folder) / "kitti_vo.txt"
+        for _ in range(args.runs):
+            summary = run(args.dataset, output, use_imu=False, progress=False)
+            timings.append(summary.ms_per_frame_median)
+        result = evaluate(read_tum(output).to_nav_states(), open_dataset(args.dataset).ground_truth())
+    print(f"dataset: {args.dataset} ({result.matched} frames, {result.path_length_m:.1f} m)")
+    print(f"end-point drift: {result.drift_percent:.3f} % of distance (target <= 0.4 %)")
+    se3, first = result.ate_se3.translation_m, result.ate_first.translation_m
+    rpe = result.rpe
+    print(f"ATE SE3-aligned: rmse {se3.rmse:.3f} m, max {se3.max:.3f} m")
+    print(f"ATE first-pose:  rmse {first.rmse:.3f} m, max {first.max:.3f} m")
+    print(
+        f"RPE (1 frame):   rmse {rpe.translation_m.rmse:.4f} m, {np.degrees(rpe.rotation_rad.rmse):.4f} deg"
+    )
+    print(
+        f"front end: {np.median(timings):.1f} ms/frame (median of {args.runs} runs' medians: "
+        f"{', '.join(f'{t:.1f}' for t in timings)}), one OpenCV thread; target <= 25 ms"
+    )
+
+
+if __name__ == "__main__":
+    main()
