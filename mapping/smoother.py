@@ -58,6 +58,7 @@ class SmootherConfig(BaseModel):
         vo_huber_k: Huber threshold on the VO factor's whitened error.
         max_imu_only_s: without usable VO for longer, the status is lost.
         compute_covariance: query marginal covariances after each node (costs about a millisecond).
+        qr_factorization: iSAM2 with QR instead of Cholesky (slower, robust to poor conditioning).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -79,6 +80,7 @@ class SmootherConfig(BaseModel):
     vo_huber_k: float = Field(2.0, gt=0.0)
     max_imu_only_s: float = Field(3.0, gt=0.0)
     compute_covariance: bool = True
+    qr_factorization: bool = True
 
 
 @dataclass(slots=True)
@@ -130,7 +132,7 @@ class VisualInertialSmoother:
         self.params = make_combined_params(imu_noise, noise_inflation=self.config.imu_noise_inflation)
         self.preintegrator = ImuPreintegrator(self.params)
         self.counters = SmootherCounters()
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.config.lag_s)
+        self.smoother = self._make_smoother()
         self._static: deque[ImuSample] = deque()
         self._node = -1
         self._node_t_ns = 0
@@ -143,6 +145,15 @@ class VisualInertialSmoother:
         self._rejected_at_node = 0
         self._last_vo_ok = False
         self.last_update_s = 0.0
+
+    def _make_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(0.01)
+        params.relinearizeSkip = 1
+        params.findUnusedFactorSlots = True
+        if self.config.qr_factorization:
+            params.setFactorization("QR")
+        return gtsam.IncrementalFixedLagSmoother(self.config.lag_s, params)
 
     @property
     def initialised(self) -> bool:
@@ -315,12 +326,40 @@ class VisualInertialSmoother:
         self.counters.nodes += 1
         try:
             self._update(graph, values, t_ns)
-        except RuntimeError as error:  # gtsam raises on an indeterminant system: keep the IMU prediction
+        except (RuntimeError, IndexError) as error:  # gtsam: indeterminant system / broken Bayes tree
             self.counters.optimiser_failures += 1
-            logger.warning("smoother update failed at t_ns=%d (%s); continuing on the IMU", t_ns, error)
-            self._state = predicted
-            self.preintegrator.reset(self._bias, t_ns=t_ns)
+            logger.warning("smoother update failed at t_ns=%d (%s); restarting the window", t_ns, error)
+            self._restart(k, t_ns, predicted)
         self.last_update_s = time.perf_counter() - tic
+
+    def _restart(self, k: int, t_ns: int, predicted: gtsam.NavState) -> None:
+        """Starts a fresh window at node ``k`` from the IMU prediction, priors from the last covariance."""
+        self.smoother = self._make_smoother()
+        cov = self._cov9 + self.preintegrator.covariance_15x15()[:9, :9] + np.eye(9) * 1e-6
+        bias_sigmas = np.concatenate(
+            [
+                np.full(3, self.config.prior_accel_bias_sigma_mps2),
+                np.full(3, self.config.prior_gyro_bias_sigma_radps),
+            ]
+        )
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(
+            gtsam.PriorFactorPose3(X(k), predicted.pose(), gtsam.noiseModel.Gaussian.Covariance(cov[:6, :6]))
+        )
+        graph.add(
+            gtsam.PriorFactorVector(
+                V(k), predicted.velocity(), gtsam.noiseModel.Gaussian.Covariance(cov[6:, 6:])
+            )
+        )
+        graph.add(
+            gtsam.PriorFactorConstantBias(B(k), self._bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas))
+        )
+        values = gtsam.Values()
+        values.insert(X(k), predicted.pose())
+        values.insert(V(k), predicted.velocity())
+        values.insert(B(k), self._bias)
+        self._node_of_keyframe.clear()
+        self._update(graph, values, t_ns)
 
     # ------------------------------------------------------------------------------------------ output
     def status(self, t_ns: int) -> NavStatus:

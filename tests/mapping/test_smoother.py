@@ -156,3 +156,32 @@ def test_body_motion_from_cam0_moves_motion_and_covariance():
 def test_config_names_bad_field():
     with pytest.raises(ValueError, match="lag_s"):
         SmootherConfig(lag_s=-1.0)
+
+
+def test_optimiser_failure_restarts_the_window_and_keeps_tracking(flight, clean_run):
+    vo = SyntheticVo(flight.rig, flight.pose, np.random.default_rng(0))
+    smoother = VisualInertialSmoother(flight.rig, EUROC_IMU_NOISE)
+
+    class FailOnce:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def update(self, *args):
+            raise RuntimeError("Indeterminant linear system (injected)")
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+    states = []
+    for message in merge_by_time(flight.imu, [FrameTick(t) for t in flight.frame_times_ns]):
+        if isinstance(message, FrameTick):
+            if message.t_ns == 8_000_000_000:
+                smoother.smoother = FailOnce(smoother.smoother)
+            state = smoother.add_vo(vo.process(message))
+            if state is not None:
+                states.append(state)
+        else:
+            smoother.add_imu(message)
+    assert smoother.counters.optimiser_failures == 1
+    assert smoother.counters.vo_factors >= 10
+    assert _errors(flight, states)[-1] < 0.015 * _path_length(flight)
