@@ -12,6 +12,7 @@ from __future__ import annotations
 import hmac
 import logging
 import math
+import re
 import secrets
 import uuid
 
@@ -158,7 +159,11 @@ def create_app(store: StationStore) -> Flask:
 
     @app.get("/login")
     def login_form():
-        token = secrets.token_urlsafe(16)
+        # Reuse the browser's token: a parallel GET (e.g. the favicon, redirected here) must not replace the
+        # cookie behind an open form.
+        token = request.cookies.get(LOGIN_CSRF_COOKIE, "")
+        if not re.fullmatch(r"[A-Za-z0-9_-]{16,64}", token):
+            token = secrets.token_urlsafe(16)
         response = Response(render_template_string(_LOGIN, user=None, login_csrf=token, error=None))
         response.set_cookie(LOGIN_CSRF_COOKIE, token, httponly=True, samesite="Strict")
         return response
