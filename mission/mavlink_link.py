@@ -1,0 +1,197 @@
+"""The ground-station end of a MAVLink link: opening it by URL, a receiver thread, heartbeats out, errors.
+
+Every byte goes through pymavlink's ``mavutil`` (MAVLink 2, ArduPilot dialect). URLs are mavutil's:
+
+* ``udpin:HOST:PORT`` / ``udp:HOST:PORT``: listen (the vehicle sends to us, as SITL ``--out`` or a radio
+  bridge), ``udpout:HOST:PORT``: send to a vehicle that listens;
+* ``tcp:HOST:PORT``: connect (ArduPilot SITL's SERIAL0 is ``tcp:127.0.0.1:5760``), ``tcpin:`` listen;
+* a serial device, ``/dev/ttyACM0`` or ``/dev/ttyUSB0,57600`` (baud after a comma or as ``baud=``).
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import os
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without MAVLINK20: switch to MAVLink 2
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect("ardupilotmega")
+mavlink = mavutil.mavlink
+log = logging.getLogger(__name__)
+
+NETWORK_SCHEMES = ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:")
+RECEIVE_POLL_S = 0.05
+
+
+class VehicleError(RuntimeError):
+    """Something went wrong talking to the vehicle (base class)."""
+
+
+class VehicleLinkError(VehicleError):
+    """The link cannot be opened, or the vehicle's heartbeat was lost."""
+
+
+class VehicleTimeoutError(VehicleError, TimeoutError):
+    """The vehicle did not answer before the deadline; the message says what was awaited."""
+
+
+class CommandRejectedError(VehicleError):
+    """The vehicle answered a command with something other than MAV_RESULT_ACCEPTED.
+
+    Attributes:
+        command: the MAV_CMD name.
+        result: the MAV_RESULT name.
+        reasons: STATUSTEXT lines the vehicle gave with the refusal (e.g. ArduPilot's ``PreArm:`` texts).
+    """
+
+    def __init__(self, command: str, result: str, reasons: list[str] | None = None) -> None:
+        self.command, self.result, self.reasons = command, result, list(reasons or [])
+        detail = f": {'; '.join(self.reasons)}" if self.reasons else ""
+        super().__init__(f"{command} refused by the vehicle ({result}){detail}")
+
+
+class ArmingError(CommandRejectedError):
+    """Arming was refused; ``reasons`` holds the pre-arm failures the vehicle reported."""
+
+
+def command_name(command: int) -> str:
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+def open_link(url: str, source_system: int = 255, source_component: int = 190, baud: int = 57600):
+    """Opens a mavutil connection; errors name the URL and the cause.
+
+    Raises:
+        VehicleLinkError: unknown URL form, port in use, connection refused, device missing.
+    """
+    if not isinstance(url, str) or not url:
+        raise VehicleLinkError(f"vehicle URL must be a non-empty string, got {url!r}")
+    is_network = url.startswith(NETWORK_SCHEMES)
+    if not is_network and (":" in url.split(",")[0] and not url.startswith(("/", "COM"))):
+        raise VehicleLinkError(
+            f"vehicle URL {url!r}: use udp:, udpin:, udpout:, tcp:, tcpin: or a serial device"
+        )
+    if is_network:
+        host_port = url.split(":", 1)[1]
+        host, _, port = host_port.rpartition(":")
+        if not host or not port.isdigit():
+            raise VehicleLinkError(f"vehicle URL {url!r}: expected SCHEME:HOST:PORT")
+    elif not os.path.exists(url.split(",")[0]):
+        raise VehicleLinkError(f"serial device {url.split(',')[0]} does not exist")
+    try:
+        conn = mavutil.mavlink_connection(
+            url,
+            baud=baud,
+            source_system=source_system,
+            source_component=source_component,
+            dialect="ardupilotmega",
+            retries=1,
+            autoreconnect=False,
+        )
+    except OSError as error:
+        reason = (
+            "address already in use" if error.errno == errno.EADDRINUSE else (error.strerror or str(error))
+        )
+        raise VehicleLinkError(f"cannot open vehicle link {url}: {reason}") from None
+    except Exception as error:  # pyserial and mavutil raise their own types
+        raise VehicleLinkError(f"cannot open vehicle link {url}: {error}") from None
+    conn.mav.robust_parsing = True
+    return conn
+
+
+class Link:
+    """A receiver thread that hands every parsed message to a callback, plus a 1 Hz GCS heartbeat.
+
+    Args:
+        conn: a mavutil connection (see :func:`open_link`).
+        on_message: called on the receiver thread for every message that parsed (not BAD_DATA).
+        heartbeat_rate_hz: GCS heartbeat rate (0 disables).
+    """
+
+    def __init__(self, conn, on_message: Callable, heartbeat_rate_hz: float = 1.0) -> None:
+        self.conn = conn
+        self.on_message = on_message
+        self.heartbeat_rate_hz = heartbeat_rate_hz
+        self.heartbeat_enabled = heartbeat_rate_hz > 0.0
+        self.counters: Counter[str] = Counter()
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
+            threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True),
+        ]
+        for thread in self._threads:
+            thread.start()
+
+    def send(self, name: str, **fields) -> None:
+        """Sends one message by name (``"COMMAND_LONG"``, ...) with its fields; thread-safe."""
+        with self._send_lock:
+            getattr(self.conn.mav, name.lower() + "_send")(**fields)
+
+    def write_raw(self, data: bytes) -> None:
+        """Writes bytes as they are (tests use it to put garbage on the link)."""
+        with self._send_lock:
+            self.conn.write(data)
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        for thread in self._threads:
+            if thread is not threading.current_thread():
+                thread.join(timeout_s)
+        self.conn.close()
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self.conn.recv_match(blocking=True, timeout=RECEIVE_POLL_S)
+            except (mavlink.MAVError, ValueError, IndexError, TypeError, OSError) as error:
+                self.counters["bad_data"] += 1
+                log.debug("bad data on the link: %s", error)
+                if self._stop.is_set():
+                    return
+                time.sleep(0.01)
+                continue
+            if msg is None:
+                continue
+            if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
+                self.counters["bad_data"] += 1
+                continue
+            self.counters["received"] += 1
+            try:
+                self.on_message(msg)
+            except Exception:  # a bad message must not kill the receiver
+                log.exception("error handling %s", msg.get_type())
+
+    def _heartbeat_loop(self) -> None:
+        period = 1.0 / self.heartbeat_rate_hz if self.heartbeat_rate_hz > 0 else 1.0
+        while not self._stop.is_set():
+            if not self.heartbeat_enabled:
+                self._stop.wait(period)
+                continue
+            try:
+                self.send(
+                    "HEARTBEAT",
+                    type=mavlink.MAV_TYPE_GCS,
+                    autopilot=mavlink.MAV_AUTOPILOT_INVALID,
+                    base_mode=0,
+                    custom_mode=0,
+                    system_status=mavlink.MAV_STATE_ACTIVE,
+                )
+            except OSError as error:
+                self.counters["send_errors"] += 1
+                log.debug("heartbeat not sent: %s", error)
+            self._stop.wait(period)
