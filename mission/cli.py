@@ -68,6 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     picture.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     picture.add_argument("--out", type=Path, default=Path("out/world.png"), help="PNG to write")
     picture.set_defaults(func=_cmd_world_picture)
+
+    # Subcommands owned by their modules: each registers its arguments and a headless run().
+    from mapping import replay, stereo_calibration
+
+    for module in (replay, stereo_calibration):
+        module.add_subcommand(commands)
     return parser
 
 
