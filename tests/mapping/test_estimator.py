@@ -13,6 +13,8 @@ from tests.mapping.sim_flight import fly
 
 IMAGE = np.zeros((4, 4), np.uint8)  # synthetic VO does not look at the pixels
 
+pytestmark = pytest.mark.sim  # a short simulated flight (IMU, GPS, ground truth; no rendering)
+
 
 @pytest.fixture(scope="module")
 def flight():

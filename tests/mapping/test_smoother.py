@@ -13,6 +13,8 @@ from mapping.smoother import SmootherConfig, VisualInertialSmoother, body_motion
 from mapping.vo_synthetic import SyntheticVo
 from tests.mapping.sim_flight import FrameTick, fly
 
+pytestmark = pytest.mark.sim  # a short simulated flight (IMU, GPS, ground truth; no rendering)
+
 
 def _run(flight, dropouts=(), imu_filter=None, config=None, seed=0):
     vo = SyntheticVo(flight.rig, flight.pose, np.random.default_rng(seed), dropouts_s=list(dropouts))
