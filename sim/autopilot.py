@@ -213,7 +213,11 @@ class SimAutopilot(TelemetryMixin):
                 continue
             if msg is None:
                 return
-            self._handle(msg)
+            try:
+                self._handle(msg)
+            except Exception:  # one message we cannot handle must not stop the vehicle
+                self.counters["handler_errors"] += 1
+                log.exception("error handling %s", msg.get_type())
 
     def _handle(self, msg) -> None:
         kind = msg.get_type()

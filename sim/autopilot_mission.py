@@ -129,7 +129,7 @@ class MissionStore:
                 target_component=component,
                 count=len(self.items),
                 mission_type=0,
-                opaque_id=0,
+                
             )
         elif kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             self._send_item(msg.seq, system, component, logic)
@@ -150,7 +150,7 @@ class MissionStore:
             target_component=component,
             type=result,
             mission_type=0,
-            opaque_id=0,
+            
         )
 
     def _receive_item(self, msg, system: int, component: int, logic) -> None:
