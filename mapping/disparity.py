@@ -57,8 +57,14 @@ class DisparityConfig(BaseModel):
         fill_max_step_px: the two neighbours of a filled run must agree within this, px.
         min_texture: pixels whose block has a mean absolute x-gradient (3x3 Sobel of the grey image) below
             this are invalid; without it SGBM returns a confident 0 on black, saturated or sky regions.
-        downscale: integer factor the images are shrunk by before matching; the disparity is returned at the
-            input size (nearest-neighbour upsampling, values scaled back to input pixels).
+        downscale: integer factor the images are shrunk by before matching; :meth:`StereoMatcher.compute`
+            returns the disparity at the input size (nearest-neighbour upsampling, values scaled back to input
+            pixels), :meth:`StereoMatcher.compute_native` at the matched size.
+        grey: match the grey image instead of the three colour channels (about half the SGBM time; used by
+            the mapper, not by the accurate default).
+        min_disparity_px: disparities below this (input pixels) are invalid. Zero disparity is a point at
+            infinity, never a real match at a configured range (identical frames give it everywhere); 1 px is
+            ``f·B`` metres away (38 m for the simulated 640 px, 0.12 m rig).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -79,6 +85,8 @@ class DisparityConfig(BaseModel):
     fill_max_step_px: float = Field(1.0, ge=0.0)
     min_texture: float = Field(1.0, ge=0.0)
     downscale: int = Field(1, ge=1, le=8)
+    grey: bool = False
+    min_disparity_px: float = Field(1.0, ge=0.0)
 
 
 def _as_matchable(image: np.ndarray, name: str) -> np.ndarray:
@@ -149,7 +157,7 @@ class StereoMatcher:
         return disparity
 
     def compute(self, left: np.ndarray, right: np.ndarray, num_disparities: int | None = None) -> np.ndarray:
-        """Disparity of the left image.
+        """Disparity of the left image at the input size.
 
         Args:
             left, right: rectified pair, uint8, HxW grey or HxWx3 (any channel order, the same for both).
@@ -157,6 +165,29 @@ class StereoMatcher:
 
         Returns:
             float32 (H, W) disparity in input pixels, NaN where invalid.
+
+        Raises:
+            ValueError, TypeError: the images are not uint8 arrays of one shape.
+        """
+        height, width = np.shape(left)[:2]
+        disparity, scale = self.compute_native(left, right, num_disparities)
+        if scale != 1.0:
+            disparity = cv2.resize(disparity, (width, height), interpolation=cv2.INTER_NEAREST)
+            disparity *= scale
+        return disparity
+
+    def compute_native(
+        self, left: np.ndarray, right: np.ndarray, num_disparities: int | None = None
+    ) -> tuple[np.ndarray, float]:
+        """Disparity of the left image at the matched (downscaled) size, without upsampling.
+
+        Args:
+            left, right: as for :meth:`compute`.
+            num_disparities: as for :meth:`compute`, in input-image pixels.
+
+        Returns:
+            (disparity, scale): float32 disparity in pixels of the matched image (NaN invalid), and the input
+            width over the matched width (multiply a disparity by it to get input pixels).
 
         Raises:
             ValueError, TypeError: the images are not uint8 arrays of one shape.
@@ -171,6 +202,10 @@ class StereoMatcher:
             size = (max(8, width // c.downscale), max(8, height // c.downscale))
             left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
             right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+        if c.grey and left.ndim == 3:
+            left = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY)
+            right = cv2.cvtColor(right, cv2.COLOR_BGR2GRAY)
+        scale = float(width) / left.shape[1]
         wanted = num_disparities if num_disparities is not None else c.num_disparities
         if wanted is None:
             n = default_num_disparities(left.shape[1])
@@ -182,12 +217,12 @@ class StereoMatcher:
             disparity = left_right_check(disparity, mirrored, c.lr_tolerance_px)
         if c.min_texture > 0:
             disparity[texture_strength(left, c.block_size) < c.min_texture] = np.nan
+        if c.min_disparity_px > 0:
+            with np.errstate(invalid="ignore"):
+                disparity[disparity < c.min_disparity_px / scale] = np.nan
         if c.fill_max_gap_px > 0:
             disparity = fill_small_gaps(disparity, c.fill_max_gap_px, c.fill_max_step_px)
-        if c.downscale > 1:
-            disparity = cv2.resize(disparity, (width, height), interpolation=cv2.INTER_NEAREST)
-            disparity *= float(width) / left.shape[1]
-        return disparity
+        return disparity, scale
 
 
 def texture_strength(image: np.ndarray, block_size: int) -> np.ndarray:
@@ -261,7 +296,8 @@ def compute_disparity(left: np.ndarray, right: np.ndarray, num_disparities: int 
     Returns:
         float32 (H, W) disparity in pixels of the left image, NaN where invalid (occluded, textureless,
         inconsistent between left and right, or out of range). Black, saturated or otherwise textureless
-        images come back all NaN; identical images come back as zero disparity where textured.
+        images come back all NaN; so do identical images (zero disparity is a point at infinity, and
+        disparities below 1 px are refused as such).
     """
     global _DEFAULT_MATCHER
     if _DEFAULT_MATCHER is None:

@@ -82,11 +82,31 @@ def test_textureless_frames_are_all_invalid(name, image):
     assert not np.isfinite(compute_disparity(image, image.copy())).any(), name
 
 
-def test_identical_frames_give_zero_disparity():
+@pytest.mark.parametrize("channels", [1, 3])
+def test_identical_frames_are_all_invalid(channels):
+    # Zero disparity is a point at infinity: never a valid match for a real pair at the configured range.
     image = _textured(60, 80)
+    if channels == 3:
+        image = np.dstack([image] * 3)
     disparity = compute_disparity(image, image.copy(), 16)
-    assert np.isfinite(disparity).mean() > 0.8
-    assert np.nanmax(np.abs(disparity)) < 0.5
+    assert disparity.shape == image.shape[:2] and not np.isfinite(disparity).any()
+
+
+def test_disparities_below_the_minimum_are_invalid_and_above_kept():
+    near, far = _shifted_pair(4.0), _shifted_pair(0.5)
+    matcher = StereoMatcher(DisparityConfig(min_disparity_px=1.0))
+    assert np.isfinite(matcher.compute(*far, 16)[8:-8, 8:-8]).mean() < 0.05
+    assert np.isfinite(matcher.compute(*near, 16)[8:-8, 8:-8]).mean() > 0.9
+
+
+def test_native_resolution_matches_upsampled_and_grey_mode():
+    left, right = _shifted_pair(8.0, 192, 320)
+    matcher = StereoMatcher(DisparityConfig(downscale=2, lr_check=False, num_disparities=32, grey=True))
+    native, scale = matcher.compute_native(np.dstack([left] * 3), np.dstack([right] * 3))
+    assert native.shape == (96, 160) and scale == 2.0
+    assert abs(float(np.nanmedian(native[8:-8, 40:-8])) * scale - 8.0) < 0.3
+    full = matcher.compute(left, right)
+    np.testing.assert_allclose(full[::2, ::2], native * scale, equal_nan=True)
 
 
 @pytest.mark.parametrize(
