@@ -170,25 +170,23 @@ class OccupancyGrid:
         mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
         if radius <= 2 * r:
             return lo, mask
-        # Vertices in mask pixel coordinates (x = column, y = row), in 1/16 px for sub-cell accuracy.
+        # Vertices in mask pixel coordinates (x = column, y = row), in 1/16 px for sub-cell accuracy: two
+        # per used bin (its angular edges at its reach); a run of unused bins closes the fan at the origin.
         origin_px = (origin / r - lo) * 16.0
         used = reach > 0
-        vertices = np.empty((bins * 2 + 1, 2))
         half = 0.5 / bins * 2 * np.pi
-        count = 0
-        vertices[count] = origin_px
-        count += 1
-        for index in range(bins):
-            if not used[index]:
-                if count and not np.array_equal(vertices[count - 1], origin_px):
-                    vertices[count] = origin_px
-                    count += 1
-                continue
-            for angle in (angles[index] - half, angles[index] + half):
-                vertices[count] = origin_px + 16.0 * reach[index] / r * np.array(
-                    [np.cos(angle), np.sin(angle)]
-                )
-                count += 1
+        edges = np.stack([angles - half, angles + half], axis=1)  # (bins, 2)
+        tips = origin_px + (16.0 * reach / r)[:, None, None] * np.stack([np.cos(edges), np.sin(edges)], -1)
+        # Each unused bin that follows a used one contributes the origin once.
+        closes = ~used & np.concatenate([[False], used[:-1]])
+        slots = np.where(used, 2, closes.astype(int))
+        vertices = np.empty((1 + int(slots.sum()), 2))
+        vertices[0] = origin_px
+        start = 1 + np.concatenate([[0], np.cumsum(slots)[:-1]])
+        vertices[start[used]] = tips[used, 0]
+        vertices[start[used] + 1] = tips[used, 1]
+        vertices[start[closes]] = origin_px
+        count = len(vertices)
         polygon = np.rint(vertices[:count]).astype(np.int32).reshape(-1, 1, 2)
         cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
         return lo, mask
