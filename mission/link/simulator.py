@@ -38,6 +38,8 @@ class ChannelProfile:
         outages: (start_s, end_s) intervals during which every packet is lost.
         queue_bytes: radio buffer; packets that do not fit are dropped.
         bits_per_byte: 10 for a UART radio with 8N1 framing.
+        overhead_bytes: carrier bytes per packet on air (e.g. ~17 for a MAVLink 2 TUNNEL frame, whose
+            128-byte payload field the packet already fills when full).
     """
 
     bandwidth_bps: float | None = None
@@ -49,6 +51,7 @@ class ChannelProfile:
     outages: list[tuple[float, float]] = field(default_factory=list)
     queue_bytes: int = 64 * 1024
     bits_per_byte: int = 8
+    overhead_bytes: int = 0
 
 
 class SimChannel:
@@ -72,10 +75,11 @@ class SimChannel:
         start = max(now_s, self._busy_until_s)
         if p.bandwidth_bps is not None:
             backlog = (start - now_s) * p.bandwidth_bps / p.bits_per_byte
-            if backlog + len(data) > p.queue_bytes:
+            on_air = len(data) + p.overhead_bytes
+            if backlog + on_air > p.queue_bytes:
                 self.stats["queue_drop"] += 1
                 return
-            self._busy_until_s = start + len(data) * p.bits_per_byte / p.bandwidth_bps
+            self._busy_until_s = start + on_air * p.bits_per_byte / p.bandwidth_bps
         else:
             self._busy_until_s = start
         if self._in_outage(self._busy_until_s):
