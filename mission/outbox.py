@@ -37,8 +37,9 @@ class OutboxFullError(OutboxError):
     """The disk (or the configured size cap) is full; the sighting was not queued, nothing else was lost."""
 
 
-class SchemaVersionError(OutboxError):
-    """The database was written by a newer (or unknown) version of Sylvan."""
+class SchemaVersionError(OutboxError, ValueError):
+    """The database was written by a newer (or unknown) version of Sylvan (a ValueError, so the CLI prints
+    it as bad input rather than a traceback)."""
 
 
 class SightingTooLargeError(OutboxError, ValueError):
