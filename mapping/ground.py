@@ -4,13 +4,17 @@ Each frame's world-frame points are split into ground and the rest:
 
 1. A *global* plane is fitted with ``open3d`` ``segment_plane`` on a random subsample of the points where
    ground is expected (below the camera, within a depth band), every ``refit_every_frames`` frames or when
-   the camera attitude changed by more than ``refit_attitude_change_deg``. In between it is *tracked*: a
+   the camera's tilt (its direction of world up) changed by more than ``refit_attitude_change_deg`` (a
+   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). In between it is *tracked*: a
    least-squares refit on the current points near the previous plane (cheap, and it follows slow slopes).
 2. Because real terrain is not one plane, the points are then binned into zones (rings of horizontal
    distance from the camera x sectors of bearing, as Patchwork does) and a *local* plane is fitted by RANSAC
    in each zone that holds enough points near the global plane; zones without one use the global plane.
-3. A point is ground when it lies within ``base_distance_m + disparity_noise_px·Z²/(f·B)`` of its zone's
-   plane: the tolerance grows with the stereo depth error.
+3. A point is ground when its height above its zone's plane lies within
+   ``[-(tol + below_extra_m), tol]`` with ``tol = base_distance_m + disparity_noise_px·Z·H/(f·B)``: a
+   disparity error of ``e`` px moves a point along its ray by ``e·Z²/(f·B)``, which changes its height above
+   the ground by that times ``H/Z`` (``H``: camera height above the plane). Nothing solid lies below the
+   ground, so points somewhat below the local plane (dips the plane cuts across) count as ground too.
 
 A plane whose normal is further than ``max_slope_deg`` from world up is refused (a wall, a trunk). A frame
 with no plane (no ground in view, everything invalid) reports ``plane=None`` and no ground; the caller decides
@@ -48,7 +52,8 @@ class GroundConfig(BaseModel):
     refit_attitude_change_deg: float = Field(5.0, gt=0.0)
     track_distance_m: float = Field(0.3, gt=0.0, description="points this near the old plane refine it")
     base_distance_m: float = Field(0.15, gt=0.0)
-    disparity_noise_px: float = Field(0.2, ge=0.0)
+    disparity_noise_px: float = Field(0.8, ge=0.0, description="disparity error scaling the tolerance, px")
+    below_extra_m: float = Field(1.0, ge=0.0, description="extra tolerance below the local plane")
     zone_rings_m: tuple[float, ...] = (0.0, 3.0, 6.0, 9.0, 12.0, 1e9)
     zone_sectors: int = Field(4, ge=1, le=32)
     zone_capture_m: float = Field(
@@ -144,7 +149,8 @@ class GroundSegmenter:
             return True
         if self._frames_since_fit >= self.config.refit_every_frames:
             return True
-        cos_angle = (np.trace(self._R_fit.T @ R_world_cam) - 1.0) / 2.0
+        # World up seen from the camera then and now: only a tilt moves the ground in the image.
+        cos_angle = float(self._R_fit[2] @ R_world_cam[2])
         return (
             float(np.degrees(np.arccos(np.clip(cos_angle, -1.0, 1.0))))
             > self.config.refit_attitude_change_deg
@@ -208,11 +214,14 @@ class GroundSegmenter:
             self.plane = None
             return no_ground
         self.plane = plane
-        height = self._zone_heights(points_world, plane, T_world_cam[:3, 3])
-        tolerance = self.config.base_distance_m + self.config.disparity_noise_px * depth_m**2 / max(
-            self.focal_baseline_px_m, 1e-6
+        camera = T_world_cam[:3, 3]
+        height = self._zone_heights(points_world, plane, camera)
+        c = self.config
+        camera_height_m = max(float(plane.distance_m(camera[None].astype(np.float32))[0]), 0.0)
+        tolerance = c.base_distance_m + c.disparity_noise_px * depth_m * np.float32(
+            camera_height_m / max(self.focal_baseline_px_m, 1e-6)
         )
-        is_ground = np.abs(height) <= tolerance
+        is_ground = (height <= tolerance) & (height >= -tolerance - c.below_extra_m)
         return GroundResult(is_ground, height.astype(np.float32), plane, refitted)
 
     def _zone_heights(self, points: np.ndarray, plane: GroundPlane, camera: np.ndarray) -> np.ndarray:

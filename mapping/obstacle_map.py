@@ -1,6 +1,7 @@
 """ObstacleMapper: stereo frame + body pose -> occupancy grid and a voxel-downsampled obstacle point cloud.
 
-Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings) -> points in the camera frame
+Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings, at the matched resolution)
+-> points in the camera frame
 (range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
 ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
@@ -33,9 +34,11 @@ from mapping.pointcloud import disparity_to_points, points_to_world
 
 logger = logging.getLogger(__name__)
 
-# Measured with bench/mapping_speed.py: half resolution, 32 disparities, no left-right check keeps a 640x480
-# frame well inside 40 ms on one core; the left-right check doubles the matching cost.
-FAST_DISPARITY = DisparityConfig(downscale=2, num_disparities=64, lr_check=False, fill_max_gap_px=0)
+# Measured with bench/mapping_speed.py (one core): half resolution, 64 input-pixel disparities (32 matched),
+# SGBM 3-way on the grey image (half the time of colour), no left-right check (it doubles the matching cost).
+FAST_DISPARITY = DisparityConfig(
+    downscale=2, num_disparities=64, lr_check=False, fill_max_gap_px=0, grey=True
+)
 
 
 class ObstacleMapperConfig(BaseModel):
@@ -101,20 +104,18 @@ class ObstacleMapper:
             logger.warning("frame t=%d skipped: the pose is not a finite rigid transform", frame.t_ns)
             return MapUpdate(False, "bad pose")
         start = time.perf_counter()
-        disparity = self.matcher.compute(frame.image_left, frame.image_right)
+        disparity, scale = self.matcher.compute_native(frame.image_left, frame.image_right)
         self.last_disparity = disparity
         timings["disparity"] = 1000 * (time.perf_counter() - start)
         c = self.config
         t0 = time.perf_counter()
-        # One point per matched pixel (the matcher upsampled to input size), thinned to about max_points.
-        native = c.disparity.downscale
+        # One point per matched pixel (at the matched resolution), thinned to about max_points.
         height, width = disparity.shape
-        thin = max(1, round(float(np.sqrt(height * width / native**2 / c.max_points))))
-        step = native * thin
-        sparse = disparity[step // 2 :: step, step // 2 :: step] if step > 1 else disparity
+        thin = max(1, round(float(np.sqrt(height * width / c.max_points))))
+        sparse = disparity[thin // 2 :: thin, thin // 2 :: thin] if thin > 1 else disparity
         camera_points = disparity_to_points(
-            sparse / step,
-            _scaled(self.rig.cam0, step, sparse.shape),
+            sparse / thin,
+            _sampled(self.rig.cam0, scale, thin, sparse.shape),
             self.rig.baseline_m,
             c.max_range_m,
             c.min_range_m,
@@ -162,18 +163,21 @@ class ObstacleMapper:
             raise OSError(f"could not write {path}")
 
 
-def _scaled(camera: PinholeCamera, step: int, shape: tuple[int, int]) -> PinholeCamera:
-    """The camera's intrinsics sampled every ``step`` pixels from pixel ``step // 2`` (a copy)."""
-    if step == 1:
+def _sampled(camera: PinholeCamera, scale: float, thin: int, shape: tuple[int, int]) -> PinholeCamera:
+    """Intrinsics of an image shrunk ``scale`` times (INTER_AREA: pixel centres map as (x + 0.5) / scale - 0.5)
+    and then sampled every ``thin`` pixels from pixel ``thin // 2`` (a copy)."""
+    if scale == 1.0 and thin == 1:
         return camera
-    offset = step // 2
+    offset = thin // 2
+    cx = (camera.cx_px + 0.5) / scale - 0.5
+    cy = (camera.cy_px + 0.5) / scale - 0.5
     return PinholeCamera(
         shape[1],
         shape[0],
-        camera.fx_px / step,
-        camera.fy_px / step,
-        (camera.cx_px - offset) / step,
-        (camera.cy_px - offset) / step,
+        camera.fx_px / scale / thin,
+        camera.fy_px / scale / thin,
+        (cx - offset) / thin,
+        (cy - offset) / thin,
         camera.distortion,
         camera.T_body_cam,
     )
