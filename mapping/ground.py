@@ -5,8 +5,9 @@ Each frame's world-frame points are split into ground and the rest:
 1. A *global* plane is fitted with ``open3d`` ``segment_plane`` on a random subsample of the points where
    ground is expected (below the camera, within a depth band), every ``refit_every_frames`` frames or when
    the camera's tilt (its direction of world up) changed by more than ``refit_attitude_change_deg`` (a
-   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). In between it is *tracked*: a
-   least-squares refit on the current points near the previous plane (cheap, and it follows slow slopes).
+   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). In between
+   it is *tracked*: a least-squares refit on the current points near the previous plane (cheap; it follows
+   slow slopes).
 2. Because real terrain is not one plane, the points are then binned into zones (rings of horizontal
    distance from the camera x sectors of bearing, as Patchwork does) and a *local* plane is fitted by RANSAC
    in each zone that holds enough points near the global plane; zones without one use the global plane.

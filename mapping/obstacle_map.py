@@ -164,8 +164,10 @@ class ObstacleMapper:
 
 
 def _sampled(camera: PinholeCamera, scale: float, thin: int, shape: tuple[int, int]) -> PinholeCamera:
-    """Intrinsics of an image shrunk ``scale`` times (INTER_AREA: pixel centres map as (x + 0.5) / scale - 0.5)
-    and then sampled every ``thin`` pixels from pixel ``thin // 2`` (a copy)."""
+    """Intrinsics of an image shrunk ``scale`` times, then sampled every ``thin`` pixels from ``thin // 2``.
+
+    INTER_AREA shrinking maps pixel centres as ``(x + 0.5) / scale - 0.5``. Returns a copy.
+    """
     if scale == 1.0 and thin == 1:
         return camera
     offset = thin // 2
