@@ -174,7 +174,15 @@ class Vehicle:
             VehicleLinkError: the URL cannot be opened (port in use, refused, no such device).
             VehicleTimeoutError: no vehicle heartbeat within ``timeout_s``.
         """
-        conn = open_link(url, source_system, source_component, baud)
+        deadline = time.monotonic() + timeout_s
+        while True:  # a TCP vehicle that is still starting refuses: retry until the deadline
+            try:
+                conn = open_link(url, source_system, source_component, baud)
+                break
+            except VehicleLinkError as error:
+                if "refused" not in str(error).lower() or time.monotonic() + 0.5 > deadline:
+                    raise
+                time.sleep(0.5)
         if signing_key is not None:
             if len(signing_key) != 32:
                 conn.close()
@@ -183,7 +191,9 @@ class Vehicle:
         vehicle = cls(conn, target_system, 1, heartbeat_timeout_s)
         try:
             vehicle._wait(
-                lambda: "HEARTBEAT" in vehicle._latest, timeout_s, f"HEARTBEAT from a vehicle on {url}"
+                lambda: "HEARTBEAT" in vehicle._latest,
+                max(deadline - time.monotonic(), 0.1),
+                f"HEARTBEAT from a vehicle on {url}",
             )
         except VehicleError:
             vehicle.close()

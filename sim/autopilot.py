@@ -166,6 +166,7 @@ class SimAutopilot(TelemetryMixin):
 
     def _step(self) -> None:
         self.logic.update()
+        self._flush_events()  # before the telemetry: a ground station reads why before it sees the effect
         for message in self.sim.step():
             if isinstance(message, ImuSample):
                 self.last_imu = message

@@ -251,3 +251,27 @@ def test_odometry_round_trips_to_the_autopilot(scenario):
         assert ap.odometry is not None
         assert np.allclose(ap.odometry.T_world_body, T, atol=1e-5)
         assert np.allclose(ap.odometry.velocity_world_mps, [1.0, 2.0, -0.5], atol=1e-5)
+
+
+def test_serve_run_and_cli_registration():
+    import argparse
+    import threading
+
+    from sim.autopilot import add_subcommand, run
+
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    result = {}
+    thread = threading.Thread(target=lambda: result.update(run(listen, speedup=5.0, duration_s=4.0)))
+    thread.start()
+    try:
+        with Vehicle.connect(listen, timeout_s=10) as v:  # the default world: texture build takes a moment
+            v.set_mode("LOITER")
+    finally:
+        thread.join(15)
+    assert result["mode"] == "LOITER" and result["received"] > 0 and not result["armed"]
+    parser = argparse.ArgumentParser(prog="sylvan")
+    add_subcommand(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["sim", "serve", "--listen", "udp:127.0.0.1:14550", "--seed", "3"])
+    assert args.listen == "udp:127.0.0.1:14550" and args.seed == 3 and args.func.__name__ == "_cmd_serve"
+    args = parser.parse_args(["sim", "sitl-json", "--listen", "127.0.0.1:9002"])
+    assert args.func.__name__ == "_cmd_json_backend"
