@@ -77,7 +77,7 @@ def main() -> None:
     for key in runs[0]:
         values = [r[key] for r in runs]
         print(
-            f"{key:22s} median {statistics.median(values):8.3f}   worst {max(values):8.3f}   ({args.runs} runs)"
+        print(f"{key:22s} median {statistics.median(values):8.3f}   worst {max(values):8.3f}   (n={args.runs})")
         )
     print(f"speedup {SPEEDUP}x; GCS failsafe timeout 2.0 s (wall); targets: height 0.3 m, corners 0.5 m")
 
