@@ -76,9 +76,8 @@ def main() -> None:
     runs = [one_run(scenario) for _ in range(args.runs)]
     for key in runs[0]:
         values = [r[key] for r in runs]
-        print(
-        print(f"{key:22s} median {statistics.median(values):8.3f}   worst {max(values):8.3f}   (n={args.runs})")
-        )
+        median, worst = statistics.median(values), max(values)
+        print(f"{key:22s} median {median:8.3f}   worst {worst:8.3f}   (n={args.runs})")
     print(f"speedup {SPEEDUP}x; GCS failsafe timeout 2.0 s (wall); targets: height 0.3 m, corners 0.5 m")
 
 
