@@ -5,12 +5,14 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup system demo test lint bench clean
+.PHONY: setup system system-test demo test lint bench clean
 
 # Debian packages the Python wheels need at run time (open3d links libusb and OpenGL/X11 libraries).
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libgomp1 libx11-6
-system:
-	@missing=""; for pkg in $(SYSTEM_LIBS); do \
+# The review page is tested in a real headless browser.
+SYSTEM_TEST_PKGS := chromium chromium-driver
+define apt_install_missing
+	@missing=""; for pkg in $(1); do \
 	  dpkg-query -W -f='$${Status}' $$pkg 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$pkg"; \
 	done; \
 	if [ -n "$$missing" ]; then \
@@ -18,6 +20,13 @@ system:
 	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
 	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq $$missing; \
 	fi
+endef
+
+system:
+	$(call apt_install_missing,$(SYSTEM_LIBS))
+
+system-test:
+	$(call apt_install_missing,$(SYSTEM_TEST_PKGS))
 
 $(STAMP): pyproject.toml
 	@command -v $(PYTHON) >/dev/null || { echo "$(PYTHON) not found: install Python 3.11"; exit 1; }
@@ -31,7 +40,7 @@ setup: system $(STAMP)
 demo: setup
 	$(VENV)/bin/sylvan demo --out $(OUT)/demo
 
-test: setup
+test: setup system-test
 	$(PY) -m pytest
 
 lint: setup

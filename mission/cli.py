@@ -71,8 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Subcommands owned by their modules: each registers its arguments and a headless run().
     from mapping import replay, stereo_calibration
+    from mission.link import cli as link_cli
+    from mission.station import cli as station_cli
 
-    for module in (replay, stereo_calibration):
+    for module in (replay, stereo_calibration, station_cli, link_cli):
         module.add_subcommand(commands)
     return parser
 
