@@ -95,6 +95,7 @@ def track_klt(
     levels: int,
     fb_max_px: float,
     predicted_px: np.ndarray | None = None,
+    backward_check: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Tracks points with pyramidal Lucas-Kanade and a forward-backward consistency check.
 
@@ -104,6 +105,8 @@ def track_klt(
         window_px, levels: LK window side and pyramid levels.
         fb_max_px: a track is kept when tracking it back lands within this distance of where it started.
         predicted_px: optional (N, 2) initial guesses in the second image (motion prediction).
+        backward_check: track back and check; without it (half the cost) only LK's status and the image
+            bounds select the good tracks, and outliers are left to the caller's geometric checks.
 
     Returns:
         (tracked (N, 2) float32, good (N,) bool).
@@ -121,17 +124,17 @@ def track_klt(
         image_from, image_to, p0, guess, winSize=(window_px, window_px), maxLevel=levels,
         criteria=_LK_CRITERIA, flags=flags,
     )  # fmt: skip
-    back, status_back, _ = cv2.calcOpticalFlowPyrLK(
-        image_to, image_from, p1, p0.copy(), winSize=(window_px, window_px), maxLevel=levels,
-        criteria=_LK_CRITERIA, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )  # fmt: skip
+    good = status.reshape(-1) == 1
+    if backward_check:
+        back, status_back, _ = cv2.calcOpticalFlowPyrLK(
+            image_to, image_from, p1, p0.copy(), winSize=(window_px, window_px), maxLevel=levels,
+            criteria=_LK_CRITERIA, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+        )  # fmt: skip
+        fb = np.linalg.norm(back.reshape(-1, 2) - points_px, axis=1)
+        good &= (status_back.reshape(-1) == 1) & (fb < fb_max_px)
     p1 = p1.reshape(-1, 2)
-    fb = np.linalg.norm(back.reshape(-1, 2) - points_px, axis=1)
     height, width = image_to.shape[:2]
-    good = (
-        (status.reshape(-1) == 1) & (status_back.reshape(-1) == 1) & (fb < fb_max_px)
-        & (p1[:, 0] >= 0) & (p1[:, 0] <= width - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= height - 1)
-    )  # fmt: skip
+    good &= (p1[:, 0] >= 0) & (p1[:, 0] <= width - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= height - 1)
     return p1, good
 
 
@@ -146,11 +149,12 @@ def match_stereo(
     fb_max_px: float,
     min_disparity_px: float,
     max_disparity_px: float,
+    backward_check: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Finds each left point in the rectified right image by KLT seeded on its row.
 
     The match must stay on the same row (``|v_right - v_left| <= max_row_error_px``), track back to the
-    left point, and have a disparity ``u_left - u_right`` within [min, max].
+    left point (when ``backward_check``), and have a disparity ``u_left - u_right`` within [min, max].
 
     Returns:
         (disparity (N,) float32 pixels, good (N,) bool).
@@ -158,7 +162,14 @@ def match_stereo(
     guess = points_left_px.copy()
     guess[:, 0] -= disparity_guess_px
     right, good = track_klt(
-        image_left, image_right, points_left_px, window_px, levels, fb_max_px, predicted_px=guess
+        image_left,
+        image_right,
+        points_left_px,
+        window_px,
+        levels,
+        fb_max_px,
+        predicted_px=guess,
+        backward_check=backward_check,
     )
     disparity = points_left_px[:, 0] - right[:, 0]
     good &= np.abs(right[:, 1] - points_left_px[:, 1]) <= max_row_error_px

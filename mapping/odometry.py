@@ -1,10 +1,12 @@
 """Stereo visual odometry front end: keyframe-to-frame motion of cam0 from a rectified stereo pair.
 
-Per frame: FAST corners spread over a grid, KLT tracking (forward-backward checked, seeded by a
-constant-velocity prediction), left-right KLT matching on the rectified row, triangulation ``z = f B / d``,
-RANSAC PnP of the keyframe's 3D points against the current left image, then a robust (Huber) least-squares
-refinement of the pose on the reprojection errors in both current images. A new keyframe is taken when the
-tracks thin out or the parallax grows; its points are re-triangulated from the current stereo pair.
+Per frame: KLT tracking of the landmarks (forward-backward checked, seeded by a constant-velocity
+prediction), RANSAC PnP of their world positions against the current left image, left-right KLT matching on
+the rectified row, then a local stereo bundle adjustment (:mod:`mapping.stereo_ba`, gtsam): the current pose
+and the tracked landmarks, refined from their left and right observations in the last few keyframes and in
+the current frame. A new keyframe is taken when the tracks thin out or the parallax grows; it keeps the
+tracked landmarks and adds new FAST corners (spread over a grid) triangulated from the current pair
+(``z = f B / d``).
 
 Frames: every pose is of cam0's *rectified* optical frame (x right, y down, z forward). For a rig that is
 already rectified (KITTI, the simulator) that is cam0 itself; for a raw rig (EuRoC) the rectified cam0 differs
@@ -16,12 +18,12 @@ from __future__ import annotations
 
 import enum
 import logging
+from collections import deque
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
@@ -37,6 +39,7 @@ from mapping.features import (
 )
 from mapping.frames import invert_transform, make_transform
 from mapping.messages import StereoFrame
+from mapping.stereo_ba import KeyframeObservations, LocalStereoBA
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +84,10 @@ class VoConfig(BaseModel):
     keyframe_parallax_px: float = Field(12.0, gt=0.0, description="... or the median parallax exceeds this")
     keyframe_max_interval_s: float = Field(2.0, gt=0.0)
     max_prediction_gap_s: float = Field(1.0, gt=0.0, description="no motion prediction over longer gaps")
+    klt_backward_check: bool = Field(True, description="forward-backward check of the temporal tracks")
+    stereo_backward_check: bool = Field(True, description="forward-backward check of the right matches")
+    ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
+    ba_iterations: int = Field(8, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
 
 
 @dataclass
@@ -115,8 +122,8 @@ class VoResult:
 class _Keyframe:
     t_ns: int
     T_world_cam0: np.ndarray
-    points_cam: np.ndarray  # (N, 3) in the keyframe's cam0
-    points_px: np.ndarray  # (N, 2) where they were seen in the keyframe's left image
+    landmark_ids: np.ndarray  # (M,) ids of the landmarks it saw
+    observations_px: np.ndarray  # (M, 3) [u_left, u_right (NaN: none), v]
 
 
 def _scaled_motion(T: np.ndarray, ratio: float) -> np.ndarray:
@@ -126,7 +133,7 @@ def _scaled_motion(T: np.ndarray, ratio: float) -> np.ndarray:
 
 
 class StereoOdometry:
-    """Stereo VO front end.
+    """Stereo VO front end with a local stereo bundle adjustment over the last keyframes.
 
     Args:
         rig: the stereo calibration; a raw rig is rectified internally (:attr:`rig` is the rectified one).
@@ -140,14 +147,24 @@ class StereoOdometry:
         self.raw_rig = rig
         self._K = self.rig.cam0.K
         self._baseline_m = self.rig.baseline_m
+        c = self.config
+        self._ba = LocalStereoBA(self._K, self._baseline_m, c.pixel_sigma_px, c.huber_px, c.ba_iterations)
         self._T_world_cam0 = np.eye(4)
-        self._keyframe: _Keyframe | None = None
+        self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
+        self._landmarks: dict[int, np.ndarray] = {}  # id -> world point, for the landmarks the window saw
+        self._next_id = 0
+        self._track_ids = np.zeros(0, np.int64)
         self._track_px = np.zeros((0, 2), np.float32)
-        self._prev_pyramid: list[np.ndarray] | None = None
+        self._track_kf_px = np.zeros((0, 2), np.float32)  # where each track was seen in the keyframe
+        self._prev_image: np.ndarray | None = None
         self._prev_t_ns: int | None = None
         self._T_kf_prev = np.eye(4)
         self._velocity: tuple[np.ndarray, int] | None = None  # (T_prev_curr, dt_ns) of the last good step
         self.counts = {status: 0 for status in VoStatus}
+
+    @property
+    def _keyframe(self) -> _Keyframe | None:
+        return self._window[-1] if self._window else None
 
     # ------------------------------------------------------------------------------------------- pose
     @property
@@ -156,12 +173,18 @@ class StereoOdometry:
         return self._T_world_cam0.copy()
 
     def set_initial_pose(self, T_world_cam0: np.ndarray) -> None:
-        """Places the trajectory: the current (or first) frame's cam0 is at ``T_world_cam0``."""
+        """Places the trajectory: the current (or first) frame's cam0 is at ``T_world_cam0``.
+
+        The keyframes and landmarks already held move rigidly with it.
+        """
         T_world_cam0 = np.asarray(T_world_cam0, dtype=float)
         if T_world_cam0.shape != (4, 4):
             raise ValueError(f"T_world_cam0 must be 4x4, got {T_world_cam0.shape}")
-        if self._keyframe is not None:
-            self._keyframe.T_world_cam0 = T_world_cam0 @ invert_transform(self._T_kf_prev)
+        correction = T_world_cam0 @ invert_transform(self._T_world_cam0)
+        for keyframe in self._window:
+            keyframe.T_world_cam0 = correction @ keyframe.T_world_cam0
+        for landmark_id, point in self._landmarks.items():
+            self._landmarks[landmark_id] = correction[:3, :3] @ point + correction[:3, 3]
         self._T_world_cam0 = T_world_cam0.copy()
 
     # ---------------------------------------------------------------------------------------- process
@@ -217,223 +240,209 @@ class StereoOdometry:
 
     def _process(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
         c = self.config
-        pyramid_left, pyramid_right = left, right  # OpenCV's Python LK builds its pyramids per call
         if self._keyframe is None:
-            return self._start(t_ns, pyramid_left, pyramid_right)
+            return self._start(t_ns, left, right)
         keyframe = self._keyframe
-        T_prev_pred = self._predict(t_ns)
-        T_kf_pred = self._T_kf_prev @ T_prev_pred
-        points = keyframe.points_cam
-        T_pred_kf = invert_transform(T_kf_pred)
-        predicted_cam = points @ T_pred_kf[:3, :3].T + T_pred_kf[:3, 3]
+        T_kf_pred = self._T_kf_prev @ self._predict(t_ns)
+        T_world_pred = keyframe.T_world_cam0 @ T_kf_pred
+        points_world = np.array([self._landmarks[i] for i in self._track_ids.tolist()]).reshape(-1, 3)
+        T_pred_world = invert_transform(T_world_pred)
+        predicted_cam = points_world @ T_pred_world[:3, :3].T + T_pred_world[:3, 3]
         predicted_px = None
-        if np.all(predicted_cam[:, 2] > 0.1):
+        if predicted_cam.shape[0] and np.all(predicted_cam[:, 2] > 0.1):
             predicted_px = (predicted_cam @ self._K.T)[:, :2] / predicted_cam[:, 2:3]
         tracked_px, good = track_klt(
-            self._prev_pyramid, pyramid_left, self._track_px, c.klt_window_px, c.klt_levels, c.fb_max_px,
-            predicted_px=predicted_px,
+            self._prev_image, left, self._track_px, c.klt_window_px, c.klt_levels, c.fb_max_px,
+            predicted_px=predicted_px, backward_check=c.klt_backward_check,
         )  # fmt: skip
         num_tracked = int(good.sum())
         index = np.flatnonzero(good)
-        estimate = None
+        pnp = None
         if num_tracked >= c.min_inliers:
-            estimate = self._estimate(
-                points[index], tracked_px[index], T_kf_pred, pyramid_left, pyramid_right
-            )
-        if estimate is None:
-            return self._lose(t_ns, T_kf_pred, num_tracked, pyramid_left, pyramid_right)
-        T_kf_curr, covariance, inlier_mask, disparity, stereo_good = estimate
-        inliers = index[inlier_mask]
-        num_inliers = inliers.size
-        parallax = float(np.median(np.linalg.norm(tracked_px[inliers] - keyframe.points_px[inliers], axis=1)))
-        status = VoStatus.OK if num_inliers >= c.few_inliers else VoStatus.FEW_FEATURES
-        if num_inliers < c.min_inliers:
-            return self._lose(t_ns, T_kf_pred, num_tracked, pyramid_left, pyramid_right)
-        dt_ns = t_ns - self._prev_t_ns
-        self._velocity = (invert_transform(self._T_kf_prev) @ T_kf_curr, dt_ns)
-        self._T_world_cam0 = keyframe.T_world_cam0 @ T_kf_curr
+            pnp = self._pnp(points_world[index], tracked_px[index], T_world_pred)
+        if pnp is None:
+            return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+        T_world_pnp, ransac_mask = pnp
+        index = index[ransac_mask]
+        parallax = float(np.median(np.linalg.norm(tracked_px[index] - self._track_kf_px[index], axis=1)))
         make_keyframe = (
-            num_inliers < c.keyframe_min_inliers
-            or num_inliers < c.keyframe_inlier_ratio * keyframe.points_cam.shape[0]
+            index.size < c.keyframe_min_inliers
+            or index.size < c.keyframe_inlier_ratio * keyframe.landmark_ids.size
             or parallax > c.keyframe_parallax_px
             or (t_ns - keyframe.t_ns) > c.keyframe_max_interval_s * 1e9
         )
+        # Right matches of the tracked points, and of new corners when this frame becomes a keyframe, in
+        # one KLT call.
+        pixels = tracked_px[index]
+        new_px = np.zeros((0, 2), np.float32)
+        if make_keyframe:
+            new_px = detect_features(left, pixels, c.cell_px, c.per_cell, c.fast_threshold)
+        T_pnp_world = invert_transform(T_world_pnp)
+        z = (points_world[index] @ T_pnp_world[2, :3]) + T_pnp_world[2, 3]
+        guess = self._K[0, 0] * self._baseline_m / np.maximum(z, 0.1)
+        if new_px.shape[0]:
+            _, nearest = cKDTree(pixels).query(new_px, k=1)
+            guess = np.concatenate([guess, guess[nearest]])
+        all_px = np.concatenate([pixels, new_px]).astype(np.float32)
+        disparity, stereo_good = self._match(left, right, all_px, guess.astype(np.float32))
+        observations = np.stack([all_px[:, 0], all_px[:, 0] - disparity, all_px[:, 1]], axis=1).astype(float)
+        observations[~stereo_good, 1] = np.nan
+        current_obs = observations[: index.size]
+        solution = self._refine(T_world_pnp, self._track_ids[index], current_obs)
+        # Inliers of the refined pose in the current left image.
+        ids = self._track_ids[index]
+        refined = solution.landmarks_world_m
+        T_curr_world = invert_transform(solution.T_world_cam0)
+        points_curr = refined @ T_curr_world[:3, :3].T + T_curr_world[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            projected = (points_curr @ self._K.T)[:, :2] / points_curr[:, 2:3]
+        error = np.linalg.norm(projected - pixels, axis=1)
+        inlier = (points_curr[:, 2] > 0.1) & (error < c.inlier_px)
+        num_inliers = int(inlier.sum())
+        if num_inliers < c.min_inliers:
+            return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+        for landmark_id, point, ok in zip(ids.tolist(), refined, inlier.tolist(), strict=True):
+            if ok:
+                self._landmarks[landmark_id] = point
+        status = VoStatus.OK if num_inliers >= c.few_inliers else VoStatus.FEW_FEATURES
+        T_kf_curr = invert_transform(keyframe.T_world_cam0) @ solution.T_world_cam0
+        covariance = self._covariance(solution.covariance_6x6)
+        self._velocity = (invert_transform(self._T_kf_prev) @ T_kf_curr, t_ns - self._prev_t_ns)
+        self._T_world_cam0 = solution.T_world_cam0
         result = VoResult(
-            t_ns, T_kf_curr, covariance, make_keyframe, status, int(num_inliers), num_tracked, parallax,
+            t_ns, T_kf_curr, covariance, make_keyframe, status, num_inliers, num_tracked, parallax,
             keyframe.t_ns,
         )  # fmt: skip
         if make_keyframe:
-            keep = inlier_mask & stereo_good
+            keep_new = stereo_good[index.size :]
             self._new_keyframe(
-                t_ns,
-                self._T_world_cam0,
-                tracked_px[index[keep]],
-                disparity[keep],
-                pyramid_left,
-                pyramid_right,
+                t_ns, ids[inlier], current_obs[inlier], new_px[keep_new], disparity[index.size :][keep_new]
             )
         else:
-            self._track_px = tracked_px[inliers]
-            keyframe.points_cam = keyframe.points_cam[inliers]
-            keyframe.points_px = keyframe.points_px[inliers]
+            self._track_ids = ids[inlier]
+            self._track_px = pixels[inlier]
+            self._track_kf_px = self._track_kf_px[index][inlier]
             self._T_kf_prev = T_kf_curr
-        self._prev_pyramid = pyramid_left
+        self._prev_image = left
         self._prev_t_ns = t_ns
         return self._finish(result)
 
     # ----------------------------------------------------------------------------------- keyframes
-    def _start(self, t_ns: int, pyramid_left, pyramid_right) -> VoResult:
-        count = self._new_keyframe(
-            t_ns, self._T_world_cam0, np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-            pyramid_left, pyramid_right,
-        )  # fmt: skip
-        self._prev_pyramid = pyramid_left
+    def _start(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
+        count = self._first_keyframe(t_ns, left, right)
+        self._prev_image = left
         self._prev_t_ns = t_ns
         c = self.config
         status = VoStatus.OK if count >= c.few_inliers else VoStatus.FEW_FEATURES
         if count < c.min_inliers:
             status = VoStatus.LOST
-            self._keyframe = None  # try again on the next frame
+            self._window.clear()  # try again on the next frame
+            self._landmarks.clear()
         return self._finish(
             VoResult(t_ns, np.eye(4), np.zeros((6, 6)), True, status, count, count, 0.0, t_ns)
         )
 
-    def _lose(
-        self, t_ns: int, T_kf_pred: np.ndarray, num_tracked: int, pyramid_left, pyramid_right
-    ) -> VoResult:
+    def _lose(self, t_ns: int, T_kf_pred: np.ndarray, num_tracked: int, left, right) -> VoResult:
         """Tracking failed: report the prediction with no information and restart from this frame."""
         keyframe_t_ns = self._keyframe.t_ns
         self._T_world_cam0 = self._keyframe.T_world_cam0 @ T_kf_pred
         self._velocity = None
-        self._new_keyframe(
-            t_ns, self._T_world_cam0, np.zeros((0, 2), np.float32), np.zeros(0, np.float32),
-            pyramid_left, pyramid_right,
-        )  # fmt: skip
-        self._prev_pyramid = pyramid_left
+        self._window.clear()
+        self._landmarks.clear()
+        self._first_keyframe(t_ns, left, right)
+        self._prev_image = left
         self._prev_t_ns = t_ns
         return self._finish(
             VoResult(
-                t_ns,
-                T_kf_pred,
-                LOST_COVARIANCE.copy(),
-                True,
-                VoStatus.LOST,
-                0,
-                num_tracked,
-                0.0,
+                t_ns, T_kf_pred, LOST_COVARIANCE.copy(), True, VoStatus.LOST, 0, num_tracked, 0.0,
                 keyframe_t_ns,
             )
-        )
+        )  # fmt: skip
+
+    def _first_keyframe(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> int:
+        c = self.config
+        new_px = detect_features(left, np.zeros((0, 2), np.float32), c.cell_px, c.per_cell, c.fast_threshold)
+        guess = np.full(new_px.shape[0], self._K[0, 0] * self._baseline_m / 10.0, np.float32)
+        disparity, good = self._match(left, right, new_px, guess)
+        no_ids, no_obs = np.zeros(0, np.int64), np.zeros((0, 3))
+        return self._new_keyframe(t_ns, no_ids, no_obs, new_px[good], disparity[good])
 
     def _new_keyframe(
-        self, t_ns: int, T_world_cam0: np.ndarray, kept_px: np.ndarray, kept_disparity: np.ndarray,
-        pyramid_left, pyramid_right,
-    ) -> int:  # fmt: skip
-        """Makes the current frame the keyframe: kept stereo points plus new corners matched left-right."""
-        c = self.config
-        new_px = detect_features(pyramid_left, kept_px, c.cell_px, c.per_cell, c.fast_threshold)
-        if new_px.shape[0]:
-            if kept_px.shape[0] >= 3:
-                _, nearest = cKDTree(kept_px).query(new_px, k=1)
-                guess = kept_disparity[nearest]
-            else:
-                guess = np.full(new_px.shape[0], self._K[0, 0] * self._baseline_m / 10.0, np.float32)
-            disparity, good = self._match(pyramid_left, pyramid_right, new_px, guess)
-            kept_px = np.concatenate([kept_px, new_px[good]])
-            kept_disparity = np.concatenate([kept_disparity, disparity[good]])
-        points = triangulate_rectified(kept_px, kept_disparity, self._K, self._baseline_m)
-        self._keyframe = _Keyframe(t_ns, T_world_cam0.copy(), points, kept_px.copy())
-        self._track_px = kept_px.astype(np.float32)
+        self,
+        t_ns: int,
+        kept_ids: np.ndarray,
+        kept_obs: np.ndarray,
+        new_px: np.ndarray,
+        new_disparity: np.ndarray,
+    ) -> int:
+        """Makes the current frame (at :attr:`T_world_cam0`) the keyframe: kept landmarks plus new ones."""
+        points_cam = triangulate_rectified(new_px, new_disparity, self._K, self._baseline_m)
+        T = self._T_world_cam0
+        new_ids = np.arange(self._next_id, self._next_id + new_px.shape[0], dtype=np.int64)
+        self._next_id += new_px.shape[0]
+        for landmark_id, point in zip(new_ids.tolist(), points_cam @ T[:3, :3].T + T[:3, 3], strict=True):
+            self._landmarks[landmark_id] = point
+        new_obs = np.stack([new_px[:, 0], new_px[:, 0] - new_disparity, new_px[:, 1]], axis=1).astype(float)
+        ids = np.concatenate([kept_ids, new_ids])
+        observations = np.concatenate([kept_obs, new_obs.reshape(-1, 3)])
+        self._window.append(_Keyframe(t_ns, T.copy(), ids, observations))
+        seen = set()
+        for keyframe in self._window:
+            seen.update(keyframe.landmark_ids.tolist())
+        for landmark_id in [i for i in self._landmarks if i not in seen]:
+            del self._landmarks[landmark_id]
+        self._track_ids = ids
+        self._track_px = observations[:, [0, 2]].astype(np.float32)
+        self._track_kf_px = self._track_px.copy()
         self._T_kf_prev = np.eye(4)
-        return int(points.shape[0])
+        return int(ids.size)
 
-    def _match(self, pyramid_left, pyramid_right, points_px, guess_px) -> tuple[np.ndarray, np.ndarray]:
+    def _match(self, left, right, points_px, guess_px) -> tuple[np.ndarray, np.ndarray]:
         c = self.config
         max_disparity = min(0.5 * self.rig.cam0.width_px, self._K[0, 0] * self._baseline_m / 0.5)
         min_disparity = max(c.min_disparity_px, self._K[0, 0] / c.max_depth_baselines)
         return match_stereo(
-            pyramid_left, pyramid_right, points_px, guess_px, c.stereo_window_px, c.stereo_levels,
+            left, right, points_px, guess_px, c.stereo_window_px, c.stereo_levels,
             c.stereo_max_row_error_px, c.fb_max_px, min_disparity, max_disparity,
+            backward_check=c.stereo_backward_check,
         )  # fmt: skip
 
     # ----------------------------------------------------------------------------------- estimation
-    def _estimate(
-        self, points_kf: np.ndarray, pixels: np.ndarray, T_kf_pred: np.ndarray, pyramid_left, pyramid_right
-    ):
-        """RANSAC PnP, left-right matching of the current points, then stereo refinement.
-
-        Returns:
-            (T_kf_curr, covariance 6x6, inlier mask, disparity, stereo-good mask) or None on failure.
-        """
+    def _pnp(self, points_world: np.ndarray, pixels: np.ndarray, T_world_pred: np.ndarray):
+        """RANSAC PnP of world landmarks in the current left image: (T_world_cam0, inlier mask) or None."""
         c = self.config
-        T_pred_kf = invert_transform(T_kf_pred)
-        rvec0 = cv2.Rodrigues(T_pred_kf[:3, :3])[0]
-        tvec0 = T_pred_kf[:3, 3].reshape(3, 1).copy()
-        ok, rvec, tvec, ransac_inliers = cv2.solvePnPRansac(
-            points_kf.astype(np.float64), pixels.astype(np.float64), self._K, None, rvec0, tvec0,
+        T_pred_world = invert_transform(T_world_pred)
+        rvec0 = cv2.Rodrigues(T_pred_world[:3, :3])[0]
+        tvec0 = T_pred_world[:3, 3].reshape(3, 1).copy()
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            points_world.astype(np.float64), pixels.astype(np.float64), self._K, None, rvec0, tvec0,
             useExtrinsicGuess=True, iterationsCount=c.pnp_iterations, reprojectionError=c.pnp_reprojection_px,
             confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
         )  # fmt: skip
-        if not ok or ransac_inliers is None or len(ransac_inliers) < c.min_inliers:
+        if not ok or inliers is None or len(inliers) < c.min_inliers:
             return None
-        R = cv2.Rodrigues(rvec)[0]
-        T_curr_kf = make_transform(R, tvec.reshape(3))
-        points_curr = points_kf @ R.T + tvec.reshape(3)
-        in_front = points_curr[:, 2] > 0.1
-        guess = np.where(in_front, self._K[0, 0] * self._baseline_m / np.maximum(points_curr[:, 2], 0.1), 0.0)
-        disparity, stereo_good = self._match(pyramid_left, pyramid_right, pixels, guess.astype(np.float32))
-        candidates = np.zeros(points_kf.shape[0], bool)
-        candidates[ransac_inliers.reshape(-1)] = True
-        T_kf_curr, covariance = self._refine(
-            invert_transform(T_curr_kf), points_kf[candidates], pixels[candidates],
-            disparity[candidates], stereo_good[candidates],
-        )  # fmt: skip
-        T_curr_kf = invert_transform(T_kf_curr)
-        points_curr = points_kf @ T_curr_kf[:3, :3].T + T_curr_kf[:3, 3]
-        z = points_curr[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            projected = (points_curr @ self._K.T)[:, :2] / z[:, None]
-        error = np.linalg.norm(projected - pixels, axis=1)
-        inliers = (z > 0.1) & (error < c.inlier_px)
-        return T_kf_curr, covariance, inliers, disparity, stereo_good
+        mask = np.zeros(points_world.shape[0], bool)
+        mask[inliers.reshape(-1)] = True
+        T_curr_world = make_transform(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
+        return invert_transform(T_curr_world), mask
 
-    def _refine(self, T0_kf_curr: np.ndarray, points_kf, pixels, disparity, stereo_good):
-        """Robust least squares (scipy, Huber) on the reprojection in both current images.
+    def _refine(self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray):
+        """Local stereo BA of the current pose and the tracked landmarks over the keyframe window."""
+        position = {landmark_id: k for k, landmark_id in enumerate(landmark_ids.tolist())}
+        keyframes = []
+        for keyframe in self._window:
+            rows = [r for r, i in enumerate(keyframe.landmark_ids.tolist()) if i in position]
+            if not rows:
+                continue
+            rows = np.array(rows)
+            local = np.array([position[i] for i in keyframe.landmark_ids[rows].tolist()])
+            observed = keyframe.observations_px[rows]
+            keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed))
+        landmarks = np.array([self._landmarks[i] for i in landmark_ids.tolist()]).reshape(-1, 3)
+        return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes)
 
-        The pose is ``T_kf_curr = T0 * [R(w) | v]`` with ``x = [w, v]``, so that the covariance of x at the
-        solution is the right-perturbation covariance in gtsam's Pose3 tangent order (rotation first).
-        """
-        c = self.config
-        Y = (points_kf - T0_kf_curr[:3, 3]) @ T0_kf_curr[:3, :3]  # points in the initial current frame
-        K = self._K
-        right_px = pixels[stereo_good].astype(np.float64).copy()
-        right_px[:, 0] -= disparity[stereo_good]
-        pixels = pixels.astype(np.float64)
-        offset = np.array([self._baseline_m, 0.0, 0.0])
-
-        def residuals(x: np.ndarray) -> np.ndarray:
-            R = Rotation.from_rotvec(x[:3]).as_matrix()
-            p = (Y - x[3:]) @ R  # R^T (Y - v) for every row
-            z = np.maximum(p[:, 2], 1e-3)
-            left = (
-                np.stack([K[0, 0] * p[:, 0] / z + K[0, 2], K[1, 1] * p[:, 1] / z + K[1, 2]], axis=1) - pixels
-            )
-            q = p[stereo_good] - offset
-            zq = np.maximum(q[:, 2], 1e-3)
-            right = np.stack([K[0, 0] * q[:, 0] / zq + K[0, 2], K[1, 1] * q[:, 1] / zq + K[1, 2]], axis=1)
-            return np.concatenate([left.ravel(), (right - right_px).ravel()])
-
-        solution = least_squares(
-            residuals, np.zeros(6), loss="huber", f_scale=c.huber_px, method="trf", x_scale=1.0,
-            max_nfev=30, xtol=1e-8, ftol=1e-8,
-        )  # fmt: skip
-        x = solution.x
-        J = solution.jac
-        dof = max(J.shape[0] - 6, 1)
-        sigma2 = max(2.0 * solution.cost / dof, c.pixel_sigma_px**2)
-        try:
-            covariance = np.linalg.inv(J.T @ J) * sigma2
-        except np.linalg.LinAlgError:
-            covariance = LOST_COVARIANCE.copy()
-        delta = make_transform(Rotation.from_rotvec(x[:3]).as_matrix(), x[3:])
-        return T0_kf_curr @ delta, 0.5 * (covariance + covariance.T)
+    def _covariance(self, covariance: np.ndarray) -> np.ndarray:
+        """The BA's marginal covariance, or no information when it is not positive definite."""
+        if not np.all(np.isfinite(covariance)) or np.min(np.linalg.eigvalsh(covariance)) <= 0.0:
+            return LOST_COVARIANCE.copy()
+        return covariance

@@ -1,0 +1,76 @@
+"""Local stereo BA (gtsam) on synthetic scenes with known poses and landmarks."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mapping.frames import invert_transform, make_transform, rotation_from_rpy
+from mapping.stereo_ba import KeyframeObservations, LocalStereoBA
+
+K = np.array([[400.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])
+BASELINE_M = 0.2
+
+
+def observe(T_world_cam: np.ndarray, points_world: np.ndarray, rng, sigma_px: float) -> np.ndarray:
+    T_cam_world = invert_transform(T_world_cam)
+    p = points_world @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
+    u = K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2]
+    ur = K[0, 0] * (p[:, 0] - BASELINE_M) / p[:, 2] + K[0, 2]
+    v = K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]
+    return np.stack([u, ur, v], axis=1) + rng.normal(0.0, sigma_px, (p.shape[0], 3))
+
+
+def scene(seed: int = 0, n: int = 200):
+    rng = np.random.default_rng(seed)
+    points = np.c_[rng.uniform(-8, 8, n), rng.uniform(-3, 3, n), rng.uniform(5, 40, n)]
+    poses = [make_transform(rotation_from_rpy(0.0, 0.01 * k, 0.0), [0.0, 0.0, 1.0 * k]) for k in range(3)]
+    return rng, points, poses
+
+
+def test_ba_recovers_pose_and_depth_from_noisy_triangulation():
+    rng, points, poses = scene()
+    sigma = 0.3
+    obs = [observe(T, points, rng, sigma) for T in poses]
+    # Landmarks as a single pair would triangulate them (from keyframe 0), with its depth noise.
+    u, ur, v = obs[0].T
+    z = K[0, 0] * BASELINE_M / (u - ur)
+    initial = np.c_[(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z]
+    ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=sigma, huber_px=1.0, max_iterations=20)
+    index = np.arange(points.shape[0])
+    keyframes = [KeyframeObservations(poses[k], index, obs[k]) for k in range(2)]
+    start = poses[2] @ make_transform(rotation_from_rpy(0.01, -0.01, 0.005), [0.05, -0.03, 0.1])
+    solution = ba.solve(start, initial, obs[2], keyframes)
+    error_t = np.linalg.norm(solution.T_world_cam0[:3, 3] - poses[2][:3, 3])
+    assert error_t < 0.02
+    # Multi-view refinement shrinks the landmark error well below single-pair triangulation's.
+    before = np.median(np.linalg.norm(initial - points, axis=1))
+    after = np.median(np.linalg.norm(solution.landmarks_world_m - points, axis=1))
+    assert after < 0.6 * before
+    assert solution.error_after < solution.error_before
+    # The covariance is a real one: positive definite, translation sigma of the order of the error.
+    assert np.all(np.linalg.eigvalsh(solution.covariance_6x6) > 0.0)
+    sigma_t = np.sqrt(np.diag(solution.covariance_6x6)[3:])
+    assert np.all((sigma_t > 1e-4) & (sigma_t < 0.05))
+    # The held keyframes are not moved by the solution (the solve returns only the current pose).
+    np.testing.assert_allclose(keyframes[0].T_world_cam0, poses[0])
+
+
+def test_outliers_and_left_only_observations():
+    rng, points, poses = scene(seed=1)
+    obs = [observe(T, points, rng, 0.2) for T in poses]
+    obs[2][:20, :] += 25.0  # gross mismatches in the current frame: the Huber loss must absorb them
+    obs[2][20:60, 1] = np.nan  # no right match: a projection factor only
+    ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.2, huber_px=1.0, max_iterations=20)
+    index = np.arange(points.shape[0])
+    keyframes = [KeyframeObservations(poses[k], index, obs[k]) for k in range(2)]
+    solution = ba.solve(poses[2] @ make_transform(np.eye(3), [0.1, 0.0, -0.1]), points, obs[2], keyframes)
+    assert np.linalg.norm(solution.T_world_cam0[:3, 3] - poses[2][:3, 3]) < 0.02
+
+
+def test_underconstrained_landmark_does_not_raise():
+    rng, points, poses = scene(seed=2, n=60)
+    obs = observe(poses[1], points, rng, 0.2)
+    obs[:, 1] = np.nan  # left only, one view: every landmark's depth is free
+    ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.2, huber_px=1.0)
+    solution = ba.solve(poses[1], points, obs, [])
+    assert solution.T_world_cam0.shape == (4, 4) and np.all(np.isfinite(solution.T_world_cam0))
