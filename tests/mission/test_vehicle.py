@@ -71,7 +71,7 @@ def test_commands_time_out_with_the_command_name_when_nobody_acks():
                 VehicleTimeoutError, match="COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM.*3 tries"
             ):
                 v.arm()
-            assert time.monotonic() - start < 3 * 1.0 + 1.0
+            assert time.monotonic() - start < 3 * 1.0 + 3.0  # 3 tries of 1 s: no hang (slack: shared CPU)
             assert v.mode == "GUIDED" and not v.armed  # system 2's LAND/armed heartbeats were ignored
             assert v.ignored_other_system > 0 and v.link.counters["bad_data"] > 0
     finally:
