@@ -73,8 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     from mapping import replay, stereo_calibration
     from mission.link import cli as link_cli
     from mission.station import cli as station_cli
+    from sim import autopilot
 
-    for module in (replay, stereo_calibration, station_cli, link_cli):
+    for module in (replay, stereo_calibration, station_cli, link_cli, autopilot):
         module.add_subcommand(commands)
     return parser
 
