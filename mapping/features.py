@@ -55,8 +55,8 @@ def detect_features(
     keypoints = detector.detect(grey)
     if not keypoints:
         return np.zeros((0, 2), np.float32)
-    points = np.array([kp.pt for kp in keypoints], dtype=np.float32)
-    response = np.array([kp.response for kp in keypoints], dtype=np.float32)
+    points = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32)
+    response = np.fromiter((kp.response for kp in keypoints), np.float32, len(keypoints))
     inside = (
         (points[:, 0] >= border_px) & (points[:, 0] < width - border_px)
         & (points[:, 1] >= border_px) & (points[:, 1] < height - border_px)

@@ -59,14 +59,17 @@ class VoConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    cell_px: int = Field(48, ge=8, description="feature grid cell side")
+    cell_px: int = Field(48, ge=8, description="feature grid cell side (when max_features is None)")
+    max_features: int | None = Field(
+        500, ge=20, description="feature budget: sets the grid cell side from the image size and per_cell"
+    )
     per_cell: int = Field(4, ge=1, description="target features per grid cell")
     fast_threshold: int = Field(15, ge=1, le=255)
     klt_window_px: int = Field(21, ge=5)
-    klt_levels: int = Field(3, ge=0, le=6)
+    klt_levels: int = Field(2, ge=0, le=6)
     fb_max_px: float = Field(0.5, gt=0.0, description="forward-backward check distance")
     stereo_window_px: int = Field(15, ge=5)
-    stereo_levels: int = Field(3, ge=0, le=6)
+    stereo_levels: int = Field(2, ge=0, le=6)
     stereo_max_row_error_px: float = Field(1.0, gt=0.0)
     min_disparity_px: float = Field(1.0, gt=0.0)
     max_depth_baselines: float = Field(
@@ -84,10 +87,10 @@ class VoConfig(BaseModel):
     keyframe_parallax_px: float = Field(12.0, gt=0.0, description="... or the median parallax exceeds this")
     keyframe_max_interval_s: float = Field(2.0, gt=0.0)
     max_prediction_gap_s: float = Field(1.0, gt=0.0, description="no motion prediction over longer gaps")
-    klt_backward_check: bool = Field(True, description="forward-backward check of the temporal tracks")
-    stereo_backward_check: bool = Field(True, description="forward-backward check of the right matches")
+    klt_backward_check: bool = Field(False, description="forward-backward check of the temporal tracks")
+    stereo_backward_check: bool = Field(False, description="forward-backward check of the right matches")
     ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
-    ba_iterations: int = Field(8, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
+    ba_iterations: int = Field(4, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
 
 
 @dataclass
@@ -148,6 +151,10 @@ class StereoOdometry:
         self._K = self.rig.cam0.K
         self._baseline_m = self.rig.baseline_m
         c = self.config
+        self._cell_px = c.cell_px
+        if c.max_features is not None:
+            area_px = self.rig.cam0.width_px * self.rig.cam0.height_px
+            self._cell_px = max(8, round(float(np.sqrt(area_px * c.per_cell / c.max_features))))
         self._ba = LocalStereoBA(self._K, self._baseline_m, c.pixel_sigma_px, c.huber_px, c.ba_iterations)
         self._T_world_cam0 = np.eye(4)
         self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
@@ -276,7 +283,7 @@ class StereoOdometry:
         pixels = tracked_px[index]
         new_px = np.zeros((0, 2), np.float32)
         if make_keyframe:
-            new_px = detect_features(left, pixels, c.cell_px, c.per_cell, c.fast_threshold)
+            new_px = detect_features(left, pixels, self._cell_px, c.per_cell, c.fast_threshold)
         T_pnp_world = invert_transform(T_world_pnp)
         z = (points_world[index] @ T_pnp_world[2, :3]) + T_pnp_world[2, 3]
         guess = self._K[0, 0] * self._baseline_m / np.maximum(z, 0.1)
@@ -361,7 +368,8 @@ class StereoOdometry:
 
     def _first_keyframe(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> int:
         c = self.config
-        new_px = detect_features(left, np.zeros((0, 2), np.float32), c.cell_px, c.per_cell, c.fast_threshold)
+        none = np.zeros((0, 2), np.float32)
+        new_px = detect_features(left, none, self._cell_px, c.per_cell, c.fast_threshold)
         guess = np.full(new_px.shape[0], self._K[0, 0] * self._baseline_m / 10.0, np.float32)
         disparity, good = self._match(left, right, new_px, guess)
         no_ids, no_obs = np.zeros(0, np.int64), np.zeros((0, 3))

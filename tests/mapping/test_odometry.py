@@ -107,8 +107,9 @@ def test_simulated_flight_against_ground_truth(simulated_flight):
     length = path_length_m(truth)
     assert length > 15.0
     ate = absolute_trajectory_error(estimate, truth, "first").translation_m
-    # Regression bound: today 0.55 m over 16 m, mostly a vertical drift still to be explained.
-    assert ate.rmse < 0.05 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
+    # Regression bound: 0.13 m over 16 m with the local stereo BA (0.55 m before it; the rendered rig's
+    # depths and time stamps agree with the simulator's ground truth, see bench/vo_speed.py --sim).
+    assert ate.rmse < 0.02 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
 
 
 # ------------------------------------------------------------------------------------------- bad input
