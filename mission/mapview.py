@@ -1,0 +1,146 @@
+"""What the local planners see: range scans (ray casts) on an inflated obstacle mask, in world ENU metres.
+
+Two views share one vectorised ray caster:
+
+* :class:`GridView` wraps the estimated :class:`mapping.occupancy.OccupancyGrid` (the map the drone flies on):
+  each scan extracts the square window around the vehicle once, inflates it by the grid's
+  ``vehicle_radius_m`` and casts all rays at once. Unknown cells count as free (the forward camera maps what
+  lies ahead as the vehicle turns towards it; the follower slows down when it does not look where it goes).
+* :class:`MaskView` wraps a boolean obstacle raster (already inflated): the true map for A* and the tests.
+
+A scan returns, per heading, the free distance from (x, y) to the first blocked cell, capped at the range.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from mapping.occupancy import OccupancyGrid
+
+
+class MapView(Protocol):
+    """Anything a planner can scan."""
+
+    def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
+        """Free distance (m) along each ENU heading (CCW from east), capped at ``max_range_m``."""
+        ...
+
+    def blocked(self, x_m: float, y_m: float) -> bool:
+        """True when (x, y) lies in an (inflated) obstacle."""
+        ...
+
+
+def cast_rays(
+    mask: np.ndarray,
+    corner_xy_m: np.ndarray,
+    resolution_m: float,
+    x_m: float,
+    y_m: float,
+    headings_rad: np.ndarray,
+    max_range_m: float,
+) -> np.ndarray:
+    """Ray casts on a boolean raster (rows = y, cols = x; cells outside it are free).
+
+    Rays are sampled every half cell, so a blocked cell is never stepped over.
+    """
+    headings = np.asarray(headings_rad, dtype=float).reshape(-1)
+    steps = np.arange(0.0, max_range_m + 1e-9, 0.5 * resolution_m)
+    xs = x_m + np.cos(headings)[:, None] * steps[None, :]
+    ys = y_m + np.sin(headings)[:, None] * steps[None, :]
+    cols = np.floor((xs - corner_xy_m[0]) / resolution_m).astype(np.int64)
+    rows = np.floor((ys - corner_xy_m[1]) / resolution_m).astype(np.int64)
+    inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
+    blocked = np.zeros(xs.shape, bool)
+    blocked[inside] = mask[rows[inside], cols[inside]]
+    any_hit = blocked.any(axis=1)
+    first = np.argmax(blocked, axis=1)
+    return np.where(any_hit, steps[first], max_range_m)
+
+
+class MaskView:
+    """A fixed inflated obstacle raster.
+
+    Args:
+        mask: bool (ny, nx), row j = y, column i = x, True = blocked (obstacles already inflated).
+        corner_xy_m: world x, y of cell (0, 0)'s corner.
+        resolution_m: cell side, metres.
+    """
+
+    def __init__(self, mask: np.ndarray, corner_xy_m, resolution_m: float) -> None:
+        self.mask = np.asarray(mask, dtype=bool)
+        self.corner_xy_m = np.asarray(corner_xy_m, dtype=float)
+        self.resolution_m = float(resolution_m)
+
+    @classmethod
+    def from_discs(
+        cls,
+        centres_xy_m: np.ndarray,
+        radii_m: np.ndarray,
+        inflation_m: float,
+        bounds_xy_m: tuple[float, float, float, float],
+        resolution_m: float = 0.1,
+    ) -> MaskView:
+        """Raster of circular obstacles (e.g. trunks), each grown by ``inflation_m``.
+
+        Args:
+            centres_xy_m: (N, 2) disc centres, ENU metres.
+            radii_m: (N,) radii, metres.
+            inflation_m: added to every radius (vehicle radius + margin).
+            bounds_xy_m: (xmin, xmax, ymin, ymax) of the raster.
+            resolution_m: cell side.
+        """
+        xmin, xmax, ymin, ymax = bounds_xy_m
+        nx = int(np.ceil((xmax - xmin) / resolution_m))
+        ny = int(np.ceil((ymax - ymin) / resolution_m))
+        xs = xmin + (np.arange(nx) + 0.5) * resolution_m
+        ys = ymin + (np.arange(ny) + 0.5) * resolution_m
+        mask = np.zeros((ny, nx), bool)
+        for (cx, cy), radius in zip(np.reshape(centres_xy_m, (-1, 2)), np.reshape(radii_m, -1), strict=True):
+            reach = radius + inflation_m
+            i0, i1 = np.searchsorted(xs, [cx - reach, cx + reach])
+            j0, j1 = np.searchsorted(ys, [cy - reach, cy + reach])
+            if i1 <= i0 or j1 <= j0:
+                continue
+            dx = xs[i0:i1][None, :] - cx
+            dy = ys[j0:j1][:, None] - cy
+            mask[j0:j1, i0:i1] |= dx**2 + dy**2 <= reach**2
+        return cls(mask, (xmin, ymin), resolution_m)
+
+    def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
+        return cast_rays(self.mask, self.corner_xy_m, self.resolution_m, x_m, y_m, headings_rad, max_range_m)
+
+    def blocked(self, x_m: float, y_m: float) -> bool:
+        col = int(np.floor((x_m - self.corner_xy_m[0]) / self.resolution_m))
+        row = int(np.floor((y_m - self.corner_xy_m[1]) / self.resolution_m))
+        if 0 <= row < self.mask.shape[0] and 0 <= col < self.mask.shape[1]:
+            return bool(self.mask[row, col])
+        return False
+
+
+class GridView:
+    """The estimated occupancy grid as a planner view (obstacles inflated by the grid's vehicle radius)."""
+
+    def __init__(self, grid: OccupancyGrid) -> None:
+        self.grid = grid
+
+    def _local(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        # One window per scan (the grid's own windowing), inflated once: all rays then cost one lookup.
+        window, corner = self.grid._window(x_m, y_m, radius_m)  # noqa: SLF001 - same package family
+        return self.grid.inflated_mask(window), corner
+
+    def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
+        if not (np.isfinite(x_m) and np.isfinite(y_m)):
+            return np.zeros(np.size(headings_rad))
+        mask, corner = self._local(x_m, y_m, max_range_m)
+        return cast_rays(mask, corner, self.grid.config.resolution_m, x_m, y_m, headings_rad, max_range_m)
+
+    def blocked(self, x_m: float, y_m: float) -> bool:
+        if not (np.isfinite(x_m) and np.isfinite(y_m)):
+            return True
+        mask, corner = self._local(x_m, y_m, 0.0)
+        r = self.grid.config.resolution_m
+        row = int((y_m - corner[1]) // r)
+        col = int((x_m - corner[0]) // r)
+        return bool(mask[row, col])

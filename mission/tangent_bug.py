@@ -1,0 +1,294 @@
+"""Tangent bug (Kamon, Rivlin and Rimon, 1998) with a finite sensing range, on an inflated obstacle map.
+
+Each :meth:`TangentBug.step` takes the vehicle's (estimated) position and returns a :class:`PlanStep`: a unit
+direction in world ENU, a speed limit and a status. The range sensor is a fan of ray casts on the map view
+(:mod:`mission.mapview`), whose obstacles are already grown by the vehicle radius plus the safety margin,
+so the vehicle's centre may go wherever a ray is free.
+
+Motion to goal: when the ray to the goal is free up to the goal (or the sensing horizon) the vehicle heads
+straight for it. Otherwise the endpoints of the blocked intervals of the scan are the tangent points ``O``;
+the vehicle heads for the one that minimises the heuristic ``|x - O| + |O - goal|`` (pushed one ray past
+the edge, so it passes the corner with the margin rather than on it). When that heuristic stops decreasing
+(a local minimum: a concave trap) the planner switches to boundary following.
+
+Boundary following: it keeps the followed obstacle on one side (the side of the tangent point it was
+heading for) at ``follow_distance_m``, tracking ``d_followed`` (the smallest goal distance of any boundary
+point sensed while following) and ``d_reach`` (the smallest goal distance of any point of the visible free
+space). It leaves as soon as ``d_reach < d_followed``.
+
+Unreachable goals: a goal inside an obstacle (blocked for ``blocked_goal_cycles`` scans in a row), a full
+loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
+leaving it) or a path budget exhausted (``max_path_factor`` times the straight-line distance plus a slack)
+end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mission.mapview import MapView
+
+logger = logging.getLogger(__name__)
+
+
+class TangentBugConfig(BaseModel):
+    """Planner settings (metres, radians)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sensing_range_m: float = Field(7.0, gt=0.5)
+    rays: int = Field(90, ge=16, le=720)
+    goal_tolerance_m: float = Field(0.6, gt=0.0)
+    jump_m: float = Field(0.8, gt=0.0, description="range jump between rays that makes a discontinuity")
+    heuristic_hysteresis_m: float = Field(0.3, ge=0.0)
+    follow_distance_m: float = Field(0.4, gt=0.0, description="gap kept to the inflated boundary")
+    loop_radius_m: float = Field(1.0, gt=0.0)
+    blocked_goal_cycles: int = Field(20, ge=1)
+    max_path_factor: float = Field(6.0, gt=1.0)
+    max_path_slack_m: float = Field(60.0, ge=0.0)
+    max_speed_mps: float = Field(2.0, gt=0.0)
+    brake_accel_mps2: float = Field(1.5, gt=0.0, description="speed limit sqrt(2 a d) before obstacles")
+
+
+class Mode(enum.Enum):
+    MOTION_TO_GOAL = "motion_to_goal"
+    BOUNDARY_FOLLOWING = "boundary_following"
+
+
+class PlanStatus(enum.Enum):
+    ACTIVE = "active"
+    REACHED = "reached"
+    UNREACHABLE = "unreachable"
+
+
+@dataclass(slots=True)
+class PlanStep:
+    """One planner output.
+
+    Attributes:
+        direction_xy: unit vector (world ENU) to fly along; zeros when done.
+        speed_mps: the most speed the way ahead allows.
+        status: active, reached or unreachable.
+        mode: the tangent-bug mode.
+        reason: why unreachable ("" otherwise).
+    """
+
+    direction_xy: np.ndarray
+    speed_mps: float
+    status: PlanStatus
+    mode: Mode
+    reason: str = ""
+
+
+def _unit(angle_rad: float) -> np.ndarray:
+    return np.array([np.cos(angle_rad), np.sin(angle_rad)])
+
+
+class TangentBug:
+    """The planner for one goal at a time; call :meth:`set_goal` then :meth:`step` every cycle."""
+
+    def __init__(self, view: MapView, config: TangentBugConfig | None = None) -> None:
+        self.view = view
+        self.config = config or TangentBugConfig()
+        self.goal_xy: np.ndarray | None = None
+        self._offsets = np.arange(self.config.rays) * (2.0 * np.pi / self.config.rays)
+        self._reset_goal_state()
+
+    def _reset_goal_state(self) -> None:
+        self.mode = Mode.MOTION_TO_GOAL
+        self.status = PlanStatus.ACTIVE
+        self.reason = ""
+        self._h_min = np.inf
+        self._d_followed = np.inf
+        self._follow_start: np.ndarray | None = None
+        self._follow_left_start = False
+        self._side = 1.0  # +1: obstacle on the right, turning counter-clockwise around it
+        self._blocked_goal = 0
+        self._path_m = 0.0
+        self._last_xy: np.ndarray | None = None
+        self._budget_m = np.inf
+        self._winding_rad = 0.0
+        self._last_bearing = 0.0
+
+    def set_goal(self, goal_xy, start_xy=None) -> None:
+        """A new goal (world ENU x, y); clears the previous goal's memory."""
+        self.goal_xy = np.asarray(goal_xy, dtype=float)[:2].copy()
+        self._reset_goal_state()
+        if start_xy is not None:
+            straight = float(np.linalg.norm(self.goal_xy - np.asarray(start_xy, dtype=float)[:2]))
+            self._budget_m = self.config.max_path_factor * straight + self.config.max_path_slack_m
+
+    # ------------------------------------------------------------------------------------------ step
+    def step(self, position_xy) -> PlanStep:
+        """One planning cycle from the vehicle's position (world ENU x, y)."""
+        if self.goal_xy is None:
+            raise RuntimeError("set_goal first")
+        x = np.asarray(position_xy, dtype=float)[:2]
+        if self.status is not PlanStatus.ACTIVE:
+            return self._done()
+        if not np.all(np.isfinite(x)):
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "no position")
+        if self._last_xy is not None:
+            self._path_m += float(np.linalg.norm(x - self._last_xy))
+        self._last_xy = x.copy()
+        if np.isinf(self._budget_m):
+            self._budget_m = (
+                self.config.max_path_factor * float(np.linalg.norm(self.goal_xy - x))
+                + self.config.max_path_slack_m
+            )
+        c = self.config
+        to_goal = self.goal_xy - x
+        d_goal = float(np.linalg.norm(to_goal))
+        if d_goal <= c.goal_tolerance_m:
+            self.status = PlanStatus.REACHED
+            return self._done()
+        if self._path_m > self._budget_m:
+            return self._give_up(f"path budget {self._budget_m:.0f} m exhausted")
+        if d_goal <= c.sensing_range_m and self.view.blocked(*self.goal_xy):
+            self._blocked_goal += 1
+            if self._blocked_goal >= c.blocked_goal_cycles:
+                return self._give_up("goal lies inside an obstacle")
+        else:
+            self._blocked_goal = 0
+
+        heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
+        headings = heading_goal + self._offsets
+        ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)
+        if self.mode is Mode.MOTION_TO_GOAL:
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        return self._boundary_following(x, d_goal, headings, ranges)
+
+    def _done(self) -> PlanStep:
+        return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
+
+    def _give_up(self, reason: str) -> PlanStep:
+        self.status = PlanStatus.UNREACHABLE
+        self.reason = reason
+        logger.info("goal %s unreachable: %s", np.round(self.goal_xy, 2).tolist(), reason)
+        return self._done()
+
+    def _speed(self, free_m: float, d_goal: float) -> float:
+        c = self.config
+        stop = max(0.0, min(free_m, d_goal + 1.0) - 0.3)
+        return float(min(c.max_speed_mps, np.sqrt(2.0 * c.brake_accel_mps2 * stop)))
+
+    # ------------------------------------------------------------------------------- motion to goal
+    def _motion_to_goal(self, x, d_goal, headings, ranges) -> PlanStep:
+        c = self.config
+        if ranges[0] >= min(d_goal, c.sensing_range_m) - 1e-6:
+            self._h_min = min(self._h_min, d_goal)
+            return PlanStep(_unit(headings[0]), self._speed(ranges[0], d_goal), PlanStatus.ACTIVE, self.mode)
+        best = self._best_tangent(x, headings, ranges)
+        if best is None:
+            return self._start_following(x, headings, ranges, side=1.0)
+        h, index, side = best
+        if h > self._h_min + c.heuristic_hysteresis_m:
+            return self._start_following(x, headings, ranges, side=side)
+        self._h_min = min(self._h_min, h)
+        return PlanStep(
+            _unit(headings[index]), self._speed(ranges[index], d_goal), PlanStatus.ACTIVE, self.mode
+        )
+
+    def _best_tangent(self, x, headings, ranges) -> tuple[float, int, float] | None:
+        """(heuristic, ray index, side) of the best tangent point, or None when the scan has none.
+
+        A discontinuity between rays i and i+1 (a range jump or a blocked/free change) has an obstacle on
+        the shorter ray's side; the vehicle aims one ray further out on the longer side.
+        """
+        c = self.config
+        n = len(ranges)
+        nxt = np.roll(ranges, -1)
+        jump = np.abs(ranges - nxt) > c.jump_m
+        edge = (ranges < c.sensing_range_m) != (nxt < c.sensing_range_m)
+        candidates = np.flatnonzero(jump | edge)
+        if candidates.size == 0:
+            return None
+        best = None
+        for i in candidates:
+            j = (i + 1) % n
+            if ranges[i] < ranges[j]:  # obstacle at i: pass on the j side (counter-clockwise)
+                aim, near, side = (j + 1) % n, i, 1.0
+            else:
+                aim, near, side = (i - 1) % n, j, -1.0
+            if ranges[aim] <= ranges[near] + 0.2:
+                continue  # no room beyond the edge
+            distance = min(ranges[aim], ranges[near] + c.jump_m)
+            point = x + distance * _unit(headings[aim])
+            h = distance + float(np.linalg.norm(self.goal_xy - point))
+            if best is None or h < best[0]:
+                best = (h, int(aim), side)
+        return best
+
+    # ---------------------------------------------------------------------------- boundary following
+    def _start_following(self, x, headings, ranges, side: float) -> PlanStep:
+        self.mode = Mode.BOUNDARY_FOLLOWING
+        self._side = side
+        self._follow_start = None
+        self._follow_left_start = False
+        self._d_followed = np.inf
+        self._winding_rad = 0.0
+        self._last_bearing = float(np.arctan2(*(x - self.goal_xy)[::-1]))
+        logger.debug("boundary following (side %+d) from %s", side, np.round(x, 2).tolist())
+        return self._boundary_following(x, float(np.linalg.norm(self.goal_xy - x)), headings, ranges)
+
+    def _boundary_following(self, x, d_goal, headings, ranges) -> PlanStep:
+        c = self.config
+        directions = np.stack([np.cos(headings), np.sin(headings)], axis=1)
+        hit = ranges < c.sensing_range_m
+        if hit.any():
+            points = x + ranges[hit, None] * directions[hit]
+            self._d_followed = min(
+                self._d_followed, float(np.min(np.linalg.norm(points - self.goal_xy, axis=1)))
+            )
+        # d_reach: the closest point of the visible free space to the goal.
+        along = np.clip(directions @ (self.goal_xy - x), 0.0, ranges)
+        d_reach = float(np.min(np.linalg.norm(x + along[:, None] * directions - self.goal_xy, axis=1)))
+        if d_reach < self._d_followed - 1e-6:
+            self.mode = Mode.MOTION_TO_GOAL
+            self._h_min = np.inf
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        # Winding round the goal once while following one boundary: that boundary encloses the goal.
+        bearing = float(np.arctan2(*(x - self.goal_xy)[::-1]))
+        self._winding_rad += float(np.angle(np.exp(1j * (bearing - self._last_bearing))))
+        self._last_bearing = bearing
+        if abs(self._winding_rad) > 2.0 * np.pi + 0.2:
+            return self._give_up("the followed boundary encloses the goal")
+        # Loop closure: back where the vehicle first came close to the boundary, after going round.
+        if self._follow_start is None and hit.any() and ranges.min() <= c.follow_distance_m + 1.0:
+            self._follow_start = x.copy()
+        if self._follow_start is not None:
+            distance_from_start = float(np.linalg.norm(x - self._follow_start))
+            if distance_from_start > 3.0 * c.loop_radius_m:
+                self._follow_left_start = True
+            elif self._follow_left_start and distance_from_start < c.loop_radius_m:
+                return self._give_up("went all the way round the obstacle")
+        if not hit.any():
+            # Lost the boundary (it was a thin obstacle or the map cleared): turn back towards the side.
+            self.mode = Mode.MOTION_TO_GOAL
+            self._h_min = np.inf
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        nearest = int(np.argmin(ranges))
+        n = len(ranges)
+        step_rad = 2.0 * np.pi / n
+        # Tangent to the boundary (obstacle on the right for side +1, rays are CCW), turned towards the
+        # obstacle when farther than follow_distance_m and away from it when closer.
+        gap_error = c.follow_distance_m - float(ranges[nearest])
+        heading = headings[nearest] + self._side * (np.pi / 2 + np.clip(1.5 * gap_error, -0.6, 0.6))
+        lookahead = min(c.sensing_range_m, 1.0)
+        start_index = int(np.round((heading - headings[0]) / step_rad)) % n
+        index_used = None
+        for k in range(n):
+            index = (start_index + int(self._side) * k) % n
+            if ranges[index] >= lookahead:
+                index_used = index
+                break
+        if index_used is None:
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
+        if index_used != start_index:
+            heading = headings[index_used]
+        return PlanStep(_unit(heading), self._speed(ranges[index_used], d_goal), PlanStatus.ACTIVE, self.mode)

@@ -1,0 +1,131 @@
+"""Tangent bug on the classic cases (U trap, enclosed goal, narrow gap), on a mask and on the grid."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mapping.occupancy import OccupancyConfig, OccupancyGrid
+from mission.mapview import GridView, MaskView, cast_rays
+from mission.tangent_bug import Mode, PlanStatus, TangentBug, TangentBugConfig
+from tests.mission._worlds import empty, enclosed_goal, fly, min_clearance_blocked, path_length, u_trap
+
+
+def test_ray_casts_match_geometry():
+    view = MaskView.from_discs(np.array([[5.0, 0.0]]), np.array([0.5]), 0.0, (-10, 10, -10, 10), 0.05)
+    ranges = view.scan(0.0, 0.0, np.array([0.0, np.pi / 2, np.pi]), 8.0)
+    assert ranges[0] == pytest.approx(4.5, abs=0.06)
+    assert ranges[1] == 8.0 and ranges[2] == 8.0
+    # The oracle: a single-ray implementation gives the same answers in every direction.
+    headings = np.linspace(-np.pi, np.pi, 37)
+    one_by_one = [cast_rays(view.mask, view.corner_xy_m, 0.05, 1.0, 0.5, [h], 8.0)[0] for h in headings]
+    assert np.allclose(view.scan(1.0, 0.5, headings, 8.0), one_by_one)
+
+
+def test_open_field_goes_straight():
+    step, path = fly(TangentBug(empty()), (-5.0, -5.0), (6.0, 3.0))
+    assert step.status is PlanStatus.REACHED
+    assert path_length(path) < 1.02 * np.hypot(11.0, 8.0)
+
+
+def test_concave_u_trap_is_escaped_without_touching():
+    view = u_trap()
+    planner = TangentBug(view)
+    step, path = fly(planner, (-3.0, 0.0), (8.0, 0.0))
+    assert step.status is PlanStatus.REACHED
+    assert not min_clearance_blocked(view, path)
+    # Out of the U and round an arm: longer than the 15.3 m shortest way, but bounded (no wandering).
+    assert path_length(path) < 3.0 * 15.3
+    assert np.linalg.norm(path[-1] - [8.0, 0.0]) <= planner.config.goal_tolerance_m + 0.05
+
+
+def test_u_trap_entered_from_afar_uses_boundary_following():
+    planner = TangentBug(u_trap())
+    modes = set()
+    planner.set_goal((8.0, 0.0), (-12.0, 0.5))
+    x = np.array([-12.0, 0.5])
+    for _ in range(3000):
+        step = planner.step(x)
+        modes.add(step.mode)
+        if step.status is not PlanStatus.ACTIVE:
+            break
+        x = x + step.direction_xy * max(step.speed_mps, 0.05) * 0.1
+    assert step.status is PlanStatus.REACHED
+    assert Mode.BOUNDARY_FOLLOWING in modes
+
+
+def test_goal_inside_enclosure_is_unreachable_and_ends():
+    view = enclosed_goal()
+    step, path = fly(TangentBug(view), (-3.0, 0.0), (8.0, 0.0), max_steps=4000)
+    assert step.status is PlanStatus.UNREACHABLE
+    assert "encloses" in step.reason
+    assert len(path) < 1500  # one lap, not the whole step budget
+    assert not min_clearance_blocked(view, path)
+
+
+def test_goal_inside_solid_obstacle_is_unreachable():
+    view = MaskView.from_discs(np.array([[6.0, 0.0]]), np.array([1.5]), 0.35, (-20, 20, -20, 20))
+    step, path = fly(TangentBug(view), (0.0, 0.0), (6.0, 0.0))
+    assert step.status is PlanStatus.UNREACHABLE
+    assert not min_clearance_blocked(view, path)
+
+
+def test_narrow_gap_between_trunks_wider_than_inflated_vehicle_is_flown_through():
+    # Trunks 0.3 m radius, centres 1.8 m apart; inflated by 0.35 m the free gap is 0.5 m wide.
+    view = MaskView.from_discs(
+        np.array([[5.0, -0.9], [5.0, 0.9]]), np.array([0.3, 0.3]), 0.35, (-20, 20, -20, 20)
+    )
+    step, path = fly(TangentBug(view), (0.0, 0.1), (10.0, 0.0))
+    assert step.status is PlanStatus.REACHED
+    assert not min_clearance_blocked(view, path)
+    crossing = path[np.argmin(np.abs(path[:, 0] - 5.0))]
+    assert abs(crossing[1]) < 0.25  # through the gap, not round the pair
+    assert path_length(path) < 1.05 * 10.0
+
+
+def test_gap_narrower_than_inflated_vehicle_is_flown_round():
+    view = MaskView.from_discs(
+        np.array([[5.0, -0.5], [5.0, 0.5]]), np.array([0.3, 0.3]), 0.35, (-20, 20, -20, 20)
+    )
+    step, path = fly(TangentBug(view), (0.0, 0.1), (10.0, 0.0))
+    assert step.status is PlanStatus.REACHED
+    assert not min_clearance_blocked(view, path)
+    crossing = path[np.argmin(np.abs(path[:, 0] - 5.0))]
+    assert abs(crossing[1]) > 1.0
+
+
+def test_random_forests_are_crossed_without_touching():
+    rng = np.random.default_rng(4)
+    reached = 0
+    for _ in range(10):
+        centres = rng.uniform(-15, 15, size=(40, 2))
+        centres = centres[np.hypot(*(centres - [-12, 0]).T) > 2.0]
+        centres = centres[np.hypot(*(centres - [12, 0]).T) > 2.0]
+        view = MaskView.from_discs(centres, rng.uniform(0.15, 0.5, len(centres)), 0.4, (-20, 20, -20, 20))
+        step, path = fly(TangentBug(view), (-12.0, 0.0), (12.0, 0.0))
+        assert not min_clearance_blocked(view, path)
+        reached += step.status is PlanStatus.REACHED
+        assert step.status is PlanStatus.REACHED or path_length(path) > 24.0
+    assert reached == 10
+
+
+def test_on_the_occupancy_grid_inflation_is_the_safety_margin():
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.5))
+    wall = np.array([[int(np.floor(4.0 / 0.25)), j] for j in range(-12, 12)])
+    grid._add(wall, 3.0)  # noqa: SLF001 - a known wall x in [4, 4.25), y in [-3, 3)
+    view = GridView(grid)
+    assert view.blocked(3.7, 0.0) and not view.blocked(3.3, 0.0)
+    step, path = fly(TangentBug(view, TangentBugConfig(sensing_range_m=6.0)), (0.0, 0.0), (8.0, 0.0))
+    assert step.status is PlanStatus.REACHED
+    dx = np.maximum(0.0, np.maximum(4.0 - path[:, 0], path[:, 0] - 4.25))
+    dy = np.maximum(0.0, np.maximum(-3.0 - path[:, 1], path[:, 1] - 3.0))
+    assert np.min(np.hypot(dx, dy)) >= 0.5 - 0.25  # the inflation, less one cell of rasterisation
+
+
+def test_bad_position_holds_and_no_goal_raises():
+    planner = TangentBug(empty())
+    with pytest.raises(RuntimeError):
+        planner.step((0.0, 0.0))
+    planner.set_goal((5.0, 0.0))
+    step = planner.step((np.nan, 0.0))
+    assert step.speed_mps == 0.0 and step.status is PlanStatus.ACTIVE
