@@ -9,8 +9,10 @@ Each frame's world-frame points are split into ground and the rest:
    it is *tracked*: a least-squares refit on the current points near the previous plane (cheap; it follows
    slow slopes).
 2. Because real terrain is not one plane, the points are then binned into zones (rings of horizontal
-   distance from the camera x sectors of bearing, as Patchwork does) and a *local* plane is fitted by RANSAC
-   in each zone that holds enough points near the global plane; zones without one use the global plane.
+   distance from the camera x sectors of bearing from its heading, as Patchwork does) and a *local* plane is
+   fitted by RANSAC in each zone that holds enough points near the plane of the zone inside it (walking out
+   from the global plane); a too steep winner is removed and the fit retried; zones without one keep the
+   plane of the zone inside.
 3. A point is ground when its height above its zone's plane lies within
    ``[-(tol + below_extra_m), tol]`` with ``tol = base_distance_m + disparity_noise_px·Z·H/(f·B)``: a
    disparity error of ``e`` px moves a point along its ray by ``e·Z²/(f·B)``, which changes its height above
@@ -56,14 +58,15 @@ class GroundConfig(BaseModel):
     disparity_noise_px: float = Field(0.8, ge=0.0, description="disparity error scaling the tolerance, px")
     below_extra_m: float = Field(1.0, ge=0.0, description="extra tolerance below the local plane")
     zone_rings_m: tuple[float, ...] = (0.0, 3.0, 6.0, 9.0, 12.0, 1e9)
-    zone_sectors: int = Field(4, ge=1, le=32)
+    zone_sectors: int = Field(4, ge=1, le=32, description="sectors over 360 degrees, from the heading")
     zone_capture_m: float = Field(
         2.0, gt=0.0, description="points this near the global plane join a zone fit"
     )
     zone_min_points: int = Field(60, ge=3)
     zone_sample_points: int = Field(300, ge=3)
-    zone_min_inlier_fraction: float = Field(0.3, gt=0.0, le=1.0)
+    zone_min_inlier_fraction: float = Field(0.2, gt=0.0, le=1.0)
     zone_iterations: int = Field(40, ge=5)
+    zone_attempts: int = Field(3, ge=1, description="RANSAC tries per zone when steep planes win")
     zone_max_tilt_deg: float = Field(20.0, gt=0.0, description="a local plane may tilt this far from global")
     seed: int = 0
 
@@ -110,10 +113,17 @@ def _plane_from_coefficients(abcd) -> GroundPlane:
 
 
 def _ransac(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> tuple[GroundPlane, int]:
+    plane, inliers = _ransac_inliers(points, distance_m, iterations, seed)
+    return plane, len(inliers)
+
+
+def _ransac_inliers(
+    points: np.ndarray, distance_m: float, iterations: int, seed: int
+) -> tuple[GroundPlane, np.ndarray]:
     o3d.utility.random.seed(seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
     coefficients, inliers = cloud.segment_plane(distance_m, 3, iterations)
-    return _plane_from_coefficients(coefficients), len(inliers)
+    return _plane_from_coefficients(coefficients), np.asarray(inliers, dtype=np.int64)
 
 
 def _least_squares_plane(points: np.ndarray) -> GroundPlane:
@@ -216,7 +226,7 @@ class GroundSegmenter:
             return no_ground
         self.plane = plane
         camera = T_world_cam[:3, 3]
-        height = self._zone_heights(points_world, plane, camera)
+        height = self._zone_heights(points_world, plane, camera, T_world_cam[:3, 2])
         c = self.config
         camera_height_m = max(float(plane.distance_m(camera[None].astype(np.float32))[0]), 0.0)
         tolerance = c.base_distance_m + c.disparity_noise_px * depth_m * np.float32(
@@ -225,7 +235,31 @@ class GroundSegmenter:
         is_ground = (height <= tolerance) & (height >= -tolerance - c.below_extra_m)
         return GroundResult(is_ground, height.astype(np.float32), plane, refitted)
 
-    def _zone_heights(self, points: np.ndarray, plane: GroundPlane, camera: np.ndarray) -> np.ndarray:
+    def _zone_plane(self, points: np.ndarray, up: np.ndarray, cos_max: float) -> GroundPlane | None:
+        """RANSAC plane of one zone's captured points, or None when no acceptable one is found.
+
+        A winner tilted more than ``zone_max_tilt_deg`` from the global plane (a trunk, or far points smeared
+        along the viewing rays) has its inliers removed and the fit is retried, up to ``zone_attempts`` times.
+        """
+        c = self.config
+        needed = c.zone_min_inlier_fraction * len(points)
+        for _ in range(c.zone_attempts):
+            if len(points) < max(c.zone_min_points // 2, 3):
+                return None
+            seed = int(self._rng.integers(0, 2**31 - 1))
+            local, inliers = _ransac_inliers(points, c.ransac_distance_m, c.zone_iterations, seed)
+            if len(inliers) < needed:
+                return None
+            if local.normal_world @ up >= cos_max:
+                return local
+            keep = np.ones(len(points), bool)
+            keep[inliers] = False
+            points = points[keep]
+        return None
+
+    def _zone_heights(
+        self, points: np.ndarray, plane: GroundPlane, camera: np.ndarray, forward_world: np.ndarray
+    ) -> np.ndarray:
         """Height of each point above the local plane of its zone (the global plane where none fits).
 
         Within each sector the rings are walked outwards and each ring's plane is looked for near the plane of
@@ -236,7 +270,11 @@ class GroundSegmenter:
         offset = points[:, :2] - camera[:2].astype(np.float32)
         distance = np.hypot(offset[:, 0], offset[:, 1])
         ring = np.clip(np.digitize(distance, c.zone_rings_m) - 1, 0, len(c.zone_rings_m) - 2)
-        sector = ((np.arctan2(offset[:, 1], offset[:, 0]) + np.pi) / (2 * np.pi) * c.zone_sectors).astype(int)
+        # Bearing from the camera's heading (optical z in the world), so the sectors split the field of view
+        # rather than the compass, which would put a whole 90 degree view into one or two sectors.
+        heading = float(np.arctan2(forward_world[1], forward_world[0]))
+        bearing = (np.arctan2(offset[:, 1], offset[:, 0]) - heading + np.pi) % (2 * np.pi)
+        sector = (bearing / (2 * np.pi) * c.zone_sectors).astype(int)
         zone = ring * c.zone_sectors + np.clip(sector, 0, c.zone_sectors - 1)
         order = np.argsort(zone, kind="stable")
         bounds = np.searchsorted(zone[order], np.arange(zone.max() + 2))
@@ -256,12 +294,8 @@ class GroundSegmenter:
                     continue
                 if captured.size > c.zone_sample_points:
                     captured = self._rng.choice(captured, c.zone_sample_points, replace=False)
-                seed = int(self._rng.integers(0, 2**31 - 1))
-                local, inliers = _ransac(points[captured], c.ransac_distance_m, c.zone_iterations, seed)
-                if (
-                    inliers < c.zone_min_inlier_fraction * captured.size
-                    or local.normal_world @ plane.normal_world < cos_max
-                ):
+                local = self._zone_plane(points[captured], plane.normal_world, cos_max)
+                if local is None:
                     continue
                 height[members] = local.distance_m(zone_points)
                 reference = local

@@ -27,8 +27,8 @@ def world_config(relief_m: float) -> WorldConfig:
     )
 
 
-def camera(world: World) -> StereoCamera:
-    return StereoCamera(StereoCameraConfig(width_px=WIDTH, height_px=HEIGHT), world)
+def camera(world: World, width_px: int = WIDTH) -> StereoCamera:
+    return StereoCamera(StereoCameraConfig(width_px=width_px, height_px=width_px * 3 // 4), world)
 
 
 def pose(world: World, x: float, y: float, yaw: float, height_m: float = 2.5, roll: float = 0.0, pitch=0.0):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapping.frames import make_transform
+from mapping.frames import make_transform, rotation_from_rpy
 from mapping.ground import GroundConfig, GroundSegmenter
 from sim.world import World
 
@@ -17,13 +17,30 @@ def _factory(cam):
     return lambda: GroundSegmenter(GroundConfig(), fb)
 
 
+_SLOPE_GAP = pytest.mark.xfail(
+    reason="known gap (issue 4): on these four views F1 is 0.94 at 1.5 m relief and 0.92 at 2.0 m; far zones "
+    "(> 9 m) smear along the rays and their local planes fail; see bench/ground_f1.py",
+    strict=False,
+)
+
+
 @pytest.mark.sim
-@pytest.mark.parametrize("relief_m, target", [(0.0, 0.97), (1.0, 0.95)])
-def test_ground_f1_against_segmentation(relief_m, target):
+@pytest.mark.parametrize(
+    "relief_m, width_px, target",
+    [
+        (0.0, 320, 0.97),
+        (1.0, 320, 0.95),
+        (0.0, 640, 0.97),
+        pytest.param(1.5, 640, 0.95, marks=_SLOPE_GAP),
+        pytest.param(2.0, 640, 0.95, marks=_SLOPE_GAP),
+    ],
+)
+def test_ground_f1_against_segmentation(relief_m, width_px, target):
+    # 1.5 m is the default world's relief; the sloped cases are a known gap, kept visible rather than dropped.
     with World.build(world_config(relief_m), 11) as world:
-        cam = camera(world)
+        cam = camera(world, width_px)
         f1 = ground_f1(world, cam, f1_poses(world, 4), _factory(cam))
-    assert f1 >= target, f"F1 {f1:.3f} on relief {relief_m} m"
+    assert f1 >= target, f"F1 {f1:.3f} on relief {relief_m} m at width {width_px}"
 
 
 def _plane_points(rng, normal, offset, n=3000):
@@ -78,3 +95,30 @@ def test_nan_pose_gives_no_plane():
     T[0, 3] = np.nan
     result = GroundSegmenter(GroundConfig(), 19.2).segment(points, points[:, 0].copy(), T)
     assert result.plane is None
+
+
+def test_refit_on_tilt_change_not_on_yaw():
+    rng = np.random.default_rng(3)
+    points = _plane_points(rng, np.array([0, 0, 1.0]), 0.0)
+    seg = GroundSegmenter(GroundConfig(refit_every_frames=100, refit_attitude_change_deg=5.0), 19.2)
+    T = _camera_pose()
+    assert seg.segment(points, points[:, 0].copy(), T).refitted
+    yawed = T.copy()
+    yawed[:3, :3] = rotation_from_rpy(0.0, 0.0, np.radians(30.0)) @ T[:3, :3]
+    assert not seg.segment(points, points[:, 0].copy(), yawed).refitted  # the world plane still holds
+    tilted = T.copy()
+    tilted[:3, :3] = rotation_from_rpy(0.0, np.radians(10.0), 0.0) @ T[:3, :3]
+    assert seg.segment(points, points[:, 0].copy(), tilted).refitted
+
+
+def test_points_just_below_the_plane_are_ground_and_tolerance_grows_with_range():
+    rng = np.random.default_rng(4)
+    points = _plane_points(rng, np.array([0, 0, 1.0]), 0.0)
+    probes = np.array([[3.0, 0.0, -0.5], [3.0, 0.0, 0.5], [12.0, 0.0, 0.5], [12.0, 0.0, 3.0]], np.float32)
+    everything = np.vstack([points, probes])
+    result = GroundSegmenter(GroundConfig(), 19.2).segment(
+        everything, everything[:, 0].copy(), _camera_pose()
+    )
+    dip, near_bump, far_bump, far_trunk = result.is_ground[-4:]
+    assert dip and not near_bump  # a dip is ground; 0.5 m up at 3 m is above the near tolerance
+    assert far_bump and not far_trunk  # 0.5 m at 12 m is within the stereo error there; 3 m is not
