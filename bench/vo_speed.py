@@ -19,21 +19,41 @@ from mapping.odometry import StereoOdometry
 from mapping.paths import shared_data_dir
 
 
-def simulated_frames(seconds: float = 4.0) -> tuple[StereoRig, list[StereoFrame]]:
+def simulated_frames(seconds: float = 4.0) -> tuple[StereoRig, list[StereoFrame], np.ndarray]:
     from sim.controller import PositionSetpoint, VelocitySetpoint
     from sim.scenario import load_scenario
     from sim.simulator import Simulator
 
     scenario = load_scenario(seed=3)
-    frames = []
+    frames, truth = [], []
     with Simulator(scenario) as simulator:
         start = simulator.state.position_world_m.copy()
         simulator.set_setpoint(PositionSetpoint(start + [0.0, 0.0, 6.0], 0.0))
         simulator.run(4.0)
         simulator.set_setpoint(VelocitySetpoint(np.array([3.0, 0.5, 0.0])))
         for _ in range(round(seconds / simulator.dt_s)):
-            frames += [m for m in simulator.step() if isinstance(m, StereoFrame)]
-        return simulator.camera.rig, frames
+            T_world_body = simulator.ground_truth().T_world_body  # the frame is rendered at this pose
+            for message in simulator.step():
+                if isinstance(message, StereoFrame):
+                    frames.append(message)
+                    truth.append(T_world_body)
+        return simulator.camera.rig, frames, np.array(truth)
+
+
+def simulated_ate(rig: StereoRig, frames: list[StereoFrame], truth: np.ndarray) -> tuple[float, float]:
+    """(ATE first-pose-aligned rmse m, path length m) of the body trajectory of VO on the flight."""
+    from mapping.evaluation import absolute_trajectory_error, path_length_m
+    from mapping.frames import invert_transform
+
+    odometry = StereoOdometry(rig)
+    T_body_cam0 = rig.cam0.T_body_cam
+    odometry.set_initial_pose(truth[0] @ T_body_cam0)
+    estimate = []
+    for frame in frames:
+        odometry.process(frame)
+        estimate.append(odometry.T_world_cam0 @ invert_transform(T_body_cam0))
+    ate = absolute_trajectory_error(np.array(estimate), truth, "first").translation_m.rmse
+    return float(ate), float(path_length_m(truth))
 
 
 def time_frames(rig: StereoRig, frames: list[StereoFrame], repeats: int) -> list[float]:
@@ -68,7 +88,11 @@ def main() -> None:
             for c in (cam0, cam1)]  # fmt: skip
     sets["kitti crop 640x480"] = (StereoRig(cams[0], cams[1], rig.rate_hz), frames)
     if args.sim:
-        sets["sim 640x480"] = simulated_frames()
+        rig_sim, frames_sim, truth = simulated_frames()
+        sets["sim 640x480"] = (rig_sim, frames_sim)
+        ate_m, length_m = simulated_ate(rig_sim, frames_sim, truth)
+        print(f"sim 640x480 flight: ATE (first-pose aligned) {ate_m:.3f} m over {length_m:.1f} m "
+              f"({100 * ate_m / length_m:.2f} %)")  # fmt: skip
     for name, (rig, frames) in sets.items():
         timings = np.array(time_frames(rig, frames, args.repeats)) * 1000.0
         print(f"{name}: {np.median(timings):.1f} ms/frame median, p90 {np.percentile(timings, 90):.1f} ms "
