@@ -47,10 +47,10 @@ def add_user(store: StationStore, username: str, password: str) -> None:
         raise ValueError(f"username {username!r} must be 1-64 letters, digits or _.@-")
     if len(password) < MIN_PASSWORD_CHARS:
         raise ValueError(f"password must have at least {MIN_PASSWORD_CHARS} characters")
-    with store.lock, store.conn:
-        if store.conn.execute("SELECT 1 FROM users WHERE username=?", (username,)).fetchone():
+    with store.transaction(["users"]) as db:
+        if db.one("SELECT 1 FROM users WHERE username=?", (username,)):
             raise ValueError(f"user {username!r} already exists")
-        store.conn.execute(
+        db.execute(
             "INSERT INTO users (username, password_hash, created_utc) VALUES (?,?,?)",
             (username, hash_password(password), utc_now_iso()),
         )
@@ -58,7 +58,7 @@ def add_user(store: StationStore, username: str, password: str) -> None:
 
 def authenticate(store: StationStore, username: str, password: str) -> bool:
     with store.lock:
-        row = store.conn.execute("SELECT password_hash FROM users WHERE username=?", (username,)).fetchone()
+        row = store.db.one("SELECT password_hash FROM users WHERE username=?", (username,))
     if row is None:
         verify_password(password, hash_password("timing-equaliser"))
         return False
@@ -73,9 +73,9 @@ def create_session(store: StationStore, username: str) -> tuple[str, str]:
     """A new session for ``username``: (cookie token, CSRF token)."""
     token, csrf = secrets.token_urlsafe(32), secrets.token_urlsafe(32)
     expires = (datetime.now(tz=UTC) + SESSION_TTL).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-    with store.lock, store.conn:
-        store.conn.execute("DELETE FROM web_sessions WHERE expires_utc < ?", (utc_now_iso(),))
-        store.conn.execute(
+    with store.transaction() as db:
+        db.execute("DELETE FROM web_sessions WHERE expires_utc < ?", (utc_now_iso(),))
+        db.execute(
             "INSERT INTO web_sessions (token_sha256, username, csrf, expires_utc) VALUES (?,?,?,?)",
             (_token_key(token), username, csrf, expires),
         )
@@ -87,13 +87,13 @@ def lookup_session(store: StationStore, token: str | None) -> tuple[str, str] | 
     if not token or len(token) > 200:
         return None
     with store.lock:
-        row = store.conn.execute(
+        row = store.db.one(
             "SELECT username, csrf FROM web_sessions WHERE token_sha256=? AND expires_utc > ?",
             (_token_key(token), utc_now_iso()),
-        ).fetchone()
+        )
     return (row[0], row[1]) if row else None
 
 
 def delete_session(store: StationStore, token: str) -> None:
-    with store.lock, store.conn:
-        store.conn.execute("DELETE FROM web_sessions WHERE token_sha256=?", (_token_key(token),))
+    with store.transaction() as db:
+        db.execute("DELETE FROM web_sessions WHERE token_sha256=?", (_token_key(token),))

@@ -1,11 +1,15 @@
 """``sylvan station``: the base station (link receiver + review web page), its users, key and exports.
 
     sylvan station --db station.db --http 127.0.0.1:8080 --link udp:127.0.0.1:14600
+    sylvan station --db postgresql://sylvan@dbhost/station ...   (PostgreSQL, for a fleet of drones)
     sylvan station adduser --db station.db --username ana        (password asked, or --password-stdin)
     sylvan station key --db station.db --out link.key             (the key drones need)
     sylvan station export --db station.db --dwca out.zip --csv out.csv
 
-The link key is ``--key-file`` if given, else the one kept in the database (generated at the first start).
+``--db`` is a SQLite file (the default store) or a ``postgresql://user[:password]@host[:port]/dbname`` DSN
+(the database must exist; tables are created on first use; prefer ``~/.pgpass`` or ``PGPASSWORD`` to a
+password in the DSN). The link key is ``--key-file`` if given, else the one kept in the database (generated
+at the first start, shared by every station process on the same PostgreSQL database).
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from mission.link.receiver import StationReceiver
 from mission.link.transports import UdpTransport, parse_udp_url, run_station_link
 from mission.station import auth
 from mission.station.exports import build_csv, build_dwca
-from mission.station.store import StationStore
+from mission.station.store import StationStore, StoreFullError
 from mission.station.web import create_app
 
 log = logging.getLogger(__name__)
@@ -46,9 +50,10 @@ def station_key(store: StationStore, key_file: Path | None = None) -> bytes:
         return read_key_file(key_file)
     stored = store.setting("link_key")
     if stored is None:
-        stored = new_key().hex()
-        store.set_setting("link_key", stored)
-        log.info("generated a link key; give it to the drones with `sylvan station key --db %s`", store.path)
+        stored = store.setdefault_setting("link_key", new_key().hex())
+        log.info(
+            "link key in the database; give it to the drones with `sylvan station key --db %s`", store.path
+        )
     return bytes.fromhex(stored)
 
 
@@ -60,7 +65,7 @@ class Station:
     """
 
     def __init__(
-        self, db: Path, http: str = "127.0.0.1:8080", link: str = "udp:127.0.0.1:14600",
+        self, db: str | Path, http: str = "127.0.0.1:8080", link: str = "udp:127.0.0.1:14600",
         key_file: Path | None = None, max_pages: int | None = None,
     ) -> None:  # fmt: skip
         self.store = StationStore(db, max_pages=max_pages)
@@ -101,7 +106,7 @@ class Station:
 
 
 def run(
-    db: Path, http: str, link: str, key_file: Path | None = None, stop: threading.Event | None = None,
+    db: str | Path, http: str, link: str, key_file: Path | None = None, stop: threading.Event | None = None,
     ready: threading.Event | None = None,
 ) -> None:  # fmt: skip
     """Run the station until ``stop`` is set (or Ctrl-C)."""
@@ -116,7 +121,7 @@ def run(
         station.stop()
 
 
-def run_adduser(db: Path, username: str, password: str) -> None:
+def run_adduser(db: str | Path, username: str, password: str) -> None:
     """Add a reviewer account (raises ValueError for a bad or existing name or a short password)."""
     store = StationStore(db)
     try:
@@ -125,7 +130,7 @@ def run_adduser(db: Path, username: str, password: str) -> None:
         store.close()
 
 
-def run_key(db: Path, out: Path) -> Path:
+def run_key(db: str | Path, out: Path) -> Path:
     """Write the station's link key (hex) to ``out`` (mode 0600) for provisioning drones."""
     store = StationStore(db)
     try:
@@ -138,7 +143,7 @@ def run_key(db: Path, out: Path) -> Path:
     return out
 
 
-def run_export(db: Path, dwca: Path | None = None, csv_path: Path | None = None) -> None:
+def run_export(db: str | Path, dwca: Path | None = None, csv_path: Path | None = None) -> None:
     """Write the Darwin Core Archive and/or the CSV."""
     store = StationStore(db)
     try:
@@ -172,16 +177,19 @@ def _cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+DB_HELP = "station database: a SQLite file, or postgresql://user@host[:port]/dbname"
+
+
 def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     """Register ``station`` (and its ``adduser``, ``key``, ``export`` actions) on the ``sylvan`` CLI."""
     p = subparsers.add_parser("station", help="run the base station (link receiver + review web page)")
-    p.add_argument("--db", type=Path, help="station SQLite database")
+    p.add_argument("--db", help=DB_HELP)
     p.add_argument("--http", default="127.0.0.1:8080", help="web page address HOST:PORT")
     p.add_argument("--link", default="udp:127.0.0.1:14600", help="link address udp:HOST:PORT")
     p.add_argument("--key-file", type=Path, default=None, help="link key (hex); default: the database's")
     p.set_defaults(func=_cmd)
     actions = p.add_subparsers(dest="station_action")
-    db_kw = dict(type=Path, required=True, help="station SQLite database")
+    db_kw = dict(required=True, help=DB_HELP)
     add = actions.add_parser("adduser", help="add a reviewer account")
     add.add_argument("--db", **db_kw)
     add.add_argument("--username", required=True)
@@ -203,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, FileNotFoundError, RuntimeError, StoreFullError) as error:
         log.error("%s", error)
         return 2
 

@@ -5,6 +5,10 @@ parts larger than one packet are kept in ``chunks`` until the part is whole, so 
 station restart. Every part is validated before it is stored (metadata against the Sighting schema, images
 as JPEG with the SHA-256 the metadata declares); an invalid part is recorded in ``rejected_parts``, never in
 the review queue. The link acknowledges a chunk only after the transaction holding it has committed.
+
+The logic is written once over :mod:`mission.station.sql`, so the same store runs on SQLite (a file, the
+default) and on PostgreSQL (a ``postgresql://`` DSN, for a fleet: several drones and station processes
+writing one database at once).
 """
 
 from __future__ import annotations
@@ -12,16 +16,17 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
-import sqlite3
 import threading
 import uuid
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 from detection.sighting import PART_METADATA, SightingError, SightingMetadata, is_jpeg
 from mission.link.packet import STATUS_OK, STATUS_REJECTED, DataChunk
-from mission.outbox import OutboxError, SchemaVersionError, check_schema, is_disk_full
+from mission.outbox import OutboxError, SchemaVersionError, check_schema
+from mission.station.sql import Database, DatabaseUnavailableError, open_database
 
 log = logging.getLogger(__name__)
 
@@ -31,11 +36,18 @@ FUTURE_SKEW_LIMIT_S = 300.0
 ACTIONS = ("confirm_new", "assign", "reject")
 STATUS_BY_ACTION = {"confirm_new": "confirmed_new", "assign": "assigned", "reject": "rejected"}
 
-__all__ = ["SchemaVersionError", "StationStore", "StoreFullError", "ReviewError", "ChunkResult"]
+__all__ = [
+    "SchemaVersionError", "StationStore", "StoreFullError", "StoreUnavailableError", "ReviewError",
+    "ChunkResult",
+]  # fmt: skip
 
 
 class StoreFullError(OutboxError):
     """The station's disk (or size cap) is full: the batch was not stored and not acknowledged."""
+
+
+class StoreUnavailableError(StoreFullError):
+    """The database server is unreachable: the batch was not stored and not acknowledged (sent again)."""
 
 
 class ReviewError(ValueError):
@@ -59,87 +71,92 @@ def _parse_utc(text: str) -> datetime:
     return datetime.fromisoformat(text.replace("Z", "+00:00"))
 
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS settings (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS sightings (
-    sighting_id TEXT PRIMARY KEY, drone_id TEXT NOT NULL, metadata TEXT NOT NULL, t_ns INTEGER NOT NULL,
-    time_utc TEXT NOT NULL, lat_deg REAL NOT NULL, lon_deg REAL NOT NULL, alt_m REAL NOT NULL,
-    uncertainty_m REAL NOT NULL, species_id TEXT, novel INTEGER NOT NULL, scores TEXT NOT NULL,
-    model_version TEXT NOT NULL, part_count INTEGER NOT NULL, received_utc TEXT NOT NULL,
-    clock_skew_s REAL NOT NULL, clock_suspect INTEGER NOT NULL DEFAULT 0,
-    status TEXT NOT NULL DEFAULT 'pending', scientific_name TEXT, decided_species_id TEXT,
-    reviewed_by TEXT, reviewed_utc TEXT);
-CREATE INDEX IF NOT EXISTS sightings_status ON sightings (status, novel DESC, time_utc);
-CREATE TABLE IF NOT EXISTS images (
-    sighting_id TEXT NOT NULL, part_index INTEGER NOT NULL, data BLOB NOT NULL, sha256 TEXT NOT NULL,
-    received_utc TEXT NOT NULL, PRIMARY KEY (sighting_id, part_index));
-CREATE TABLE IF NOT EXISTS chunks (
-    sighting_id TEXT NOT NULL, part_index INTEGER NOT NULL, offset INTEGER NOT NULL, total INTEGER NOT NULL,
-    data BLOB NOT NULL, PRIMARY KEY (sighting_id, part_index, offset));
-CREATE TABLE IF NOT EXISTS rejected_parts (
-    sighting_id TEXT NOT NULL, part_index INTEGER NOT NULL, reason TEXT NOT NULL, received_utc TEXT NOT NULL,
-    PRIMARY KEY (sighting_id, part_index));
-CREATE TABLE IF NOT EXISTS decisions (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, sighting_id TEXT NOT NULL, action TEXT NOT NULL,
-    species_id TEXT, scientific_name TEXT, note TEXT NOT NULL, username TEXT NOT NULL,
-    decided_utc TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS catalogue (
-    species_id TEXT PRIMARY KEY, scientific_name TEXT NOT NULL, vernacular_name TEXT,
-    source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS users (
-    username TEXT PRIMARY KEY, password_hash TEXT NOT NULL, created_utc TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS web_sessions (
-    token_sha256 TEXT PRIMARY KEY, username TEXT NOT NULL, csrf TEXT NOT NULL, expires_utc TEXT NOT NULL);
-"""
-
-
 class StationStore:
     """Thread-safe access to the station database (one connection behind a lock).
 
     Args:
-        path: SQLite file, created if missing.
+        path: SQLite file (created if missing), or a PostgreSQL DSN ``postgresql://user@host:port/dbname``
+            (the database must exist; the tables are created on first use).
         max_part_bytes: largest accepted part (bytes).
-        max_pages: optional database size cap in pages (``PRAGMA max_page_count``).
+        max_pages: optional database size cap in pages (``PRAGMA max_page_count``; SQLite only).
+
+    Raises:
+        SchemaVersionError: the database was written by a newer Sylvan (left untouched).
+        StoreUnavailableError: a PostgreSQL server cannot be reached.
+        ValueError: a bad DSN, or ``max_pages`` with PostgreSQL.
     """
 
     def __init__(
         self, path: str | Path, max_part_bytes: int = DEFAULT_MAX_PART_BYTES, max_pages: int | None = None
     ) -> None:
-        self.path = Path(path)
         self.max_part_bytes = max_part_bytes
         self.lock = threading.RLock()
-        self.conn = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False, timeout=10.0)
-        self.conn.row_factory = sqlite3.Row
         try:
-            self.conn.execute("PRAGMA journal_mode=WAL")
-            self.conn.execute("PRAGMA synchronous=FULL")
-            with self.conn:
-                self.conn.execute("BEGIN IMMEDIATE")
-                check_schema(self.conn, SCHEMA_VERSION, "station")
-                for statement in _SCHEMA.split(";"):
-                    if statement.strip():
-                        self.conn.execute(statement)
+            self.db: Database = open_database(path)
+        except DatabaseUnavailableError as error:
+            raise StoreUnavailableError(str(error)) from error
+        self.dialect = self.db.dialect
+        self.path = Path(path) if self.dialect == "sqlite" else self.db.describe()
+        try:
+            if max_pages is not None and self.dialect != "sqlite":
+                raise ValueError("max_pages (a size cap in pages) exists only for a SQLite station database")
+            with self.db.transaction():
+                self.db.lock_schema()
+                check_schema(self.db, SCHEMA_VERSION, "station")
+                for statement in self.db.schema_statements():
+                    self.db.execute(statement)
             if max_pages is not None:
-                self.conn.execute(f"PRAGMA max_page_count={int(max_pages)}")
+                self.db.set_max_pages(max_pages)
         except BaseException:
-            self.conn.close()
+            self.db.close()
             raise
-        self._done: set[tuple[str, int]] = set()
         self._done_status: dict[tuple[str, int], int] = {}
+
+    @property
+    def conn(self) -> Database:
+        """The connection (``execute(sql, params)`` with ``?`` placeholders on either engine)."""
+        return self.db
 
     def close(self) -> None:
         with self.lock:
-            self.conn.close()
+            self.db.close()
+
+    @contextmanager
+    def transaction(self, keys: list[str] | None = None):
+        """Locked write transaction; engine errors for a full disk or a lost server become StoreFullError."""
+        try:
+            with self.lock, self.db.transaction():
+                if keys:
+                    self.db.lock_keys(keys)
+                yield self.db
+        except DatabaseUnavailableError as error:
+            raise StoreUnavailableError(str(error)) from error
+        except self.db.errors as error:
+            if self.db.is_full(error):
+                raise StoreFullError(f"station database {self.path} is full ({error})") from error
+            raise
 
     # -- settings -----------------------------------------------------------------------------------------
     def setting(self, key: str, default: str | None = None) -> str | None:
         with self.lock:
-            row = self.conn.execute("SELECT value FROM settings WHERE key=?", (key,)).fetchone()
+            row = self.db.one("SELECT value FROM settings WHERE key=?", (key,))
         return row[0] if row else default
 
     def set_setting(self, key: str, value: str) -> None:
-        with self.lock, self.conn:
-            self.conn.execute("INSERT OR REPLACE INTO settings (key, value) VALUES (?, ?)", (key, value))
+        with self.transaction() as db:
+            db.execute(
+                "INSERT INTO settings (key, value) VALUES (?, ?) "
+                "ON CONFLICT (key) DO UPDATE SET value=excluded.value",
+                (key, value),
+            )
+
+    def setdefault_setting(self, key: str, value: str) -> str:
+        """The value of ``key``, storing ``value`` first if there is none (race-free across stations)."""
+        with self.transaction() as db:
+            db.execute(
+                "INSERT INTO settings (key, value) VALUES (?, ?) ON CONFLICT (key) DO NOTHING", (key, value)
+            )
+            return db.one("SELECT value FROM settings WHERE key=?", (key,))[0]
 
     # -- ingest ---------------------------------------------------------------------------------------------
     def part_status(self, sighting_id: str, part_index: int) -> int | None:
@@ -147,49 +164,43 @@ class StationStore:
         key = (sighting_id, part_index)
         if key in self._done_status:
             return self._done_status[key]
-        with self.lock:
-            status = self._part_status_db(key)
+        try:
+            with self.lock:
+                status = self._part_status_db(key)
+        except DatabaseUnavailableError:
+            return None  # unknown for now: the chunk is staged and the batch reports the outage
         if status is not None:
             self._done_status[key] = status
         return status
 
     def _part_status_db(self, key: tuple[str, int]) -> int | None:
-        if self.conn.execute(
-            "SELECT 1 FROM rejected_parts WHERE sighting_id=? AND part_index=?", key
-        ).fetchone():
+        if self.db.one("SELECT 1 FROM rejected_parts WHERE sighting_id=? AND part_index=?", key):
             return STATUS_REJECTED
         if key[1] == PART_METADATA:
-            found = self.conn.execute("SELECT 1 FROM sightings WHERE sighting_id=?", (key[0],)).fetchone()
+            found = self.db.one("SELECT 1 FROM sightings WHERE sighting_id=?", (key[0],))
         else:
-            found = self.conn.execute(
-                "SELECT 1 FROM images WHERE sighting_id=? AND part_index=?", key
-            ).fetchone()
+            found = self.db.one("SELECT 1 FROM images WHERE sighting_id=? AND part_index=?", key)
         return STATUS_OK if found else None
 
     def add_chunks(self, chunks: list[DataChunk]) -> list[ChunkResult]:
         """Store a batch of chunks in one transaction; completes, validates and stores whole parts.
 
-        Returns one result per chunk (in order). Raises StoreFullError (batch rolled back) on a full disk.
+        Returns one result per chunk (in order). Raises StoreFullError (batch rolled back) on a full disk,
+        StoreUnavailableError (rolled back) when the database server is unreachable.
         """
         results: list[ChunkResult] = []
         finished: dict[tuple[str, int], int] = {}
-        try:
-            with self.lock, self.conn:
-                self.conn.execute("BEGIN IMMEDIATE")
-                for chunk in chunks:
-                    key = (chunk.sighting_id, chunk.part_index)
-                    status = finished.get(key)
-                    if status is None:
-                        status = self._part_status_db(key)
-                    if status is None:
-                        status = self._add_chunk(key, chunk)
-                    if status is not None:
-                        finished[key] = status
-                    results.append(ChunkResult(chunk, status is not None, status or STATUS_OK))
-        except sqlite3.OperationalError as error:
-            if is_disk_full(error):
-                raise StoreFullError(f"station database {self.path} is full ({error})") from error
-            raise
+        with self.transaction(sorted({chunk.sighting_id for chunk in chunks})):
+            for chunk in chunks:
+                key = (chunk.sighting_id, chunk.part_index)
+                status = finished.get(key)
+                if status is None:
+                    status = self._part_status_db(key)
+                if status is None:
+                    status = self._add_chunk(key, chunk)
+                if status is not None:
+                    finished[key] = status
+                results.append(ChunkResult(chunk, status is not None, status or STATUS_OK))
         self._done_status.update(finished)
         # A chunk of a part finished later in the same batch is covered by the part's DONE.
         return [
@@ -204,19 +215,18 @@ class StationStore:
             return self._reject(key, f"part of {chunk.total} bytes over the {self.max_part_bytes}-byte limit")
         if chunk.offset == 0 and len(chunk.data) == chunk.total:
             return self._complete_part(key, chunk.data)
-        row = self.conn.execute(
-            "SELECT total FROM chunks WHERE sighting_id=? AND part_index=? LIMIT 1", key
-        ).fetchone()
+        row = self.db.one("SELECT total FROM chunks WHERE sighting_id=? AND part_index=? LIMIT 1", key)
         if row is not None and row[0] != chunk.total:
             log.warning("chunk of %s declares %d bytes, earlier chunks %d: dropped", key, chunk.total, row[0])
             return None
-        self.conn.execute(
-            "INSERT OR IGNORE INTO chunks (sighting_id, part_index, offset, total, data) VALUES (?,?,?,?,?)",
+        self.db.execute(
+            'INSERT INTO chunks (sighting_id, part_index, "offset", total, data) VALUES (?,?,?,?,?) '
+            "ON CONFLICT DO NOTHING",
             (*key, chunk.offset, chunk.total, chunk.data),
         )
-        rows = self.conn.execute(
-            "SELECT offset, data FROM chunks WHERE sighting_id=? AND part_index=? ORDER BY offset", key
-        ).fetchall()
+        rows = self.db.all(
+            'SELECT "offset", data FROM chunks WHERE sighting_id=? AND part_index=? ORDER BY "offset"', key
+        )
         buffer, covered = bytearray(), 0
         for offset, data in rows:
             if offset > covered:
@@ -227,14 +237,14 @@ class StationStore:
                 covered = end
         if covered < chunk.total:
             return None
-        self.conn.execute("DELETE FROM chunks WHERE sighting_id=? AND part_index=?", key)
+        self.db.execute("DELETE FROM chunks WHERE sighting_id=? AND part_index=?", key)
         return self._complete_part(key, bytes(buffer))
 
     def _reject(self, key: tuple[str, int], reason: str) -> int:
         log.warning("rejected part %s: %s", key, reason)
-        self.conn.execute(
-            "INSERT OR IGNORE INTO rejected_parts (sighting_id, part_index, reason, received_utc) "
-            "VALUES (?,?,?,?)",
+        self.db.execute(
+            "INSERT INTO rejected_parts (sighting_id, part_index, reason, received_utc) VALUES (?,?,?,?) "
+            "ON CONFLICT DO NOTHING",
             (*key, reason, utc_now_iso()),
         )
         return STATUS_REJECTED
@@ -250,10 +260,11 @@ class StationStore:
             if meta.sighting_id != sighting_id:
                 return self._reject(key, "metadata sighting_id differs from the packet's")
             skew_s = (_parse_utc(meta.time_utc) - _parse_utc(now)).total_seconds()
-            self.conn.execute(
-                "INSERT OR IGNORE INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, "
+            self.db.execute(
+                "INSERT INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, "
                 "lon_deg, alt_m, uncertainty_m, species_id, novel, scores, model_version, part_count, "
-                "received_utc, clock_skew_s, clock_suspect) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?)",
+                "received_utc, clock_skew_s, clock_suspect) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+                "ON CONFLICT DO NOTHING",
                 (
                     sighting_id, meta.drone_id, data.decode(), meta.t_ns, meta.time_utc, meta.lat_deg,
                     meta.lon_deg, meta.alt_m, meta.uncertainty_m, meta.species_id, int(meta.novel),
@@ -270,27 +281,26 @@ class StationStore:
         if not is_jpeg(data):
             return self._reject(key, "image part is not a JPEG")
         digest = hashlib.sha256(data).hexdigest()
-        meta_row = self.conn.execute("SELECT metadata FROM sightings WHERE sighting_id=?", (sighting_id,))
-        meta_row = meta_row.fetchone()
+        meta_row = self.db.one("SELECT metadata FROM sightings WHERE sighting_id=?", (sighting_id,))
         if meta_row is not None:
             meta = SightingMetadata.model_validate_json(meta_row[0])
             if part_index >= meta.part_count or meta.image_sha256[part_index - 1] != digest:
                 return self._reject(key, "image does not match the SHA-256 in the metadata")
-        self.conn.execute(
-            "INSERT OR IGNORE INTO images (sighting_id, part_index, data, sha256, received_utc) "
-            "VALUES (?,?,?,?,?)",
+        self.db.execute(
+            "INSERT INTO images (sighting_id, part_index, data, sha256, received_utc) VALUES (?,?,?,?,?) "
+            "ON CONFLICT DO NOTHING",
             (sighting_id, part_index, data, digest, now),
         )
         return STATUS_OK
 
     def _check_images(self, meta: SightingMetadata) -> None:
         """Images that arrived before their metadata must match it; mismatches are removed and logged."""
-        for part_index, digest in self.conn.execute(
+        for part_index, digest in self.db.all(
             "SELECT part_index, sha256 FROM images WHERE sighting_id=?", (meta.sighting_id,)
-        ).fetchall():
+        ):
             if part_index >= meta.part_count or meta.image_sha256[part_index - 1] != digest:
                 log.error("image %s/%d does not match its metadata: removed", meta.sighting_id, part_index)
-                self.conn.execute(
+                self.db.execute(
                     "DELETE FROM images WHERE sighting_id=? AND part_index=?", (meta.sighting_id, part_index)
                 )
                 self._reject((meta.sighting_id, part_index), "image did not match the metadata")
@@ -299,10 +309,10 @@ class StationStore:
     def counts(self) -> dict[str, int]:
         """Sightings by status, plus images, partial chunks and rejected parts."""
         with self.lock:
-            out = {r[0]: r[1] for r in self.conn.execute("SELECT status, count(*) FROM sightings GROUP BY 1")}
-            out["images"] = self.conn.execute("SELECT count(*) FROM images").fetchone()[0]
-            out["partial_chunks"] = self.conn.execute("SELECT count(*) FROM chunks").fetchone()[0]
-            out["rejected_parts"] = self.conn.execute("SELECT count(*) FROM rejected_parts").fetchone()[0]
+            out = {r[0]: r[1] for r in self.db.all("SELECT status, count(*) FROM sightings GROUP BY status")}
+            for name, table in (("images", "images"), ("partial_chunks", "chunks"),
+                                ("rejected_parts", "rejected_parts")):  # fmt: skip
+                out[name] = self.db.one(f"SELECT count(*) FROM {table}")[0]
         return out
 
     def list_sightings(self, status: str | None = "pending", limit: int = 100, offset: int = 0) -> list[dict]:
@@ -314,49 +324,45 @@ class StationStore:
             args.append(status)
         query += " ORDER BY novel DESC, time_utc, sighting_id LIMIT ? OFFSET ?"
         with self.lock:
-            rows = self.conn.execute(query, (*args, int(limit), int(offset))).fetchall()
+            rows = self.db.dicts(query, (*args, int(limit), int(offset)))
             return [self._row_dict(row) for row in rows]
 
-    def _row_dict(self, row: sqlite3.Row) -> dict:
-        out = dict(row)
+    def _row_dict(self, out: dict) -> dict:
         out["scores"] = json.loads(out["scores"])
         out["novel"] = bool(out["novel"])
         out["clock_suspect"] = bool(out["clock_suspect"])
         out["metadata"] = json.loads(out["metadata"])
         out["images"] = [
             r[0]
-            for r in self.conn.execute(
-                "SELECT part_index FROM images WHERE sighting_id=? ORDER BY part_index", (row["sighting_id"],)
+            for r in self.db.all(
+                "SELECT part_index FROM images WHERE sighting_id=? ORDER BY part_index", (out["sighting_id"],)
             )
         ]
         return out
 
     def get_sighting(self, sighting_id: str) -> dict | None:
         with self.lock:
-            row = self.conn.execute("SELECT * FROM sightings WHERE sighting_id=?", (sighting_id,)).fetchone()
-            if row is None:
+            rows = self.db.dicts("SELECT * FROM sightings WHERE sighting_id=?", (sighting_id,))
+            if not rows:
                 return None
-            out = self._row_dict(row)
-            out["decisions"] = [
-                dict(r)
-                for r in self.conn.execute(
-                    "SELECT * FROM decisions WHERE sighting_id=? ORDER BY id", (sighting_id,)
-                )
-            ]
+            out = self._row_dict(rows[0])
+            out["decisions"] = self.db.dicts(
+                "SELECT * FROM decisions WHERE sighting_id=? ORDER BY id", (sighting_id,)
+            )
         return out
 
     def get_image(self, sighting_id: str, part_index: int) -> bytes | None:
         with self.lock:
-            row = self.conn.execute(
+            row = self.db.one(
                 "SELECT data FROM images WHERE sighting_id=? AND part_index=?", (sighting_id, part_index)
-            ).fetchone()
+            )
         return bytes(row[0]) if row else None
 
     def image_rows(self, sighting_ids: list[str] | None = None) -> list[tuple[str, int, bytes]]:
         with self.lock:
-            rows = self.conn.execute(
+            rows = self.db.all(
                 "SELECT sighting_id, part_index, data FROM images ORDER BY sighting_id, part_index"
-            ).fetchall()
+            )
         wanted = set(sighting_ids) if sighting_ids is not None else None
         return [(r[0], r[1], bytes(r[2])) for r in rows if wanted is None or r[0] in wanted]
 
@@ -368,17 +374,19 @@ class StationStore:
         """Add (or replace) a catalogue species."""
         if not species_id.strip() or not scientific_name.strip():
             raise ReviewError("species_id and scientific_name must not be empty")
-        with self.lock, self.conn:
-            self.conn.execute(
-                "INSERT OR REPLACE INTO catalogue (species_id, scientific_name, vernacular_name, source, "
-                "added_by, added_utc) VALUES (?,?,?,?,?,?)",
+        with self.transaction() as db:
+            db.execute(
+                "INSERT INTO catalogue (species_id, scientific_name, vernacular_name, source, added_by, "
+                "added_utc) VALUES (?,?,?,?,?,?) ON CONFLICT (species_id) DO UPDATE SET "
+                "scientific_name=excluded.scientific_name, vernacular_name=excluded.vernacular_name, "
+                "source=excluded.source, added_by=excluded.added_by, added_utc=excluded.added_utc",
                 (species_id, scientific_name, vernacular_name, source, added_by, utc_now_iso()),
             )
 
     def catalogue(self) -> list[dict]:
         """The species catalogue (what the next flight should know), sorted by id."""
         with self.lock:
-            return [dict(r) for r in self.conn.execute("SELECT * FROM catalogue ORDER BY species_id")]
+            return self.db.dicts("SELECT * FROM catalogue ORDER BY species_id")
 
     def decide(
         self, sighting_id: str, action: str, username: str, note: str = "",
@@ -399,39 +407,36 @@ class StationStore:
             raise ReviewError(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}")
         note = (note or "")[:4000]
         now = utc_now_iso()
-        with self.lock, self.conn:
-            self.conn.execute("BEGIN IMMEDIATE")
-            if not self.conn.execute(
-                "SELECT 1 FROM sightings WHERE sighting_id=?", (sighting_id,)
-            ).fetchone():
+        # Two reviewers deciding at once (or two stations on one PostgreSQL) serialise on the sighting and
+        # on the catalogue, so a species id is taken once.
+        with self.transaction([f"review:{sighting_id}", "catalogue"]) as db:
+            if not db.one("SELECT 1 FROM sightings WHERE sighting_id=?", (sighting_id,)):
                 raise ReviewError(f"no sighting {sighting_id!r}")
             if action == "confirm_new":
                 name = (scientific_name or "").strip()
                 if not name or len(name) > 200:
                     raise ReviewError("confirm_new needs a scientific_name (1-200 characters)")
                 species_id = (species_id or "").strip() or f"new-{uuid.uuid4().hex[:8]}"
-                if self.conn.execute("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)).fetchone():
+                if db.one("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)):
                     raise ReviewError(f"species_id {species_id!r} already exists; use assign")
-                self.conn.execute(
+                db.execute(
                     "INSERT INTO catalogue (species_id, scientific_name, source, added_by, added_utc) "
                     "VALUES (?,?,?,?,?)",
                     (species_id, name, f"sighting:{sighting_id}", username, now),
                 )
             elif action == "assign":
-                row = self.conn.execute(
-                    "SELECT scientific_name FROM catalogue WHERE species_id=?", (species_id or "",)
-                ).fetchone()
+                row = db.one("SELECT scientific_name FROM catalogue WHERE species_id=?", (species_id or "",))
                 if row is None:
                     raise ReviewError(f"assign needs a catalogue species_id; {species_id!r} is unknown")
                 name = row[0]
             else:
                 species_id, name = None, None
-            self.conn.execute(
+            db.execute(
                 "INSERT INTO decisions (sighting_id, action, species_id, scientific_name, note, username, "
                 "decided_utc) VALUES (?,?,?,?,?,?,?)",
                 (sighting_id, action, species_id, name, note, username, now),
             )
-            self.conn.execute(
+            db.execute(
                 "UPDATE sightings SET status=?, scientific_name=?, decided_species_id=?, reviewed_by=?, "
                 "reviewed_utc=? WHERE sighting_id=?",
                 (STATUS_BY_ACTION[action], name, species_id, username, now, sighting_id),
