@@ -1,10 +1,12 @@
 """Occupancy grid over a simulated flight against the world's true obstacles.
 
-A low flight (2.5 m above ground) along a loop through a forest world, rendered by the simulator's stereo
-camera from ground-truth poses; prints the fraction of tree trunks that came within 15 m in view and
-are mapped, and the false obstacle cells as a fraction of the observed free cells.
+A low flight (2.5 m above ground) through a forest world, rendered by the simulator's stereo camera from
+ground-truth poses: either the short loop (a circle of radius 12 m) or a lawnmower over a 40 m x 40 m part
+of the world (legs 8 m apart, a frame every ``--step-m``; it sees many more trunks). Prints the fraction of
+tree trunks that came within 15 m in view and are mapped, and the false obstacle cells as a fraction of
+the observed free cells.
 
-    .venv/bin/python bench/occupancy_sim.py [--frames 60] [--width 320]
+    .venv/bin/python bench/occupancy_sim.py [--flight loop|lawnmower] [--frames 60] [--width 320]
 """
 
 from __future__ import annotations
@@ -37,6 +39,21 @@ def flight_poses(world: World, frames: int, altitude_m: float = 2.5) -> list[np.
         x, y = 12.0 * np.cos(angle), 12.0 * np.sin(angle)
         z = world.terrain_height_m(x, y) + altitude_m
         poses.append(make_transform(rotation_from_rpy(0.0, 0.0, angle + np.pi / 2.0), [x, y, z]))
+    return poses
+
+
+def lawnmower_poses(
+    world: World, half_side_m: float = 20.0, spacing_m: float = 8.0, step_m: float = 1.0, altitude_m=2.5
+) -> list[np.ndarray]:
+    """Back-and-forth legs along x, ``spacing_m`` apart in y, heading along each leg, a pose every step_m."""
+    poses = []
+    ys = np.arange(-half_side_m, half_side_m + 1e-9, spacing_m)
+    for k, y in enumerate(ys):
+        xs = np.arange(-half_side_m, half_side_m + 1e-9, step_m)
+        yaw = 0.0 if k % 2 == 0 else np.pi
+        for x in xs if k % 2 == 0 else xs[::-1]:
+            z = world.terrain_height_m(x, y) + altitude_m
+            poses.append(make_transform(rotation_from_rpy(0.0, 0.0, yaw), [x, y, z]))
     return poses
 
 
@@ -84,12 +101,22 @@ def evaluate(mapper: ObstacleMapper, world: World, poses, seen_range_m: float = 
     }
 
 
-def run(frames: int = 60, width: int = 320, seed: int = 4) -> dict:
-    """Flies the loop, maps it, returns the figures."""
-    with World.build(WorldConfig.model_validate(WORLD), seed) as world:
+def run(
+    frames: int = 60,
+    width: int = 320,
+    seed: int = 4,
+    flight: str = "loop",
+    step_m: float = 1.0,
+    trees_per_ha: float | None = None,
+) -> dict:
+    """Flies the loop (``frames`` poses) or the lawnmower, maps it, returns the figures."""
+    world_dict = {**WORLD, "trees": {**WORLD["trees"]}}
+    if trees_per_ha is not None:
+        world_dict["trees"]["density_per_ha"] = trees_per_ha
+    with World.build(WorldConfig.model_validate(world_dict), seed) as world:
         camera = StereoCamera(StereoCameraConfig(width_px=width, height_px=width * 3 // 4), world)
         mapper = ObstacleMapper(camera.rig)
-        poses = flight_poses(world, frames)
+        poses = flight_poses(world, frames) if flight == "loop" else lawnmower_poses(world, step_m=step_m)
         update_ms = []
         for k, T in enumerate(poses):
             rendered = camera.render(T)
@@ -97,7 +124,7 @@ def run(frames: int = 60, width: int = 320, seed: int = 4) -> dict:
             start = time.perf_counter()
             mapper.update(frame, T)
             update_ms.append(1000 * (time.perf_counter() - start))
-        result = evaluate(mapper, world, poses)
+        result = {"frames": len(poses), **evaluate(mapper, world, poses)}
         result["median_update_ms"] = float(np.median(update_ms))
         return result
 
@@ -106,8 +133,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=60)
     parser.add_argument("--width", type=int, default=320)
+    parser.add_argument("--flight", choices=["loop", "lawnmower"], default="loop")
+    parser.add_argument("--step-m", type=float, default=1.0, help="lawnmower distance between frames")
+    parser.add_argument("--trees-per-ha", type=float, default=None, help="override the world's density")
     args = parser.parse_args()
-    result = run(args.frames, args.width)
+    result = run(
+        args.frames, args.width, flight=args.flight, step_m=args.step_m, trees_per_ha=args.trees_per_ha
+    )
     for key, value in result.items():
         print(f"{key:24s} {value:.2f}" if isinstance(value, float) else f"{key:24s} {value}")
 

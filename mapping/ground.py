@@ -63,7 +63,7 @@ class GroundConfig(BaseModel):
         2.0, gt=0.0, description="points this near the global plane join a zone fit"
     )
     zone_min_points: int = Field(60, ge=3)
-    zone_sample_points: int = Field(300, ge=3)
+    zone_sample_points: int = Field(200, ge=3)
     zone_min_inlier_fraction: float = Field(0.2, gt=0.0, le=1.0)
     zone_iterations: int = Field(40, ge=5)
     zone_attempts: int = Field(3, ge=1, description="RANSAC tries per zone when steep planes win")
