@@ -28,7 +28,9 @@ from mission.link.transports import (
 from mission.outbox import Outbox, SchemaVersionError
 from mission.station import auth
 from mission.station.cli import Station, add_subcommand, run_adduser, run_key
+from mission.station.sql import open_database
 from mission.station.store import StationStore
+from tests.mission.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -55,9 +57,9 @@ def _assert_exactly(db: Path, sightings) -> None:
         store.close()
 
 
-def test_udp_end_to_end_in_process(tmp_path):
+def test_udp_end_to_end_in_process(tmp_path, station_db):  # noqa: F811
     sightings = _fill(tmp_path / "outbox.db", 50, seed=1)
-    station = Station(tmp_path / "station.db", http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
+    station = Station(station_db, http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
     try:
         key = bytes.fromhex(station.store.setting("link_key"))
         outbox = Outbox(tmp_path / "outbox.db")
@@ -69,7 +71,7 @@ def test_udp_end_to_end_in_process(tmp_path):
         assert done
     finally:
         station.stop()
-    _assert_exactly(tmp_path / "station.db", sightings)
+    _assert_exactly(station_db, sightings)
 
 
 def test_mavlink_tunnel_end_to_end(tmp_path):
@@ -175,10 +177,10 @@ def test_sigkill_drone_and_station_mid_transfer(tmp_path):
         assert outbox.pending_count() == 0
 
 
-def test_adduser_key_and_cli_parsing(tmp_path):
+def test_adduser_key_and_cli_parsing(tmp_path, station_db):  # noqa: F811
     import argparse
 
-    db = tmp_path / "station.db"
+    db = station_db
     run_adduser(db, "ana", "correct horse battery")
     with pytest.raises(ValueError, match="already exists"):
         run_adduser(db, "ana", "another password")
@@ -199,22 +201,32 @@ def test_adduser_key_and_cli_parsing(tmp_path):
     args = parser.parse_args(
         ["station", "--db", "x.db", "--http", "127.0.0.1:9", "--link", "udp:127.0.0.1:8"]
     )
-    assert (args.db, args.http, args.link, args.station_action) == (Path("x.db"), "127.0.0.1:9",
+    assert (args.db, args.http, args.link, args.station_action) == ("x.db", "127.0.0.1:9",
                                                                      "udp:127.0.0.1:8", None)  # fmt: skip
+    dsn = "postgresql://sylvan@db.example:5433/station"
+    assert parser.parse_args(["station", "--db", dsn]).db == dsn, "a DSN is kept as typed"
+    assert parser.parse_args(["station", "export", "--db", dsn, "--csv", "o.csv"]).db == dsn
     args = parser.parse_args(["station", "adduser", "--db", "x.db", "--username", "ana"])
     assert args.station_action == "adduser" and args.username == "ana"
 
 
-def test_bad_addresses_and_newer_schema(tmp_path):
+def test_bad_addresses_and_newer_schema(tmp_path, station_db):  # noqa: F811
     with pytest.raises(ValueError, match="udp:"):
         Station(tmp_path / "a.db", http="127.0.0.1:0", link="tcp:127.0.0.1:5")
     with pytest.raises(ValueError, match="--http"):
         Station(tmp_path / "b.db", http="nonsense", link="udp:127.0.0.1:0")
-    db = tmp_path / "station.db"
-    StationStore(db).close()
-    conn = sqlite3.connect(db)
-    conn.execute("UPDATE schema_version SET version = 7")
-    conn.commit()
-    conn.close()
+    store = StationStore(station_db)
+    store.add_species("sp-1", "Gentiana lutea")
+    store.conn.execute("UPDATE schema_version SET version = 7")  # as a newer Sylvan would leave it
+    store.close()
     with pytest.raises(SchemaVersionError, match="newer"):
-        StationStore(db)
+        StationStore(station_db)
+    with pytest.raises(SchemaVersionError, match="newer"):
+        Station(station_db, http="127.0.0.1:0", link="udp:127.0.0.1:0")
+    # Nothing was lost or changed: read the tables directly.
+    db = open_database(str(station_db))
+    try:
+        assert db.one("SELECT scientific_name FROM catalogue")[0] == "Gentiana lutea"
+        assert db.one("SELECT max(version) FROM schema_version")[0] == 7, "the database was left untouched"
+    finally:
+        db.close()

@@ -16,6 +16,7 @@ from mission.link.packet import DataChunk
 from mission.station import auth
 from mission.station.store import StationStore
 from mission.station.web import create_app
+from tests.mission.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
 
 PASSWORD = "a long enough password"
 
@@ -26,8 +27,8 @@ def ingest(store: StationStore, sightings) -> None:
 
 
 @pytest.fixture()
-def station(tmp_path):
-    store = StationStore(tmp_path / "station.db")
+def station(station_db):  # noqa: F811 - every test using it runs on SQLite and on PostgreSQL
+    store = StationStore(station_db)
     auth.add_user(store, "ana", PASSWORD)
     store.add_species("sp-1", "Gentiana lutea", "great yellow gentian")
     rng = np.random.default_rng(5)
