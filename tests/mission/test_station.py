@@ -110,7 +110,16 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _station_count(db: Path) -> int:
+def _station_count(db: Path | str) -> int:
+    """Images stored so far, read by a separate connection (0 while the database is not there yet)."""
+    if isinstance(db, str):
+        import psycopg
+
+        try:
+            with psycopg.connect(db, connect_timeout=5) as conn:
+                return conn.execute("SELECT count(*) FROM images").fetchone()[0]
+        except psycopg.Error:
+            return 0
     try:
         conn = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5)
         try:
@@ -130,7 +139,7 @@ def _wait_for(predicate, timeout_s: float) -> bool:
     return False
 
 
-def test_sigkill_drone_and_station_mid_transfer(tmp_path):
+def test_sigkill_drone_and_station_mid_transfer(tmp_path, station_db):  # noqa: F811
     """Real processes over UDP on loopback, each killed with SIGKILL mid-transfer and restarted."""
     n = 150
     sightings = _fill(tmp_path / "outbox.db", n, seed=3, burst=2, burst_px=48)
@@ -139,7 +148,7 @@ def test_sigkill_drone_and_station_mid_transfer(tmp_path):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     link_port, http_port = _free_port(), _free_port()
     station_cmd = [sys.executable, "-m", "mission.station.cli", "station",
-                   "--db", str(tmp_path / "station.db"),
+                   "--db", str(station_db),
                    "--http", f"127.0.0.1:{http_port}", "--link", f"udp:127.0.0.1:{link_port}",
                    "--key-file", str(key_file)]  # fmt: skip
     # Paced so the transfer lasts several seconds and both kills land mid-transfer.
@@ -157,14 +166,14 @@ def test_sigkill_drone_and_station_mid_transfer(tmp_path):
     try:
         station = start(station_cmd)
         drone = start(drone_cmd)
-        assert _wait_for(lambda: _station_count(tmp_path / "station.db") > images_total // 5, 60)
+        assert _wait_for(lambda: _station_count(station_db) > images_total // 5, 60)
         drone.send_signal(signal.SIGKILL)
         drone.wait(10)
         drone = start(drone_cmd)
-        assert _wait_for(lambda: _station_count(tmp_path / "station.db") > images_total // 2, 60)
+        assert _wait_for(lambda: _station_count(station_db) > images_total // 2, 60)
         station.send_signal(signal.SIGKILL)
         station.wait(10)
-        assert _station_count(tmp_path / "station.db") < images_total, "the kill landed mid-transfer"
+        assert _station_count(station_db) < images_total, "the kill landed mid-transfer"
         station = start(station_cmd)
         assert drone.wait(120) == 0, "the drone delivered everything after both restarts"
     finally:
@@ -172,7 +181,7 @@ def test_sigkill_drone_and_station_mid_transfer(tmp_path):
             if proc.poll() is None:
                 proc.send_signal(signal.SIGKILL)
                 proc.wait(10)
-    _assert_exactly(tmp_path / "station.db", sightings)
+    _assert_exactly(station_db, sightings)
     with Outbox(tmp_path / "outbox.db") as outbox:
         assert outbox.pending_count() == 0
 
