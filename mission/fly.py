@@ -1,0 +1,258 @@
+"""``sylvan fly``: a complete simulated survey flown on the estimate, ending in a report a person can open.
+
+``run(report_dir, world=None, seed=None, mission=None)`` builds the scenario (the default world when no file
+is given), plans the lawnmower over the mission area (the world's survey area when no mission file is
+given), checks the mission before take-off, flies it in closed loop (:class:`mission.runner.MissionRunner`
+on :class:`mission.runner.SimVehicle`) and writes ``report.json`` + ``report.md`` (see
+:mod:`mission.report`).
+
+Speed: rendering dominates the simulator, so the camera is rendered at ``camera_width_px`` (320 x 240 by
+default; the scenario's own size with ``camera_width_px=None``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from mapping.estimator import Estimator, EstimatorConfig
+from mapping.evaluation import absolute_trajectory_error
+from mapping.imu_preintegration import EUROC_IMU_NOISE
+from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
+from mapping.occupancy import OccupancyConfig
+from mission.astar import tour_length_m, true_obstacle_view
+from mission.mission_config import MissionConfig, check_mission, load_mission
+from mission.report import FlightSummary, coverage_fraction, write_report
+from mission.runner import MissionRunner, RunnerConfig, SimVehicle
+from mission.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
+from sim.scenario import Scenario, load_scenario
+from sim.simulator import Simulator
+
+logger = logging.getLogger(__name__)
+
+SAFETY_MARGIN_M = 0.35  # grown onto the vehicle radius in the planner's grid and the A* reference
+
+
+def plan_waypoints(
+    mission: MissionConfig, scenario: Scenario, polygon: np.ndarray, max_range_m: float
+) -> tuple[np.ndarray, float]:
+    """Lawnmower waypoints over the polygon and the line spacing used (m)."""
+    spacing = mission.line_spacing_m or line_spacing_m(
+        footprint_width_m(
+            mission.altitude_agl_m, scenario.camera.hfov_deg, scenario.camera.pitch_down_deg, max_range_m
+        ),
+        mission.overlap,
+    )
+    angle = None if mission.sweep_angle_deg is None else np.radians(mission.sweep_angle_deg)
+    lines = lawnmower(polygon, spacing, angle, mission.inset_m)
+    return lines_to_waypoints(lines), spacing
+
+
+def _scenario_for_flight(scenario: Scenario, camera_width_px: int | None) -> Scenario:
+    if camera_width_px is None:
+        return scenario
+    camera = scenario.camera
+    height = max(16, round(camera.height_px * camera_width_px / camera.width_px))
+    return scenario.model_copy(
+        update={"camera": camera.model_copy(update={"width_px": camera_width_px, "height_px": height})}
+    )
+
+
+def run(
+    report_dir: str | Path,
+    world: str | Path | Scenario | None = None,
+    seed: int | None = None,
+    mission: str | Path | MissionConfig | None = None,
+    camera_width_px: int | None = 320,
+    known_map: bool = False,
+    progress: bool = True,
+    runner_config: RunnerConfig | None = None,
+    link_loss_s: tuple[float, float] | None = None,
+) -> FlightSummary:
+    """Flies one simulated survey and writes the report.
+
+    Args:
+        report_dir: where report.json, report.md and the images go.
+        world: scenario YAML (or a Scenario); None = the default world.
+        seed: overrides the scenario's seed.
+        mission: mission YAML (or a MissionConfig); None = the world's survey area with default settings.
+        camera_width_px: render width (aspect kept); None keeps the scenario's.
+        known_map: check the waypoints against the world's obstacles before take-off (as with a prior map).
+        progress: a tqdm bar over the mission time.
+        runner_config: loop settings.
+        link_loss_s: (start, end) of a simulated vehicle-link outage, seconds.
+
+    Raises:
+        MissionError, ScenarioError: bad input, before take-off.
+    """
+    if isinstance(world, Scenario):
+        scenario = world if seed is None else world.model_copy(update={"seed": int(seed)})
+    else:
+        scenario = load_scenario(world, seed)
+    scenario = _scenario_for_flight(scenario, camera_width_px)
+    if isinstance(mission, MissionConfig):
+        mission_config = mission
+    elif mission is not None:
+        mission_config = load_mission(mission)
+    else:
+        area = scenario.world.survey_area
+        vertices = [
+            (area.xmin_m, area.ymin_m),
+            (area.xmax_m, area.ymin_m),
+            (area.xmax_m, area.ymax_m),
+            (area.xmin_m, area.ymax_m),
+        ]
+        mission_config = MissionConfig(area={"frame": "enu", "vertices": vertices})
+    inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
+    mapper_config = ObstacleMapperConfig(occupancy=OccupancyConfig(vehicle_radius_m=inflation))
+    runner_config = runner_config or RunnerConfig()
+
+    with Simulator(scenario) as sim:
+        home = sim.tangent_plane
+        polygon = mission_config.polygon_enu(home)
+        waypoints, spacing = plan_waypoints(mission_config, scenario, polygon, mapper_config.max_range_m)
+        obstacles = sim.world.obstacles()
+        check_mission(
+            mission_config,
+            waypoints,
+            terrain_height_m=sim.world.terrain_height_m,
+            obstacles=obstacles if known_map else None,
+            obstacle_clearance_m=inflation,
+        )
+        logger.info("survey: %d waypoints, line spacing %.1f m", len(waypoints), spacing)
+        rig = sim.camera.rig
+        estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
+        mapper = ObstacleMapper(rig, mapper_config)
+        vehicle = SimVehicle(sim, link_loss_s)
+        runner = MissionRunner(
+            vehicle,
+            estimator,
+            mapper,
+            mission_config,
+            waypoints,
+            (0.0, 0.0),
+            runner_config,
+            truth=sim.ground_truth,
+        )
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(waypoints), desc="waypoints", unit="wp")
+
+        def on_cycle(phase) -> None:
+            if bar is not None:
+                done = runner.machine.index
+                bar.set_postfix_str(f"{phase.value} t={sim.t_s:.0f}s", refresh=False)
+                bar.update(max(0, done - bar.n))
+
+        log = runner.run(on_cycle)
+        if bar is not None:
+            bar.close()
+        summary = _summarise(
+            runner, log, sim, scenario, mission_config, polygon, waypoints, spacing, inflation, obstacles
+        )
+        write_report(
+            report_dir,
+            summary,
+            np.array([s.position_world_m for s in log.estimated]),
+            np.array([s.position_world_m for s in log.truth]),
+            np.array([s.t_ns * 1e-9 for s in log.estimated]),
+            waypoints,
+            polygon,
+            [
+                o
+                for o in obstacles
+                if o.kind == "tree" or o.height_m >= mission_config.altitude_agl_m - inflation
+            ],
+            mapper.grid,
+            [r.status for r in runner.machine.results],
+        )
+    logger.info("report written to %s", Path(report_dir) / "report.md")
+    return summary
+
+
+def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing, inflation, obstacles):
+    truth = np.array([s.position_world_m for s in log.truth]).reshape(-1, 3)
+    est = np.array([s.position_world_m for s in log.estimated]).reshape(-1, 3)
+    airborne = (
+        truth[truth[:, 2] - np.array([sim.world.terrain_height_m(x, y) for x, y in truth[:, :2]]) > 0.3]
+        if len(truth)
+        else truth
+    )
+    path_length = (
+        float(np.sum(np.linalg.norm(np.diff(airborne[:, :2], axis=0), axis=1))) if len(airborne) > 1 else 0.0
+    )
+    margin = 10.0
+    lo = np.minimum(polygon.min(axis=0), 0.0) - margin
+    hi = np.maximum(polygon.max(axis=0), 0.0) + margin
+    view = true_obstacle_view(obstacles, mission.altitude_agl_m, inflation, (lo[0], hi[0], lo[1], hi[1]))
+    tour = np.vstack([[0.0, 0.0], waypoints, [0.0, 0.0]])
+    astar_length, reachable = tour_length_m(view, tour)
+    ate = float("nan")
+    if len(est) and len(est) == len(truth):
+        ate = float(absolute_trajectory_error(log.estimated, log.truth, alignment="none").translation_m.rmse)
+    survey = np.array([p in ("transit", "survey") for p in log.phases])
+    track = truth[: len(survey)][survey[: len(truth)]] if len(truth) else truth
+    machine = runner.machine
+    return FlightSummary(
+        collisions=len(sim.collisions),
+        waypoints_total=len(waypoints),
+        waypoints_reached=machine.waypoints_reached,
+        path_length_m=path_length,
+        astar_length_m=float(astar_length),
+        ate_rmse_m=ate,
+        duration_s=float(sim.t_s),
+        waypoints_reachable=int(sum(reachable[1:-1])),
+        waypoints_unreachable_reported=machine.waypoints_unreachable,
+        path_ratio=path_length / astar_length if astar_length > 0 else None,
+        coverage_fraction=coverage_fraction(polygon, track[:, :2], spacing / 2) if len(track) else 0.0,
+        failsafe=machine.failsafe_reason,
+        completed=machine.phase.value == "done",
+        crashed=bool(sim.crashed),
+        seed=scenario.seed,
+        altitude_agl_m=mission.altitude_agl_m,
+        planner_ms_median=float(np.median(log.planner_ms)) if log.planner_ms else 0.0,
+        cycle_ms_median=float(np.median(log.cycle_ms)) if log.cycle_ms else 0.0,
+        collision_details=[
+            {
+                "t_s": c.t_ns * 1e-9,
+                "kind": c.kind,
+                "position_world_m": list(c.position_world_m),
+                "speed_mps": c.speed_mps,
+            }
+            for c in sim.collisions
+        ],
+        unreachable=[list(u) for u in log.unreachable],
+    )
+
+
+def add_subcommand(subparsers) -> argparse.ArgumentParser:
+    """Registers ``fly [--world SCENARIO.yaml] [--seed N] [--mission MISSION.yaml] --report DIR``."""
+    parser = subparsers.add_parser("fly", help="fly a simulated survey mission and write a report")
+    parser.add_argument("--world", type=Path, default=None, help="scenario YAML (default world when omitted)")
+    parser.add_argument("--seed", type=int, default=None, help="overrides the scenario seed")
+    parser.add_argument("--mission", type=Path, default=None, help="mission YAML (default: the world's area)")
+    parser.add_argument("--report", type=Path, required=True, help="directory for report.md / report.json")
+    parser.add_argument("--camera-width", type=int, default=320, help="render width in pixels (default 320)")
+    parser.add_argument(
+        "--known-map", action="store_true", help="check waypoints against the world's obstacles"
+    )
+    parser.set_defaults(func=_main)
+    return parser
+
+
+def _main(args) -> int:
+    summary = run(
+        args.report,
+        args.world,
+        args.seed,
+        args.mission,
+        camera_width_px=args.camera_width,
+        known_map=args.known_map,
+    )
+    print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
+    return 0 if summary.collisions == 0 else 1

@@ -1,0 +1,292 @@
+"""The closed loop: sensors -> Estimator -> ObstacleMapper -> navigator (state machine, tangent bug, follower)
+-> vehicle, plus the detector hook.
+
+The runner only talks to a :class:`VehicleLink` (a small protocol: sensor messages and time in, setpoints
+out, link and landed flags), so the same loop drives the in-process simulator (:class:`SimVehicle`) now and a
+MAVLink vehicle later. It navigates on the ESTIMATED pose and the ESTIMATED map only; the simulator's ground
+truth is read by an optional ``truth`` callable for the report, never by the navigator.
+
+One control cycle per stereo frame (10 Hz by default): every message goes to the estimator, the frame and the
+estimate go to the mapper (not while the estimator is initialising or lost) and to the detector hook, then
+the state machine and the planner decide the setpoint sent for the next cycle.
+
+Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the ground plane the mapper's ground
+segmenter last fitted (evaluated under the vehicle; home's ground level until one is fitted).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mapping.messages import Message, NavState, NavStatus, StereoFrame
+from mapping.obstacle_map import ObstacleMapper
+from mission.follower import FollowerConfig, WaypointFollower
+from mission.mapview import GridView
+from mission.mission_config import MissionConfig
+from mission.state_machine import Action, MissionInputs, MissionStateMachine, Phase
+from mission.tangent_bug import PlanStatus, TangentBug, TangentBugConfig
+from sim.controller import VelocitySetpoint
+
+logger = logging.getLogger(__name__)
+
+DetectorHook = Callable[[StereoFrame, NavState], None]
+
+
+def no_detector(frame: StereoFrame, state: NavState) -> None:
+    """The default detector hook: does nothing (a later issue plugs the Spotter in)."""
+
+
+class VehicleLink(Protocol):
+    """What the runner needs from a vehicle (simulated in-process, or MAVLink)."""
+
+    def poll(self) -> list[Message]:
+        """Sensor messages since the last call, in time order (blocks for at most one control period)."""
+        ...
+
+    def send(self, setpoint: VelocitySetpoint) -> None:
+        """Commands the vehicle (world ENU velocity + yaw)."""
+        ...
+
+    def time_ns(self) -> int: ...
+
+    def link_ok(self) -> bool: ...
+
+    def landed(self) -> bool: ...
+
+
+class SimVehicle:
+    """The in-process simulator as a :class:`VehicleLink`: each poll steps it to the next stereo frame."""
+
+    def __init__(self, simulator, link_loss_s: tuple[float, float] | None = None) -> None:
+        self.sim = simulator
+        self.link_loss_s = link_loss_s  # (start, end) to test the link failsafe
+
+    def poll(self) -> list[Message]:
+        messages: list[Message] = []
+        for _ in range(10_000):  # at most one frame period at any sane IMU rate
+            batch = self.sim.step()
+            messages.extend(batch)
+            if any(isinstance(m, StereoFrame) for m in batch):
+                break
+        return messages
+
+    def send(self, setpoint: VelocitySetpoint) -> None:
+        if self.link_ok():
+            self.sim.set_setpoint(setpoint)
+
+    def time_ns(self) -> int:
+        return int(self.sim.t_ns)
+
+    def link_ok(self) -> bool:
+        if self.link_loss_s is None:
+            return True
+        return not self.link_loss_s[0] <= self.sim.t_s < self.link_loss_s[1]
+
+    def landed(self) -> bool:
+        return bool(self.sim.landed or self.sim.crashed)
+
+    def crashed(self) -> bool:
+        return bool(self.sim.crashed)
+
+
+@dataclass
+class RunnerConfig:
+    """Closed-loop settings beyond the mission file."""
+
+    planner: TangentBugConfig = field(default_factory=TangentBugConfig)
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    ready_s: float = 1.0  # the estimate must be usable this long before take-off
+    land_speed_mps: float = 0.5
+    climb_speed_mps: float = 1.0
+    hold_gain: float = 0.8  # x, y hold during take-off and landing, 1/s
+    max_mission_s: float = 1800.0  # hard deadline of the loop itself
+
+
+@dataclass
+class FlightLog:
+    """What happened, for the report (estimated states; truth only when a truth callable was given)."""
+
+    estimated: list[NavState] = field(default_factory=list)
+    truth: list[NavState] = field(default_factory=list)
+    phases: list[str] = field(default_factory=list)
+    setpoints: list[np.ndarray] = field(default_factory=list)
+    cycle_ms: list[float] = field(default_factory=list)
+    planner_ms: list[float] = field(default_factory=list)
+    unreachable: list[tuple[int, str]] = field(default_factory=list)
+    map_updates: int = 0
+
+
+class MissionRunner:
+    """Flies a mission over a vehicle link on the estimate.
+
+    Args:
+        vehicle: the vehicle link.
+        estimator: a :class:`mapping.estimator.Estimator` (anything with ``process(msg) -> NavState | None``).
+        mapper: the :class:`ObstacleMapper` whose grid the planner flies on.
+        mission: the mission (altitude, speed, failsafes).
+        waypoints_xy_m: (N, 2) survey waypoints, ENU.
+        home_xy_m: where to return.
+        config: loop settings.
+        detector: the detector hook, called with every frame and its estimate.
+        truth: optional callable returning the true NavState now (report only).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleLink,
+        estimator,
+        mapper: ObstacleMapper,
+        mission: MissionConfig,
+        waypoints_xy_m: np.ndarray,
+        home_xy_m=(0.0, 0.0),
+        config: RunnerConfig | None = None,
+        detector: DetectorHook = no_detector,
+        truth: Callable[[], NavState] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.estimator = estimator
+        self.mapper = mapper
+        self.mission = mission
+        self.config = config or RunnerConfig()
+        self.detector = detector
+        self.truth = truth
+        planner_config = self.config.planner.model_copy(update={"max_speed_mps": mission.speed_mps})
+        self.planner = TangentBug(GridView(mapper.grid), planner_config)
+        follower_config = self.config.follower.model_copy(update={"max_speed_mps": mission.speed_mps})
+        self.follower = WaypointFollower(follower_config)
+        self.machine = MissionStateMachine(
+            np.asarray(waypoints_xy_m, dtype=float),
+            np.asarray(home_xy_m, dtype=float),
+            mission.altitude_agl_m,
+            mission.failsafe,
+        )
+        self.log = FlightLog()
+        self.state: NavState | None = None
+        self._ready_since: float | None = None
+        self._goal: np.ndarray | None = None
+        self._goal_status = "active"
+        self._hold_xy: np.ndarray | None = None
+        self._ground_z = 0.0
+        self._last_t_s: float | None = None
+
+    # ------------------------------------------------------------------------------------- sensing
+    def _ground_height(self, xy: np.ndarray) -> float:
+        plane = getattr(self.mapper.ground, "plane", None)
+        if self.mission.altitude_reference == "terrain" and plane is not None:
+            n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
+            if abs(n[2]) > 0.8:
+                z = -(n[0] * xy[0] + n[1] * xy[1] + d) / n[2]
+                if np.isfinite(z) and abs(z - self._ground_z) < 3.0:
+                    self._ground_z += 0.3 * (z - self._ground_z)  # smooth the plane's frame-to-frame jitter
+        return self._ground_z
+
+    def _ingest(self, messages: list[Message]) -> None:
+        for message in messages:
+            state = self.estimator.process(message)
+            if state is None:
+                continue
+            self.state = state
+            self.log.estimated.append(state)
+            if self.truth is not None:
+                self.log.truth.append(self.truth())
+            if isinstance(message, StereoFrame) and state.status in (NavStatus.OK, NavStatus.DEGRADED):
+                if state.position_world_m[2] - self._ground_z > 0.8:  # not the ground under the gear
+                    update = self.mapper.update(message, state.T_world_body)
+                    self.log.map_updates += int(update.applied)
+                self.detector(message, state)
+
+    # --------------------------------------------------------------------------------------- cycle
+    def step(self) -> Phase:
+        """One control cycle; returns the mission phase."""
+        start = time.perf_counter()
+        self._ingest(self.vehicle.poll())
+        t_s = self.vehicle.time_ns() * 1e-9
+        dt = 0.1 if self._last_t_s is None else t_s - self._last_t_s
+        self._last_t_s = t_s
+        state = self.state
+        if state is None or not np.all(np.isfinite(state.position_world_m)):
+            self.vehicle.send(VelocitySetpoint(np.zeros(3)))
+            self.log.cycle_ms.append(1000 * (time.perf_counter() - start))
+            return self.machine.phase
+        xy = state.position_world_m[:2]
+        yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
+        ground = self._ground_height(xy)
+        height = float(state.position_world_m[2] - ground)
+        if self.machine.phase is Phase.IDLE:
+            usable = state.status in (NavStatus.OK, NavStatus.DEGRADED)
+            self._ready_since = (self._ready_since or t_s) if usable else None
+            if self._ready_since is not None and t_s - self._ready_since >= self.config.ready_s:
+                self.machine.start(t_s)
+                self._hold_xy = xy.copy()
+                self.follower.reset(yaw)
+        inputs = MissionInputs(
+            t_s, xy, height, state.status, self.vehicle.link_ok(), self._goal_status, self.vehicle.landed()
+        )
+        command = self.machine.update(inputs)
+        t0 = time.perf_counter()
+        setpoint = self._setpoint(command, xy, yaw, height, dt)
+        self.log.planner_ms.append(1000 * (time.perf_counter() - t0))
+        self.vehicle.send(setpoint)
+        self.log.phases.append(command.phase.value)
+        self.log.setpoints.append(np.concatenate([setpoint.velocity_world_mps, [setpoint.yaw_rad or 0.0]]))
+        self.log.cycle_ms.append(1000 * (time.perf_counter() - start))
+        return command.phase
+
+    def _hold(self, xy: np.ndarray) -> np.ndarray:
+        if self._hold_xy is None:
+            self._hold_xy = xy.copy()
+        return np.clip(self.config.hold_gain * (self._hold_xy - xy), -0.5, 0.5)
+
+    def _setpoint(self, command, xy, yaw, height, dt) -> VelocitySetpoint:
+        c = self.config
+        target_height = self.mission.altitude_agl_m
+        if command.action is Action.NAVIGATE:
+            goal = command.goal_xy
+            if self._goal is None or not np.allclose(goal, self._goal):
+                self._goal = goal.copy()
+                self.planner.set_goal(goal, xy)
+            plan = self.planner.step(xy)
+            self._goal_status = plan.status.value
+            if plan.status is PlanStatus.UNREACHABLE:
+                index = command.waypoint_index if command.waypoint_index is not None else -1
+                self.log.unreachable.append((index, plan.reason))
+            self._hold_xy = None
+            return self.follower.update(plan.direction_xy, plan.speed_mps, target_height - height, dt, yaw)
+        self._goal = None
+        self._goal_status = "active"
+        if command.action is Action.CLIMB:
+            vz = float(np.clip(target_height - height, 0.2, c.climb_speed_mps))
+            v = self._hold(xy)
+            return VelocitySetpoint(np.array([v[0], v[1], vz]), yaw_rad=self.follower.state.yaw_rad)
+        if command.action is Action.HOVER:
+            sp = self.follower.update(np.zeros(2), 0.0, target_height - height, dt, yaw)
+            return sp
+        if command.action is Action.LAND:
+            v = self._hold(xy)
+            return VelocitySetpoint(
+                np.array([v[0], v[1], -c.land_speed_mps]), yaw_rad=self.follower.state.yaw_rad
+            )
+        return VelocitySetpoint(np.zeros(3), yaw_rad=None)
+
+    def run(self, on_cycle: Callable[[Phase], None] | None = None) -> FlightLog:
+        """Cycles until the mission is done, the vehicle crashed, or ``max_mission_s`` of vehicle time."""
+        deadline_ns = self.vehicle.time_ns() + int(self.config.max_mission_s * 1e9)
+        while self.vehicle.time_ns() < deadline_ns:
+            phase = self.step()
+            if on_cycle is not None:
+                on_cycle(phase)
+            if phase is Phase.DONE:
+                break
+            crashed = getattr(self.vehicle, "crashed", None)
+            if crashed is not None and crashed():
+                logger.warning("the vehicle crashed; mission ends")
+                break
+        else:
+            logger.warning("mission loop deadline (%.0f s) reached", self.config.max_mission_s)
+        return self.log
