@@ -177,6 +177,77 @@ def match_stereo(
     return disparity.astype(np.float32), good
 
 
+def refine_disparity_ncc(
+    image_left: np.ndarray,
+    image_right: np.ndarray,
+    points_left_px: np.ndarray,
+    disparity_px: np.ndarray,
+    half_window_px: int = 5,
+    search_px: int = 2,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Refines disparities by a row-constrained zero-mean NCC search with a parabola sub-pixel fit.
+
+    KLT's left-right matches on real rectified pairs (KITTI) come out ~0.1 px short of the disparity the
+    temporal tracks imply, which stretches the VO path by ~0.7 %; a zero-mean normalised correlation on the
+    rectified row (insensitive to the cameras' gain and offset) removes most of it. Each point's
+    ``(2 h + 1)^2`` left patch, centred on its nearest pixel, is compared with right patches at the integer
+    disparities within ``search_px`` of the given one; the best score and its two neighbours give the
+    sub-pixel disparity. Vectorised over the points (one numpy gather, no per-point loop).
+
+    Args:
+        image_left, image_right: uint8 rectified grey images.
+        points_left_px: (N, 2) left points.
+        disparity_px: (N,) initial disparities (e.g. from KLT).
+        half_window_px: patch half side ``h``, pixels.
+        search_px: integer search radius around the initial disparity, pixels.
+
+    Returns:
+        (disparity (N,) float32 pixels, score (N,) float32 NCC of the best match in [-1, 1]; -1 where the
+        best match sits on the edge of the search range or the patch is flat).
+    """
+    n = points_left_px.shape[0]
+    if n == 0:
+        return np.zeros(0, np.float32), np.zeros(0, np.float32)
+    height, width = image_left.shape
+    h, s = half_window_px, search_px
+    u = np.round(points_left_px[:, 0]).astype(np.int64)
+    v = np.round(points_left_px[:, 1]).astype(np.int64)
+    # Disparity of the nearest-pixel patch: the disparity field is locally constant over a sub-pixel shift.
+    d_int = np.round(disparity_px).astype(np.int64)
+    offsets = np.arange(-h, h + 1)
+    rows = np.clip(v[:, None] + offsets, 0, height - 1)  # (N, P)
+    cols_left = np.clip(u[:, None] + offsets, 0, width - 1)
+    strip = np.arange(-h - s, h + s + 1)  # right columns around u - d_int covering every candidate
+    cols_right = np.clip((u - d_int)[:, None] + strip, 0, width - 1)  # (N, P + 2 s)
+    left = image_left[rows[:, :, None], cols_left[:, None, :]].astype(np.float32)  # (N, P, P)
+    right = image_right[rows[:, :, None], cols_right[:, None, :]].astype(np.float32)  # (N, P, P + 2 s)
+    size = 2 * h + 1
+    left -= left.mean(axis=(1, 2), keepdims=True)
+    left_norm = np.sqrt((left * left).sum(axis=(1, 2)))
+    windows = np.lib.stride_tricks.sliding_window_view(right, size, axis=2)  # (N, P, 2 s + 1, P)
+    # Candidate k is right column u - d_int - s + k - ...: window k starts at strip index k, i.e. disparity
+    # d_int + s - k.
+    cross = np.einsum("npq,npkq->nk", left, windows)
+    win_sum = windows.sum(axis=(1, 3))
+    win_sq = np.einsum("npkq,npkq->nk", windows, windows)
+    var = np.maximum(win_sq - win_sum * win_sum / (size * size), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        score = cross / (left_norm[:, None] * np.sqrt(var))
+    score = np.where(np.isfinite(score), score, -1.0)
+    best = score.argmax(axis=1)
+    index = np.arange(n)
+    interior = (best > 0) & (best < 2 * s)
+    b = np.clip(best, 1, 2 * s - 1)
+    s0, s1, s2 = score[index, b - 1], score[index, b], score[index, b + 1]
+    curvature = s0 - 2.0 * s1 + s2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        delta = np.where(curvature < -1e-9, 0.5 * (s0 - s2) / curvature, 0.0)
+    # Index k <-> disparity d_int + s - k, so a sub-pixel step +delta in k is -delta in disparity.
+    disparity = (d_int + s - b).astype(np.float64) - delta
+    best_score = np.where(interior, s1, -1.0)
+    return disparity.astype(np.float32), best_score.astype(np.float32)
+
+
 def triangulate_rectified(
     points_px: np.ndarray,
     disparity_px: np.ndarray,

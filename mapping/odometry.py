@@ -33,6 +33,7 @@ from mapping.features import (
     detect_features,
     image_is_usable,
     match_stereo,
+    refine_disparity_ncc,
     to_grey,
     track_klt,
     triangulate_rectified,
@@ -89,6 +90,11 @@ class VoConfig(BaseModel):
     max_prediction_gap_s: float = Field(1.0, gt=0.0, description="no motion prediction over longer gaps")
     klt_backward_check: bool = Field(False, description="forward-backward check of the temporal tracks")
     stereo_backward_check: bool = Field(False, description="forward-backward check of the right matches")
+    stereo_ncc_half_window_px: int = Field(
+        5, ge=0, le=15, description="half side of the NCC patch refining each right match; 0: KLT only"
+    )
+    stereo_ncc_min_score: float = Field(0.5, ge=-1.0, le=1.0, description="NCC below this: no right match")
+    stereo_ncc_max_shift_px: float = Field(1.0, gt=0.0, description="NCC moving a match further: rejected")
     ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
     ba_iterations: int = Field(4, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
 
@@ -409,11 +415,24 @@ class StereoOdometry:
         c = self.config
         max_disparity = min(0.5 * self.rig.cam0.width_px, self._K[0, 0] * self._baseline_m / 0.5)
         min_disparity = max(c.min_disparity_px, self._K[0, 0] / c.max_depth_baselines)
-        return match_stereo(
+        disparity, good = match_stereo(
             left, right, points_px, guess_px, c.stereo_window_px, c.stereo_levels,
             c.stereo_max_row_error_px, c.fb_max_px, min_disparity, max_disparity,
             backward_check=c.stereo_backward_check,
         )  # fmt: skip
+        if c.stereo_ncc_half_window_px == 0 or not good.any():
+            return disparity, good
+        # KLT's disparities are biased short on real pairs; a row NCC fit removes it (see the function).
+        index = np.flatnonzero(good)
+        refined, score = refine_disparity_ncc(
+            left, right, points_px[index], disparity[index], c.stereo_ncc_half_window_px
+        )
+        shift = np.abs(refined - disparity[index])
+        keep = (score >= c.stereo_ncc_min_score) & (shift <= c.stereo_ncc_max_shift_px)
+        keep &= (refined >= min_disparity) & (refined <= max_disparity)
+        disparity[index] = refined
+        good[index[~keep]] = False
+        return disparity, good
 
     # ----------------------------------------------------------------------------------- estimation
     def _pnp(self, points_world: np.ndarray, pixels: np.ndarray, T_world_pred: np.ndarray):
