@@ -31,6 +31,12 @@ class MapView(Protocol):
         """True when (x, y) lies in an (inflated) obstacle."""
         ...
 
+    def exit_distances(
+        self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float
+    ) -> np.ndarray:
+        """Distance (m) along each heading to the first free point (0 where (x, y) is free)."""
+        ...
+
 
 def cast_rays(
     mask: np.ndarray,
@@ -40,10 +46,12 @@ def cast_rays(
     y_m: float,
     headings_rad: np.ndarray,
     max_range_m: float,
+    exit: bool = False,
 ) -> np.ndarray:
     """Ray casts on a boolean raster (rows = y, cols = x; cells outside it are free).
 
-    Rays are sampled every half cell, so a blocked cell is never stepped over.
+    Rays are sampled every half cell, so a blocked cell is never stepped over. With ``exit`` the distance
+    is to the first FREE sample instead (the way out for a vehicle that finds itself inside an inflation).
     """
     headings = np.asarray(headings_rad, dtype=float).reshape(-1)
     steps = np.arange(0.0, max_range_m + 1e-9, 0.5 * resolution_m)
@@ -54,6 +62,8 @@ def cast_rays(
     inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
     blocked = np.zeros(xs.shape, bool)
     blocked[inside] = mask[rows[inside], cols[inside]]
+    if exit:
+        blocked = ~blocked
     any_hit = blocked.any(axis=1)
     first = np.argmax(blocked, axis=1)
     return np.where(any_hit, steps[first], max_range_m)
@@ -111,6 +121,11 @@ class MaskView:
     def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
         return cast_rays(self.mask, self.corner_xy_m, self.resolution_m, x_m, y_m, headings_rad, max_range_m)
 
+    def exit_distances(self, x_m, y_m, headings_rad, max_range_m) -> np.ndarray:
+        return cast_rays(
+            self.mask, self.corner_xy_m, self.resolution_m, x_m, y_m, headings_rad, max_range_m, exit=True
+        )
+
     def blocked(self, x_m: float, y_m: float) -> bool:
         col = int(np.floor((x_m - self.corner_xy_m[0]) / self.resolution_m))
         row = int(np.floor((y_m - self.corner_xy_m[1]) / self.resolution_m))
@@ -135,6 +150,11 @@ class GridView:
             return np.zeros(np.size(headings_rad))
         mask, corner = self._local(x_m, y_m, max_range_m)
         return cast_rays(mask, corner, self.grid.config.resolution_m, x_m, y_m, headings_rad, max_range_m)
+
+    def exit_distances(self, x_m, y_m, headings_rad, max_range_m) -> np.ndarray:
+        mask, corner = self._local(x_m, y_m, max_range_m)
+        r = self.grid.config.resolution_m
+        return cast_rays(mask, corner, r, x_m, y_m, headings_rad, max_range_m, exit=True)
 
     def blocked(self, x_m: float, y_m: float) -> bool:
         if not (np.isfinite(x_m) and np.isfinite(y_m)):

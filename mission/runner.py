@@ -102,7 +102,7 @@ class RunnerConfig:
     planner: TangentBugConfig = field(default_factory=TangentBugConfig)
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     ready_s: float = 1.0  # the estimate must be usable this long before take-off
-    land_speed_mps: float = 0.5
+    land_speed_mps: float = 0.8  # the simulator counts a touchdown under 1 m/s as a landing
     climb_speed_mps: float = 1.0
     hold_gain: float = 0.8  # x, y hold during take-off and landing, 1/s
     max_mission_s: float = 1800.0  # hard deadline of the loop itself

@@ -159,9 +159,19 @@ class TangentBug:
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets
         ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)
+        if ranges.max() <= 1e-9:
+            return self._escape(x, headings)
         if self.mode is Mode.MOTION_TO_GOAL:
             return self._motion_to_goal(x, d_goal, headings, ranges)
         return self._boundary_following(x, d_goal, headings, ranges)
+
+    def _escape(self, x, headings) -> PlanStep:
+        """Inside an inflated obstacle (the map grew round the vehicle): out by the shortest way, slowly."""
+        exits = self.view.exit_distances(x[0], x[1], headings, self.config.sensing_range_m)
+        best = int(np.argmin(exits))
+        if exits[best] >= self.config.sensing_range_m:
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
+        return PlanStep(_unit(headings[best]), 0.3, PlanStatus.ACTIVE, self.mode, "escaping the inflation")
 
     def _done(self) -> PlanStep:
         return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
@@ -234,9 +244,11 @@ class TangentBug:
         self._winding_rad = 0.0
         self._last_bearing = float(np.arctan2(*(x - self.goal_xy)[::-1]))
         logger.debug("boundary following (side %+d) from %s", side, np.round(x, 2).tolist())
-        return self._boundary_following(x, float(np.linalg.norm(self.goal_xy - x)), headings, ranges)
+        return self._boundary_following(
+            x, float(np.linalg.norm(self.goal_xy - x)), headings, ranges, may_leave=False
+        )
 
-    def _boundary_following(self, x, d_goal, headings, ranges) -> PlanStep:
+    def _boundary_following(self, x, d_goal, headings, ranges, may_leave: bool = True) -> PlanStep:
         c = self.config
         directions = np.stack([np.cos(headings), np.sin(headings)], axis=1)
         hit = ranges < c.sensing_range_m
@@ -248,7 +260,7 @@ class TangentBug:
         # d_reach: the closest point of the visible free space to the goal.
         along = np.clip(directions @ (self.goal_xy - x), 0.0, ranges)
         d_reach = float(np.min(np.linalg.norm(x + along[:, None] * directions - self.goal_xy, axis=1)))
-        if d_reach < self._d_followed - 1e-6:
+        if may_leave and d_reach < self._d_followed - 1e-6:
             self.mode = Mode.MOTION_TO_GOAL
             self._h_min = np.inf
             return self._motion_to_goal(x, d_goal, headings, ranges)
@@ -267,7 +279,7 @@ class TangentBug:
                 self._follow_left_start = True
             elif self._follow_left_start and distance_from_start < c.loop_radius_m:
                 return self._give_up("went all the way round the obstacle")
-        if not hit.any():
+        if not hit.any() and may_leave:
             # Lost the boundary (it was a thin obstacle or the map cleared): turn back towards the side.
             self.mode = Mode.MOTION_TO_GOAL
             self._h_min = np.inf
