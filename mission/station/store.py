@@ -174,12 +174,17 @@ class StationStore:
         return status
 
     def _part_status_db(self, key: tuple[str, int]) -> int | None:
-        if self.db.one("SELECT 1 FROM rejected_parts WHERE sighting_id=? AND part_index=?", key):
-            return STATUS_REJECTED
+        # One round trip (it matters on a PostgreSQL server): rejected?, stored?
         if key[1] == PART_METADATA:
-            found = self.db.one("SELECT 1 FROM sightings WHERE sighting_id=?", (key[0],))
+            stored, stored_args = "SELECT count(*) FROM sightings WHERE sighting_id=?", (key[0],)
         else:
-            found = self.db.one("SELECT 1 FROM images WHERE sighting_id=? AND part_index=?", key)
+            stored, stored_args = "SELECT count(*) FROM images WHERE sighting_id=? AND part_index=?", key
+        rejected, found = self.db.one(
+            f"SELECT (SELECT count(*) FROM rejected_parts WHERE sighting_id=? AND part_index=?), ({stored})",
+            (*key, *stored_args),
+        )
+        if rejected:
+            return STATUS_REJECTED
         return STATUS_OK if found else None
 
     def add_chunks(self, chunks: list[DataChunk]) -> list[ChunkResult]:
