@@ -9,8 +9,8 @@ OUT ?= out
 
 # Debian packages the Python wheels need at run time (open3d links libusb and OpenGL/X11 libraries).
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libgomp1 libx11-6
-# The review page is tested in a real headless browser.
-SYSTEM_TEST_PKGS := chromium chromium-driver
+# The review page is tested in a real headless browser, the station's PostgreSQL store on a real server.
+SYSTEM_TEST_PKGS := chromium chromium-driver postgresql
 define apt_install_missing
 	@missing=""; for pkg in $(1); do \
 	  dpkg-query -W -f='$${Status}' $$pkg 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$pkg"; \
