@@ -66,10 +66,10 @@ class VoConfig(BaseModel):
     )
     per_cell: int = Field(4, ge=1, description="target features per grid cell")
     fast_threshold: int = Field(15, ge=1, le=255)
-    klt_window_px: int = Field(21, ge=5)
+    klt_window_px: int = Field(15, ge=5)
     klt_levels: int = Field(2, ge=0, le=6)
     fb_max_px: float = Field(0.5, gt=0.0, description="forward-backward check distance")
-    stereo_window_px: int = Field(15, ge=5)
+    stereo_window_px: int = Field(11, ge=5)
     stereo_levels: int = Field(2, ge=0, le=6)
     stereo_max_row_error_px: float = Field(1.0, gt=0.0)
     min_disparity_px: float = Field(1.0, gt=0.0)
@@ -95,8 +95,10 @@ class VoConfig(BaseModel):
     )
     stereo_ncc_min_score: float = Field(0.5, ge=-1.0, le=1.0, description="NCC below this: no right match")
     stereo_ncc_max_shift_px: float = Field(1.0, gt=0.0, description="NCC moving a match further: rejected")
+    recovery_klt_window_px: int = Field(21, ge=5, description="KLT window of the retry after a failed pose")
+    recovery_extra_levels: int = Field(2, ge=0, le=4, description="extra pyramid levels of that retry")
     ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
-    ba_iterations: int = Field(4, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
+    ba_iterations: int = Field(3, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
 
 
 @dataclass
@@ -174,6 +176,7 @@ class StereoOdometry:
         self._T_kf_prev = np.eye(4)
         self._velocity: tuple[np.ndarray, int] | None = None  # (T_prev_curr, dt_ns) of the last good step
         self.counts = {status: 0 for status in VoStatus}
+        self.recoveries = 0  # frames tracked by the wide-search retry after a failed pose
 
     @property
     def _keyframe(self) -> _Keyframe | None:
@@ -274,7 +277,20 @@ class StereoOdometry:
         if num_tracked >= c.min_inliers:
             pnp = self._pnp(points_world[index], tracked_px[index], T_world_pred)
         if pnp is None:
-            return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+            # A sharp manoeuvre (take-off pitch, a gust) moves the image past the constant-motion guess:
+            # track again with a wider search and no prior, check both ways, and solve PnP with no guess.
+            tracked_px, good = track_klt(
+                self._prev_image, left, self._track_px, c.recovery_klt_window_px,
+                c.klt_levels + c.recovery_extra_levels, c.fb_max_px, backward_check=True,
+            )  # fmt: skip
+            num_tracked = int(good.sum())
+            index = np.flatnonzero(good)
+            if num_tracked >= c.min_inliers:
+                pnp = self._pnp(points_world[index], tracked_px[index], None)
+            if pnp is None:
+                return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+            self.recoveries += 1
+            logger.debug("frame %d: tracked again after a failed pose (wide search)", t_ns)
         T_world_pnp, ransac_mask = pnp
         index = index[ransac_mask]
         parallax = float(np.median(np.linalg.norm(tracked_px[index] - self._track_kf_px[index], axis=1)))
@@ -435,16 +451,21 @@ class StereoOdometry:
         return disparity, good
 
     # ----------------------------------------------------------------------------------- estimation
-    def _pnp(self, points_world: np.ndarray, pixels: np.ndarray, T_world_pred: np.ndarray):
-        """RANSAC PnP of world landmarks in the current left image: (T_world_cam0, inlier mask) or None."""
+    def _pnp(self, points_world: np.ndarray, pixels: np.ndarray, T_world_pred: np.ndarray | None):
+        """RANSAC PnP of world landmarks in the current left image: (T_world_cam0, inlier mask) or None.
+
+        ``T_world_pred`` seeds the refinement; None: no prior (EPnP on the inliers, more iterations).
+        """
         c = self.config
-        T_pred_world = invert_transform(T_world_pred)
+        guess = T_world_pred is not None
+        T_pred_world = invert_transform(T_world_pred) if guess else np.eye(4)
         rvec0 = cv2.Rodrigues(T_pred_world[:3, :3])[0]
         tvec0 = T_pred_world[:3, 3].reshape(3, 1).copy()
+        iterations = c.pnp_iterations if guess else 3 * c.pnp_iterations
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             points_world.astype(np.float64), pixels.astype(np.float64), self._K, None, rvec0, tvec0,
-            useExtrinsicGuess=True, iterationsCount=c.pnp_iterations, reprojectionError=c.pnp_reprojection_px,
-            confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE,
+            useExtrinsicGuess=guess, iterationsCount=iterations, reprojectionError=c.pnp_reprojection_px,
+            confidence=0.999, flags=cv2.SOLVEPNP_ITERATIVE if guess else cv2.SOLVEPNP_EPNP,
         )  # fmt: skip
         if not ok or inliers is None or len(inliers) < c.min_inliers:
             return None

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -186,3 +187,36 @@ def test_shape_mismatch_and_colour_input():
         odometry.process(
             StereoFrame(1, texture[:, 10:].astype(np.float32), texture[:, :320].astype(np.float32))
         )
+
+
+@pytest.mark.data
+def test_sharp_pitch_is_recovered_not_lost(kitti):
+    """A sudden 8 deg pitch between two frames (the take-off transition) defeats the constant-motion guess;
+    the wide-search retry must still track it, with the true rotation, instead of reporting LOST."""
+    from mapping.frames import make_transform, rotation_from_rpy
+
+    dataset, frames = kitti
+    K = dataset.rig.cam0.K
+    R_extra = rotation_from_rpy(np.radians(8.0), 0.0, 0.0)  # about the optical x axis: a pitch
+    H = K @ R_extra.T @ np.linalg.inv(K)  # pixels of the rotated camera (pure rotation about cam0)
+    shape = frames[0].image_left.shape[::-1]
+
+    def pitched(frame):
+        warp = lambda image: cv2.warpPerspective(image, H, shape, flags=cv2.INTER_LINEAR)  # noqa: E731
+        return StereoFrame(frame.t_ns, warp(frame.image_left), warp(frame.image_right))
+
+    odometry = StereoOdometry(dataset.rig)
+    reference = np.array(dataset.poses_T_world_cam0())
+    for i in range(3):
+        assert odometry.process(frames[i]).status is VoStatus.OK
+    result = odometry.process(pitched(frames[3]))
+    assert result.status is not VoStatus.LOST
+    assert odometry.recoveries >= 1  # the ordinary path failed and the retry tracked it
+    truth = reference[3] @ make_transform(R_extra, np.zeros(3))
+    error = invert_transform(truth) @ odometry.T_world_cam0
+    assert np.degrees(np.linalg.norm(so3_log(error[:3, :3]))) < 0.3
+    assert np.linalg.norm(error[:3, 3]) < 0.1
+    # The next frame, still pitched, tracks normally from there.
+    assert odometry.process(pitched(frames[4])).status is VoStatus.OK
+    error = invert_transform(reference[4] @ make_transform(R_extra, np.zeros(3))) @ odometry.T_world_cam0
+    assert np.linalg.norm(error[:3, 3]) < 0.15
