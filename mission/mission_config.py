@@ -169,12 +169,19 @@ def check_mission(
             altitude = ground + config.altitude_agl_m
         else:
             altitude = home_ground_m + config.altitude_agl_m
-        if terrain_height_m is not None and altitude - ground < 0.5:
-            problems.append(
-                f"altitude_agl_m: waypoint {k} at ({x:.1f}, {y:.1f}) would fly "
-                f"{altitude - ground:.2f} m above the terrain (terrain {ground:.1f} m, "
-                f"flight altitude {altitude:.1f} m)"
-            )
+        if terrain_height_m is not None and config.altitude_reference == "home":
+            # Along the leg that ends here, not only at the waypoint: a hill between two waypoints counts.
+            previous = points[k - 1] if k else points[k]
+            for f in np.linspace(0.0, 1.0, max(2, int(np.hypot(*(points[k] - previous)) / 2.0) + 1)):
+                px, py = previous + f * (points[k] - previous)
+                under = terrain_height_m(px, py)
+                if altitude - under < 0.5:
+                    problems.append(
+                        f"altitude_agl_m: the leg to waypoint {k} at ({px:.1f}, {py:.1f}) would fly "
+                        f"{altitude - under:.2f} m above the terrain (terrain {under:.1f} m, "
+                        f"flight altitude {altitude:.1f} m)"
+                    )
+                    break
         for obstacle in obstacles or ():
             top = obstacle_top_m(obstacle) if obstacle_top_m else obstacle.height_m
             base = obstacle.position_world_m
