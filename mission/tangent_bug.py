@@ -284,23 +284,30 @@ class TangentBug:
             self.mode = Mode.MOTION_TO_GOAL
             self._h_min = np.inf
             return self._motion_to_goal(x, d_goal, headings, ranges)
-        nearest = int(np.argmin(ranges))
-        n = len(ranges)
-        step_rad = 2.0 * np.pi / n
-        # Tangent to the boundary (obstacle on the right for side +1, rays are CCW), turned towards the
-        # obstacle when farther than follow_distance_m and away from it when closer.
-        gap_error = c.follow_distance_m - float(ranges[nearest])
-        heading = headings[nearest] + self._side * (np.pi / 2 + np.clip(1.5 * gap_error, -0.6, 0.6))
-        lookahead = min(c.sensing_range_m, 1.0)
-        start_index = int(np.round((heading - headings[0]) / step_rad)) % n
-        index_used = None
-        for k in range(n):
-            index = (start_index + int(self._side) * k) % n
-            if ranges[index] >= lookahead:
-                index_used = index
-                break
-        if index_used is None:
+        found = follow_heading(headings, ranges, self._side, c.follow_distance_m, min(c.sensing_range_m, 1.0))
+        if found is None:
             return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
-        if index_used != start_index:
-            heading = headings[index_used]
-        return PlanStep(_unit(heading), self._speed(ranges[index_used], d_goal), PlanStatus.ACTIVE, self.mode)
+        heading, free_m = found
+        return PlanStep(_unit(heading), self._speed(free_m, d_goal), PlanStatus.ACTIVE, self.mode)
+
+
+def follow_heading(
+    headings: np.ndarray, ranges: np.ndarray, side: float, follow_distance_m: float, lookahead_m: float
+) -> tuple[float, float] | None:
+    """Heading (rad) that follows the nearest boundary, and the free distance along it; None when boxed in.
+
+    The tangent to the boundary (obstacle on the right for ``side`` +1, rays counter-clockwise), turned
+    towards the obstacle when farther than ``follow_distance_m`` and away when closer; when that ray has no
+    ``lookahead_m`` of room, the first ray with room sweeping towards ``side``.
+    """
+    n = len(ranges)
+    nearest = int(np.argmin(ranges))
+    step_rad = 2.0 * np.pi / n
+    gap_error = follow_distance_m - float(ranges[nearest])
+    heading = headings[nearest] + side * (np.pi / 2 + np.clip(1.5 * gap_error, -0.6, 0.6))
+    start_index = int(np.round((heading - headings[0]) / step_rad)) % n
+    for k in range(n):
+        index = (start_index + int(side) * k) % n
+        if ranges[index] >= lookahead_m:
+            return (float(heading) if index == start_index else float(headings[index])), float(ranges[index])
+    return None

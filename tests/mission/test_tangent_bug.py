@@ -129,3 +129,30 @@ def test_bad_position_holds_and_no_goal_raises():
     planner.set_goal((5.0, 0.0))
     step = planner.step((np.nan, 0.0))
     assert step.speed_mps == 0.0 and step.status is PlanStatus.ACTIVE
+
+
+def test_bug2_solves_the_same_cases_and_tangent_bug_is_not_longer_in_forests():
+    from mission.bug2 import Bug2
+
+    step, path = fly(Bug2(u_trap()), (-3.0, 0.0), (8.0, 0.0))
+    assert step.status is PlanStatus.REACHED and not min_clearance_blocked(u_trap(), path)
+    step, _ = fly(Bug2(enclosed_goal()), (-3.0, 0.0), (8.0, 0.0))
+    assert step.status is PlanStatus.UNREACHABLE
+    rng = np.random.default_rng(9)
+    tangent, bug2, bug2_reached = [], [], 0
+    for _ in range(6):
+        centres = rng.uniform(-15, 15, size=(30, 2))
+        centres = centres[
+            (np.hypot(*(centres - [-12, 0]).T) > 2.0) & (np.hypot(*(centres - [12, 0]).T) > 2.0)
+        ]
+        view = MaskView.from_discs(centres, rng.uniform(0.3, 1.5, len(centres)), 0.4, (-20, 20, -20, 20))
+        s1, p1 = fly(TangentBug(view), (-12.0, 0.0), (12.0, 0.0))
+        s2, p2 = fly(Bug2(view), (-12.0, 0.0), (12.0, 0.0))
+        assert s1.status is PlanStatus.REACHED
+        assert not min_clearance_blocked(view, p1) and not min_clearance_blocked(view, p2)
+        tangent.append(path_length(p1))
+        bug2.append(path_length(p2))  # a failed Bug2 run counts with the path it flew before giving up
+        bug2_reached += s2.status is PlanStatus.REACHED
+    # Bug2's boundary following among clustered discs can circle until the path budget (world 5 here).
+    assert bug2_reached >= 4
+    assert np.median(tangent) <= np.median(bug2)
