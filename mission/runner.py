@@ -100,6 +100,7 @@ class RunnerConfig:
     """Closed-loop settings beyond the mission file."""
 
     planner: TangentBugConfig = field(default_factory=TangentBugConfig)
+    planner_kind: str = "tangent_bug"  # or "bug2", for the comparison
     follower: FollowerConfig = field(default_factory=FollowerConfig)
     ready_s: float = 1.0  # the estimate must be usable this long before take-off
     land_speed_mps: float = 0.8  # the simulator counts a touchdown under 1 m/s as a landing
@@ -157,7 +158,15 @@ class MissionRunner:
         self.detector = detector
         self.truth = truth
         planner_config = self.config.planner.model_copy(update={"max_speed_mps": mission.speed_mps})
-        self.planner = TangentBug(GridView(mapper.grid), planner_config)
+        if self.config.planner_kind == "bug2":
+            from mission.bug2 import Bug2
+
+            self.planner = Bug2(GridView(mapper.grid), planner_config)
+        elif self.config.planner_kind == "tangent_bug":
+            self.planner = TangentBug(GridView(mapper.grid), planner_config)
+        else:
+            kind = self.config.planner_kind
+            raise ValueError(f"planner_kind must be 'tangent_bug' or 'bug2', got {kind!r}")
         follower_config = self.config.follower.model_copy(update={"max_speed_mps": mission.speed_mps})
         self.follower = WaypointFollower(follower_config)
         self.machine = MissionStateMachine(
