@@ -40,7 +40,7 @@ from mapping.features import (
 )
 from mapping.frames import invert_transform, make_transform
 from mapping.messages import StereoFrame
-from mapping.stereo_ba import KeyframeObservations, LocalStereoBA
+from mapping.stereo_ba import KeyframeObservations, LocalStereoBA, refine_pose_motion_only
 
 logger = logging.getLogger(__name__)
 
@@ -97,6 +97,10 @@ class VoConfig(BaseModel):
     stereo_ncc_max_shift_px: float = Field(1.0, gt=0.0, description="NCC moving a match further: rejected")
     recovery_klt_window_px: int = Field(21, ge=5, description="KLT window of the retry after a failed pose")
     recovery_extra_levels: int = Field(2, ge=0, le=4, description="extra pyramid levels of that retry")
+    ba_every_frame: bool = Field(
+        False, description="local BA (with right matching) on every frame, not only on keyframes"
+    )
+    motion_only_iterations: int = Field(4, ge=1, le=20, description="Gauss-Newton steps between keyframes")
     ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
     ba_iterations: int = Field(3, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
 
@@ -300,53 +304,35 @@ class StereoOdometry:
             or parallax > c.keyframe_parallax_px
             or (t_ns - keyframe.t_ns) > c.keyframe_max_interval_s * 1e9
         )
-        # Right matches of the tracked points, and of new corners when this frame becomes a keyframe, in
-        # one KLT call.
         pixels = tracked_px[index]
-        new_px = np.zeros((0, 2), np.float32)
-        if make_keyframe:
-            new_px = detect_features(left, pixels, self._cell_px, c.per_cell, c.fast_threshold)
-        T_pnp_world = invert_transform(T_world_pnp)
-        z = (points_world[index] @ T_pnp_world[2, :3]) + T_pnp_world[2, 3]
-        guess = self._K[0, 0] * self._baseline_m / np.maximum(z, 0.1)
-        if new_px.shape[0]:
-            _, nearest = cKDTree(pixels).query(new_px, k=1)
-            guess = np.concatenate([guess, guess[nearest]])
-        all_px = np.concatenate([pixels, new_px]).astype(np.float32)
-        disparity, stereo_good = self._match(left, right, all_px, guess.astype(np.float32))
-        observations = np.stack([all_px[:, 0], all_px[:, 0] - disparity, all_px[:, 1]], axis=1).astype(float)
-        observations[~stereo_good, 1] = np.nan
-        current_obs = observations[: index.size]
-        solution = self._refine(T_world_pnp, self._track_ids[index], current_obs)
-        # Inliers of the refined pose in the current left image.
         ids = self._track_ids[index]
-        refined = solution.landmarks_world_m
-        T_curr_world = invert_transform(solution.T_world_cam0)
-        points_curr = refined @ T_curr_world[:3, :3].T + T_curr_world[:3, 3]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            projected = (points_curr @ self._K.T)[:, :2] / points_curr[:, 2:3]
-        error = np.linalg.norm(projected - pixels, axis=1)
-        inlier = (points_curr[:, 2] > 0.1) & (error < c.inlier_px)
+        if make_keyframe or c.ba_every_frame:
+            refined = self._stereo_refine(
+                left, right, T_world_pnp, ids, points_world[index], pixels, make_keyframe
+            )
+            T_world_curr, covariance, inlier, current_obs, new_px, new_disparity = refined
+        else:
+            # Between keyframes the landmarks stay as the last keyframe's BA left them: only the pose moves,
+            # from its left-image reprojections (no right matching, no BA).
+            motion = refine_pose_motion_only(
+                T_world_pnp, points_world[index], pixels, self._K, c.pixel_sigma_px, c.huber_px,
+                c.motion_only_iterations,
+            )  # fmt: skip
+            T_world_curr, covariance = motion.T_world_cam0, motion.covariance_6x6
+            inlier = motion.error_px < c.inlier_px
         num_inliers = int(inlier.sum())
         if num_inliers < c.min_inliers:
             return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
-        for landmark_id, point, ok in zip(ids.tolist(), refined, inlier.tolist(), strict=True):
-            if ok:
-                self._landmarks[landmark_id] = point
         status = VoStatus.OK if num_inliers >= c.few_inliers else VoStatus.FEW_FEATURES
-        T_kf_curr = invert_transform(keyframe.T_world_cam0) @ solution.T_world_cam0
-        covariance = self._covariance(solution.covariance_6x6)
+        T_kf_curr = invert_transform(keyframe.T_world_cam0) @ T_world_curr
         self._velocity = (invert_transform(self._T_kf_prev) @ T_kf_curr, t_ns - self._prev_t_ns)
-        self._T_world_cam0 = solution.T_world_cam0
+        self._T_world_cam0 = T_world_curr
         result = VoResult(
-            t_ns, T_kf_curr, covariance, make_keyframe, status, num_inliers, num_tracked, parallax,
-            keyframe.t_ns,
+            t_ns, T_kf_curr, self._covariance(covariance), make_keyframe, status, num_inliers, num_tracked,
+            parallax, keyframe.t_ns,
         )  # fmt: skip
         if make_keyframe:
-            keep_new = stereo_good[index.size :]
-            self._new_keyframe(
-                t_ns, ids[inlier], current_obs[inlier], new_px[keep_new], disparity[index.size :][keep_new]
-            )
+            self._new_keyframe(t_ns, ids[inlier], current_obs[inlier], new_px, new_disparity)
         else:
             self._track_ids = ids[inlier]
             self._track_px = pixels[inlier]
@@ -355,6 +341,45 @@ class StereoOdometry:
         self._prev_image = left
         self._prev_t_ns = t_ns
         return self._finish(result)
+
+    def _stereo_refine(self, left, right, T_world_pnp, ids, points_world, pixels, make_keyframe):
+        """Right matches (of the tracked points, and of new corners on a keyframe, in one call), then the
+        local stereo BA: (T_world_cam0, covariance, inlier mask, current observations, new corners and
+        their disparities). The refined inlier landmarks are stored."""
+        c = self.config
+        new_px = np.zeros((0, 2), np.float32)
+        if make_keyframe:
+            new_px = detect_features(left, pixels, self._cell_px, c.per_cell, c.fast_threshold)
+        T_pnp_world = invert_transform(T_world_pnp)
+        z = (points_world @ T_pnp_world[2, :3]) + T_pnp_world[2, 3]
+        guess = self._K[0, 0] * self._baseline_m / np.maximum(z, 0.1)
+        if new_px.shape[0]:
+            _, nearest = cKDTree(pixels).query(new_px, k=1)
+            guess = np.concatenate([guess, guess[nearest]])
+        all_px = np.concatenate([pixels, new_px]).astype(np.float32)
+        disparity, stereo_good = self._match(left, right, all_px, guess.astype(np.float32))
+        observations = np.stack([all_px[:, 0], all_px[:, 0] - disparity, all_px[:, 1]], axis=1).astype(float)
+        observations[~stereo_good, 1] = np.nan
+        n = pixels.shape[0]
+        current_obs = observations[:n]
+        solution = self._refine(T_world_pnp, ids, current_obs, covariance=make_keyframe or c.ba_every_frame)
+        # Inliers of the refined pose in the current left image.
+        refined = solution.landmarks_world_m
+        T_curr_world = invert_transform(solution.T_world_cam0)
+        points_curr = refined @ T_curr_world[:3, :3].T + T_curr_world[:3, 3]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            projected = (points_curr @ self._K.T)[:, :2] / points_curr[:, 2:3]
+        error = np.linalg.norm(projected - pixels, axis=1)
+        inlier = (points_curr[:, 2] > 0.1) & (error < c.inlier_px)
+        if int(inlier.sum()) >= c.min_inliers:
+            for landmark_id, point, ok in zip(ids.tolist(), refined, inlier.tolist(), strict=True):
+                if ok:
+                    self._landmarks[landmark_id] = point
+        keep_new = stereo_good[n:]
+        return (
+            solution.T_world_cam0, solution.covariance_6x6, inlier, current_obs, new_px[keep_new],
+            disparity[n:][keep_new],
+        )  # fmt: skip
 
     # ----------------------------------------------------------------------------------- keyframes
     def _start(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
@@ -474,7 +499,9 @@ class StereoOdometry:
         T_curr_world = make_transform(cv2.Rodrigues(rvec)[0], tvec.reshape(3))
         return invert_transform(T_curr_world), mask
 
-    def _refine(self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray):
+    def _refine(
+        self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray, covariance: bool
+    ):
         """Local stereo BA of the current pose and the tracked landmarks over the keyframe window."""
         position = {landmark_id: k for k, landmark_id in enumerate(landmark_ids.tolist())}
         keyframes = []
@@ -487,7 +514,7 @@ class StereoOdometry:
             observed = keyframe.observations_px[rows]
             keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed))
         landmarks = np.array([self._landmarks[i] for i in landmark_ids.tolist()]).reshape(-1, 3)
-        return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes)
+        return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes, covariance=covariance)
 
     def _covariance(self, covariance: np.ndarray) -> np.ndarray:
         """The BA's marginal covariance, or no information when it is not positive definite."""

@@ -188,3 +188,94 @@ class LocalStereoBA:
             return gtsam.Marginals(motion, values).marginalCovariance(current)
         except RuntimeError:
             return np.full((6, 6), np.nan)
+
+
+@dataclass
+class MotionOnlySolution:
+    """The pose refined with the landmarks held.
+
+    Attributes:
+        T_world_cam0: 4x4 refined pose.
+        covariance_6x6: covariance of the pose given the landmarks, [rotation rad, translation m], right
+            perturbation (gtsam Pose3 tangent); optimistic, as the landmarks' own uncertainty is left out.
+        error_px: (N,) final reprojection error of each point, pixels.
+    """
+
+    T_world_cam0: np.ndarray
+    covariance_6x6: np.ndarray
+    error_px: np.ndarray
+
+
+def refine_pose_motion_only(
+    T_world_cam0_initial: np.ndarray,
+    landmarks_world_m: np.ndarray,
+    pixels_px: np.ndarray,
+    K: np.ndarray,
+    pixel_sigma_px: float,
+    huber_px: float,
+    iterations: int = 5,
+) -> MotionOnlySolution:
+    """Gauss-Newton on the left-image reprojection error of held landmarks (6-DoF, Huber-weighted).
+
+    The cheap refinement of a non-keyframe: the landmarks were refined by the last keyframe's local BA, so
+    only the pose moves; each step is one 6x6 solve, vectorised over the points with numpy.
+
+    Args:
+        T_world_cam0_initial: 4x4 initial pose (e.g. from RANSAC PnP).
+        landmarks_world_m: (N, 3) world points.
+        pixels_px: (N, 2) their observations in the left image.
+        K: 3x3 intrinsics.
+        pixel_sigma_px: standard deviation of one pixel coordinate.
+        huber_px: Huber threshold on a point's reprojection error, pixels.
+        iterations: Gauss-Newton steps.
+
+    Returns:
+        The solution; points behind the camera get no weight (error ``inf``).
+    """
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    T_cw = np.linalg.inv(np.asarray(T_world_cam0_initial, dtype=float))
+    points = np.asarray(landmarks_world_m, dtype=float)
+    pixels = np.asarray(pixels_px, dtype=float)
+    n = points.shape[0]
+
+    def linearise(T):
+        p = points @ T[:3, :3].T + T[:3, 3]
+        front = p[:, 2] > 1e-3
+        z = np.where(front, p[:, 2], 1.0)
+        residual = np.stack([fx * p[:, 0] / z + cx, fy * p[:, 1] / z + cy], axis=1) - pixels
+        error = np.where(front, np.linalg.norm(residual, axis=1), np.inf)
+        # d(pixel)/d(p_cam) and d(p_cam)/d(eta) for the left update T_cw <- Exp(eta) T_cw, eta = [w, v].
+        J_proj = np.zeros((n, 2, 3))
+        J_proj[:, 0, 0] = fx / z
+        J_proj[:, 0, 2] = -fx * p[:, 0] / z**2
+        J_proj[:, 1, 1] = fy / z
+        J_proj[:, 1, 2] = -fy * p[:, 1] / z**2
+        J_point = np.zeros((n, 3, 6))
+        J_point[:, 0, 1], J_point[:, 0, 2] = p[:, 2], -p[:, 1]  # -[p]x
+        J_point[:, 1, 0], J_point[:, 1, 2] = -p[:, 2], p[:, 0]
+        J_point[:, 2, 0], J_point[:, 2, 1] = p[:, 1], -p[:, 0]
+        J_point[:, :, 3:] = np.eye(3)
+        J = J_proj @ J_point  # (N, 2, 6)
+        weight = np.where(error <= huber_px, 1.0, huber_px / np.maximum(error, 1e-12))
+        weight = np.where(front, weight, 0.0)
+        return residual, error, J, weight
+
+    for _ in range(iterations):
+        residual, error, J, weight = linearise(T_cw)
+        H = np.einsum("n,nki,nkj->ij", weight, J, J)
+        g = np.einsum("n,nki,nk->i", weight, J, residual)
+        try:
+            eta = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            break
+        T_cw = gtsam.Pose3.Expmap(eta).matrix() @ T_cw
+        if np.linalg.norm(eta) < 1e-8:
+            break
+    residual, error, J, weight = linearise(T_cw)
+    H = np.einsum("n,nki,nkj->ij", weight, J, J) / pixel_sigma_px**2
+    try:
+        covariance = np.linalg.inv(H)
+    except np.linalg.LinAlgError:
+        covariance = np.full((6, 6), np.nan)
+    # Left perturbation of T_cw by eta is the right perturbation of T_wc by -eta: same covariance.
+    return MotionOnlySolution(np.linalg.inv(T_cw), 0.5 * (covariance + covariance.T), error)

@@ -74,3 +74,34 @@ def test_underconstrained_landmark_does_not_raise():
     ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.2, huber_px=1.0)
     solution = ba.solve(poses[1], points, obs, [])
     assert solution.T_world_cam0.shape == (4, 4) and np.all(np.isfinite(solution.T_world_cam0))
+
+
+def test_motion_only_refine_matches_truth_and_gtsam_covariance():
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    from mapping.stereo_ba import refine_pose_motion_only
+
+    rng, points, poses = scene(seed=3)
+    sigma = 0.3
+    obs = observe(poses[2], points, rng, sigma)[:, [0, 2]]
+    obs[:15] += 30.0  # gross outliers: Huber keeps them from dragging the pose
+    start = poses[2] @ make_transform(rotation_from_rpy(0.01, -0.02, 0.01), [0.1, -0.05, 0.2])
+    solution = refine_pose_motion_only(start, points, obs, K, sigma, huber_px=1.0, iterations=8)
+    assert np.linalg.norm(solution.T_world_cam0[:3, 3] - poses[2][:3, 3]) < 0.02
+    assert np.median(solution.error_px[15:]) < 2 * sigma
+    # Its covariance is gtsam's marginal of the same (un-robust, inlier-only) motion-only problem.
+    inliers = np.arange(15, points.shape[0])
+    clean = refine_pose_motion_only(
+        start, points[inliers], obs[inliers], K, sigma, huber_px=1e6, iterations=8
+    )
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    calibration = gtsam.Cal3_S2(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2])
+    values.insert(X(0), gtsam.Pose3(clean.T_world_cam0))
+    for j in inliers.tolist():
+        graph.add(gtsam.GenericProjectionFactorCal3_S2(obs[j], noise, X(0), L(j), calibration))
+        graph.add(gtsam.PriorFactorPoint3(L(j), points[j], gtsam.noiseModel.Isotropic.Sigma(3, 1e-8)))
+        values.insert(L(j), points[j])
+    expected = gtsam.Marginals(graph, values).marginalCovariance(X(0))
+    np.testing.assert_allclose(clean.covariance_6x6, expected, rtol=1e-3, atol=1e-12)
