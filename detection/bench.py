@@ -1,0 +1,382 @@
+"""``sylvan bench detection --seeds A-B``: the shipped detector and catalogue check on never-trained worlds.
+
+Renders ``views`` labelled views of each test world (all species, the held-out ``NOVEL_SPECIES`` included),
+runs the shipped detector and the shipped catalogue, and prints, on its LAST line::
+
+    map50=<mAP@0.5, catalogue species> novelty_auroc=<AUROC, chosen method> latency_ms=<median, 1 thread>
+
+Earlier lines give recall at 5-20 m, the AUROC of every open-set score, the georeferencing error at 10 m
+(sim stereo pair, SGBM depth) and the parameter count. mAP: every detection takes the species of its nearest
+prototype, score = objectness x species probability; boxes of novel species and don't-care boxes (far or
+mostly hidden specimens) are ignore regions, as COCO's crowd boxes. Seeds the shipped detector was trained
+or calibrated on are refused.
+
+The shipped catalogue (``detection/weights/catalogue.sqlite``) is rebuilt by :func:`build_reference_catalogue`
+(``python -m detection.bench --build-catalogue``): reference crops rendered in training worlds, embeddings by
+the shipped detector, thresholds calibrated on validation worlds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from detection.catalogue import Catalogue
+from detection.dataset import (
+    NOVEL_SPECIES,
+    RenderConfig,
+    ViewRenderer,
+    parse_seed_range,
+    split_for_seed,
+    world_config_for_split,
+)
+from detection.model import SpeciesDetector, count_parameters, default_weights_path, load_checkpoint
+from detection.novelty import METHODS, NoveltyChecker, auroc, calibrate_threshold, embed_reference
+from sim import assets
+from sim.world import World
+
+logger = logging.getLogger(__name__)
+
+REFERENCE_SEEDS = (0, 1, 2, 3, 5, 6)  # training worlds: the reference crops come from them
+CALIBRATION_SEEDS = (4, 9, 14, 19, 24)  # validation worlds (never trained on, only known species)
+
+
+def default_catalogue_path() -> Path:
+    return Path(__file__).resolve().parent / "weights" / "catalogue.sqlite"
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of xyxy boxes."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), 2)
+    area_a, area_b = np.prod(a[:, 2:] - a[:, :2], 1), np.prod(b[:, 2:] - b[:, :2], 1)
+    return inter / np.maximum(area_a[:, None] + area_b[None] - inter, 1e-9)
+
+
+def average_precision(scores: np.ndarray, is_tp: np.ndarray, num_gt: int) -> float:
+    """All-point interpolated AP (VOC 2010+ / COCO style) from scored detections flagged TP/FP."""
+    if num_gt == 0:
+        return float("nan")
+    order = np.argsort(-np.asarray(scores))
+    tp = np.asarray(is_tp, float)[order]
+    ctp, cfp = np.cumsum(tp), np.cumsum(1 - tp)
+    recall = ctp / num_gt
+    precision = ctp / np.maximum(ctp + cfp, 1e-9)
+    r = np.concatenate([[0.0], recall, [1.0]])
+    p = np.concatenate([[1.0], precision, [0.0]])
+    p = np.maximum.accumulate(p[::-1])[::-1]
+    return float(np.sum((r[1:] - r[:-1]) * p[1:]))
+
+
+def render_views(seeds: list[int], views: int, split: str = "test"):
+    """Yields (seed, View) for ``views`` sampled views of each world (the dataset's sampler and light)."""
+    config = RenderConfig(views_per_world=views)
+    for seed in seeds:
+        with World.build(world_config_for_split(split, config.specimens_per_world), seed) as world:
+            renderer = ViewRenderer(world, config)
+            rng = np.random.default_rng([seed, 7])
+            for _ in range(views):
+                yield seed, renderer.render(renderer.sample_pose(rng), rng)
+
+
+def _match_known(view, detections, iou_min: float = 0.5):
+    """Index of the GT box each detection matches (IoU >= iou_min, greedy by score), or -1."""
+    match = np.full(len(detections), -1)
+    if len(detections) == 0 or len(view.boxes_xyxy) == 0:
+        return match
+    iou = box_iou(detections.boxes_xyxy, view.boxes_xyxy)
+    used = set()
+    for i in np.argsort(-detections.scores):
+        for j in np.argsort(-iou[i]):
+            if iou[i, j] < iou_min:
+                break
+            if j not in used:
+                match[i] = j
+                used.add(j)
+                break
+    return match
+
+
+def build_reference_catalogue(
+    path: Path, detector: SpeciesDetector, per_species: int = 8, calibration_views: int = 30
+) -> Path:
+    """Writes the catalogue of the training species: reference crops, embeddings and calibrated thresholds."""
+    path = Path(path)
+    if path.exists():
+        path.unlink()
+    names = {s.species_id: s for s in assets.available_species()}
+    wanted = [s for s in names if s not in NOVEL_SPECIES]
+    crops: dict[str, list[bytes]] = {s: [] for s in wanted}
+    config = RenderConfig()
+    for seed in REFERENCE_SEEDS:
+        with World.build(world_config_for_split("train", config.specimens_per_world), seed) as world:
+            renderer = ViewRenderer(world, config)
+            rng = np.random.default_rng([seed, 8])
+            for obj in (o for o in world.objects if o.kind == "specimen"):
+                if len(crops[obj.species_id]) >= per_species:
+                    continue
+                view = renderer.render(renderer.sample_pose(rng, obj, float(rng.uniform(5.0, 12.0))), rng)
+                for box, species, vis in zip(view.boxes_xyxy, view.species, view.visibility, strict=True):
+                    if species == obj.species_id and vis > 0.6:
+                        x0, y0, x1, y1 = box
+                        m = max(x1 - x0, y1 - y0)
+                        crop = view.image_rgb[
+                            int(max(0, y0 - m)) : int(y1 + m), int(max(0, x0 - m)) : int(x1 + m)
+                        ]
+                        crops[species].append(cv2.imencode(".jpg", crop[:, :, ::-1].copy())[1].tobytes())
+                        break
+    with Catalogue.open(path) as catalogue:
+        for species_id, images in crops.items():
+            info = names[species_id]
+            catalogue.add_species(species_id, info.scientific_name, info.common_name, "species")
+            for k, data in enumerate(images):
+                image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+                try:
+                    embedding = embed_reference(detector, image)
+                except ValueError:
+                    logger.warning("no detection in reference crop %d of %s", k, species_id)
+                    embedding = None
+                catalogue.add_image(species_id, data, embedding, detector.version, f"render:{species_id}:{k}")
+        checker = NoveltyChecker.from_catalogue(catalogue, detector.version)
+        known = {m: [] for m in METHODS}
+        for _, view in render_views(list(CALIBRATION_SEEDS), calibration_views, split="val"):
+            dets = detector.detect_one(view.image_rgb)
+            match = _match_known(view, dets)
+            for result, j in zip(checker.match(dets), match, strict=True):
+                if j >= 0:
+                    for m in METHODS:
+                        known[m].append(result.scores[m])
+        for m in METHODS:
+            catalogue.set_threshold(detector.version, m, calibrate_threshold(np.array(known[m])))
+    return path
+
+
+def measure_latency_ms(detector: SpeciesDetector, image_rgb: np.ndarray, repeats: int = 30) -> float:
+    """Median wall time (ms) of one detect_one call (letterbox + network + NMS) on one CPU thread."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        for _ in range(3):
+            detector.detect_one(image_rgb)
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            detector.detect_one(image_rgb)
+            times.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(threads)
+    return float(np.median(times) * 1e3)
+
+
+def georeference_errors(detector: SpeciesDetector, seeds: list[int], range_m: float = 10.0) -> list[float]:
+    """Horizontal error (m) of Spotter.georeference with SGBM depth on the sim's 640x480 stereo pair."""
+    from detection.spotter import Spotter
+    from mapping.frames import LocalTangentPlane
+    from mapping.messages import NavState
+    from sim.camera import StereoCamera, StereoCameraConfig
+
+    errors = []
+    cam_config = StereoCameraConfig()
+    for seed in seeds:
+        with World.build(world_config_for_split("test"), seed) as world:
+            camera = StereoCamera(cam_config, world)
+            spotter = Spotter(
+                detector, NoveltyChecker([], np.zeros((0, 1))), camera.rig, LocalTangentPlane(46.5, 7.9, 1200)
+            )
+            rng = np.random.default_rng([seed, 9])
+            for obj in [o for o in world.objects if o.kind == "specimen"][:6]:
+                centre = obj.position_world_m + [0, 0, obj.height_m / 2]
+                az = rng.uniform(0, 2 * math.pi)
+                eye = centre + np.array([range_m * math.cos(az), range_m * math.sin(az), 0.0])
+                eye[2] = max(eye[2], float(world.terrain_height_m(eye[0], eye[1])) + 1.0)
+                yaw = math.atan2(centre[1] - eye[1], centre[0] - eye[0])
+                pitch = -math.radians(cam_config.pitch_down_deg)  # level the camera
+                c, s = math.cos(yaw), math.sin(yaw)
+                R_yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+                R_pitch = np.array(
+                    [[math.cos(pitch), 0, math.sin(pitch)], [0, 1, 0], [-math.sin(pitch), 0, math.cos(pitch)]]
+                )
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = (
+                    R_yaw @ R_pitch,
+                    eye - R_yaw @ R_pitch @ camera.rig.cam0.T_body_cam[:3, 3],
+                )
+                pair = camera.render(T)
+                dets = detector.detect_one(pair.image_left)
+                if len(dets) == 0:
+                    continue
+                u = (dets.boxes_xyxy[:, 0] + dets.boxes_xyxy[:, 2]) / 2
+                i = int(np.argmin(np.abs(u - cam_config.width_px / 2)))
+                nav = NavState(0, T, np.zeros(3))
+                fix = spotter.georeference(pair, nav, dets.boxes_xyxy[i])
+                if fix.position_world_m is not None:
+                    errors.append(float(np.linalg.norm((fix.position_world_m - centre)[:2])))
+            camera.close()
+    return errors
+
+
+def run(
+    seeds: list[int],
+    views: int = 40,
+    weights: Path | None = None,
+    catalogue_path: Path | None = None,
+    method: str | None = None,
+    georeference: bool = True,
+) -> dict:
+    """Runs the detection bench; returns the figures (see the module docstring)."""
+    weights = Path(weights or default_weights_path())
+    _, ckpt = load_checkpoint(weights)
+    trained = set(ckpt.get("train_seeds", [])) | set(REFERENCE_SEEDS) | set(CALIBRATION_SEEDS)
+    if not ckpt.get("train_seeds"):
+        trained |= {s for s in seeds if split_for_seed(s) == "train"}
+    refused = sorted(set(seeds) & trained)
+    if refused:
+        raise ValueError(
+            f"seeds {refused[:10]} were used to train or calibrate the shipped detector; "
+            "bench on others (e.g. 10000-10004)"
+        )
+    detector = SpeciesDetector.load(weights)
+    with Catalogue.open(catalogue_path or default_catalogue_path(), create=False) as catalogue:
+        checker = NoveltyChecker.from_catalogue(catalogue, detector.version, method or "distance")
+    if not checker.species_ids:
+        raise ValueError(f"the catalogue has no embeddings for detector {detector.version}: rebuild it")
+    known_species = set(checker.species_ids)
+    per_class = {s: ([], [], 0) for s in known_species}  # scores, tp flags, number of GT
+    open_scores = {m: ([], []) for m in METHODS}
+    near_gt = near_hit = 0
+    frame = None
+    for _, view in render_views(seeds, views):
+        frame = view.image_rgb if frame is None else frame
+        dets = detector.detect_one(view.image_rgb)
+        results = checker.match(dets)
+        match = _match_known(view, dets)
+        novel_gt = np.array([s in NOVEL_SPECIES for s in view.species], bool)
+        ignore = np.concatenate([view.boxes_xyxy[novel_gt], view.ignore_xyxy]).reshape(-1, 4)
+        # Open-set scores of detections on real specimens.
+        for result, j in zip(results, match, strict=True):
+            if j >= 0:
+                for m in METHODS:
+                    open_scores[m][int(view.species[j] in NOVEL_SPECIES)].append(result.scores[m])
+        # Recall at 5-20 m (class-agnostic, score >= the detector threshold).
+        for j, r in enumerate(view.range_m):
+            if 5.0 <= r <= 20.0:
+                near_gt += 1
+                near_hit += int(np.any(match == j))
+        # mAP over catalogue species.
+        for s in known_species:
+            gt = np.array([k for k, sp in enumerate(view.species) if sp == s], int)
+            scores, tps, n = per_class[s]
+            mine = [i for i, r in enumerate(results) if r.species_id == s]
+            used = set()
+            for i in sorted(mine, key=lambda i: -dets.scores[i] * results[i].probability):
+                score = float(dets.scores[i] * results[i].probability)
+                ious = box_iou(dets.boxes_xyxy[i], view.boxes_xyxy[gt])[0] if len(gt) else np.zeros(0)
+                best = int(np.argmax(ious)) if len(ious) else -1
+                if best >= 0 and ious[best] >= 0.5 and best not in used:
+                    used.add(best)
+                    scores.append(score)
+                    tps.append(True)
+                elif len(ignore) and box_iou(dets.boxes_xyxy[i], ignore).max() >= 0.3:
+                    continue
+                else:
+                    scores.append(score)
+                    tps.append(False)
+            per_class[s] = (scores, tps, n + len(gt))
+    aps = {s: average_precision(np.array(v[0]), np.array(v[1], bool), v[2]) for s, v in per_class.items()}
+    valid = [a for a in aps.values() if not math.isnan(a)]
+    figures = {
+        "map50": float(np.mean(valid)) if valid else float("nan"),
+        "ap50_per_species": aps,
+        "recall_5_20m": near_hit / near_gt if near_gt else float("nan"),
+        "auroc": {m: auroc(np.array(k), np.array(n)) for m, (k, n) in open_scores.items()},
+        "novelty_method": checker.method,
+        "num_known_detections": len(open_scores["distance"][0]),
+        "num_novel_detections": len(open_scores["distance"][1]),
+        "params": count_parameters(detector.model),
+        "model_version": detector.version,
+    }
+    figures["novelty_auroc"] = figures["auroc"][checker.method]
+    letterboxed = cv2.resize(frame, (320, 320)) if frame is not None else np.zeros((320, 320, 3), np.uint8)
+    figures["latency_ms"] = measure_latency_ms(detector, letterboxed)
+    if georeference:
+        errors = georeference_errors(detector, seeds[:2])
+        figures["georef_error_10m_median_m"] = float(np.median(errors)) if errors else float("nan")
+        figures["georef_error_10m_p90_m"] = float(np.quantile(errors, 0.9)) if errors else float("nan")
+        figures["georef_samples"] = len(errors)
+    return figures
+
+
+def format_figures(f: dict) -> list[str]:
+    lines = [f"model {f['model_version']}  params={f['params']}"]
+    lines.append("ap50 " + " ".join(f"{s}={a:.3f}" for s, a in sorted(f["ap50_per_species"].items())))
+    lines.append(f"recall_5_20m={f['recall_5_20m']:.3f}")
+    lines.append(
+        "auroc "
+        + " ".join(f"{m}={a:.3f}" for m, a in f["auroc"].items())
+        + f" (known={f['num_known_detections']} novel={f['num_novel_detections']})"
+    )
+    if "georef_samples" in f:
+        lines.append(
+            f"georef_10m median={f['georef_error_10m_median_m']:.2f} m"
+            f" p90={f['georef_error_10m_p90_m']:.2f} m"
+            f" n={f['georef_samples']}"
+        )
+    lines.append(
+        f"map50={f['map50']:.3f} novelty_auroc={f['novelty_auroc']:.3f} latency_ms={f['latency_ms']:.1f}"
+    )
+    return lines
+
+
+def add_bench_subcommand(bench_subparsers) -> None:
+    """Registers ``detection`` under an existing ``sylvan bench`` subparsers object."""
+    parser = bench_subparsers.add_parser(
+        "detection", help="detector + catalogue check on never-trained worlds"
+    )
+    parser.add_argument("--seeds", default="10000-10004", help="world seeds, 'A-B' or 'A,B,C'")
+    parser.add_argument("--views", type=int, default=40, help="views per world")
+    parser.add_argument("--weights", type=Path, default=None)
+    parser.add_argument("--catalogue", type=Path, default=None)
+    parser.add_argument("--method", choices=METHODS, default=None)
+    parser.add_argument("--no-georeference", action="store_true")
+    parser.set_defaults(func=_main)
+
+
+def add_subcommand(subparsers) -> None:
+    """Registers ``sylvan bench detection`` (if ``bench`` exists already, use add_bench_subcommand)."""
+    bench = subparsers.add_parser("bench", help="benchmarks")
+    add_bench_subcommand(bench.add_subparsers(dest="bench", required=True))
+
+
+def _main(args: argparse.Namespace) -> int:
+    figures = run(
+        parse_seed_range(args.seeds),
+        args.views,
+        args.weights,
+        args.catalogue,
+        args.method,
+        not args.no_georeference,
+    )
+    for line in format_figures(figures):
+        print(line)
+    return 0
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO)
+    if "--build-catalogue" in sys.argv:
+        print(build_reference_catalogue(default_catalogue_path(), SpeciesDetector.load()))
+    else:
+        p = argparse.ArgumentParser(prog="python -m detection.bench")
+        add_subcommand(p.add_subparsers(dest="command", required=True))
+        a = p.parse_args(["bench", "detection", *sys.argv[1:]])
+        sys.exit(a.func(a))

@@ -1,0 +1,389 @@
+"""A small YOLO-style one-stage detector: CSP-lite backbone, PAN neck, anchor-free decoupled head.
+
+The head predicts, at every point of strides 8, 16 and 32 (as YOLOX does): an objectness logit (class-agnostic
+"specimen"), a box (centre offset and log size in stride units) and, in a separate branch, an L2-normalised
+embedding. A cosine classifier over the training species sits on top of the embedding for training and for the
+max-logit / energy open-set scores; the species of a detection at run time comes from the catalogue
+prototypes (``detection.novelty``), so new species need no retraining.
+
+Images go in as RGB uint8 of any size: :func:`letterbox` scales the long side to ``input_px`` and pads with
+grey, as YOLO tools do. NMS is OpenCV's ``cv2.dnn.NMSBoxes``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+CHECKPOINT_FORMAT = "sylvan-detector"
+MODEL_VERSION = 1  # bump when the architecture or the output convention changes
+PAD_VALUE = 114
+STRIDES = (8, 16, 32)
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is not a Sylvan detector checkpoint, or is one of another model version."""
+
+
+class DetectorConfig(BaseModel):
+    """Architecture settings; saved in every checkpoint."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    widths: tuple[int, int, int, int, int] = (12, 24, 48, 80, 128)  # stem, stride 4, 8, 16, 32
+    depths: tuple[int, int, int, int] = (0, 1, 1, 1)  # residual blocks per stage (stride 4..32)
+    neck_channels: int = Field(40, ge=8)
+    embedding_dim: int = Field(32, ge=4)
+    class_names: tuple[str, ...] = ()
+    input_px: int = Field(320, ge=64)
+    cosine_scale: float = Field(16.0, gt=0.0)
+
+
+def conv_bn(c_in: int, c_out: int, k: int = 3, s: int = 1, groups: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False),
+        nn.BatchNorm2d(c_out),
+        nn.SiLU(inplace=True),
+    )
+
+
+class ResBlock(nn.Module):
+    """Residual 3x3 block. Plain (not depthwise) convolutions: on CPU torch's depthwise backward is several
+    times slower per FLOP, and training time on CPU is the budget that binds."""
+
+    def __init__(self, c: int) -> None:
+        super().__init__()
+        self.conv = conv_bn(c, c, 3)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.conv(x)
+
+
+class CSPStage(nn.Module):
+    """Stride-2 downsample then a CSP split: half the channels go through the blocks, half bypass them."""
+
+    def __init__(self, c_in: int, c_out: int, depth: int) -> None:
+        super().__init__()
+        self.down = conv_bn(c_in, c_out, 3, 2)
+        half = c_out // 2
+        self.split_a = conv_bn(c_out, half, 1)
+        self.split_b = conv_bn(c_out, half, 1)
+        self.blocks = nn.Sequential(*[ResBlock(half) for _ in range(depth)])
+        self.fuse = conv_bn(2 * half, c_out, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = self.down(x)
+        return self.fuse(torch.cat([self.blocks(self.split_a(x)), self.split_b(x)], 1))
+
+
+class Detector(nn.Module):
+    """Backbone + PAN neck + decoupled head; ``forward`` returns raw per-point outputs.
+
+    Output of :meth:`forward` for an input (B, 3, H, W) in [0, 1]: a dict with ``obj`` (B, P) logits, ``box``
+    (B, P, 4) (dx, dy, log w, log h) in stride units, ``emb`` (B, P, D) unit embeddings, ``logits`` (B, P, C)
+    cosine classifier logits, where P sums (H/s)(W/s) over the strides 8, 16, 32.
+    """
+
+    def __init__(self, config: DetectorConfig) -> None:
+        super().__init__()
+        self.config = config
+        w, d, n = config.widths, config.depths, config.neck_channels
+        self.stem = conv_bn(3, w[0], 3, 2)
+        self.stages = nn.ModuleList([CSPStage(w[i], w[i + 1], d[i]) for i in range(4)])
+        self.lateral = nn.ModuleList([conv_bn(c, n, 1) for c in w[2:]])
+        self.top_down = nn.ModuleList([ResBlock(n) for _ in range(2)])
+        self.down = nn.ModuleList([conv_bn(n, n, 3, 2) for _ in range(2)])
+        self.bottom_up = nn.ModuleList([ResBlock(n) for _ in range(2)])
+        # Decoupled head shared over levels (as NanoDet), with a learnt scale per level for the box sizes.
+        self.reg_branch = nn.Sequential(conv_bn(n, n, 3), conv_bn(n, n, 3))
+        self.cls_branch = nn.Sequential(conv_bn(n, n, 3), conv_bn(n, n, 3))
+        self.box_out = nn.Conv2d(n, 4, 1)
+        self.obj_out = nn.Conv2d(n, 1, 1)
+        self.emb_out = nn.Conv2d(n, config.embedding_dim, 1)
+        self.level_scale = nn.Parameter(torch.ones(len(STRIDES)))
+        num_classes = max(len(config.class_names), 1)
+        self.classifier = nn.Parameter(torch.randn(num_classes, config.embedding_dim) * 0.1)
+        nn.init.constant_(self.obj_out.bias, -4.6)  # prior 1 % objectness: stable early training
+
+    def features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Neck outputs at strides 8, 16, 32."""
+        x = self.stem(x)
+        feats = []
+        for i, stage in enumerate(self.stages):
+            x = stage(x)
+            if i >= 1:
+                feats.append(x)
+        p3, p4, p5 = (lat(f) for lat, f in zip(self.lateral, feats, strict=True))
+        p4 = self.top_down[0](p4 + F.interpolate(p5, size=p4.shape[-2:], mode="nearest"))
+        p3 = self.top_down[1](p3 + F.interpolate(p4, size=p3.shape[-2:], mode="nearest"))
+        n4 = self.bottom_up[0](p4 + self.down[0](p3))
+        n5 = self.bottom_up[1](p5 + self.down[1](n4))
+        return [p3, n4, n5]
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        objs, boxes, embs = [], [], []
+        for level, f in enumerate(self.features(x)):
+            r = self.reg_branch(f)
+            c = self.cls_branch(f)
+            box = self.box_out(r)
+            box = torch.cat([box[:, :2], box[:, 2:] * self.level_scale[level]], 1)
+            objs.append(self.obj_out(r).flatten(2))
+            boxes.append(box.flatten(2))
+            embs.append(self.emb_out(c).flatten(2))
+        obj = torch.cat(objs, 2)[:, 0]
+        box = torch.cat(boxes, 2).transpose(1, 2)
+        emb = F.normalize(torch.cat(embs, 2).transpose(1, 2), dim=-1)
+        logits = self.config.cosine_scale * emb @ F.normalize(self.classifier, dim=-1).T
+        return {"obj": obj, "box": box, "emb": emb, "logits": logits}
+
+
+def grid_points(height_px: int, width_px: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Centres (P, 2) (x, y pixels) and strides (P,) of the head's points for an input size."""
+    centres, strides = [], []
+    for s in STRIDES:
+        h, w = math.ceil(height_px / s), math.ceil(width_px / s)
+        ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+        centres.append(torch.stack([(xs.flatten() + 0.5) * s, (ys.flatten() + 0.5) * s], 1))
+        strides.append(torch.full((h * w,), float(s)))
+    return torch.cat(centres).float(), torch.cat(strides)
+
+
+def decode_boxes(box: torch.Tensor, centres: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
+    """(..., P, 4) raw box outputs -> (..., P, 4) x0, y0, x1, y1 pixels."""
+    s = strides[:, None]
+    xy = centres + box[..., :2] * s
+    wh = torch.exp(box[..., 2:].clamp(-6.0, 6.0)) * s
+    return torch.cat([xy - wh / 2, xy + wh / 2], -1)
+
+
+@dataclass(slots=True)
+class Letterbox:
+    """How an image was fitted into the square input: ``input = image * scale + (pad_x, pad_y)``."""
+
+    scale: float
+    pad_x: float
+    pad_y: float
+
+    def to_image(self, boxes_xyxy: np.ndarray) -> np.ndarray:
+        out = np.asarray(boxes_xyxy, np.float32).copy()
+        out[..., [0, 2]] = (out[..., [0, 2]] - self.pad_x) / self.scale
+        out[..., [1, 3]] = (out[..., [1, 3]] - self.pad_y) / self.scale
+        return out
+
+    def to_input(self, boxes_xyxy: np.ndarray) -> np.ndarray:
+        out = np.asarray(boxes_xyxy, np.float32).copy()
+        out[..., [0, 2]] = out[..., [0, 2]] * self.scale + self.pad_x
+        out[..., [1, 3]] = out[..., [1, 3]] * self.scale + self.pad_y
+        return out
+
+
+def check_image(image: np.ndarray) -> np.ndarray:
+    """Validates an RGB/grey uint8 image; returns it as (H, W, 3) RGB. Raises ValueError on bad input."""
+    if not isinstance(image, np.ndarray):
+        raise ValueError(f"image must be a numpy array, got {type(image).__name__}")
+    if image.ndim == 2:
+        image = np.repeat(image[:, :, None], 3, axis=2)
+    if image.ndim != 3 or image.shape[2] != 3 or image.shape[0] < 8 or image.shape[1] < 8:
+        raise ValueError(f"image must be (H, W, 3) with H, W >= 8, got {image.shape}")
+    if image.dtype != np.uint8:
+        raise ValueError(f"image must be uint8, got {image.dtype}")
+    return image
+
+
+def letterbox(image_rgb: np.ndarray, input_px: int) -> tuple[np.ndarray, Letterbox]:
+    """Scales the long side to ``input_px`` and pads to a square with grey (centred)."""
+    image_rgb = check_image(image_rgb)
+    h, w = image_rgb.shape[:2]
+    scale = input_px / max(h, w)
+    nw, nh = max(1, round(w * scale)), max(1, round(h * scale))
+    resized = (
+        image_rgb if (nw, nh) == (w, h) else cv2.resize(image_rgb, (nw, nh), interpolation=cv2.INTER_AREA)
+    )
+    px, py = (input_px - nw) // 2, (input_px - nh) // 2
+    out = np.full((input_px, input_px, 3), PAD_VALUE, np.uint8)
+    out[py : py + nh, px : px + nw] = resized
+    return out, Letterbox(scale, float(px), float(py))
+
+
+def to_tensor(images_rgb: list[np.ndarray] | np.ndarray) -> torch.Tensor:
+    """(B, H, W, 3) uint8 -> (B, 3, H, W) float in [0, 1]."""
+    array = np.ascontiguousarray(np.stack(images_rgb) if isinstance(images_rgb, list) else images_rgb)
+    return torch.from_numpy(array).permute(0, 3, 1, 2).float().div_(255.0)
+
+
+@dataclass(slots=True)
+class Detections:
+    """Detections in one image (original image pixels).
+
+    Attributes:
+        boxes_xyxy: (N, 4) float32.
+        scores: (N,) objectness probability.
+        embeddings: (N, D) unit embeddings.
+        logits: (N, C) cosine classifier logits over the training species.
+    """
+
+    boxes_xyxy: np.ndarray
+    scores: np.ndarray
+    embeddings: np.ndarray
+    logits: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.scores)
+
+
+def nms(
+    boxes_xyxy: np.ndarray, scores: np.ndarray, score_threshold: float, iou_threshold: float
+) -> np.ndarray:
+    """Indices kept by OpenCV's NMS, best first."""
+    if len(scores) == 0:
+        return np.zeros(0, np.int64)
+    xywh = np.concatenate([boxes_xyxy[:, :2], boxes_xyxy[:, 2:] - boxes_xyxy[:, :2]], 1)
+    keep = cv2.dnn.NMSBoxes(xywh.tolist(), scores.tolist(), score_threshold, iou_threshold)
+    return np.asarray(keep, np.int64).reshape(-1)
+
+
+def postprocess(
+    out: dict[str, torch.Tensor],
+    input_hw: tuple[int, int],
+    boxes: list[Letterbox],
+    score_threshold: float = 0.25,
+    iou_threshold: float = 0.5,
+    max_candidates: int = 300,
+) -> list[Detections]:
+    """Raw outputs of a batch -> per-image :class:`Detections` in original pixels."""
+    centres, strides = grid_points(*input_hw)
+    decoded = decode_boxes(out["box"], centres, strides)
+    probs = torch.sigmoid(out["obj"])
+    results = []
+    for b, lb in enumerate(boxes):
+        keep = torch.nonzero(probs[b] >= score_threshold).flatten()
+        if len(keep) > max_candidates:
+            keep = keep[torch.topk(probs[b, keep], max_candidates).indices]
+        bx = decoded[b, keep].numpy()
+        sc = probs[b, keep].numpy()
+        idx = nms(bx, sc, score_threshold, iou_threshold)
+        results.append(
+            Detections(
+                lb.to_image(bx[idx]).reshape(-1, 4),
+                sc[idx].astype(np.float32),
+                out["emb"][b, keep][idx].numpy().reshape(len(idx), -1),
+                out["logits"][b, keep][idx].numpy().reshape(len(idx), -1),
+            )
+        )
+    return results
+
+
+class SpeciesDetector:
+    """The detector ready for inference: loads a checkpoint, letterboxes, runs, decodes, NMS.
+
+    Args:
+        model: a :class:`Detector` (put in eval mode here).
+        score_threshold: minimum objectness probability kept.
+        iou_threshold: NMS IoU.
+    """
+
+    def __init__(self, model: Detector, score_threshold: float = 0.3, iou_threshold: float = 0.5) -> None:
+        self.model = model.eval()
+        self.score_threshold = score_threshold
+        self.iou_threshold = iou_threshold
+        self.version = model_version_string(model)
+
+    @classmethod
+    def load(cls, path: Path | str | None = None, **kwargs) -> SpeciesDetector:
+        """Loads a checkpoint (default: the shipped ``detection/weights/detector.pt``)."""
+        return cls(load_checkpoint(path or default_weights_path())[0], **kwargs)
+
+    @property
+    def class_names(self) -> tuple[str, ...]:
+        return self.model.config.class_names
+
+    @torch.inference_mode()
+    def detect(self, images_rgb: list[np.ndarray]) -> list[Detections]:
+        """Detects specimens in RGB uint8 images (any size). Raises ValueError on a malformed image."""
+        px = self.model.config.input_px
+        prepared = [letterbox(im, px) for im in images_rgb]
+        out = self.model(to_tensor([im for im, _ in prepared]))
+        return postprocess(
+            out, (px, px), [lb for _, lb in prepared], self.score_threshold, self.iou_threshold
+        )
+
+    def detect_one(self, image_rgb: np.ndarray) -> Detections:
+        return self.detect([image_rgb])[0]
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+
+
+def model_version_string(model: Detector) -> str:
+    """``sylvan-det-v<MODEL_VERSION>-<8 hex of the weights>``: names the exact weights in each Sighting."""
+    h = hashlib.sha256()
+    for tensor in model.state_dict().values():
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return f"sylvan-det-v{MODEL_VERSION}-{h.hexdigest()[:8]}"
+
+
+def default_weights_path() -> Path:
+    return Path(__file__).resolve().parent / "weights" / "detector.pt"
+
+
+def checkpoint_dict(model: Detector, **extra) -> dict:
+    return {
+        "format": CHECKPOINT_FORMAT,
+        "model_version": MODEL_VERSION,
+        "config": model.config.model_dump(mode="json"),
+        "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
+        **extra,
+    }
+
+
+def save_checkpoint(path: Path, model: Detector, **extra) -> None:
+    """Writes a checkpoint atomically (temporary file then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(checkpoint_dict(model, **extra), tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path | str) -> tuple[Detector, dict]:
+    """Loads a detector checkpoint -> (model, the whole checkpoint dict).
+
+    Raises:
+        FileNotFoundError: no such file.
+        CheckpointError: not a Sylvan detector checkpoint, another model version, or weights that do not fit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"detector checkpoint {path} not found")
+    try:
+        data = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises many types for garbage files
+        raise CheckpointError(f"{path} is not a torch checkpoint: {error}") from error
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise CheckpointError(
+            f"{path} is not a Sylvan detector checkpoint (format {CHECKPOINT_FORMAT!r} expected)"
+        )
+    if data.get("model_version") != MODEL_VERSION:
+        raise CheckpointError(
+            f"{path} holds model version {data.get('model_version')}, "
+            f"this code runs version {MODEL_VERSION}: "
+            "retrain or use matching code"
+        )
+    try:
+        config = DetectorConfig.model_validate(data["config"])
+        model = Detector(config)
+        model.load_state_dict(data["state_dict"])
+    except Exception as error:
+        raise CheckpointError(f"{path}: weights do not match the recorded config: {error}") from error
+    return model.eval(), data
