@@ -1,0 +1,130 @@
+"""The runner's wiring without rendering: a kinematic vehicle, an estimator stand-in, a known grid.
+
+Checks that failsafes reach the vehicle (link lost -> hover -> return -> land; estimator lost -> land), that
+the planner kind is selectable, and that the runner only ever uses the estimate it is given.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from mapping.messages import NavState, NavStatus
+from mapping.occupancy import OccupancyConfig, OccupancyGrid
+from mission.mission_config import FailsafeConfig, MissionConfig
+from mission.runner import MissionRunner, RunnerConfig
+from mission.state_machine import Phase
+
+
+class Tick:
+    def __init__(self, t_ns: int) -> None:
+        self.t_ns = t_ns
+
+
+class KinematicVehicle:
+    """Integrates the commanded velocity every 0.1 s; the link can drop for a while."""
+
+    def __init__(self, link_down_s=(np.inf, np.inf)) -> None:
+        self.t_ns = 0
+        self.position = np.array([0.0, 0.0, 0.0])
+        self.velocity = np.zeros(3)
+        self.link_down_s = link_down_s
+        self.flown = False
+        self.yaw = 0.0
+        self.sent = []
+
+    def poll(self):
+        self.t_ns += 100_000_000
+        self.position = self.position + 0.1 * self.velocity
+        if self.position[2] <= 0.0:
+            self.position[2] = 0.0
+        else:
+            self.flown = True
+        return [Tick(self.t_ns)]
+
+    def send(self, setpoint):
+        self.sent.append(setpoint)
+        if self.link_ok():
+            self.velocity = np.asarray(setpoint.velocity_world_mps, float)
+            if setpoint.yaw_rad is not None:
+                self.yaw = setpoint.yaw_rad  # an ideal yaw loop
+
+    def time_ns(self):
+        return self.t_ns
+
+    def link_ok(self):
+        return not self.link_down_s[0] <= self.t_ns * 1e-9 < self.link_down_s[1]
+
+    def landed(self):
+        return self.flown and self.position[2] <= 0.0
+
+
+class EstimateOf:
+    """Reports the vehicle's position shifted by a constant offset (the estimate is not the truth)."""
+
+    def __init__(self, vehicle, offset=(0.4, -0.3, 0.0), lost_s=(np.inf, np.inf)) -> None:
+        self.vehicle, self.offset, self.lost_s = vehicle, np.asarray(offset), lost_s
+
+    def process(self, message):
+        T = np.eye(4)
+        c, s = np.cos(self.vehicle.yaw), np.sin(self.vehicle.yaw)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:3, 3] = self.vehicle.position + self.offset
+        lost = self.lost_s[0] <= message.t_ns * 1e-9 < self.lost_s[1]
+        return NavState(
+            message.t_ns, T, self.vehicle.velocity, status=NavStatus.LOST if lost else NavStatus.OK
+        )
+
+
+def _runner(vehicle, estimator, failsafe=None, planner_kind="tangent_bug", waypoints=((12.0, 0.0),)):
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - a wall at x = 6 m, |y| < 2 m
+    mapper = SimpleNamespace(grid=grid, ground=SimpleNamespace(plane=None), update=None)
+    mission = MissionConfig(
+        area={"vertices": [(0, 0), (1, 0), (1, 1)]}, failsafe=failsafe or FailsafeConfig()
+    )
+    config = RunnerConfig(planner_kind=planner_kind, max_mission_s=120.0)
+    return MissionRunner(vehicle, estimator, mapper, mission, np.array(waypoints), config=config)
+
+
+@pytest.mark.parametrize("planner_kind", ["tangent_bug", "bug2"])
+def test_nominal_flight_on_the_estimate_goes_round_the_wall(planner_kind):
+    vehicle = KinematicVehicle()
+    runner = _runner(vehicle, EstimateOf(vehicle), planner_kind=planner_kind)
+    log = runner.run()
+    assert runner.machine.phase is Phase.DONE and runner.machine.results[0].status == "reached"
+    estimated = np.array([s.position_world_m for s in log.estimated])
+    # The estimate reached the waypoint; the vehicle itself is off by the estimator's error, as expected.
+    assert np.min(np.linalg.norm(estimated[:, :2] - [12.0, 0.0], axis=1)) < 0.7
+    near_wall = estimated[np.abs(estimated[:, 0] - 6.1) < 0.9]
+    assert np.all(np.abs(near_wall[:, 1]) > 2.0 + 0.6 - 0.3)
+    assert np.linalg.norm(estimated[-1, :2]) < 1.0  # came home
+    with pytest.raises(ValueError, match="planner_kind"):
+        _runner(vehicle, EstimateOf(vehicle), planner_kind="dijkstra")
+
+
+def test_link_loss_hovers_then_returns_and_lands():
+    vehicle = KinematicVehicle(link_down_s=(8.0, 14.0))
+    runner = _runner(
+        vehicle, EstimateOf(vehicle), FailsafeConfig(link_lost_s=2.0, hover_s=1.0, action="return")
+    )
+    log = runner.run()
+    assert runner.machine.failsafe_reason == "vehicle link lost"
+    assert "hover" in log.phases and log.phases[-1] == "done"
+    order = [p for k, p in enumerate(log.phases) if k == 0 or log.phases[k - 1] != p]
+    assert order[order.index("hover") + 1] == "return"
+    assert vehicle.landed()
+
+
+def test_estimator_lost_lands_where_it_is():
+    vehicle = KinematicVehicle()
+    runner = _runner(
+        vehicle, EstimateOf(vehicle, lost_s=(8.0, np.inf)), FailsafeConfig(estimator_lost_s=1.0, hover_s=0.5)
+    )
+    log = runner.run()
+    assert runner.machine.failsafe_reason == "estimator lost"
+    order = [p for k, p in enumerate(log.phases) if k == 0 or log.phases[k - 1] != p]
+    assert order[-3:] == ["hover", "land", "done"]
+    assert np.linalg.norm(vehicle.position[:2]) > 3.0  # it did not try to fly home blind
