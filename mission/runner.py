@@ -63,11 +63,17 @@ class VehicleLink(Protocol):
 class SimVehicle:
     """The in-process simulator as a :class:`VehicleLink`: each poll steps it to the next stereo frame."""
 
+    # ArduCopter GUIDED stops the vehicle when velocity targets stop arriving for this long.
+    SETPOINT_TIMEOUT_S = 3.0
+
     def __init__(self, simulator, link_loss_s: tuple[float, float] | None = None) -> None:
         self.sim = simulator
         self.link_loss_s = link_loss_s  # (start, end) to test the link failsafe
+        self._last_setpoint_s = 0.0
 
     def poll(self) -> list[Message]:
+        if self.sim.t_s - self._last_setpoint_s > self.SETPOINT_TIMEOUT_S and not self.sim.landed:
+            self.sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
         messages: list[Message] = []
         for _ in range(10_000):  # at most one frame period at any sane IMU rate
             batch = self.sim.step()
@@ -79,6 +85,7 @@ class SimVehicle:
     def send(self, setpoint: VelocitySetpoint) -> None:
         if self.link_ok():
             self.sim.set_setpoint(setpoint)
+            self._last_setpoint_s = self.sim.t_s
 
     def time_ns(self) -> int:
         return int(self.sim.t_ns)
