@@ -1,51 +1,71 @@
-"""Front-end time per 640x480 stereo frame (median), with a pyinstrument profile of what dominates.
+"""Front-end time per 640x480 stereo frame (wall and CPU medians), with a pyinstrument profile.
 
-Frames: the EuRoC V1_01 micro pairs (752x480 raw, rectified inside) resized to 640x480, cycled to make a
-sequence; and a simulated 640x480 flight when ``--sim`` is given. OpenCV runs on one thread.
+Frames: the central 640x370 crop of KITTI seq1 padded to 480 rows (real texture, real driving motion: every
+frame is a keyframe); with ``--sim``, simulated flights (hover, then a velocity command: the take-off pitch)
+at 6 m and, low among the trees, at 3 m above the take-off point, at 640x480 and 320x240, each with its VO
+status counts and ATE (first-pose aligned) against ground truth. OpenCV runs on one thread; CPU time is
+``time.process_time`` (the machine may be shared: wall medians are then inflated).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import cv2
 import numpy as np
 
-from mapping.calibration import StereoRig
+from mapping.calibration import PinholeCamera, StereoRig
 from mapping.datasets import open_dataset
 from mapping.messages import StereoFrame
-from mapping.odometry import StereoOdometry
+from mapping.odometry import StereoOdometry, VoConfig
 from mapping.paths import shared_data_dir
 
 
-def simulated_frames(seconds: float = 4.0) -> tuple[StereoRig, list[StereoFrame], np.ndarray]:
+def simulated_frames(
+    seconds: float = 4.0,
+    climb_m: float = 6.0,
+    width_px: int = 640,
+    height_px: int = 480,
+    hold_agl_m: float | None = None,
+) -> tuple[StereoRig, list[StereoFrame], np.ndarray, tuple[float, float]]:
+    """(rig, frames, T_world_body per frame, (lowest, highest) height above ground m) of a hover-then-forward
+    flight; with ``hold_agl_m`` the forward leg follows the terrain at that height (the low survey)."""
     from sim.controller import PositionSetpoint, VelocitySetpoint
     from sim.scenario import load_scenario
     from sim.simulator import Simulator
 
     scenario = load_scenario(seed=3)
-    frames, truth = [], []
+    camera = scenario.camera.model_copy(update={"width_px": width_px, "height_px": height_px})
+    scenario = scenario.model_copy(update={"camera": camera})
+    frames, truth, heights = [], [], []
     with Simulator(scenario) as simulator:
         start = simulator.state.position_world_m.copy()
-        simulator.set_setpoint(PositionSetpoint(start + [0.0, 0.0, 6.0], 0.0))
+        simulator.set_setpoint(PositionSetpoint(start + [0.0, 0.0, climb_m], 0.0))
         simulator.run(4.0)
         simulator.set_setpoint(VelocitySetpoint(np.array([3.0, 0.5, 0.0])))
         for _ in range(round(seconds / simulator.dt_s)):
+            if hold_agl_m is not None:
+                climb_mps = np.clip(1.5 * (hold_agl_m - simulator.height_above_ground_m()), -1.5, 1.5)
+                simulator.set_setpoint(VelocitySetpoint(np.array([3.0, 0.5, climb_mps])))
             T_world_body = simulator.ground_truth().T_world_body  # the frame is rendered at this pose
             for message in simulator.step():
                 if isinstance(message, StereoFrame):
                     frames.append(message)
                     truth.append(T_world_body)
-        return simulator.camera.rig, frames, np.array(truth)
+                    heights.append(simulator.height_above_ground_m())
+        return simulator.camera.rig, frames, np.array(truth), (float(min(heights)), float(max(heights)))
 
 
-def simulated_ate(rig: StereoRig, frames: list[StereoFrame], truth: np.ndarray) -> tuple[float, float]:
-    """(ATE first-pose-aligned rmse m, path length m) of the body trajectory of VO on the flight."""
+def simulated_ate(
+    rig: StereoRig, frames: list[StereoFrame], truth: np.ndarray, config: VoConfig | None = None
+) -> tuple[float, float, dict]:
+    """(ATE first-pose-aligned rmse m, path length m, status counts) of VO's body trajectory."""
     from mapping.evaluation import absolute_trajectory_error, path_length_m
     from mapping.frames import invert_transform
 
-    odometry = StereoOdometry(rig)
+    odometry = StereoOdometry(rig, config)
     T_body_cam0 = rig.cam0.T_body_cam
     odometry.set_initial_pose(truth[0] @ T_body_cam0)
     estimate = []
@@ -53,58 +73,80 @@ def simulated_ate(rig: StereoRig, frames: list[StereoFrame], truth: np.ndarray) 
         odometry.process(frame)
         estimate.append(odometry.T_world_cam0 @ invert_transform(T_body_cam0))
     ate = absolute_trajectory_error(np.array(estimate), truth, "first").translation_m.rmse
-    return float(ate), float(path_length_m(truth))
+    counts = {status.value: n for status, n in odometry.counts.items()}
+    counts["recoveries"] = odometry.recoveries
+    return float(ate), float(path_length_m(truth)), counts
 
 
-def time_frames(rig: StereoRig, frames: list[StereoFrame], repeats: int) -> list[float]:
-    timings = []
+def time_frames(rig, frames, repeats: int, config: VoConfig | None = None) -> tuple[list[float], list[float]]:
+    """Per-frame (wall s, CPU s) over ``repeats`` passes."""
+    wall, cpu = [], []
     for _ in range(repeats):
-        odometry = StereoOdometry(rig)
+        odometry = StereoOdometry(rig, config)
         for frame in frames:
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             odometry.process(frame)
-            timings.append(time.perf_counter() - start)
-    return timings
+            wall.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - start_cpu)
+    return wall, cpu
+
+
+def kitti_crop() -> tuple[StereoRig, list[StereoFrame]]:
+    kitti = open_dataset(shared_data_dir() / "kitti-seq1")
+
+    def pad(image):
+        return cv2.copyMakeBorder(image[:, 293:933], 55, 55, 0, 0, cv2.BORDER_REFLECT)
+
+    frames = [StereoFrame(f.t_ns, pad(f.image_left), pad(f.image_right)) for f in kitti.stereo_frames()]
+    cams = [
+        PinholeCamera(640, 480, c.fx_px, c.fy_px, c.cx_px - 293, c.cy_px + 55, c.distortion, c.T_body_cam)
+        for c in (kitti.rig.cam0, kitti.rig.cam1)
+    ]
+    return StereoRig(cams[0], cams[1], kitti.rig.rate_hz), frames
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--sim", action="store_true", help="also time a simulated 640x480 flight")
+    parser.add_argument("--sim", action="store_true", help="also fly and time the simulated flights")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--config", default="{}", help="VoConfig fields as JSON")
+    parser.add_argument("--profile", action="store_true", help="pyinstrument profile of the first set")
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    sets = {}
-    kitti = open_dataset(shared_data_dir() / "kitti-seq1")
-    # KITTI at 640x480: the central 640x370 crop padded to 480 rows keeps real texture and real motion.
-    frames = []
-    for frame in kitti.stereo_frames():
-        pad = lambda image: cv2.copyMakeBorder(image[:, 293:933], 55, 55, 0, 0, cv2.BORDER_REFLECT)  # noqa: E731
-        frames.append(StereoFrame(frame.t_ns, pad(frame.image_left), pad(frame.image_right)))
-    rig = kitti.rig
-    cam0, cam1 = rig.cam0, rig.cam1
-    from mapping.calibration import PinholeCamera
-
-    cams = [PinholeCamera(640, 480, c.fx_px, c.fy_px, c.cx_px - 293, c.cy_px + 55, c.distortion, c.T_body_cam)
-            for c in (cam0, cam1)]  # fmt: skip
-    sets["kitti crop 640x480"] = (StereoRig(cams[0], cams[1], rig.rate_hz), frames)
+    config = VoConfig(**json.loads(args.config))
+    sets = {"kitti crop 640x480": kitti_crop()}
     if args.sim:
-        rig_sim, frames_sim, truth = simulated_frames()
-        sets["sim 640x480"] = (rig_sim, frames_sim)
-        ate_m, length_m = simulated_ate(rig_sim, frames_sim, truth)
-        print(f"sim 640x480 flight: ATE (first-pose aligned) {ate_m:.3f} m over {length_m:.1f} m "
-              f"({100 * ate_m / length_m:.2f} %)")  # fmt: skip
+        flights = {
+            "take-off to 6 m": dict(climb_m=6.0),
+            "low, 3 m AGL": dict(climb_m=3.0, hold_agl_m=3.0, seconds=8.0),
+        }
+        for label, flight_args in flights.items():
+            for width, height in ((640, 480), (320, 240)):
+                flight = simulated_frames(width_px=width, height_px=height, **flight_args)
+                rig, frames, truth, (lowest_m, highest_m) = flight
+                name = f"sim {width}x{height} {label}"
+                ate_m, length_m, counts = simulated_ate(rig, frames, truth, config)
+                print(
+                    f"{name}: {lowest_m:.1f}-{highest_m:.1f} m above ground; status {counts}; ATE "
+                    f"(first-pose aligned) {ate_m:.3f} m over {length_m:.1f} m "
+                    f"({100 * ate_m / length_m:.2f} %)"
+                )
+                if width == 640:
+                    sets[name] = (rig, frames)
     for name, (rig, frames) in sets.items():
-        timings = np.array(time_frames(rig, frames, args.repeats)) * 1000.0
-        print(f"{name}: {np.median(timings):.1f} ms/frame median, p90 {np.percentile(timings, 90):.1f} ms "
-              f"({len(timings)} frames), target <= 15 ms")  # fmt: skip
-    try:
-        from pyinstrument import Profiler
-    except ImportError:
+        wall, cpu = (np.array(t) * 1000.0 for t in time_frames(rig, frames, args.repeats, config))
+        print(
+            f"{name}: CPU {np.median(cpu):.1f} ms/frame median (p90 {np.percentile(cpu, 90):.1f}), wall "
+            f"{np.median(wall):.1f} ms ({len(wall)} frames), target <= 15 ms"
+        )
+    if not args.profile:
         return
+    from pyinstrument import Profiler
+
     rig, frames = next(iter(sets.values()))
     profiler = Profiler(interval=0.0005)
     profiler.start()
-    time_frames(rig, frames, 1)
+    time_frames(rig, frames, 1, config)
     profiler.stop()
     print(profiler.output_text(unicode=False, color=False, show_all=False))
 

@@ -64,6 +64,10 @@ class VoConfig(BaseModel):
     max_features: int | None = Field(
         500, ge=20, description="feature budget: sets the grid cell side from the image size and per_cell"
     )
+    features_per_megapixel: float | None = Field(
+        1100.0, gt=0.0, description="budget from the image area, within [min_features, max_features]"
+    )
+    min_features: int = Field(300, ge=20, description="floor of the area-scaled budget")
     per_cell: int = Field(4, ge=1, description="target features per grid cell")
     fast_threshold: int = Field(15, ge=1, le=255)
     klt_window_px: int = Field(15, ge=5)
@@ -166,7 +170,12 @@ class StereoOdometry:
         self._cell_px = c.cell_px
         if c.max_features is not None:
             area_px = self.rig.cam0.width_px * self.rig.cam0.height_px
-            self._cell_px = max(8, round(float(np.sqrt(area_px * c.per_cell / c.max_features))))
+            # Per-frame cost grows with the feature count: smaller images get a smaller budget (a 640x480
+            # frame ~340, KITTI's 1226x370 the full 500), never fewer than min_features.
+            budget = float(c.max_features)
+            if c.features_per_megapixel is not None:
+                budget = min(budget, max(c.min_features, c.features_per_megapixel * area_px * 1e-6))
+            self._cell_px = max(8, round(float(np.sqrt(area_px * c.per_cell / budget))))
         self._ba = LocalStereoBA(self._K, self._baseline_m, c.pixel_sigma_px, c.huber_px, c.ba_iterations)
         self._T_world_cam0 = np.eye(4)
         self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
