@@ -195,7 +195,11 @@ class TangentBug:
             return PlanStep(_unit(headings[0]), self._speed(ranges[0], d_goal), PlanStatus.ACTIVE, self.mode)
         best = self._best_tangent(x, headings, ranges)
         if best is None:
-            return self._start_following(x, headings, ranges, side=1.0)
+            # No tangent point in view (a pocket): go round on the side with more free space.
+            n = len(ranges)
+            left = float(np.sum(ranges[1 : n // 2]))
+            right = float(np.sum(ranges[n // 2 + 1 :]))
+            return self._start_following(x, headings, ranges, side=1.0 if left >= right else -1.0)
         h, index, side = best
         if h > self._h_min + c.heuristic_hysteresis_m:
             return self._start_following(x, headings, ranges, side=side)
@@ -248,12 +252,29 @@ class TangentBug:
             x, float(np.linalg.norm(self.goal_xy - x)), headings, ranges, may_leave=False
         )
 
+    def _followed_segment(self, ranges: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        n = len(ranges)
+        nearest = int(np.argmin(ranges))
+        members = [nearest]
+        for direction in (1, -1):
+            k = nearest
+            for _ in range(n - 1):
+                nxt = (k + direction) % n
+                if not hit[nxt] or abs(ranges[nxt] - ranges[k]) > self.config.jump_m or nxt == nearest:
+                    break
+                members.append(nxt)
+                k = nxt
+        return np.unique(members)
+
     def _boundary_following(self, x, d_goal, headings, ranges, may_leave: bool = True) -> PlanStep:
         c = self.config
         directions = np.stack([np.cos(headings), np.sin(headings)], axis=1)
         hit = ranges < c.sensing_range_m
         if hit.any():
-            points = x + ranges[hit, None] * directions[hit]
+            # d_followed counts only the followed boundary: the run of hit rays, without range jumps,
+            # around the nearest one (other obstacles in view are not the one being followed).
+            segment = self._followed_segment(ranges, hit)
+            points = x + ranges[segment, None] * directions[segment]
             self._d_followed = min(
                 self._d_followed, float(np.min(np.linalg.norm(points - self.goal_xy, axis=1)))
             )
