@@ -106,3 +106,46 @@ def tour_length_m(view: MaskView, points_xy: np.ndarray) -> tuple[float, list[bo
         total += path_length_m(path)
         current = points[k]
     return total, reachable
+
+
+def flight_level_view(
+    world,
+    altitude_agl_m: float,
+    inflation_m: float,
+    bounds_xy_m: tuple[float, float, float, float],
+    resolution_m: float = 0.2,
+) -> MaskView:
+    """The exact true map at the flight height, from pybullet contact queries on the world's shapes.
+
+    A cell is blocked when a sphere of ``inflation_m`` at ``altitude_agl_m`` above the terrain there touches
+    an obstacle: trunks where the canopy is higher, canopies where they come down to the flight height, rocks
+    and bushes only where they reach it. Only cells inside the footprint discs are queried.
+
+    Args:
+        world: a :class:`sim.world.World` (its pybullet client, obstacles and terrain).
+    """
+    import pybullet as p
+
+    obstacles = world.obstacles()
+    candidates = true_obstacle_view(obstacles, 0.0, inflation_m, bounds_xy_m, resolution_m)
+    mask = np.zeros_like(candidates.mask)
+    rows, cols = np.nonzero(candidates.mask)
+    xs = candidates.corner_xy_m[0] + (cols + 0.5) * resolution_m
+    ys = candidates.corner_xy_m[1] + (rows + 0.5) * resolution_m
+    client = world.client_id
+    shape = p.createCollisionShape(p.GEOM_SPHERE, radius=inflation_m, physicsClientId=client)
+    probe = p.createMultiBody(0.0, shape, -1, [0, 0, -100.0], physicsClientId=client)
+    centres = np.array([o.position_world_m[:2] for o in obstacles]).reshape(-1, 2)
+    reach = np.array([o.radius_m for o in obstacles]) + inflation_m
+    try:
+        for row, col, x, y in zip(rows, cols, xs, ys, strict=True):
+            near = np.flatnonzero(np.hypot(centres[:, 0] - x, centres[:, 1] - y) <= reach)
+            z = float(world.terrain_height_m(x, y)) + altitude_agl_m
+            p.resetBasePositionAndOrientation(probe, [x, y, z], [0, 0, 0, 1], physicsClientId=client)
+            for k in near:
+                if p.getClosestPoints(probe, obstacles[k].object_id, 0.0, physicsClientId=client):
+                    mask[row, col] = True
+                    break
+    finally:
+        p.removeBody(probe, physicsClientId=client)
+    return MaskView(mask, candidates.corner_xy_m, resolution_m)

@@ -23,7 +23,7 @@ from mapping.evaluation import absolute_trajectory_error
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
-from mission.astar import tour_length_m, true_obstacle_view
+from mission.astar import flight_level_view, tour_length_m
 from mission.mission_config import MissionConfig, check_mission, load_mission
 from mission.report import FlightSummary, coverage_fraction, write_report
 from mission.runner import MissionRunner, RunnerConfig, SimVehicle
@@ -107,7 +107,11 @@ def run(
         ]
         mission_config = MissionConfig(area={"frame": "enu", "vertices": vertices})
     inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
-    mapper_config = ObstacleMapperConfig(occupancy=OccupancyConfig(vehicle_radius_m=inflation))
+    # Obstacles up to 1 m above the vehicle centre are mapped (0.75 m above the top of the airframe): enough
+    # for the altitude hold's error, and low canopies one could fly under are not closed off.
+    mapper_config = ObstacleMapperConfig(
+        occupancy=OccupancyConfig(vehicle_radius_m=inflation), max_obstacle_above_vehicle_m=1.0
+    )
     runner_config = runner_config or RunnerConfig()
 
     with Simulator(scenario) as sim:
@@ -152,8 +156,8 @@ def run(
         log = runner.run(on_cycle)
         if bar is not None:
             bar.close()
-        summary = _summarise(
-            runner, log, sim, scenario, mission_config, polygon, waypoints, spacing, inflation, obstacles
+        summary, true_view = _summarise(
+            runner, log, sim, scenario, mission_config, polygon, waypoints, spacing, inflation
         )
         write_report(
             report_dir,
@@ -170,12 +174,13 @@ def run(
             ],
             mapper.grid,
             [r.status for r in runner.machine.results],
+            true_view,
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     return summary
 
 
-def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing, inflation, obstacles):
+def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing, inflation):
     truth = np.array([s.position_world_m for s in log.truth]).reshape(-1, 3)
     est = np.array([s.position_world_m for s in log.estimated]).reshape(-1, 3)
     airborne = (
@@ -189,7 +194,7 @@ def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing,
     margin = 10.0
     lo = np.minimum(polygon.min(axis=0), 0.0) - margin
     hi = np.maximum(polygon.max(axis=0), 0.0) + margin
-    view = true_obstacle_view(obstacles, mission.altitude_agl_m, inflation, (lo[0], hi[0], lo[1], hi[1]))
+    view = flight_level_view(sim.world, mission.altitude_agl_m, inflation, (lo[0], hi[0], lo[1], hi[1]))
     tour = np.vstack([[0.0, 0.0], waypoints, [0.0, 0.0]])
     astar_length, reachable = tour_length_m(view, tour)
     ate = float("nan")
@@ -198,17 +203,21 @@ def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing,
     survey = np.array([p in ("transit", "survey") for p in log.phases])
     track = truth[: len(survey)][survey[: len(truth)]] if len(truth) else truth
     machine = runner.machine
-    return FlightSummary(
+    # The reference for the path ratio covers the same waypoints the vehicle actually reached.
+    visited = [k for k, r in enumerate(machine.results) if r.status == "reached"]
+    reference, _ = tour_length_m(view, np.vstack([[0.0, 0.0], waypoints[visited], [0.0, 0.0]]))
+    summary = FlightSummary(
         collisions=len(sim.collisions),
         waypoints_total=len(waypoints),
         waypoints_reached=machine.waypoints_reached,
         path_length_m=path_length,
-        astar_length_m=float(astar_length),
+        astar_length_m=float(reference),
         ate_rmse_m=ate,
         duration_s=float(sim.t_s),
         waypoints_reachable=int(sum(reachable[1:-1])),
         waypoints_unreachable_reported=machine.waypoints_unreachable,
-        path_ratio=path_length / astar_length if astar_length > 0 else None,
+        path_ratio=path_length / reference if reference > 0 else None,
+        astar_all_waypoints_m=float(astar_length),
         coverage_fraction=coverage_fraction(polygon, track[:, :2], spacing / 2) if len(track) else 0.0,
         failsafe=machine.failsafe_reason,
         completed=machine.phase.value == "done",
@@ -228,6 +237,7 @@ def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing,
         ],
         unreachable=[list(u) for u in log.unreachable],
     )
+    return summary, view
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:

@@ -40,6 +40,7 @@ class FlightSummary:
     waypoints_reachable: int = 0
     waypoints_unreachable_reported: int = 0
     path_ratio: float | None = None
+    astar_all_waypoints_m: float = 0.0
     coverage_fraction: float = 0.0
     failsafe: str | None = None
     completed: bool = False
@@ -84,6 +85,7 @@ def write_report(
     obstacles: list,
     grid=None,
     reached: list[str] | None = None,
+    true_view=None,
 ) -> Path:
     """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path."""
     out = Path(directory)
@@ -114,9 +116,24 @@ def write_report(
     fig, ax = plt.subplots(figsize=(7, 7))
     for o in obstacles:
         colour = {"tree": "forestgreen", "rock": "grey", "bush": "olive"}.get(o.kind, "purple")
-        ax.add_patch(Circle(o.position_world_m[:2], o.radius_m, color=colour, alpha=0.35, lw=0))
+        ax.add_patch(Circle(o.position_world_m[:2], o.radius_m, color=colour, alpha=0.25, lw=0))
+    if true_view is not None:
+        # The true obstacles at the flight height, grown by the vehicle radius + margin (what A* avoids).
+        r = true_view.resolution_m
+        ny, nx = true_view.mask.shape
+        c = true_view.corner_xy_m
+        shade = np.ma.masked_where(~true_view.mask, np.ones(true_view.mask.shape))
+        ax.imshow(
+            shade,
+            origin="lower",
+            extent=[c[0], c[0] + nx * r, c[1], c[1] + ny * r],
+            cmap="Greys",
+            vmin=0,
+            vmax=1.5,
+            alpha=0.8,
+        )
     overlay(ax)
-    ax.set_title("trajectories over the true map")
+    ax.set_title("trajectories over the true map (grey: obstacles at flight height, inflated)")
     fig.savefig(out / "trajectory_true_map.png", dpi=110, bbox_inches="tight")
     plt.close(fig)
 
@@ -161,8 +178,9 @@ def write_report(
         f"- waypoints: {summary.waypoints_reached} reached of {summary.waypoints_total} "
         f"({summary.waypoints_reachable} reachable on the true map, "
         f"{summary.waypoints_unreachable_reported} reported unreachable by the planner)",
-        f"- path flown: {summary.path_length_m:.1f} m; A* on the true map: {summary.astar_length_m:.1f} m "
-        f"(ratio {ratio})",
+        f"- path flown (true, horizontal, airborne): {summary.path_length_m:.1f} m; A* on the true map "
+        f"through the same waypoints: {summary.astar_length_m:.1f} m (ratio {ratio}); through every "
+        f"reachable waypoint: {summary.astar_all_waypoints_m:.1f} m",
         f"- coverage of the survey area: {100 * summary.coverage_fraction:.0f} %",
         f"- estimator position error (RMSE, no alignment): {summary.ate_rmse_m:.2f} m",
         f"- duration: {summary.duration_s:.1f} s at {summary.altitude_agl_m:.1f} m above the ground",
