@@ -221,15 +221,21 @@ def refine_disparity_ncc(
     cols_right = np.clip((u - d_int)[:, None] + strip, 0, width - 1)  # (N, P + 2 s)
     left = image_left[rows[:, :, None], cols_left[:, None, :]].astype(np.float32)  # (N, P, P)
     right = image_right[rows[:, :, None], cols_right[:, None, :]].astype(np.float32)  # (N, P, P + 2 s)
-    size = 2 * h + 1
+    size, count = 2 * h + 1, 2 * s + 1
     left -= left.mean(axis=(1, 2), keepdims=True)
-    left_norm = np.sqrt((left * left).sum(axis=(1, 2)))
-    windows = np.lib.stride_tricks.sliding_window_view(right, size, axis=2)  # (N, P, 2 s + 1, P)
-    # Candidate k is right column u - d_int - s + k - ...: window k starts at strip index k, i.e. disparity
-    # d_int + s - k.
-    cross = np.einsum("npq,npkq->nk", left, windows)
-    win_sum = windows.sum(axis=(1, 3))
-    win_sq = np.einsum("npkq,npkq->nk", windows, windows)
+    left_norm = np.sqrt(np.einsum("npq,npq->n", left, left))
+    # Window sums and sums of squares of the right strip from cumulative column sums; candidate k is the
+    # window starting at strip column k, i.e. disparity d_int + s - k.
+    zero = np.zeros((n, 1), np.float32)
+    col_sum = np.concatenate([zero, np.cumsum(right.sum(axis=1), axis=1)], axis=1)
+    col_sq = np.concatenate([zero, np.cumsum(np.einsum("npq,npq->nq", right, right), axis=1)], axis=1)
+    win_sum = col_sum[:, size : size + count] - col_sum[:, :count]
+    win_sq = col_sq[:, size : size + count] - col_sq[:, :count]
+    flat_left = left.reshape(n, -1)
+    cross = np.stack(
+        [np.einsum("ni,ni->n", flat_left, right[:, :, k : k + size].reshape(n, -1)) for k in range(count)],
+        axis=1,
+    )
     var = np.maximum(win_sq - win_sum * win_sum / (size * size), 0.0)
     with np.errstate(divide="ignore", invalid="ignore"):
         score = cross / (left_norm[:, None] * np.sqrt(var))

@@ -220,3 +220,28 @@ def test_sharp_pitch_is_recovered_not_lost(kitti):
     assert odometry.process(pitched(frames[4])).status is VoStatus.OK
     error = invert_transform(reference[4] @ make_transform(R_extra, np.zeros(3))) @ odometry.T_world_cam0
     assert np.linalg.norm(error[:3, 3]) < 0.15
+
+
+def test_ncc_refinement_recovers_subpixel_disparity_despite_gain():
+    from mapping.features import refine_disparity_ncc
+
+    rng = np.random.default_rng(4)
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 1.5)
+    texture = cv2.normalize(texture, None, 0, 255, cv2.NORM_MINMAX)
+    left = texture.astype(np.uint8)
+    true_disparity = 7.3
+    shift = np.float32([[1, 0, -true_disparity], [0, 1, 0]])
+    right = cv2.warpAffine(texture, shift, (320, 240), flags=cv2.INTER_CUBIC)
+    right = np.clip(0.8 * right + 25.0, 0, 255).astype(np.uint8)  # another camera's gain and offset
+    points = np.stack(np.meshgrid(np.arange(30, 290, 13.3), np.arange(20, 220, 11.7)), -1).reshape(-1, 2)
+    points = points.astype(np.float32)
+    initial = np.full(points.shape[0], 8.0, np.float32)  # a KLT-like start 0.7 px off
+    disparity, score = refine_disparity_ncc(left, right, points, initial)
+    assert np.all(score > 0.9)
+    error = disparity - true_disparity
+    # Unbiased (the point of the refinement) and sub-pixel: parabola fits lock a little to the pixel grid.
+    assert abs(np.median(error)) < 0.03 and np.percentile(np.abs(error), 90) < 0.15
+    # Started 5.7 px off, the true match is outside the +-2 px search: nearly every answer is "best on the
+    # edge of the range" (-1) or below the odometry's score gate (0.5).
+    _, far_score = refine_disparity_ncc(left, right, points, initial + 5.0)
+    assert np.mean(far_score == -1.0) > 0.8 and np.mean(far_score < 0.5) > 0.97
