@@ -1,20 +1,23 @@
 """KITTI seq1 VO drift through the replay path: ``sylvan replay kitti-seq1 --output x.txt`` + evaluation.
 
-Prints end-point drift (% of distance), ATE (SE3-aligned and first-pose-aligned), RPE and the median front-end
-time per frame on one core (OpenCV limited to one thread), over several runs.
+Prints end-point drift (% of distance), path length ratio, ATE (SE3-aligned and first-pose-aligned), RPE,
+and the front end's median time per frame with OpenCV on one thread: wall (through the replay) and CPU
+(``time.process_time`` of :meth:`StereoOdometry.process` alone; a shared machine inflates the wall time).
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from mapping.datasets import open_dataset, read_tum
-from mapping.evaluation import evaluate
+from mapping.evaluation import evaluate, path_length_m
+from mapping.odometry import StereoOdometry
 from mapping.paths import shared_data_dir
 from mapping.replay import run
 
@@ -32,8 +35,21 @@ def main() -> None:
             summary = run(args.dataset, output, use_imu=False, progress=False)
             timings.append(summary.ms_per_frame_median)
         result = evaluate(read_tum(output).to_nav_states(), open_dataset(args.dataset).ground_truth())
+    dataset = open_dataset(args.dataset)
+    frames = list(dataset.stereo_frames())
+    cpu_ms, poses = [], []
+    for _ in range(args.runs):
+        odometry = StereoOdometry(dataset.rig)
+        for frame in frames:
+            start = time.process_time()
+            odometry.process(frame)
+            cpu_ms.append(1000.0 * (time.process_time() - start))
+            poses.append(odometry.T_world_cam0)
+    reference = np.array(dataset.poses_T_world_cam0())
+    length_ratio = path_length_m(np.array(poses[: len(frames)])) / path_length_m(reference)
     print(f"dataset: {args.dataset} ({result.matched} frames, {result.path_length_m:.1f} m)")
     print(f"end-point drift: {result.drift_percent:.3f} % of distance (target <= 0.4 %)")
+    print(f"path length: {length_ratio:.4f} x ground truth")
     se3, first = result.ate_se3.translation_m, result.ate_first.translation_m
     rpe = result.rpe
     print(f"ATE SE3-aligned: rmse {se3.rmse:.3f} m, max {se3.max:.3f} m")
@@ -45,6 +61,7 @@ def main() -> None:
         f"front end: {np.median(timings):.1f} ms/frame (median of {args.runs} runs' medians: "
         f"{', '.join(f'{t:.1f}' for t in timings)}), one OpenCV thread; target <= 25 ms"
     )
+    print(f"front end CPU: {np.median(cpu_ms):.1f} ms/frame median (p90 {np.percentile(cpu_ms, 90):.1f})")
 
 
 if __name__ == "__main__":
