@@ -35,8 +35,9 @@ def test_kitti_drift_and_interface(kitti):
     reference = np.array(dataset.poses_T_world_cam0())
     assert all(r.status is VoStatus.OK for r in results)
     drift = end_point_drift_percent(poses, reference)
-    # Regression bound; the issue's target (0.4 %) is tracked by bench/kitti_vo.py.
-    assert drift < 1.0, f"end-point drift {drift:.2f} % of {path_length_m(reference):.0f} m"
+    # Regression bound (0.53 % measured with the NCC right matches, 0.82 % before them); the issue's target
+    # (0.4 %) is tracked by bench/kitti_vo.py.
+    assert drift < 0.75, f"end-point drift {drift:.2f} % of {path_length_m(reference):.0f} m"
     assert absolute_trajectory_error(poses, reference, "se3").translation_m.rmse < 0.3
     for result in results[1:]:
         assert result.num_inliers >= 100 and result.num_tracked >= result.num_inliers
@@ -108,9 +109,49 @@ def test_simulated_flight_against_ground_truth(simulated_flight):
     length = path_length_m(truth)
     assert length > 15.0
     ate = absolute_trajectory_error(estimate, truth, "first").translation_m
-    # Regression bound: 0.13 m over 16 m with the local stereo BA (0.55 m before it; the rendered rig's
-    # depths and time stamps agree with the simulator's ground truth, see bench/vo_speed.py --sim).
-    assert ate.rmse < 0.02 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
+    # Regression bound: 0.057 m over 16.3 m measured (0.13 m before the NCC right matches, 0.55 m before the
+    # local stereo BA; the rendered rig's depths and time stamps agree with the simulator's ground truth).
+    assert ate.rmse < 0.01 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
+
+
+@pytest.mark.sim
+def test_low_survey_flight_tracks_throughout():
+    """The survey flies low among the trees (3 m above the terrain, following it): 320x240 VO must track
+    every frame, through the hover-to-forward pitch, and stay close to ground truth."""
+    from sim.controller import PositionSetpoint, VelocitySetpoint
+    from sim.scenario import load_scenario
+    from sim.simulator import Simulator
+
+    scenario = load_scenario(seed=3)
+    camera = scenario.camera.model_copy(update={"width_px": 320, "height_px": 240})
+    scenario = scenario.model_copy(update={"camera": camera})
+    frames, truth, heights = [], [], []
+    with Simulator(scenario) as simulator:
+        simulator.set_setpoint(PositionSetpoint(simulator.state.position_world_m + [0.0, 0.0, 3.0], 0.0))
+        simulator.run(3.0)
+        for _ in range(round(5.0 / simulator.dt_s)):
+            climb_mps = np.clip(1.5 * (3.0 - simulator.height_above_ground_m()), -1.5, 1.5)
+            simulator.set_setpoint(VelocitySetpoint(np.array([3.0, 0.5, climb_mps])))
+            before = simulator.ground_truth()
+            for message in simulator.step():
+                if isinstance(message, StereoFrame):
+                    frames.append(message)
+                    truth.append(before.T_world_body)
+                    heights.append(simulator.height_above_ground_m())
+        rig = simulator.camera.rig
+    assert 2.0 < min(heights) and max(heights) < 4.0
+    odometry = StereoOdometry(rig)
+    T_body_cam0 = rig.cam0.T_body_cam
+    odometry.set_initial_pose(truth[0] @ T_body_cam0)
+    estimate = []
+    for frame in frames:
+        assert odometry.process(frame).status is not VoStatus.LOST
+        estimate.append(odometry.T_world_cam0 @ invert_transform(T_body_cam0))
+    length = path_length_m(np.array(truth))
+    ate = absolute_trajectory_error(np.array(estimate), np.array(truth), "first").translation_m
+    assert length > 12.0
+    # Regression bound: 0.031 m over 13.7 m measured (NCC right matches, wide-search retry).
+    assert ate.rmse < 0.01 * length, f"ATE {ate.rmse:.2f} m over {length:.0f} m"
 
 
 # ------------------------------------------------------------------------------------------- bad input
