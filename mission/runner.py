@@ -114,6 +114,8 @@ class RunnerConfig:
     climb_speed_mps: float = 1.0
     hold_gain: float = 0.8  # x, y hold during take-off and landing, 1/s
     max_mission_s: float = 1800.0  # hard deadline of the loop itself
+    max_terrain_slope: float = 0.3  # terrain-following: ground estimate change per metre flown
+    max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
 
 
 @dataclass
@@ -189,17 +191,32 @@ class MissionRunner:
         self._goal_status = "active"
         self._hold_xy: np.ndarray | None = None
         self._ground_z = 0.0
+        self._ground_xy: np.ndarray | None = None
         self._last_t_s: float | None = None
 
     # ------------------------------------------------------------------------------------- sensing
     def _ground_height(self, xy: np.ndarray) -> float:
+        """Terrain height under the vehicle from the mapper's ground plane, slope- and rate-limited.
+
+        The plane is fitted to ground 5-15 m ahead; a plane that jumps (canopy tops or a bush taken for the
+        ground) must not make the vehicle climb into the canopies, so the estimate may change by at most
+        ``max_terrain_slope`` per metre flown (plus 5 cm per cycle) and stays within
+        ``max_terrain_offset_m`` of home's ground.
+        """
+        c = self.config
+        moved = 0.0 if self._ground_xy is None else float(np.linalg.norm(xy - self._ground_xy))
+        self._ground_xy = np.asarray(xy, dtype=float).copy()
         plane = getattr(self.mapper.ground, "plane", None)
         if self.mission.altitude_reference == "terrain" and plane is not None:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
-            if abs(n[2]) > 0.8:
+            if abs(n[2]) > np.cos(np.radians(25.0)):
                 z = -(n[0] * xy[0] + n[1] * xy[1] + d) / n[2]
-                if np.isfinite(z) and abs(z - self._ground_z) < 3.0:
-                    self._ground_z += 0.3 * (z - self._ground_z)  # smooth the plane's frame-to-frame jitter
+                if np.isfinite(z):
+                    limit = 0.05 + c.max_terrain_slope * moved
+                    self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
+                    self._ground_z = float(
+                        np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m)
+                    )
         return self._ground_z
 
     def _ingest(self, messages: list[Message]) -> None:
