@@ -175,9 +175,24 @@ def run(
             mapper.grid,
             [r.status for r in runner.machine.results],
             true_view,
+            _heights(log, sim),
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     return summary
+
+
+def _heights(log, sim):
+    """(times, believed height above ground, true height above ground) at the estimate times."""
+    if not log.ground_estimate or not log.truth:
+        return None
+    t_ground = np.array([t for t, _ in log.ground_estimate])
+    ground = np.array([g for _, g in log.ground_estimate])
+    t = np.array([s.t_ns * 1e-9 for s in log.estimated])
+    est_z = np.array([s.position_world_m[2] for s in log.estimated])
+    true = np.array([s.position_world_m for s in log.truth])
+    believed = est_z - np.interp(t, t_ground, ground)
+    actual = true[:, 2] - np.array([sim.world.terrain_height_m(x, y) for x, y in true[:, :2]])
+    return t, believed, actual
 
 
 def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing, inflation):

@@ -86,6 +86,7 @@ def write_report(
     grid=None,
     reached: list[str] | None = None,
     true_view=None,
+    heights=None,
 ) -> Path:
     """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path."""
     out = Path(directory)
@@ -159,12 +160,21 @@ def write_report(
         plt.close(fig)
 
     if len(est) and len(true) == len(est):
-        fig, ax = plt.subplots(figsize=(7, 3))
+        fig, axes = plt.subplots(
+            2 if heights is not None else 1, 1, figsize=(7, 5 if heights else 3), squeeze=False
+        )
+        ax = axes[0, 0]
         error = np.linalg.norm(est - true, axis=1)
         ax.plot(times_s, error, lw=1)
-        ax.set_xlabel("time (s)")
         ax.set_ylabel("position error (m)")
         ax.set_title(f"estimator error (RMSE {summary.ate_rmse_m:.2f} m)")
+        if heights is not None:
+            t_h, believed, actual = heights
+            axes[1, 0].plot(t_h, actual, "k-", lw=1, label="true height above ground")
+            axes[1, 0].plot(t_h, believed, "r-", lw=1, label="height the navigator believed")
+            axes[1, 0].set_ylabel("m")
+            axes[1, 0].legend(fontsize=7)
+        axes[-1, 0].set_xlabel("time (s)")
         fig.savefig(out / "estimator_error.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
 

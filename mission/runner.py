@@ -114,7 +114,9 @@ class RunnerConfig:
     climb_speed_mps: float = 1.0
     hold_gain: float = 0.8  # x, y hold during take-off and landing, 1/s
     max_mission_s: float = 1800.0  # hard deadline of the loop itself
-    max_terrain_slope: float = 0.3  # terrain-following: ground estimate change per metre flown
+    max_terrain_slope: float = 0.5  # terrain-following: ground estimate change per metre flown
+    max_ground_tilt_deg: float = 25.0  # ground planes tilted more than this are not used
+    ground_lookahead_m: float = 6.0  # where the plane is read, ahead of the vehicle
     max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
 
 
@@ -129,6 +131,7 @@ class FlightLog:
     cycle_ms: list[float] = field(default_factory=list)
     planner_ms: list[float] = field(default_factory=list)
     unreachable: list[tuple[int, str]] = field(default_factory=list)
+    ground_estimate: list[tuple[float, float]] = field(default_factory=list)  # (t_s, terrain z believed)
     map_updates: int = 0
 
 
@@ -192,6 +195,7 @@ class MissionRunner:
         self._hold_xy: np.ndarray | None = None
         self._ground_z = 0.0
         self._ground_xy: np.ndarray | None = None
+        self._yaw = 0.0
         self._last_t_s: float | None = None
 
     # ------------------------------------------------------------------------------------- sensing
@@ -209,10 +213,16 @@ class MissionRunner:
         plane = getattr(self.mapper.ground, "plane", None)
         if self.mission.altitude_reference == "terrain" and plane is not None:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
-            if abs(n[2]) > np.cos(np.radians(25.0)):
-                z = -(n[0] * xy[0] + n[1] * xy[1] + d) / n[2]
+            if abs(n[2]) > np.cos(np.radians(c.max_ground_tilt_deg)):
+                # Read the plane near where its points are (ahead of the camera) rather than extrapolated back
+                # to the vehicle, and keep the higher of two readings: climbs start early, descents late.
+                heading = np.array([np.cos(self._yaw), np.sin(self._yaw)])
+                z = max(
+                    -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
+                    for p in (xy + 0.4 * c.ground_lookahead_m * heading, xy + c.ground_lookahead_m * heading)
+                )
                 if np.isfinite(z):
-                    limit = 0.05 + c.max_terrain_slope * moved
+                    limit = 0.02 + c.max_terrain_slope * moved
                     self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
                     self._ground_z = float(
                         np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m)
@@ -249,7 +259,9 @@ class MissionRunner:
             return self.machine.phase
         xy = state.position_world_m[:2]
         yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
+        self._yaw = yaw
         ground = self._ground_height(xy)
+        self.log.ground_estimate.append((t_s, ground))
         height = float(state.position_world_m[2] - ground)
         if self.machine.phase is Phase.IDLE:
             usable = state.status in (NavStatus.OK, NavStatus.DEGRADED)
