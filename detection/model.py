@@ -12,6 +12,7 @@ grey, as YOLO tools do. NMS is OpenCV's ``cv2.dnn.NMSBoxes``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import math
@@ -147,8 +148,9 @@ class Detector(nn.Module):
         return {"obj": obj, "box": box, "emb": emb, "logits": logits}
 
 
+@functools.lru_cache(maxsize=16)
 def grid_points(height_px: int, width_px: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Centres (P, 2) (x, y pixels) and strides (P,) of the head's points for an input size."""
+    """Centres (P, 2) (x, y px) and strides (P,) of the head points for an input size (cached: read only)."""
     centres, strides = [], []
     for s in STRIDES:
         h, w = math.ceil(height_px / s), math.ceil(width_px / s)

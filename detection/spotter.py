@@ -1,16 +1,17 @@
 """The Spotter: detector + catalogue check on the onboard frames, one georeferenced Sighting per organism.
 
-For every stereo frame and the navigation state at its time, the Spotter detects specimens, measures
-each one's depth by SGBM stereo matching on a strip around its box (OpenCV), puts it in the world (ENU,
-via the camera pose on the body and ``NavState.T_world_body``) and associates it with a track: the nearest
-track within a gate in the world, or, without depth, the track whose last box overlaps it. A track keeps a burst of its best
-crops while in view; when it has not been seen for ``max_missed_frames`` frames (or on :meth:`Spotter.flush`)
-and was seen in at least ``min_hits`` frames it becomes one :class:`~detection.sighting.Sighting`: position
-(inverse-variance mean of its fixes, converted to WGS84 with :class:`mapping.frames.LocalTangentPlane`),
-uncertainty in metres, species or novel from the mean embedding, scores, model version and the JPEG crops.
+For every stereo frame and the navigation state at its time, the Spotter detects specimens, measures each
+one's depth by SGBM stereo matching on a strip around its box (OpenCV), puts it in the world (ENU, via the
+camera pose on the body and ``NavState.T_world_body``) and associates it with a track: the nearest track
+within a gate in the world or, without depth, the track whose last box overlaps it. A track keeps a burst
+of its best crops while in view. When it has not been seen for ``max_missed_frames`` frames (or on
+:meth:`Spotter.flush`) and was seen in at least ``min_hits`` frames, it becomes one
+:class:`~detection.sighting.Sighting`: position (inverse-variance mean of its fixes, converted to WGS84
+with :class:`mapping.frames.LocalTangentPlane`), uncertainty in metres, species or novel from the mean
+embedding, scores, model version and the JPEG crops.
 
-Bad frames (malformed or truncated images, frames of one flat colour, a pose that is not finite) are skipped,
-counted in :attr:`Spotter.stats`; they never raise.
+Bad frames (malformed or truncated images, frames of one flat colour, a pose that is not finite) are
+skipped and counted in :attr:`Spotter.stats`; they never raise.
 """
 
 from __future__ import annotations

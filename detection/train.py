@@ -249,6 +249,7 @@ def run(
     stop_after: int | None = None,
     progress: bool = True,
     export_torchscript: bool = True,
+    steps: int | None = None,
 ) -> dict:
     """Trains the detector; writes ``out_dir/last.pt`` (resumable), ``detector.pt`` and ``detector.ts``.
 
@@ -258,6 +259,8 @@ def run(
         config: training settings (with ``resume`` the checkpoint's own settings are used).
         resume: continue from ``out_dir/last.pt`` when it exists.
         stop_after: stop (with a checkpoint) after this global step, to test resuming.
+        steps: total steps, overriding the config's (also when resuming: the learning-rate schedule is
+            then the cosine over the new total from the step reached).
         progress: show a tqdm bar.
         export_torchscript: also write a traced TorchScript model at the end.
 
@@ -274,6 +277,8 @@ def run(
         config = TrainConfig.model_validate(ckpt["train_config"])
         start, history, opt_state = ckpt["step"], list(ckpt["history"]), ckpt["optimizer"]
         logger.info("resuming %s at step %d", last, start)
+    if steps is not None:
+        config = config.model_copy(update={"steps": steps})
     torch.manual_seed(config.seed)
     torch.use_deterministic_algorithms(True)
     torch.set_num_threads(config.threads)
@@ -396,3 +401,61 @@ def _main(args: argparse.Namespace) -> int:
     summary = run(args.data, args.out, TrainConfig(steps=args.steps, seed=args.seed), resume=args.resume)
     print(summary["checkpoint"])
     return 0
+
+
+SHIPPED_SWITCH_STEP = 400
+SHIPPED_STEPS = 700
+
+
+def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int | None = None) -> Path:
+    """Rebuilds the shipped checkpoint and catalogue from nothing: ``python -m detection.train reproduce``.
+
+    Renders the dataset (training worlds 0-49 without the validation seeds, 100 views each; validation worlds,
+    40 views each), trains with the default :class:`TrainConfig` (seed 0), copies ``detector.pt`` into
+    ``detection/weights/`` and rebuilds ``catalogue.sqlite`` there (``detection.bench``).
+    """
+    from detection.bench import build_reference_catalogue
+    from detection.dataset import RenderConfig, build_dataset, split_for_seed
+    from detection.model import SpeciesDetector, default_weights_path
+
+    work_dir = Path(work_dir)
+    weights_dir = Path(weights_dir) if weights_dir else default_weights_path().parent
+    data = work_dir / "data"
+    if not (data / "data.yaml").is_file():
+        seeds = range(50)
+        build_dataset(
+            data, [s for s in seeds if split_for_seed(s) == "val"], RenderConfig(views_per_world=40)
+        )
+        build_dataset(
+            data, [s for s in seeds if split_for_seed(s) == "train"], RenderConfig(views_per_world=100)
+        )
+    # The shipped run: the default config (1100 steps) to step 400, then the schedule shortened to 700 steps
+    # in all (the shared 2-core machine was slower than planned); both phases are deterministic.
+    run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=SHIPPED_SWITCH_STEP)
+    summary = run(data, work_dir / "run", resume=True, stop_after=stop_after, steps=SHIPPED_STEPS)
+    weights_dir.mkdir(parents=True, exist_ok=True)
+    target = weights_dir / "detector.pt"
+    model, ckpt = load_checkpoint(summary["checkpoint"])
+    extra = {k: ckpt[k] for k in ("train_config", "steps", "train_seeds") if k in ckpt}
+    extra.setdefault("steps", ckpt.get("step"))
+    extra.setdefault("train_seeds", TrainingSet(data, "train", model.config.class_names).seeds)
+    save_checkpoint(target, model, **extra)
+    build_reference_catalogue(weights_dir / "catalogue.sqlite", SpeciesDetector.load(target))
+    return target
+
+
+if __name__ == "__main__":
+    logging.basicConfig(level=logging.INFO)
+    _parser = argparse.ArgumentParser(prog="python -m detection.train")
+    _sub = _parser.add_subparsers(dest="command", required=True)
+    add_subcommand(_sub)
+    _rep = _sub.add_parser("reproduce", help="rebuild detection/weights/ (dataset, training, catalogue)")
+    _rep.add_argument("--work", type=Path, default=Path("runs/reproduce"))
+    _rep.add_argument(
+        "--stop-after", type=int, default=None, help="stop training at this step (see weights/README)"
+    )
+    _args = _parser.parse_args()
+    if _args.command == "reproduce":
+        print(reproduce(_args.work, stop_after=_args.stop_after))
+    else:
+        raise SystemExit(_args.func(_args))
