@@ -47,3 +47,52 @@ def test_auroc_and_calibration():
     assert threshold == pytest.approx(1.645, abs=0.1)
     with pytest.raises(ValueError):
         calibrate_threshold(np.zeros(3))
+
+
+def test_species_added_from_reference_images_is_recognised(shipped_detector, tmp_path):
+    """A species re-enters the catalogue from new reference crops alone (no retraining) and is matched."""
+    import shutil
+
+    import cv2
+
+    from detection.bench import _match_known, default_catalogue_path
+    from detection.catalogue import Catalogue, add_species_from_images
+    from detection.dataset import RenderConfig, ViewRenderer, world_config_for_split
+    from sim.world import World
+
+    rng = np.random.default_rng(5)
+    references, views = [], []
+    with World.build(world_config_for_split("test", 10), 10_031) as world:
+        renderer = ViewRenderer(world, RenderConfig())
+        ducks = [o for o in world.objects if o.kind == "specimen" and o.species_id == "sim:duck"]
+        for k in range(10):
+            view = renderer.render(renderer.sample_pose(rng, ducks[k % len(ducks)], 7.0), rng)
+            for box, species, vis in zip(view.boxes_xyxy, view.species, view.visibility, strict=True):
+                if species == "sim:duck" and vis > 0.6:
+                    if len(references) < 4:
+                        x0, y0, x1, y1 = box.astype(int)
+                        m = max(x1 - x0, y1 - y0)
+                        path = tmp_path / f"ref{k}.jpg"
+                        crop = view.image_rgb[max(0, y0 - m) : y1 + m, max(0, x0 - m) : x1 + m]
+                        cv2.imwrite(str(path), np.ascontiguousarray(crop[:, :, ::-1]))
+                        references.append(path)
+                    else:
+                        views.append(view)
+                    break
+    db = tmp_path / "c.sqlite"
+    shutil.copy(default_catalogue_path(), db)
+    with Catalogue.open(db) as catalogue:
+        catalogue.remove_species("sim:duck")
+        add_species_from_images(
+            catalogue, shipped_detector, "sim:duck", "Anas platyrhynchos", "mallard", "species", references
+        )
+        checker = NoveltyChecker.from_catalogue(catalogue, shipped_detector.version)
+    assert "sim:duck" in checker.species_ids and len(checker.species_ids) == 6
+    hits = total = 0
+    for view in views:
+        dets = shipped_detector.detect_one(view.image_rgb)
+        for result, j in zip(checker.match(dets), _match_known(view, dets), strict=True):
+            if j >= 0 and view.species[j] == "sim:duck":
+                total += 1
+                hits += int(result.species_id == "sim:duck")
+    assert total >= 3 and hits / total >= 0.5  # chance is 1/6
