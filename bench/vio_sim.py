@@ -136,7 +136,8 @@ def plan_route(world, length_m: float, agl_m: float = AGL_M, corners_xy=ROUTE_XY
 
 class RouteReference:
     """A point running along the route: its speed is limited into corners, where the terrain is too steep
-    for the climb and descent limits at cruise speed, and at both ends, with acceleration ramps between.
+    for the climb and descent limits at cruise speed, and at the start (it ends at speed: the recording
+    stops there), with acceleration ramps between.
 
     Args:
         route_xy: (K, 2) vertices, metres.
@@ -167,7 +168,7 @@ class RouteReference:
             index = int(np.argmin(np.abs(self.s_grid - self.s_vertices[k])))
             limit[index] = min(limit[index], speed_mps * np.cos(turn / 2.0) ** 2)
         limit = np.maximum(limit, MIN_CORNER_SPEED_MPS)
-        limit[0] = limit[-1] = 0.0
+        limit[0] = 0.0  # from rest; the recording ends as the vehicle passes the end at speed
         step = np.diff(self.s_grid)
         for i in range(1, len(limit)):  # speeding up, then slowing down, at CORNER_ACCEL_MPS2
             limit[i] = min(limit[i], np.sqrt(limit[i - 1] ** 2 + 2.0 * CORNER_ACCEL_MPS2 * step[i - 1]))
@@ -219,6 +220,7 @@ def fly_survey(
     height_px: int = 480,
     agl_m: float = AGL_M,
     static_s: float = STATIC_S,
+    corners_xy=ROUTE_XY,
 ) -> Recording:
     """Flies the route on ground truth; runs the front end on each frame as it is rendered (images are not
     kept). The flight stops at the route's end, on a collision or at a deadline."""
@@ -238,7 +240,7 @@ def fly_survey(
 
         rec.rig = sim.camera.rig if sim.camera is not None else rig_from_config(scenario.camera)
         rec.home = sim.tangent_plane
-        rec.route_xy = plan_route(sim.world, length_m, agl_m)
+        rec.route_xy = plan_route(sim.world, length_m, agl_m, corners_xy)
         reference = RouteReference(rec.route_xy, SPEED_MPS, sim.world.terrain_height_m)
         if synthetic_vo:
             front_end = SyntheticVo(rec.rig, lambda t: rec.truth[t].T_world_body, np.random.default_rng(seed))
@@ -273,7 +275,7 @@ def fly_survey(
                 before = reference.s_m
                 reference.advance(sim.dt_s, position[:2])
                 progress.update(round(reference.s_m) - round(before))
-                if reference.done and np.linalg.norm(reference.route[-1] - position[:2]) < 0.5:
+                if reference.done and float((position[:2] - reference.route[-1]) @ direction) > -0.5:
                     break
                 xy, direction = reference.point(reference.s_m)
                 command_xy = reference.speed_at(reference.s_m) * direction + POSITION_GAIN * (

@@ -1,4 +1,5 @@
-"""The Estimator end to end on a simulated flight (synthetic VO), with every kind of bad input."""
+"""The Estimator end to end on a simulated flight (synthetic VO), with every kind of bad input; and a short
+low survey flight with the real stereo front end (rendered 320x240)."""
 
 from __future__ import annotations
 
@@ -164,3 +165,28 @@ def test_vio_only_without_gps_is_relative_to_the_start(flight):
         np.linalg.norm(s.position_world_m - (flight.truth[s.t_ns].position_world_m - p0)) for s in states
     ]
     assert errors[-1] < 0.6
+
+
+@pytest.mark.slow  # ~45 s on the shared 2-core machine (over the 40 s budget of the default set)
+@pytest.mark.xfail(
+    reason="320x240 front end: FEW_FEATURES then LOST for ~1-6 frames where the route turns around a tree "
+    "(body rates 0.2-1 rad/s, t ~16 s); see bench/vio_sim.py for the 640x480 survey",
+    strict=False,
+)
+def test_low_survey_with_the_real_front_end():
+    """A ~60 m leg of bench/vio_sim.py's survey (3.3 m above the terrain among the trees, A* on the true map,
+    5 m/s, one corner) at 320x240 with the real stereo front end: no collision, no lost frame, and VIO alone
+    within 1 % of the path (SE3-aligned)."""
+    from bench.vio_sim import fly_survey, run_estimator, score, survey_length_m
+
+    static_s = 2.0
+    rec = fly_survey(seed=7, length_m=60.0, width_px=320, height_px=240, static_s=static_s)
+    assert rec.completed and not rec.collisions
+    assert 2.5 < min(rec.heights_agl_m) and max(rec.heights_agl_m) < 4.0
+    assert all(r.status.name != "LOST" for r in rec.vo.values())
+    estimator, states, _, _ = run_estimator(rec, rec.gps, use_gps=False)
+    result = score(rec, states, use_gps=False, static_s=static_s)
+    length = survey_length_m(rec, static_s)
+    assert length > 55.0
+    assert result.statuses["lost"] == 0 and result.statuses["degraded"] == 0
+    assert result.ate_m < 0.01 * length, f"ATE {result.ate_m:.2f} m over {length:.0f} m"
