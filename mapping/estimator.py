@@ -25,6 +25,7 @@ from collections import Counter
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from scipy.spatial.transform import Rotation
 
 from mapping.calibration import StereoRig
 from mapping.datasets.euroc import ImuNoise
@@ -100,12 +101,19 @@ class Estimator:
         self._vio_applied_position: np.ndarray | None = None  # odometry position already given to the EKF
         self._vio_applied_ns: int | None = None
         self._gps_used = False
+        # Gyro-aided tracking: a front end that takes a rotation prior gets the gyro integrated between
+        # frames (bias from the smoother), as the rotation of its rectified cam0.
+        self._gyro_prior_wanted = bool(getattr(front_end, "accepts_rotation_prior", False))
+        self._gyro: list[tuple[int, np.ndarray]] = []
+        self._R_body_cam0 = front_end.rig.cam0.T_body_cam[:3, :3] if self._gyro_prior_wanted else None
+        self._prior_from_ns: int | None = None
 
     # ----------------------------------------------------------------------------------------- input
     def process(self, message: Message) -> NavState | None:
         """Consumes one message; returns the estimate at each stereo frame, else None."""
         if isinstance(message, ImuSample):
-            self.smoother.add_imu(message)
+            if self.smoother.add_imu(message) and self._gyro_prior_wanted:
+                self._gyro.append((message.t_ns, message.angular_velocity_body_radps))
             return None
         if isinstance(message, GpsFix):
             self._on_gps(message)
@@ -126,7 +134,10 @@ class Estimator:
             self._counts["frames_before_imu"] += 1
             return None
         try:
-            vo = self.front_end.process(frame)
+            if self._gyro_prior_wanted:
+                vo = self.front_end.process(frame, R_prev_curr_cam0_prior=self._gyro_prior(frame.t_ns))
+            else:
+                vo = self.front_end.process(frame)
         except Exception as error:  # a front-end bug must not take the vehicle's navigation down
             self._counts["front_end_errors"] += 1
             logger.exception("front end failed at t_ns=%d: %s", frame.t_ns, error)
@@ -143,6 +154,23 @@ class Estimator:
         if self.gps.initialised:
             self._predict_gps(vio.t_ns)
         return self._output(vio)
+
+    def _gyro_prior(self, t_ns: int) -> np.ndarray | None:
+        """Rotation of cam0 from the previous frame to ``t_ns`` from the gyro (None when not covered)."""
+        start, self._prior_from_ns = self._prior_from_ns, t_ns
+        samples = [s for s in self._gyro if start is not None and start < s[0] <= t_ns]
+        self._gyro = [s for s in self._gyro if s[0] > t_ns]
+        if start is None or not samples or t_ns - samples[-1][0] > 0.05e9:
+            return None
+        bias = self._vio.gyro_bias_radps if self._vio is not None else None
+        bias = np.zeros(3) if bias is None else np.asarray(bias, float)
+        times = np.array([start] + [s[0] for s in samples], dtype=np.int64)
+        rates = np.array([s[1] for s in samples]) - bias  # sample k holds over (t_{k-1}, t_k]
+        R_prev_curr = Rotation.from_rotvec(rates * (np.diff(times) * 1e-9)[:, None])
+        R = np.eye(3)
+        for step in R_prev_curr.as_matrix():
+            R = R @ step
+        return self._R_body_cam0.T @ R @ self._R_body_cam0
 
     def _predict_gps(self, t_ns: int) -> None:
         """Moves the EKF to ``t_ns`` on the odometry increment since the last prediction."""

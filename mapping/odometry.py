@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import enum
 import logging
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 import cv2
@@ -78,7 +78,13 @@ class VoConfig(BaseModel):
     stereo_max_row_error_px: float = Field(1.0, gt=0.0)
     min_disparity_px: float = Field(1.0, gt=0.0)
     max_depth_baselines: float = Field(
-        60.0, gt=1.0, description="points farther than this x baseline are dropped"
+        60.0, gt=1.0, description="points farther than this x baseline are dropped (but see far_*)"
+    )
+    far_depth_baselines: float = Field(
+        150.0, gt=1.0, description="depth limit (x baseline) when near points are scarce"
+    )
+    far_points_below: int = Field(
+        150, ge=0, description="a pair with fewer near stereo matches than this also keeps its far ones"
     )
     pnp_reprojection_px: float = Field(1.5, gt=0.0, description="RANSAC inlier threshold")
     pnp_iterations: int = Field(100, ge=10)
@@ -159,6 +165,8 @@ class StereoOdometry:
         config: settings; defaults when None.
     """
 
+    accepts_rotation_prior = True  # process() takes R_prev_curr_cam0_prior (the Estimator passes the gyro)
+
     def __init__(self, rig: StereoRig, config: VoConfig | None = None) -> None:
         self.config = config or VoConfig()
         self.rectification = rectify_rig(rig)
@@ -190,6 +198,11 @@ class StereoOdometry:
         self._velocity: tuple[np.ndarray, int] | None = None  # (T_prev_curr, dt_ns) of the last good step
         self.counts = {status: 0 for status in VoStatus}
         self.recoveries = 0  # frames tracked by the wide-search retry after a failed pose
+        self.loss_reasons: Counter = Counter()  # why frames were LOST: "few_tracks", "pnp", "few_inliers"
+        self.prior_frames = 0  # frames tracked with a rotation prior
+        # Rotation of cam0 from the last tracked frame to now, chained from the priors of the frames since
+        # (None: some frame came without a prior, so it is unknown).
+        self._R_prev_now: np.ndarray | None = np.eye(3)
 
     @property
     def _keyframe(self) -> _Keyframe | None:
@@ -217,8 +230,19 @@ class StereoOdometry:
         self._T_world_cam0 = T_world_cam0.copy()
 
     # ---------------------------------------------------------------------------------------- process
-    def process(self, frame: StereoFrame) -> VoResult:
+    def process(self, frame: StereoFrame, R_prev_curr_cam0_prior: np.ndarray | None = None) -> VoResult:
         """Estimates the motion of cam0 from the current keyframe to ``frame``.
+
+        A rotation prior (e.g. the gyro integrated since the previous frame) replaces the constant-velocity
+        guess of the rotation: it seeds the KLT search (landmarks projected at the predicted pose, so a fast
+        yaw or a braking pitch does not move the image past the search window) and the PnP. Without it the
+        front end predicts on constant velocity, as before.
+
+        Args:
+            frame: the stereo pair.
+            R_prev_curr_cam0_prior: optional 3x3 rotation of (rectified) cam0 from the previous frame given
+                to :meth:`process` to this one (``R_prev_curr``: maps current-frame coordinates to the
+                previous frame's). A non-finite or non-rotation matrix is ignored (logged).
 
         Bad images (black, saturated, flat, or a failure inside OpenCV) never raise: they give a LOST or
         FEW_FEATURES result with a large covariance, and the next usable frame is tracked from the last
@@ -233,6 +257,9 @@ class StereoOdometry:
                 f"image shape {frame.image_left.shape[:2]} does not match the rig "
                 f"({cam.height_px}, {cam.width_px})"
             )
+        self._chain_prior(R_prev_curr_cam0_prior)
+        if R_prev_curr_cam0_prior is not None:
+            self.prior_frames += 1
         left, right = self.rectification.rectify(to_grey(frame.image_left), to_grey(frame.image_right))
         if not (image_is_usable(left) and image_is_usable(right)):
             logger.debug("frame %d: black, saturated or flat image", frame.t_ns)
@@ -248,15 +275,43 @@ class StereoOdometry:
         self.counts[result.status] += 1
         return result
 
+    def _chain_prior(self, R_prior: np.ndarray | None) -> None:
+        if self._R_prev_now is None:
+            return
+        if R_prior is None:
+            self._R_prev_now = None
+            return
+        R = np.asarray(R_prior, dtype=float)
+        if (
+            R.shape != (3, 3)
+            or not np.all(np.isfinite(R))
+            or not np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+            or np.linalg.det(R) < 0.0
+        ):
+            logger.warning("rotation prior %s is not a rotation matrix; ignored", R.tolist())
+            self._R_prev_now = None
+            return
+        self._R_prev_now = self._R_prev_now @ R
+
+    def _tracked_from(self, t_ns: int, left: np.ndarray) -> None:
+        """This frame is the one the next frame is tracked from."""
+        self._prev_image = left
+        self._prev_t_ns = t_ns
+        self._R_prev_now = np.eye(3)
+
     def _predict(self, t_ns: int) -> np.ndarray:
-        """Constant-velocity guess of the motion from the last good frame to ``t_ns``."""
-        if self._velocity is None or self._prev_t_ns is None:
-            return np.eye(4)
-        T, dt_ns = self._velocity
-        gap_ns = t_ns - self._prev_t_ns
-        if dt_ns <= 0 or gap_ns <= 0 or gap_ns > self.config.max_prediction_gap_s * 1e9:
-            return np.eye(4)
-        return _scaled_motion(T, gap_ns / dt_ns)
+        """Guess of the motion from the last good frame to ``t_ns``: constant velocity, with the rotation
+        from the prior when every frame since came with one."""
+        T = np.eye(4)
+        if self._velocity is not None and self._prev_t_ns is not None:
+            T_velocity, dt_ns = self._velocity
+            gap_ns = t_ns - self._prev_t_ns
+            if dt_ns > 0 and 0 < gap_ns <= self.config.max_prediction_gap_s * 1e9:
+                T = _scaled_motion(T_velocity, gap_ns / dt_ns)
+        if self._R_prev_now is not None and self._prev_t_ns is not None:
+            T = T.copy()
+            T[:3, :3] = self._R_prev_now
+        return T
 
     def _unusable(self, t_ns: int) -> VoResult:
         keyframe_t_ns = self._keyframe.t_ns if self._keyframe is not None else t_ns
@@ -277,9 +332,11 @@ class StereoOdometry:
         points_world = np.array([self._landmarks[i] for i in self._track_ids.tolist()]).reshape(-1, 3)
         T_pred_world = invert_transform(T_world_pred)
         predicted_cam = points_world @ T_pred_world[:3, :3].T + T_pred_world[:3, 3]
-        predicted_px = None
-        if predicted_cam.shape[0] and np.all(predicted_cam[:, 2] > 0.1):
-            predicted_px = (predicted_cam @ self._K.T)[:, :2] / predicted_cam[:, 2:3]
+        # Landmarks projected at the predicted pose (near and far ones alike); one behind the camera
+        # starts from where it was.
+        in_front = predicted_cam[:, 2] > 0.1
+        predicted_px = self._track_px.astype(float)
+        predicted_px[in_front] = (predicted_cam[in_front] @ self._K.T)[:, :2] / predicted_cam[in_front, 2:3]
         tracked_px, good = track_klt(
             self._prev_image, left, self._track_px, c.klt_window_px, c.klt_levels, c.fb_max_px,
             predicted_px=predicted_px, backward_check=c.klt_backward_check,
@@ -301,7 +358,8 @@ class StereoOdometry:
             if num_tracked >= c.min_inliers:
                 pnp = self._pnp(points_world[index], tracked_px[index], None)
             if pnp is None:
-                return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+                reason = "few_tracks" if num_tracked < c.min_inliers else "pnp"
+                return self._lose(t_ns, T_kf_pred, num_tracked, left, right, reason)
             self.recoveries += 1
             logger.debug("frame %d: tracked again after a failed pose (wide search)", t_ns)
         T_world_pnp, ransac_mask = pnp
@@ -331,7 +389,7 @@ class StereoOdometry:
             inlier = motion.error_px < c.inlier_px
         num_inliers = int(inlier.sum())
         if num_inliers < c.min_inliers:
-            return self._lose(t_ns, T_kf_pred, num_tracked, left, right)
+            return self._lose(t_ns, T_kf_pred, num_tracked, left, right, "few_inliers")
         status = VoStatus.OK if num_inliers >= c.few_inliers else VoStatus.FEW_FEATURES
         T_kf_curr = invert_transform(keyframe.T_world_cam0) @ T_world_curr
         self._velocity = (invert_transform(self._T_kf_prev) @ T_kf_curr, t_ns - self._prev_t_ns)
@@ -347,8 +405,7 @@ class StereoOdometry:
             self._track_px = pixels[inlier]
             self._track_kf_px = self._track_kf_px[index][inlier]
             self._T_kf_prev = T_kf_curr
-        self._prev_image = left
-        self._prev_t_ns = t_ns
+        self._tracked_from(t_ns, left)
         return self._finish(result)
 
     def _stereo_refine(self, left, right, T_world_pnp, ids, points_world, pixels, make_keyframe):
@@ -393,8 +450,7 @@ class StereoOdometry:
     # ----------------------------------------------------------------------------------- keyframes
     def _start(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
         count = self._first_keyframe(t_ns, left, right)
-        self._prev_image = left
-        self._prev_t_ns = t_ns
+        self._tracked_from(t_ns, left)
         c = self.config
         status = VoStatus.OK if count >= c.few_inliers else VoStatus.FEW_FEATURES
         if count < c.min_inliers:
@@ -405,16 +461,24 @@ class StereoOdometry:
             VoResult(t_ns, np.eye(4), np.zeros((6, 6)), True, status, count, count, 0.0, t_ns)
         )
 
-    def _lose(self, t_ns: int, T_kf_pred: np.ndarray, num_tracked: int, left, right) -> VoResult:
-        """Tracking failed: report the prediction with no information and restart from this frame."""
+    def _lose(self, t_ns: int, T_kf_pred: np.ndarray, num_tracked: int, left, right, reason: str) -> VoResult:
+        """Tracking failed: report the prediction with no information and restart from this frame.
+
+        ``reason``: "few_tracks" (KLT kept fewer than ``min_inliers``), "pnp" (RANSAC PnP found no pose),
+        "few_inliers" (too few inliers after the refinement); counted in :attr:`loss_reasons`.
+        """
+        self.loss_reasons[reason] += 1
+        logger.info(
+            "frame %d lost (%s): %d of %d tracks kept, %d landmarks in the keyframe",
+            t_ns, reason, num_tracked, self._track_ids.size, self._keyframe.landmark_ids.size,
+        )  # fmt: skip
         keyframe_t_ns = self._keyframe.t_ns
         self._T_world_cam0 = self._keyframe.T_world_cam0 @ T_kf_pred
         self._velocity = None
         self._window.clear()
         self._landmarks.clear()
         self._first_keyframe(t_ns, left, right)
-        self._prev_image = left
-        self._prev_t_ns = t_ns
+        self._tracked_from(t_ns, left)
         return self._finish(
             VoResult(
                 t_ns, T_kf_pred, LOST_COVARIANCE.copy(), True, VoStatus.LOST, 0, num_tracked, 0.0,
@@ -462,9 +526,22 @@ class StereoOdometry:
         return int(ids.size)
 
     def _match(self, left, right, points_px, guess_px) -> tuple[np.ndarray, np.ndarray]:
+        """Right matches: (disparity, good). Points beyond ``max_depth_baselines`` are dropped, unless fewer
+        than ``far_points_below`` nearer ones match: then the pair is matched again with the
+        ``far_depth_baselines`` limit. A low flight among trees with a short baseline sees most of its
+        texture farther than 60 x 0.12 m = 7.2 m, and without the far points too few remain to track a turn
+        (their depth is poor, but they hold the rotation, and the BA weighs them by their pixels)."""
+        c = self.config
+        near_disparity = max(c.min_disparity_px, self._K[0, 0] / c.max_depth_baselines)
+        disparity, good = self._match_within(left, right, points_px, guess_px, near_disparity)
+        far_disparity = max(c.min_disparity_px, self._K[0, 0] / c.far_depth_baselines)
+        if int(good.sum()) < c.far_points_below and far_disparity < near_disparity:
+            disparity, good = self._match_within(left, right, points_px, guess_px, far_disparity)
+        return disparity, good
+
+    def _match_within(self, left, right, points_px, guess_px, min_disparity) -> tuple[np.ndarray, np.ndarray]:
         c = self.config
         max_disparity = min(0.5 * self.rig.cam0.width_px, self._K[0, 0] * self._baseline_m / 0.5)
-        min_disparity = max(c.min_disparity_px, self._K[0, 0] / c.max_depth_baselines)
         disparity, good = match_stereo(
             left, right, points_px, guess_px, c.stereo_window_px, c.stereo_levels,
             c.stereo_max_row_error_px, c.fb_max_px, min_disparity, max_disparity,

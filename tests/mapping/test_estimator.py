@@ -169,8 +169,8 @@ def test_vio_only_without_gps_is_relative_to_the_start(flight):
 
 @pytest.mark.slow  # ~45 s on the shared 2-core machine (over the 40 s budget of the default set)
 @pytest.mark.xfail(
-    reason="320x240 front end: FEW_FEATURES then LOST for ~1-6 frames where the route turns around a tree "
-    "(body rates 0.2-1 rad/s, t ~16 s); see bench/vio_sim.py for the 640x480 survey",
+    reason="no frame is lost any more (far points kept when near ones are scarce), but at take-off "
+    "(t 2.0-2.4 s, camera near the ground) the front end has 22-33 inliers: FEW_FEATURES, 5 degraded states",
     strict=False,
 )
 def test_low_survey_with_the_real_front_end():

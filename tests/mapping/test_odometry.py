@@ -286,3 +286,65 @@ def test_ncc_refinement_recovers_subpixel_disparity_despite_gain():
     # edge of the range" (-1) or below the odometry's score gate (0.5).
     _, far_score = refine_disparity_ncc(left, right, points, initial + 5.0)
     assert np.mean(far_score == -1.0) > 0.8 and np.mean(far_score < 0.5) > 0.97
+
+
+def test_rotation_prior_tracks_a_sharp_pitch_without_the_retry(kitti):
+    """With the gyro's rotation as a prior, a sudden 8 deg pitch is tracked on the ordinary path (KLT seeded
+    at the landmarks' predicted pixels, PnP from the predicted pose): no wide-search retry, the true pose; a
+    malformed prior is ignored, not fatal."""
+    from mapping.frames import make_transform, rotation_from_rpy
+
+    dataset, frames = kitti
+    K = dataset.rig.cam0.K
+    R_extra = rotation_from_rpy(np.radians(8.0), 0.0, 0.0)
+    H = K @ R_extra.T @ np.linalg.inv(K)
+    shape = frames[0].image_left.shape[::-1]
+
+    def pitched(frame):
+        warp = lambda image: cv2.warpPerspective(image, H, shape, flags=cv2.INTER_LINEAR)  # noqa: E731
+        return StereoFrame(frame.t_ns, warp(frame.image_left), warp(frame.image_right))
+
+    reference = np.array(dataset.poses_T_world_cam0())
+    odometry = StereoOdometry(dataset.rig)
+    assert odometry.accepts_rotation_prior
+    for i in range(3):
+        prior = None if i == 0 else (invert_transform(reference[i - 1]) @ reference[i])[:3, :3]
+        assert odometry.process(frames[i], R_prev_curr_cam0_prior=prior).status is VoStatus.OK
+    prior = (invert_transform(reference[2]) @ reference[3])[:3, :3] @ R_extra
+    result = odometry.process(pitched(frames[3]), R_prev_curr_cam0_prior=prior)
+    assert result.status is VoStatus.OK and odometry.recoveries == 0
+    truth = reference[3] @ make_transform(R_extra, np.zeros(3))
+    error = invert_transform(truth) @ odometry.T_world_cam0
+    # 0.31 deg measured, as the retry path gives on the same warped pair (0.30): the warp's, not the prior's
+    assert np.degrees(np.linalg.norm(so3_log(error[:3, :3]))) < 0.35
+    assert np.linalg.norm(error[:3, 3]) < 0.1
+    assert odometry.prior_frames == 3
+    # A non-rotation prior is ignored (constant-velocity prediction), and tracking goes on.
+    bad = np.full((3, 3), np.nan)
+    assert odometry.process(pitched(frames[4]), R_prev_curr_cam0_prior=bad).status is VoStatus.OK
+
+
+def test_far_points_are_kept_when_near_ones_are_scarce():
+    """A scene whose texture is all beyond max_depth_baselines still gets a keyframe (far points admitted),
+    with depths from z = f B / d; with far_points_below=0 it has none."""
+    from mapping.calibration import PinholeCamera, StereoRig
+    from mapping.frames import make_transform
+    from mapping.odometry import VoConfig
+
+    rng = np.random.default_rng(3)
+    f, B, width, height = 160.0, 0.12, 320, 240
+    cam0 = PinholeCamera(width, height, f, f, width / 2, height / 2)
+    cam1 = PinholeCamera(
+        width, height, f, f, width / 2, height / 2, T_body_cam=make_transform(np.eye(3), [B, 0, 0])
+    )
+    rig = StereoRig(cam0, cam1)
+    depth_m = 12.0  # 100 baselines: beyond the near limit (60), within the far one (150)
+    shift = round(f * B / depth_m)  # 1.6 -> 2 px
+    texture = cv2.GaussianBlur(rng.integers(0, 255, (height, width + 8)).astype(np.uint8), (3, 3), 0)
+    left = texture[:, 4 : 4 + width].copy()
+    right = texture[:, 4 + shift : 4 + shift + width].copy()
+    frame = StereoFrame(0, left, right)
+    scarce = StereoOdometry(rig).process(frame)
+    assert scarce.num_inliers >= 100
+    strict = StereoOdometry(rig, VoConfig(far_points_below=0)).process(frame)
+    assert strict.num_inliers < 15
