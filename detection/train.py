@@ -405,6 +405,7 @@ def _main(args: argparse.Namespace) -> int:
 
 SHIPPED_SWITCH_STEP = 400
 SHIPPED_STEPS = 700
+SHIPPED_FINAL_STEPS = 1000
 
 
 def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int | None = None) -> Path:
@@ -430,9 +431,11 @@ def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int |
             data, [s for s in seeds if split_for_seed(s) == "train"], RenderConfig(views_per_world=100)
         )
     # The shipped run: the default config (1100 steps) to step 400, then the schedule shortened to 700 steps
-    # in all (the shared 2-core machine was slower than planned); both phases are deterministic.
+    # in all (the shared 2-core machine was slower than planned), then a warm restart of the cosine over
+    # 1000 steps in all from step 700; every phase is deterministic.
     run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=SHIPPED_SWITCH_STEP)
-    summary = run(data, work_dir / "run", resume=True, stop_after=stop_after, steps=SHIPPED_STEPS)
+    run(data, work_dir / "run", resume=True, steps=SHIPPED_STEPS, export_torchscript=False)
+    summary = run(data, work_dir / "run", resume=True, stop_after=stop_after, steps=SHIPPED_FINAL_STEPS)
     weights_dir.mkdir(parents=True, exist_ok=True)
     target = weights_dir / "detector.pt"
     model, ckpt = load_checkpoint(summary["checkpoint"])
