@@ -37,8 +37,9 @@ $(STAMP): pyproject.toml
 
 setup: system $(STAMP)
 
+# The main job: a closed-loop survey of the default world on the estimated pose and map, with its report.
 demo: setup
-	$(VENV)/bin/sylvan demo --out $(OUT)/demo
+	$(VENV)/bin/sylvan fly --report $(OUT)/demo
 
 test: setup system-test
 	$(PY) -m pytest

@@ -10,7 +10,7 @@ from pathlib import Path
 log = logging.getLogger("sylvan")
 
 
-def _cmd_demo(args: argparse.Namespace) -> int:
+def _cmd_record_survey(args: argparse.Namespace) -> int:
     from sim.scenario import load_scenario
     from sim.scripted_survey import run_scripted_survey
 
@@ -55,11 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     commands = parser.add_subparsers(dest="command", required=True)
 
-    demo = commands.add_parser("demo", help="fly the simulated survey of the default world and record it")
-    demo.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default world if omitted)")
-    demo.add_argument("--seed", type=int, default=None, help="override the scenario seed")
-    demo.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
-    demo.set_defaults(func=_cmd_demo)
+    record = commands.add_parser(
+        "record-survey", help="fly a scripted (open-loop) survey above the canopy and record the sensors"
+    )
+    record.add_argument("--scenario", type=Path, default=None, help="scenario YAML (default world if absent)")
+    record.add_argument("--seed", type=int, default=None, help="override the scenario seed")
+    record.add_argument("--out", type=Path, default=Path("out/survey"), help="output folder")
+    record.set_defaults(func=_cmd_record_survey)
 
     picture = commands.add_parser("world-picture", help="write a top-down map and a camera view of a world")
     picture.add_argument(
@@ -71,11 +73,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     # Subcommands owned by their modules: each registers its arguments and a headless run().
     from mapping import replay, stereo_calibration
+    from mission import fly
     from mission.link import cli as link_cli
     from mission.station import cli as station_cli
     from sim import autopilot
 
-    for module in (replay, stereo_calibration, station_cli, link_cli, autopilot):
+    for module in (fly, replay, stereo_calibration, station_cli, link_cli, autopilot):
         module.add_subcommand(commands)
     return parser
 
