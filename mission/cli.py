@@ -72,13 +72,24 @@ def build_parser() -> argparse.ArgumentParser:
     picture.set_defaults(func=_cmd_world_picture)
 
     # Subcommands owned by their modules: each registers its arguments and a headless run().
+    from detection import bench, catalogue, train
     from mapping import replay, stereo_calibration
     from mission import fly
     from mission.link import cli as link_cli
     from mission.station import cli as station_cli
     from sim import autopilot
 
-    for module in (fly, replay, stereo_calibration, station_cli, link_cli, autopilot):
+    for module in (
+        fly,
+        replay,
+        stereo_calibration,
+        station_cli,
+        link_cli,
+        autopilot,
+        train,
+        catalogue,
+        bench,
+    ):
         module.add_subcommand(commands)
     return parser
 
