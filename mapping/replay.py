@@ -96,6 +96,33 @@ def vo_trajectory(
     return states
 
 
+def fused_trajectory(
+    dataset: Dataset, config: VoConfig | None = None, progress: bool = False, timings_s: list[float] | None = None
+) -> list[NavState]:
+    """The visual-inertial (+ GPS when the dataset has it) estimate, one state per stereo frame.
+
+    The world is local ENU at the first GPS fix when there is GPS, else the start pose levelled by gravity.
+    """
+    from mapping.estimator import Estimator  # gtsam is imported only when fusing
+
+    imu_noise = getattr(dataset, "imu_noise", None)
+    if dataset.rig is None or imu_noise is None:
+        raise ValueError(f"{dataset.path}: --imu needs stereo calibration, IMU data and IMU noise figures")
+    estimator = Estimator(dataset.rig, imu_noise, None, front_end=StereoOdometry(dataset.rig, config))
+    states: list[NavState] = []
+    bar = tqdm(total=dataset.num_frames, desc="replay (vio)", unit="frame", disable=not progress)
+    for message in dataset.messages():
+        start = time.perf_counter()
+        state = estimator.process(message)
+        if state is not None:
+            if timings_s is not None:
+                timings_s.append(time.perf_counter() - start)
+            states.append(state)
+            bar.update(1)
+    bar.close()
+    return states
+
+
 def run(
     dataset_path: Path | str,
     output_path: Path | str,
@@ -114,22 +141,22 @@ def run(
 
     Raises:
         DatasetFormatError: when the folder is not a readable dataset.
-        NotImplementedError: ``use_imu=True`` before the fused estimator exists.
+        ValueError: ``use_imu=True`` on a dataset without IMU data or IMU noise figures (KITTI odometry).
     """
     dataset = open_dataset(dataset_path)
-    if use_imu:
-        raise NotImplementedError(
-            "the visual-inertial estimator is not available yet: replay with use_imu=False"
-        )
     timings: list[float] = []
-    states = vo_trajectory(dataset, config, progress=progress, timings_s=timings)
+    if use_imu:
+        states = fused_trajectory(dataset, config, progress=progress, timings_s=timings)
+    else:
+        states = vo_trajectory(dataset, config, progress=progress, timings_s=timings)
     write_tum(output_path, states)
     counts = {status.value: 0 for status in NavStatus}
     for state in states:
         counts[state.status.value] += 1
     summary = ReplaySummary(
         dataset=str(dataset_path), output=str(output_path), frames=len(states), status_counts=counts,
-        ms_per_frame_median=1000.0 * float(np.median(timings)) if timings else float("nan"), estimator="vo",
+        ms_per_frame_median=1000.0 * float(np.median(timings)) if timings else float("nan"),
+        estimator="vio+gps" if use_imu else "vo",
         states=states,
     )  # fmt: skip
     logger.info(

@@ -36,8 +36,11 @@ def test_replay_euroc_and_bad_input(shared_data, tmp_path):
     summary = replay.run(shared_data / "euroc-v101-micro", tmp_path / "euroc.txt", progress=False)
     assert summary.frames == 8
     assert np.max(np.abs(read_tum(tmp_path / "euroc.txt").positions_xyz)) < 0.01
-    with pytest.raises(NotImplementedError):
-        replay.run(shared_data / "euroc-v101-micro", tmp_path / "x.txt", use_imu=True)
+    # Fused with the real IMU: the MAV hovers (~2 mm of true motion) over these frames.
+    fused = replay.run(shared_data / "euroc-v101-micro", tmp_path / "x.txt", use_imu=True, progress=False)
+    assert fused.frames >= 7 and fused.status_counts["lost"] == 0
+    hover = read_tum(tmp_path / "x.txt").positions_xyz
+    assert np.max(np.linalg.norm(hover - hover[0], axis=1)) < 0.1
     with pytest.raises(DatasetFormatError):
         replay.run(tmp_path, tmp_path / "x.txt")
 
@@ -49,3 +52,38 @@ def test_subcommand_flags():
     assert str(args.output) == "out.txt" and args.imu is False and args.func is not None
     with pytest.raises(SystemExit):
         parser.parse_args(["replay", "data/kitti"])  # --output is required
+
+
+@pytest.mark.sim
+def test_replay_with_imu_fuses_a_simulated_recording(tmp_path):
+    """`replay --imu` runs the visual-inertial estimator over a recorded sim flight (EuRoC layout + gps0)."""
+    import numpy as np
+
+    from sim.controller import VelocitySetpoint
+    from sim.recorder import Recorder
+    from sim.scenario import load_scenario
+    from sim.simulator import Simulator
+
+    scenario = load_scenario(seed=3)
+    scenario = scenario.model_copy(
+        update={"camera": scenario.camera.model_copy(update={"width_px": 320, "height_px": 240})}
+    )
+    with Simulator(scenario) as simulator, Recorder(simulator, tmp_path / "run") as recorder:
+        for seconds, velocity in ((2.0, [0.0, 0.0, 0.0]), (2.0, [0.0, 0.0, 1.5]), (4.0, [2.0, 0.5, 0.0])):
+            simulator.set_setpoint(VelocitySetpoint(np.array(velocity)))
+            for _ in range(round(seconds / simulator.dt_s)):
+                recorder.write_ground_truth()
+                recorder.write(simulator.step())
+    summary = replay.run(tmp_path / "run", tmp_path / "vio.txt", use_imu=True, progress=False)
+    # One state per stereo frame once the IMU has started (the frame at t = 0 comes before any IMU sample).
+    assert summary.estimator == "vio+gps" and summary.frames >= 79
+    assert summary.status_counts["lost"] == 0
+    truth = open_dataset(tmp_path / "run").ground_truth()
+    result = evaluate(read_tum(tmp_path / "vio.txt").to_nav_states(), truth)
+    assert result.matched == summary.frames
+    assert result.ate_se3.translation_m.rmse < 0.5  # over ~10 m flown, GPS sigma 1 m
+
+
+def test_replay_with_imu_needs_imu_data(shared_data):
+    with pytest.raises(ValueError, match="--imu needs"):
+        replay.run(shared_data / "kitti-seq1", "/dev/null", use_imu=True, progress=False)
