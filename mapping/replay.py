@@ -97,7 +97,10 @@ def vo_trajectory(
 
 
 def fused_trajectory(
-    dataset: Dataset, config: VoConfig | None = None, progress: bool = False, timings_s: list[float] | None = None
+    dataset: Dataset,
+    config: VoConfig | None = None,
+    progress: bool = False,
+    timings_s: list[float] | None = None,
 ) -> list[NavState]:
     """The visual-inertial (+ GPS when the dataset has it) estimate, one state per stereo frame.
 
