@@ -81,7 +81,8 @@ def test_waypoints_inside_obstacles_and_below_terrain_are_listed():
     with pytest.raises(MissionError) as info:
         check_mission(mission, waypoints, terrain_height_m=hill, obstacles=[tree])
     text = str(info.value)
-    assert "altitude_agl_m: the leg to waypoint 1" in text and "inside a tree" in text  # both problems at once
+    # Both problems are reported at once.
+    assert "altitude_agl_m: the leg to waypoint 1" in text and "inside a tree" in text
     # Following the terrain instead, the same altitude clears the hill.
     check_mission(MissionConfig(altitude_agl_m=3.0), waypoints[[0, 2]], terrain_height_m=hill)
     with pytest.raises(MissionError, match="no waypoints"):
