@@ -327,7 +327,7 @@ def run(
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
         optimizer.step()
-        history.append(float(loss))
+        history.append(float(loss.detach()))
         bar.set_postfix(loss=f"{float(loss):.3f}", box=f"{parts['box']:.3f}", cls=f"{parts['cls']:.3f}")
         if (step + 1) % config.checkpoint_every == 0:
             checkpoint(step + 1)
