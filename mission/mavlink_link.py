@@ -13,6 +13,7 @@ from __future__ import annotations
 import errno
 import logging
 import os
+import select
 import threading
 import time
 from collections import Counter
@@ -128,7 +129,10 @@ class Link:
         self.heartbeat_rate_hz = heartbeat_rate_hz
         self.heartbeat_enabled = heartbeat_rate_hz > 0.0
         self.counters: Counter[str] = Counter()
-        self._send_lock = threading.Lock()
+        # pymavlink connections are not thread-safe: a udpin connection adds peers to a set while
+        # receiving and iterates that set while sending. Every read and write of ``conn`` holds this
+        # lock; the receiver waits for data with select() outside it, so senders never wait on it.
+        self._io_lock = threading.Lock()
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
@@ -139,12 +143,12 @@ class Link:
 
     def send(self, name: str, **fields) -> None:
         """Sends one message by name (``"COMMAND_LONG"``, ...) with its fields; thread-safe."""
-        with self._send_lock:
+        with self._io_lock:
             getattr(self.conn.mav, name.lower() + "_send")(**fields)
 
     def write_raw(self, data: bytes) -> None:
         """Writes bytes as they are (tests use it to put garbage on the link)."""
-        with self._send_lock:
+        with self._io_lock:
             self.conn.write(data)
 
     def close(self, timeout_s: float = 2.0) -> None:
@@ -154,10 +158,21 @@ class Link:
                 thread.join(timeout_s)
         self.conn.close()
 
+    def _receive_one(self):
+        """Waits up to RECEIVE_POLL_S for data, then parses under the I/O lock; None when nothing came."""
+        fd = getattr(self.conn, "fd", None)
+        if fd is None:  # no selectable descriptor (e.g. some serial ports): pymavlink's own timed wait
+            with self._io_lock:
+                return self.conn.recv_match(blocking=True, timeout=RECEIVE_POLL_S)
+        select.select([fd], [], [], RECEIVE_POLL_S)
+        with self._io_lock:
+            # Parse what has arrived, and what an earlier read left buffered, without blocking.
+            return self.conn.recv_match(blocking=False)
+
     def _receive_loop(self) -> None:
         while not self._stop.is_set():
             try:
-                msg = self.conn.recv_match(blocking=True, timeout=RECEIVE_POLL_S)
+                msg = self._receive_one()
             except (mavlink.MAVError, ValueError, IndexError, TypeError, OSError) as error:
                 self.counters["bad_data"] += 1
                 log.debug("bad data on the link: %s", error)

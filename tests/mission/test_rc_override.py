@@ -26,6 +26,11 @@ from sim.autopilot_testing import free_port, light_scenario
 pytestmark = pytest.mark.sim
 
 
+# The RC routines pace themselves by the wall clock, as on a real transmitter link; at 10x the hold loop's
+# corrections lagged in simulated time whenever the machine was busy, so these tests run at 5x.
+SPEEDUP = 5
+
+
 @pytest.fixture(scope="module")
 def scenario():
     return light_scenario()
@@ -34,7 +39,9 @@ def scenario():
 @pytest.fixture
 def pair(scenario):
     listen = f"tcp:127.0.0.1:{free_port()}"
-    with SimAutopilot(scenario, listen, AutopilotConfig(rc_override_timeout_s=1.0), speedup=10).start() as ap:
+    with SimAutopilot(
+        scenario, listen, AutopilotConfig(rc_override_timeout_s=1.0), speedup=SPEEDUP
+    ).start() as ap:
         with Vehicle.connect(listen) as vehicle:
             yield ap, vehicle
 
@@ -63,7 +70,7 @@ def test_rc_takeoff_hold_move_land_ends_on_the_ground_released(pair):
         assert _eventually(lambda: ap.logic.active_overrides().get(3) == 1500)
         heights = []
         with AltitudeHold(v, rc, target_m, tolerance_m=0.3):
-            end = time.monotonic() + 1.0  # 10 simulated seconds
+            end = time.monotonic() + 10.0 / SPEEDUP  # 10 simulated seconds
             while time.monotonic() < end:
                 heights.append(v.telemetry().relative_altitude_m)
                 time.sleep(0.02)

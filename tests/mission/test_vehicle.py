@@ -52,12 +52,23 @@ def test_commands_time_out_with_the_command_name_when_nobody_acks():
     def fake_vehicle():
         me = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
         other = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=2, source_component=1)
+        cycle = 0
         while not stop.is_set():
-            me.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 4, 3)
-            other.mav.heartbeat_send(
-                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 129, 9, 4
-            )
-            me.write(b"\xfd\x20garbage-and-a-truncated-frame")
+            cycle += 1
+            try:
+                me.mav.heartbeat_send(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 1, 4, 3
+                )
+                other.mav.heartbeat_send(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 129, 9, 4
+                )
+                # The truncated frame claims 32 payload bytes, so the parser swallows the next datagram
+                # (this vehicle's next heartbeat) into it: sent every cycle, no heartbeat of system 1
+                # would parse after the first. Every third cycle keeps garbage on the link.
+                if cycle % 3 == 0:
+                    me.write(b"\xfd\x20garbage-and-a-truncated-frame")
+            except OSError:
+                pass  # sent before the client's udpin socket was bound (ICMP refused): keep sending
             time.sleep(0.1)
         me.close()
         other.close()
