@@ -19,7 +19,7 @@ import numpy as np
 import pybullet as p
 
 from mapping.frames import LocalTangentPlane
-from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame
+from mapping.messages import Message, NavState, StereoFrame
 from sim.camera import StereoCamera
 from sim.controller import GuidedController, PositionSetpoint, StickInput, VelocitySetpoint
 from sim.gps import GpsModel
@@ -60,7 +60,7 @@ class Collision:
 
 
 class Simulator:
-    """Runs a scenario. Build with :meth:`from_scenario`; call :meth:`close` (or use ``with``) at the end.
+    """Runs a scenario. Call :meth:`close` (or use ``with``) at the end.
 
     Args:
         scenario: the validated scenario.
@@ -95,10 +95,6 @@ class Simulator:
         self._obstacle_xy = np.array([obj.position_world_m[:2] for obj in self._obstacles]).reshape(-1, 2)
         self._obstacle_radius = np.array([obj.radius_m for obj in self._obstacles])
         self.reset_on_ground(0.0, 0.0, yaw_rad=0.0)
-
-    @classmethod
-    def from_scenario(cls, scenario: Scenario, render_stereo: bool = True) -> Simulator:
-        return cls(scenario, render_stereo=render_stereo)
 
     def __enter__(self) -> Simulator:
         return self
@@ -259,7 +255,3 @@ class Simulator:
         log.warning("collision with %s (body %d) at t=%.2f s", kind, object_id, self.t_s)
         self.collisions.append(collision)
 
-
-def is_sensor_message(message: Message) -> bool:
-    """True for the messages a real drone would also produce (not ground truth)."""
-    return isinstance(message, StereoFrame | ImuSample | GpsFix)
