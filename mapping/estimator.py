@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from mapping.calibration import StereoRig
 from mapping.datasets.euroc import ImuNoise
 from mapping.frames import LocalTangentPlane, make_transform
-from mapping.gps_fusion import GpsEkf, GpsFusionConfig
+from mapping.gps_fusion import GpsEkf, GpsFusionConfig, _rz
 from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
 from mapping.smoother import SmootherConfig, VisualInertialSmoother
 
@@ -55,11 +55,6 @@ class EstimatorConfig(BaseModel):
     use_gps: bool = True
     initial_yaw_enu_rad: float = 0.0
     initial_yaw_sigma_rad: float = Field(0.1, gt=0.0)
-
-
-def _rz(yaw_rad: float) -> np.ndarray:
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class Estimator:
