@@ -76,23 +76,6 @@ MASK_POSITION_ONLY = (  # use x y z and yaw; ignore velocity, acceleration, yaw 
 MASK_VELOCITY_ONLY = (  # use vx vy vz and yaw rate; ignore position, acceleration, yaw
     _IGNORE_POSITION | _IGNORE_ACCEL | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 )
-TELEMETRY_TYPES = {
-    "HEARTBEAT",
-    "ATTITUDE",
-    "LOCAL_POSITION_NED",
-    "GLOBAL_POSITION_INT",
-    "HIGHRES_IMU",
-    "RAW_IMU",
-    "SCALED_IMU",
-    "GPS_RAW_INT",
-    "SYS_STATUS",
-    "EXTENDED_SYS_STATE",
-    "HOME_POSITION",
-    "VFR_HUD",
-    "RC_CHANNELS",
-    "MISSION_CURRENT",
-    "BATTERY_STATUS",
-}
 
 
 @dataclass(frozen=True)
