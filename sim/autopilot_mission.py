@@ -106,14 +106,14 @@ class MissionStore:
         system, component = link_target
         if kind == "MISSION_COUNT":
             if getattr(msg, "mission_type", 0) != MAV_MISSION_TYPE_MISSION:
-                self._ack(system, component, MAV_MISSION_ERROR, msg)
+                self._ack(system, component, MAV_MISSION_ERROR)
                 return
             if msg.count > MAX_ITEMS:
-                self._ack(system, component, MAV_MISSION_ERROR, msg)
+                self._ack(system, component, MAV_MISSION_ERROR)
                 return
             if msg.count == 0:
                 self.items = []
-                self._ack(system, component, MAV_MISSION_ACCEPTED, msg)
+                self._ack(system, component, MAV_MISSION_ACCEPTED)
                 return
             self._upload = [None] * msg.count
             self._upload_deadline = self.clock() + TRANSFER_TIMEOUT_S
@@ -135,7 +135,7 @@ class MissionStore:
             self._send_item(msg.seq, system, component, logic)
         elif kind == "MISSION_CLEAR_ALL":
             self.items = []
-            self._ack(system, component, MAV_MISSION_ACCEPTED, msg)
+            self._ack(system, component, MAV_MISSION_ACCEPTED)
         elif kind == "MISSION_SET_CURRENT":
             if 0 <= msg.seq < len(self.items):
                 self.current_seq = msg.seq
@@ -143,14 +143,13 @@ class MissionStore:
         elif kind == "MISSION_ACK":
             pass  # end of a download
 
-    def _ack(self, system: int, component: int, result: int, msg=None) -> None:
+    def _ack(self, system: int, component: int, result: int) -> None:
         self.send(
             "MISSION_ACK",
             target_system=system,
             target_component=component,
             type=result,
             mission_type=0,
-            
         )
 
     def _receive_item(self, msg, system: int, component: int, logic) -> None:
