@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import sys
 from pathlib import Path
@@ -50,7 +51,22 @@ def _cmd_world_picture(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+# Subcommand -> (module with add_subcommand(subparsers), one-line help).
+MODULE_COMMANDS = {
+    "fly": ("mission.fly", "fly a simulated survey mission in closed loop and write a report"),
+    "replay": ("mapping.replay", "run the estimator over a EuRoC/KITTI folder, write a TUM trajectory"),
+    "calibrate": ("mapping.stereo_calibration", "stereo calibration from leftNN/rightNN chessboard pairs"),
+    "station": ("mission.station.cli", "run the base station (link receiver + review web page)"),
+    "link-send": ("mission.link.cli", "send the drone's sightings outbox to a base station"),
+    "sim": ("sim.autopilot", "the simulated vehicle over MAVLink (serve, sitl-json)"),
+    "train": ("detection.train", "train the species detector"),
+    "catalogue": ("detection.catalogue", "manage the species catalogue (add, list, remove, import)"),
+    "bench": ("detection.bench", "benchmarks (detection)"),
+}
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; of the module-owned subcommands only the one named in ``argv`` is fully registered."""
     parser = argparse.ArgumentParser(prog="sylvan", description="Species-survey drone stack")
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     commands = parser.add_subparsers(dest="command", required=True)
@@ -71,31 +87,20 @@ def build_parser() -> argparse.ArgumentParser:
     picture.add_argument("--out", type=Path, default=Path("out/world.png"), help="PNG to write")
     picture.set_defaults(func=_cmd_world_picture)
 
-    # Subcommands owned by their modules: each registers its arguments and a headless run().
-    from detection import bench, catalogue, train
-    from mapping import replay, stereo_calibration
-    from mission import fly
-    from mission.link import cli as link_cli
-    from mission.station import cli as station_cli
-    from sim import autopilot
-
-    for module in (
-        fly,
-        replay,
-        stereo_calibration,
-        station_cli,
-        link_cli,
-        autopilot,
-        train,
-        catalogue,
-        bench,
-    ):
-        module.add_subcommand(commands)
+    # Subcommands owned by their modules register their own arguments. Only the module of the command being
+    # run is imported: together they pull in torch, gtsam, open3d and Flask (~5 s of start-up).
+    chosen = next((arg for arg in (argv or []) if not arg.startswith("-")), None)
+    for name, (module, help_text) in MODULE_COMMANDS.items():
+        if name == chosen:
+            importlib.import_module(module).add_subcommand(commands)
+        else:
+            commands.add_parser(name, help=help_text, add_help=False)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(argv).parse_args(argv)
     logging.basicConfig(
         level=logging.DEBUG if args.verbose else logging.INFO, format="%(levelname)s %(name)s: %(message)s"
     )

@@ -22,3 +22,16 @@ def test_malformed_scenario_is_a_clear_error(tmp_path, caplog):
         assert main(["world-picture", "--scenario", str(scenario), "--out", str(tmp_path / "x.png")]) == 2
     assert "world.trees.density_per_ha" in caplog.text
     assert not (tmp_path / "x.png").exists()
+
+
+def test_each_lazy_subcommand_is_registered_by_its_module():
+    """The names listed for lazy import are the names the modules really register."""
+    import argparse
+    import importlib
+
+    from mission.cli import MODULE_COMMANDS
+
+    for name, (module, _) in MODULE_COMMANDS.items():
+        commands = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(module).add_subcommand(commands)
+        assert name in commands.choices, (name, module, list(commands.choices))
