@@ -101,6 +101,21 @@ def _reference_state(msg) -> NavState:
     )
 
 
+def open_dataflash(path: Path | str, error: type[ValueError] = AutopilotLogError):
+    """Opens a DataFlash log with pymavlink.
+
+    Raises:
+        ``error`` (AutopilotLogError by default): the file is missing or pymavlink cannot open it.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: no such log file")
+    try:
+        return mavutil.mavlink_connection(str(path))
+    except Exception as cause:  # pymavlink raises many kinds on a bad header
+        raise error(f"{path}: pymavlink cannot open it ({cause})") from None
+
+
 def read_dataflash(path: Path | str, imu_instance: int = 0, core: int | None = None) -> FlightLog:
     """Reads IMU, GPS, EKF3 reference and parameters from an ArduPilot DataFlash log.
 
@@ -113,12 +128,7 @@ def read_dataflash(path: Path | str, imu_instance: int = 0, core: int | None = N
         AutopilotLogError: when the file is missing or pymavlink cannot open it.
     """
     path = Path(path)
-    if not path.is_file():
-        raise AutopilotLogError(f"{path}: no such log file")
-    try:
-        connection = mavutil.mavlink_connection(str(path))
-    except Exception as error:  # pymavlink raises many kinds on a bad header
-        raise AutopilotLogError(f"{path}: pymavlink cannot open it ({error})") from error
+    connection = open_dataflash(path)
     log = FlightLog(path=path)
     xkf1: dict[int, list] = {}
     primary: Counter = Counter()

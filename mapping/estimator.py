@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from mapping.calibration import StereoRig
 from mapping.datasets.euroc import ImuNoise
 from mapping.frames import LocalTangentPlane, make_transform
-from mapping.gps_fusion import GpsEkf, GpsFusionConfig, _rz
+from mapping.gps_fusion import GpsEkf, GpsFusionConfig, rotation_z
 from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
 from mapping.smoother import SmootherConfig, VisualInertialSmoother
 
@@ -208,7 +208,7 @@ class Estimator:
     # ---------------------------------------------------------------------------------------- output
     def _output(self, vio: NavState) -> NavState:
         yaw = self.gps.yaw_offset_rad
-        Rz = _rz(yaw)
+        Rz = rotation_z(yaw)
         R = Rz @ vio.T_world_body[:3, :3]
         covariance = vio.covariance.copy() if vio.covariance is not None else np.eye(9)
         if self.gps.initialised:

@@ -129,7 +129,8 @@ class _PropagatedEkf(ExtendedKalmanFilter):
         self.x = u
 
 
-def _rz(yaw_rad: float) -> np.ndarray:
+def rotation_z(yaw_rad: float) -> np.ndarray:
+    """The rotation by ``yaw_rad`` about the world up axis (ENU z, counter-clockwise), 3x3."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -226,7 +227,7 @@ class GpsEkf:
         cfg = self.config
         x = self.x.copy()
         f = np.asarray(acceleration_odom_mps2, dtype=float)
-        Rz = _rz(x[PSI])
+        Rz = rotation_z(x[PSI])
         a = Rz @ f + GRAVITY_WORLD_MPS2 - x[B]
         x_new = x.copy()
         x_new[P] = x[P] + x[V] * dt_s + 0.5 * a * dt_s**2
@@ -270,7 +271,7 @@ class GpsEkf:
         dp = np.asarray(delta_position_odom_m, dtype=float)
         v_odom = np.asarray(velocity_odom_mps, dtype=float)
         x = self.x.copy()
-        Rz = _rz(x[PSI])
+        Rz = rotation_z(x[PSI])
         x_new = x.copy()
         x_new[P] = x[P] + Rz @ dp
         x_new[V] = Rz @ v_odom

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mapping.autopilot_logs import AutopilotLogError, FlightLog, read_dataflash
+from mapping.autopilot_logs import AutopilotLogError, FlightLog, open_dataflash, read_dataflash
 from mapping.frames import rotation_from_rpy, rotation_ned_frd_to_enu_flu
 from mapping.messages import Message, merge_by_time
 from mission.mavlink_link import mavutil
@@ -112,13 +112,7 @@ def read_telemetry(path: Path | str) -> LogTelemetry:
     Raises:
         LogReplayError: missing file, unreadable, or no ATT/POS records at all.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise LogReplayError(f"{path}: no such log file")
-    try:
-        connection = mavutil.mavlink_connection(str(path))
-    except Exception as error:  # pymavlink raises many kinds on a bad header
-        raise LogReplayError(f"{path}: pymavlink cannot open it ({error})") from None
+    connection = open_dataflash(path, LogReplayError)
     telemetry = LogTelemetry()
     commands: dict[int, MissionItem] = {}
     pending_modes: list[tuple[int, int, int]] = []
