@@ -116,6 +116,10 @@ def stereo_depth_at_box(
     block = 5
     ya, yb = max(0, y0 - block), min(h, y1 + block)
     xa, xb = max(0, x0 - num - block), min(w, x1 + block)
+    if xb - xa - num <= block // 2:
+        # A box at the image's left edge: no column of it has ``num`` pixels of search range to its left
+        # (SGBM refuses such a strip); without depth the track falls back to the others of its frames.
+        return None
     grey = [
         cv2.cvtColor(np.ascontiguousarray(im[ya:yb, xa:xb]), cv2.COLOR_RGB2GRAY)
         for im in (left_rgb, right_rgb)
