@@ -43,7 +43,12 @@ def no_detector(frame: StereoFrame, state: NavState) -> None:
 
 
 class VehicleLink(Protocol):
-    """What the runner needs from a vehicle (simulated in-process, or MAVLink)."""
+    """What the runner needs from a vehicle (simulated in-process, or MAVLink).
+
+    Optional: ``begin_takeoff(altitude_m)`` and ``begin_landing()``, called once when the take-off and the
+    landing phases begin (a MAVLink vehicle arms and takes off in GUIDED, then lands in LAND mode, as
+    ArduCopter wants); a link without them is flown by its setpoints alone.
+    """
 
     def poll(self) -> list[Message]:
         """Sensor messages since the last call, in time order (blocks for at most one control period)."""
@@ -197,6 +202,7 @@ class MissionRunner:
         self._ground_xy: np.ndarray | None = None
         self._yaw = 0.0
         self._last_t_s: float | None = None
+        self._phase = Phase.IDLE
 
     # ------------------------------------------------------------------------------------- sensing
     def _ground_height(self, xy: np.ndarray) -> float:
@@ -274,6 +280,7 @@ class MissionRunner:
             t_s, xy, height, state.status, self.vehicle.link_ok(), self._goal_status, self.vehicle.landed()
         )
         command = self.machine.update(inputs)
+        self._announce(command.phase)
         t0 = time.perf_counter()
         setpoint = self._setpoint(command, xy, yaw, height, dt)
         self.log.planner_ms.append(1000 * (time.perf_counter() - t0))
@@ -282,6 +289,16 @@ class MissionRunner:
         self.log.setpoints.append(np.concatenate([setpoint.velocity_world_mps, [setpoint.yaw_rad or 0.0]]))
         self.log.cycle_ms.append(1000 * (time.perf_counter() - start))
         return command.phase
+
+    def _announce(self, phase: Phase) -> None:
+        """Tells the vehicle, when it wants to know, that the take-off or the landing begins."""
+        if phase is self._phase:
+            return
+        self._phase = phase
+        if phase is Phase.TAKEOFF and hasattr(self.vehicle, "begin_takeoff"):
+            self.vehicle.begin_takeoff(self.mission.altitude_agl_m)
+        elif phase is Phase.LAND and hasattr(self.vehicle, "begin_landing"):
+            self.vehicle.begin_landing()
 
     def _hold(self, xy: np.ndarray) -> np.ndarray:
         if self._hold_xy is None:
