@@ -26,7 +26,6 @@ import numpy as np
 from mapping.frames import (
     enu_to_ned,
     flu_to_frd,
-    frd_to_flu,
     ned_to_enu,
     quat_wxyz_from_rotation,
     rotation_from_rpy,
@@ -49,6 +48,7 @@ from mission.mavlink_link import (
     result_name,
 )
 from mission.mavlink_mission import MissionItem, MissionTransfer
+from mission.mavlink_sensors import imu_from_highres, imu_from_raw
 
 __all__ = [
     "ArmingError",
@@ -75,6 +75,9 @@ MASK_POSITION_ONLY = (  # use x y z and yaw; ignore velocity, acceleration, yaw 
 )
 MASK_VELOCITY_ONLY = (  # use vx vy vz and yaw rate; ignore position, acceleration, yaw
     _IGNORE_POSITION | _IGNORE_ACCEL | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+)
+MASK_VELOCITY_YAW = (  # use vx vy vz and yaw; ignore position, acceleration, yaw rate
+    _IGNORE_POSITION | _IGNORE_ACCEL | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 
 
@@ -133,6 +136,7 @@ class Vehicle:
         self._acks: dict[int, list] = {}
         self._statustexts: deque[tuple[float, int, str]] = deque(maxlen=200)
         self._mission_queue: queue.Queue = queue.Queue()
+        self._subscribers: list[tuple[frozenset[str], queue.Queue]] = []
         self.ignored_other_system = 0
         self._source_system = conn.mav.srcSystem
         self.link = Link(conn, self._on_message)
@@ -224,6 +228,12 @@ class Vehicle:
                 log.info("vehicle: %s", text)
             elif kind.startswith("MISSION_") and kind not in ("MISSION_CURRENT", "MISSION_ITEM_REACHED"):
                 self._mission_queue.put(msg)
+            for kinds, subscriber in self._subscribers:
+                if kind in kinds:
+                    try:
+                        subscriber.put_nowait(msg)
+                    except queue.Full:
+                        self.link.counters["subscriber_overflow"] += 1
             self._latest[kind] = msg
             self._received_wall_s[kind] = now
             self._cond.notify_all()
@@ -247,6 +257,17 @@ class Vehicle:
                         f"while waiting for {what}"
                     )
                 self._cond.wait(min(0.1, deadline - now))
+
+    def subscribe(self, *kinds: str, maxsize: int = 100_000) -> queue.Queue:
+        """A queue that receives every message of these types from the vehicle, in arrival order.
+
+        Unlike :meth:`message`, which keeps only the latest, nothing is skipped (a VIO needs every
+        HIGHRES_IMU). A full queue drops new messages and counts them in ``link.counters``.
+        """
+        subscriber: queue.Queue = queue.Queue(maxsize)
+        with self._cond:
+            self._subscribers.append((frozenset(kinds), subscriber))
+        return subscriber
 
     def message(self, name: str):
         """The latest message of that type from the vehicle, or None."""
@@ -329,16 +350,9 @@ class Vehicle:
         """The latest HIGHRES_IMU (or RAW_IMU, scaled) as an :class:`ImuSample` in body FLU, SI units."""
         hi = self.message("HIGHRES_IMU")
         if hi is not None:
-            accel, gyro, t_us = [hi.xacc, hi.yacc, hi.zacc], [hi.xgyro, hi.ygyro, hi.zgyro], hi.time_usec
-        else:
-            raw = self.message("RAW_IMU")
-            if raw is None:
-                return None
-            g = 9.80665e-3  # RAW_IMU: milli-g and milli-rad/s (ArduPilot scales it like SCALED_IMU)
-            accel = [raw.xacc * g, raw.yacc * g, raw.zacc * g]
-            gyro = [raw.xgyro * 1e-3, raw.ygyro * 1e-3, raw.zgyro * 1e-3]
-            t_us = raw.time_usec
-        return ImuSample(int(t_us) * 1000, frd_to_flu(gyro), frd_to_flu(accel))
+            return imu_from_highres(hi)
+        raw = self.message("RAW_IMU")
+        return None if raw is None else imu_from_raw(raw)
 
     # ------------------------------------------------------------------------------------ commands
     def command_long(
@@ -440,10 +454,21 @@ class Vehicle:
         yaw = 0.0 if yaw_enu_rad is None else yaw_enu_to_ned(yaw_enu_rad)
         self._position_target(mask, p, np.zeros(3), yaw, 0.0)
 
-    def set_velocity_enu(self, velocity_enu_mps, yaw_rate_enu_radps: float = 0.0) -> None:
-        """GUIDED velocity target in world ENU (m/s); re-send at >= 1 Hz (ArduCopter stops after 3 s)."""
+    def set_velocity_enu(
+        self, velocity_enu_mps, yaw_rate_enu_radps: float = 0.0, yaw_enu_rad: float | None = None
+    ) -> None:
+        """GUIDED velocity target in world ENU (m/s); re-send at >= 1 Hz (ArduCopter stops after 3 s).
+
+        Args:
+            velocity_enu_mps: world ENU velocity, m/s.
+            yaw_rate_enu_radps: heading rate, CCW positive, rad/s (used when ``yaw_enu_rad`` is None).
+            yaw_enu_rad: heading target, CCW from east, rad.
+        """
         v = enu_to_ned(np.asarray(velocity_enu_mps, dtype=float))
-        self._position_target(MASK_VELOCITY_ONLY, np.zeros(3), v, 0.0, -float(yaw_rate_enu_radps))
+        if yaw_enu_rad is None:
+            self._position_target(MASK_VELOCITY_ONLY, np.zeros(3), v, 0.0, -float(yaw_rate_enu_radps))
+        else:
+            self._position_target(MASK_VELOCITY_YAW, np.zeros(3), v, yaw_enu_to_ned(yaw_enu_rad), 0.0)
 
     def _position_target(self, mask: int, p_ned, v_ned, yaw: float, yaw_rate: float) -> None:
         hb = self.message("HEARTBEAT")

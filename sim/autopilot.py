@@ -14,12 +14,21 @@ Telemetry (rates in simulated time, ``AutopilotConfig.telemetry_rates_hz``): HEA
 ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, HIGHRES_IMU, RC_CHANNELS,
 EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, STATUSTEXT on events, COMMAND_ACK for every command.
 Position and attitude are the simulator's ground truth (the sim has no EKF); GPS_RAW_INT and HIGHRES_IMU
-are the simulated sensors.
+are the simulated sensors, stamped in simulated time (``time_usec`` = the sample's ``t_ns`` / 1000, one
+clock with the camera stream). With ``AutopilotConfig.sensor_streams`` every IMU sample and every GPS fix is
+sent as it is produced (what a companion computer's VIO needs) instead of on the rate timers.
+
+Camera: with ``camera=CameraStreamConfig(listen="tcp:127.0.0.1:5770")`` the stereo camera is rendered and
+served to one companion client by :mod:`sim.camera_stream` (calibration in its HELLO, lockstep on its
+acknowledgements, the simulator's truth attached to each frame for the flight report only). While lockstep
+holds the simulation the link is still polled and a HEARTBEAT goes out every wall second, so commands are
+answered and the ground station does not think the link lost.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import threading
@@ -37,12 +46,13 @@ from mapping.frames import (
     transform_ned_frd_to_enu_flu,
     yaw_ned_to_enu,
 )
-from mapping.messages import GpsFix, ImuSample, NavState
+from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
 from sim.autopilot_link import AutopilotError, mavlink, mavutil, mavutil_listen_url, open_vehicle_link
 from sim.autopilot_mission import MissionStore
 from sim.autopilot_modes import ARMING_FORCE_MAGIC, AutopilotConfig, CopterLogic, CopterMode, Severity
 from sim.autopilot_params import ParameterTable
-from sim.autopilot_telemetry import TelemetryMixin
+from sim.autopilot_telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
+from sim.camera_stream import CameraStreamConfig, CameraStreamError, CameraStreamServer, truth_record
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
 
@@ -58,9 +68,9 @@ __all__ = [
 ]
 log = logging.getLogger(__name__)
 
-GPS_FIX_MAX_AGE_NS = 1_000_000_000
 MAX_STEPS_PER_POLL = 20
 MAX_LAG_S = 0.5
+HEARTBEAT_WALL_PERIOD_S = 1.0  # while lockstep holds the simulation
 UINT16_MAX = 65535
 
 
@@ -73,9 +83,10 @@ class SimAutopilot(TelemetryMixin):
         config: autopilot behaviour (modes, failsafes, rates, signing).
         speedup: simulated seconds per wall second (``math.inf``: free-running).
         render_stereo: render the stereo camera (slow; not needed for MAVLink).
+        camera: serve the rendered stereo camera to a companion (implies ``render_stereo``).
 
     Raises:
-        AutopilotError: bad URL, port in use, or ``speedup`` not positive.
+        AutopilotError: bad URL, port in use (MAVLink or camera), or ``speedup`` not positive.
     """
 
     def __init__(
@@ -85,6 +96,7 @@ class SimAutopilot(TelemetryMixin):
         config: AutopilotConfig | None = None,
         speedup: float = 1.0,
         render_stereo: bool = False,
+        camera: CameraStreamConfig | None = None,
     ) -> None:
         if not speedup > 0.0:
             raise AutopilotError(f"speedup must be positive, got {speedup}")
@@ -92,7 +104,17 @@ class SimAutopilot(TelemetryMixin):
         self.listen = listen
         self.speedup = float(speedup)
         self.conn = open_vehicle_link(listen, self.config)
-        self.sim = Simulator(scenario, render_stereo=render_stereo)
+        self.sim = Simulator(scenario, render_stereo=render_stereo or camera is not None)
+        self.camera: CameraStreamServer | None = None
+        if camera is not None:
+            try:
+                self.camera = CameraStreamServer(
+                    camera, self.sim.camera.rig, scenario.model_dump(mode="json")
+                )
+            except CameraStreamError as error:
+                self.conn.close()
+                self.sim.close()
+                raise AutopilotError(str(error)) from None
         self.logic = CopterLogic(self.sim, self.config)
         self.mission = MissionStore(self.sim.tangent_plane, self._send)
         self.logic.mission = self.mission
@@ -104,6 +126,7 @@ class SimAutopilot(TelemetryMixin):
         self.error: BaseException | None = None
         self._gcs = (255, 0)
         self._next_ns = {name: 0 for name in self.config.telemetry_rates_hz}
+        self._heartbeat_wall_s = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -124,6 +147,8 @@ class SimAutopilot(TelemetryMixin):
 
     def close(self) -> None:
         self.stop()
+        if self.camera is not None:
+            self.camera.close()
         self.conn.close()
         self.sim.close()
 
@@ -153,7 +178,9 @@ class SimAutopilot(TelemetryMixin):
                         wall0, sim0_ns = now, self.sim.t_ns
                         target_ns = self.sim.t_ns
                 steps = 0
-                while self.sim.t_ns < target_ns and steps < MAX_STEPS_PER_POLL:
+                if self.camera is not None:
+                    self.camera.poll()
+                while self.sim.t_ns < target_ns and steps < MAX_STEPS_PER_POLL and not self._hold():
                     self._step()
                     steps += 1
                 self._flush_events()
@@ -164,19 +191,44 @@ class SimAutopilot(TelemetryMixin):
             self.error = error
             raise
 
+    def _hold(self) -> bool:
+        """Lockstep: waits (polling the link) while the camera client is behind; True if still held."""
+        camera = self.camera
+        if camera is None or not camera.must_wait():
+            return False
+        while camera.must_wait() and not self._stop.is_set():
+            self._poll_link()
+            self._flush_events()
+            if time.monotonic() - self._heartbeat_wall_s >= HEARTBEAT_WALL_PERIOD_S:
+                self._telemetry("heartbeat")
+            camera.read_acks(0.002)
+        self._poll_link()  # the setpoint the client sent just before its acknowledgement
+        return self._stop.is_set()
+
     def _step(self) -> None:
         self.logic.update()
         self._flush_events()  # before the telemetry: a ground station reads why before it sees the effect
+        truth = self.sim.ground_truth() if self.camera is not None else None  # at the frame's time
+        streams = self.config.sensor_streams
         for message in self.sim.step():
             if isinstance(message, ImuSample):
                 self.last_imu = message
+                if streams:
+                    self._send_imu(message)
             elif isinstance(message, GpsFix):
                 self.last_gps = message
+                if streams:
+                    self._send_gps(message)
+            elif isinstance(message, StereoFrame) and self.camera is not None:
+                record = truth_record(truth, self.sim.collisions, self.sim.crashed)
+                self.camera.send_frame(message, record)
         self.logic.gps_ok = (
             self.last_gps is not None and self.sim.t_ns - self.last_gps.t_ns < GPS_FIX_MAX_AGE_NS
         )
         self.mission.poll()
         for name, rate in self.config.telemetry_rates_hz.items():
+            if streams and name in ("imu", "gps"):
+                continue
             if rate > 0.0 and self.sim.t_ns >= self._next_ns[name]:
                 self._next_ns[name] = self.sim.t_ns + round(1e9 / rate)
                 self._telemetry(name)
@@ -413,14 +465,30 @@ def run(
     speedup: float = 1.0,
     duration_s: float | None = None,
     config: AutopilotConfig | None = None,
+    camera: CameraStreamConfig | None = None,
+    camera_width_px: int | None = None,
+    summary_path: str | Path | None = None,
 ) -> dict:
     """Serves the world's vehicle as a MAVLink vehicle until interrupted or ``duration_s`` passes.
 
+    Args:
+        camera: also serve the stereo camera (and stream every IMU sample and GPS fix on MAVLink).
+        camera_width_px: render width (aspect kept); None keeps the scenario's.
+        summary_path: where to write the returned summary as JSON at exit.
+
     Returns:
-        counters of the session (messages received / sent, bad data, ...) and the final state.
+        counters of the session (messages received / sent, bad data, camera frames, ...) and the final
+        state (position, armed, mode, collisions).
     """
     scenario = load_scenario(world, seed=seed)
-    with SimAutopilot(scenario, listen, config=config, speedup=speedup) as autopilot:
+    if camera_width_px is not None:
+        c = scenario.camera
+        height = max(16, round(c.height_px * camera_width_px / c.width_px))
+        camera_config = c.model_copy(update={"width_px": int(camera_width_px), "height_px": height})
+        scenario = scenario.model_copy(update={"camera": camera_config})
+    if camera is not None:
+        config = (config or AutopilotConfig()).model_copy(update={"sensor_streams": True})
+    with SimAutopilot(scenario, listen, config=config, speedup=speedup, camera=camera) as autopilot:
         log.info(
             "simulated ArduCopter (sysid %d) on %s, speedup %s", autopilot.config.system_id, listen, speedup
         )
@@ -429,18 +497,38 @@ def run(
         except KeyboardInterrupt:
             log.info("stopped")
         s = autopilot.sim.state
-        return {
+        summary = {
             "sim_time_s": autopilot.sim.t_s,
             "position_world_m": s.position_world_m.tolist(),
             "armed": autopilot.logic.armed,
             "mode": autopilot.logic.mode.name,
+            "landed": autopilot.logic.landed,
             "collisions": len(autopilot.sim.collisions),
             **dict(autopilot.counters),
         }
+        if autopilot.camera is not None:
+            summary.update({f"camera_{k}": v for k, v in autopilot.camera.counters.items()})
+    if summary_path is not None:
+        Path(summary_path).write_text(json.dumps(summary, indent=2))
+    return summary
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    run(args.listen, args.world, args.seed, args.speedup, args.duration)
+    camera = None
+    if args.camera is not None:
+        camera = CameraStreamConfig(
+            listen=args.camera, lockstep=not args.no_lockstep, frames_ahead=args.frames_ahead
+        )
+    run(
+        args.listen,
+        args.world,
+        args.seed,
+        args.speedup,
+        args.duration,
+        camera=camera,
+        camera_width_px=args.camera_width,
+        summary_path=args.summary,
+    )
     return 0
 
 
@@ -467,6 +555,17 @@ def add_subcommand(subparsers) -> None:
     serve.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     serve.add_argument("--speedup", type=float, default=1.0, help="simulated seconds per wall second")
     serve.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")
+    serve.add_argument(
+        "--camera", default=None, help="serve the stereo camera on tcp:HOST:PORT (e.g. tcp:127.0.0.1:5770)"
+    )
+    serve.add_argument("--camera-width", type=int, default=None, help="render width in pixels (aspect kept)")
+    serve.add_argument(
+        "--no-lockstep", action="store_true", help="do not wait for the camera client's acknowledgements"
+    )
+    serve.add_argument(
+        "--frames-ahead", type=int, default=0, help="lockstep: unacknowledged frames allowed (default 0)"
+    )
+    serve.add_argument("--summary", type=Path, default=None, help="write the session summary JSON here")
     serve.set_defaults(func=_cmd_serve)
     backend = commands.add_parser("sitl-json", help="ArduPilot SITL physics backend (--model JSON)")
     backend.add_argument("--listen", default="0.0.0.0:9002", help="HOST:PORT to receive servo packets on")

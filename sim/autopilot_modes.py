@@ -100,6 +100,9 @@ class AutopilotConfig(BaseModel):
         fence_radius_m, fence_alt_max_m: fence radius around home and ceiling above home, m.
         signing_key_hex: 32-byte MAVLink 2 signing key as 64 hex digits; unsigned messages are then refused.
         telemetry_rates_hz: stream name -> rate in simulated Hz.
+        sensor_streams: send every IMU sample (HIGHRES_IMU) and every GPS fix (GPS_RAW_INT) as the simulator
+            produces them, instead of the "imu" and "gps" rate timers (a companion computer's VIO needs
+            them all).
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -136,6 +139,7 @@ class AutopilotConfig(BaseModel):
             "extended": 1.0,
         }
     )
+    sensor_streams: bool = False
 
 
 @dataclass

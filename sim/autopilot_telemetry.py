@@ -8,12 +8,15 @@ carry the simulated sensors.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from mapping.frames import enu_to_ned, flu_to_frd, rotation_enu_flu_to_ned_frd, rpy_from_rotation
 from sim.autopilot_link import mavlink
 from sim.autopilot_modes import CopterMode
+
+GPS_FIX_MAX_AGE_NS = 1_000_000_000  # an older fix is no fix (GPS_RAW_INT fix_type 1, no GUIDED, no arming)
 
 
 class TelemetryMixin:
@@ -39,6 +42,7 @@ class TelemetryMixin:
             status = mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY
             if logic.failsafe_active:
                 status = mavlink.MAV_STATE_CRITICAL
+            self._heartbeat_wall_s = time.monotonic()
             self._send(
                 "HEARTBEAT",
                 type=mavlink.MAV_TYPE_QUADROTOR,
@@ -119,29 +123,9 @@ class TelemetryMixin:
                 climb=float(-v_ned[2]),
             )
         elif name == "gps":
-            self._send_gps()
+            self._send_gps(self.last_gps)
         elif name == "imu" and self.last_imu is not None:
-            accel = flu_to_frd(self.last_imu.specific_force_body_mps2)
-            gyro = flu_to_frd(self.last_imu.angular_velocity_body_radps)
-            self._send(
-                "HIGHRES_IMU",
-                time_usec=self.last_imu.t_ns // 1000,
-                xacc=accel[0],
-                yacc=accel[1],
-                zacc=accel[2],
-                xgyro=gyro[0],
-                ygyro=gyro[1],
-                zgyro=gyro[2],
-                xmag=0.0,
-                ymag=0.0,
-                zmag=0.0,
-                abs_pressure=0.0,
-                diff_pressure=0.0,
-                pressure_alt=0.0,
-                temperature=20.0,
-                fields_updated=0b111111,
-                id=0,
-            )
+            self._send_imu(self.last_imu)
         elif name == "rc":
             overrides = logic.active_overrides()
             values = [round(logic.rc_value(c, overrides)) for c in range(1, 19)]
@@ -165,8 +149,32 @@ class TelemetryMixin:
             self._send_home()
             self._send("MISSION_CURRENT", seq=self.mission.current_seq)
 
-    def _send_gps(self) -> None:
-        fix = self.last_gps
+    def _send_imu(self, sample) -> None:
+        """HIGHRES_IMU of one simulated IMU sample (body FRD, SI units, ``time_usec`` in simulated time)."""
+        accel = flu_to_frd(sample.specific_force_body_mps2)
+        gyro = flu_to_frd(sample.angular_velocity_body_radps)
+        self._send(
+            "HIGHRES_IMU",
+            time_usec=sample.t_ns // 1000,
+            xacc=accel[0],
+            yacc=accel[1],
+            zacc=accel[2],
+            xgyro=gyro[0],
+            ygyro=gyro[1],
+            zgyro=gyro[2],
+            xmag=0.0,
+            ymag=0.0,
+            zmag=0.0,
+            abs_pressure=0.0,
+            diff_pressure=0.0,
+            pressure_alt=0.0,
+            temperature=20.0,
+            fields_updated=0b111111,
+            id=0,
+        )
+
+    def _send_gps(self, fix) -> None:
+        """GPS_RAW_INT of a simulated fix (None: no fix yet), with the MAVLink 2 accuracy extensions."""
         if fix is None:
             self._send(
                 "GPS_RAW_INT",
@@ -187,7 +195,7 @@ class TelemetryMixin:
         self._send(
             "GPS_RAW_INT",
             time_usec=fix.t_ns // 1000,
-            fix_type=3 if self.logic.gps_ok else 1,
+            fix_type=3 if self.sim.t_ns - fix.t_ns < GPS_FIX_MAX_AGE_NS else 1,
             lat=round(fix.latitude_deg * 1e7),
             lon=round(fix.longitude_deg * 1e7),
             alt=round(fix.altitude_m * 1e3),
@@ -196,6 +204,13 @@ class TelemetryMixin:
             vel=round(float(np.hypot(v[0], v[1])) * 100),
             cog=round(cog) % 36000,
             satellites_visible=min(fix.num_satellites or 12, 255),
+            # MAVLink 2 extensions: the receiver's 1-sigma accuracies (mm, mm/s); the sim's altitude is
+            # above the WGS84 ellipsoid, so ``alt`` and ``alt_ellipsoid`` carry the same value.
+            alt_ellipsoid=round(fix.altitude_m * 1e3),
+            h_acc=round(fix.horizontal_accuracy_m * 1e3),
+            v_acc=round(fix.vertical_accuracy_m * 1e3),
+            vel_acc=round(self.sim.scenario.gps.velocity_sigma_mps * 1e3),
+            hdg_acc=0,
         )
 
     def _send_home(self) -> None:
