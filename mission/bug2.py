@@ -3,7 +3,8 @@
 Motion to goal along the M-line (start -> goal) until the way ahead is blocked within ``contact_m``; then
 boundary following (obstacle on the right) from the hit point until the vehicle is back on the M-line closer
 to the goal than the hit point with the way to the goal open. Back at the hit point without leaving (or out
-of path budget, or the goal inside an obstacle): ``UNREACHABLE``.
+of path budget, or the goal inside an obstacle, decided as tangent bug does: :class:`BlockedGoal`):
+``UNREACHABLE``.
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ import logging
 import numpy as np
 
 from mission.mapview import MapView
-from mission.tangent_bug import Mode, PlanStatus, PlanStep, TangentBugConfig, _unit, follow_heading
+from mission.tangent_bug import (
+    BlockedGoal,
+    Mode,
+    PlanStatus,
+    PlanStep,
+    TangentBugConfig,
+    _unit,
+    follow_heading,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -27,6 +36,7 @@ class Bug2:
         self.contact_m = contact_m
         self._offsets = np.arange(self.config.rays) * (2.0 * np.pi / self.config.rays)
         self.goal_xy: np.ndarray | None = None
+        self._blocked_goal = BlockedGoal(view, self.config)
 
     def set_goal(self, goal_xy, start_xy=None) -> None:
         self.goal_xy = np.asarray(goal_xy, dtype=float)[:2].copy()
@@ -38,7 +48,7 @@ class Bug2:
         self._left_hit = False
         self._path_m = 0.0
         self._last: np.ndarray | None = None
-        self._blocked_goal = 0
+        self._blocked_goal.reset()
 
     def _done(self) -> PlanStep:
         return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
@@ -73,10 +83,8 @@ class Bug2:
         straight = float(np.linalg.norm(self.goal_xy - self._start))
         if self._path_m > c.max_path_factor * straight + c.max_path_slack_m:
             return self._give_up("path budget exhausted")
-        if d_goal <= c.sensing_range_m and self.view.blocked(*self.goal_xy):
-            self._blocked_goal += 1
-            if self._blocked_goal >= c.blocked_goal_cycles:
-                return self._give_up("goal lies inside an obstacle")
+        if self._blocked_goal.update(x, self.goal_xy, d_goal):
+            return self._give_up("goal lies inside an obstacle")
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets
         ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)

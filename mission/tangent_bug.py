@@ -16,7 +16,8 @@ heading for) at ``follow_distance_m``, tracking ``d_followed`` (the smallest goa
 point sensed while following) and ``d_reach`` (the smallest goal distance of any point of the visible free
 space). It leaves as soon as ``d_reach < d_followed``.
 
-Unreachable goals: a goal inside an obstacle (blocked for ``blocked_goal_cycles`` scans in a row), a full
+Unreachable goals: a goal inside an obstacle (:class:`BlockedGoal`: blocked for ``blocked_goal_cycles``
+scans in a row while the vehicle stands at the edge of the blocking region next to the goal), a full
 loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
 leaving it) or a path budget exhausted (``max_path_factor`` times the straight-line distance plus a slack)
 end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues.
@@ -49,6 +50,9 @@ class TangentBugConfig(BaseModel):
     follow_distance_m: float = Field(0.4, gt=0.0, description="gap kept to the inflated boundary")
     loop_radius_m: float = Field(1.0, gt=0.0)
     blocked_goal_cycles: int = Field(20, ge=1)
+    blocked_goal_edge_m: float = Field(
+        1.5, ge=0.0, description="how far beyond the blocked goal's depth the vehicle may be when it gives up"
+    )
     max_path_factor: float = Field(6.0, gt=1.0)
     max_path_slack_m: float = Field(60.0, ge=0.0)
     max_speed_mps: float = Field(2.0, gt=0.0)
@@ -89,6 +93,41 @@ def _unit(angle_rad: float) -> np.ndarray:
     return np.array([np.cos(angle_rad), np.sin(angle_rad)])
 
 
+class BlockedGoal:
+    """The "goal lies inside an obstacle" decision, on persistent evidence from close by.
+
+    A goal that the map shows blocked counts only while the vehicle stands at the edge of the blocking
+    region next to it: no farther from the goal than the goal's depth inside that region (the distance from
+    the goal to the nearest free point, scanned in ``rays`` directions) plus ``blocked_goal_edge_m``. Seen
+    from afar, stereo maps canopies and far trunks loosely and free-space rays clear them again as the
+    vehicle comes closer, so a goal blocked from afar only makes the planner go on towards it. A goal deeper
+    than the sensing range counts from anywhere within that range (nothing could be closer). The decision
+    is made after ``blocked_goal_cycles`` such scans in a row.
+    """
+
+    def __init__(self, view: MapView, config: TangentBugConfig) -> None:
+        self.view = view
+        self.config = config
+        self._headings = np.arange(config.rays) * (2.0 * np.pi / config.rays)
+        self.cycles = 0
+
+    def reset(self) -> None:
+        self.cycles = 0
+
+    def update(self, x: np.ndarray, goal: np.ndarray, d_goal: float) -> bool:
+        """One scan from the vehicle at ``x`` (ENU m); True once the goal is confirmed inside an obstacle."""
+        c = self.config
+        if d_goal > c.sensing_range_m or not self.view.blocked(*goal):
+            self.cycles = 0
+            return False
+        depth = float(np.min(self.view.exit_distances(goal[0], goal[1], self._headings, c.sensing_range_m)))
+        if depth < c.sensing_range_m and d_goal > depth + c.blocked_goal_edge_m:
+            self.cycles = 0
+            return False
+        self.cycles += 1
+        return self.cycles >= c.blocked_goal_cycles
+
+
 class TangentBug:
     """The planner for one goal at a time; call :meth:`set_goal` then :meth:`step` every cycle."""
 
@@ -97,6 +136,7 @@ class TangentBug:
         self.config = config or TangentBugConfig()
         self.goal_xy: np.ndarray | None = None
         self._offsets = np.arange(self.config.rays) * (2.0 * np.pi / self.config.rays)
+        self._blocked_goal = BlockedGoal(view, self.config)
         self._reset_goal_state()
 
     def _reset_goal_state(self) -> None:
@@ -108,7 +148,7 @@ class TangentBug:
         self._follow_start: np.ndarray | None = None
         self._follow_left_start = False
         self._side = 1.0  # +1: obstacle on the right, turning counter-clockwise around it
-        self._blocked_goal = 0
+        self._blocked_goal.reset()
         self._path_m = 0.0
         self._last_xy: np.ndarray | None = None
         self._budget_m = np.inf
@@ -149,12 +189,8 @@ class TangentBug:
             return self._done()
         if self._path_m > self._budget_m:
             return self._give_up(f"path budget {self._budget_m:.0f} m exhausted")
-        if d_goal <= c.sensing_range_m and self.view.blocked(*self.goal_xy):
-            self._blocked_goal += 1
-            if self._blocked_goal >= c.blocked_goal_cycles:
-                return self._give_up("goal lies inside an obstacle")
-        else:
-            self._blocked_goal = 0
+        if self._blocked_goal.update(x, self.goal_xy, d_goal):
+            return self._give_up("goal lies inside an obstacle")
 
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets

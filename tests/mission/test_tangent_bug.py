@@ -70,6 +70,67 @@ def test_goal_inside_solid_obstacle_is_unreachable():
     assert not min_clearance_blocked(view, path)
 
 
+def _false_blob_over_goal(goal, clear_within_m: float | None):
+    """A grid with a stereo ghost over the goal (two frames of hits) and a flight that can clear it.
+
+    Returns (view, observe): ``observe(x)`` is one frame of free-space evidence from the vehicle at ``x``
+    towards and beyond the goal, seen only from within ``clear_within_m`` (None: never).
+    """
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.5))
+    gx, gy = goal
+    xs, ys = np.meshgrid(np.arange(gx - 0.7, gx + 0.7, 0.05), np.arange(gy - 0.5, gy + 0.5, 0.05))
+    ghost = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    for _ in range(2):
+        grid.update(np.array([0.0, 0.0]), ghost, ghost)
+
+    def observe(x) -> None:
+        if clear_within_m is not None and np.hypot(gx - x[0], gy - x[1]) <= clear_within_m:
+            bearings = np.linspace(-0.6, 0.6, 25) + np.arctan2(gy - x[1], gx - x[0])
+            ends = np.asarray(goal) + 3.0 * np.stack([np.cos(bearings), np.sin(bearings)], axis=1)
+            grid.update(np.asarray(x), np.zeros((0, 2)), ends)
+
+    return GridView(grid), observe
+
+
+def _fly_observing(planner, observe, start, goal, max_steps=2000):
+    x = np.asarray(start, dtype=float)
+    planner.set_goal(goal, x)
+    path = [x.copy()]
+    for _ in range(max_steps):
+        observe(x)
+        step = planner.step(x)
+        if step.status is not PlanStatus.ACTIVE:
+            break
+        x = x + step.direction_xy * max(step.speed_mps, 0.05) * 0.1
+        path.append(x.copy())
+    return step, np.array(path)
+
+
+@pytest.mark.parametrize("planner_class", ["tangent_bug", "bug2"])
+def test_goal_blocked_by_a_ghost_seen_from_afar_is_reached_once_seen_free_close_by(planner_class):
+    from mission.bug2 import Bug2
+
+    goal = (10.0, 0.0)
+    view, observe = _false_blob_over_goal(goal, clear_within_m=2.0)
+    assert view.blocked(*goal)
+    planner = (TangentBug if planner_class == "tangent_bug" else Bug2)(view)
+    step, path = _fly_observing(planner, observe, (0.0, 0.0), goal)
+    assert step.status is PlanStatus.REACHED, step.reason
+    assert not view.blocked(*goal)
+
+
+def test_goal_in_a_blob_that_stays_is_unreachable_only_from_its_edge():
+    goal = (10.0, 0.0)
+    view, observe = _false_blob_over_goal(goal, clear_within_m=None)
+    planner = TangentBug(view)
+    step, path = _fly_observing(planner, observe, (0.0, 0.0), goal)
+    assert step.status is PlanStatus.UNREACHABLE and "inside an obstacle" in step.reason
+    # Given up next to the blob (0.7 m half-length + 0.5 m inflation), not from the sensing range.
+    depth = np.min(view.exit_distances(*goal, np.linspace(0, 2 * np.pi, 90, endpoint=False), 7.0))
+    assert np.hypot(*(path[-1] - goal)) <= depth + planner.config.blocked_goal_edge_m
+    assert not any(view.blocked(*p) for p in path)
+
+
 def test_narrow_gap_between_trunks_wider_than_inflated_vehicle_is_flown_through():
     # Trunks 0.3 m radius, centres 1.8 m apart; inflated by 0.35 m the free gap is 0.5 m wide.
     view = MaskView.from_discs(
