@@ -154,7 +154,9 @@ class DroneSender:
                 if self.config.rate_bps is not None and now_s < self._next_send_s:
                     return out
                 if chunk.sent_at is None:
-                    if in_flight >= self.config.window_chunks or outage:
+                    # In an outage only one chunk is out at a time, as a probe; with nothing in flight (the
+                    # silence was only an idle spell: nothing was sent to answer) a new chunk is that probe.
+                    if in_flight >= self.config.window_chunks or (outage and in_flight):
                         continue
                     in_flight += 1
                 elif now_s < chunk.sent_at + self._rto_for(chunk):
@@ -193,7 +195,7 @@ class DroneSender:
                 if chunk.acked:
                     continue
                 if chunk.sent_at is None:
-                    if in_flight < self.config.window_chunks and not outage:
+                    if in_flight < self.config.window_chunks and not (outage and in_flight):
                         wake = min(wake, max(now_s, self._next_send_s))
                 else:
                     due = chunk.sent_at + self._rto_for(chunk)
