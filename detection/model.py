@@ -278,8 +278,9 @@ def postprocess(
             Detections(
                 lb.to_image(bx[idx]).reshape(-1, 4),
                 sc[idx].astype(np.float32),
-                out["emb"][b, keep][idx].numpy().reshape(len(idx), -1),
-                out["logits"][b, keep][idx].numpy().reshape(len(idx), -1),
+                # Explicit widths: numpy cannot infer -1 for an image without detections (size 0).
+                out["emb"][b, keep][idx].numpy().reshape(len(idx), out["emb"].shape[-1]),
+                out["logits"][b, keep][idx].numpy().reshape(len(idx), out["logits"].shape[-1]),
             )
         )
     return results
