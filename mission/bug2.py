@@ -22,6 +22,7 @@ from mission.tangent_bug import (
     TangentBugConfig,
     _unit,
     follow_heading,
+    speed_limit,
 )
 
 logger = logging.getLogger(__name__)
@@ -57,10 +58,6 @@ class Bug2:
         self.status, self.reason = PlanStatus.UNREACHABLE, reason
         return self._done()
 
-    def _speed(self, free_m: float) -> float:
-        c = self.config
-        return float(min(c.max_speed_mps, np.sqrt(2.0 * c.brake_accel_mps2 * max(0.0, free_m - 0.3))))
-
     def step(self, position_xy) -> PlanStep:
         if self.goal_xy is None:
             raise RuntimeError("set_goal first")
@@ -92,7 +89,7 @@ class Bug2:
         if self.mode is Mode.MOTION_TO_GOAL:
             if open_to_goal:
                 return PlanStep(
-                    _unit(heading_goal), self._speed(min(ranges[0], d_goal + 1)), self.status, self.mode
+                    _unit(heading_goal), speed_limit(c, ranges[0], d_goal), self.status, self.mode
                 )
             self.mode = Mode.BOUNDARY_FOLLOWING
             self._hit, self._hit_distance, self._left_hit = x.copy(), d_goal, False
@@ -102,9 +99,7 @@ class Bug2:
         offset = abs(float(line[0] * rel[1] - line[1] * rel[0])) / max(float(np.linalg.norm(line)), 1e-9)
         if offset < 0.3 and d_goal < self._hit_distance - 0.5 and open_to_goal:
             self.mode = Mode.MOTION_TO_GOAL
-            return PlanStep(
-                _unit(heading_goal), self._speed(min(ranges[0], d_goal + 1)), self.status, self.mode
-            )
+            return PlanStep(_unit(heading_goal), speed_limit(c, ranges[0], d_goal), self.status, self.mode)
         from_hit = float(np.linalg.norm(x - self._hit))
         if from_hit > 3.0 * c.loop_radius_m:
             self._left_hit = True
@@ -114,4 +109,4 @@ class Bug2:
         if found is None:
             return PlanStep(np.zeros(2), 0.0, self.status, self.mode, "boxed in")
         heading, free_m = found
-        return PlanStep(_unit(heading), self._speed(free_m), self.status, self.mode)
+        return PlanStep(_unit(heading), speed_limit(c, free_m, d_goal), self.status, self.mode)

@@ -57,6 +57,9 @@ class TangentBugConfig(BaseModel):
     max_path_slack_m: float = Field(60.0, ge=0.0)
     max_speed_mps: float = Field(2.0, gt=0.0)
     brake_accel_mps2: float = Field(1.5, gt=0.0, description="speed limit sqrt(2 a d) before obstacles")
+    arrival_speed_mps: float = Field(
+        0.5, gt=0.0, description="speed at the goal tolerance: the turn onto the next leg starts slow"
+    )
 
 
 class Mode(enum.Enum):
@@ -91,6 +94,19 @@ class PlanStep:
 
 def _unit(angle_rad: float) -> np.ndarray:
     return np.array([np.cos(angle_rad), np.sin(angle_rad)])
+
+
+def speed_limit(config: TangentBugConfig, free_m: float, d_goal_m: float) -> float:
+    """The most speed (m/s) that can still stop 0.3 m before the obstacle ``free_m`` ahead and slow down to
+    ``arrival_speed_mps`` at the goal tolerance, braking at ``brake_accel_mps2``.
+
+    Braking into each waypoint keeps the corners of a survey tight: at full speed the vehicle would overshoot
+    a 90-degree corner by about v^2 / 2a (1.3 m at 2 m/s) and fly the way back.
+    """
+    a = config.brake_accel_mps2
+    obstacle = np.sqrt(2.0 * a * max(0.0, free_m - 0.3))
+    goal = np.sqrt(config.arrival_speed_mps**2 + 2.0 * a * max(0.0, d_goal_m - config.goal_tolerance_m))
+    return float(min(config.max_speed_mps, obstacle, goal))
 
 
 class BlockedGoal:
@@ -219,9 +235,7 @@ class TangentBug:
         return self._done()
 
     def _speed(self, free_m: float, d_goal: float) -> float:
-        c = self.config
-        stop = max(0.0, min(free_m, d_goal + 1.0) - 0.3)
-        return float(min(c.max_speed_mps, np.sqrt(2.0 * c.brake_accel_mps2 * stop)))
+        return speed_limit(self.config, free_m, d_goal)
 
     # ------------------------------------------------------------------------------- motion to goal
     def _motion_to_goal(self, x, d_goal, headings, ranges) -> PlanStep:

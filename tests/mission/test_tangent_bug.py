@@ -217,3 +217,26 @@ def test_bug2_solves_the_same_cases_and_tangent_bug_is_not_longer_in_forests():
     # Bug2's boundary following among clustered discs can circle until the path budget (world 5 here).
     assert bug2_reached >= 4
     assert np.median(tangent) <= np.median(bug2)
+
+
+def test_survey_corner_is_turned_tight_with_the_follower_limits():
+    """Planner + follower on a point mass (velocity as commanded, acceleration- and yaw-rate-limited)."""
+    from mission.follower import WaypointFollower
+
+    planner, follower = TangentBug(empty()), WaypointFollower()
+    x, yaw, path = np.zeros(2), 0.0, [np.zeros(2)]
+    follower.reset(yaw)
+    for goal in ((10.0, 0.0), (10.0, 10.0)):
+        planner.set_goal(goal, x)
+        for _ in range(1000):
+            step = planner.step(x)
+            if step.status is not PlanStatus.ACTIVE:
+                break
+            setpoint = follower.update(step.direction_xy, step.speed_mps, 0.0, 0.1, yaw)
+            x, yaw = x + 0.1 * setpoint.velocity_world_mps[:2], setpoint.yaw_rad
+            path.append(x.copy())
+        assert step.status is PlanStatus.REACHED
+    path = np.array(path)
+    # At 2 m/s and 1.5 m/s^2 the corner would be overshot by v^2 / 2a = 1.3 m; braking into it keeps it tight.
+    assert path[:, 0].max() - 10.0 < 0.3
+    assert path_length(path) < 1.03 * 20.0
