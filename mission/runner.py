@@ -45,9 +45,10 @@ def no_detector(frame: StereoFrame, state: NavState) -> None:
 class VehicleLink(Protocol):
     """What the runner needs from a vehicle (simulated in-process, or MAVLink).
 
-    Optional: ``begin_takeoff(altitude_m)`` and ``begin_landing()``, called once when the take-off and the
-    landing phases begin (a MAVLink vehicle arms and takes off in GUIDED, then lands in LAND mode, as
-    ArduCopter wants); a link without them is flown by its setpoints alone.
+    Optional: ``begin_takeoff(altitude_m)``, ``begin_landing()`` and ``end_flight()``, called once when the
+    take-off and the landing phases begin and when the mission is done (a MAVLink vehicle arms and takes off
+    in GUIDED, lands in LAND mode, as ArduCopter wants, then releases its camera stream); a link without them
+    is flown by its setpoints alone.
     """
 
     def poll(self) -> list[Message]:
@@ -291,7 +292,7 @@ class MissionRunner:
         return command.phase
 
     def _announce(self, phase: Phase) -> None:
-        """Tells the vehicle, when it wants to know, that the take-off or the landing begins."""
+        """Tells the vehicle, when it wants to know, that the take-off or the landing begins, or the end."""
         if phase is self._phase:
             return
         self._phase = phase
@@ -299,6 +300,8 @@ class MissionRunner:
             self.vehicle.begin_takeoff(self.mission.altitude_agl_m)
         elif phase is Phase.LAND and hasattr(self.vehicle, "begin_landing"):
             self.vehicle.begin_landing()
+        elif phase is Phase.DONE and hasattr(self.vehicle, "end_flight"):
+            self.vehicle.end_flight()
 
     def _hold(self, xy: np.ndarray) -> np.ndarray:
         if self._hold_xy is None:
