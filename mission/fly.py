@@ -8,6 +8,12 @@ on :class:`mission.runner.SimVehicle`) and writes ``report.json`` + ``report.md`
 
 Speed: rendering dominates the simulator, so the camera is rendered at ``camera_width_px`` (320 x 240 by
 default; the scenario's own size with ``camera_width_px=None``).
+
+Through MAVLink: with ``vehicle_url`` and ``camera_url`` (``sylvan fly --vehicle tcp:127.0.0.1:5760 --camera
+tcp:127.0.0.1:5770``) the same estimator, mapper, runner and report fly the vehicle served by ``sylvan sim
+serve --camera`` in another process (:mod:`mission.served_flight`): sensors and commands go over MAVLink and
+the camera stream, and the report's truth is the simulator's, attached to each streamed frame for the report
+only. The served world and seed must be the ones given here; the camera size is the server's.
 """
 
 from __future__ import annotations
@@ -23,6 +29,7 @@ from mapping.evaluation import absolute_trajectory_error
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
+from mission import served_flight
 from mission.astar import flight_level_view, tour_length_m
 from mission.mission_config import MissionConfig, check_mission, load_mission
 from mission.report import FlightSummary, coverage_fraction, write_report
@@ -71,6 +78,8 @@ def run(
     progress: bool = True,
     runner_config: RunnerConfig | None = None,
     link_loss_s: tuple[float, float] | None = None,
+    vehicle_url: str | None = None,
+    camera_url: str | None = None,
 ) -> FlightSummary:
     """Flies one simulated survey and writes the report.
 
@@ -83,7 +92,9 @@ def run(
         known_map: check the waypoints against the world's obstacles before take-off (as with a prior map).
         progress: a tqdm bar over the mission time.
         runner_config: loop settings.
-        link_loss_s: (start, end) of a simulated vehicle-link outage, seconds.
+        link_loss_s: (start, end) of a simulated vehicle-link outage, seconds (in-process only).
+        vehicle_url: fly the vehicle served there over MAVLink (e.g. ``tcp:127.0.0.1:5760``), not in-process.
+        camera_url: its camera stream (e.g. ``tcp:127.0.0.1:5770``); needed with ``vehicle_url``.
 
     Raises:
         MissionError, ScenarioError: bad input, before take-off.
@@ -114,7 +125,9 @@ def run(
     )
     runner_config = runner_config or RunnerConfig()
 
-    with Simulator(scenario) as sim:
+    if vehicle_url is not None and link_loss_s is not None:
+        raise ValueError("link_loss_s simulates an outage of the in-process vehicle; not with vehicle_url")
+    with served_flight.open_simulation(scenario, vehicle_url, camera_url) as sim:
         home = sim.tangent_plane
         polygon = mission_config.polygon_enu(home)
         waypoints, spacing = plan_waypoints(mission_config, scenario, polygon, mapper_config.max_range_m)
@@ -130,7 +143,7 @@ def run(
         rig = sim.camera.rig
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
-        vehicle = SimVehicle(sim, link_loss_s)
+        vehicle = SimVehicle(sim, link_loss_s) if isinstance(sim, Simulator) else sim.link
         runner = MissionRunner(
             vehicle,
             estimator,
@@ -266,6 +279,12 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--known-map", action="store_true", help="check waypoints against the world's obstacles"
     )
+    parser.add_argument(
+        "--vehicle", default=None, help="fly over MAVLink the vehicle served there (e.g. tcp:127.0.0.1:5760)"
+    )
+    parser.add_argument(
+        "--camera", default=None, help="with --vehicle: its camera stream (e.g. tcp:127.0.0.1:5770)"
+    )
     parser.set_defaults(func=_main)
     return parser
 
@@ -278,6 +297,8 @@ def _main(args) -> int:
         args.mission,
         camera_width_px=args.camera_width,
         known_map=args.known_map,
+        vehicle_url=args.vehicle,
+        camera_url=args.camera,
     )
     print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
     return 0 if summary.collisions == 0 else 1
