@@ -4,7 +4,8 @@ For each seed a small world (60 m terrain, no specimens, a few rocks and bushes)
 20 to 120 per hectare (``seed % 10`` sets it) is flown with each planner over the same survey; every flight
 writes its own report under ``--out``. Prints one row per flight and, per planner: the share of missions that
 visited every reachable waypoint (reachable on the true map, A*) with zero collisions, the median path ratio
-against A* on the true map, and collisions.
+against A* on the true map, and collisions. Each flight's wall and CPU seconds (this process) are printed
+and, with the rows, written to ``--out/suite.json``.
 
     .venv/bin/python bench/mission_suite.py --seeds 0-49 [--planners tangent_bug,bug2] [--out /tmp/suite]
 """
@@ -79,11 +80,11 @@ def main() -> None:
     results: dict[str, list[dict]] = {p: [] for p in planners}
     print(
         f"{'seed':>4} {'trees/ha':>8} {'planner':<12} {'wp':>7} {'reach':>5} {'coll':>4} {'ratio':>6} "
-        f"{'ate m':>6} {'sim s':>6} {'wall s':>6}"
+        f"{'ate m':>6} {'sim s':>6} {'wall s':>6} {'cpu s':>6}"
     )
     for seed in seeds:
         for planner in planners:
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             summary = run(
                 args.out / f"seed{seed:03d}_{planner}",
                 suite_world(seed),
@@ -93,6 +94,8 @@ def main() -> None:
             )
             data = json.loads(json.dumps(summary.__dict__, default=float))
             data["wall_s"] = time.perf_counter() - start
+            data["cpu_s"] = time.process_time() - cpu_start
+            data["planner"] = planner
             results[planner].append(data)
             ratio = f"{data['path_ratio']:.2f}" if data["path_ratio"] else "n/a"
             print(
@@ -100,9 +103,10 @@ def main() -> None:
                 f"{data['waypoints_reached']:>3}/{data['waypoints_total']:<3} "
                 f"{data['waypoints_reachable']:>5} "
                 f"{data['collisions']:>4} {ratio:>6} {data['ate_rmse_m']:>6.2f} {data['duration_s']:>6.0f} "
-                f"{data['wall_s']:>6.0f}",
+                f"{data['wall_s']:>6.0f} {data['cpu_s']:>6.0f}",
                 flush=True,
             )
+            (args.out / "suite.json").write_text(json.dumps(results, indent=1))
     print()
     print(f"{'planner':<12} {'missions':>8} {'success %':>9} {'median ratio':>12} {'collisions':>10}")
     for planner, rows in results.items():
