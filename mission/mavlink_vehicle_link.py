@@ -18,7 +18,8 @@ computer's view of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --
   flight report.
 
 Lockstep: the frame returned by :meth:`poll` is acknowledged on the next :meth:`poll`, after the runner has
-sent the command it computed from it; a lockstep server holds the simulation until then.
+sent the command it computed from it; a lockstep server holds the simulation until then. :meth:`end_flight`
+releases the stream when the mission is done.
 """
 
 from __future__ import annotations
@@ -191,6 +192,14 @@ class MavlinkVehicleLink:
         self._guided = False
         self.vehicle.set_mode("LAND")
         log.info("landing (LAND mode)")
+
+    def end_flight(self) -> None:
+        """The mission is over: acknowledges the last frame and closes the camera stream (a lockstep server
+        then runs on by itself); :meth:`poll` must not be called afterwards. MAVLink stays open."""
+        if self._unacked_ns is not None:
+            self.camera.ack(self._unacked_ns)
+            self._unacked_ns = None
+        self.camera.close()
 
     # --------------------------------------------------------------------------------------- state
     def time_ns(self) -> int:

@@ -374,6 +374,7 @@ class SimAutopilot(TelemetryMixin):
             self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED)
 
     def _on_set_position_target_local_ned(self, msg) -> None:
+        self.counters["position_targets"] += 1
         mask, frame = msg.type_mask, msg.coordinate_frame
         s = self.sim.state
         use_position = mask & 0b111 != 0b111

@@ -61,6 +61,10 @@ class CameraStreamError(RuntimeError):
     """The camera stream is malformed, closed, or silent past its deadline (the message says which)."""
 
 
+class CameraStreamClosed(CameraStreamError):
+    """The other end closed the connection between packets (a clean end of the stream)."""
+
+
 class CameraStreamConfig(BaseModel):
     """The camera stream of a served vehicle.
 
@@ -196,8 +200,9 @@ class PacketReader:
                     f"{self.name}: {error.strerror or error} while reading {what}"
                 ) from None
             if not chunk:
-                state = "mid-packet" if self._buffer else "between packets"
-                raise CameraStreamError(f"{self.name}: connection closed {state} while reading {what}")
+                if self._buffer:
+                    raise CameraStreamError(f"{self.name}: connection closed mid-packet while reading {what}")
+                raise CameraStreamClosed(f"{self.name}: connection closed while waiting for {what}")
             self._buffer += chunk
         return True
 
@@ -299,7 +304,8 @@ class CameraStreamServer:
             try:
                 packet = self._reader.read(timeout_s, "an ACK")
             except CameraStreamError as error:
-                self.counters["client_errors"] += 1
+                closed = isinstance(error, CameraStreamClosed)
+                self.counters["clients_closed" if closed else "client_errors"] += 1
                 self._drop_client(str(error))
                 return
             if packet is None:
