@@ -5,12 +5,14 @@ against the simulator's own."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import pytest
 
 from mapping.messages import GpsFix, ImuSample, StereoFrame
 from mission.fly import run
+from mission.mavlink_link import VehicleTimeoutError
 from mission.mavlink_vehicle_link import MavlinkVehicleLink
 from mission.mission_config import MissionConfig
 from sim.autopilot import SimAutopilot
@@ -98,3 +100,20 @@ def test_link_delivers_every_imu_sample_and_fix_as_the_simulator_makes_them():
         assert fix.altitude_m == pytest.approx(truth.altitude_m, abs=1e-3)
         assert fix.horizontal_accuracy_m == pytest.approx(truth.horizontal_accuracy_m, abs=1e-3)
         assert fix.vertical_accuracy_m == pytest.approx(truth.vertical_accuracy_m, abs=1e-3)
+
+
+def test_poll_deadline_when_the_imu_never_reaches_the_frame():
+    scenario = light_scenario()
+    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
+    scenario = scenario.model_copy(update={"camera": camera})
+    camera_config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}")
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    rates = {**AutopilotConfig().telemetry_rates_hz, "imu": 0.0}  # no HIGHRES_IMU at all
+    config = AutopilotConfig(telemetry_rates_hz=rates)
+    with SimAutopilot(scenario, listen, config, math.inf, camera=camera_config) as autopilot:
+        autopilot.start()
+        with MavlinkVehicleLink.connect(listen, camera_config.listen, imu_timeout_s=0.5) as link:
+            start = time.monotonic()
+            with pytest.raises(VehicleTimeoutError, match="HIGHRES_IMU did not reach the frame"):
+                link.poll()
+            assert time.monotonic() - start < 3.0

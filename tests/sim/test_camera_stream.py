@@ -208,3 +208,21 @@ def test_lockstep_holds_the_simulation_until_acknowledged_then_gives_up_at_the_d
         assert ap.camera.counters["ack_timeouts"] >= 1
         assert ap.sim.t_ns > second.t_ns + ap.sim.dt_ns
         client.close()
+
+
+@pytest.mark.sim
+def test_lockstep_one_frame_ahead_runs_on_to_the_next_frame_and_holds_there():
+    scenario = light_scenario()
+    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
+    scenario = scenario.model_copy(update={"camera": camera})
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", frames_ahead=1)
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    with SimAutopilot(scenario, listen, speedup=math.inf, camera=config) as ap:
+        ap.start()
+        with CameraStreamClient.connect(config.listen, timeout_s=10.0) as client:
+            first = client.next_frame(10.0).frame
+            second = client.next_frame(10.0).frame  # sent although the first is not acknowledged
+            time.sleep(0.5)
+            assert ap.sim.t_ns == second.t_ns + ap.sim.dt_ns
+            client.ack(first.t_ns)
+            assert client.next_frame(10.0).frame.t_ns > second.t_ns
