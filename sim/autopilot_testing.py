@@ -22,11 +22,20 @@ def free_port(kind: int = socket.SOCK_STREAM) -> int:
         return probe.getsockname()[1]
 
 
-def light_scenario(seed: int | None = None) -> Scenario:
-    """The default world with a small ground texture (the autopilot renders nothing: this saves time)."""
+def light_scenario(seed: int | None = None, camera_px: tuple[int, int] | None = None) -> Scenario:
+    """The default world with a small ground texture (the autopilot renders nothing: this saves time).
+
+    Args:
+        seed: overrides the scenario's seed.
+        camera_px: (width, height) of a small camera for tests of the camera stream.
+    """
     scenario = load_scenario(seed=seed)
     terrain = scenario.world.terrain.model_copy(update={"texture_px": 256})
-    return scenario.model_copy(update={"world": scenario.world.model_copy(update={"terrain": terrain})})
+    update = {"world": scenario.world.model_copy(update={"terrain": terrain})}
+    if camera_px is not None:
+        size = {"width_px": int(camera_px[0]), "height_px": int(camera_px[1])}
+        update["camera"] = scenario.camera.model_copy(update=size)
+    return scenario.model_copy(update=update)
 
 
 class ServedProcess:

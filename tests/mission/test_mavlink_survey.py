@@ -58,9 +58,7 @@ def test_survey_flown_through_mavlink_with_the_vehicle_in_another_process(tmp_pa
 
 def test_link_delivers_every_imu_sample_and_fix_as_the_simulator_makes_them():
     """Companion-side sensors equal an in-process simulator's of the same scenario (ground truth)."""
-    scenario = light_scenario()
-    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
-    scenario = scenario.model_copy(update={"camera": camera})
+    scenario = light_scenario(camera_px=(64, 48))
     camera_config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}")
     listen = f"tcp:127.0.0.1:{free_port()}"
     config = AutopilotConfig(sensor_streams=True)
@@ -103,9 +101,7 @@ def test_link_delivers_every_imu_sample_and_fix_as_the_simulator_makes_them():
 
 
 def test_poll_deadline_when_the_imu_never_reaches_the_frame():
-    scenario = light_scenario()
-    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
-    scenario = scenario.model_copy(update={"camera": camera})
+    scenario = light_scenario(camera_px=(64, 48))
     camera_config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}")
     listen = f"tcp:127.0.0.1:{free_port()}"
     rates = {**AutopilotConfig().telemetry_rates_hz, "imu": 0.0}  # no HIGHRES_IMU at all

@@ -183,9 +183,7 @@ def test_bad_urls_and_port_in_use():
 
 @pytest.mark.sim
 def test_lockstep_holds_the_simulation_until_acknowledged_then_gives_up_at_the_deadline():
-    scenario = light_scenario()
-    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
-    scenario = scenario.model_copy(update={"camera": camera})
+    scenario = light_scenario(camera_px=(64, 48))
     config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", ack_timeout_s=1.0)
     listen = f"tcp:127.0.0.1:{free_port()}"
     with pytest.raises(AutopilotError, match="already in use"):
@@ -212,9 +210,7 @@ def test_lockstep_holds_the_simulation_until_acknowledged_then_gives_up_at_the_d
 
 @pytest.mark.sim
 def test_lockstep_one_frame_ahead_runs_on_to_the_next_frame_and_holds_there():
-    scenario = light_scenario()
-    camera = scenario.camera.model_copy(update={"width_px": 64, "height_px": 48})
-    scenario = scenario.model_copy(update={"camera": camera})
+    scenario = light_scenario(camera_px=(64, 48))
     config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", frames_ahead=1)
     listen = f"tcp:127.0.0.1:{free_port()}"
     with SimAutopilot(scenario, listen, speedup=math.inf, camera=config) as ap:
