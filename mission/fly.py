@@ -6,6 +6,13 @@ given), checks the mission before take-off, flies it in closed loop (:class:`mis
 on :class:`mission.runner.SimVehicle`) and writes ``report.json`` + ``report.md`` (see
 :mod:`mission.report`).
 
+By default the flight carries the detector and an embedded base station: the runner's detector hook is a
+:class:`mission.sightings_pipeline.SightingsPipeline` (Spotter -> outbox), and an
+:class:`mission.onboard_station.OnboardStation` sends the outbox over the encrypted UDP link on loopback
+into the station's store while its review page is served (``station_http``). After landing the open tracks
+are flushed and the link drained (bounded wait) before the report is written. ``station=False`` flies
+without them.
+
 Speed: rendering dominates the simulator, so the camera is rendered at ``camera_width_px`` (320 x 240 by
 default; the scenario's own size with ``camera_width_px=None``).
 
@@ -20,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -32,8 +40,11 @@ from mapping.occupancy import OccupancyConfig
 from mission import served_flight
 from mission.astar import flight_level_view, tour_length_m
 from mission.mission_config import MissionConfig, check_mission, load_mission
+from mission.onboard_station import OnboardStation
 from mission.report import FlightSummary, coverage_fraction, write_report
-from mission.runner import MissionRunner, RunnerConfig, SimVehicle
+from mission.runner import MissionRunner, RunnerConfig, SimVehicle, no_detector
+from mission.sightings_pipeline import SightingsPipeline, load_spotter
+from mission.sightings_report import SightingsSummary, summarise_sightings
 from mission.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
@@ -80,6 +91,10 @@ def run(
     link_loss_s: tuple[float, float] | None = None,
     vehicle_url: str | None = None,
     camera_url: str | None = None,
+    station: bool = True,
+    station_http: str = "127.0.0.1:0",
+    detect_every_n_frames: int = 1,
+    drain_timeout_s: float = 60.0,
 ) -> FlightSummary:
     """Flies one simulated survey and writes the report.
 
@@ -95,9 +110,14 @@ def run(
         link_loss_s: (start, end) of a simulated vehicle-link outage, seconds (in-process only).
         vehicle_url: fly the vehicle served there over MAVLink (e.g. ``tcp:127.0.0.1:5760``), not in-process.
         camera_url: its camera stream (e.g. ``tcp:127.0.0.1:5770``); needed with ``vehicle_url``.
+        station: fly the detector and the embedded base station (False: neither).
+        station_http: the review page's ``HOST:PORT`` (port 0: a free one; the URL is logged and reported).
+        detect_every_n_frames: run the Spotter on every n-th usable frame.
+        drain_timeout_s: how long (wall s) to wait after landing for the link to deliver what is queued.
 
     Raises:
         MissionError, ScenarioError: bad input, before take-off.
+        ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
     if isinstance(world, Scenario):
         scenario = world if seed is None else world.model_copy(update={"seed": int(seed)})
@@ -144,31 +164,24 @@ def run(
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
         vehicle = SimVehicle(sim, link_loss_s) if isinstance(sim, Simulator) else sim.link
-        runner = MissionRunner(
-            vehicle,
-            estimator,
-            mapper,
-            mission_config,
-            waypoints,
-            (0.0, 0.0),
-            runner_config,
-            truth=sim.ground_truth,
-        )
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=len(waypoints), desc="waypoints", unit="wp")
-
-        def on_cycle(phase) -> None:
-            if bar is not None:
-                done = runner.machine.index
-                bar.set_postfix_str(f"{phase.value} t={sim.t_s:.0f}s", refresh=False)
-                bar.update(max(0, done - bar.n))
-
-        log = runner.run(on_cycle)
-        if bar is not None:
-            bar.close()
+        onboard = _Onboard(report_dir, rig, home, station_http, detect_every_n_frames) if station else None
+        try:
+            runner = MissionRunner(
+                vehicle,
+                estimator,
+                mapper,
+                mission_config,
+                waypoints,
+                (0.0, 0.0),
+                runner_config,
+                detector=onboard.pipeline if onboard else no_detector,
+                truth=sim.ground_truth,
+            )
+            log = _fly(runner, sim, len(waypoints), progress)
+            sightings = onboard.finish(sim, drain_timeout_s) if onboard else None
+        finally:
+            if onboard is not None:
+                onboard.close()
         summary, true_view = _summarise(
             runner, log, sim, scenario, mission_config, polygon, waypoints, spacing, inflation
         )
@@ -189,9 +202,76 @@ def run(
             [r.status for r in runner.machine.results],
             true_view,
             _heights(log, sim),
+            sightings,
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     return summary
+
+
+def _fly(runner: MissionRunner, sim, num_waypoints: int, progress: bool):
+    """Runs the mission loop (with a tqdm bar over the waypoints); returns the flight log."""
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=num_waypoints, desc="waypoints", unit="wp")
+
+    def on_cycle(phase) -> None:
+        if bar is not None:
+            done = runner.machine.index
+            bar.set_postfix_str(f"{phase.value} t={sim.t_s:.0f}s", refresh=False)
+            bar.update(max(0, done - bar.n))
+
+    try:
+        return runner.run(on_cycle)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+class _Onboard:
+    """The detector hook and the embedded station of one flight."""
+
+    def __init__(self, report_dir, rig, home, station_http: str, every_n: int) -> None:
+        self.home = home
+        spotter, self.catalogue = load_spotter(rig, home)
+        self.station = OnboardStation(report_dir, station_http, self.catalogue)
+        try:
+            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n)
+        except BaseException:
+            self.station.close()
+            raise
+
+    def finish(self, sim, drain_timeout_s: float) -> SightingsSummary:
+        """Flushes the open tracks, drains the link, stops the station; compares with the true specimens."""
+        sightings = self.pipeline.finish()
+        station_url, station_db = self.station.url, str(self.station.station_db)
+        delivery = self.station.finish([s.sighting_id for s in sightings], drain_timeout_s)
+        stats = self.pipeline.stats
+        frames = max(stats.frames_detected, 1)
+        return summarise_sightings(
+            sightings,
+            delivery.delivered,
+            [o for o in sim.world.objects if o.kind == "specimen"],
+            self.home,
+            {e.species_id for e in self.catalogue},
+            undelivered=delivery.undelivered,
+            pending_parts=delivery.pending_parts,
+            drain_wait_s=delivery.waited_s,
+            station_url=station_url,
+            station_db=station_db,
+            station_login_file=str(self.station.login_file),
+            detector={
+                **asdict(stats),
+                "wall_ms_per_frame": 1e3 * stats.wall_s / frames,
+                "cpu_ms_per_frame": 1e3 * stats.cpu_s / frames,
+                "every_n_frames": self.pipeline.every_n_frames,
+            },
+            link=delivery.link_stats,
+        )
+
+    def close(self) -> None:
+        self.station.close()
 
 
 def _heights(log, sim):
@@ -285,6 +365,14 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--camera", default=None, help="with --vehicle: its camera stream (e.g. tcp:127.0.0.1:5770)"
     )
+    parser.add_argument(
+        "--no-station", action="store_true", help="fly without the detector and the embedded base station"
+    )
+    parser.add_argument(
+        "--station-http",
+        default="127.0.0.1:0",
+        help="review page address HOST:PORT while flying (default: a free port on 127.0.0.1)",
+    )
     parser.set_defaults(func=_main)
     return parser
 
@@ -299,6 +387,8 @@ def _main(args) -> int:
         known_map=args.known_map,
         vehicle_url=args.vehicle,
         camera_url=args.camera,
+        station=not args.no_station,
+        station_http=args.station_http,
     )
     print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
     return 0 if summary.collisions == 0 else 1

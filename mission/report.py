@@ -5,6 +5,8 @@ the estimated occupancy grid; the estimator's position error over time. Figures:
 (total, reachable on the true map, reached), path length flown (true, horizontal) against the A* reference,
 ATE RMSE (estimate vs truth in the same ENU frame, no alignment: the error the planner actually flew on),
 coverage (share of the survey polygon within half a line spacing of the true track during the survey).
+With the embedded station: the sightings over the true specimens on the map, and their section
+(:mod:`mission.sightings_report`); report.json gains a ``sightings`` object (null without the station).
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle  # noqa: E402
 from matplotlib.path import Path as PolygonPath  # noqa: E402
 from scipy.ndimage import distance_transform_edt  # noqa: E402
+
+from mission.sightings_report import SightingsSummary, draw_sightings, markdown_lines  # noqa: E402
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +55,7 @@ class FlightSummary:
     cycle_ms_median: float = 0.0
     collision_details: list[dict] = field(default_factory=list)
     unreachable: list[list] = field(default_factory=list)
+    sightings: dict | None = None  # SightingsSummary.to_dict(); None when flown without the station
 
 
 def coverage_fraction(
@@ -87,10 +92,13 @@ def write_report(
     reached: list[str] | None = None,
     true_view=None,
     heights=None,
+    sightings: SightingsSummary | None = None,
 ) -> Path:
     """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
+    if sightings is not None:
+        summary.sightings = sightings.to_dict()
     (out / "report.json").write_text(json.dumps(asdict(summary), indent=2, default=float))
     est = np.asarray(estimated_xyz, float).reshape(-1, 3)
     true = np.asarray(true_xyz, float).reshape(-1, 3)
@@ -133,6 +141,8 @@ def write_report(
             vmax=1.5,
             alpha=0.8,
         )
+    if sightings is not None:
+        draw_sightings(ax, sightings)
     overlay(ax)
     ax.set_title("trajectories over the true map (grey: obstacles at flight height, inflated)")
     fig.savefig(out / "trajectory_true_map.png", dpi=110, bbox_inches="tight")
@@ -204,7 +214,7 @@ def write_report(
         lines += ["![occupancy grid](trajectory_occupancy.png)", ""]
     if (out / "estimator_error.png").exists():
         lines += ["![estimator error](estimator_error.png)", ""]
-    lines += ["Sightings: none yet (the detector hook is a no-op until the detection issue lands).", ""]
+    lines += markdown_lines(sightings)
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
