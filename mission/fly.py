@@ -45,6 +45,7 @@ from mission.report import FlightSummary, coverage_fraction, write_report
 from mission.runner import MissionRunner, RunnerConfig, SimVehicle, no_detector
 from mission.sightings_pipeline import SightingsPipeline, load_spotter
 from mission.sightings_report import SightingsSummary, summarise_sightings
+from mission.station.cli import parse_http
 from mission.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
@@ -119,6 +120,10 @@ def run(
         MissionError, ScenarioError: bad input, before take-off.
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
+    if station:
+        parse_http(station_http)
+        if detect_every_n_frames < 1:
+            raise ValueError(f"detect_every_n_frames must be >= 1, got {detect_every_n_frames}")
     if isinstance(world, Scenario):
         scenario = world if seed is None else world.model_copy(update={"seed": int(seed)})
     else:
