@@ -11,7 +11,8 @@ estimate go to the mapper (not while the estimator is initialising or lost) and 
 the state machine and the planner decide the setpoint sent for the next cycle.
 
 Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the ground plane the mapper's ground
-segmenter last fitted (evaluated under the vehicle; home's ground level until one is fitted).
+segmenter last fitted (read ``speed / kp_altitude`` ahead, which cancels the altitude loop's lag on slopes;
+home's ground level until one is fitted).
 """
 
 from __future__ import annotations
@@ -122,7 +123,7 @@ class RunnerConfig:
     max_mission_s: float = 1800.0  # hard deadline of the loop itself
     max_terrain_slope: float = 0.5  # terrain-following: ground estimate change per metre flown
     max_ground_tilt_deg: float = 25.0  # ground planes tilted more than this are not used
-    ground_lookahead_m: float = 6.0  # where the plane is read, ahead of the vehicle
+    ground_lookahead_m: float = 6.0  # the farthest ahead the plane is read (speed / kp_altitude ahead)
     max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
 
 
@@ -206,13 +207,16 @@ class MissionRunner:
         self._phase = Phase.IDLE
 
     # ------------------------------------------------------------------------------------- sensing
-    def _ground_height(self, xy: np.ndarray) -> float:
-        """Terrain height under the vehicle from the mapper's ground plane, slope- and rate-limited.
+    def _ground_height(self, xy: np.ndarray, speed_mps: float) -> float:
+        """Terrain height the altitude is held above, from the mapper's ground plane, slope-limited.
 
-        The plane is fitted to ground 5-15 m ahead; a plane that jumps (canopy tops or a bush taken for the
-        ground) must not make the vehicle climb into the canopies, so the estimate may change by at most
-        ``max_terrain_slope`` per metre flown (plus 5 cm per cycle) and stays within
-        ``max_terrain_offset_m`` of home's ground.
+        The plane is read ``speed / kp_altitude`` ahead along the heading (at most ``ground_lookahead_m``):
+        the altitude loop lags a climb of ``slope * speed`` by ``slope * speed / kp``, and reading the terrain
+        that far ahead cancels the lag, so the vehicle holds its height above the ground under it on slopes
+        (a reading farther ahead, or the higher of several, flies it high on every climb, into the canopies).
+        A plane that jumps (canopy tops or a bush taken for the ground) must not make the vehicle climb
+        either, so the estimate changes by at most ``max_terrain_slope`` per metre flown (none while the
+        vehicle hovers or climbs over one spot) and stays within ``max_terrain_offset_m`` of home's ground.
         """
         c = self.config
         moved = 0.0 if self._ground_xy is None else float(np.linalg.norm(xy - self._ground_xy))
@@ -221,15 +225,11 @@ class MissionRunner:
         if self.mission.altitude_reference == "terrain" and plane is not None:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
             if abs(n[2]) > np.cos(np.radians(c.max_ground_tilt_deg)):
-                # Read the plane near where its points are (ahead of the camera) rather than extrapolated back
-                # to the vehicle, and keep the higher of two readings: climbs start early, descents late.
-                heading = np.array([np.cos(self._yaw), np.sin(self._yaw)])
-                z = max(
-                    -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
-                    for p in (xy + 0.4 * c.ground_lookahead_m * heading, xy + c.ground_lookahead_m * heading)
-                )
+                lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
+                p = xy + lookahead * np.array([np.cos(self._yaw), np.sin(self._yaw)])
+                z = -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
                 if np.isfinite(z):
-                    limit = 0.02 + c.max_terrain_slope * moved
+                    limit = c.max_terrain_slope * moved
                     self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
                     self._ground_z = float(
                         np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m)
@@ -267,7 +267,8 @@ class MissionRunner:
         xy = state.position_world_m[:2]
         yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
         self._yaw = yaw
-        ground = self._ground_height(xy)
+        speed = float(np.linalg.norm(np.asarray(state.velocity_world_mps, dtype=float)[:2]))
+        ground = self._ground_height(xy, speed if np.isfinite(speed) else 0.0)
         self.log.ground_estimate.append((t_s, ground))
         height = float(state.position_world_m[2] - ground)
         if self.machine.phase is Phase.IDLE:

@@ -128,3 +128,29 @@ def test_estimator_lost_lands_where_it_is():
     order = [p for k, p in enumerate(log.phases) if k == 0 or log.phases[k - 1] != p]
     assert order[-3:] == ["hover", "land", "done"]
     assert np.linalg.norm(vehicle.position[:2]) > 3.0  # it did not try to fly home blind
+
+
+def test_terrain_following_holds_the_height_over_a_slope_and_not_above_it():
+    """A 20 % slope rising to the east, seen as the mapper's ground plane; the waypoint is 20 m uphill."""
+    from mapping.ground import GroundPlane
+
+    slope = 0.2
+    vehicle = KinematicVehicle()
+    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=((20.0, 0.0),))
+    runner.mapper.grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    runner.planner.view.grid = runner.mapper.grid  # no wall: only the terrain
+    normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
+    runner.mapper.ground = SimpleNamespace(plane=GroundPlane(normal, 0.0))
+    log = runner.run()
+    assert runner.machine.results[0].status == "reached" and log.phases[-1] == "done"
+    true = np.array([s.position_world_m for s in log.estimated])  # the estimate is exact here
+    phases = np.array(log.phases)
+    height = true[:, 2] - slope * true[:, 0]
+    speed = np.array([np.linalg.norm(s.velocity_world_mps[:2]) for s in log.estimated])
+    cruise = np.isin(phases, ["transit", "survey", "return"]) & (speed > 1.0)
+    assert cruise.sum() > 50
+    # Read where the altitude loop's lag is cancelled, the plane keeps the height; read 6 m ahead it would
+    # fly 1.2 m high uphill (and 1.2 m low downhill).
+    assert np.all(np.abs(height[cruise] - 3.0) < 0.35)
+    # Over home the slope ahead does not lift the take-off: nothing under the vehicle changed.
+    assert true[phases == "takeoff", 2].max() < 3.0 + 0.1
