@@ -21,6 +21,7 @@ from mission.tangent_bug import (
     PlanStep,
     TangentBugConfig,
     _unit,
+    escape,
     follow_heading,
     speed_limit,
 )
@@ -85,6 +86,8 @@ class Bug2:
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets
         ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)
+        if ranges.max() <= 1e-9:
+            return escape(self.view, x, headings, c.sensing_range_m, self.mode)
         open_to_goal = ranges[0] >= min(d_goal, self.contact_m + 0.5)
         if self.mode is Mode.MOTION_TO_GOAL:
             if open_to_goal:

@@ -109,6 +109,20 @@ def speed_limit(config: TangentBugConfig, free_m: float, d_goal_m: float) -> flo
     return float(min(config.max_speed_mps, obstacle, goal))
 
 
+def escape(view: MapView, x: np.ndarray, headings: np.ndarray, range_m: float, mode: Mode) -> PlanStep:
+    """The step out of an inflated obstacle that grew round the vehicle (every ray blocked from the start).
+
+    The vehicle's own cell is then inflation, not obstacle (it would have collided otherwise): it leaves by
+    the shortest way to free space (the steepest descent of the distance to it), slowly; with no free space
+    within ``range_m`` it holds ("boxed in").
+    """
+    exits = view.exit_distances(x[0], x[1], headings, range_m)
+    best = int(np.argmin(exits))
+    if exits[best] >= range_m:
+        return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, mode, "boxed in")
+    return PlanStep(_unit(headings[best]), 0.3, PlanStatus.ACTIVE, mode, "escaping the inflation")
+
+
 class BlockedGoal:
     """The "goal lies inside an obstacle" decision, on persistent evidence from close by.
 
@@ -212,18 +226,10 @@ class TangentBug:
         headings = heading_goal + self._offsets
         ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)
         if ranges.max() <= 1e-9:
-            return self._escape(x, headings)
+            return escape(self.view, x, headings, c.sensing_range_m, self.mode)
         if self.mode is Mode.MOTION_TO_GOAL:
             return self._motion_to_goal(x, d_goal, headings, ranges)
         return self._boundary_following(x, d_goal, headings, ranges)
-
-    def _escape(self, x, headings) -> PlanStep:
-        """Inside an inflated obstacle (the map grew round the vehicle): out by the shortest way, slowly."""
-        exits = self.view.exit_distances(x[0], x[1], headings, self.config.sensing_range_m)
-        best = int(np.argmin(exits))
-        if exits[best] >= self.config.sensing_range_m:
-            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
-        return PlanStep(_unit(headings[best]), 0.3, PlanStatus.ACTIVE, self.mode, "escaping the inflation")
 
     def _done(self) -> PlanStep:
         return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)

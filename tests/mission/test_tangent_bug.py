@@ -240,3 +240,19 @@ def test_survey_corner_is_turned_tight_with_the_follower_limits():
     # At 2 m/s and 1.5 m/s^2 the corner would be overshot by v^2 / 2a = 1.3 m; braking into it keeps it tight.
     assert path[:, 0].max() - 10.0 < 0.3
     assert path_length(path) < 1.03 * 20.0
+
+
+@pytest.mark.parametrize("planner_class", ["tangent_bug", "bug2"])
+def test_start_inside_an_inflation_grown_round_the_vehicle_escapes_then_reaches(planner_class):
+    from mission.bug2 import Bug2
+
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    grid._add(np.array([[8, j] for j in range(-12, 12)]), 3.0)  # noqa: SLF001 - wall x in [2, 2.25), |y| < 3
+    view = GridView(grid)
+    start = (1.6, 0.0)  # 0.4 m from the wall: inside its 0.6 m inflation, not in the wall
+    assert view.blocked(*start) and not grid.occupied_mask(grid.log_odds_at(*start))
+    planner = (TangentBug if planner_class == "tangent_bug" else Bug2)(view)
+    step, path = fly(planner, start, (-6.0, 0.0))
+    assert step.status is PlanStatus.REACHED
+    assert path[:, 0].max() <= start[0] + 1e-9  # straight out, away from the wall
+    assert path_length(path) < 1.05 * 7.6
