@@ -42,12 +42,17 @@ def enclosed_goal() -> MaskView:
     return view
 
 
-def fly(planner, start, goal, dt=0.1, max_steps=4000):
-    """Moves a point along the planner's direction at its speed; returns (final PlanStep, path (N, 2))."""
+def fly(planner, start, goal, dt=0.1, max_steps=4000, observe=None):
+    """Moves a point along the planner's direction at its speed; returns (final PlanStep, path (N, 2)).
+
+    ``observe(x)``, when given, runs before every planner step (the map being updated from ``x``).
+    """
     x = np.asarray(start, dtype=float)
     planner.set_goal(goal, x)
     path = [x.copy()]
     for _ in range(max_steps):
+        if observe is not None:
+            observe(x)
         step = planner.step(x)
         if step.status.value != "active":
             return step, np.array(path)

@@ -92,20 +92,6 @@ def _false_blob_over_goal(goal, clear_within_m: float | None):
     return GridView(grid), observe
 
 
-def _fly_observing(planner, observe, start, goal, max_steps=2000):
-    x = np.asarray(start, dtype=float)
-    planner.set_goal(goal, x)
-    path = [x.copy()]
-    for _ in range(max_steps):
-        observe(x)
-        step = planner.step(x)
-        if step.status is not PlanStatus.ACTIVE:
-            break
-        x = x + step.direction_xy * max(step.speed_mps, 0.05) * 0.1
-        path.append(x.copy())
-    return step, np.array(path)
-
-
 @pytest.mark.parametrize("planner_class", ["tangent_bug", "bug2"])
 def test_goal_blocked_by_a_ghost_seen_from_afar_is_reached_once_seen_free_close_by(planner_class):
     from mission.bug2 import Bug2
@@ -114,7 +100,7 @@ def test_goal_blocked_by_a_ghost_seen_from_afar_is_reached_once_seen_free_close_
     view, observe = _false_blob_over_goal(goal, clear_within_m=2.0)
     assert view.blocked(*goal)
     planner = (TangentBug if planner_class == "tangent_bug" else Bug2)(view)
-    step, path = _fly_observing(planner, observe, (0.0, 0.0), goal)
+    step, path = fly(planner, (0.0, 0.0), goal, observe=observe)
     assert step.status is PlanStatus.REACHED, step.reason
     assert not view.blocked(*goal)
 
@@ -123,7 +109,7 @@ def test_goal_in_a_blob_that_stays_is_unreachable_only_from_its_edge():
     goal = (10.0, 0.0)
     view, observe = _false_blob_over_goal(goal, clear_within_m=None)
     planner = TangentBug(view)
-    step, path = _fly_observing(planner, observe, (0.0, 0.0), goal)
+    step, path = fly(planner, (0.0, 0.0), goal, observe=observe)
     assert step.status is PlanStatus.UNREACHABLE and "inside an obstacle" in step.reason
     # Given up next to the blob (0.7 m half-length + 0.5 m inflation), not from the sensing range.
     depth = np.min(view.exit_distances(*goal, np.linspace(0, 2 * np.pi, 90, endpoint=False), 7.0))
