@@ -37,6 +37,7 @@ def test_survey_flown_through_mavlink_with_the_vehicle_in_another_process(tmp_pa
             scenario,
             mission=mission,
             progress=False,
+            station=False,  # the detector and station have their own tests: this one is the vehicle link
             vehicle_url=server.vehicle_url,
             camera_url=server.camera_url,
         )
