@@ -378,6 +378,9 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
         default="127.0.0.1:0",
         help="review page address HOST:PORT while flying (default: a free port on 127.0.0.1)",
     )
+    parser.add_argument(
+        "--detect-every", type=int, default=1, help="run the detector on every N-th frame (default 1)"
+    )
     parser.set_defaults(func=_main)
     return parser
 
@@ -394,6 +397,7 @@ def _main(args) -> int:
         camera_url=args.camera,
         station=not args.no_station,
         station_http=args.station_http,
+        detect_every_n_frames=args.detect_every,
     )
     print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
     return 0 if summary.collisions == 0 else 1

@@ -3,8 +3,10 @@
 :func:`summarise_sightings` compares each sighting with the world's true specimens (the simulator knows them):
 its georeferencing error is the horizontal distance (m, ENU) to the nearest true specimen of the species it
 was labelled with, or, for a sighting flagged novel, to the nearest specimen of a species the catalogue
-does not hold. The nearest specimen of any species says what was most likely seen. :func:`draw_sightings`
-puts both on a map axis, :func:`markdown_lines` writes the report section.
+does not hold. The nearest specimen of any species says what was most likely seen. Seen from the specimens:
+the nearest sighting of each (any label, and correctly labelled), so false detections elsewhere do not hide
+how well the organisms that were found are placed. :func:`draw_sightings` puts both on a map axis,
+:func:`markdown_lines` writes the report section.
 """
 
 from __future__ import annotations
@@ -49,8 +51,10 @@ class SightingsSummary:
     georef_error_median_m: float | None
     georef_error_max_m: float | None
     specimens_in_world: int
-    specimens_sighted: int  # true specimens that are the nearest one to at least one sighting within 3 m
+    specimens_sighted: int  # true specimens with a sighting (any label) within 3 m
     near_a_specimen: int  # sightings within 3 m of a true specimen (the rest are false detections)
+    specimens_labelled: int  # true specimens with a correctly labelled sighting within 3 m
+    specimen_error_median_m: float | None  # median over sighted specimens of the nearest sighting's distance
     station_url: str
     station_db: str
     station_login_file: str
@@ -94,15 +98,13 @@ def summarise_sightings(
     truth_xy = np.array([o.position_world_m[:2] for o in specimens], float).reshape(-1, 2)
     truth_species = [o.species_id for o in specimens]
     delivered = set(delivered_ids)
-    rows, sighted, near = [], set(), 0
+    rows, near = [], 0
     for s in sightings:
         m = s.metadata
         p = home.to_enu(m.lat_deg, m.lon_deg, m.alt_m)
         d = np.linalg.norm(truth_xy - p[:2], axis=1) if len(truth_xy) else np.zeros(0)
         nearest = int(np.argmin(d)) if len(d) else None
-        if nearest is not None and d[nearest] <= SIGHTED_WITHIN_M:
-            sighted.add(nearest)
-            near += 1
+        near += int(nearest is not None and d[nearest] <= SIGHTED_WITHIN_M)
 
         def wanted(species: str, m=m) -> bool:
             return species not in catalogue_species if m.novel else species == m.species_id
@@ -123,6 +125,28 @@ def summarise_sightings(
             )
         )
     errors = [r.georef_error_m for r in rows if r.georef_error_m is not None]
+    truth = []
+    for o, xy in zip(specimens, truth_xy, strict=True):
+        known = o.species_id in catalogue_species
+        d_any = [float(np.linalg.norm(np.array(r.position_world_m[:2]) - xy)) for r in rows]
+        d_right = [
+            d
+            for d, r in zip(d_any, rows, strict=True)
+            if (r.novel if not known else (not r.novel and r.species_id == o.species_id))
+        ]
+        truth.append(
+            {
+                "species_id": o.species_id,
+                "position_world_m": [float(v) for v in o.position_world_m],
+                "in_catalogue": known,
+                "nearest_sighting_m": min(d_any, default=None),
+                "nearest_correct_sighting_m": min(d_right, default=None),
+            }
+        )
+    sighted_errors = [
+        t["nearest_sighting_m"] for t in truth if t["nearest_sighting_m"] is not None
+        and t["nearest_sighting_m"] <= SIGHTED_WITHIN_M
+    ]  # fmt: skip
     by_species: dict[str, int] = {}
     for r in rows:
         label = "novel" if r.novel else str(r.species_id)
@@ -139,22 +163,21 @@ def summarise_sightings(
         georef_error_median_m=float(np.median(errors)) if errors else None,
         georef_error_max_m=float(max(errors)) if errors else None,
         specimens_in_world=len(specimens),
-        specimens_sighted=len(sighted),
+        specimens_sighted=len(sighted_errors),
         near_a_specimen=near,
+        specimens_labelled=sum(
+            t["nearest_correct_sighting_m"] is not None
+            and t["nearest_correct_sighting_m"] <= SIGHTED_WITHIN_M
+            for t in truth
+        ),
+        specimen_error_median_m=float(np.median(sighted_errors)) if sighted_errors else None,
         station_url=station_url,
         station_db=station_db,
         station_login_file=station_login_file,
         detector=dict(detector or {}),
         link=dict(link or {}),
         items=rows,
-        specimens=[
-            {
-                "species_id": o.species_id,
-                "position_world_m": [float(v) for v in o.position_world_m],
-                "in_catalogue": o.species_id in catalogue_species,
-            }
-            for o in specimens
-        ],
+        specimens=truth,
     )
 
 
@@ -205,8 +228,11 @@ def markdown_lines(summary: SightingsSummary | None) -> list[str]:
         f"- georeferencing error against the nearest true specimen of the labelled species: median "
         f"{_fmt(s.georef_error_median_m)} m, max {_fmt(s.georef_error_max_m)} m",
         f"- true specimens in the world: {s.specimens_in_world}; sighted (a sighting within "
-        f"{SIGHTED_WITHIN_M:.0f} m): {s.specimens_sighted}; sightings within {SIGHTED_WITHIN_M:.0f} m of a "
-        f"true specimen: {s.near_a_specimen} of {s.count} (the others are false detections)",
+        f"{SIGHTED_WITHIN_M:.0f} m): {s.specimens_sighted}, of which correctly labelled: "
+        f"{s.specimens_labelled}; nearest sighting of each sighted specimen: median "
+        f"{_fmt(s.specimen_error_median_m)} m",
+        f"- sightings within {SIGHTED_WITHIN_M:.0f} m of a true specimen: {s.near_a_specimen} of {s.count} "
+        "(the others are false detections)",
         f"- detector: {det.get('frames_detected', 0)} frames, "
         f"{_fmt(det.get('wall_ms_per_frame'), 1)} ms wall and {_fmt(det.get('cpu_ms_per_frame'), 1)} ms CPU "
         f"per frame; re-sightings of an organism already reported (not sent): "

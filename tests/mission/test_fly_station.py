@@ -123,8 +123,11 @@ def test_no_station_and_station_http_options():
     add_subcommand(parser.add_subparsers())
     args = parser.parse_args(["fly", "--report", "out"])
     assert not args.no_station and args.station_http == "127.0.0.1:0"
-    args = parser.parse_args(["fly", "--report", "out", "--no-station", "--station-http", "0.0.0.0:8080"])
-    assert args.no_station and args.station_http == "0.0.0.0:8080"
+    assert args.detect_every == 1
+    args = parser.parse_args(
+        ["fly", "--report", "out", "--no-station", "--station-http", "0.0.0.0:8080", "--detect-every", "3"]
+    )
+    assert args.no_station and args.station_http == "0.0.0.0:8080" and args.detect_every == 3
 
 
 def test_bad_station_address_fails_before_take_off(tmp_path):

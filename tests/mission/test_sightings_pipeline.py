@@ -92,7 +92,14 @@ def test_georeference_errors_against_the_truth():
     assert (summary.count, summary.novel, summary.known, summary.delivered) == (3, 1, 2, 2)
     assert summary.by_species == {"novel": 1, "sim:duck": 1, "sim:teddy": 1}
     assert summary.georef_error_median_m == pytest.approx(0.75, abs=1e-3)
-    assert (summary.specimens_sighted, summary.near_a_specimen) == (2, 2)
+    # From the specimens: all three have a sighting within 3 m; the cat has none labelled cat.
+    assert (summary.specimens_sighted, summary.specimens_labelled, summary.near_a_specimen) == (3, 2, 2)
+    assert summary.specimen_error_median_m == pytest.approx(0.5, abs=1e-3)
+    cat = summary.specimens[1]
+    assert (
+        cat["nearest_sighting_m"] == pytest.approx(np.hypot(0.1, 0.3))
+        and cat["nearest_correct_sighting_m"] is None
+    )
     text = "\n".join(markdown_lines(summary))
     assert "delivered to the station: **2 of 3**" in text and "still undelivered: 1 (2 parts)" in text
     assert all(s.sighting_id[:8] in text for s in (duck, fish, ghost))
