@@ -1,5 +1,5 @@
 """`sylvan fly` with the embedded station: specimens beside a short flight reach the station's store and
-review page, georeferenced within a metre and a half of the truth, once each, and the report lists them."""
+review page, georeferenced within a few metres of the truth, once each, and the report lists them."""
 
 from __future__ import annotations
 
@@ -19,7 +19,10 @@ from sim.world import World
 from tests.mission._review_page import PagePoller, ReviewClient, read_login
 from tests.mission.test_runner import small_forest
 
-GEOREF_TOLERANCE_M = 1.5
+# Sightings of these specimens landed 0.1-1.8 m from the specimen's base centre over 7 flights (the point
+# measured is on the side facing the camera; the flight is not bit-for-bit repeatable). False detections in
+# this world lie 3 m or more from any specimen.
+GEOREF_TOLERANCE_M = 2.5
 
 
 def specimens_beside_the_path():
