@@ -10,7 +10,9 @@ the report can say what detection costs per frame.
 One sighting per organism per flight: the Spotter ends a track when its organism has been out of view for a
 moment (a turn at a waypoint, a trunk in front, the return leg), and the next track of it would be a second
 sighting. A sighting with the same label (species, or novel) as one already queued within ``merge_m``
-(horizontal, ENU) of it is a re-sighting: counted, not sent.
+(horizontal, ENU; 3 m by default: two sightings of one organism were seen 2.4 m apart) of it is a
+re-sighting: counted, not sent. The price: a second organism of the same species within 3 m of a reported
+one is not reported either; the reviewers still get the place and the species.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class SightingsPipeline:
     """
 
     def __init__(
-        self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, merge_m: float = 2.0
+        self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, merge_m: float = 3.0
     ) -> None:
         if every_n_frames < 1:
             raise ValueError(f"every_n_frames must be >= 1, got {every_n_frames}")
