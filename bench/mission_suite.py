@@ -1,6 +1,7 @@
 """The mission suite: closed-loop surveys of seeded forest worlds, sparse to dense, on the estimate.
 
-For each seed a small world (60 m terrain, no specimens, a few rocks and bushes) with a tree density from
+For each seed a small world (60 m terrain, no specimens, a few rocks and bushes; flown without the detector
+and the station) with a tree density from
 20 to 120 per hectare (``seed % 10`` sets it) is flown with each planner over the same survey; every flight
 writes its own report under ``--out``. Prints one row per flight and, per planner: the share of missions that
 visited every reachable waypoint (reachable on the true map, A*) with zero collisions, the median path ratio
@@ -91,6 +92,7 @@ def main() -> None:
                 mission=suite_mission(),
                 progress=False,
                 runner_config=RunnerConfig(planner_kind=planner, max_mission_s=240.0),
+                station=False,  # navigation only: the suite worlds hold no specimens
             )
             data = json.loads(json.dumps(summary.__dict__, default=float))
             data["wall_s"] = time.perf_counter() - start
