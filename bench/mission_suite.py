@@ -1,12 +1,11 @@
 """The mission suite: closed-loop surveys of seeded forest worlds, sparse to dense, on the estimate.
 
-For each seed a small world (60 m terrain, no specimens, a few rocks and bushes; flown without the detector
-and the station) with a tree density from
-20 to 120 per hectare (``seed % 10`` sets it) is flown with each planner over the same survey; every flight
-writes its own report under ``--out``. Prints one row per flight and, per planner: the share of missions that
-visited every reachable waypoint (reachable on the true map, A*) with zero collisions, the median path ratio
-against A* on the true map, and collisions. Each flight's wall and CPU seconds (this process) are printed
-and, with the rows, written to ``--out/suite.json``.
+For each seed a small world (60 m terrain, no specimens, a few rocks and bushes) with a tree density from
+20 to 120 per hectare (``seed % 10`` sets it) is flown with each planner over the same survey, without the
+detector and the station; every flight writes its own report under ``--out``. Prints one row per flight
+and, per planner: the share of missions that visited every reachable waypoint (reachable on the true map,
+A*) with zero collisions, the median path ratio against A* on the true map, and collisions. Each flight's
+wall and CPU seconds (this process) are printed and, with the rows, written to ``--out/suite.json``.
 
     .venv/bin/python bench/mission_suite.py --seeds 0-49 [--planners tangent_bug,bug2] [--out /tmp/suite]
 """
