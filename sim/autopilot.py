@@ -31,6 +31,7 @@ import argparse
 import json
 import logging
 import math
+import signal
 import threading
 import time
 from collections import Counter
@@ -470,7 +471,7 @@ def run(
     camera_width_px: int | None = None,
     summary_path: str | Path | None = None,
 ) -> dict:
-    """Serves the world's vehicle as a MAVLink vehicle until interrupted or ``duration_s`` passes.
+    """Serves the world's vehicle as a MAVLink vehicle until interrupted (Ctrl-C, SIGTERM) or ``duration_s``.
 
     Args:
         camera: also serve the stereo camera (and stream every IMU sample and GPS fix on MAVLink).
@@ -493,10 +494,18 @@ def run(
         log.info(
             "simulated ArduCopter (sysid %d) on %s, speedup %s", autopilot.config.system_id, listen, speedup
         )
+        # SIGTERM (a supervisor, a test) ends the session like Ctrl-C: summary written, ports closed. SIGINT
+        # alone would not do: a shell starts background jobs with SIGINT ignored.
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, lambda *_: autopilot.stop()) if main else None
         try:
             autopilot.serve(duration_s)
         except KeyboardInterrupt:
-            log.info("stopped")
+            pass
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
+        log.info("stopped")
         s = autopilot.sim.state
         summary = {
             "sim_time_s": autopilot.sim.t_s,

@@ -66,13 +66,13 @@ class ServedProcess:
         self.process = subprocess.Popen(command, cwd=repo, stdout=self._log, stderr=subprocess.STDOUT)
 
     def stop(self, timeout_s: float = 30.0) -> dict:
-        """Interrupts the server (as Ctrl-C) and returns the summary it wrote at exit.
+        """Stops the server (SIGTERM) and returns the summary it wrote at exit.
 
         Raises:
             RuntimeError: it did not stop within ``timeout_s`` (then killed) or wrote no summary.
         """
         if self.process.poll() is None:
-            self.process.send_signal(signal.SIGINT)
+            self.process.send_signal(signal.SIGTERM)
         try:
             self.process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
