@@ -5,7 +5,7 @@ Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings, a
 (range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
 ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
-ends a free-space ray.
+ends a free-space ray (with heights: a ray clears only what it passed through, not a canopy above it).
 
 Degraded modes (nothing is written where nothing trustworthy was seen): a non-finite or non-rigid pose, a
 frame with no valid disparity, or a frame where no ground plane can be found (no ground in view, a steeply
@@ -135,7 +135,7 @@ class ObstacleMapper:
         obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
         obstacle &= points_world[:, 2] <= ceiling
         observed = ground.is_ground | obstacle
-        self.grid.update(T_world_cam[:3, 3], points_world[obstacle, :2], points_world[observed, :2])
+        self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
         timings["grid"] = 1000 * (time.perf_counter() - t0)
         if obstacle.any():
             self._pending.append(points_world[obstacle])

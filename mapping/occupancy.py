@@ -4,6 +4,12 @@
   point-count threshold, which rejects stray stereo mismatches) gets ``log_odds_hit``.
 * Free space: every cell crossed by a ray from the camera to an observed point (ground or obstacle) and not
   hit this frame gets ``log_odds_miss``, so moved or false obstacles clear over a few frames.
+* Overhangs (2.5D): given heights (points and origin with z), each cell also keeps the lowest world z of the
+  obstacle points that hit it since it was last seen free, and a ray clears it only where the ray passes no
+  lower than that (less ``free_ray_height_tolerance_m``). A ray to the ground beyond a tree passes under
+  its canopy: in a flat grid it would erase the canopy that the vehicle flies into; here it erases only what
+  it crossed (a trunk, a ghost at the ray's height). A cell's ray height is that of the ray to the farthest
+  end in its bearing bin.
 * A cell is an obstacle when its log-odds reach ``log_odds_occupied``; unknown cells have log-odds 0.
 * Memory: tiles of ``tile_cells`` x ``tile_cells`` float32; when more than ``max_tiles`` exist, the tiles
   farthest from the last update are dropped (a rolling neighbourhood over long surveys).
@@ -42,6 +48,7 @@ class OccupancyConfig(BaseModel):
     log_odds_free: float = Field(-0.3, lt=0.0)
     vehicle_radius_m: float = Field(0.3, ge=0.0)
     free_bearing_bin_deg: float = Field(0.5, gt=0.0, le=10.0)
+    free_ray_height_tolerance_m: float = Field(0.3, ge=0.0)
 
 
 _KEY_OFFSET = 1 << 30  # cells within +-2^30 of the origin (+-268,000 km at 0.25 m)
@@ -49,6 +56,17 @@ _KEY_OFFSET = 1 << 30  # cells within +-2^30 of the origin (+-268,000 km at 0.25
 
 def _cell_keys(cells: np.ndarray) -> np.ndarray:
     return (cells[:, 0] + _KEY_OFFSET) * (1 << 31) + (cells[:, 1] + _KEY_OFFSET)
+
+
+def _finite_rows(points) -> np.ndarray:
+    """(N, 2) or (N, 3) float rows without NaN or inf; any other input as (N, 2)."""
+    array = np.asarray(points, dtype=np.float64)
+    array = (
+        array.reshape(-1, array.shape[-1])
+        if array.ndim == 2 and array.shape[-1] in (2, 3)
+        else array.reshape(-1, 2)
+    )
+    return array[np.all(np.isfinite(array), axis=1)]
 
 
 def _keys_to_cells(keys: np.ndarray) -> np.ndarray:
@@ -61,6 +79,7 @@ class OccupancyGrid:
     def __init__(self, config: OccupancyConfig | None = None) -> None:
         self.config = config or OccupancyConfig()
         self._tiles: dict[tuple[int, int], np.ndarray] = {}
+        self._low: dict[tuple[int, int], np.ndarray] = {}  # lowest obstacle z per cell (inf: none)
         self._last_centre = np.zeros(2)
         self._rng = np.random.default_rng(0)
         self.updates = 0
@@ -75,6 +94,24 @@ class OccupancyGrid:
             n = self.config.tile_cells
             tile = self._tiles[key] = np.zeros((n, n), np.float32)
         return tile
+
+    def _low_tile(self, key: tuple[int, int]) -> np.ndarray:
+        tile = self._low.get(key)
+        if tile is None:
+            n = self.config.tile_cells
+            tile = self._low[key] = np.full((n, n), np.inf, np.float32)
+        return tile
+
+    def _lower(self, cells: np.ndarray, z: np.ndarray) -> None:
+        """Lowers the kept obstacle height of each listed (unique) cell (K, 2) to ``z`` (K,) where lower."""
+        n = self.config.tile_cells
+        keys = np.floor_divide(cells, n)
+        local = cells - keys * n
+        for key in {(int(a), int(b)) for a, b in keys}:
+            rows = np.flatnonzero((keys[:, 0] == key[0]) & (keys[:, 1] == key[1]))
+            tile = self._low_tile(key)
+            ix, iy = local[rows, 0], local[rows, 1]
+            tile[iy, ix] = np.minimum(tile[iy, ix], z[rows])
 
     def _add(self, cells: np.ndarray, delta: float) -> None:
         """Adds ``delta`` to each listed (unique) cell (K, 2), creating tiles as needed, with clamping."""
@@ -110,46 +147,66 @@ class OccupancyGrid:
         """One frame's evidence.
 
         Args:
-            origin_world_m: (2,) or (3,) camera position (only x, y used), metres.
-            obstacle_xy_m: (N, 2) world x, y of obstacle points (ground removed, inside the height band).
+            origin_world_m: (2,) or (3,) camera position, metres (z is used with points that have z).
+            obstacle_xy_m: (N, 2) world x, y of obstacle points (ground removed, inside the height band), or
+                (N, 3) with their world z: the cells then keep their lowest obstacle z (overhangs).
             free_end_xy_m: (M, 2) world x, y of every observed point (ground and obstacle): the rays from the
-                origin to them are free space up to the cell before their end.
+                origin to them are free space up to the cell before their end; (M, 3) with z (and a 3D
+                origin) clears a cell only where the ray passes no lower than its kept obstacle z.
         """
-        origin = np.asarray(origin_world_m, dtype=np.float64)[:2]
+        origin_full = np.asarray(origin_world_m, dtype=np.float64).reshape(-1)
+        origin = origin_full[:2]
         if not np.all(np.isfinite(origin)):
             logger.warning("occupancy update skipped: non-finite origin")
             return
         c = self.config
-        obstacle_xy = np.asarray(obstacle_xy_m, dtype=np.float64).reshape(-1, 2)
-        obstacle_xy = obstacle_xy[np.all(np.isfinite(obstacle_xy), axis=1)]
-        ends = np.asarray(free_end_xy_m, dtype=np.float64).reshape(-1, 2)
-        ends = ends[np.all(np.isfinite(ends), axis=1)]
+        obstacle = _finite_rows(obstacle_xy_m)
+        ends = _finite_rows(free_end_xy_m)
+        with_z = origin_full.size >= 3 and np.isfinite(origin_full[2]) and ends.shape[1] >= 3
         hit_cells = np.zeros((0, 2), np.int64)
-        if len(obstacle_xy):
-            keys, counts = np.unique(_cell_keys(self._cells(obstacle_xy)), return_counts=True)
-            hit_cells = _keys_to_cells(keys[counts >= c.min_points_per_cell])
+        if len(obstacle):
+            keys, inverse, counts = np.unique(
+                _cell_keys(self._cells(obstacle[:, :2])), return_inverse=True, return_counts=True
+            )
+            good = counts >= c.min_points_per_cell
+            hit_cells = _keys_to_cells(keys[good])
+            if obstacle.shape[1] >= 3:
+                low = np.full(len(keys), np.inf)
+                np.minimum.at(low, inverse.reshape(-1), obstacle[:, 2])
+                self._lower(hit_cells, low[good].astype(np.float32))
         if len(ends):
-            lo, free = self._free_mask(origin, ends)
+            lo, free, ray_z = self._free_mask(
+                origin, ends[:, :2], ends[:, 2] if with_z else None, origin_full[2] if with_z else 0.0
+            )
             if len(hit_cells):
                 # Cells hit this frame are not cleared by rays passing through them.
                 local = hit_cells - lo
                 inside = (local[:, 0] >= 0) & (local[:, 0] < free.shape[1])
                 inside &= (local[:, 1] >= 0) & (local[:, 1] < free.shape[0])
                 free[local[inside, 1], local[inside, 0]] = 0
-            self._add_mask(lo, free.astype(bool), -c.log_odds_miss)
+            free = free.astype(bool)
+            if with_z and self._low:
+                low = self._low_window(lo, free.shape)  # inf: no kept height, any ray clears
+                free &= np.isinf(low) | (ray_z >= low - c.free_ray_height_tolerance_m)
+            self._add_mask(lo, free, -c.log_odds_miss)
+            if self._low:
+                self._forget_low(lo, free)
         self._add(hit_cells, c.log_odds_hit)
         self._last_centre = origin
         self.updates += 1
         self._evict()
 
-    def _free_mask(self, origin: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _free_mask(
+        self, origin: np.ndarray, ends: np.ndarray, ends_z: np.ndarray | None = None, origin_z: float = 0.0
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Cells swept by the rays origin -> ends, stopping one cell short of each end.
 
         The rays are binned by bearing (``free_bearing_bin_deg``); each bin keeps its farthest end and the
         fan of those is rasterised with ``cv2.fillPoly`` (bins without an end close the fan at the origin).
 
         Returns:
-            (lo, mask): the cell index of the mask's (0, 0) corner and a uint8 (rows = y, cols = x) mask.
+            (lo, mask, ray_z): the cell index of the mask's (0, 0) corner, a uint8 (rows = y, cols = x) mask
+            and, per cell, the world z of its bin's farthest ray there (``origin_z`` without ``ends_z``).
         """
         c = self.config
         r = c.resolution_m
@@ -168,8 +225,23 @@ class OccupancyGrid:
         lo = self._cells(origin - radius)
         hi = self._cells(origin + radius) + 1
         mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
+        ray_z = np.full(mask.shape, origin_z, np.float32)
         if radius <= 2 * r:
-            return lo, mask
+            return lo, mask, ray_z
+        if ends_z is not None:
+            # The ray to each bin's farthest end, evaluated at every cell centre of the mask.
+            order = np.lexsort((lengths, bearing))
+            last = order[np.r_[bearing[order][1:] != bearing[order][:-1], True]]
+            far_length, far_z = np.zeros(bins), np.full(bins, origin_z)
+            far_length[bearing[last]], far_z[bearing[last]] = lengths[last], ends_z[last]
+            rows, cols = np.indices(mask.shape)
+            dx = (lo[0] + cols + 0.5) * r - origin[0]
+            dy = (lo[1] + rows + 0.5) * r - origin[1]
+            cell_bin = np.clip(
+                np.floor((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * bins).astype(int), 0, bins - 1
+            )
+            along = np.clip(np.hypot(dx, dy) / np.maximum(far_length[cell_bin], 1e-9), 0.0, 1.0)
+            ray_z = (origin_z + (far_z[cell_bin] - origin_z) * along).astype(np.float32)
         # Vertices in mask pixel coordinates (x = column, y = row), in 1/16 px for sub-cell accuracy: two
         # per used bin (its angular edges at its reach); a run of unused bins closes the fan at the origin.
         origin_px = (origin / r - lo) * 16.0
@@ -189,24 +261,51 @@ class OccupancyGrid:
         count = len(vertices)
         polygon = np.rint(vertices[:count]).astype(np.int32).reshape(-1, 1, 2)
         cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
-        return lo, mask
+        return lo, mask, ray_z
+
+    def _tile_parts(self, lo: np.ndarray, shape: tuple[int, int]):
+        """(tile key, slices into a (rows, cols) array whose (0, 0) cell is ``lo``, slices into the tile)."""
+        n = self.config.tile_cells
+        hi = lo + np.array([shape[1], shape[0]])
+        for kx in range(int(lo[0]) // n, int(hi[0] - 1) // n + 1):
+            for ky in range(int(lo[1]) // n, int(hi[1] - 1) // n + 1):
+                x0, y0 = max(kx * n, lo[0]), max(ky * n, lo[1])
+                x1, y1 = min((kx + 1) * n, hi[0]), min((ky + 1) * n, hi[1])
+                if x1 > x0 and y1 > y0:
+                    yield (
+                        (kx, ky),
+                        (slice(y0 - lo[1], y1 - lo[1]), slice(x0 - lo[0], x1 - lo[0])),
+                        (slice(y0 - ky * n, y1 - ky * n), slice(x0 - kx * n, x1 - kx * n)),
+                    )
 
     def _add_mask(self, lo: np.ndarray, mask: np.ndarray, delta: float) -> None:
         """Adds ``delta`` to every cell where ``mask`` is true; ``lo`` is the mask's corner cell."""
         if not mask.any():
             return
-        n = self.config.tile_cells
-        hi = lo + np.array([mask.shape[1], mask.shape[0]])
-        for kx in range(int(lo[0]) // n, int(hi[0] - 1) // n + 1):
-            for ky in range(int(lo[1]) // n, int(hi[1] - 1) // n + 1):
-                x0, y0 = max(kx * n, lo[0]), max(ky * n, lo[1])
-                x1, y1 = min((kx + 1) * n, hi[0]), min((ky + 1) * n, hi[1])
-                part = mask[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]]
-                if not part.any():
-                    continue
-                tile = self._tile((kx, ky), create=True)
-                view = tile[y0 - ky * n : y1 - ky * n, x0 - kx * n : x1 - kx * n]
-                view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
+        for key, part_index, tile_index in self._tile_parts(lo, mask.shape):
+            part = mask[part_index]
+            if not part.any():
+                continue
+            view = self._tile(key, create=True)[tile_index]
+            view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
+
+    def _low_window(self, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The kept lowest obstacle z over a (rows, cols) region with corner cell ``lo`` (inf: none)."""
+        out = np.full(shape, np.inf, np.float32)
+        for key, part_index, tile_index in self._tile_parts(lo, shape):
+            tile = self._low.get(key)
+            if tile is not None:
+                out[part_index] = tile[tile_index]
+        return out
+
+    def _forget_low(self, lo: np.ndarray, mask: np.ndarray) -> None:
+        """Cells of ``mask`` that are no longer obstacles forget their kept height (a new hit sets it)."""
+        for key, part_index, tile_index in self._tile_parts(lo, mask.shape):
+            low, tile = self._low.get(key), self._tiles.get(key)
+            if low is None or tile is None:
+                continue
+            cleared = mask[part_index] & (tile[tile_index] < self.config.log_odds_occupied)
+            low[tile_index][cleared] = np.inf
 
     def _evict(self) -> None:
         excess = len(self._tiles) - self.config.max_tiles
@@ -218,6 +317,7 @@ class OccupancyGrid:
         distance = np.hypot(*(centres - self._last_centre).T)
         for index in np.argsort(-distance)[:excess]:
             del self._tiles[keys[index]]
+            self._low.pop(keys[index], None)
 
     # ---------------------------------------------------------------------------------------- raster
     @property

@@ -100,3 +100,43 @@ def test_png_and_numpy_exports(tmp_path):
     image = cv2.imread(str(tmp_path / "grid.png"))
     assert image.shape[:2] == log_odds.shape
     assert (image == 0).all(axis=2).any() and (image == 255).all(axis=2).any()
+
+
+def _column(x, y, z0, z1, half_m=0.5):
+    """Dense obstacle points (N, 3) over a square around (x, y), from z0 to z1."""
+    xs, ys, zs = np.meshgrid(
+        np.arange(x - half_m, x + half_m, 0.05),
+        np.arange(y - half_m, y + half_m, 0.05),
+        np.linspace(z0, z1, 3),
+    )
+    return np.stack([xs.ravel(), ys.ravel(), zs.ravel()], axis=1)
+
+
+def _ground_beyond(x_m, z_m=0.0):
+    ys = np.linspace(-2.0, 2.0, 81)
+    return np.stack([np.full_like(ys, x_m), ys, np.full_like(ys, z_m)], axis=1)
+
+
+def test_a_ray_to_the_ground_under_a_canopy_does_not_erase_it_but_one_through_a_trunk_does():
+    origin = np.array([0.0, 0.0, 3.0])
+    for name, obstacle, survives in (
+        ("canopy 3.4-3.8 m", _column(6.0, 0.0, 3.4, 3.8), True),
+        ("trunk 0.3-3.5 m", _column(6.0, 0.0, 0.3, 3.5), False),
+    ):
+        grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
+        for _ in range(2):
+            grid.update(origin, obstacle, obstacle)
+        assert grid.log_odds_at(6.0, 0.0) >= grid.config.log_odds_occupied
+        # The ground 12 m away, seen under the canopy (the rays pass x = 6 m at 1.5 m) or past the trunk.
+        for _ in range(10):
+            grid.update(origin, np.zeros((0, 3)), _ground_beyond(12.0))
+        occupied = grid.log_odds_at(6.0, 0.0) >= grid.config.log_odds_occupied
+        assert occupied == survives, name
+    # Seen at its own height (a ray to far points at 3.6 m passes x = 6 m at 3.3 m), the canopy clears.
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
+    canopy = _column(6.0, 0.0, 3.4, 3.8)
+    for _ in range(2):
+        grid.update(origin, canopy, canopy)
+    for _ in range(10):
+        grid.update(origin, np.zeros((0, 3)), _ground_beyond(12.0, z_m=3.6))
+    assert grid.log_odds_at(6.0, 0.0) < grid.config.log_odds_occupied
