@@ -175,9 +175,7 @@ class OccupancyGrid:
                 np.minimum.at(low, inverse.reshape(-1), obstacle[:, 2])
                 self._lower(hit_cells, low[good].astype(np.float32))
         if len(ends):
-            lo, free, ray_z = self._free_mask(
-                origin, ends[:, :2], ends[:, 2] if with_z else None, origin_full[2] if with_z else 0.0
-            )
+            lo, free = self._free_mask(origin, ends[:, :2])
             if len(hit_cells):
                 # Cells hit this frame are not cleared by rays passing through them.
                 local = hit_cells - lo
@@ -186,8 +184,15 @@ class OccupancyGrid:
                 free[local[inside, 1], local[inside, 0]] = 0
             free = free.astype(bool)
             if with_z and self._low:
-                low = self._low_window(lo, free.shape)  # inf: no kept height, any ray clears
-                free &= np.isinf(low) | (ray_z >= low - c.free_ray_height_tolerance_m)
+                # Only cells with a kept obstacle height need the ray's height there.
+                low = self._low_window(lo, free.shape)
+                rows, cols = np.nonzero(free & np.isfinite(low))
+                if rows.size:
+                    cells = np.stack([lo[0] + cols, lo[1] + rows], axis=1)
+                    under = self._ray_heights(origin_full[:3], ends, cells) < (
+                        low[rows, cols] - c.free_ray_height_tolerance_m
+                    )
+                    free[rows[under], cols[under]] = False
             self._add_mask(lo, free, -c.log_odds_miss)
             if self._low:
                 self._forget_low(lo, free)
@@ -196,27 +201,43 @@ class OccupancyGrid:
         self.updates += 1
         self._evict()
 
-    def _free_mask(
-        self, origin: np.ndarray, ends: np.ndarray, ends_z: np.ndarray | None = None, origin_z: float = 0.0
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _bearing_bins(self, vectors: np.ndarray) -> tuple[np.ndarray, int]:
+        """Bearing bin (``free_bearing_bin_deg`` wide) of each (x, y) vector, and the number of bins."""
+        bins = int(np.ceil(360.0 / self.config.free_bearing_bin_deg))
+        bearing = np.floor((np.arctan2(vectors[:, 1], vectors[:, 0]) + np.pi) / (2 * np.pi) * bins)
+        return np.clip(bearing.astype(int), 0, bins - 1), bins
+
+    def _ray_heights(self, origin: np.ndarray, ends: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """World z (K,) at the centres of ``cells`` (K, 2) of the ray to the farthest end in their bin.
+
+        Args:
+            origin: (3,) camera position; ends: (M, 3) observed points, world ENU metres.
+        """
+        lengths = np.hypot(*(ends[:, :2] - origin[:2]).T)
+        bearing, bins = self._bearing_bins(ends[:, :2] - origin[:2])
+        order = np.lexsort((lengths, bearing))
+        last = order[np.r_[bearing[order][1:] != bearing[order][:-1], True]]
+        far_length, far_z = np.zeros(bins), np.full(bins, origin[2])
+        far_length[bearing[last]], far_z[bearing[last]] = lengths[last], ends[last, 2]
+        offsets = (cells + 0.5) * self.config.resolution_m - origin[:2]
+        cell_bin, _ = self._bearing_bins(offsets)
+        along = np.clip(np.hypot(*offsets.T) / np.maximum(far_length[cell_bin], 1e-9), 0.0, 1.0)
+        return origin[2] + (far_z[cell_bin] - origin[2]) * along
+
+    def _free_mask(self, origin: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Cells swept by the rays origin -> ends, stopping one cell short of each end.
 
         The rays are binned by bearing (``free_bearing_bin_deg``); each bin keeps its farthest end and the
         fan of those is rasterised with ``cv2.fillPoly`` (bins without an end close the fan at the origin).
 
         Returns:
-            (lo, mask, ray_z): the cell index of the mask's (0, 0) corner, a uint8 (rows = y, cols = x) mask
-            and, per cell, the world z of its bin's farthest ray there (``origin_z`` without ``ends_z``).
+            (lo, mask): the cell index of the mask's (0, 0) corner and a uint8 (rows = y, cols = x) mask.
         """
         c = self.config
         r = c.resolution_m
         vectors = ends - origin
         lengths = np.hypot(vectors[:, 0], vectors[:, 1])
-        bins = int(np.ceil(360.0 / c.free_bearing_bin_deg))
-        bearing = np.floor((np.arctan2(vectors[:, 1], vectors[:, 0]) + np.pi) / (2 * np.pi) * bins).astype(
-            int
-        )
-        bearing = np.clip(bearing, 0, bins - 1)
+        bearing, bins = self._bearing_bins(vectors)
         reach = np.zeros(bins)
         np.maximum.at(reach, bearing, lengths - r)
         reach = np.maximum(reach, 0.0)
@@ -225,23 +246,8 @@ class OccupancyGrid:
         lo = self._cells(origin - radius)
         hi = self._cells(origin + radius) + 1
         mask = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.uint8)
-        ray_z = np.full(mask.shape, origin_z, np.float32)
         if radius <= 2 * r:
-            return lo, mask, ray_z
-        if ends_z is not None:
-            # The ray to each bin's farthest end, evaluated at every cell centre of the mask.
-            order = np.lexsort((lengths, bearing))
-            last = order[np.r_[bearing[order][1:] != bearing[order][:-1], True]]
-            far_length, far_z = np.zeros(bins), np.full(bins, origin_z)
-            far_length[bearing[last]], far_z[bearing[last]] = lengths[last], ends_z[last]
-            rows, cols = np.indices(mask.shape)
-            dx = (lo[0] + cols + 0.5) * r - origin[0]
-            dy = (lo[1] + rows + 0.5) * r - origin[1]
-            cell_bin = np.clip(
-                np.floor((np.arctan2(dy, dx) + np.pi) / (2 * np.pi) * bins).astype(int), 0, bins - 1
-            )
-            along = np.clip(np.hypot(dx, dy) / np.maximum(far_length[cell_bin], 1e-9), 0.0, 1.0)
-            ray_z = (origin_z + (far_z[cell_bin] - origin_z) * along).astype(np.float32)
+            return lo, mask
         # Vertices in mask pixel coordinates (x = column, y = row), in 1/16 px for sub-cell accuracy: two
         # per used bin (its angular edges at its reach); a run of unused bins closes the fan at the origin.
         origin_px = (origin / r - lo) * 16.0
@@ -261,7 +267,7 @@ class OccupancyGrid:
         count = len(vertices)
         polygon = np.rint(vertices[:count]).astype(np.int32).reshape(-1, 1, 2)
         cv2.fillPoly(mask, [polygon], 1, lineType=cv2.LINE_8, shift=4)
-        return lo, mask, ray_z
+        return lo, mask
 
     def _tile_parts(self, lo: np.ndarray, shape: tuple[int, int]):
         """(tile key, slices into a (rows, cols) array whose (0, 0) cell is ``lo``, slices into the tile)."""
