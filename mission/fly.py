@@ -143,11 +143,10 @@ def run(
         ]
         mission_config = MissionConfig(area={"frame": "enu", "vertices": vertices})
     inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
-    # Obstacles up to the inflated radius above the vehicle's height over the ground are mapped: the envelope
-    # of the A* reference's flight level, so a waypoint under a canopy that clears it is reachable for both;
-    # higher canopies one can fly under are not closed off.
+    # Obstacles up to 1 m above the vehicle centre are mapped (0.75 m above the top of the airframe): enough
+    # for the altitude hold's error, and low canopies one could fly under are not closed off.
     mapper_config = ObstacleMapperConfig(
-        occupancy=OccupancyConfig(vehicle_radius_m=inflation), max_obstacle_above_vehicle_m=inflation
+        occupancy=OccupancyConfig(vehicle_radius_m=inflation), max_obstacle_above_vehicle_m=1.0
     )
     runner_config = runner_config or RunnerConfig()
 
