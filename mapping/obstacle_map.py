@@ -4,8 +4,7 @@ Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings, a
 -> points in the camera frame
 (range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
-ground and ``max_obstacle_above_vehicle_m`` above the vehicle's height over the ground (both measured above
-the ground planes, so the ceiling follows the terrain) go into the grid as hits, every observed point
+ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
 ends a free-space ray (with heights: a ray clears only what it passed through, not a canopy above it).
 
 Degraded modes (nothing is written where nothing trustworthy was seen): a non-finite or non-rigid pose, a
@@ -28,7 +27,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.disparity import DisparityConfig, StereoMatcher
 from mapping.frames import is_rigid_transform
-from mapping.ground import GroundConfig, GroundResult, GroundSegmenter
+from mapping.ground import GroundConfig, GroundSegmenter
 from mapping.messages import StereoFrame
 from mapping.occupancy import OccupancyConfig, OccupancyGrid
 from mapping.pointcloud import disparity_to_points, points_to_world
@@ -132,9 +131,9 @@ class ObstacleMapper:
         if ground.plane is None:
             return MapUpdate(False, "no ground plane", len(camera_points), timings_ms=timings)
         t0 = time.perf_counter()
-        obstacle = obstacle_band(
-            ground, T_world_body[:3, 3], c.min_obstacle_height_m, c.max_obstacle_above_vehicle_m
-        )
+        ceiling = T_world_body[2, 3] + c.max_obstacle_above_vehicle_m
+        obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
+        obstacle &= points_world[:, 2] <= ceiling
         observed = ground.is_ground | obstacle
         self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
         timings["grid"] = 1000 * (time.perf_counter() - t0)
@@ -162,32 +161,6 @@ class ObstacleMapper:
         """Writes the obstacle cloud as PLY."""
         if not o3d.io.write_point_cloud(str(path), self.point_cloud()):
             raise OSError(f"could not write {path}")
-
-
-def obstacle_band(
-    ground: GroundResult, vehicle_world_m: np.ndarray, min_height_m: float, max_above_vehicle_m: float
-) -> np.ndarray:
-    """Which segmented points are obstacles in the vehicle's way: not ground, at least ``min_height_m``
-    above the ground, and at most ``max_above_vehicle_m`` above the vehicle's own height over the ground.
-
-    The ceiling follows the terrain, as the flight does: a canopy down a slope can hang at the vehicle's
-    world height yet well above the flight level there, so both heights are taken above the ground planes
-    (the point's above its zone's plane, the vehicle's above the global plane).
-
-    Args:
-        ground: the segmentation of the points (with a plane).
-        vehicle_world_m: (3,) vehicle position, world ENU, m.
-
-    Returns:
-        (N,) bool.
-    """
-    vehicle_above_ground_m = float(ground.plane.distance_m(np.asarray(vehicle_world_m, float)[None])[0])
-    height = ground.height_m
-    return (
-        ~ground.is_ground
-        & (height >= min_height_m)
-        & (height <= vehicle_above_ground_m + max_above_vehicle_m)
-    )
 
 
 def _sampled(camera: PinholeCamera, scale: float, thin: int, shape: tuple[int, int]) -> PinholeCamera:

@@ -6,9 +6,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from mapping.ground import GroundPlane, GroundResult
 from mapping.messages import StereoFrame
-from mapping.obstacle_map import ObstacleMapper, obstacle_band
+from mapping.obstacle_map import ObstacleMapper
 from sim.world import World
 
 from ._sim_frames import camera, pose, world_config
@@ -125,31 +124,3 @@ def test_steeply_tilted_vehicle_looking_at_the_sky_changes_nothing(scene):
     update = mapper.update(StereoFrame(0, r.image_left, r.image_right), T)
     assert not update.applied
     assert mapper.grid.tile_count == 0
-
-
-def test_the_obstacle_ceiling_follows_the_terrain_not_the_world_height():
-    # Ground sloping down 0.2 m per metre toward +x; the vehicle 3 m above it at x = 0 (world z 3).
-    slope = 0.2
-    normal = np.array([slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
-    plane = GroundPlane(normal, 0.0)
-    # Points 10 m downhill (ground at z = -2): a canopy underside at world z 2.5 is 4.5 m above the
-    # ground there, 1.5 m above the flight level the vehicle will hold there, though 0.5 m below the vehicle
-    # now; a trunk at 2.5 m above the ground; a bush 0.2 m tall (below min height); one ground point.
-    heights_above_ground_m = np.array([4.5, 2.5, 0.2, 0.0], np.float32)
-    ground = GroundResult(
-        is_ground=np.array([False, False, False, True]),
-        height_m=heights_above_ground_m,
-        plane=plane,
-        refitted=True,
-    )
-    vehicle = np.array([0.0, 0.0, 3.0 / normal[2]])  # 3 m above the plane (perpendicular)
-    band = obstacle_band(ground, vehicle, min_height_m=0.3, max_above_vehicle_m=1.0)
-    assert band.tolist() == [False, True, False, False]
-    # On the level, the same rule is the vehicle's height + 1 m.
-    level = GroundResult(
-        ground.is_ground,
-        np.array([4.1, 3.9, 0.2, 0.0], np.float32),
-        GroundPlane(np.array([0, 0, 1.0]), 0.0),
-        True,
-    )
-    assert obstacle_band(level, np.array([5.0, 5.0, 3.0]), 0.3, 1.0).tolist() == [False, True, False, False]
