@@ -42,6 +42,7 @@ from sim.simulator import Collision
 log = logging.getLogger(__name__)
 
 _ORDER = {StereoFrame: 0, GpsFix: 1, ImuSample: 2}  # the simulator's order within one IMU period
+PRE_STREAM_WAIT_S = 0.5  # without any IMU sample this long, the frame predates our subscription
 
 
 class MavlinkVehicleLink:
@@ -142,6 +143,13 @@ class MavlinkVehicleLink:
         deadline = time.monotonic() + self.imu_timeout_s
         while self._last_imu_ns is None or self._last_imu_ns < frame.t_ns:
             remaining = deadline - time.monotonic()
+            if self._last_imu_ns is None and remaining < self.imu_timeout_s - PRE_STREAM_WAIT_S:
+                # No sample yet: this frame's IMU went out before we subscribed, and a lockstep server
+                # holds until the frame is acknowledged. Skip it; the next frame's IMU reaches us.
+                self.camera.ack(frame.t_ns)
+                self.counters["frames_before_sensors"] += 1
+                streamed = self.camera.next_frame(self.frame_timeout_s)
+                frame = streamed.frame
             if remaining <= 0.0:
                 reached = "none" if self._last_imu_ns is None else f"t_ns={self._last_imu_ns}"
                 raise VehicleTimeoutError(
