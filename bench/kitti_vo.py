@@ -17,9 +17,24 @@ import numpy as np
 
 from mapping.datasets import open_dataset, read_tum
 from mapping.evaluation import evaluate, path_length_m
+from mapping.frames import invert_transform
 from mapping.odometry import StereoOdometry
 from mapping.paths import shared_data_dir
 from mapping.replay import run
+
+
+def end_point_error_parts(estimate: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:
+    """End-point error of first-pose-aligned cam0 poses (N, 4, 4), metres: (along the reference's start-to-end
+    direction, then the rest on the first camera's x (right) and y (down) axes)."""
+    T = reference[0] @ invert_transform(estimate[0])
+    error = T[:3, :3] @ estimate[-1, :3, 3] + T[:3, 3] - reference[-1, :3, 3]
+    # In the first reference camera's frame.
+    error = reference[0, :3, :3].T @ error
+    direction = reference[0, :3, :3].T @ (reference[-1, :3, 3] - reference[0, :3, 3])
+    direction /= np.linalg.norm(direction)
+    along = float(error @ direction)
+    rest = error - along * direction
+    return along, float(rest[0]), float(rest[1])
 
 
 def main() -> None:
@@ -47,9 +62,14 @@ def main() -> None:
             poses.append(odometry.T_world_cam0)
     reference = np.array(dataset.poses_T_world_cam0())
     length_ratio = path_length_m(np.array(poses[: len(frames)])) / path_length_m(reference)
+    along_m, lateral_m, vertical_m = end_point_error_parts(np.array(poses[: len(frames)]), reference)
     print(f"dataset: {args.dataset} ({result.matched} frames, {result.path_length_m:.1f} m)")
     print(f"end-point drift: {result.drift_percent:.3f} % of distance (target <= 0.4 %)")
     print(f"path length: {length_ratio:.4f} x ground truth")
+    print(
+        f"end-point error: along-track {along_m:+.3f} m, lateral (first camera x) {lateral_m:+.3f} m, "
+        f"vertical (first camera y, down) {vertical_m:+.3f} m"
+    )
     se3, first = result.ate_se3.translation_m, result.ate_first.translation_m
     rpe = result.rpe
     print(f"ATE SE3-aligned: rmse {se3.rmse:.3f} m, max {se3.max:.3f} m")
