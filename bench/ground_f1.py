@@ -4,9 +4,10 @@ For each terrain relief (standard deviation of the heightfield, metres) a forest
 rendered from random poses 2.5 m above the ground, the mapper's fast disparity is computed (half the input
 resolution, grey), and every point with a valid disparity within 15 m is classified ground / not by a fresh
 segmenter (so every frame runs the RANSAC refit); F1 is pooled over two random pose sets. The default
-world's relief is 1.5 m.
+world's relief is 1.5 m. ``--world-seed`` builds another forest (trees, rocks and hills) to check that a
+change is not tuned to the default one.
 
-    .venv/bin/python bench/ground_f1.py [--frames 8] [--width 320]
+    .venv/bin/python bench/ground_f1.py [--frames 8] [--width 320] [--world-seed 11]
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=8)
     parser.add_argument("--width", type=int, default=320, help="input width, px (4:3)")
+    parser.add_argument("--world-seed", type=int, default=11, help="seed of the world (trees, rocks, hills)")
     args = parser.parse_args()
     for relief_m in (0.0, 0.5, 1.0, 1.5, 2.0):
-        with World.build(world_config(relief_m), 11) as world:
+        with World.build(world_config(relief_m), args.world_seed) as world:
             cam = camera(world, args.width)
             fb = cam.rig.cam0.fx_px * cam.rig.baseline_m / 2.0  # the fast matcher works at half resolution
 
@@ -42,7 +44,7 @@ def main() -> None:
         print(
             f"relief {relief_m:.1f} m: ground F1 {pooled:.3f} pooled over {2 * args.frames} frames "
             f"(pose set 0: {per_set[0]:.3f}, set 1: {per_set[1]:.3f}; "
-            f"{args.width}x{args.width * 3 // 4}, world seed 11)"
+            f"{args.width}x{args.width * 3 // 4}, world seed {args.world_seed})"
         )
 
 

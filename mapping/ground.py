@@ -1,27 +1,29 @@
-"""Ground removal: open3d RANSAC plane on the expected ground region, tracked between refits, local planes.
+"""Ground removal: open3d RANSAC plane on the expected ground region, tracked, and a smooth local surface.
 
 Each frame's world-frame points are split into ground and the rest:
 
 1. A *global* plane is fitted with ``open3d`` ``segment_plane`` on a random subsample of the points where
    ground is expected (below the camera, within a depth band), every ``refit_every_frames`` frames or when
    the camera's tilt (its direction of world up) changed by more than ``refit_attitude_change_deg`` (a
-   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). In between
-   it is *tracked*: a least-squares refit on the current points near the previous plane (cheap; it follows
-   slow slopes).
-2. Because real terrain is not one plane, the points are then binned into zones (rings of horizontal
-   distance from the camera x sectors of bearing from its heading, as Patchwork does) and a *local* plane is
-   fitted by RANSAC in each zone that holds enough points near the plane of the zone inside it (walking out
-   from the global plane); a too steep winner is removed and the fit retried; zones without one keep the
-   plane of the zone inside.
-3. A point is ground when its height above its zone's plane lies within
+   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). A winner
+   tilted more than ``max_slope_deg`` (far away, where disparities are 1-2 px, SGBM's sub-pixel values lock
+   to whole pixels and the points form sheets of constant depth that RANSAC takes for a steep plane) has its
+   inliers removed and the fit is retried, up to ``ransac_attempts`` times. In between refits the plane is
+   *tracked*: a least-squares refit on the current points near the previous plane (cheap; it follows slow
+   slopes).
+2. Because real terrain is not one plane, a smooth correction to the global plane is fitted robustly on a
+   polar grid around the camera (:class:`mapping.ground_surface.GroundSurface`), with residuals weighed in
+   disparity pixels so that far, smeared points count as little as their precision warrants.
+3. A point is ground when its vertical height above that surface lies within
    ``[-(tol + below_extra_m), tol]`` with ``tol = base_distance_m + disparity_noise_px·Z·H/(f·B)``: a
    disparity error of ``e`` px moves a point along its ray by ``e·Z²/(f·B)``, which changes its height above
-   the ground by that times ``H/Z`` (``H``: camera height above the plane). Nothing solid lies below the
-   ground, so points somewhat below the local plane (dips the plane cuts across) count as ground too.
+   the ground by that times ``H/Z`` (``H``: camera height above the surface there). Nothing solid lies below
+   the ground, so points somewhat below the surface (dips it cuts across) count as ground too.
 
 A plane whose normal is further than ``max_slope_deg`` from world up is refused (a wall, a trunk). A frame
 with no plane (no ground in view, everything invalid) reports ``plane=None`` and no ground; the caller decides
-whether to trust the rest of the frame (the obstacle mapper does not).
+whether to trust the rest of the frame (the obstacle mapper does not). ``plane`` stays the local ground plane
+ahead (terrain following uses it); the surface refines the classification only.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
+
+from mapping.ground_surface import GroundSurface, SurfaceConfig
 
 logger = logging.getLogger(__name__)
 
@@ -49,6 +53,7 @@ class GroundConfig(BaseModel):
     sample_points: int = Field(1500, ge=50)
     ransac_distance_m: float = Field(0.1, gt=0.0)
     ransac_iterations: int = Field(100, ge=10)
+    ransac_attempts: int = Field(3, ge=1, description="RANSAC tries when too steep planes win")
     min_inliers: int = Field(150, ge=3)
     max_slope_deg: float = Field(35.0, gt=0.0, lt=90.0)
     refit_every_frames: int = Field(5, ge=1)
@@ -56,18 +61,8 @@ class GroundConfig(BaseModel):
     track_distance_m: float = Field(0.3, gt=0.0, description="points this near the old plane refine it")
     base_distance_m: float = Field(0.15, gt=0.0)
     disparity_noise_px: float = Field(0.8, ge=0.0, description="disparity error scaling the tolerance, px")
-    below_extra_m: float = Field(1.0, ge=0.0, description="extra tolerance below the local plane")
-    zone_rings_m: tuple[float, ...] = (0.0, 3.0, 6.0, 9.0, 12.0, 1e9)
-    zone_sectors: int = Field(4, ge=1, le=32, description="sectors over 360 degrees, from the heading")
-    zone_capture_m: float = Field(
-        2.0, gt=0.0, description="points this near the global plane join a zone fit"
-    )
-    zone_min_points: int = Field(60, ge=3)
-    zone_sample_points: int = Field(200, ge=3)
-    zone_min_inlier_fraction: float = Field(0.2, gt=0.0, le=1.0)
-    zone_iterations: int = Field(40, ge=5)
-    zone_attempts: int = Field(3, ge=1, description="RANSAC tries per zone when steep planes win")
-    zone_max_tilt_deg: float = Field(20.0, gt=0.0, description="a local plane may tilt this far from global")
+    below_extra_m: float = Field(1.0, ge=0.0, description="extra tolerance below the local surface")
+    surface: SurfaceConfig = SurfaceConfig()
     seed: int = 0
 
 
@@ -92,7 +87,8 @@ class GroundResult:
 
     Attributes:
         is_ground: (N,) bool per input point.
-        height_m: (N,) float32 height of each point above its zone's ground plane (NaN without a plane).
+        height_m: (N,) float32 vertical height of each point above the local ground surface, metres
+            (NaN without a plane).
         plane: the global plane, or None when no ground was found.
         refitted: whether RANSAC ran this frame (else the plane was tracked).
     """
@@ -110,11 +106,6 @@ def _plane_from_coefficients(abcd) -> GroundPlane:
     if abcd[2] < 0:
         abcd = -abcd
     return GroundPlane(abcd[:3], float(abcd[3]))
-
-
-def _ransac(points: np.ndarray, distance_m: float, iterations: int, seed: int) -> tuple[GroundPlane, int]:
-    plane, inliers = _ransac_inliers(points, distance_m, iterations, seed)
-    return plane, len(inliers)
 
 
 def _ransac_inliers(
@@ -149,6 +140,7 @@ class GroundSegmenter:
         self._frames_since_fit = 0
         self._R_fit: np.ndarray | None = None
         self._rng = np.random.default_rng(self.config.seed)
+        self._surface = GroundSurface(self.config.surface)
 
     def reset(self) -> None:
         """Forgets the plane (next frame refits)."""
@@ -191,15 +183,21 @@ class GroundSegmenter:
             return None, True
         if candidates.size > c.sample_points:
             candidates = self._rng.choice(candidates, c.sample_points, replace=False)
-        seed = int(self._rng.integers(0, 2**31 - 1))
-        plane, inliers = _ransac(points[candidates], c.ransac_distance_m, c.ransac_iterations, seed)
-        if inliers < c.min_inliers * min(1.0, candidates.size / c.sample_points):
-            return None, True
-        if plane.tilt_deg() > c.max_slope_deg or not self._origin_above(plane, camera):
-            return None, True
-        self._frames_since_fit = 0
-        self._R_fit = R.copy()
-        return plane, True
+        sample = points[candidates]
+        needed = c.min_inliers * min(1.0, candidates.size / c.sample_points)
+        for _ in range(c.ransac_attempts):
+            seed = int(self._rng.integers(0, 2**31 - 1))
+            plane, inliers = _ransac_inliers(sample, c.ransac_distance_m, c.ransac_iterations, seed)
+            if len(inliers) < needed:
+                return None, True
+            if plane.tilt_deg() <= c.max_slope_deg and self._origin_above(plane, camera):
+                self._frames_since_fit = 0
+                self._R_fit = R.copy()
+                return plane, True
+            keep = np.ones(len(sample), bool)
+            keep[inliers] = False
+            sample = sample[keep]
+        return None, True
 
     @staticmethod
     def _origin_above(plane: GroundPlane, camera_world_m: np.ndarray) -> bool:
@@ -226,77 +224,19 @@ class GroundSegmenter:
             return no_ground
         self.plane = plane
         camera = T_world_cam[:3, 3]
-        height = self._zone_heights(points_world, plane, camera, T_world_cam[:3, 2])
+        forward = T_world_cam[:3, 2]
+        height, camera_height_m = self._surface.fit(
+            points_world,
+            depth_m,
+            camera,
+            float(np.arctan2(forward[1], forward[0])),
+            plane.distance_m(points_world) / np.float32(plane.normal_world[2]),
+            self.focal_baseline_px_m,
+            self._rng,
+        )
         c = self.config
-        camera_height_m = max(float(plane.distance_m(camera[None].astype(np.float32))[0]), 0.0)
-        tolerance = c.base_distance_m + c.disparity_noise_px * depth_m * np.float32(
-            camera_height_m / max(self.focal_baseline_px_m, 1e-6)
+        tolerance = c.base_distance_m + c.disparity_noise_px * depth_m * camera_height_m / max(
+            self.focal_baseline_px_m, 1e-6
         )
         is_ground = (height <= tolerance) & (height >= -tolerance - c.below_extra_m)
         return GroundResult(is_ground, height.astype(np.float32), plane, refitted)
-
-    def _zone_plane(self, points: np.ndarray, up: np.ndarray, cos_max: float) -> GroundPlane | None:
-        """RANSAC plane of one zone's captured points, or None when no acceptable one is found.
-
-        A winner tilted more than ``zone_max_tilt_deg`` from the global plane (a trunk, or far points smeared
-        along the viewing rays) has its inliers removed and the fit is retried, up to ``zone_attempts`` times.
-        """
-        c = self.config
-        needed = c.zone_min_inlier_fraction * len(points)
-        for _ in range(c.zone_attempts):
-            if len(points) < max(c.zone_min_points // 2, 3):
-                return None
-            seed = int(self._rng.integers(0, 2**31 - 1))
-            local, inliers = _ransac_inliers(points, c.ransac_distance_m, c.zone_iterations, seed)
-            if len(inliers) < needed:
-                return None
-            if local.normal_world @ up >= cos_max:
-                return local
-            keep = np.ones(len(points), bool)
-            keep[inliers] = False
-            points = points[keep]
-        return None
-
-    def _zone_heights(
-        self, points: np.ndarray, plane: GroundPlane, camera: np.ndarray, forward_world: np.ndarray
-    ) -> np.ndarray:
-        """Height of each point above the local plane of its zone (the global plane where none fits).
-
-        Within each sector the rings are walked outwards and each ring's plane is looked for near the plane of
-        the ring inside it, so the local planes follow hills and dips step by step.
-        """
-        c = self.config
-        height = plane.distance_m(points).astype(np.float32)
-        offset = points[:, :2] - camera[:2].astype(np.float32)
-        distance = np.hypot(offset[:, 0], offset[:, 1])
-        ring = np.clip(np.digitize(distance, c.zone_rings_m) - 1, 0, len(c.zone_rings_m) - 2)
-        # Bearing from the camera's heading (optical z in the world), so the sectors split the field of view
-        # rather than the compass, which would put a whole 90 degree view into one or two sectors.
-        heading = float(np.arctan2(forward_world[1], forward_world[0]))
-        bearing = (np.arctan2(offset[:, 1], offset[:, 0]) - heading + np.pi) % (2 * np.pi)
-        sector = (bearing / (2 * np.pi) * c.zone_sectors).astype(int)
-        zone = ring * c.zone_sectors + np.clip(sector, 0, c.zone_sectors - 1)
-        order = np.argsort(zone, kind="stable")
-        bounds = np.searchsorted(zone[order], np.arange(zone.max() + 2))
-        cos_max = np.cos(np.radians(c.zone_max_tilt_deg))
-        for s in range(c.zone_sectors):
-            reference = plane
-            for r in range(len(c.zone_rings_m) - 1):
-                z = r * c.zone_sectors + s
-                if z + 1 >= len(bounds):
-                    break
-                members = order[bounds[z] : bounds[z + 1]]
-                if members.size < c.zone_min_points:
-                    continue
-                zone_points = points[members]
-                captured = members[np.abs(reference.distance_m(zone_points)) < c.zone_capture_m]
-                if captured.size < c.zone_min_points:
-                    continue
-                if captured.size > c.zone_sample_points:
-                    captured = self._rng.choice(captured, c.zone_sample_points, replace=False)
-                local = self._zone_plane(points[captured], plane.normal_world, cos_max)
-                if local is None:
-                    continue
-                height[members] = local.distance_m(zone_points)
-                reference = local
-        return height

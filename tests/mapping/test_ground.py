@@ -17,30 +17,26 @@ def _factory(cam):
     return lambda: GroundSegmenter(GroundConfig(), fb)
 
 
-_SLOPE_GAP = pytest.mark.xfail(
-    reason="known gap (issue 4): on these four views F1 is 0.94 at 1.5 m relief and 0.92 at 2.0 m; far zones "
-    "(> 9 m) smear along the rays and their local planes fail; see bench/ground_f1.py",
-    strict=False,
-)
-
-
 @pytest.mark.sim
 @pytest.mark.parametrize(
-    "relief_m, width_px, target",
+    "relief_m, width_px, world_seed, target",
     [
-        (0.0, 320, 0.97),
-        (1.0, 320, 0.95),
-        (0.0, 640, 0.97),
-        pytest.param(1.5, 640, 0.95, marks=_SLOPE_GAP),
-        pytest.param(2.0, 640, 0.95, marks=_SLOPE_GAP),
+        (0.0, 320, 11, 0.97),
+        (1.0, 320, 11, 0.95),
+        (1.5, 320, 11, 0.95),
+        (2.0, 320, 11, 0.95),
+        (2.0, 320, 5, 0.95),
+        (0.0, 640, 11, 0.97),
+        (1.5, 640, 11, 0.95),
+        (2.0, 640, 11, 0.95),
     ],
 )
-def test_ground_f1_against_segmentation(relief_m, width_px, target):
-    # 1.5 m is the default world's relief; the sloped cases are a known gap, kept visible rather than dropped.
-    with World.build(world_config(relief_m), 11) as world:
+def test_ground_f1_against_segmentation(relief_m, width_px, world_seed, target):
+    # 1.5 m is the default world's relief; 2.0 m hills are steep (slopes near 30 degrees).
+    with World.build(world_config(relief_m), world_seed) as world:
         cam = camera(world, width_px)
         f1 = ground_f1(world, cam, f1_poses(world, 4), _factory(cam))
-    assert f1 >= target, f"F1 {f1:.3f} on relief {relief_m} m at width {width_px}"
+    assert f1 >= target, f"F1 {f1:.3f} on relief {relief_m} m at width {width_px}, world {world_seed}"
 
 
 def _plane_points(rng, normal, offset, n=3000):
@@ -122,3 +118,24 @@ def test_points_just_below_the_plane_are_ground_and_tolerance_grows_with_range()
     dip, near_bump, far_bump, far_trunk = result.is_ground[-4:]
     assert dip and not near_bump  # a dip is ground; 0.5 m up at 3 m is above the near tolerance
     assert far_bump and not far_trunk  # 0.5 m at 12 m is within the stereo error there; 3 m is not
+
+
+def test_local_surface_follows_a_hill_one_plane_cannot():
+    # Ground rising ahead along a parabola (2.9 m over 12 m), a box 1.2-2 m above it at 10 m.
+    rng = np.random.default_rng(5)
+    x = rng.uniform(2.0, 14.0, 6000)
+    y = rng.uniform(-6.0, 6.0, 6000)
+    ground = np.column_stack([x, y, 0.02 * (x - 2.0) ** 2 + rng.normal(0, 0.02, x.size)])
+    bx = rng.uniform(9.8, 10.2, 300)
+    box = np.column_stack(
+        [bx, rng.uniform(-0.5, 0.5, 300), 0.02 * (bx - 2.0) ** 2 + rng.uniform(1.2, 2.0, 300)]
+    )
+    points = np.vstack([ground, box]).astype(np.float32)
+    result = GroundSegmenter(GroundConfig(), 19.2).segment(points, points[:, 0].copy(), _camera_pose())
+    assert result.plane is not None
+    is_ground, height = result.is_ground[: len(ground)], result.height_m[: len(ground)]
+    assert is_ground.mean() > 0.97
+    far = x > 12.0  # where the ground is about 1 m above the global plane (fitted on the near slope)
+    assert np.median(result.plane.distance_m(points[: len(ground)][far])) > 0.8
+    assert np.median(np.abs(height[far])) < 0.1  # but on the fitted surface
+    assert not result.is_ground[len(ground) :].any()
