@@ -76,21 +76,17 @@ class GroundSurface:
         )
         self._prior = (prior.T @ prior).toarray()
 
-    def _basis(self, rho_m: np.ndarray, phi_rad: np.ndarray) -> sp.csr_matrix:
-        """(N, nodes) bilinear interpolation weights of each point's (distance, bearing)."""
+    def _bilinear(self, rho_m: np.ndarray, phi_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N, 4) node indices and bilinear weights of each point's (distance, bearing)."""
         c = self.config
         fr = np.clip(rho_m / c.ring_m, 0.0, self.rings - 1 - 1e-6)
         fs = np.clip((np.degrees(phi_rad) + c.max_bearing_deg) / c.sector_deg, 0.0, self.sectors - 1 - 1e-6)
         r0, s0 = fr.astype(np.int64), fs.astype(np.int64)
         a, b = fr - r0, fs - s0
         node = r0 * self.sectors + s0
-        columns = np.stack([node, node + 1, node + self.sectors, node + self.sectors + 1], axis=1)
+        nodes = np.stack([node, node + 1, node + self.sectors, node + self.sectors + 1], axis=1)
         weights = np.stack([(1 - a) * (1 - b), (1 - a) * b, a * (1 - b), a * b], axis=1)
-        n = len(rho_m)
-        return sp.csr_matrix(
-            (weights.ravel(), columns.ravel(), np.arange(0, 4 * n + 1, 4)),
-            shape=(n, self.rings * self.sectors),
-        )
+        return nodes, weights
 
     def fit(
         self,
@@ -121,17 +117,19 @@ class GroundSurface:
         offset = points_world[:, :2].astype(np.float64) - camera_world_m[:2]
         rho = np.hypot(offset[:, 0], offset[:, 1])
         phi = (np.arctan2(offset[:, 1], offset[:, 0]) - heading_rad + np.pi) % (2.0 * np.pi) - np.pi
-        basis = self._basis(rho, phi)
+        nodes, weights = self._bilinear(rho, phi)
         height = plane_height_m.astype(np.float64)
         # Camera height above the surface at a point = its height above the point + the point's own height.
         camera_above = camera_world_m[2] - points_world[:, 2].astype(np.float64)
-        n = len(height)
+        n, k = len(height), self.rings * self.sectors
         fit = np.arange(n) if n <= c.fit_points else rng.choice(n, c.fit_points, replace=False)
-        A, r_fit, above_fit = basis[fit], height[fit], camera_above[fit]
+        f_nodes, f_weights, r_fit, above_fit = nodes[fit], weights[fit], height[fit], camera_above[fit]
+        pairs = (f_nodes[:, :, None] * k + f_nodes[:, None, :]).ravel()
+        products = f_weights[:, :, None] * f_weights[:, None, :]
         px_per_m_over_h = focal_baseline_px_m / np.maximum(depth_m[fit].astype(np.float64), 1e-3)
-        delta = np.zeros(basis.shape[1])
+        delta = np.zeros(k)
         for scale in c.robust_scales_px:
-            shift = A @ delta
+            shift = (f_weights * delta[f_nodes]).sum(axis=1)
             camera_height = np.maximum(above_fit + r_fit - shift, c.min_camera_height_m)
             px_per_m = px_per_m_over_h / camera_height
             residual_px = (r_fit - shift) * px_per_m
@@ -140,8 +138,9 @@ class GroundSurface:
             weight = (
                 np.where(np.abs(t) < 1.0, (1.0 - t * t) ** 2, 0.0) * (px_per_m / c.disparity_sigma_px) ** 2
             )
-            weighted = A.multiply(weight[:, None]).tocsr()
-            delta = np.linalg.solve((A.T @ weighted).toarray() + self._prior, weighted.T @ r_fit)
-        above_surface = height - basis @ delta
+            normal = np.bincount(pairs, (weight[:, None, None] * products).ravel(), k * k).reshape(k, k)
+            rhs = np.bincount(f_nodes.ravel(), (weight[:, None] * f_weights * r_fit[:, None]).ravel(), k)
+            delta = np.linalg.solve(normal + self._prior, rhs)
+        above_surface = height - (weights * delta[nodes]).sum(axis=1)
         camera_height = np.maximum(camera_above + above_surface, c.min_camera_height_m)
         return above_surface, camera_height
