@@ -25,8 +25,8 @@ def to_grey(image: np.ndarray) -> np.ndarray:
 
 def image_is_usable(grey: np.ndarray, min_std: float = 3.0) -> bool:
     """False for black, saturated or flat images (intensity standard deviation below ``min_std``)."""
-    small = grey[::4, ::4]
-    return bool(small.std() >= min_std)
+    _, std = cv2.meanStdDev(np.ascontiguousarray(grey[::4, ::4]))
+    return bool(std[0, 0] >= min_std)
 
 
 def detect_features(
@@ -56,7 +56,7 @@ def detect_features(
     if not keypoints:
         return np.zeros((0, 2), np.float32)
     points = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32)
-    response = np.fromiter((kp.response for kp in keypoints), np.float32, len(keypoints))
+    response = np.array([kp.response for kp in keypoints], np.float32)
     inside = (
         (points[:, 0] >= border_px) & (points[:, 0] < width - border_px)
         & (points[:, 1] >= border_px) & (points[:, 1] < height - border_px)
@@ -80,10 +80,13 @@ def detect_features(
     keep = order[rank < budget[sorted_cells]]
     new = points[keep]
     if existing_px.shape[0] and new.shape[0]:
-        # Avoid duplicating a tracked point: drop corners within 3 px of one (rounded-grid lookup).
-        occupied = set(map(tuple, np.round(existing_px / 3.0).astype(np.int64).tolist()))
-        key = np.round(new / 3.0).astype(np.int64).tolist()
-        new = new[[tuple(k) not in occupied for k in key]]
+        # Avoid duplicating a tracked point: drop corners within 3 px of one (rounded-grid lookup, one int64
+        # key per 3 px grid square).
+        def grid_key(px: np.ndarray) -> np.ndarray:
+            square = np.round(px / 3.0).astype(np.int64)
+            return square[:, 0] * (1 << 32) + square[:, 1]
+
+        new = new[~np.isin(grid_key(new), grid_key(existing_px))]
     return new.reshape(-1, 2).astype(np.float32)
 
 

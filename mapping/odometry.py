@@ -25,7 +25,6 @@ import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
 from mapping.calibration import StereoRig
 from mapping.calibration_io import rectify_rig
@@ -146,6 +145,7 @@ class VoResult:
 @dataclass
 class _Keyframe:
     t_ns: int
+    frame_index: int  # the frame's number among the frames processed (its id in the local BA)
     T_world_cam0: np.ndarray
     landmark_ids: np.ndarray  # (M,) ids of the landmarks it saw
     observations_px: np.ndarray  # (M, 3) [u_left, u_right (NaN: none), v]
@@ -153,8 +153,8 @@ class _Keyframe:
 
 def _scaled_motion(T: np.ndarray, ratio: float) -> np.ndarray:
     """The motion ``T`` with rotation vector and translation scaled by ``ratio`` (constant velocity)."""
-    rotvec = Rotation.from_matrix(T[:3, :3]).as_rotvec() * ratio
-    return make_transform(Rotation.from_rotvec(rotvec).as_matrix(), T[:3, 3] * ratio)
+    rotvec = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0] * ratio
+    return make_transform(cv2.Rodrigues(rotvec)[0], T[:3, 3] * ratio)
 
 
 class StereoOdometry:
@@ -189,6 +189,7 @@ class StereoOdometry:
         self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
         self._landmarks: dict[int, np.ndarray] = {}  # id -> world point, for the landmarks the window saw
         self._next_id = 0
+        self._frame_index = 0  # frames given to _process: the local BA's pose ids
         self._track_ids = np.zeros(0, np.int64)
         self._track_px = np.zeros((0, 2), np.float32)
         self._track_kf_px = np.zeros((0, 2), np.float32)  # where each track was seen in the keyframe
@@ -324,6 +325,7 @@ class StereoOdometry:
 
     def _process(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
         c = self.config
+        self._frame_index += 1
         if self._keyframe is None:
             return self._start(t_ns, left, right)
         keyframe = self._keyframe
@@ -513,7 +515,7 @@ class StereoOdometry:
         new_obs = np.stack([new_px[:, 0], new_px[:, 0] - new_disparity, new_px[:, 1]], axis=1).astype(float)
         ids = np.concatenate([kept_ids, new_ids])
         observations = np.concatenate([kept_obs, new_obs.reshape(-1, 3)])
-        self._window.append(_Keyframe(t_ns, T.copy(), ids, observations))
+        self._window.append(_Keyframe(t_ns, self._frame_index, T.copy(), ids, observations))
         seen = set()
         for keyframe in self._window:
             seen.update(keyframe.landmark_ids.tolist())
@@ -588,7 +590,8 @@ class StereoOdometry:
     def _refine(
         self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray, covariance: bool
     ):
-        """Local stereo BA of the current pose and the tracked landmarks over the keyframe window."""
+        """Local stereo BA of the current pose and the tracked landmarks over the keyframe window (ids that
+        stay with the keyframes and landmarks, so that the BA reuses the factors of the previous solve)."""
         position = {landmark_id: k for k, landmark_id in enumerate(landmark_ids.tolist())}
         keyframes = []
         for keyframe in self._window:
@@ -598,9 +601,12 @@ class StereoOdometry:
             rows = np.array(rows)
             local = np.array([position[i] for i in keyframe.landmark_ids[rows].tolist()])
             observed = keyframe.observations_px[rows]
-            keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed))
+            pose_id = keyframe.frame_index
+            keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed, pose_id))
         landmarks = np.array([self._landmarks[i] for i in landmark_ids.tolist()]).reshape(-1, 3)
-        return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes, covariance=covariance)
+        return self._ba.solve(
+            T_world_initial, landmarks, current_obs, keyframes, covariance, landmark_ids, self._frame_index
+        )
 
     def _covariance(self, covariance: np.ndarray) -> np.ndarray:
         """The BA's marginal covariance, or no information when it is not positive definite."""

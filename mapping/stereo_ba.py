@@ -15,6 +15,7 @@ world points, metres; observations are ``[u_left, u_right, v]`` pixels (``u_righ
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import gtsam
@@ -34,11 +35,15 @@ class KeyframeObservations:
         T_world_cam0: 4x4 keyframe pose.
         landmark_index: (M,) int indices into the landmark array given to :meth:`LocalStereoBA.solve`.
         observations_px: (M, 3) ``[u_left, u_right (NaN: none), v]``, pixels.
+        keyframe_id: a number that stays with this keyframe over successive solves (its frame number), or
+            None: its position in the window. With stable ids (this one and the solve's ``landmark_ids``
+            and ``current_id``) the factors of one solve are reused by the next.
     """
 
     T_world_cam0: np.ndarray
     landmark_index: np.ndarray
     observations_px: np.ndarray
+    keyframe_id: int | None = None
 
 
 @dataclass
@@ -84,7 +89,9 @@ class LocalStereoBA:
         fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
         self._stereo_cal = gtsam.Cal3_S2Stereo(fx, fy, 0.0, cx, cy, float(baseline_m))
         self._mono_cal = gtsam.Cal3_S2(fx, fy, 0.0, cx, cy)
-        huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_px / pixel_sigma_px)
+        self._pixel_sigma_px = pixel_sigma_px
+        self._huber_k = huber_px / pixel_sigma_px  # on the whitened error
+        huber = gtsam.noiseModel.mEstimator.Huber.Create(self._huber_k)
         self._stereo_noise = gtsam.noiseModel.Robust.Create(
             huber, gtsam.noiseModel.Isotropic.Sigma(3, pixel_sigma_px)
         )
@@ -96,23 +103,30 @@ class LocalStereoBA:
         self._params.setMaxIterations(max_iterations)
         self._params.setRelativeErrorTol(1e-4)
         self._params.setAbsoluteErrorTol(1e-6)
+        # Factors of the last solve by (pose key, landmark key, u_left, u_right, v): a keyframe's factors
+        # are the same from one solve to the next (and the current frame's become the next keyframe's), so
+        # they are built once. A factor is wholly defined by its keys and measurement, so a hit is exact.
+        self._factors: dict[tuple, gtsam.NonlinearFactor] = {}
+        self._used: dict[tuple, gtsam.NonlinearFactor] = {}
 
-    def _add_observations(self, graph, pose_key: int, landmark_index: np.ndarray, observations: np.ndarray):
-        stereo = np.isfinite(observations[:, 1])
-        rows = zip(landmark_index[stereo].tolist(), observations[stereo].tolist(), strict=True)
-        for j, (ul, ur, v) in rows:
-            graph.add(
-                gtsam.GenericStereoFactor3D(
-                    gtsam.StereoPoint2(ul, ur, v), self._stereo_noise, pose_key, L(j), self._stereo_cal
+    def _add_observations(self, graph, pose_key: int, landmark_keys: np.ndarray, observations: np.ndarray):
+        """Adds a stereo factor per observation with a right match, a projection factor per one without."""
+        for j, (ul, ur, v) in zip(landmark_keys.tolist(), observations.tolist(), strict=True):
+            matched = not math.isnan(ur)  # a right match
+            key = (pose_key, j, ul, ur if matched else None, v)  # (NaN never equals itself)
+            factor = self._factors.get(key)
+            if factor is None and matched:
+                point = gtsam.StereoPoint2(ul, ur, v)
+                factor = gtsam.GenericStereoFactor3D(
+                    point, self._stereo_noise, pose_key, L(j), self._stereo_cal
                 )
-            )
-        mono = ~stereo
-        for j, (ul, _, v) in zip(landmark_index[mono].tolist(), observations[mono].tolist(), strict=True):
-            graph.add(
-                gtsam.GenericProjectionFactorCal3_S2(
-                    np.array([ul, v]), self._mono_noise, pose_key, L(j), self._mono_cal
+            elif factor is None:
+                point = np.array([ul, v])
+                factor = gtsam.GenericProjectionFactorCal3_S2(
+                    point, self._mono_noise, pose_key, L(j), self._mono_cal
                 )
-            )
+            self._used[key] = factor
+            graph.add(factor)
 
     def solve(
         self,
@@ -121,6 +135,8 @@ class LocalStereoBA:
         current_observations_px: np.ndarray,
         keyframes: list[KeyframeObservations],
         covariance: bool = True,
+        landmark_ids: np.ndarray | None = None,
+        current_id: int | None = None,
     ) -> BaSolution:
         """Refines the current pose and the landmarks.
 
@@ -131,23 +147,32 @@ class LocalStereoBA:
             current_observations_px: (N, 3) ``[u_left, u_right (NaN: none), v]``.
             keyframes: the held keyframes and what they saw of these landmarks.
             covariance: also compute the pose's marginal covariance (otherwise zeros).
+            landmark_ids: (N,) non-negative ids that stay with the landmarks over solves; None: 0..N-1.
+            current_id: an id of the current frame distinct from the keyframes' (its frame number, which it
+                keeps as a keyframe); None: the number of keyframes.
 
         Returns:
             The solution; on an optimiser failure (a degenerate graph) the initial values with the error
             logged.
         """
         n = landmarks_world_m.shape[0]
+        ids = np.arange(n) if landmark_ids is None else np.asarray(landmark_ids, dtype=np.int64)
+        if ids.shape != (n,) or (n and ids.min() < 0):
+            raise ValueError(f"landmark_ids must be {n} non-negative ids, got shape {ids.shape}")
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        current = X(len(keyframes))
+        current = X(len(keyframes) if current_id is None else current_id)
         values.insert(current, gtsam.Pose3(np.asarray(T_world_cam0_initial, dtype=float)))
+        self._used = {}
         for i, keyframe in enumerate(keyframes):
+            key = X(i if keyframe.keyframe_id is None else keyframe.keyframe_id)
             pose = gtsam.Pose3(np.asarray(keyframe.T_world_cam0, dtype=float))
-            values.insert(X(i), pose)
-            graph.add(gtsam.PriorFactorPose3(X(i), pose, self._fixed_noise))
-            self._add_observations(graph, X(i), keyframe.landmark_index, keyframe.observations_px)
-        self._add_observations(graph, current, np.arange(n), current_observations_px)
-        for j, point in enumerate(np.asarray(landmarks_world_m, dtype=float)):
+            values.insert(key, pose)
+            graph.add(gtsam.PriorFactorPose3(key, pose, self._fixed_noise))
+            self._add_observations(graph, key, ids[keyframe.landmark_index], keyframe.observations_px)
+        self._add_observations(graph, current, ids, current_observations_px)
+        self._factors = self._used
+        for j, point in zip(ids.tolist(), np.asarray(landmarks_world_m, dtype=float), strict=True):
             values.insert(L(j), point)
         try:
             optimizer = gtsam.LevenbergMarquardtOptimizer(graph, values, self._params)
@@ -160,34 +185,76 @@ class LocalStereoBA:
                 np.asarray(T_world_cam0_initial, dtype=float).copy(),
                 np.array(landmarks_world_m, dtype=float), np.zeros((6, 6)), float("nan"), float("nan"), 0,
             )  # fmt: skip
+        T_world_cam0 = result.atPose3(current).matrix()
+        landmarks = np.array([result.atPoint3(L(j)) for j in ids.tolist()]).reshape(n, 3)
         cov = np.zeros((6, 6))
         if covariance:
-            cov = self._pose_covariance(graph, result, current, n, current_observations_px)
-        landmarks = np.array([result.atPoint3(L(j)) for j in range(n)]).reshape(n, 3)
+            cov = self._pose_covariance(T_world_cam0, landmarks, current_observations_px, keyframes)
         return BaSolution(
-            result.atPose3(current).matrix(), landmarks, 0.5 * (cov + cov.T), error_before,
+            T_world_cam0, landmarks, 0.5 * (cov + cov.T), error_before,
             float(graph.error(result)), iterations,
         )  # fmt: skip
 
-    def _pose_covariance(self, graph, result, current: int, n: int, current_observations_px) -> np.ndarray:
-        """The current pose's marginal; where far, barely constrained landmarks make the joint system
-        indeterminate, the pose's covariance given the landmarks (optimistic, but positive definite)."""
+    def _pose_covariance(self, T_world_cam0, landmarks, current_observations_px, keyframes) -> np.ndarray:
+        """The current pose's marginal covariance at the solution, with the keyframes held: the Schur
+        complement of the landmarks in the Gauss-Newton information of the graph (the Huber weights and the
+        Jacobians of the stereo and projection factors, as gtsam linearises them), in numpy. A landmark's
+        direction that no view constrains (one left-only view: its depth) carries no pose information."""
+        n = landmarks.shape[0]
+        views = [(k.T_world_cam0, k.landmark_index, k.observations_px) for k in keyframes]
+        views.append((T_world_cam0, np.arange(n), current_observations_px))
+        sizes = [len(rows) for _, rows, _ in views]
+        rows = np.concatenate([rows for _, rows, _ in views]).astype(np.int64)
+        R = np.repeat(np.array([np.asarray(T, float)[:3, :3] for T, _, _ in views]), sizes, axis=0)
+        t = np.repeat(np.array([np.asarray(T, float)[:3, 3] for T, _, _ in views]), sizes, axis=0)
+        A, B = self._whitened_jacobians(R, t, landmarks[rows], np.concatenate([o for _, _, o in views]))
+        BtB = B.transpose(0, 2, 1) @ B
+        H_ll = np.zeros((n, 3, 3))
+        start = 0
+        for size, (_, view_rows, _) in zip(sizes, views, strict=True):  # a landmark once per view
+            H_ll[view_rows] += BtB[start : start + size]
+            start += size
+        A, B = A[A.shape[0] - n :], B[B.shape[0] - n :]  # the current frame, last: landmark i in row i
+        H_pl = A.transpose(0, 2, 1) @ B  # (N, 6, 3)
+        # A weak prior (1e-12 of the block's scale) keeps a landmark's unconstrained direction invertible;
+        # H_pl has no component along such a direction, so it adds nothing to the pose's information.
+        H_ll += (1e-12 * np.trace(H_ll, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(3)
+        H_pp = A.reshape(-1, 6).T @ A.reshape(-1, 6)
+        information = H_pp - (H_pl @ np.linalg.inv(H_ll) @ H_pl.transpose(0, 2, 1)).sum(axis=0)
         try:
-            return gtsam.Marginals(graph, result).marginalCovariance(current)
-        except RuntimeError:
-            logger.debug("joint marginal indeterminate; covariance given the landmarks")
-        motion = gtsam.NonlinearFactorGraph()
-        self._add_observations(motion, current, np.arange(n), current_observations_px)
-        landmark_noise = gtsam.noiseModel.Isotropic.Sigma(3, _FIXED_SIGMA)
-        values = gtsam.Values()
-        values.insert(current, result.atPose3(current))
-        for j in range(n):
-            values.insert(L(j), result.atPoint3(L(j)))
-            motion.add(gtsam.PriorFactorPoint3(L(j), result.atPoint3(L(j)), landmark_noise))
-        try:
-            return gtsam.Marginals(motion, values).marginalCovariance(current)
-        except RuntimeError:
+            return np.linalg.inv(0.5 * (information + information.T))
+        except np.linalg.LinAlgError:
             return np.full((6, 6), np.nan)
+
+    def _whitened_jacobians(self, R, t, points_world, observations):
+        """Huber-weighted, whitened Jacobians of M factors, each of a pose (``R`` (M, 3, 3), ``t`` (M, 3))
+        and a world point (M, 3): (A (M, 3, 6) in the pose's tangent [rotation, translation] with the right
+        perturbation ``T Exp(xi)``, B (M, 3, 3) in the point); rows ``[u_left, u_right, v]``, the
+        ``u_right`` row zero for a left-only observation (``u_right`` NaN)."""
+        cal = self._stereo_cal
+        fx, fy, cx, cy, baseline = cal.fx(), cal.fy(), cal.px(), cal.py(), cal.baseline()
+        p = np.einsum("mji,mj->mi", R, points_world - t)  # camera frame
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        stereo = np.isfinite(observations[:, 1])
+        residual = np.stack([fx * x / z + cx, fx * (x - baseline) / z + cx, fy * y / z + cy], axis=1)
+        residual -= observations
+        residual[~stereo, 1] = 0.0
+        J = np.zeros((p.shape[0], 3, 3))  # d(pixels) / d(p_cam)
+        J[:, 0, 0] = J[:, 1, 0] = fx / z
+        J[:, 0, 2] = -fx * x / z**2
+        J[:, 1, 2] = -fx * (x - baseline) / z**2
+        J[:, 2, 1] = fy / z
+        J[:, 2, 2] = -fy * y / z**2
+        J[~stereo, 1, :] = 0.0
+        # d(p_cam)/d(xi) = [p_cam]x | -I for the rotation and translation parts, d(p_cam)/d(point) = R^T.
+        skew = np.zeros_like(J)
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -z, y, -x
+        skew -= skew.transpose(0, 2, 1)
+        # Robust (Huber) weight on the whitened error norm, as gtsam's Robust noise model applies it.
+        error = np.linalg.norm(residual, axis=1) / self._pixel_sigma_px
+        weight = np.where(error <= self._huber_k, 1.0, self._huber_k / np.maximum(error, 1e-12))
+        J *= (np.sqrt(weight) / self._pixel_sigma_px)[:, None, None]
+        return np.concatenate([J @ skew, -J], axis=2), J @ R.transpose(0, 2, 1)
 
 
 @dataclass

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mapping.frames import invert_transform, make_transform, rotation_from_rpy
 from mapping.stereo_ba import KeyframeObservations, LocalStereoBA
@@ -67,6 +68,51 @@ def test_outliers_and_left_only_observations():
     assert np.linalg.norm(solution.T_world_cam0[:3, 3] - poses[2][:3, 3]) < 0.02
 
 
+def test_pose_covariance_is_gtsam_marginal():
+    # The numpy Schur complement equals gtsam's marginal of the same graph at the solution, with Huber
+    # weights active (gross outliers) and left-only observations; the keyframes are held by tight priors.
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    rng, points, poses = scene(seed=5)
+    sigma = 0.3
+    obs = [observe(T, points, rng, sigma) for T in poses]
+    obs[2][:15] += 3.0  # beyond the Huber threshold
+    obs[1][30:60, 1] = np.nan
+    obs[2][50:80, 1] = np.nan
+    ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=sigma, huber_px=1.0, max_iterations=20)
+    index = np.arange(points.shape[0])
+    keyframes = [KeyframeObservations(poses[k], index, obs[k]) for k in range(2)]
+    solution = ba.solve(poses[2] @ make_transform(np.eye(3), [0.05, 0.0, -0.05]), points, obs[2], keyframes)
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    calibration = gtsam.Cal3_S2Stereo(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2], BASELINE_M)
+    mono_calibration = gtsam.Cal3_S2(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2])
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.0 / sigma)
+    stereo_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+    mono_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, sigma))
+    for k, T in enumerate([*poses[:2], solution.T_world_cam0]):
+        values.insert(X(k), gtsam.Pose3(T))
+        if k < 2:
+            graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+        for j, (ul, ur, v) in enumerate(obs[k].tolist()):
+            if np.isnan(ur):
+                graph.add(
+                    gtsam.GenericProjectionFactorCal3_S2(
+                        np.array([ul, v]), mono_noise, X(k), L(j), mono_calibration
+                    )
+                )
+            else:
+                point = gtsam.StereoPoint2(ul, ur, v)
+                graph.add(gtsam.GenericStereoFactor3D(point, stereo_noise, X(k), L(j), calibration))
+    for j, point in enumerate(solution.landmarks_world_m):
+        values.insert(L(j), point)
+    expected = gtsam.Marginals(graph, values).marginalCovariance(X(2))
+    sigmas = np.sqrt(np.diag(expected))
+    np.testing.assert_allclose(
+        solution.covariance_6x6 / np.outer(sigmas, sigmas), expected / np.outer(sigmas, sigmas), atol=1e-4
+    )
+
+
 def test_underconstrained_landmark_does_not_raise():
     rng, points, poses = scene(seed=2, n=60)
     obs = observe(poses[1], points, rng, 0.2)
@@ -74,6 +120,36 @@ def test_underconstrained_landmark_does_not_raise():
     ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.2, huber_px=1.0)
     solution = ba.solve(poses[1], points, obs, [])
     assert solution.T_world_cam0.shape == (4, 4) and np.all(np.isfinite(solution.T_world_cam0))
+
+
+def test_stable_ids_reuse_factors_exactly():
+    # A sliding window: solve at frame 2 over keyframes 0, 1, then at frame 3 over keyframes 1, 2 (frame 2's
+    # observations). With stable ids the second solve reuses the first's factors; a fresh BA given the same
+    # problem must agree to rounding, for stereo and left-only observations alike.
+    rng, points, _ = scene(seed=4)
+    poses = [make_transform(rotation_from_rpy(0.0, 0.01 * k, 0.0), [0.0, 0.0, 1.0 * k]) for k in range(4)]
+    obs = [observe(T, points, rng, 0.3) for T in poses]
+    obs[2][:30, 1] = np.nan
+    ids = 1000 + 7 * np.arange(points.shape[0])
+    index = np.arange(points.shape[0])
+
+    def window(frames):
+        return [KeyframeObservations(poses[k], index, obs[k], keyframe_id=k) for k in frames]
+
+    def solve(ba, frames, current):
+        start = poses[current] @ make_transform(np.eye(3), [0.05, -0.02, 0.1])
+        return ba.solve(start, points, obs[current], window(frames), True, ids, current)
+
+    sliding = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.3, huber_px=1.0)
+    solve(sliding, [0, 1], 2)
+    reused = solve(sliding, [1, 2], 3)
+    fresh = solve(LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.3, huber_px=1.0), [1, 2], 3)
+    np.testing.assert_allclose(reused.T_world_cam0, fresh.T_world_cam0, atol=1e-12)
+    np.testing.assert_allclose(reused.landmarks_world_m, fresh.landmarks_world_m, atol=1e-12)
+    np.testing.assert_allclose(reused.covariance_6x6, fresh.covariance_6x6, rtol=1e-9, atol=1e-15)
+    assert np.linalg.norm(reused.T_world_cam0[:3, 3] - poses[3][:3, 3]) < 0.02
+    with pytest.raises(ValueError, match="landmark_ids"):
+        sliding.solve(poses[3], points, obs[3], window([1, 2]), True, ids[:-1], 3)
 
 
 def test_motion_only_refine_matches_truth_and_gtsam_covariance():
