@@ -41,7 +41,7 @@ class SurfaceConfig(BaseModel):
     robust_scales_px: tuple[float, ...] = (1.5, 0.8, 0.5, 0.35)
     cut_above: float = Field(1.5, gt=0.0, description="Tukey cut above the surface, in robust scales")
     cut_below: float = Field(3.0, gt=0.0, description="Tukey cut below the surface, in robust scales")
-    fit_points: int = Field(2000, ge=10, description="the fit uses a random subsample of this many points")
+    fit_points: int = Field(1000, ge=10, description="the fit uses a random subsample of this many points")
     min_camera_height_m: float = Field(0.3, gt=0.0, description="floor of H in the disparity weighting")
 
 
