@@ -2,7 +2,7 @@
 
 Per frame: KLT tracking of the landmarks (forward-backward checked, seeded by a constant-velocity
 prediction), RANSAC PnP of their world positions against the current left image, left-right KLT matching on
-the rectified row, then a local stereo bundle adjustment (:mod:`mapping.stereo_ba`, gtsam): the current pose
+the rectified row, then a local stereo bundle adjustment (:mod:`mapping.stereo_ba`): the current pose
 and the tracked landmarks, refined from their left and right observations in the last few keyframes and in
 the current frame. A new keyframe is taken when the tracks thin out or the parallax grows; it keeps the
 tracked landmarks and adds new FAST corners (spread over a grid) triangulated from the current pair
@@ -145,7 +145,6 @@ class VoResult:
 @dataclass
 class _Keyframe:
     t_ns: int
-    frame_index: int  # the frame's number among the frames processed (its id in the local BA)
     T_world_cam0: np.ndarray
     landmark_ids: np.ndarray  # (M,) ids of the landmarks it saw
     observations_px: np.ndarray  # (M, 3) [u_left, u_right (NaN: none), v]
@@ -189,7 +188,6 @@ class StereoOdometry:
         self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
         self._landmarks: dict[int, np.ndarray] = {}  # id -> world point, for the landmarks the window saw
         self._next_id = 0
-        self._frame_index = 0  # frames given to _process: the local BA's pose ids
         self._track_ids = np.zeros(0, np.int64)
         self._track_px = np.zeros((0, 2), np.float32)
         self._track_kf_px = np.zeros((0, 2), np.float32)  # where each track was seen in the keyframe
@@ -325,7 +323,6 @@ class StereoOdometry:
 
     def _process(self, t_ns: int, left: np.ndarray, right: np.ndarray) -> VoResult:
         c = self.config
-        self._frame_index += 1
         if self._keyframe is None:
             return self._start(t_ns, left, right)
         keyframe = self._keyframe
@@ -515,7 +512,7 @@ class StereoOdometry:
         new_obs = np.stack([new_px[:, 0], new_px[:, 0] - new_disparity, new_px[:, 1]], axis=1).astype(float)
         ids = np.concatenate([kept_ids, new_ids])
         observations = np.concatenate([kept_obs, new_obs.reshape(-1, 3)])
-        self._window.append(_Keyframe(t_ns, self._frame_index, T.copy(), ids, observations))
+        self._window.append(_Keyframe(t_ns, T.copy(), ids, observations))
         seen = set()
         for keyframe in self._window:
             seen.update(keyframe.landmark_ids.tolist())
@@ -590,8 +587,7 @@ class StereoOdometry:
     def _refine(
         self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray, covariance: bool
     ):
-        """Local stereo BA of the current pose and the tracked landmarks over the keyframe window (ids that
-        stay with the keyframes and landmarks, so that the BA reuses the factors of the previous solve)."""
+        """Local stereo BA of the current pose and the tracked landmarks over the keyframe window."""
         position = {landmark_id: k for k, landmark_id in enumerate(landmark_ids.tolist())}
         keyframes = []
         for keyframe in self._window:
@@ -601,12 +597,9 @@ class StereoOdometry:
             rows = np.array(rows)
             local = np.array([position[i] for i in keyframe.landmark_ids[rows].tolist()])
             observed = keyframe.observations_px[rows]
-            pose_id = keyframe.frame_index
-            keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed, pose_id))
+            keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed))
         landmarks = np.array([self._landmarks[i] for i in landmark_ids.tolist()]).reshape(-1, 3)
-        return self._ba.solve(
-            T_world_initial, landmarks, current_obs, keyframes, covariance, landmark_ids, self._frame_index
-        )
+        return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes, covariance=covariance)
 
     def _covariance(self, covariance: np.ndarray) -> np.ndarray:
         """The BA's marginal covariance, or no information when it is not positive definite."""

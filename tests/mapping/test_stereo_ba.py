@@ -68,9 +68,10 @@ def test_outliers_and_left_only_observations():
     assert np.linalg.norm(solution.T_world_cam0[:3, 3] - poses[2][:3, 3]) < 0.02
 
 
-def test_pose_covariance_is_gtsam_marginal():
-    # The numpy Schur complement equals gtsam's marginal of the same graph at the solution, with Huber
-    # weights active (gross outliers) and left-only observations; the keyframes are held by tight priors.
+def test_solution_and_covariance_are_gtsams():
+    # The same graph through gtsam (GenericStereoFactor3D / GenericProjectionFactorCal3_S2 with the same Huber
+    # noise, keyframes held by tight priors, LevenbergMarquardtOptimizer then Marginals): the numpy Schur LM
+    # reaches the same optimum, cost and marginal, with Huber weights active and left-only observations.
     import gtsam
     from gtsam.symbol_shorthand import L, X
 
@@ -80,37 +81,50 @@ def test_pose_covariance_is_gtsam_marginal():
     obs[2][:15] += 3.0  # beyond the Huber threshold
     obs[1][30:60, 1] = np.nan
     obs[2][50:80, 1] = np.nan
-    ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=sigma, huber_px=1.0, max_iterations=20)
+    u, ur, v = obs[0].T
+    z = K[0, 0] * BASELINE_M / (u - ur)
+    initial = np.c_[(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z]
+    start = poses[2] @ make_transform(rotation_from_rpy(0.005, 0.0, -0.005), [0.05, 0.0, -0.05])
     index = np.arange(points.shape[0])
     keyframes = [KeyframeObservations(poses[k], index, obs[k]) for k in range(2)]
-    solution = ba.solve(poses[2] @ make_transform(np.eye(3), [0.05, 0.0, -0.05]), points, obs[2], keyframes)
+    solution = LocalStereoBA(K, BASELINE_M, sigma, huber_px=1.0, max_iterations=20).solve(
+        start, initial, obs[2], keyframes
+    )
     graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
     calibration = gtsam.Cal3_S2Stereo(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2], BASELINE_M)
     mono_calibration = gtsam.Cal3_S2(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2])
     huber = gtsam.noiseModel.mEstimator.Huber.Create(1.0 / sigma)
     stereo_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, sigma))
     mono_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, sigma))
-    for k, T in enumerate([*poses[:2], solution.T_world_cam0]):
+    for k, T in enumerate([*poses[:2], start]):
         values.insert(X(k), gtsam.Pose3(T))
         if k < 2:
             graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
         for j, (ul, ur, v) in enumerate(obs[k].tolist()):
             if np.isnan(ur):
+                pixel = np.array([ul, v])
                 graph.add(
-                    gtsam.GenericProjectionFactorCal3_S2(
-                        np.array([ul, v]), mono_noise, X(k), L(j), mono_calibration
-                    )
+                    gtsam.GenericProjectionFactorCal3_S2(pixel, mono_noise, X(k), L(j), mono_calibration)
                 )
             else:
                 point = gtsam.StereoPoint2(ul, ur, v)
                 graph.add(gtsam.GenericStereoFactor3D(point, stereo_noise, X(k), L(j), calibration))
-    for j, point in enumerate(solution.landmarks_world_m):
+    for j, point in enumerate(initial):
         values.insert(L(j), point)
-    expected = gtsam.Marginals(graph, values).marginalCovariance(X(2))
+    assert solution.error_before == pytest.approx(graph.error(values), rel=1e-9)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(20)
+    params.setRelativeErrorTol(1e-4)  # LocalStereoBA's
+    params.setAbsoluteErrorTol(1e-6)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    np.testing.assert_allclose(solution.T_world_cam0, result.atPose3(X(2)).matrix(), atol=1e-6)
+    expected_points = np.array([result.atPoint3(L(j)) for j in range(points.shape[0])])
+    np.testing.assert_allclose(solution.landmarks_world_m, expected_points, atol=1e-3)
+    assert solution.error_after == pytest.approx(graph.error(result), rel=1e-4)
+    expected = gtsam.Marginals(graph, result).marginalCovariance(X(2))
     sigmas = np.sqrt(np.diag(expected))
-    np.testing.assert_allclose(
-        solution.covariance_6x6 / np.outer(sigmas, sigmas), expected / np.outer(sigmas, sigmas), atol=1e-4
-    )
+    scale = np.outer(sigmas, sigmas)
+    np.testing.assert_allclose(solution.covariance_6x6 / scale, expected / scale, atol=1e-3)
 
 
 def test_underconstrained_landmark_does_not_raise():
@@ -120,36 +134,6 @@ def test_underconstrained_landmark_does_not_raise():
     ba = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.2, huber_px=1.0)
     solution = ba.solve(poses[1], points, obs, [])
     assert solution.T_world_cam0.shape == (4, 4) and np.all(np.isfinite(solution.T_world_cam0))
-
-
-def test_stable_ids_reuse_factors_exactly():
-    # A sliding window: solve at frame 2 over keyframes 0, 1, then at frame 3 over keyframes 1, 2 (frame 2's
-    # observations). With stable ids the second solve reuses the first's factors; a fresh BA given the same
-    # problem must agree to rounding, for stereo and left-only observations alike.
-    rng, points, _ = scene(seed=4)
-    poses = [make_transform(rotation_from_rpy(0.0, 0.01 * k, 0.0), [0.0, 0.0, 1.0 * k]) for k in range(4)]
-    obs = [observe(T, points, rng, 0.3) for T in poses]
-    obs[2][:30, 1] = np.nan
-    ids = 1000 + 7 * np.arange(points.shape[0])
-    index = np.arange(points.shape[0])
-
-    def window(frames):
-        return [KeyframeObservations(poses[k], index, obs[k], keyframe_id=k) for k in frames]
-
-    def solve(ba, frames, current):
-        start = poses[current] @ make_transform(np.eye(3), [0.05, -0.02, 0.1])
-        return ba.solve(start, points, obs[current], window(frames), True, ids, current)
-
-    sliding = LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.3, huber_px=1.0)
-    solve(sliding, [0, 1], 2)
-    reused = solve(sliding, [1, 2], 3)
-    fresh = solve(LocalStereoBA(K, BASELINE_M, pixel_sigma_px=0.3, huber_px=1.0), [1, 2], 3)
-    np.testing.assert_allclose(reused.T_world_cam0, fresh.T_world_cam0, atol=1e-12)
-    np.testing.assert_allclose(reused.landmarks_world_m, fresh.landmarks_world_m, atol=1e-12)
-    np.testing.assert_allclose(reused.covariance_6x6, fresh.covariance_6x6, rtol=1e-9, atol=1e-15)
-    assert np.linalg.norm(reused.T_world_cam0[:3, 3] - poses[3][:3, 3]) < 0.02
-    with pytest.raises(ValueError, match="landmark_ids"):
-        sliding.solve(poses[3], points, obs[3], window([1, 2]), True, ids[:-1], 3)
 
 
 def test_motion_only_refine_matches_truth_and_gtsam_covariance():
