@@ -5,12 +5,13 @@ Each frame's world-frame points are split into ground and the rest:
 1. A *global* plane is fitted with ``open3d`` ``segment_plane`` on a random subsample of the points where
    ground is expected (below the camera, within a depth band), every ``refit_every_frames`` frames or when
    the camera's tilt (its direction of world up) changed by more than ``refit_attitude_change_deg`` (a
-   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). A winner
-   tilted more than ``max_slope_deg`` (far away, where disparities are 1-2 px, SGBM's sub-pixel values lock
-   to whole pixels and the points form sheets of constant depth that RANSAC takes for a steep plane) has its
-   inliers removed and the fit is retried, up to ``ransac_attempts`` times. In between refits the plane is
-   *tracked*: a least-squares refit on the current points near the previous plane (cheap; it follows slow
-   slopes).
+   pure yaw leaves the world-frame plane valid; new terrain in view is handled by the tracking). The fit
+   runs in disparity space with an inlier band in pixels (see :func:`_ransac_inliers`): in metres, a fixed
+   band is too narrow far away, and there SGBM's sub-pixel values lock to whole pixels, so the points form
+   sheets of constant depth that a metric RANSAC takes for a steep plane. A winner tilted more than
+   ``max_slope_deg`` has its inliers removed and the fit is retried, up to ``ransac_attempts`` times. In
+   between refits the plane is *tracked*: a least-squares refit on the current points near the previous
+   plane (cheap; it follows slow slopes).
 2. Because real terrain is not one plane, a smooth correction to the global plane is fitted robustly on a
    polar grid around the camera (:class:`mapping.ground_surface.GroundSurface`), with residuals weighed in
    disparity pixels so that far, smeared points count as little as their precision warrants.
@@ -51,7 +52,7 @@ class GroundConfig(BaseModel):
         0.5, ge=0.0, description="ground lies at least this below the camera"
     )
     sample_points: int = Field(1500, ge=50)
-    ransac_distance_m: float = Field(0.1, gt=0.0)
+    ransac_distance_px: float = Field(0.3, gt=0.0, description="RANSAC inlier band in disparity pixels")
     ransac_iterations: int = Field(100, ge=10)
     ransac_attempts: int = Field(3, ge=1, description="RANSAC tries when too steep planes win")
     min_inliers: int = Field(150, ge=3)
@@ -109,12 +110,34 @@ def _plane_from_coefficients(abcd) -> GroundPlane:
 
 
 def _ransac_inliers(
-    points: np.ndarray, distance_m: float, iterations: int, seed: int
+    points_cam: np.ndarray,
+    focal_baseline_px_m: float,
+    T_world_cam: np.ndarray,
+    distance_px: float,
+    iterations: int,
+    seed: int,
 ) -> tuple[GroundPlane, np.ndarray]:
+    """open3d RANSAC plane of camera-frame points, fitted in disparity space, as a world plane.
+
+    A plane ``n·p + o = 0`` in the camera frame is the plane ``n·(x/z, y/z, 1) + o/z = 0`` in normalised image
+    coordinates and inverse depth, so the fit runs on ``(S·x/z, S·y/z, f·B/z)``: there the distance to the
+    plane is the disparity residual in pixels (to ~1 % with ``S = 10·f·B``), which is about as precise near as
+    far, and the sheets of constant depth that sub-pixel locking makes of far points are not planes that hold
+    the ground's inliers.
+
+    Returns:
+        The world-frame plane (normal up) and the indices of its inliers.
+    """
+    scale = 10.0 * focal_baseline_px_m
+    depth = points_cam[:, 2:3].astype(np.float64)
+    coordinates = np.hstack([scale * points_cam[:, :2] / depth, focal_baseline_px_m / depth])
     o3d.utility.random.seed(seed)
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points.astype(np.float64)))
-    coefficients, inliers = cloud.segment_plane(distance_m, 3, iterations)
-    return _plane_from_coefficients(coefficients), np.asarray(inliers, dtype=np.int64)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(coordinates))
+    (a, b, c, d), inliers = cloud.segment_plane(distance_px, 3, iterations)
+    # a·S·x/z + b·S·y/z + c·f·B/z + d = 0, times z: the camera-frame plane (a·S, b·S, d)·p + c·f·B = 0.
+    normal_world = T_world_cam[:3, :3] @ np.array([a * scale, b * scale, d])
+    offset = c * focal_baseline_px_m - normal_world @ T_world_cam[:3, 3]
+    return _plane_from_coefficients([*normal_world, offset]), np.asarray(inliers, dtype=np.int64)
 
 
 def _least_squares_plane(points: np.ndarray) -> GroundPlane:
@@ -183,11 +206,13 @@ class GroundSegmenter:
             return None, True
         if candidates.size > c.sample_points:
             candidates = self._rng.choice(candidates, c.sample_points, replace=False)
-        sample = points[candidates]
+        sample = (points[candidates].astype(np.float64) - camera) @ R  # camera frame
         needed = c.min_inliers * min(1.0, candidates.size / c.sample_points)
         for _ in range(c.ransac_attempts):
             seed = int(self._rng.integers(0, 2**31 - 1))
-            plane, inliers = _ransac_inliers(sample, c.ransac_distance_m, c.ransac_iterations, seed)
+            plane, inliers = _ransac_inliers(
+                sample, self.focal_baseline_px_m, T_world_cam, c.ransac_distance_px, c.ransac_iterations, seed
+            )
             if len(inliers) < needed:
                 return None, True
             if plane.tilt_deg() <= c.max_slope_deg and self._origin_above(plane, camera):

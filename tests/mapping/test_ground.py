@@ -139,3 +139,22 @@ def test_local_surface_follows_a_hill_one_plane_cannot():
     assert np.median(result.plane.distance_m(points[: len(ground)][far])) > 0.8
     assert np.median(np.abs(height[far])) < 0.1  # but on the fitted surface
     assert not result.is_ground[len(ground) :].any()
+
+
+def test_plane_found_through_pixel_locked_disparities():
+    # Level ground 2.5 m below a level camera (f·B = 9.6 px·m, the 320 px rig at half resolution), its
+    # disparities pulled 70 % of the way to whole pixels as SGBM's sub-pixel step does: the far points form
+    # sheets of constant depth (9.6 m, 4.8 m, 3.2 m) along the viewing rays.
+    rng = np.random.default_rng(6)
+    fb = 9.6
+    ground = np.column_stack([rng.uniform(2.0, 14.0, 8000), rng.uniform(-6.0, 6.0, 8000), np.zeros(8000)])
+    ray = ground - np.array([0.0, 0.0, 2.5])
+    disparity = fb / ground[:, 0]
+    locked = disparity + 0.7 * (np.round(disparity) - disparity)
+    points = (np.array([0.0, 0.0, 2.5]) + ray * (disparity / locked)[:, None]).astype(np.float32)
+    result = GroundSegmenter(GroundConfig(), fb).segment(points, points[:, 0].copy(), _camera_pose())
+    assert result.plane is not None
+    assert result.plane.tilt_deg() < 3.0
+    camera_height = float(result.plane.distance_m(np.array([[0.0, 0.0, 2.5]], np.float32))[0])
+    assert abs(camera_height - 2.5) < 0.15
+    assert result.is_ground.mean() > 0.97
