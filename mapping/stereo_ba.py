@@ -101,12 +101,8 @@ class LocalStereoBA:
         huber_px: float,
         max_iterations: int = 8,
     ) -> None:
-        self._fx, self._fy, self._cx, self._cy = (
-            float(K[0, 0]),
-            float(K[1, 1]),
-            float(K[0, 2]),
-            float(K[1, 2]),
-        )
+        K = np.asarray(K, dtype=float)
+        self._fx, self._fy, self._cx, self._cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
         self._baseline_m = float(baseline_m)
         self._sigma_px = float(pixel_sigma_px)
         self._huber_k = huber_px / pixel_sigma_px  # on the whitened error norm, as gtsam's Robust model
@@ -200,12 +196,9 @@ class LocalStereoBA:
         the Schur complement of the landmarks. A landmark's direction that no view constrains (one left-only
         view: its depth) carries no pose information: a weak prior (1e-12 of the block's scale) keeps that
         block invertible, and H_pl has no component along such a direction."""
-        H_ll = state.H_ll + (1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12)[:, None, None] * np.eye(
-            3
-        )
-        information = state.H_pp - (state.H_pl @ np.linalg.inv(H_ll) @ state.H_pl.transpose(0, 2, 1)).sum(
-            axis=0
-        )
+        scale = 1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12
+        H_ll_inv = np.linalg.inv(state.H_ll + scale[:, None, None] * np.eye(3))
+        information = state.H_pp - (state.H_pl @ H_ll_inv @ state.H_pl.transpose(0, 2, 1)).sum(axis=0)
         try:
             cov = np.linalg.inv(0.5 * (information + information.T))
         except np.linalg.LinAlgError:
@@ -213,9 +206,9 @@ class LocalStereoBA:
         return 0.5 * (cov + cov.T)
 
     def _linearise(self, R, t, points, point_rows, observations, sizes, n) -> _Linearisation:
-        """Robust cost and weighted normal equations of M observations, each of a
-        pose ``(R (M, 3, 3), t (M, 3))`` and landmark ``point_rows`` (M,); the last ``n`` are the current
-        frame's, in landmark order, and the first ones the keyframes' (``sizes`` per keyframe). Residual rows
+        """Robust cost and weighted normal equations of M observations, each of a pose ``(R (M, 3, 3),
+        t (M, 3))`` and landmark ``point_rows`` (M,); the last ``n`` are the current frame's, in landmark
+        order, and the first ones the keyframes' (``sizes`` per keyframe). Residual rows
         ``[u_left, u_right, v]``, the ``u_right`` row zero for a left-only observation. A point behind its
         camera gets gtsam's cheirality error (``2 fx`` per coordinate) and no Jacobian."""
         fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
