@@ -129,7 +129,7 @@ def _ransac_inliers(
         The world-frame plane (normal up) and the indices of its inliers.
     """
     scale = 10.0 * focal_baseline_px_m
-    depth = points_cam[:, 2:3].astype(np.float64)
+    depth = np.maximum(points_cam[:, 2:3].astype(np.float64), 1e-3)
     coordinates = np.hstack([scale * points_cam[:, :2] / depth, focal_baseline_px_m / depth])
     o3d.utility.random.seed(seed)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(coordinates))
