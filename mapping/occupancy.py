@@ -10,7 +10,9 @@
   its canopy: in a flat grid it would erase the canopy that the vehicle flies into; here it erases only what
   it crossed (a trunk, a ghost at the ray's height). A cell's ray height is that of the ray to the farthest
   end in its bearing bin.
-* A cell is an obstacle when its log-odds reach ``log_odds_occupied``; unknown cells have log-odds 0.
+* A cell is an obstacle when its log-odds reach ``log_odds_occupied``; unknown cells have log-odds 0. A
+  planner flying at a given height asks with a ceiling (:meth:`obstacle_window`): cells whose lowest
+  obstacle z lies above it are canopy it passes under, not obstacles at its flight level.
 * Memory: tiles of ``tile_cells`` x ``tile_cells`` float32; when more than ``max_tiles`` exist, the tiles
   farthest from the last update are dropped (a rolling neighbourhood over long surveys).
 * Planner queries (:meth:`is_free`, :meth:`distance_to_obstacle`, :meth:`ray_cast`) see obstacles inflated by
@@ -353,12 +355,14 @@ class OccupancyGrid:
 
     def inflated_mask(self, log_odds: np.ndarray) -> np.ndarray:
         """Obstacle cells dilated by the vehicle radius (a disc)."""
-        occupied = self.occupied_mask(log_odds).astype(np.uint8)
+        return self._inflate(self.occupied_mask(log_odds))
+
+    def _inflate(self, occupied: np.ndarray) -> np.ndarray:
         radius = int(np.ceil(self.config.vehicle_radius_m / self.config.resolution_m))
         if radius == 0:
             return occupied.astype(bool)
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
-        return cv2.dilate(occupied, kernel).astype(bool)
+        return cv2.dilate(occupied.astype(np.uint8), kernel).astype(bool)
 
     def save_npz(self, path: str | Path) -> None:
         """Writes ``log_odds``, ``origin_xy_m`` and ``resolution_m`` to a .npz file."""
@@ -398,6 +402,24 @@ class OccupancyGrid:
                         y0 - ky * n : y1 - ky * n, x0 - kx * n : x1 - kx * n
                     ]
         return window, lo.astype(float) * r
+
+    def obstacle_window(
+        self, x_m: float, y_m: float, radius_m: float, ceiling_z_m: float | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The inflated obstacle mask of the square around (x, y) and the world x, y of its corner.
+
+        Args:
+            x_m, y_m: centre, world ENU metres; radius_m: half the side (the inflation margin is added).
+            ceiling_z_m: world z; cells whose kept lowest obstacle z lies above it (a canopy above the flight
+                level) are left out. None: every occupied cell counts, as do cells mapped without heights.
+        """
+        window, corner = self._window(x_m, y_m, radius_m)
+        occupied = self.occupied_mask(window)
+        if ceiling_z_m is not None and self._low and occupied.any():
+            lo = self._cells(corner + 0.5 * self.config.resolution_m)
+            low = self._low_window(lo, window.shape)
+            occupied &= ~(np.isfinite(low) & (low > ceiling_z_m))
+        return self._inflate(occupied), corner
 
     def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
         """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""

@@ -3,9 +3,10 @@
 Two views share one vectorised ray caster:
 
 * :class:`GridView` wraps the estimated :class:`mapping.occupancy.OccupancyGrid` (the map the drone flies on):
-  each scan extracts the square window around the vehicle once, inflates it by the grid's
-  ``vehicle_radius_m`` and casts all rays at once. Unknown cells count as free (the forward camera maps what
-  lies ahead as the vehicle turns towards it; the follower slows down when it does not look where it goes).
+  each scan extracts the square window around the vehicle once (at the vehicle's height: canopy above it
+  left out), inflates it by the grid's ``vehicle_radius_m`` and casts all rays at once. Unknown cells count
+  as free (the forward camera maps what lies ahead as the vehicle turns towards it; the follower slows down
+  when it does not look where it goes).
 * :class:`MaskView` wraps a boolean obstacle raster (already inflated): the true map for A* and the tests.
 
 A scan returns, per heading, the free distance from (x, y) to the first blocked cell, capped at the range.
@@ -135,15 +136,27 @@ class MaskView:
 
 
 class GridView:
-    """The estimated occupancy grid as a planner view (obstacles inflated by the grid's vehicle radius)."""
+    """The estimated occupancy grid as a planner view (obstacles inflated by the grid's vehicle radius).
+
+    The view is taken at the vehicle's height: once :meth:`set_vehicle_z` has been called, cells whose
+    lowest obstacle point lies more than the inflation radius above the vehicle (canopy it passes under)
+    are not obstacles, the same sphere round the flight level that the A* reference uses. The height is
+    the current one, so a canopy down a slope that blocks the vehicle's height at the top of the slope is
+    passable once the vehicle has descended under it, and one it climbs toward appears as it climbs.
+    """
 
     def __init__(self, grid: OccupancyGrid) -> None:
         self.grid = grid
+        self.ceiling_z_m: float | None = None
+
+    def set_vehicle_z(self, z_m: float | None) -> None:
+        """The vehicle's world z (m, ENU), or None to see every occupied cell whatever its height."""
+        finite = z_m is not None and np.isfinite(z_m)
+        self.ceiling_z_m = float(z_m) + self.grid.config.vehicle_radius_m if finite else None
 
     def _local(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-        # One window per scan (the grid's own windowing), inflated once: all rays then cost one lookup.
-        window, corner = self.grid._window(x_m, y_m, radius_m)  # noqa: SLF001 - same package family
-        return self.grid.inflated_mask(window), corner
+        # One window per scan, inflated once: all rays then cost one lookup.
+        return self.grid.obstacle_window(x_m, y_m, radius_m, self.ceiling_z_m)
 
     def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
         if not (np.isfinite(x_m) and np.isfinite(y_m)):

@@ -140,3 +140,27 @@ def test_a_ray_to_the_ground_under_a_canopy_does_not_erase_it_but_one_through_a_
     for _ in range(10):
         grid.update(origin, np.zeros((0, 3)), _ground_beyond(12.0, z_m=3.6))
     assert grid.log_odds_at(6.0, 0.0) < grid.config.log_odds_occupied
+
+
+def test_the_planner_window_leaves_out_canopy_above_the_ceiling_only():
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
+    origin = np.array([0.0, 0.0, 3.0])
+    canopy, trunk = _column(6.0, 1.5, 4.2, 4.8), _column(6.0, -1.5, 0.3, 4.0)
+    flat = np.concatenate([canopy, trunk])[:, :2]  # the same points without heights
+    for _ in range(2):
+        grid.update(origin, np.concatenate([canopy, trunk]), np.concatenate([canopy, trunk]))
+    for ceiling, canopy_blocked in ((None, True), (3.65, False), (4.3, True)):
+        mask, corner = grid.obstacle_window(6.0, 0.0, 3.0, ceiling)
+
+        def at(x, y, mask=mask, corner=corner, r=grid.config.resolution_m):
+            return bool(mask[int((y - corner[1]) // r), int((x - corner[0]) // r)])
+
+        assert at(6.0, 1.5) == canopy_blocked, ceiling
+        assert at(6.0, -1.5), ceiling  # the trunk reaches the ground: blocked at every flight level
+        assert not at(6.0, 0.0)
+    # Cells mapped without heights are obstacles at any ceiling.
+    plain = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
+    for _ in range(2):
+        plain.update(origin[:2], flat, flat)
+    mask, corner = plain.obstacle_window(6.0, 0.0, 3.0, 3.65)
+    assert mask[int((1.5 - corner[1]) // 0.25), int((6.0 - corner[0]) // 0.25)]

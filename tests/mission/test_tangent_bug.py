@@ -242,3 +242,19 @@ def test_start_inside_an_inflation_grown_round_the_vehicle_escapes_then_reaches(
     assert step.status is PlanStatus.REACHED
     assert path[:, 0].max() <= start[0] + 1e-9  # straight out, away from the wall
     assert path_length(path) < 1.05 * 7.6
+
+
+def test_canopy_above_the_flight_level_is_flown_under_and_one_at_it_is_flown_round():
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.65))
+    wall = np.array([[int(np.floor(4.0 / 0.25)), j] for j in range(-40, 40)])  # x in [4, 4.25), |y| < 10
+    grid._add(wall, 3.0)  # noqa: SLF001 - a known canopy wall whose lowest point is 4.2 m
+    grid._lower(wall, np.full(len(wall), 4.2, np.float32))  # noqa: SLF001
+    view = GridView(grid)
+    for vehicle_z, straight in ((3.0, True), (3.8, False), (None, False)):
+        view.set_vehicle_z(vehicle_z)
+        assert view.blocked(4.1, 0.0) != straight, vehicle_z
+        step, path = fly(TangentBug(view, TangentBugConfig(sensing_range_m=6.0)), (0.0, 0.0), (8.0, 0.0))
+        if straight:
+            assert step.status is PlanStatus.REACHED and np.max(np.abs(path[:, 1])) < 0.3
+        else:
+            assert step.status is not PlanStatus.REACHED or np.max(np.abs(path[:, 1])) > 9.0
