@@ -53,6 +53,10 @@ class ObstacleMapperConfig(BaseModel):
     min_range_m: float = Field(0.5, gt=0.0)
     min_obstacle_height_m: float = Field(0.3, ge=0.0)
     max_obstacle_above_vehicle_m: float = Field(1.5, ge=0.0)
+    max_obstacle_depth_error_m: float | None = Field(
+        None, gt=0.0, description="obstacle hits only from points whose expected depth error is below this"
+    )
+    disparity_noise_px: float = Field(0.15, gt=0.0, description="matcher's disparity noise, matched px")
     voxel_size_m: float = Field(0.1, gt=0.0)
     max_cloud_points: int = Field(500_000, ge=1000)
     max_points: int = Field(15_000, ge=100, description="disparity pixels are thinned to about this many")
@@ -92,9 +96,24 @@ class ObstacleMapper:
         scale = 1.0 / self.config.disparity.downscale
         self.ground = GroundSegmenter(self.config.ground, rig.cam0.fx_px * scale * rig.baseline_m)
         self.grid = OccupancyGrid(self.config.occupancy)
+        self.obstacle_range_m = self._obstacle_range_m(rig.cam0.fx_px * scale * rig.baseline_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
         self.last_disparity: np.ndarray | None = None
+
+    def _obstacle_range_m(self, focal_baseline_px_m: float) -> float:
+        """The farthest depth (m) whose points may make obstacle hits.
+
+        Stereo depth error grows as ``Z² σ_d / (f B)``; past the depth where it exceeds
+        ``max_obstacle_depth_error_m`` a point's position along its ray is too loose to place an obstacle
+        (measured on simulated frames at 320x240, half-resolution matching: median error 0.15 m at 3-5 m,
+        0.5-1 m at 5-9 m, 2-3 m at 11-15 m, biased toward the camera), though its ray still clears free space.
+        """
+        c = self.config
+        if c.max_obstacle_depth_error_m is None:
+            return c.max_range_m
+        limit = np.sqrt(c.max_obstacle_depth_error_m * focal_baseline_px_m / c.disparity_noise_px)
+        return float(min(c.max_range_m, limit))
 
     def update(self, frame: StereoFrame, T_world_body: np.ndarray) -> MapUpdate:
         """Adds one frame seen from the body pose ``T_world_body`` (4x4, body FLU in world ENU)."""
@@ -135,6 +154,7 @@ class ObstacleMapper:
         obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
         obstacle &= points_world[:, 2] <= ceiling
         observed = ground.is_ground | obstacle
+        obstacle &= camera_points.points_cam_m[:, 2] <= self.obstacle_range_m
         self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
         timings["grid"] = 1000 * (time.perf_counter() - t0)
         if obstacle.any():

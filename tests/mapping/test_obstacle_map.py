@@ -124,3 +124,40 @@ def test_steeply_tilted_vehicle_looking_at_the_sky_changes_nothing(scene):
     update = mapper.update(StereoFrame(0, r.image_left, r.image_right), T)
     assert not update.applied
     assert mapper.grid.tile_count == 0
+
+
+@pytest.mark.sim
+def test_a_depth_error_limit_keeps_far_points_out_of_the_obstacles_but_not_out_of_free_space(scene):
+    from mapping.obstacle_map import ObstacleMapperConfig
+
+    world, cam, _, _ = scene
+    mapper = ObstacleMapper(cam.rig, ObstacleMapperConfig(max_obstacle_depth_error_m=0.3))
+    f_b = cam.rig.cam0.fx_px / 2 * cam.rig.baseline_m  # the fast matcher's half resolution
+    assert mapper.obstacle_range_m == pytest.approx(np.sqrt(0.3 * f_b / 0.15))
+    # Three views of the tree nearest the clearing, from 3.5 m, and the forest beyond it.
+    tree = min(
+        (o for o in world.obstacles() if o.kind == "tree"), key=lambda o: np.hypot(*o.position_world_m[:2])
+    )
+    xy = tree.position_world_m[:2]
+    poses = []
+    for bearing in np.radians([-20.0, 0.0, 20.0]) + np.arctan2(-xy[1], -xy[0]):
+        x, y = xy + 3.5 * np.array([np.cos(bearing), np.sin(bearing)])
+        poses.append(pose(world, x, y, bearing + np.pi))
+    for k, T in enumerate(poses):
+        r = cam.render(T)
+        mapper.update(StereoFrame(k * 100_000_000, r.image_left, r.image_right), T)
+    points = np.asarray(mapper.point_cloud().points)
+    T_cams = [T @ cam.rig.cam0.T_body_cam for T in poses]
+    # Each obstacle point lies within the range of some camera, as depth along its optical axis.
+    depth = np.stack([(points - T[:3, 3]) @ T[:3, 2] for T in T_cams], axis=1)
+    seen = (depth > 0) & (depth <= mapper.obstacle_range_m + 0.1)
+    assert len(points) and np.all(seen.any(axis=1))
+    # The tree within that range is mapped; the free rays still reach past the range.
+    grid = mapper.grid
+    assert grid.distance_to_obstacle(*xy, 5.0) < 0.35 + 0.75
+    log_odds, corner = grid.to_array()
+    rows, cols = np.nonzero(log_odds <= grid.config.log_odds_free)
+    r = grid.config.resolution_m
+    free_xy = np.stack([corner[0] + (cols + 0.5) * r, corner[1] + (rows + 0.5) * r], axis=1)
+    reach = np.min(np.linalg.norm(free_xy[:, None, :] - np.array([T[:2, 3] for T in poses])[None], axis=2), 1)
+    assert np.max(reach) > mapper.obstacle_range_m + 3.0
