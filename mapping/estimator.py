@@ -103,6 +103,15 @@ class Estimator:
         self._R_body_cam0 = front_end.rig.cam0.T_body_cam[:3, :3] if self._gyro_prior_wanted else None
         self._prior_from_ns: int | None = None
 
+    @property
+    def odometry_state(self) -> NavState | None:
+        """The latest visual-inertial state in the odometry world (no GPS in it), None before the first.
+
+        Unlike the fused output it never jumps on a GPS correction or a heading-offset update, so a local
+        map built on it stays self-consistent (the "odom" frame of ROS REP 105; the fused output is "map").
+        """
+        return self._vio
+
     # ----------------------------------------------------------------------------------------- input
     def process(self, message: Message) -> NavState | None:
         """Consumes one message; returns the estimate at each stereo frame, else None."""

@@ -143,10 +143,16 @@ def run(
         ]
         mission_config = MissionConfig(area={"frame": "enu", "vertices": vertices})
     inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
-    # Obstacles up to 1 m above the vehicle centre are mapped (0.75 m above the top of the airframe): enough
-    # for the altitude hold's error, and low canopies one could fly under are not closed off.
+    # Obstacles up to 3 m above the vehicle are mapped with their heights; the planner's view
+    # (mission.mapview.GridView) leaves out what lies more than the inflation above the vehicle's current
+    # height, so canopy met on a climb is already in the map and canopy a descent passes under does not
+    # close the way.
+    # Obstacle hits only from points whose expected depth error is within 0.3 m (4.4 m at 320x240,
+    # 6.2 m at 640x480): farther, stereo smears canopies toward the camera and closes reachable waypoints.
     mapper_config = ObstacleMapperConfig(
-        occupancy=OccupancyConfig(vehicle_radius_m=inflation), max_obstacle_above_vehicle_m=1.0
+        occupancy=OccupancyConfig(vehicle_radius_m=inflation),
+        max_obstacle_above_vehicle_m=3.0,
+        max_obstacle_depth_error_m=0.3,
     )
     runner_config = runner_config or RunnerConfig()
 
@@ -208,6 +214,7 @@ def run(
             true_view,
             _heights(log, sim),
             sightings,
+            np.array([s.position_world_m for s in log.odometry]),
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     return summary

@@ -93,8 +93,13 @@ def write_report(
     true_view=None,
     heights=None,
     sightings: SightingsSummary | None = None,
+    odometry_xyz: np.ndarray | None = None,
 ) -> Path:
-    """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path."""
+    """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path.
+
+    ``grid`` is in the estimator's odometry frame; ``odometry_xyz``, the estimated trajectory in that frame,
+    is drawn over it (the world-frame trajectories differ from it by the GPS corrections).
+    """
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     if sightings is not None:
@@ -165,7 +170,11 @@ def write_report(
             ]
             ax.imshow(image, origin="lower", extent=extent, cmap="gray", vmin=0, vmax=1)
         overlay(ax)
-        ax.set_title("trajectories over the estimated occupancy grid")
+        if odometry_xyz is not None and len(odometry_xyz):
+            odo = np.asarray(odometry_xyz, float).reshape(-1, 3)
+            ax.plot(odo[:, 0], odo[:, 1], "-", color="tab:cyan", lw=1.0, label="estimated, map frame")
+            ax.legend(loc="upper right", fontsize=7)
+        ax.set_title("trajectories over the estimated occupancy grid (odometry frame)")
         fig.savefig(out / "trajectory_occupancy.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
 

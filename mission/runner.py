@@ -10,6 +10,13 @@ One control cycle per stereo frame (10 Hz by default): every message goes to the
 estimate go to the mapper (not while the estimator is initialising or lost) and to the detector hook, then
 the state machine and the planner decide the setpoint sent for the next cycle.
 
+Frames: the waypoints, the state machine, the setpoints and the report are in world ENU (the fused
+estimate); the obstacle map, the planner and the terrain height work in the estimator's odometry frame
+(:attr:`mapping.estimator.Estimator.odometry_state`, VIO without GPS), which never jumps on a GPS
+correction, so the map stays consistent with itself and with the vehicle's position in it (ROS REP 105's
+"odom" and "map"). Each goal is carried into the odometry frame when it is set; the planner's direction is
+turned back into world ENU.
+
 Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the ground plane the mapper's ground
 segmenter last fitted (read ``speed / kp_altitude`` ahead, which cancels the altitude loop's lag on slopes;
 home's ground level until one is fitted).
@@ -133,6 +140,7 @@ class FlightLog:
 
     estimated: list[NavState] = field(default_factory=list)
     truth: list[NavState] = field(default_factory=list)
+    odometry: list[NavState] = field(default_factory=list)  # the estimates in the odometry (map) frame
     phases: list[str] = field(default_factory=list)
     setpoints: list[np.ndarray] = field(default_factory=list)
     cycle_ms: list[float] = field(default_factory=list)
@@ -140,6 +148,31 @@ class FlightLog:
     unreachable: list[tuple[int, str]] = field(default_factory=list)
     ground_estimate: list[tuple[float, float]] = field(default_factory=list)  # (t_s, terrain z believed)
     map_updates: int = 0
+
+
+class _Local:
+    """The vehicle in the odometry frame, and the 2D map from world ENU into it, at one instant.
+
+    Args:
+        odometry: the estimator's odometry-frame state; fused: the world ENU state at the same time. The
+            two differ by a heading rotation and a translation (the fused rotation is the odometry's turned
+            about world up), so the 2D part of ``T_world_odom`` is exact.
+    """
+
+    def __init__(self, odometry: NavState, fused: NavState) -> None:
+        T_odom, T_world = np.asarray(odometry.T_world_body), np.asarray(fused.T_world_body)
+        self.xy = T_odom[:2, 3].copy()
+        self.z = float(T_odom[2, 3])
+        self.yaw = float(np.arctan2(T_odom[1, 0], T_odom[0, 0]))
+        heading = float(np.arctan2(T_world[1, 0], T_world[0, 0])) - self.yaw
+        self.R_world_odom_2d = np.array(
+            [[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]]
+        )
+        self._t_world_odom = T_world[:2, 3] - self.R_world_odom_2d @ self.xy
+
+    def from_world(self, xy_world_m: np.ndarray) -> np.ndarray:
+        """World ENU x, y (m) -> odometry-frame x, y (m)."""
+        return self.R_world_odom_2d.T @ (np.asarray(xy_world_m, dtype=float)[:2] - self._t_world_odom)
 
 
 class MissionRunner:
@@ -177,12 +210,13 @@ class MissionRunner:
         self.detector = detector
         self.truth = truth
         planner_config = self.config.planner.model_copy(update={"max_speed_mps": mission.speed_mps})
+        self.view = GridView(mapper.grid)
         if self.config.planner_kind == "bug2":
             from mission.bug2 import Bug2
 
-            self.planner = Bug2(GridView(mapper.grid), planner_config)
+            self.planner = Bug2(self.view, planner_config)
         elif self.config.planner_kind == "tangent_bug":
-            self.planner = TangentBug(GridView(mapper.grid), planner_config)
+            self.planner = TangentBug(self.view, planner_config)
         else:
             kind = self.config.planner_kind
             raise ValueError(f"planner_kind must be 'tangent_bug' or 'bug2', got {kind!r}")
@@ -196,21 +230,22 @@ class MissionRunner:
         )
         self.log = FlightLog()
         self.state: NavState | None = None
+        self.odometry: NavState | None = None  # the same instant in the odometry frame (map, planner)
         self._ready_since: float | None = None
         self._goal: np.ndarray | None = None
         self._goal_status = "active"
         self._hold_xy: np.ndarray | None = None
         self._ground_z = 0.0
         self._ground_xy: np.ndarray | None = None
-        self._yaw = 0.0
         self._last_t_s: float | None = None
         self._phase = Phase.IDLE
 
     # ------------------------------------------------------------------------------------- sensing
-    def _ground_height(self, xy: np.ndarray, speed_mps: float) -> float:
+    def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float) -> float:
         """Terrain height the altitude is held above, from the mapper's ground plane, slope-limited.
 
-        The plane is read ``speed / kp_altitude`` ahead along the heading (at most ``ground_lookahead_m``):
+        ``xy`` and ``yaw`` are the vehicle's in the odometry frame, where the map is. The plane is read
+        ``speed / kp_altitude`` ahead along the heading (at most ``ground_lookahead_m``):
         the altitude loop lags a climb of ``slope * speed`` by ``slope * speed / kp``, and reading the terrain
         that far ahead cancels the lag, so the vehicle holds its height above the ground under it on slopes
         (a reading farther ahead, or the higher of several, flies it high on every climb, into the canopies).
@@ -226,7 +261,7 @@ class MissionRunner:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
             if abs(n[2]) > np.cos(np.radians(c.max_ground_tilt_deg)):
                 lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
-                p = xy + lookahead * np.array([np.cos(self._yaw), np.sin(self._yaw)])
+                p = xy + lookahead * np.array([np.cos(yaw), np.sin(yaw)])
                 z = -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
                 if np.isfinite(z):
                     limit = c.max_terrain_slope * moved
@@ -242,12 +277,14 @@ class MissionRunner:
             if state is None:
                 continue
             self.state = state
+            self.odometry = getattr(self.estimator, "odometry_state", None) or state
             self.log.estimated.append(state)
+            self.log.odometry.append(self.odometry)
             if self.truth is not None:
                 self.log.truth.append(self.truth())
             if isinstance(message, StereoFrame) and state.status in (NavStatus.OK, NavStatus.DEGRADED):
-                if state.position_world_m[2] - self._ground_z > 0.8:  # not the ground under the gear
-                    update = self.mapper.update(message, state.T_world_body)
+                if self.odometry.position_world_m[2] - self._ground_z > 0.8:  # not the gear's ground
+                    update = self.mapper.update(message, self.odometry.T_world_body)
                     self.log.map_updates += int(update.applied)
                 self.detector(message, state)
 
@@ -266,11 +303,12 @@ class MissionRunner:
             return self.machine.phase
         xy = state.position_world_m[:2]
         yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
-        self._yaw = yaw
+        local = _Local(self.odometry, state)
         speed = float(np.linalg.norm(np.asarray(state.velocity_world_mps, dtype=float)[:2]))
-        ground = self._ground_height(xy, speed if np.isfinite(speed) else 0.0)
+        ground = self._ground_height(local.xy, local.yaw, speed if np.isfinite(speed) else 0.0)
         self.log.ground_estimate.append((t_s, ground))
-        height = float(state.position_world_m[2] - ground)
+        height = local.z - ground
+        self.view.set_vehicle_z(local.z)
         if self.machine.phase is Phase.IDLE:
             usable = state.status in (NavStatus.OK, NavStatus.DEGRADED)
             self._ready_since = (self._ready_since or t_s) if usable else None
@@ -284,7 +322,7 @@ class MissionRunner:
         command = self.machine.update(inputs)
         self._announce(command.phase)
         t0 = time.perf_counter()
-        setpoint = self._setpoint(command, xy, yaw, height, dt)
+        setpoint = self._setpoint(command, xy, yaw, height, dt, local)
         self.log.planner_ms.append(1000 * (time.perf_counter() - t0))
         self.vehicle.send(setpoint)
         self.log.phases.append(command.phase.value)
@@ -309,21 +347,22 @@ class MissionRunner:
             self._hold_xy = xy.copy()
         return np.clip(self.config.hold_gain * (self._hold_xy - xy), -0.5, 0.5)
 
-    def _setpoint(self, command, xy, yaw, height, dt) -> VelocitySetpoint:
+    def _setpoint(self, command, xy, yaw, height, dt, local: _Local) -> VelocitySetpoint:
         c = self.config
         target_height = self.mission.altitude_agl_m
         if command.action is Action.NAVIGATE:
             goal = command.goal_xy
             if self._goal is None or not np.allclose(goal, self._goal):
                 self._goal = goal.copy()
-                self.planner.set_goal(goal, xy)
-            plan = self.planner.step(xy)
+                self.planner.set_goal(local.from_world(goal), local.xy)
+            plan = self.planner.step(local.xy)
             self._goal_status = plan.status.value
             if plan.status is PlanStatus.UNREACHABLE:
                 index = command.waypoint_index if command.waypoint_index is not None else -1
                 self.log.unreachable.append((index, plan.reason))
             self._hold_xy = None
-            return self.follower.update(plan.direction_xy, plan.speed_mps, target_height - height, dt, yaw)
+            direction = local.R_world_odom_2d @ np.asarray(plan.direction_xy, dtype=float)
+            return self.follower.update(direction, plan.speed_mps, target_height - height, dt, yaw)
         self._goal = None
         self._goal_status = "active"
         if command.action is Action.CLIMB:

@@ -154,3 +154,49 @@ def test_terrain_following_holds_the_height_over_a_slope_and_not_above_it():
     assert np.all(np.abs(height[cruise] - 3.0) < 0.35)
     # Over home the slope ahead does not lift the take-off: nothing under the vehicle changed.
     assert true[phases == "takeoff", 2].max() < 3.0 + 0.1
+
+
+class OdometryAndFused:
+    """The estimator's two outputs: an odometry frame turned by 10° from world ENU (the map is in it) and a
+    fused world estimate that jumps 0.6 m north at t = 6 s (a GPS correction)."""
+
+    heading = np.radians(10.0)
+
+    def __init__(self, vehicle) -> None:
+        self.vehicle = vehicle
+        self.odometry_state = None
+
+    def to_odometry(self, xyz):
+        c, s = np.cos(self.heading), np.sin(self.heading)
+        return np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) @ np.asarray(xyz)
+
+    def process(self, message):
+        yaw = self.vehicle.yaw
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:3, 3] = self.vehicle.position + (np.array([0.0, 0.6, 0.0]) if message.t_ns > 6e9 else 0.0)
+        T_odom = np.eye(4)
+        T_odom[:3, :3] = self.to_odometry(T[:3, :3])
+        T_odom[:3, 3] = self.to_odometry(self.vehicle.position)
+        velocity = self.vehicle.velocity
+        self.odometry_state = NavState(message.t_ns, T_odom, self.to_odometry(velocity))
+        return NavState(message.t_ns, T, velocity)
+
+
+def test_the_map_and_planner_work_in_the_odometry_frame_and_goals_are_carried_into_it():
+    vehicle = KinematicVehicle()
+    estimator = OdometryAndFused(vehicle)
+    runner = _runner(vehicle, estimator)  # the wall at x = 6 m, |y| < 2 m in the map's (odometry) frame
+    trail = []
+    poll = vehicle.poll
+    vehicle.poll = lambda: (trail.append(vehicle.position.copy()), poll())[1]
+    log = runner.run()
+    assert runner.machine.phase is Phase.DONE and runner.machine.results[0].status == "reached"
+    # Where the vehicle really went, in the map's frame: round the wall with the inflation kept, although the
+    # fused estimate jumped 0.6 m and the map is turned 10° from world ENU (1 m at the wall).
+    path = np.array([estimator.to_odometry(p) for p in trail])
+    near_wall = path[np.abs(path[:, 0] - 6.1) < 0.9]
+    assert len(near_wall) and np.all(np.abs(near_wall[:, 1]) > 2.0 + 0.6 - 0.3)
+    # The waypoint is reached in world ENU, by the fused estimate.
+    fused = np.array([s.position_world_m[:2] for s in log.estimated])
+    assert np.min(np.linalg.norm(fused - [12.0, 0.0], axis=1)) < 0.7
