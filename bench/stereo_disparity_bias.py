@@ -5,7 +5,9 @@ For FAST corners of each frame, the "motion" disparity is ``fx * B / z`` with ``
 corner's KLT track 2 and 4 frames ahead and the ground-truth poses (tracks with > 15 px parallax only). A
 constant offset across matchers points at the calibration or the ground truth rather than the matcher; the
 split by image column shows how much of the mean is a left/right asymmetry (a yaw error of the ground-truth
-motion, or a focal-length difference between the cameras, would look like that).
+motion, or a focal-length difference between the cameras, would look like that). The ground-truth motion's
+direction does disagree with the images by a few mrad (``bench/kitti_gt_consistency.py``), so the "motion"
+disparity is not an independent reference at the 0.1 px level.
 """
 
 from __future__ import annotations
