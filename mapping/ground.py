@@ -57,6 +57,10 @@ class GroundConfig(BaseModel):
     ransac_attempts: int = Field(3, ge=1, description="RANSAC tries when too steep planes win")
     min_inliers: int = Field(150, ge=3)
     max_slope_deg: float = Field(35.0, gt=0.0, lt=90.0)
+    max_below_fraction: float = Field(
+        0.15, gt=0.0, le=1.0, description="a plane with more of the region far below it is not ground"
+    )
+    far_below_m: float = Field(1.0, gt=0.0, description="'far below' for max_below_fraction, metres")
     refit_every_frames: int = Field(5, ge=1)
     refit_attitude_change_deg: float = Field(5.0, gt=0.0)
     track_distance_m: float = Field(0.3, gt=0.0, description="points this near the old plane refine it")
@@ -206,7 +210,8 @@ class GroundSegmenter:
             return None, True
         if candidates.size > c.sample_points:
             candidates = self._rng.choice(candidates, c.sample_points, replace=False)
-        sample = (points[candidates].astype(np.float64) - camera) @ R  # camera frame
+        world = points[candidates].astype(np.float64)
+        sample = (world - camera) @ R  # camera frame
         needed = c.min_inliers * min(1.0, candidates.size / c.sample_points)
         for _ in range(c.ransac_attempts):
             seed = int(self._rng.integers(0, 2**31 - 1))
@@ -215,14 +220,25 @@ class GroundSegmenter:
             )
             if len(inliers) < needed:
                 return None, True
-            if plane.tilt_deg() <= c.max_slope_deg and self._origin_above(plane, camera):
+            if (
+                plane.tilt_deg() <= c.max_slope_deg
+                and self._origin_above(plane, camera)
+                and self._nothing_below(plane, world)
+            ):
                 self._frames_since_fit = 0
                 self._R_fit = R.copy()
                 return plane, True
             keep = np.ones(len(sample), bool)
             keep[inliers] = False
-            sample = sample[keep]
+            sample, world = sample[keep], world[keep]
         return None, True
+
+    def _nothing_below(self, plane: GroundPlane, region_world_m: np.ndarray) -> bool:
+        """False when much of the expected-ground region lies far below the plane: then the plane is on
+        canopy tops (flying down a slope, the tops of the trees below are nearer and denser than the ground
+        seen between them), and taking it for the ground lifts the terrain estimate into the canopy."""
+        below = plane.distance_m(region_world_m) < -self.config.far_below_m
+        return float(np.mean(below)) <= self.config.max_below_fraction
 
     @staticmethod
     def _origin_above(plane: GroundPlane, camera_world_m: np.ndarray) -> bool:

@@ -158,3 +158,24 @@ def test_plane_found_through_pixel_locked_disparities():
     camera_height = float(result.plane.distance_m(np.array([[0.0, 0.0, 2.5]], np.float32))[0])
     assert abs(camera_height - 2.5) < 0.15
     assert result.is_ground.mean() > 0.97
+
+
+def test_canopy_tops_with_the_ground_seen_far_below_them_are_not_the_ground():
+    """Down a slope: tree tops 1.5 m below the camera, dense and near; the ground 4 m lower between them."""
+    rng = np.random.default_rng(3)
+    level = np.array([0.0, 0.0, 1.0])
+    canopy = _plane_points(rng, level, -4.5, n=3000)  # tops at z = 4.5
+    ground = _plane_points(rng, level, -0.5, n=1200)  # ground at z = 0.5, 22 % of the region
+    points = np.vstack([canopy, ground])
+    seg = GroundSegmenter(GroundConfig(), focal_baseline_px_m=19.2)
+    result = seg.segment(points, points[:, 0].copy(), _camera_pose(z=6.0))
+    assert result.plane is not None
+    assert abs(float(result.plane.distance_m(np.array([[5.0, 0.0, 0.5]]))[0])) < 0.2  # the real ground
+    assert not result.is_ground[: len(canopy)].any()
+    # With the ground hidden (a closed canopy) the tops are all there is to fit, and are taken.
+    hidden = GroundSegmenter(GroundConfig(), focal_baseline_px_m=19.2).segment(
+        canopy, canopy[:, 0].copy(), _camera_pose(z=6.0)
+    )
+    assert (
+        hidden.plane is not None and abs(float(hidden.plane.distance_m(np.array([[5.0, 0.0, 4.5]]))[0])) < 0.2
+    )
