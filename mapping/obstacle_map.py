@@ -6,6 +6,8 @@ Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings, a
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
 ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
 ends a free-space ray (with heights: a ray clears only what it passed through, not a canopy above it).
+With ``flight_band_m``, points that near the vehicle's height are obstacles whatever the ground segmentation
+says, and are mapped even in a frame without a ground plane (a steep descent where no plane holds).
 
 Degraded modes (nothing is written where nothing trustworthy was seen): a non-finite or non-rigid pose, a
 frame with no valid disparity, or a frame where no ground plane can be found (no ground in view, a steeply
@@ -57,6 +59,11 @@ class ObstacleMapperConfig(BaseModel):
         None, gt=0.0, description="obstacle hits only from points whose expected depth error is below this"
     )
     disparity_noise_px: float = Field(0.15, gt=0.0, description="matcher's disparity noise, matched px")
+    flight_band_m: float | None = Field(
+        None,
+        ge=0.0,
+        description="points this near the vehicle height are obstacles, ground or not",
+    )
     voxel_size_m: float = Field(0.1, gt=0.0)
     max_cloud_points: int = Field(500_000, ge=1000)
     max_points: int = Field(15_000, ge=100, description="disparity pixels are thinned to about this many")
@@ -147,20 +154,34 @@ class ObstacleMapper:
         t0 = time.perf_counter()
         ground = self.ground.segment(points_world, camera_points.points_cam_m[:, 2], T_world_cam)
         timings["ground"] = 1000 * (time.perf_counter() - t0)
-        if ground.plane is None:
-            return MapUpdate(False, "no ground plane", len(camera_points), timings_ms=timings)
         t0 = time.perf_counter()
-        ceiling = T_world_body[2, 3] + c.max_obstacle_above_vehicle_m
-        obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
-        obstacle &= points_world[:, 2] <= ceiling
-        observed = ground.is_ground | obstacle
+        # What is at the vehicle's own height is in its way, whether or not a ground plane was found and
+        # whatever the plane says (a plane fitted on canopy tops calls the canopy ground).
+        band = np.zeros(len(points_world), bool)
+        if c.flight_band_m is not None:
+            band = np.abs(points_world[:, 2] - T_world_body[2, 3]) <= c.flight_band_m
+        if ground.plane is None and not band.any():
+            return MapUpdate(False, "no ground plane", len(camera_points), timings_ms=timings)
+        if ground.plane is None:
+            obstacle, observed = band.copy(), band
+        else:
+            ceiling = T_world_body[2, 3] + c.max_obstacle_above_vehicle_m
+            obstacle = ~ground.is_ground & (ground.height_m >= c.min_obstacle_height_m)
+            obstacle &= points_world[:, 2] <= ceiling
+            obstacle |= band
+            observed = ground.is_ground | obstacle
         obstacle &= camera_points.points_cam_m[:, 2] <= self.obstacle_range_m
         self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
         timings["grid"] = 1000 * (time.perf_counter() - t0)
         if obstacle.any():
             self._pending.append(points_world[obstacle])
         return MapUpdate(
-            True, "", len(camera_points), int(ground.is_ground.sum()), int(obstacle.sum()), timings
+            True,
+            "" if ground.plane is not None else "no ground plane: the flight band only",
+            len(camera_points),
+            int(ground.is_ground.sum()),
+            int(obstacle.sum()),
+            timings,
         )
 
     def point_cloud(self) -> o3d.geometry.PointCloud:

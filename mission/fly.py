@@ -153,6 +153,7 @@ def run(
         occupancy=OccupancyConfig(vehicle_radius_m=inflation),
         max_obstacle_above_vehicle_m=3.0,
         max_obstacle_depth_error_m=0.3,
+        flight_band_m=inflation,  # the A* reference's envelope round the vehicle
     )
     runner_config = runner_config or RunnerConfig()
 

@@ -161,3 +161,41 @@ def test_a_depth_error_limit_keeps_far_points_out_of_the_obstacles_but_not_out_o
     free_xy = np.stack([corner[0] + (cols + 0.5) * r, corner[1] + (rows + 0.5) * r], axis=1)
     reach = np.min(np.linalg.norm(free_xy[:, None, :] - np.array([T[:2, 3] for T in poses])[None], axis=2), 1)
     assert np.max(reach) > mapper.obstacle_range_m + 3.0
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("failure", ["all ground", "no plane"])
+def test_the_flight_band_maps_what_is_at_the_vehicle_height_when_the_ground_segmentation_fails(
+    scene, failure
+):
+    """A ground plane fitted on canopy tops calls everything ground; a steep descent can leave no plane."""
+    from mapping.ground import GroundPlane, GroundResult
+    from mapping.obstacle_map import ObstacleMapperConfig
+
+    world, cam, poses, frames = scene
+
+    def failed(points, depth, T_world_cam):
+        n = len(points)
+        if failure == "no plane":
+            return GroundResult(np.zeros(n, bool), np.full(n, np.nan, np.float32), None, True)
+        return GroundResult(
+            np.ones(n, bool), np.zeros(n, np.float32), GroundPlane(np.array([0, 0, 1.0]), 0.0), True
+        )
+
+    mapped = {}
+    for band in (None, 0.65):
+        mapper = ObstacleMapper(cam.rig, ObstacleMapperConfig(flight_band_m=band))
+        mapper.ground.segment = failed
+        updates = [mapper.update(f, T) for f, T in zip(frames, poses, strict=True)]
+        mapped[band] = (mapper, updates)
+    blind, _ = mapped[None]
+    assert blind.grid.occupied_mask(blind.grid.to_array()[0]).sum() == 0  # the failure hides every tree
+    mapper, updates = mapped[0.65]
+    assert all(u.applied for u in updates)
+    points = np.asarray(mapper.point_cloud().points)
+    heights = [T[2, 3] for T in poses]  # 2.5 m above the terrain under each pose
+    assert len(points) and np.all(points[:, 2] >= min(heights) - 0.65 - 0.05)  # 0.05: the voxel centroids
+    assert np.all(points[:, 2] <= max(heights) + 0.65 + 0.05)
+    near = [o for o in world.obstacles() if o.kind == "tree" and np.hypot(*o.position_world_m[:2]) < 10.0]
+    for tree in near:
+        assert mapper.grid.distance_to_obstacle(*tree.position_world_m[:2], 5.0) < 0.35 + 0.75
