@@ -294,7 +294,7 @@ def _heights(log, sim):
     t_ground = np.array([t for t, _ in log.ground_estimate])
     ground = np.array([g for _, g in log.ground_estimate])
     t = np.array([s.t_ns * 1e-9 for s in log.estimated])
-    est_z = np.array([s.position_world_m[2] for s in log.estimated])
+    est_z = np.array([s.position_world_m[2] for s in log.odometry])  # the frame the terrain is held in
     true = np.array([s.position_world_m for s in log.truth])
     believed = est_z - np.interp(t, t_ground, ground)
     actual = true[:, 2] - np.array([sim.world.terrain_height_m(x, y) for x, y in true[:, :2]])
