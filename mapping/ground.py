@@ -214,6 +214,8 @@ class GroundSegmenter:
         sample = (world - camera) @ R  # camera frame
         needed = c.min_inliers * min(1.0, candidates.size / c.sample_points)
         for _ in range(c.ransac_attempts):
+            if len(sample) < max(3, needed):  # every point was the last plane's inlier
+                return None, True
             seed = int(self._rng.integers(0, 2**31 - 1))
             plane, inliers = _ransac_inliers(
                 sample, self.focal_baseline_px_m, T_world_cam, c.ransac_distance_px, c.ransac_iterations, seed

@@ -179,3 +179,14 @@ def test_canopy_tops_with_the_ground_seen_far_below_them_are_not_the_ground():
     assert (
         hidden.plane is not None and abs(float(hidden.plane.distance_m(np.array([[5.0, 0.0, 4.5]]))[0])) < 0.2
     )
+
+
+def test_a_rejected_plane_that_holds_every_point_leaves_no_plane_and_no_error():
+    """Open3D raises on fewer than three points: the retry without the rejected plane's inliers must stop."""
+    rng = np.random.default_rng(5)
+    xy = rng.uniform([2, -8], [10, 8], (600, 2))  # all in the expected-ground region
+    points = np.column_stack([xy, 3.0 - xy[:, 0]]).astype(np.float32)  # 45°, steeper than max_slope_deg
+    result = GroundSegmenter(GroundConfig(), focal_baseline_px_m=19.2).segment(
+        points, points[:, 0].copy(), _camera_pose(z=2.5)
+    )
+    assert result.plane is None and not result.is_ground.any()
