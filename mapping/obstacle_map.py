@@ -100,10 +100,10 @@ class ObstacleMapper:
         self.rig = rig
         self.config = config or ObstacleMapperConfig()
         self.matcher = StereoMatcher(self.config.disparity)
-        scale = 1.0 / self.config.disparity.downscale
-        self.ground = GroundSegmenter(self.config.ground, rig.cam0.fx_px * scale * rig.baseline_m)
+        focal_baseline_px_m = rig.cam0.fx_px / self.config.disparity.downscale * rig.baseline_m  # matched px
+        self.ground = GroundSegmenter(self.config.ground, focal_baseline_px_m)
         self.grid = OccupancyGrid(self.config.occupancy)
-        self.obstacle_range_m = self._obstacle_range_m(rig.cam0.fx_px * scale * rig.baseline_m)
+        self.obstacle_range_m = self._obstacle_range_m(focal_baseline_px_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
         self.last_disparity: np.ndarray | None = None

@@ -297,14 +297,18 @@ class OccupancyGrid:
             view = self._tile(key, create=True)[tile_index]
             view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
 
-    def _low_window(self, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-        """The kept lowest obstacle z over a (rows, cols) region with corner cell ``lo`` (inf: none)."""
-        out = np.full(shape, np.inf, np.float32)
+    def _gather(self, store: dict, lo: np.ndarray, shape: tuple[int, int], fill: float) -> np.ndarray:
+        """A (rows, cols) region with corner cell ``lo`` copied out of tiles ``store`` (``fill``: none)."""
+        out = np.full(shape, fill, np.float32)
         for key, part_index, tile_index in self._tile_parts(lo, shape):
-            tile = self._low.get(key)
+            tile = store.get(key)
             if tile is not None:
                 out[part_index] = tile[tile_index]
         return out
+
+    def _low_window(self, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """The kept lowest obstacle z over a (rows, cols) region with corner cell ``lo`` (inf: none)."""
+        return self._gather(self._low, lo, shape, np.inf)
 
     def _forget_low(self, lo: np.ndarray, mask: np.ndarray) -> None:
         """Cells of ``mask`` that are no longer obstacles forget their kept height (a new hit sets it)."""
@@ -382,26 +386,17 @@ class OccupancyGrid:
             raise OSError(f"could not write {path}")
 
     # ---------------------------------------------------------------------------------------- queries
-    def _window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """Log-odds of the square around (x, y) (0 where unknown) and the world x, y of its corner."""
-        r = self.config.resolution_m
-        margin = radius_m + self.config.vehicle_radius_m + r
+    def _window_cells(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, tuple[int, int]]:
+        """Corner cell and (rows, cols) shape of the square around (x, y), with the inflation margin."""
+        margin = radius_m + self.config.vehicle_radius_m + self.config.resolution_m
         lo = self._cells([x_m - margin, y_m - margin])
         hi = self._cells([x_m + margin, y_m + margin]) + 1
-        window = np.zeros((hi[1] - lo[1], hi[0] - lo[0]), np.float32)
-        n = self.config.tile_cells
-        for kx in range(lo[0] // n, hi[0] // n + 1):
-            for ky in range(lo[1] // n, hi[1] // n + 1):
-                tile = self._tiles.get((kx, ky))
-                if tile is None:
-                    continue
-                x0, y0 = max(kx * n, lo[0]), max(ky * n, lo[1])
-                x1, y1 = min((kx + 1) * n, hi[0]), min((ky + 1) * n, hi[1])
-                if x1 > x0 and y1 > y0:
-                    window[y0 - lo[1] : y1 - lo[1], x0 - lo[0] : x1 - lo[0]] = tile[
-                        y0 - ky * n : y1 - ky * n, x0 - kx * n : x1 - kx * n
-                    ]
-        return window, lo.astype(float) * r
+        return lo, (int(hi[1] - lo[1]), int(hi[0] - lo[0]))
+
+    def _window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """Log-odds of the square around (x, y) (0 where unknown) and the world x, y of its corner."""
+        lo, shape = self._window_cells(x_m, y_m, radius_m)
+        return self._gather(self._tiles, lo, shape, 0.0), lo.astype(float) * self.config.resolution_m
 
     def obstacle_window(
         self, x_m: float, y_m: float, radius_m: float, ceiling_z_m: float | None = None
@@ -413,13 +408,12 @@ class OccupancyGrid:
             ceiling_z_m: world z; cells whose kept lowest obstacle z lies above it (a canopy above the flight
                 level) are left out. None: every occupied cell counts, as do cells mapped without heights.
         """
-        window, corner = self._window(x_m, y_m, radius_m)
-        occupied = self.occupied_mask(window)
+        lo, shape = self._window_cells(x_m, y_m, radius_m)
+        occupied = self.occupied_mask(self._gather(self._tiles, lo, shape, 0.0))
         if ceiling_z_m is not None and self._low and occupied.any():
-            lo = self._cells(corner + 0.5 * self.config.resolution_m)
-            low = self._low_window(lo, window.shape)
+            low = self._low_window(lo, shape)
             occupied &= ~(np.isfinite(low) & (low > ceiling_z_m))
-        return self._inflate(occupied), corner
+        return self._inflate(occupied), lo.astype(float) * self.config.resolution_m
 
     def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
         """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""

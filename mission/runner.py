@@ -180,7 +180,8 @@ class MissionRunner:
 
     Args:
         vehicle: the vehicle link.
-        estimator: a :class:`mapping.estimator.Estimator` (anything with ``process(msg) -> NavState | None``).
+        estimator: a :class:`mapping.estimator.Estimator` (anything with ``process(msg) -> NavState | None``;
+            without an ``odometry_state`` the map and planner work in the frame of ``process``'s output).
         mapper: the :class:`ObstacleMapper` whose grid the planner flies on.
         mission: the mission (altitude, speed, failsafes).
         waypoints_xy_m: (N, 2) survey waypoints, ENU.
