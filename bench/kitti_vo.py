@@ -49,20 +49,24 @@ def main() -> None:
         for _ in range(args.runs):
             summary = run(args.dataset, output, use_imu=False, progress=False)
             timings.append(summary.ms_per_frame_median)
-        result = evaluate(read_tum(output).to_nav_states(), open_dataset(args.dataset).ground_truth())
+        estimate = read_tum(output).to_nav_states()
     dataset = open_dataset(args.dataset)
+    result = evaluate(estimate, dataset.ground_truth())
+    # The split and the path ratio of the same replayed trajectory as the drift (its cam0 poses; the
+    # replay's world is the first body frame, which the first-pose alignment removes).
+    T_body_cam0 = StereoOdometry(dataset.rig).rig.cam0.T_body_cam
+    poses = np.array([state.T_world_body @ T_body_cam0 for state in estimate])
     frames = list(dataset.stereo_frames())
-    cpu_ms, poses = [], []
+    cpu_ms = []
     for _ in range(args.runs):
         odometry = StereoOdometry(dataset.rig)
         for frame in frames:
             start = time.process_time()
             odometry.process(frame)
             cpu_ms.append(1000.0 * (time.process_time() - start))
-            poses.append(odometry.T_world_cam0)
     reference = np.array(dataset.poses_T_world_cam0())
-    length_ratio = path_length_m(np.array(poses[: len(frames)])) / path_length_m(reference)
-    along_m, lateral_m, vertical_m = end_point_error_parts(np.array(poses[: len(frames)]), reference)
+    length_ratio = path_length_m(poses) / path_length_m(reference)
+    along_m, lateral_m, vertical_m = end_point_error_parts(poses, reference)
     print(f"dataset: {args.dataset} ({result.matched} frames, {result.path_length_m:.1f} m)")
     print(f"end-point drift: {result.drift_percent:.3f} % of distance (target <= 0.4 %)")
     print(f"path length: {length_ratio:.4f} x ground truth")
