@@ -30,7 +30,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from kitti_gt_consistency import direction_mrad
+from kitti_gt_consistency import direction_mrad, error_contributions
 from kitti_vo import end_point_error_parts
 
 from mapping.datasets import open_dataset
@@ -191,12 +191,18 @@ def main() -> None:
     print(f"{args.dataset.name}: {len(frames)} frames, {path_length_m(truth):.1f} m; one OpenCV thread")
     print(
         "end-point error (m) along-track / lateral (first camera x) / vertical (first camera y, down); step "
-        "direction minus truth: median x/z, y/z (mrad); median PnP inliers; median CPU s/frame"
+        "direction minus truth: median x/z, y/z (mrad); the vertical error's parts from the step directions "
+        "and from the rotation (m, kitti_gt_consistency.error_contributions); median PnP inliers; median CPU "
+        "s/frame"
     )
-    print(f"{'variant':40s} drift %  path/truth  along  lateral vertical  x/z    y/z  inliers  CPU s")
+    print(
+        f"{'variant':40s} drift %  path/truth  along  lateral vertical  x/z    y/z   v.dir  v.rot  inliers"
+        "  CPU s"
+    )
     for variant in VARIANTS:
         poses, cpu_s, inliers = run_variant(frames, K, baseline_m, variant)
         along, lateral, vertical = end_point_error_parts(poses, truth)
+        contributions = error_contributions(poses, truth)
         direction = np.median(
             [
                 direction_mrad(invert_transform(poses[k]) @ poses[k + 1]) - direction_mrad(truth_steps[k])
@@ -208,7 +214,8 @@ def main() -> None:
             f"{variant.name:40s} {end_point_drift_percent(poses, truth):6.3f}  "
             f"{path_length_m(poses) / path_length_m(truth):9.4f}  "
             f"{along:+.3f}  {lateral:+.3f}  {vertical:+.3f}  "
-            f"{direction[0]:+.2f}  {direction[1]:+.2f}  {np.median(inliers):6.0f}  {np.median(cpu_s):.3f}"
+            f"{direction[0]:+.2f}  {direction[1]:+.2f}  {contributions['step direction'][2]:+.3f}  "
+            f"{contributions['rotation'][2]:+.3f}  {np.median(inliers):6.0f}  {np.median(cpu_s):.3f}"
         )
 
 

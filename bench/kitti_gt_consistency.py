@@ -13,7 +13,13 @@ checks that do not use the Sylvan stereo matcher, each compared with the ground 
   (``mapping.disparity.compute_disparity``); a car moves parallel to its road, so the angle of each motion out
   of that plane is near zero on average, for the right motion;
 - the VO path with every step rescaled to the ground-truth step length: its end-point drift is what remains
-  with a perfect scale (direction and rotation only).
+  with a perfect scale (direction and rotation only);
+- the end-point error split into what the step lengths, the step directions and the accumulated rotation
+  contribute (:func:`error_contributions`), for the VO and for the chain of essential-matrix motions given
+  the ground-truth step lengths (a trajectory from the left images alone, with a perfect scale).
+
+The VO trajectory is the one ``sylvan replay`` writes (``mapping.replay.vo_trajectory``, world = the first
+body frame), the one ``bench/kitti_vo.py`` scores.
 """
 
 from __future__ import annotations
@@ -33,6 +39,7 @@ from mapping.frames import invert_transform
 from mapping.odometry import StereoOdometry
 from mapping.paths import shared_data_dir
 from mapping.pointcloud import reproject_image
+from mapping.replay import vo_trajectory
 
 
 def essential_motion(image_a: np.ndarray, image_b: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -74,6 +81,44 @@ def direction_mrad(T_a_b: np.ndarray) -> np.ndarray:
     return 1000.0 * t[:2] / t[2]
 
 
+def error_contributions(estimate: np.ndarray, reference: np.ndarray) -> dict[str, np.ndarray]:
+    """The end-point error of first-pose-aligned cam0 poses (N, 4, 4), split by its cause, metres.
+
+    With steps ``T_k = inv(P_k) P_{k+1}`` (rotation ``R_k`` of pose ``k``, step translation ``t_k``), the end
+    point is ``sum_k R_k t_k``, so its error is exactly the sum of: "step length" (each estimated step's
+    length error along the true step), "step direction" (the rest of the step translation error), both
+    rotated by the true ``R_k``, and "rotation" (``(R_k_est - R_k_true) t_k_est``: the accumulated rotation
+    error). Each is a vector ``[along, lateral, vertical]`` as in ``kitti_vo.end_point_error_parts``:
+    along the reference's start-to-end direction, then the first camera's x (right) and y (down).
+    """
+    estimate = np.array([invert_transform(estimate[0]) @ T for T in estimate])
+    reference = np.array([invert_transform(reference[0]) @ T for T in reference])
+    parts = {"step length": np.zeros(3), "step direction": np.zeros(3), "rotation": np.zeros(3)}
+    for k in range(len(reference) - 1):
+        t_est = (invert_transform(estimate[k]) @ estimate[k + 1])[:3, 3]
+        t_true = (invert_transform(reference[k]) @ reference[k + 1])[:3, 3]
+        unit = t_true / np.linalg.norm(t_true)
+        length_error = (np.linalg.norm(t_est) - np.linalg.norm(t_true)) * unit
+        R_true = reference[k, :3, :3]
+        parts["step length"] += R_true @ length_error
+        parts["step direction"] += R_true @ (t_est - t_true - length_error)
+        parts["rotation"] += (estimate[k, :3, :3] - R_true) @ t_est
+    direction = reference[-1, :3, 3] / np.linalg.norm(reference[-1, :3, 3])
+    split = {}
+    for name, error in parts.items():
+        along = float(error @ direction)
+        rest = error - along * direction
+        split[name] = np.array([along, rest[0], rest[1]])
+    return split
+
+
+def print_contributions(name: str, estimate: np.ndarray, reference: np.ndarray) -> None:
+    """One line: the drift and :func:`error_contributions` of ``estimate``."""
+    parts = error_contributions(estimate, reference)
+    text = "; ".join(f"{key} {a:+.3f} {x:+.3f} {y:+.3f}" for key, (a, x, y) in parts.items())
+    print(f"{name}: drift {end_point_drift_percent(estimate, reference):.3f} %; {text}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--dataset", type=Path, default=shared_data_dir() / "kitti-seq1")
@@ -83,14 +128,10 @@ def main() -> None:
     frames = list(dataset.stereo_frames())
     truth = np.array(dataset.poses_T_world_cam0())
     K = dataset.rig.cam0.K
-    odometry = StereoOdometry(dataset.rig)
-    vo = []
-    for frame in frames:
-        odometry.process(frame)
-        vo.append(odometry.T_world_cam0)
-    vo = np.array(vo)
+    T_body_cam0 = StereoOdometry(dataset.rig).rig.cam0.T_body_cam
+    vo = np.array([state.T_world_body @ T_body_cam0 for state in vo_trajectory(dataset)])
     direction, rotation, out_of_road = [], [], []
-    rescaled = [np.eye(4)]
+    rescaled, essential_chain = [np.eye(4)], [np.eye(4)]
     for k in range(len(frames) - 1):
         steps = {
             "truth": invert_transform(truth[k]) @ truth[k + 1],
@@ -111,9 +152,10 @@ def main() -> None:
                 for n in ("truth", "vo")
             ]
         )
-        step = steps["vo"].copy()
-        step[:3, 3] *= np.linalg.norm(steps["truth"][:3, 3]) / np.linalg.norm(step[:3, 3])
-        rescaled.append(rescaled[-1] @ step)
+        for chain, name in ((rescaled, "vo"), (essential_chain, "essential")):
+            step = steps[name].copy()
+            step[:3, 3] *= np.linalg.norm(steps["truth"][:3, 3]) / np.linalg.norm(step[:3, 3])
+            chain.append(chain[-1] @ step)
     direction, rotation, out_of_road = np.array(direction), 1000.0 * np.array(rotation), np.array(out_of_road)
     print(f"{args.dataset.name}: {len(frames)} frames")
     for i, name in enumerate(("5-point essential matrix", "Sylvan VO")):
@@ -133,6 +175,9 @@ def main() -> None:
         f"end-point drift: Sylvan VO {end_point_drift_percent(vo, truth):.3f} %, with every step rescaled to "
         f"the ground-truth length {end_point_drift_percent(rescaled, truth):.3f} %"
     )
+    print("end-point error by cause, m (along-track, lateral x, vertical y down):")
+    print_contributions("  Sylvan VO", vo, truth)
+    print_contributions("  essential matrix, true step lengths", np.array(essential_chain), truth)
 
 
 if __name__ == "__main__":
