@@ -12,7 +12,9 @@ was ever given, so this is the plainest one: per frame ``k``
 
 Variants, all reported (none is picked as "the" figure): the disparity with SGBM's 1/16 px sub-pixel
 precision or rounded to whole pixels, and the PnP answer of RANSAC alone, refined by
-``cv2.solvePnPRefineLM`` or by ``cv2.solvePnP`` (iterative, from the RANSAC guess) on the inliers.
+``cv2.solvePnPRefineLM`` or by ``cv2.solvePnP`` (iterative, from the RANSAC guess) on the inliers (OpenCV's
+``solvePnPRansac`` already ends with an iterative fit to its inliers, so these change nothing printed), a
+stricter RANSAC, a forward-backward KLT check, a depth cut, a larger SGBM block and OpenCV's defaults.
 
 Scored on the same data with the same metric as ``bench/kitti_vo.py`` (end-point drift % of distance after
 aligning the first poses, its along-track / lateral / vertical split, path length / truth), plus the median
