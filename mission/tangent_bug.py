@@ -16,6 +16,10 @@ heading for) at ``follow_distance_m``, tracking ``d_followed`` (the smallest goa
 point sensed while following) and ``d_reach`` (the smallest goal distance of any point of the visible free
 space). It leaves as soon as ``d_reach < d_followed``.
 
+A goal that the map shows blocked, with free space within the goal tolerance of it (a waypoint at the edge
+of an inflated canopy or trunk), is visited from that edge: the planner steers for the nearest free point
+instead (:meth:`TangentBug.aim`), and the goal counts as reached once the vehicle is within the tolerance.
+
 Unreachable goals: a goal inside an obstacle (:class:`BlockedGoal`: blocked for ``blocked_goal_cycles``
 scans in a row while the vehicle stands at the edge of the blocking region next to the goal), a full
 loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
@@ -62,6 +66,10 @@ class TangentBugConfig(BaseModel):
     )
 
 
+VISIT_INSET_M = 0.06  # how far past the edge of the blocked region the visit point lies (half a ray step)
+VISIT_SLACK_M = 0.1  # how close the vehicle must still come to the visit point to be within the tolerance
+
+
 class Mode(enum.Enum):
     MOTION_TO_GOAL = "motion_to_goal"
     BOUNDARY_FOLLOWING = "boundary_following"
@@ -96,15 +104,20 @@ def _unit(angle_rad: float) -> np.ndarray:
     return np.array([np.cos(angle_rad), np.sin(angle_rad)])
 
 
-def speed_limit(config: TangentBugConfig, free_m: float, d_goal_m: float) -> float:
+def speed_limit(
+    config: TangentBugConfig, free_m: float, d_goal_m: float, goal_in_view: bool = False
+) -> float:
     """The most speed (m/s) that can still stop 0.3 m before the obstacle ``free_m`` ahead and slow down to
     ``arrival_speed_mps`` at the goal tolerance, braking at ``brake_accel_mps2``.
 
     Braking into each waypoint keeps the corners of a survey tight: at full speed the vehicle would overshoot
-    a 90-degree corner by about v^2 / 2a (1.3 m at 2 m/s) and fly the way back.
+    a 90-degree corner by about v^2 / 2a (1.3 m at 2 m/s) and fly the way back. With ``goal_in_view`` (the
+    ray to the goal is free up to it) the vehicle may stop at the goal itself, however close the obstacle
+    beyond it: a goal visited from the edge of an inflation lies right before one.
     """
     a = config.brake_accel_mps2
-    obstacle = np.sqrt(2.0 * a * max(0.0, free_m - 0.3))
+    stop_m = max(free_m - 0.3, d_goal_m) if goal_in_view else free_m - 0.3
+    obstacle = np.sqrt(2.0 * a * max(0.0, stop_m))
     goal = np.sqrt(config.arrival_speed_mps**2 + 2.0 * a * max(0.0, d_goal_m - config.goal_tolerance_m))
     return float(min(config.max_speed_mps, obstacle, goal))
 
@@ -170,6 +183,7 @@ class TangentBug:
         self._reset_goal_state()
 
     def _reset_goal_state(self) -> None:
+        self._aim_xy = self.goal_xy
         self.mode = Mode.MOTION_TO_GOAL
         self.status = PlanStatus.ACTIVE
         self.reason = ""
@@ -219,7 +233,10 @@ class TangentBug:
             return self._done()
         if self._path_m > self._budget_m:
             return self._give_up(f"path budget {self._budget_m:.0f} m exhausted")
-        if self._blocked_goal.update(x, self.goal_xy, d_goal):
+        self._aim_xy = self.aim()
+        to_goal = self._aim_xy - x
+        d_goal = float(np.linalg.norm(to_goal))
+        if self._blocked_goal.update(x, self._aim_xy, d_goal):
             return self._give_up("goal lies inside an obstacle")
 
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
@@ -231,6 +248,24 @@ class TangentBug:
             return self._motion_to_goal(x, d_goal, headings, ranges)
         return self._boundary_following(x, d_goal, headings, ranges)
 
+    def aim(self) -> np.ndarray:
+        """Where the planner steers (world ENU x, y): the goal, or its visit point when the map blocks it.
+
+        The visit point is the nearest free point of the map, a little inside the free side, when it lies
+        within the goal tolerance less ``VISIT_SLACK_M`` (the vehicle must still come that close to it).
+        """
+        goal = self.goal_xy
+        if not self.view.blocked(*goal):
+            return goal
+        tolerance = self.config.goal_tolerance_m
+        exits = self.view.exit_distances(goal[0], goal[1], self._offsets, tolerance)
+        k = int(np.argmin(exits))
+        distance = float(exits[k]) + VISIT_INSET_M
+        if distance > tolerance - VISIT_SLACK_M:
+            return goal
+        point = goal + distance * _unit(self._offsets[k])
+        return goal if self.view.blocked(*point) else point
+
     def _done(self) -> PlanStep:
         return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
 
@@ -240,15 +275,16 @@ class TangentBug:
         logger.info("goal %s unreachable: %s", np.round(self.goal_xy, 2).tolist(), reason)
         return self._done()
 
-    def _speed(self, free_m: float, d_goal: float) -> float:
-        return speed_limit(self.config, free_m, d_goal)
+    def _speed(self, free_m: float, d_goal: float, goal_in_view: bool = False) -> float:
+        return speed_limit(self.config, free_m, d_goal, goal_in_view)
 
     # ------------------------------------------------------------------------------- motion to goal
     def _motion_to_goal(self, x, d_goal, headings, ranges) -> PlanStep:
         c = self.config
         if ranges[0] >= min(d_goal, c.sensing_range_m) - 1e-6:
             self._h_min = min(self._h_min, d_goal)
-            return PlanStep(_unit(headings[0]), self._speed(ranges[0], d_goal), PlanStatus.ACTIVE, self.mode)
+            speed = self._speed(ranges[0], d_goal, goal_in_view=ranges[0] >= d_goal - 1e-6)
+            return PlanStep(_unit(headings[0]), speed, PlanStatus.ACTIVE, self.mode)
         best = self._best_tangent(x, headings, ranges)
         if best is None:
             # No tangent point in view (a pocket): go round on the side with more free space.
@@ -289,7 +325,7 @@ class TangentBug:
                 continue  # no room beyond the edge
             distance = min(ranges[aim], ranges[near] + c.jump_m)
             point = x + distance * _unit(headings[aim])
-            h = distance + float(np.linalg.norm(self.goal_xy - point))
+            h = distance + float(np.linalg.norm(self._aim_xy - point))
             if best is None or h < best[0]:
                 best = (h, int(aim), side)
         return best
@@ -302,10 +338,10 @@ class TangentBug:
         self._follow_left_start = False
         self._d_followed = np.inf
         self._winding_rad = 0.0
-        self._last_bearing = float(np.arctan2(*(x - self.goal_xy)[::-1]))
+        self._last_bearing = float(np.arctan2(*(x - self._aim_xy)[::-1]))
         logger.debug("boundary following (side %+d) from %s", side, np.round(x, 2).tolist())
         return self._boundary_following(
-            x, float(np.linalg.norm(self.goal_xy - x)), headings, ranges, may_leave=False
+            x, float(np.linalg.norm(self._aim_xy - x)), headings, ranges, may_leave=False
         )
 
     def _followed_segment(self, ranges: np.ndarray, hit: np.ndarray) -> np.ndarray:
@@ -332,17 +368,17 @@ class TangentBug:
             segment = self._followed_segment(ranges, hit)
             points = x + ranges[segment, None] * directions[segment]
             self._d_followed = min(
-                self._d_followed, float(np.min(np.linalg.norm(points - self.goal_xy, axis=1)))
+                self._d_followed, float(np.min(np.linalg.norm(points - self._aim_xy, axis=1)))
             )
         # d_reach: the closest point of the visible free space to the goal.
-        along = np.clip(directions @ (self.goal_xy - x), 0.0, ranges)
-        d_reach = float(np.min(np.linalg.norm(x + along[:, None] * directions - self.goal_xy, axis=1)))
+        along = np.clip(directions @ (self._aim_xy - x), 0.0, ranges)
+        d_reach = float(np.min(np.linalg.norm(x + along[:, None] * directions - self._aim_xy, axis=1)))
         if may_leave and d_reach < self._d_followed - 1e-6:
             self.mode = Mode.MOTION_TO_GOAL
             self._h_min = np.inf
             return self._motion_to_goal(x, d_goal, headings, ranges)
         # Winding round the goal once while following one boundary: that boundary encloses the goal.
-        bearing = float(np.arctan2(*(x - self.goal_xy)[::-1]))
+        bearing = float(np.arctan2(*(x - self._aim_xy)[::-1]))
         self._winding_rad += float(np.angle(np.exp(1j * (bearing - self._last_bearing))))
         self._last_bearing = bearing
         if abs(self._winding_rad) > 2.0 * np.pi + 0.2:

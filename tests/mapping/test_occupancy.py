@@ -64,6 +64,27 @@ def test_inflation_by_vehicle_radius():
     assert grid.ray_cast(0.0, 0.0, 0.0, 10.0) == pytest.approx(4.4, abs=0.3)
 
 
+def test_inflation_is_the_configured_margin_round_a_trunk_surface():
+    # Trunks of 0.15-2 m radius at random offsets to the cells, hit densely on their surface: the blocked
+    # band round them is the 0.6 m radius to within the 0.25 m cells, not a cell and more beyond it.
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        centre, radius = rng.uniform(4.0, 4.25, 2), rng.uniform(0.15, 2.0)
+        grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+        bearing = np.linspace(0.0, 2.0 * np.pi, 600, endpoint=False)
+        surface = centre + radius * np.column_stack([np.cos(bearing), np.sin(bearing)])
+        for _ in range(3):
+            grid.update(np.zeros(2), surface, np.zeros((0, 2)))
+        mask, corner = grid.obstacle_window(*centre, radius + 2.0)
+        queries = centre + rng.uniform(-radius - 1.5, radius + 1.5, (4000, 2))
+        cells = np.floor((queries - corner) / grid.config.resolution_m).astype(int)
+        blocked = mask[cells[:, 1], cells[:, 0]]
+        clearance = np.linalg.norm(queries - centre, axis=1) - radius
+        outside = clearance > 0.0
+        assert clearance[outside & ~blocked].min() >= 0.6 - 0.1
+        assert clearance[outside & blocked].max() <= 0.6 + 0.3
+
+
 def test_memory_is_bounded_over_a_long_survey():
     grid = OccupancyGrid(OccupancyConfig(tile_cells=16, max_tiles=30))
     for x in np.arange(0.0, 2000.0, 10.0):

@@ -42,10 +42,11 @@ def enclosed_goal() -> MaskView:
     return view
 
 
-def fly(planner, start, goal, dt=0.1, max_steps=4000, observe=None):
+def fly(planner, start, goal, dt=0.1, max_steps=4000, observe=None, min_speed_mps=0.05):
     """Moves a point along the planner's direction at its speed; returns (final PlanStep, path (N, 2)).
 
-    ``observe(x)``, when given, runs before every planner step (the map being updated from ``x``).
+    ``observe(x)``, when given, runs before every planner step (the map being updated from ``x``). The
+    point moves at least ``min_speed_mps`` (0: exactly the planner's speed, which may stall it).
     """
     x = np.asarray(start, dtype=float)
     planner.set_goal(goal, x)
@@ -56,7 +57,7 @@ def fly(planner, start, goal, dt=0.1, max_steps=4000, observe=None):
         step = planner.step(x)
         if step.status.value != "active":
             return step, np.array(path)
-        x = x + step.direction_xy * max(step.speed_mps, 0.05) * dt
+        x = x + step.direction_xy * max(step.speed_mps, min_speed_mps) * dt
         path.append(x.copy())
     return step, np.array(path)
 

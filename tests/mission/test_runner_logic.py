@@ -98,8 +98,10 @@ def test_nominal_flight_on_the_estimate_goes_round_the_wall(planner_kind):
     estimated = np.array([s.position_world_m for s in log.estimated])
     # The estimate reached the waypoint; the vehicle itself is off by the estimator's error, as expected.
     assert np.min(np.linalg.norm(estimated[:, :2] - [12.0, 0.0], axis=1)) < 0.7
-    near_wall = estimated[np.abs(estimated[:, 0] - 6.1) < 0.9]
-    assert np.all(np.abs(near_wall[:, 1]) > 2.0 + 0.6 - 0.3)
+    # Clear of the wall (cells x 6.0-6.25 m, |y| < 2 m) by the 0.6 m inflation, less the grid's 0.25 m cells.
+    outside = np.maximum(np.stack([6.0 - estimated[:, 0], estimated[:, 0] - 6.25], axis=1).max(axis=1), 0.0)
+    beyond = np.maximum(np.abs(estimated[:, 1]) - 2.0, 0.0)
+    assert np.min(np.hypot(outside, beyond)) > 0.6 - 0.1
     assert np.linalg.norm(estimated[-1, :2]) < 1.0  # came home
     with pytest.raises(ValueError, match="planner_kind"):
         _runner(vehicle, EstimateOf(vehicle), planner_kind="dijkstra")

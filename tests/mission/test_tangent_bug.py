@@ -70,6 +70,19 @@ def test_goal_inside_solid_obstacle_is_unreachable():
     assert not min_clearance_blocked(view, path)
 
 
+@pytest.mark.parametrize("goal", [(6.0, 0.45), (6.45, 0.0), (6.0, 0.25)], ids=["beside", "far side", "deep"])
+def test_goal_just_inside_an_inflation_is_visited_from_its_edge(goal):
+    # A trunk of 0.3 m grown by 0.35 m: the goals lie 0.2 m (0.4 m for "deep") inside the inflation, so
+    # free space is within the 0.6 m goal tolerance of them (on the far side of the trunk for the second).
+    view = MaskView.from_discs(np.array([[6.0, 0.0]]), np.array([0.3]), 0.35, (-20, 20, -20, 20), 0.05)
+    assert view.blocked(*goal)
+    planner = TangentBug(view)
+    step, path = fly(planner, (0.0, 0.0), goal, min_speed_mps=0.0)  # the planner's speed alone gets there
+    assert step.status is PlanStatus.REACHED, step.reason
+    assert np.hypot(*(path[-1] - goal)) <= planner.config.goal_tolerance_m
+    assert not min_clearance_blocked(view, path)
+
+
 def _false_blob_over_goal(goal, clear_within_m: float | None):
     """A grid with a stereo ghost over the goal (two frames of hits) and a flight that can clear it.
 
