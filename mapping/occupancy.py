@@ -34,6 +34,37 @@ from pydantic import BaseModel, ConfigDict, Field
 logger = logging.getLogger(__name__)
 
 
+def cast_rays(
+    mask: np.ndarray,
+    corner_xy_m: np.ndarray,
+    resolution_m: float,
+    x_m: float,
+    y_m: float,
+    headings_rad: np.ndarray,
+    max_range_m: float,
+    exit: bool = False,
+) -> np.ndarray:
+    """Ray casts on a boolean raster (rows = y, cols = x; cells outside it are free).
+
+    Rays are sampled every half cell, so a blocked cell is never stepped over. With ``exit`` the distance
+    is to the first FREE sample instead (the way out for a vehicle that finds itself inside an inflation).
+    """
+    headings = np.asarray(headings_rad, dtype=float).reshape(-1)
+    steps = np.arange(0.0, max_range_m + 1e-9, 0.5 * resolution_m)
+    xs = x_m + np.cos(headings)[:, None] * steps[None, :]
+    ys = y_m + np.sin(headings)[:, None] * steps[None, :]
+    cols = np.floor((xs - corner_xy_m[0]) / resolution_m).astype(np.int64)
+    rows = np.floor((ys - corner_xy_m[1]) / resolution_m).astype(np.int64)
+    inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
+    blocked = np.zeros(xs.shape, bool)
+    blocked[inside] = mask[rows[inside], cols[inside]]
+    if exit:
+        blocked = ~blocked
+    any_hit = blocked.any(axis=1)
+    first = np.argmax(blocked, axis=1)
+    return np.where(any_hit, steps[first], max_range_m)
+
+
 class OccupancyConfig(BaseModel):
     """Grid settings (metres, log-odds)."""
 
@@ -461,13 +492,4 @@ class OccupancyGrid:
         window, corner = self._window(x_m, y_m, max_range_m)
         mask = self.inflated_mask(window)
         r = self.config.resolution_m
-        distances = np.arange(0.0, max_range_m + 1e-9, 0.5 * r)
-        xs = x_m + np.cos(heading_rad) * distances
-        ys = y_m + np.sin(heading_rad) * distances
-        cols = np.floor((xs - corner[0]) / r).astype(int)
-        rows = np.floor((ys - corner[1]) / r).astype(int)
-        inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
-        blocked = np.zeros(len(distances), bool)
-        blocked[inside] = mask[rows[inside], cols[inside]]
-        hits = np.flatnonzero(blocked)
-        return float(distances[hits[0]]) if hits.size else float(max_range_m)
+        return float(cast_rays(mask, corner, r, x_m, y_m, np.array([heading_rad]), max_range_m)[0])

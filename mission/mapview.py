@@ -1,6 +1,6 @@
 """What the local planners see: range scans (ray casts) on an inflated obstacle mask, in world ENU metres.
 
-Two views share one vectorised ray caster:
+Two views share one vectorised ray caster (:func:`mapping.occupancy.cast_rays`):
 
 * :class:`GridView` wraps the estimated :class:`mapping.occupancy.OccupancyGrid` (the map the drone flies on):
   each scan extracts the square window around the vehicle once (at the vehicle's height: canopy above it
@@ -18,7 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
-from mapping.occupancy import OccupancyGrid
+from mapping.occupancy import OccupancyGrid, cast_rays
 
 
 class MapView(Protocol):
@@ -37,37 +37,6 @@ class MapView(Protocol):
     ) -> np.ndarray:
         """Distance (m) along each heading to the first free point (0 where (x, y) is free)."""
         ...
-
-
-def cast_rays(
-    mask: np.ndarray,
-    corner_xy_m: np.ndarray,
-    resolution_m: float,
-    x_m: float,
-    y_m: float,
-    headings_rad: np.ndarray,
-    max_range_m: float,
-    exit: bool = False,
-) -> np.ndarray:
-    """Ray casts on a boolean raster (rows = y, cols = x; cells outside it are free).
-
-    Rays are sampled every half cell, so a blocked cell is never stepped over. With ``exit`` the distance
-    is to the first FREE sample instead (the way out for a vehicle that finds itself inside an inflation).
-    """
-    headings = np.asarray(headings_rad, dtype=float).reshape(-1)
-    steps = np.arange(0.0, max_range_m + 1e-9, 0.5 * resolution_m)
-    xs = x_m + np.cos(headings)[:, None] * steps[None, :]
-    ys = y_m + np.sin(headings)[:, None] * steps[None, :]
-    cols = np.floor((xs - corner_xy_m[0]) / resolution_m).astype(np.int64)
-    rows = np.floor((ys - corner_xy_m[1]) / resolution_m).astype(np.int64)
-    inside = (rows >= 0) & (rows < mask.shape[0]) & (cols >= 0) & (cols < mask.shape[1])
-    blocked = np.zeros(xs.shape, bool)
-    blocked[inside] = mask[rows[inside], cols[inside]]
-    if exit:
-        blocked = ~blocked
-    any_hit = blocked.any(axis=1)
-    first = np.argmax(blocked, axis=1)
-    return np.where(any_hit, steps[first], max_range_m)
 
 
 class MaskView:
