@@ -69,13 +69,19 @@ class Station:
         key_file: Path | None = None, max_pages: int | None = None,
     ) -> None:  # fmt: skip
         self.store = StationStore(db, max_pages=max_pages)
+        self.transport: UdpTransport | None = None
         try:
             key = station_key(self.store, key_file)
+            host, port = parse_http(http)  # before any socket is bound: a bad address leaves none open
             self.transport = UdpTransport(parse_udp_url(link))
             self.receiver = StationReceiver(self.store, key, mtu_bytes=self.transport.mtu_bytes)
-            host, port = parse_http(http)
-            self.http = make_server(host, port, create_app(self.store), threaded=True)
+            try:
+                self.http = make_server(host, port, create_app(self.store), threaded=True)
+            except SystemExit:  # werkzeug exits the process when it cannot bind; a flight must go on
+                raise OSError(f"--http {host}:{port}: cannot listen there (address in use?)") from None
         except BaseException:
+            if self.transport is not None:
+                self.transport.close()
             self.store.close()
             raise
         self.http_address = self.http.server_address[:2]

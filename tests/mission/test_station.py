@@ -224,6 +224,25 @@ def test_bad_addresses_and_newer_schema(tmp_path, station_db):  # noqa: F811
         Station(tmp_path / "a.db", http="127.0.0.1:0", link="tcp:127.0.0.1:5")
     with pytest.raises(ValueError, match="--http"):
         Station(tmp_path / "b.db", http="nonsense", link="udp:127.0.0.1:0")
+    # An HTTP port that is taken fails after the link socket was bound: that socket is closed again.
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_STREAM) as taken,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe,
+    ):
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        probe.bind(("127.0.0.1", 0))
+        udp_port = probe.getsockname()[1]
+        probe.close()
+        with pytest.raises(OSError, match="--http") as failed:
+            Station(
+                tmp_path / "c.db",
+                http=f"127.0.0.1:{taken.getsockname()[1]}",
+                link=f"udp:127.0.0.1:{udp_port}",
+            )
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as again:
+            again.bind(("127.0.0.1", udp_port))  # raises if the station left it bound
+        del failed  # (its traceback holds the station: the port is checked while it lives)
     store = StationStore(station_db)
     store.add_species("sp-1", "Gentiana lutea")
     store.conn.execute("UPDATE schema_version SET version = 7")  # as a newer Sylvan would leave it
