@@ -1,4 +1,5 @@
-"""Detector latency on one CPU thread: median ms per 320x320 frame (letterbox + network + NMS), and params.
+"""Detector latency on one CPU thread: median ms per 320x320 frame (letterbox + network + NMS + the crop
+network on each candidate), the crop network per box, and params (detector + crop network).
 
 Usage: ``.venv/bin/python bench/detector_latency.py [--repeats 50] [--weights PATH]``. Prints the figures;
 the last line is ``latency_ms=<median> p90_ms=<p90> params=<n>``. Timings on a shared machine are noisy:
@@ -40,10 +41,18 @@ def main() -> None:
     full_ms, net_ms = np.array(full) * 1e3, np.array(net) * 1e3
     print(f"model {detector.version}, 1 thread, {args.repeats} runs")
     print(f"network only: median {np.median(net_ms):.1f} ms")
-    print(
-        f"latency_ms={np.median(full_ms):.1f} p90_ms={np.quantile(full_ms, 0.9):.1f} "
-        f"params={count_parameters(detector.model)}"
-    )
+    params = count_parameters(detector.model)
+    if detector.embedder is not None:
+        params += count_parameters(detector.embedder.model)
+        for n in (1, 8):
+            boxes = np.array([[20.0 + 30 * k, 40.0, 44.0 + 30 * k, 70.0] for k in range(n)])
+            times = []
+            for _ in range(args.repeats):
+                t = time.perf_counter()
+                detector.embedder.embed(frame, boxes)
+                times.append(time.perf_counter() - t)
+            print(f"crop network, {n} box(es): median {np.median(times) * 1e3:.2f} ms")
+    print(f"latency_ms={np.median(full_ms):.1f} p90_ms={np.quantile(full_ms, 0.9):.1f} params={params}")
 
 
 if __name__ == "__main__":

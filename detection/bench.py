@@ -1,19 +1,21 @@
 """``sylvan bench detection --seeds A-B``: the shipped detector and catalogue check on never-trained worlds.
 
 Renders ``views`` labelled views of each test world (all species, the held-out ``NOVEL_SPECIES`` included),
-runs the shipped detector and the shipped catalogue, and prints, on its LAST line::
+runs the shipped detector with its crop network (``detection.crops``) and the shipped catalogue, and prints,
+on its LAST line::
 
     map50=<mAP@0.5, catalogue species> novelty_auroc=<AUROC, chosen method> latency_ms=<median, 1 thread>
 
 Earlier lines give recall at 5-20 m, the AUROC of every open-set score, the georeferencing error at 10 m
 (sim stereo pair, SGBM depth) and the parameter count. mAP: every detection takes the species of its nearest
-prototype, score = objectness x species probability; boxes of novel species and don't-care boxes (far or
+prototype, score = detector score (objectness x the crop network's specimen probability) x species
+probability; boxes of novel species and don't-care boxes (far or
 mostly hidden specimens) are ignore regions, as COCO's crowd boxes. Seeds the shipped detector was trained
 or calibrated on are refused.
 
 The shipped catalogue (``detection/weights/catalogue.sqlite``) is rebuilt by :func:`build_reference_catalogue`
 (``python -m detection.bench --build-catalogue``): reference crops rendered in training worlds, embeddings by
-the shipped detector, thresholds calibrated on validation worlds.
+the shipped detector's crop network, thresholds calibrated on validation worlds.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import numpy as np
 import torch
 
 from detection.catalogue import Catalogue
+from detection.crops import default_crop_weights_path, load_crop_checkpoint
 from detection.dataset import (
     NOVEL_SPECIES,
     RenderConfig,
@@ -232,12 +235,15 @@ def run(
     catalogue_path: Path | None = None,
     method: str | None = None,
     georeference: bool = True,
+    crop_weights: Path | None = None,
 ) -> dict:
     """Runs the detection bench; returns the figures (see the module docstring)."""
     weights = Path(weights or default_weights_path())
     _, ckpt = load_checkpoint(weights)
+    _, crop_ckpt = load_crop_checkpoint(crop_weights or default_crop_weights_path())
     trained = set(ckpt.get("train_seeds", [])) | set(REFERENCE_SEEDS) | set(CALIBRATION_SEEDS)
-    if not ckpt.get("train_seeds"):
+    trained |= set(crop_ckpt.get("train_seeds", []))
+    if not ckpt.get("train_seeds") or not crop_ckpt.get("train_seeds"):
         trained |= {s for s in seeds if split_for_seed(s) == "train"}
     refused = sorted(set(seeds) & trained)
     if refused:
@@ -245,7 +251,7 @@ def run(
             f"seeds {refused[:10]} were used to train or calibrate the shipped detector; "
             "bench on others (e.g. 10000-10004)"
         )
-    detector = SpeciesDetector.load(weights)
+    detector = SpeciesDetector.load(weights, crop_weights)
     with Catalogue.open(catalogue_path or default_catalogue_path(), create=False) as catalogue:
         checker = NoveltyChecker.from_catalogue(catalogue, detector.version, method or "distance")
     if not checker.species_ids:
@@ -302,7 +308,8 @@ def run(
         "novelty_method": checker.method,
         "num_known_detections": len(open_scores["distance"][0]),
         "num_novel_detections": len(open_scores["distance"][1]),
-        "params": count_parameters(detector.model),
+        "params": count_parameters(detector.model)
+        + (count_parameters(detector.embedder.model) if detector.embedder else 0),
         "model_version": detector.version,
     }
     figures["novelty_auroc"] = figures["auroc"][checker.method]
@@ -345,6 +352,7 @@ def add_bench_subcommand(bench_subparsers) -> None:
     parser.add_argument("--seeds", default="10000-10004", help="world seeds, 'A-B' or 'A,B,C'")
     parser.add_argument("--views", type=int, default=40, help="views per world")
     parser.add_argument("--weights", type=Path, default=None)
+    parser.add_argument("--crop-weights", type=Path, default=None, help="crop network (default: shipped)")
     parser.add_argument("--catalogue", type=Path, default=None)
     parser.add_argument("--method", choices=METHODS, default=None)
     parser.add_argument("--no-georeference", action="store_true")
@@ -365,6 +373,7 @@ def _main(args: argparse.Namespace) -> int:
         args.catalogue,
         args.method,
         not args.no_georeference,
+        args.crop_weights,
     )
     for line in format_figures(figures):
         print(line)

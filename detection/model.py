@@ -18,6 +18,7 @@ import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -25,6 +26,9 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
+
+if TYPE_CHECKING:
+    from detection.crops import CropEmbedder
 
 CHECKPOINT_FORMAT = "sylvan-detector"
 MODEL_VERSION = 1  # bump when the architecture or the output convention changes
@@ -150,14 +154,18 @@ class Detector(nn.Module):
 
 @functools.lru_cache(maxsize=16)
 def grid_points(height_px: int, width_px: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Centres (P, 2) (x, y px) and strides (P,) of the head points for an input size (cached: read only)."""
+    """Centres (P, 2) (x, y px) and strides (P,) of the head points for an input size (cached: read only).
+
+    Made outside inference mode even when first asked for inside it, so the cached tensors serve training too.
+    """
     centres, strides = [], []
-    for s in STRIDES:
-        h, w = math.ceil(height_px / s), math.ceil(width_px / s)
-        ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
-        centres.append(torch.stack([(xs.flatten() + 0.5) * s, (ys.flatten() + 0.5) * s], 1))
-        strides.append(torch.full((h * w,), float(s)))
-    return torch.cat(centres).float(), torch.cat(strides)
+    with torch.inference_mode(False):
+        for s in STRIDES:
+            h, w = math.ceil(height_px / s), math.ceil(width_px / s)
+            ys, xs = torch.meshgrid(torch.arange(h), torch.arange(w), indexing="ij")
+            centres.append(torch.stack([(xs.flatten() + 0.5) * s, (ys.flatten() + 0.5) * s], 1))
+            strides.append(torch.full((h * w,), float(s)))
+        return torch.cat(centres).float(), torch.cat(strides)
 
 
 def decode_boxes(box: torch.Tensor, centres: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
@@ -289,26 +297,58 @@ def postprocess(
 class SpeciesDetector:
     """The detector ready for inference: loads a checkpoint, letterboxes, runs, decodes, NMS.
 
+    With a crop network (:class:`detection.crops.CropEmbedder`), every box of objectness at least
+    ``score_threshold`` is looked at again from its crop: its embedding and species logits come from the
+    crop network, and its score becomes objectness x the crop network's specimen probability (false
+    detections on trunks, canopy and terrain drop out), its box the crop network's refinement, and NMS runs
+    again on the refined boxes. Without one, all come from the detector's head.
+
     Args:
         model: a :class:`Detector` (put in eval mode here).
-        score_threshold: minimum objectness probability kept.
+        score_threshold: minimum score kept (objectness, or objectness x specimen probability).
         iou_threshold: NMS IoU.
+        embedder: the crop network, or None.
     """
 
-    def __init__(self, model: Detector, score_threshold: float = 0.3, iou_threshold: float = 0.5) -> None:
+    def __init__(
+        self,
+        model: Detector,
+        score_threshold: float = 0.3,
+        iou_threshold: float = 0.5,
+        embedder: CropEmbedder | None = None,
+    ) -> None:
         self.model = model.eval()
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
+        self.embedder = embedder
         self.version = model_version_string(model)
+        if embedder is not None:
+            self.version += f"+{embedder.version}"
 
     @classmethod
-    def load(cls, path: Path | str | None = None, **kwargs) -> SpeciesDetector:
-        """Loads a checkpoint (default: the shipped ``detection/weights/detector.pt``)."""
-        return cls(load_checkpoint(path or default_weights_path())[0], **kwargs)
+    def load(
+        cls,
+        path: Path | str | None = None,
+        crop_weights: Path | str | None = None,
+        crop_net: bool = True,
+        **kwargs,
+    ) -> SpeciesDetector:
+        """Loads a checkpoint (default: the shipped ``detection/weights/detector.pt``) and, with ``crop_net``,
+        the crop network (default: the shipped ``detection/weights/crop_net.pt``)."""
+        from detection.crops import CropEmbedder
+
+        embedder = CropEmbedder.load(crop_weights) if crop_net else None
+        return cls(load_checkpoint(path or default_weights_path())[0], embedder=embedder, **kwargs)
 
     @property
     def class_names(self) -> tuple[str, ...]:
-        return self.model.config.class_names
+        """The training species, in the order of :attr:`Detections.logits`."""
+        return self.embedder.config.class_names if self.embedder else self.model.config.class_names
+
+    @property
+    def embedding_dim(self) -> int:
+        """Width of :attr:`Detections.embeddings`."""
+        return self.embedder.config.embedding_dim if self.embedder else self.model.config.embedding_dim
 
     @torch.inference_mode()
     def detect(self, images_rgb: list[np.ndarray]) -> list[Detections]:
@@ -316,9 +356,26 @@ class SpeciesDetector:
         px = self.model.config.input_px
         prepared = [letterbox(im, px) for im in images_rgb]
         out = self.model(to_tensor([im for im, _ in prepared]))
-        return postprocess(
+        results = postprocess(
             out, (px, px), [lb for _, lb in prepared], self.score_threshold, self.iou_threshold
         )
+        if self.embedder is None:
+            return results
+        checked = []
+        for image, dets in zip(images_rgb, results, strict=True):
+            crop = self.embedder.embed(check_image(image), dets.boxes_xyxy)
+            scores = dets.scores * crop.specimen
+            keep = nms(crop.boxes_xyxy, scores, self.score_threshold, self.iou_threshold)
+            checked.append(
+                Detections(
+                    crop.boxes_xyxy[keep].reshape(-1, 4),
+                    scores[keep].astype(np.float32),
+                    # Explicit widths: numpy cannot infer -1 for a frame without detections (size 0).
+                    crop.embeddings[keep].reshape(len(keep), crop.embeddings.shape[1]),
+                    crop.logits[keep].reshape(len(keep), crop.logits.shape[1]),
+                )
+            )
+        return checked
 
     def detect_one(self, image_rgb: np.ndarray) -> Detections:
         return self.detect([image_rgb])[0]
@@ -328,12 +385,17 @@ def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
 
 
-def model_version_string(model: Detector) -> str:
-    """``sylvan-det-v<MODEL_VERSION>-<8 hex of the weights>``: names the exact weights in each Sighting."""
+def weights_hash(model: nn.Module) -> str:
+    """8 hex digits of the SHA-256 of a module's weights (names the exact weights)."""
     h = hashlib.sha256()
     for tensor in model.state_dict().values():
         h.update(tensor.detach().cpu().numpy().tobytes())
-    return f"sylvan-det-v{MODEL_VERSION}-{h.hexdigest()[:8]}"
+    return h.hexdigest()[:8]
+
+
+def model_version_string(model: Detector) -> str:
+    """``sylvan-det-v<MODEL_VERSION>-<8 hex of the weights>``: names the exact weights in each Sighting."""
+    return f"sylvan-det-v{MODEL_VERSION}-{weights_hash(model)}"
 
 
 def default_weights_path() -> Path:

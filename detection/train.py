@@ -413,11 +413,13 @@ def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int |
 
     Renders the dataset (training worlds 0-49 without the validation seeds, 100 views each; validation worlds,
     40 views each), trains with the default :class:`TrainConfig` (seed 0), copies ``detector.pt`` into
-    ``detection/weights/`` and rebuilds ``catalogue.sqlite`` there (``detection.bench``).
+    ``detection/weights/``, mines crops with it and trains the crop network there (``crop_net.pt``,
+    :mod:`detection.train_crops`), and rebuilds ``catalogue.sqlite`` there (``detection.bench``).
     """
     from detection.bench import build_reference_catalogue
     from detection.dataset import RenderConfig, build_dataset, split_for_seed
     from detection.model import SpeciesDetector, default_weights_path
+    from detection.train_crops import train_shipped
 
     work_dir = Path(work_dir)
     weights_dir = Path(weights_dir) if weights_dir else default_weights_path().parent
@@ -443,7 +445,8 @@ def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int |
     extra.setdefault("steps", ckpt.get("step"))
     extra.setdefault("train_seeds", TrainingSet(data, "train", model.config.class_names).seeds)
     save_checkpoint(target, model, **extra)
-    build_reference_catalogue(weights_dir / "catalogue.sqlite", SpeciesDetector.load(target))
+    crop_weights = train_shipped(data, work_dir / "crops", target, weights_dir / "crop_net.pt")
+    build_reference_catalogue(weights_dir / "catalogue.sqlite", SpeciesDetector.load(target, crop_weights))
     return target
 
 

@@ -12,5 +12,5 @@ def test_no_detection_gives_empty_arrays():
     found = detector.detect_one(np.full((240, 320, 3), 90, np.uint8))
     assert len(found) == 0
     assert found.boxes_xyxy.shape == (0, 4)
-    assert found.embeddings.shape == (0, detector.model.config.embedding_dim)
+    assert found.embeddings.shape == (0, detector.embedding_dim)
     assert found.logits.shape == (0, len(detector.class_names))
