@@ -1,5 +1,6 @@
 """Detector latency on one CPU thread: median ms per 320x320 frame (letterbox + network + NMS + the crop
-network on each candidate), the crop network per box, and params (detector + crop network).
+network on each candidate) on a view of test world 10000, the crop network per box, and params (detector +
+crop network).
 
 Usage: ``.venv/bin/python bench/detector_latency.py [--repeats 50] [--weights PATH]``. Prints the figures;
 the last line is ``latency_ms=<median> p90_ms=<p90> params=<n>``. Timings on a shared machine are noisy:
@@ -12,9 +13,11 @@ import argparse
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 
+from detection.bench import render_views
 from detection.model import SpeciesDetector, count_parameters, to_tensor
 
 
@@ -25,9 +28,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     detector = SpeciesDetector.load(args.weights)
-    frame = np.random.default_rng(0).integers(0, 255, (320, 320, 3), dtype=np.uint8)
+    # A view of a test world (letterboxed size), as in flight; and a frame of noise, where the crop network
+    # checks its most boxes (``max_checked``).
+    _, view = next(render_views([10_000], 1))
+    frame = cv2.resize(view.image_rgb, (320, 320))
+    noise = np.random.default_rng(0).integers(0, 255, (320, 320, 3), dtype=np.uint8)
     x = to_tensor([frame])
-    full, net = [], []
+    full, net, worst = [], [], []
     with torch.inference_mode():
         for _ in range(5):
             detector.detect_one(frame)
@@ -38,9 +45,14 @@ def main() -> None:
             t = time.perf_counter()
             detector.model(x)
             net.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            detector.detect_one(noise)
+            worst.append(time.perf_counter() - t)
     full_ms, net_ms = np.array(full) * 1e3, np.array(net) * 1e3
     print(f"model {detector.version}, 1 thread, {args.repeats} runs")
     print(f"network only: median {np.median(net_ms):.1f} ms")
+    print(f"frame of noise: median {np.median(worst) * 1e3:.1f} ms")
+    print(f"test view: {len(detector.detect_one(frame))} detections")
     params = count_parameters(detector.model)
     if detector.embedder is not None:
         params += count_parameters(detector.embedder.model)

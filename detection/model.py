@@ -308,6 +308,8 @@ class SpeciesDetector:
         score_threshold: minimum score kept (objectness, or objectness x specimen probability).
         iou_threshold: NMS IoU.
         embedder: the crop network, or None.
+        max_checked: the crop network looks at this many boxes per image at most, the most confident ones
+            (its cost grows with them: a frame of noise passes hundreds of boxes).
     """
 
     def __init__(
@@ -316,11 +318,13 @@ class SpeciesDetector:
         score_threshold: float = 0.3,
         iou_threshold: float = 0.5,
         embedder: CropEmbedder | None = None,
+        max_checked: int = 32,
     ) -> None:
         self.model = model.eval()
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
         self.embedder = embedder
+        self.max_checked = max_checked
         self.version = model_version_string(model)
         if embedder is not None:
             self.version += f"+{embedder.version}"
@@ -363,8 +367,8 @@ class SpeciesDetector:
             return results
         checked = []
         for image, dets in zip(images_rgb, results, strict=True):
-            crop = self.embedder.embed(check_image(image), dets.boxes_xyxy)
-            scores = dets.scores * crop.specimen
+            crop = self.embedder.embed(check_image(image), dets.boxes_xyxy[: self.max_checked])
+            scores = dets.scores[: self.max_checked] * crop.specimen
             keep = nms(crop.boxes_xyxy, scores, self.score_threshold, self.iou_threshold)
             checked.append(
                 Detections(

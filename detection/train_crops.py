@@ -8,8 +8,9 @@ is stored as a ``patch_px`` square of ``PATCH_CONTEXT`` times the box's long sid
 training can jitter the box inside it.
 
 Training (:func:`run`): class-balanced batches (``background_fraction`` of background), random box scale and
-shift, flip, HSV jitter, blur, grey occlusion; cross-entropy of the cosine classifier; AdamW with a cosine
-schedule. Every draw of step k comes from ``default_rng([seed, k])``: the run is deterministic.
+shift, flip, HSV jitter, blur, grey occlusion; cross-entropy of the cosine classifier (with a CosFace margin)
+plus GIoU of the refined box; AdamW with a cosine schedule. Every draw of step k comes from
+``default_rng([seed, k])``: the run is deterministic.
 """
 
 from __future__ import annotations
@@ -65,6 +66,7 @@ class CropTrainConfig(BaseModel):
     positive_iou: float = Field(0.3, gt=0.0, le=1.0)  # detections this close to a labelled box: positives
     background_iou: float = Field(0.2, gt=0.0, le=1.0)  # detections under this to every box: background
     box_weight: float = Field(2.0, ge=0.0)
+    margin: float = Field(0.0, ge=0.0, lt=1.0)  # cosine margin of the training loss
     max_background_per_image: int = Field(4, ge=0)
     scale_range: tuple[float, float] = (0.8, 1.25)
     shift: float = Field(0.12, ge=0.0)  # box-centre jitter, fraction of the box long side
@@ -271,7 +273,9 @@ def run(
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(config, step)
         out = model(x)
-        loss = F.cross_entropy(out["logits"], y)
+        # CosFace margin: the true class's cosine must beat the others by ``margin`` (tighter clusters).
+        margin = config.margin * config.net.cosine_scale * F.one_hot(y, out["logits"].shape[1])
+        loss = F.cross_entropy(out["logits"] - margin, y)
         pos = torch.isfinite(t).all(1)
         if pos.any():
             loss = loss + config.box_weight * (1.0 - giou(xyxy(out["box"][pos]), xyxy(t[pos]))).mean()

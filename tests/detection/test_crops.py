@@ -150,3 +150,21 @@ def test_mined_crops_are_labelled(tiny_dataset):
 
     ious = box_iou(patch_box(crops.patches.shape[1]), crops.targets[positive])[0]
     assert np.median(ious) > 0.5
+
+
+def test_crop_net_checks_at_most_max_checked_boxes():
+    torch.manual_seed(0)
+    detector = Detector(
+        DetectorConfig(
+            widths=(4, 8, 8, 8, 8),
+            depths=(0, 0, 0, 0),
+            neck_channels=8,
+            embedding_dim=4,
+            class_names=("a", "b"),
+            input_px=96,
+        )
+    )
+    noise = np.random.default_rng(1).integers(0, 255, (96, 96, 3), dtype=np.uint8)
+    assert len(SpeciesDetector(detector, 0.0).detect_one(noise)) > 3
+    checked = SpeciesDetector(detector, 0.0, embedder=CropEmbedder(CropNet(TINY)), max_checked=3)
+    assert 0 < len(checked.detect_one(noise)) <= 3
