@@ -226,13 +226,12 @@ class TangentBug:
                 + self.config.max_path_slack_m
             )
         c = self.config
-        to_goal = self.goal_xy - x
-        d_goal = float(np.linalg.norm(to_goal))
-        if d_goal <= c.goal_tolerance_m:
+        if float(np.linalg.norm(self.goal_xy - x)) <= c.goal_tolerance_m:
             self.status = PlanStatus.REACHED
             return self._done()
         if self._path_m > self._budget_m:
             return self._give_up(f"path budget {self._budget_m:.0f} m exhausted")
+        # From here on "the goal" is what the planner steers for: the goal or its visit point.
         self._aim_xy = self.aim()
         to_goal = self._aim_xy - x
         d_goal = float(np.linalg.norm(to_goal))
