@@ -45,7 +45,7 @@ class CropNetConfig(BaseModel):
 
     crop_px: int = Field(48, ge=16)
     context: float = Field(1.5, ge=1.0)  # crop side / box long side
-    widths: tuple[int, int, int, int] = (24, 32, 64, 96)  # stride 1, 2, 4, 8
+    widths: tuple[int, int, int, int] = (16, 24, 48, 96)  # stride 1, 2, 4, 8
     embedding_dim: int = Field(64, ge=4)
     class_names: tuple[str, ...] = ()  # training species; BACKGROUND is the extra last class
     cosine_scale: float = Field(16.0, gt=0.0)
