@@ -116,16 +116,24 @@ def crop_box(image_rgb: np.ndarray, box_xyxy: np.ndarray, crop_px: int, context:
     """The square crop (crop_px, crop_px, 3) uint8 of ``context`` x the box's long side around its centre.
 
     Parts outside the image are grey (``PAD_VALUE``); shrinking uses area interpolation, enlarging bilinear.
+    Only the part inside the image is resized, so a huge box (a frame of noise) costs no more than the image.
     """
     cx, cy, n = window_of(box_xyxy, context)
     h, w = image_rgb.shape[:2]
     a0, b0 = round(cx - n / 2), round(cy - n / 2)
-    window = np.full((n, n, 3), PAD_VALUE, np.uint8)
+    out = np.full((crop_px, crop_px, 3), PAD_VALUE, np.uint8)
     sx0, sy0, sx1, sy1 = max(a0, 0), max(b0, 0), min(a0 + n, w), min(b0 + n, h)
-    if sx1 > sx0 and sy1 > sy0:
-        window[sy0 - b0 : sy1 - b0, sx0 - a0 : sx1 - a0] = image_rgb[sy0:sy1, sx0:sx1]
-    interpolation = cv2.INTER_AREA if n > crop_px else cv2.INTER_LINEAR
-    return cv2.resize(window, (crop_px, crop_px), interpolation=interpolation)
+    scale = crop_px / n
+    dx0, dy0 = round((sx0 - a0) * scale), round((sy0 - b0) * scale)
+    dx1, dy1 = round((sx1 - a0) * scale), round((sy1 - b0) * scale)
+    if dx1 > dx0 and dy1 > dy0:
+        interpolation = cv2.INTER_AREA if n > crop_px else cv2.INTER_LINEAR
+        out[dy0:dy1, dx0:dx1] = cv2.resize(
+            np.ascontiguousarray(image_rgb[sy0:sy1, sx0:sx1]),
+            (dx1 - dx0, dy1 - dy0),
+            interpolation=interpolation,
+        )
+    return out
 
 
 def crops_tensor(crops: list[np.ndarray]) -> torch.Tensor:
