@@ -19,7 +19,6 @@ prototypes and detections share one embedding geometry.
 
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +30,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from detection.model import PAD_VALUE, CheckpointError, ResBlock, conv_bn, weights_hash
+from detection.model import PAD_VALUE, ResBlock, conv_bn, load_checkpoint, save_checkpoint, weights_hash
 
 CROP_CHECKPOINT_FORMAT = "sylvan-crop-net"
 CROP_MODEL_VERSION = 1
@@ -205,21 +204,8 @@ def default_crop_weights_path() -> Path:
 
 
 def save_crop_checkpoint(path: Path, model: CropNet, **extra) -> None:
-    """Writes a crop-network checkpoint atomically (temporary file then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(
-        {
-            "format": CROP_CHECKPOINT_FORMAT,
-            "model_version": CROP_MODEL_VERSION,
-            "config": model.config.model_dump(mode="json"),
-            "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
-            **extra,
-        },
-        tmp,
-    )
-    tmp.replace(path)
+    """Writes a crop-network checkpoint atomically (:func:`detection.model.save_checkpoint`)."""
+    save_checkpoint(path, model, CROP_CHECKPOINT_FORMAT, CROP_MODEL_VERSION, **extra)
 
 
 def load_crop_checkpoint(path: Path | str) -> tuple[CropNet, dict]:
@@ -229,23 +215,10 @@ def load_crop_checkpoint(path: Path | str) -> tuple[CropNet, dict]:
         FileNotFoundError: no such file.
         CheckpointError: not a Sylvan crop-network checkpoint, another model version, or mismatched weights.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"crop network checkpoint {path} not found")
-    try:
-        data = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
-    except Exception as error:  # torch raises many types for garbage files
-        raise CheckpointError(f"{path} is not a torch checkpoint: {error}") from error
-    if not isinstance(data, dict) or data.get("format") != CROP_CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not a Sylvan crop network checkpoint")
-    if data.get("model_version") != CROP_MODEL_VERSION:
-        raise CheckpointError(
-            f"{path} holds crop network version {data.get('model_version')}, "
-            f"this code runs version {CROP_MODEL_VERSION}"
-        )
-    try:
-        model = CropNet(CropNetConfig.model_validate(data["config"]))
-        model.load_state_dict(data["state_dict"])
-    except Exception as error:
-        raise CheckpointError(f"{path}: weights do not match the recorded config: {error}") from error
-    return model.eval(), data
+    return load_checkpoint(
+        path,
+        CROP_CHECKPOINT_FORMAT,
+        CROP_MODEL_VERSION,
+        lambda config: CropNet(CropNetConfig.model_validate(config)),
+        "crop network",
+    )

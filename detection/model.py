@@ -406,52 +406,64 @@ def default_weights_path() -> Path:
     return Path(__file__).resolve().parent / "weights" / "detector.pt"
 
 
-def checkpoint_dict(model: Detector, **extra) -> dict:
+def checkpoint_dict(
+    model: nn.Module, fmt: str = CHECKPOINT_FORMAT, version: int = MODEL_VERSION, **extra
+) -> dict:
+    """The checkpoint of a model with a pydantic ``config``: format, version, config, weights, ``extra``."""
     return {
-        "format": CHECKPOINT_FORMAT,
-        "model_version": MODEL_VERSION,
+        "format": fmt,
+        "model_version": version,
         "config": model.config.model_dump(mode="json"),
         "state_dict": {k: v.detach().clone() for k, v in model.state_dict().items()},
         **extra,
     }
 
 
-def save_checkpoint(path: Path, model: Detector, **extra) -> None:
-    """Writes a checkpoint atomically (temporary file then rename)."""
+def save_checkpoint(
+    path: Path, model: nn.Module, fmt: str = CHECKPOINT_FORMAT, version: int = MODEL_VERSION, **extra
+) -> None:
+    """Writes a checkpoint atomically (temporary file then rename); the detector's by default."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(checkpoint_dict(model, **extra), tmp)
+    torch.save(checkpoint_dict(model, fmt, version, **extra), tmp)
     tmp.replace(path)
 
 
-def load_checkpoint(path: Path | str) -> tuple[Detector, dict]:
-    """Loads a detector checkpoint -> (model, the whole checkpoint dict).
+def load_checkpoint(
+    path: Path | str,
+    fmt: str = CHECKPOINT_FORMAT,
+    version: int = MODEL_VERSION,
+    build=lambda config: Detector(DetectorConfig.model_validate(config)),
+    what: str = "detector",
+) -> tuple[nn.Module, dict]:
+    """Loads a checkpoint -> (model, the whole checkpoint dict); the detector's by default.
+
+    Args:
+        fmt, version: the ``format`` and ``model_version`` the file must hold.
+        build: the recorded config -> an untrained model; what: the model's name in errors.
 
     Raises:
         FileNotFoundError: no such file.
-        CheckpointError: not a Sylvan detector checkpoint, another model version, or weights that do not fit.
+        CheckpointError: not a Sylvan checkpoint of that model, another model version, or weights that do
+            not fit.
     """
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"detector checkpoint {path} not found")
+        raise FileNotFoundError(f"{what} checkpoint {path} not found")
     try:
         data = torch.load(io.BytesIO(path.read_bytes()), map_location="cpu", weights_only=True)
     except Exception as error:  # torch raises many types for garbage files
         raise CheckpointError(f"{path} is not a torch checkpoint: {error}") from error
-    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(data, dict) or data.get("format") != fmt:
+        raise CheckpointError(f"{path} is not a Sylvan {what} checkpoint (format {fmt!r} expected)")
+    if data.get("model_version") != version:
         raise CheckpointError(
-            f"{path} is not a Sylvan detector checkpoint (format {CHECKPOINT_FORMAT!r} expected)"
-        )
-    if data.get("model_version") != MODEL_VERSION:
-        raise CheckpointError(
-            f"{path} holds model version {data.get('model_version')}, "
-            f"this code runs version {MODEL_VERSION}: "
-            "retrain or use matching code"
+            f"{path} holds {what} version {data.get('model_version')}, "
+            f"this code runs version {version}: retrain or use matching code"
         )
     try:
-        config = DetectorConfig.model_validate(data["config"])
-        model = Detector(config)
+        model = build(data["config"])
         model.load_state_dict(data["state_dict"])
     except Exception as error:
         raise CheckpointError(f"{path}: weights do not match the recorded config: {error}") from error

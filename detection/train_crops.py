@@ -1,11 +1,11 @@
 """Training the crop network (:mod:`detection.crops`) on crops cut from a rendered YOLO dataset (CPU).
 
 Mining (:func:`mine`): for every image of a split, the labelled boxes are positives of their species; the
-shipped detector is run at a low objectness threshold and each of its boxes with IoU >= 0.5 to a labelled box
-is a positive too (the detector's own localisation errors), each overlapping no labelled or don't-care box
-(IoU < 0.25) is a ``background`` sample (trunks, canopy, rocks, terrain the detector fires on). Every sample
-is stored as a ``patch_px`` square of ``PATCH_CONTEXT`` times the box's long side, wider than the crop, so
-training can jitter the box inside it.
+shipped detector is run at a low objectness threshold (``miner_threshold``) and each of its boxes with IoU of
+at least ``positive_iou`` to a labelled box is a positive too (the detector's own localisation errors), each
+overlapping no labelled or don't-care box (IoU under ``background_iou``) is a ``background`` sample (trunks,
+canopy, rocks, terrain the detector fires on). Every sample is stored as a ``patch_px`` square of
+``PATCH_CONTEXT`` times the box's long side, wider than the crop, so training can jitter the box inside it.
 
 Training (:func:`run`): class-balanced batches (``background_fraction`` of background), random box scale and
 shift, flip, HSV jitter, blur, grey occlusion; cross-entropy of the cosine classifier (with a CosFace margin)
@@ -29,6 +29,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
+from detection.bench import box_iou
 from detection.crops import (
     BACKGROUND,
     CropNet,
@@ -100,12 +101,6 @@ class CropSet:
             return cls(z["patches"], z["labels"], z["targets"], tuple(str(s) for s in z["class_names"]))
 
 
-def _iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    from detection.bench import box_iou
-
-    return box_iou(a, b)
-
-
 def mine(
     data_root: Path,
     split: str,
@@ -129,8 +124,8 @@ def mine(
             boxes = detector.detect_one(image).boxes_xyxy
             chosen = [(b, int(k), b) for b, k in zip(gt, classes, strict=True)]
             if len(boxes):
-                iou_gt = _iou(boxes, gt) if len(gt) else np.zeros((len(boxes), 0))
-                iou_all = _iou(boxes, np.concatenate([gt, ignore])) if len(gt) + len(ignore) else iou_gt
+                iou_gt = box_iou(boxes, gt) if len(gt) else np.zeros((len(boxes), 0))
+                iou_all = box_iou(boxes, np.concatenate([gt, ignore])) if len(gt) + len(ignore) else iou_gt
                 best = iou_gt.max(1) if len(gt) else np.zeros(len(boxes))
                 for j in np.flatnonzero(best >= config.positive_iou):
                     k = int(np.argmax(iou_gt[j]))
@@ -216,7 +211,6 @@ def learning_rate(config: CropTrainConfig, step: int) -> float:
 def accuracy(model: CropNet, crops: CropSet) -> dict[str, float]:
     """On un-augmented crops: species accuracy, background recall, and the median IoU of the mined boxes and
     of the refined ones with the labelled boxes."""
-    from detection.bench import box_iou
 
     model.eval()
     net = model.config

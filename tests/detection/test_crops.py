@@ -13,7 +13,8 @@ from detection.crops import (
     load_crop_checkpoint,
     save_crop_checkpoint,
 )
-from detection.model import PAD_VALUE, CheckpointError, Detector, DetectorConfig, SpeciesDetector
+from detection.model import PAD_VALUE, CheckpointError, Detector, SpeciesDetector
+from tests.detection.test_model import TINY as TINY_DETECTOR
 
 TINY = CropNetConfig(crop_px=16, widths=(4, 4, 8, 8), embedding_dim=4, class_names=("a", "b"))
 
@@ -51,16 +52,7 @@ def test_outputs_and_checkpoint_round_trip(tmp_path):
 def test_detector_with_crop_net_rescores_and_reembeds():
     """Scores become objectness x specimen probability; embeddings and logits come from the crop network."""
     torch.manual_seed(0)
-    detector = Detector(
-        DetectorConfig(
-            widths=(4, 8, 8, 8, 8),
-            depths=(0, 0, 0, 0),
-            neck_channels=8,
-            embedding_dim=4,
-            class_names=("a", "b"),
-            input_px=64,
-        )
-    )
+    detector = Detector(TINY_DETECTOR)
     image = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
     plain = SpeciesDetector(detector, score_threshold=0.0).detect_one(image)
     embedder = CropEmbedder(CropNet(TINY))
@@ -139,6 +131,7 @@ def test_augmented_target_follows_the_object():
 
 def test_mined_crops_are_labelled(tiny_dataset):
     """Labelled boxes give patches of their species with the box as target; background has no target."""
+    from detection.bench import box_iou
     from detection.train_crops import CropTrainConfig, mine, patch_box, training_class_names
 
     names = training_class_names(tiny_dataset)
@@ -146,24 +139,13 @@ def test_mined_crops_are_labelled(tiny_dataset):
     positive = crops.labels < len(names)
     assert positive.sum() >= 5 and np.all(np.isfinite(crops.targets[positive]))
     assert np.all(np.isnan(crops.targets[~positive]))
-    from detection.bench import box_iou
-
     ious = box_iou(patch_box(crops.patches.shape[1]), crops.targets[positive])[0]
     assert np.median(ious) > 0.5
 
 
 def test_crop_net_checks_at_most_max_checked_boxes():
     torch.manual_seed(0)
-    detector = Detector(
-        DetectorConfig(
-            widths=(4, 8, 8, 8, 8),
-            depths=(0, 0, 0, 0),
-            neck_channels=8,
-            embedding_dim=4,
-            class_names=("a", "b"),
-            input_px=96,
-        )
-    )
+    detector = Detector(TINY_DETECTOR.model_copy(update={"input_px": 96}))
     noise = np.random.default_rng(1).integers(0, 255, (96, 96, 3), dtype=np.uint8)
     assert len(SpeciesDetector(detector, 0.0).detect_one(noise)) > 3
     checked = SpeciesDetector(detector, 0.0, embedder=CropEmbedder(CropNet(TINY)), max_checked=3)
