@@ -1,7 +1,8 @@
 """Planner + follower cycle time on one core: tangent bug (and Bug2) on an occupancy grid of a forest.
 
 The grid is an :class:`mapping.occupancy.OccupancyGrid` (0.25 m, inflated by 0.6 m) holding random trunks
-and canopies as the mapper would; a point vehicle flies through it to successive goals and every cycle
+and canopies as the mapper would, with their lowest heights (canopies 2.6-4.0 m, the vehicle at 3.0 m: the
+view's sphere round the flight level); a point vehicle flies through it to successive goals and every cycle
 (scan + decision + follower setpoint) is timed. Prints the median and 95th percentile in ms.
 
     .venv/bin/python bench/planner_speed.py [--cycles 3000] [--seed 0]
@@ -24,11 +25,13 @@ from mission.follower import WaypointFollower  # noqa: E402
 from mission.mapview import GridView  # noqa: E402
 from mission.tangent_bug import PlanStatus, TangentBug  # noqa: E402
 
+FLIGHT_Z_M = 3.0
+
 
 def forest_grid(seed: int) -> OccupancyGrid:
     rng = np.random.default_rng(seed)
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    cells = []
+    cells, lows = [], []
     for cx, cy, r in zip(
         rng.uniform(-30, 30, 60), rng.uniform(-30, 30, 60), rng.uniform(0.2, 2.0, 60), strict=True
     ):
@@ -37,13 +40,18 @@ def forest_grid(seed: int) -> OccupancyGrid:
         xs, ys = np.meshgrid(np.arange(cx - r, cx + r, 0.25), np.arange(cy - r, cy + r, 0.25))
         inside = (xs - cx) ** 2 + (ys - cy) ** 2 <= r * r
         cells.append(np.floor(np.c_[xs[inside], ys[inside]] / 0.25).astype(np.int64))
-    grid._add(np.unique(np.concatenate(cells), axis=0), 3.0)  # noqa: SLF001 - a known map for the bench
+        # Trunks reach the ground; canopies (r >= 0.5 m) have their lowest point round the flight level.
+        lows.append(np.full(int(inside.sum()), 0.0 if r < 0.5 else rng.uniform(2.6, 4.0), np.float32))
+    cells, first = np.unique(np.concatenate(cells), axis=0, return_index=True)
+    grid._add(cells, 3.0)  # noqa: SLF001 - a known map for the bench
+    grid._lower(cells, np.concatenate(lows)[first])  # noqa: SLF001
     return grid
 
 
 def bench(planner_cls, grid, cycles: int, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     view = GridView(grid)
+    view.set_vehicle_z(FLIGHT_Z_M)
     planner = planner_cls(view)
     follower = WaypointFollower()
     x = np.zeros(2)

@@ -11,8 +11,9 @@
   it crossed (a trunk, a ghost at the ray's height). A cell's ray height is that of the ray to the farthest
   end in its bearing bin.
 * A cell is an obstacle when its log-odds reach ``log_odds_occupied``; unknown cells have log-odds 0. A
-  planner flying at a given height asks with a ceiling (:meth:`obstacle_window`): cells whose lowest
-  obstacle z lies above it are canopy it passes under, not obstacles at its flight level.
+  planner flying at a given height asks at that height (:meth:`obstacle_window`): a cell whose lowest
+  obstacle z lies above it blocks only as far as the sphere of ``vehicle_radius_m`` round the flight
+  level reaches it, and a canopy higher than the radius is flown under.
 * Memory: tiles of ``tile_cells`` x ``tile_cells`` float32; when more than ``max_tiles`` exist, the tiles
   farthest from the last update are dropped (a rolling neighbourhood over long surveys).
 * Planner queries (:meth:`is_free`, :meth:`distance_to_obstacle`, :meth:`ray_cast`) see obstacles inflated by
@@ -397,6 +398,17 @@ class OccupancyGrid:
         return cv2.dilate(occupied.astype(np.uint8), self._kernel).astype(bool)
 
     @functools.cached_property
+    def _kernel_levels(self) -> list[tuple[int, np.ndarray]]:
+        """(m, the cells whose centres lie within sqrt(m) cells of a cell's centre) for every squared
+        offset m = i² + j² up to the vehicle radius: the distinct discs a sphere section can block."""
+        reach = self.config.vehicle_radius_m / self.config.resolution_m
+        n = int(np.floor(reach + 1e-9))
+        offsets = np.arange(-n, n + 1)
+        squared = np.add.outer(offsets**2, offsets**2)
+        levels = sorted({int(m) for m in squared.ravel() if m <= reach**2 + 1e-9})
+        return [(m, (squared <= m).astype(np.uint8)) for m in levels]
+
+    @functools.cached_property
     def _kernel(self) -> np.ndarray:
         """The cells whose centres lie within ``vehicle_radius_m`` of a cell's centre (the rule of a raster).
 
@@ -405,10 +417,7 @@ class OccupancyGrid:
         0.6 m leaves waypoints open. With this disc the band reaches 0.82 m and a free point is at least
         0.5 m clear (trunks of 0.15-2 m at random offsets to the cells; a test checks it).
         """
-        reach = self.config.vehicle_radius_m / self.config.resolution_m
-        n = int(np.floor(reach + 1e-9))
-        offsets = np.arange(-n, n + 1)
-        return (np.hypot(*np.meshgrid(offsets, offsets)) <= reach + 1e-9).astype(np.uint8)
+        return self._kernel_levels[-1][1]
 
     def save_npz(self, path: str | Path) -> None:
         """Writes ``log_odds``, ``origin_xy_m`` and ``resolution_m`` to a .npz file."""
@@ -441,21 +450,40 @@ class OccupancyGrid:
         return self._gather(self._tiles, lo, shape, 0.0), lo.astype(float) * self.config.resolution_m
 
     def obstacle_window(
-        self, x_m: float, y_m: float, radius_m: float, ceiling_z_m: float | None = None
+        self, x_m: float, y_m: float, radius_m: float, flight_z_m: float | None = None
     ) -> tuple[np.ndarray, np.ndarray]:
         """The inflated obstacle mask of the square around (x, y) and the world x, y of its corner.
 
         Args:
             x_m, y_m: centre, world ENU metres; radius_m: half the side (the inflation margin is added).
-            ceiling_z_m: world z; cells whose kept lowest obstacle z lies above it (a canopy above the flight
-                level) are left out. None: every occupied cell counts, as do cells mapped without heights.
+            flight_z_m: the vehicle's world z, metres. The mask is then the sphere of ``vehicle_radius_m``
+                round the flight level: a cell whose kept lowest obstacle z lies ``dz`` above it (the
+                underside of a canopy) blocks the smallest of the raster's discs (cells whose centres lie
+                within a radius) that covers ``sqrt(r² - dz²)``, one more than ``r`` above is left out
+                (canopy flown under), and one reaching down to the flight level or lower blocks the full
+                radius, as does every cell mapped without heights. None: every occupied cell blocks the
+                full radius.
         """
         lo, shape = self._window_cells(x_m, y_m, radius_m)
+        corner = lo.astype(float) * self.config.resolution_m
         occupied = self.occupied_mask(self._gather(self._tiles, lo, shape, 0.0))
-        if ceiling_z_m is not None and self._low and occupied.any():
-            low = self._low_window(lo, shape)
-            occupied &= ~(np.isfinite(low) & (low > ceiling_z_m))
-        return self._inflate(occupied), lo.astype(float) * self.config.resolution_m
+        if flight_z_m is None or not self._low or not occupied.any():
+            return self._inflate(occupied), corner
+        above = self._low_window(lo, shape) - np.float32(flight_z_m)
+        above[~np.isfinite(above)] = 0.0  # no kept height: at the flight level
+        # Squared horizontal reach of each cell's sphere section, in cells squared (negative: none).
+        reach = (self.config.vehicle_radius_m**2 - np.maximum(above, 0.0) ** 2) / self.config.resolution_m**2
+        reach[~occupied] = -1.0
+        # Each cell gets the smallest of the raster's discs that covers its section (the full disc at most).
+        levels = self._kernel_levels
+        index = np.minimum(np.searchsorted([m for m, _ in levels], reach - 1e-6), len(levels) - 1)
+        index[reach < -1e-6] = -1
+        out = np.zeros(shape, bool)
+        for k, (_, kernel) in enumerate(levels):
+            cells = index == k
+            if cells.any():
+                out |= cv2.dilate(cells.astype(np.uint8), kernel).astype(bool)
+        return out, corner
 
     def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
         """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""

@@ -107,25 +107,26 @@ class MaskView:
 class GridView:
     """The estimated occupancy grid as a planner view (obstacles inflated by the grid's vehicle radius).
 
-    The view is taken at the vehicle's height: once :meth:`set_vehicle_z` has been called, cells whose
-    lowest obstacle point lies more than the inflation radius above the vehicle (canopy it passes under)
-    are not obstacles, the same sphere round the flight level that the A* reference uses. The height is
-    the current one, so a canopy down a slope that blocks the vehicle's height at the top of the slope is
-    passable once the vehicle has descended under it, and one it climbs toward appears as it climbs.
+    The view is taken at the vehicle's height: once :meth:`set_vehicle_z` has been called, the obstacles
+    are grown by the sphere of the inflation radius round the flight level, the envelope the A* reference
+    uses (:meth:`mapping.occupancy.OccupancyGrid.obstacle_window`): a canopy whose lowest point lies ``dz``
+    above the vehicle blocks ``sqrt(r² - dz²)`` round it, one more than ``r`` above (canopy it passes
+    under) is not an obstacle. The height is the current one, so a canopy down a slope that blocks the
+    vehicle's height at the top of the slope is passable once the vehicle has descended under it, and one
+    it climbs toward appears as it climbs.
     """
 
     def __init__(self, grid: OccupancyGrid) -> None:
         self.grid = grid
-        self.ceiling_z_m: float | None = None
+        self.flight_z_m: float | None = None
 
     def set_vehicle_z(self, z_m: float | None) -> None:
         """The vehicle's world z (m, ENU), or None to see every occupied cell whatever its height."""
-        finite = z_m is not None and np.isfinite(z_m)
-        self.ceiling_z_m = float(z_m) + self.grid.config.vehicle_radius_m if finite else None
+        self.flight_z_m = float(z_m) if z_m is not None and np.isfinite(z_m) else None
 
     def _local(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         # One window per scan, inflated once: all rays then cost one lookup.
-        return self.grid.obstacle_window(x_m, y_m, radius_m, self.ceiling_z_m)
+        return self.grid.obstacle_window(x_m, y_m, radius_m, self.flight_z_m)
 
     def scan(self, x_m: float, y_m: float, headings_rad: np.ndarray, max_range_m: float) -> np.ndarray:
         if not (np.isfinite(x_m) and np.isfinite(y_m)):

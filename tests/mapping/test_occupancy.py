@@ -185,3 +185,33 @@ def test_the_planner_window_leaves_out_canopy_above_the_ceiling_only():
         plain.update(origin[:2], flat, flat)
     mask, corner = plain.obstacle_window(6.0, 0.0, 3.0, 3.65)
     assert mask[int((1.5 - corner[1]) // 0.25), int((6.0 - corner[0]) // 0.25)]
+
+
+def test_the_planner_window_is_the_sphere_round_the_flight_level_under_a_canopy():
+    # A canopy (a vertical cylinder of 1.5 m radius from z0 up, hit densely on its side and underside) whose
+    # underside lies dz above the flight level: the window blocks what a sphere of the inflation radius at
+    # the flight level would touch, to within the 0.25 m cells, not a cylinder of that radius and height.
+    rng = np.random.default_rng(5)
+    r, flight_z = 0.6, 3.0
+    for dz in (0.0, 0.2, 0.35, 0.45, 0.55):
+        centre, radius = rng.uniform(4.0, 4.25, 2), 1.5
+        grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=r))
+        rho = radius * np.sqrt(rng.uniform(0.0, 1.0, 4000))
+        bearing = rng.uniform(0.0, 2.0 * np.pi, 4000)
+        z = flight_z + dz + rng.uniform(0.0, 1.0, 4000) * (rho > radius - 0.05)  # the side and the underside
+        xy = centre + rho[:, None] * np.column_stack([np.cos(bearing), np.sin(bearing)])
+        points = np.column_stack([xy, z])
+        for _ in range(3):
+            grid.update(np.array([0.0, 0.0, flight_z]), points, np.zeros((0, 3)))
+        mask, corner = grid.obstacle_window(*centre, radius + 2.0, flight_z)
+        queries = centre + rng.uniform(-radius - 1.2, radius + 1.2, (4000, 2))
+        cells = np.floor((queries - corner) / grid.config.resolution_m).astype(int)
+        blocked = mask[cells[:, 1], cells[:, 0]]
+        horizontal = np.maximum(np.linalg.norm(queries - centre, axis=1) - radius, 0.0)
+        clearance = np.hypot(horizontal, dz)  # from the sphere's centre to the canopy
+        outside = horizontal > 0.0
+        assert clearance[outside & ~blocked].min() >= r - 0.1, dz
+        assert clearance[outside & blocked].max() <= r + 0.3, dz
+    # Higher than the radius: flown under, however dense.
+    mask, corner = grid.obstacle_window(*centre, radius + 2.0, flight_z - 0.1)
+    assert not mask.any()
