@@ -7,11 +7,9 @@ on its LAST line::
     map50=<mAP@0.5, catalogue species> novelty_auroc=<AUROC, chosen method> latency_ms=<median, 1 thread>
 
 Earlier lines give recall at 5-20 m, the AUROC of every open-set score, the georeferencing error at 10 m
-(sim stereo pair, SGBM depth) and the parameter count. mAP: every detection takes the species of its nearest
-prototype, score = detector score (objectness x the crop network's specimen probability) x species
-probability; boxes of novel species and don't-care boxes (far or
-mostly hidden specimens) are ignore regions, as COCO's crowd boxes. Seeds the shipped detector was trained
-or calibrated on are refused.
+(sim stereo pair, SGBM depth), the parameter count and where AP goes (recall per box size, species swaps:
+:mod:`detection.evaluation`, which also gives the mAP rule). Seeds the shipped detector was trained or
+calibrated on are refused.
 
 The shipped catalogue (``detection/weights/catalogue.sqlite``) is rebuilt by :func:`build_reference_catalogue`
 (``python -m detection.bench --build-catalogue``): reference crops rendered in training worlds, embeddings by
@@ -41,8 +39,9 @@ from detection.dataset import (
     split_for_seed,
     world_config_for_split,
 )
+from detection.evaluation import format_breakdown, match_known, score_views
 from detection.model import SpeciesDetector, count_parameters, default_weights_path, load_checkpoint
-from detection.novelty import METHODS, NoveltyChecker, auroc, calibrate_threshold, embed_reference
+from detection.novelty import METHODS, NoveltyChecker, calibrate_threshold, embed_reference
 from sim import assets
 from sim.world import World
 
@@ -56,31 +55,6 @@ def default_catalogue_path() -> Path:
     return Path(__file__).resolve().parent / "weights" / "catalogue.sqlite"
 
 
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of xyxy boxes."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), 2)
-    area_a, area_b = np.prod(a[:, 2:] - a[:, :2], 1), np.prod(b[:, 2:] - b[:, :2], 1)
-    return inter / np.maximum(area_a[:, None] + area_b[None] - inter, 1e-9)
-
-
-def average_precision(scores: np.ndarray, is_tp: np.ndarray, num_gt: int) -> float:
-    """All-point interpolated AP (VOC 2010+ / COCO style) from scored detections flagged TP/FP."""
-    if num_gt == 0:
-        return float("nan")
-    order = np.argsort(-np.asarray(scores))
-    tp = np.asarray(is_tp, float)[order]
-    ctp, cfp = np.cumsum(tp), np.cumsum(1 - tp)
-    recall = ctp / num_gt
-    precision = ctp / np.maximum(ctp + cfp, 1e-9)
-    r = np.concatenate([[0.0], recall, [1.0]])
-    p = np.concatenate([[1.0], precision, [0.0]])
-    p = np.maximum.accumulate(p[::-1])[::-1]
-    return float(np.sum((r[1:] - r[:-1]) * p[1:]))
-
-
 def render_views(seeds: list[int], views: int, split: str = "test"):
     """Yields (seed, View) for ``views`` sampled views of each world (the dataset's sampler and light)."""
     config = RenderConfig(views_per_world=views)
@@ -90,24 +64,6 @@ def render_views(seeds: list[int], views: int, split: str = "test"):
             rng = np.random.default_rng([seed, 7])
             for _ in range(views):
                 yield seed, renderer.render(renderer.sample_pose(rng), rng)
-
-
-def _match_known(view, detections, iou_min: float = 0.5):
-    """Index of the GT box each detection matches (IoU >= iou_min, greedy by score), or -1."""
-    match = np.full(len(detections), -1)
-    if len(detections) == 0 or len(view.boxes_xyxy) == 0:
-        return match
-    iou = box_iou(detections.boxes_xyxy, view.boxes_xyxy)
-    used = set()
-    for i in np.argsort(-detections.scores):
-        for j in np.argsort(-iou[i]):
-            if iou[i, j] < iou_min:
-                break
-            if j not in used:
-                match[i] = j
-                used.add(j)
-                break
-    return match
 
 
 def build_reference_catalogue(
@@ -154,7 +110,7 @@ def build_reference_catalogue(
         known = {m: [] for m in METHODS}
         for _, view in render_views(list(CALIBRATION_SEEDS), calibration_views, split="val"):
             dets = detector.detect_one(view.image_rgb)
-            match = _match_known(view, dets)
+            match = match_known(view, dets)
             for result, j in zip(checker.match(dets), match, strict=True):
                 if j >= 0:
                     for m in METHODS:
@@ -256,62 +212,13 @@ def run(
         checker = NoveltyChecker.from_catalogue(catalogue, detector.version, method or "distance")
     if not checker.species_ids:
         raise ValueError(f"the catalogue has no embeddings for detector {detector.version}: rebuild it")
-    known_species = set(checker.species_ids)
-    per_class = {s: ([], [], 0) for s in known_species}  # scores, tp flags, number of GT
-    open_scores = {m: ([], []) for m in METHODS}
-    near_gt = near_hit = 0
-    frame = None
-    for _, view in render_views(seeds, views):
-        frame = view.image_rgb if frame is None else frame
-        dets = detector.detect_one(view.image_rgb)
-        results = checker.match(dets)
-        match = _match_known(view, dets)
-        novel_gt = np.array([s in NOVEL_SPECIES for s in view.species], bool)
-        ignore = np.concatenate([view.boxes_xyxy[novel_gt], view.ignore_xyxy]).reshape(-1, 4)
-        # Open-set scores of detections on real specimens.
-        for result, j in zip(results, match, strict=True):
-            if j >= 0:
-                for m in METHODS:
-                    open_scores[m][int(view.species[j] in NOVEL_SPECIES)].append(result.scores[m])
-        # Recall at 5-20 m (class-agnostic, score >= the detector threshold).
-        for j, r in enumerate(view.range_m):
-            if 5.0 <= r <= 20.0:
-                near_gt += 1
-                near_hit += int(np.any(match == j))
-        # mAP over catalogue species.
-        for s in known_species:
-            gt = np.array([k for k, sp in enumerate(view.species) if sp == s], int)
-            scores, tps, n = per_class[s]
-            mine = [i for i, r in enumerate(results) if r.species_id == s]
-            used = set()
-            for i in sorted(mine, key=lambda i: -dets.scores[i] * results[i].probability):
-                score = float(dets.scores[i] * results[i].probability)
-                ious = box_iou(dets.boxes_xyxy[i], view.boxes_xyxy[gt])[0] if len(gt) else np.zeros(0)
-                best = int(np.argmax(ious)) if len(ious) else -1
-                if best >= 0 and ious[best] >= 0.5 and best not in used:
-                    used.add(best)
-                    scores.append(score)
-                    tps.append(True)
-                elif len(ignore) and box_iou(dets.boxes_xyxy[i], ignore).max() >= 0.3:
-                    continue
-                else:
-                    scores.append(score)
-                    tps.append(False)
-            per_class[s] = (scores, tps, n + len(gt))
-    aps = {s: average_precision(np.array(v[0]), np.array(v[1], bool), v[2]) for s, v in per_class.items()}
-    valid = [a for a in aps.values() if not math.isnan(a)]
-    figures = {
-        "map50": float(np.mean(valid)) if valid else float("nan"),
-        "ap50_per_species": aps,
-        "recall_5_20m": near_hit / near_gt if near_gt else float("nan"),
-        "auroc": {m: auroc(np.array(k), np.array(n)) for m, (k, n) in open_scores.items()},
-        "novelty_method": checker.method,
-        "num_known_detections": len(open_scores["distance"][0]),
-        "num_novel_detections": len(open_scores["distance"][1]),
-        "params": count_parameters(detector.model)
-        + (count_parameters(detector.embedder.model) if detector.embedder else 0),
-        "model_version": detector.version,
-    }
+    figures = score_views(detector, checker, render_views(seeds, views))
+    frame = figures.pop("first_frame")
+    figures["novelty_method"] = checker.method
+    figures["params"] = count_parameters(detector.model) + (
+        count_parameters(detector.embedder.model) if detector.embedder else 0
+    )
+    figures["model_version"] = detector.version
     figures["novelty_auroc"] = figures["auroc"][checker.method]
     letterboxed = cv2.resize(frame, (320, 320)) if frame is not None else np.zeros((320, 320, 3), np.uint8)
     figures["latency_ms"] = measure_latency_ms(detector, letterboxed)
@@ -327,6 +234,7 @@ def format_figures(f: dict) -> list[str]:
     lines = [f"model {f['model_version']}  params={f['params']}"]
     lines.append("ap50 " + " ".join(f"{s}={a:.3f}" for s, a in sorted(f["ap50_per_species"].items())))
     lines.append(f"recall_5_20m={f['recall_5_20m']:.3f}")
+    lines += format_breakdown(f)
     lines.append(
         "auroc "
         + " ".join(f"{m}={a:.3f}" for m, a in f["auroc"].items())

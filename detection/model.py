@@ -298,18 +298,25 @@ class SpeciesDetector:
     """The detector ready for inference: loads a checkpoint, letterboxes, runs, decodes, NMS.
 
     With a crop network (:class:`detection.crops.CropEmbedder`), every box of objectness at least
-    ``score_threshold`` is looked at again from its crop: its embedding and species logits come from the
-    crop network, and its score becomes objectness x the crop network's specimen probability (false
-    detections on trunks, canopy and terrain drop out), its box the crop network's refinement, and NMS runs
-    again on the refined boxes. Without one, all come from the detector's head.
+    ``candidate_threshold`` (the ``max_checked`` most confident) is looked at again from its crop, in
+    ``refine_passes`` passes: each pass cuts the crop around the previous pass's refined box (the detector's
+    boxes of far specimens are a few pixels off, so the first crop is off-centre as well), and between passes
+    only the boxes that survive NMS and ``score_threshold`` go on. The last pass gives the box, the embedding,
+    the species logits and the specimen probability; the score is ``objectness ** objectness_exponent`` x that
+    probability (an exponent under 1 lets the crop network, which sees the box at 4-6x the detector's
+    resolution, outrank the detector's objectness on small specimens; chosen on validation worlds). Without a
+    crop network, all come from the detector's head and ``score_threshold`` applies to the objectness.
 
     Args:
         model: a :class:`Detector` (put in eval mode here).
-        score_threshold: minimum score kept (objectness, or objectness x specimen probability).
+        score_threshold: minimum score kept (objectness, or the crop-checked score above).
         iou_threshold: NMS IoU.
         embedder: the crop network, or None.
         max_checked: the crop network looks at this many boxes per image at most, the most confident ones
             (its cost grows with them: a frame of noise passes hundreds of boxes).
+        candidate_threshold: minimum objectness of a box the crop network checks.
+        refine_passes: crop-network passes (1: one look at the detector's box).
+        objectness_exponent: the objectness's weight in the crop-checked score.
     """
 
     def __init__(
@@ -319,12 +326,23 @@ class SpeciesDetector:
         iou_threshold: float = 0.5,
         embedder: CropEmbedder | None = None,
         max_checked: int = 32,
+        candidate_threshold: float = 0.3,
+        refine_passes: int = 1,
+        objectness_exponent: float = 1.0,
     ) -> None:
+        if refine_passes < 1 or max_checked < 1 or not 0.0 <= objectness_exponent <= 1.0:
+            raise ValueError(
+                f"refine_passes {refine_passes} and max_checked {max_checked} must be >= 1, "
+                f"objectness_exponent {objectness_exponent} in [0, 1]"
+            )
         self.model = model.eval()
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
         self.embedder = embedder
         self.max_checked = max_checked
+        self.candidate_threshold = candidate_threshold
+        self.refine_passes = refine_passes
+        self.objectness_exponent = objectness_exponent
         self.version = model_version_string(model)
         if embedder is not None:
             self.version += f"+{embedder.version}"
@@ -360,26 +378,29 @@ class SpeciesDetector:
         px = self.model.config.input_px
         prepared = [letterbox(im, px) for im in images_rgb]
         out = self.model(to_tensor([im for im, _ in prepared]))
-        results = postprocess(
-            out, (px, px), [lb for _, lb in prepared], self.score_threshold, self.iou_threshold
-        )
+        threshold = self.score_threshold if self.embedder is None else self.candidate_threshold
+        results = postprocess(out, (px, px), [lb for _, lb in prepared], threshold, self.iou_threshold)
         if self.embedder is None:
             return results
-        checked = []
-        for image, dets in zip(images_rgb, results, strict=True):
-            crop = self.embedder.embed(check_image(image), dets.boxes_xyxy[: self.max_checked])
-            scores = dets.scores[: self.max_checked] * crop.specimen
-            keep = nms(crop.boxes_xyxy, scores, self.score_threshold, self.iou_threshold)
-            checked.append(
-                Detections(
-                    crop.boxes_xyxy[keep].reshape(-1, 4),
-                    scores[keep].astype(np.float32),
-                    # Explicit widths: numpy cannot infer -1 for a frame without detections (size 0).
-                    crop.embeddings[keep].reshape(len(keep), crop.embeddings.shape[1]),
-                    crop.logits[keep].reshape(len(keep), crop.logits.shape[1]),
-                )
-            )
-        return checked
+        return [self._check(check_image(im), dets) for im, dets in zip(images_rgb, results, strict=True)]
+
+    def _check(self, image_rgb: np.ndarray, dets: Detections) -> Detections:
+        """The crop network's passes over one image's candidates (see the class docstring)."""
+        objectness = dets.scores[: self.max_checked] ** self.objectness_exponent
+        crop = self.embedder.embed(image_rgb, dets.boxes_xyxy[: self.max_checked])
+        for _ in range(self.refine_passes - 1):
+            keep = nms(crop.boxes_xyxy, objectness * crop.specimen, self.score_threshold, self.iou_threshold)
+            objectness = objectness[keep]
+            crop = self.embedder.embed(image_rgb, crop.boxes_xyxy[keep])
+        scores = objectness * crop.specimen
+        keep = nms(crop.boxes_xyxy, scores, self.score_threshold, self.iou_threshold)
+        return Detections(
+            crop.boxes_xyxy[keep].reshape(-1, 4),
+            scores[keep].astype(np.float32),
+            # Explicit widths: numpy cannot infer -1 for a frame without detections (size 0).
+            crop.embeddings[keep].reshape(len(keep), crop.embeddings.shape[1]),
+            crop.logits[keep].reshape(len(keep), crop.logits.shape[1]),
+        )
 
     def detect_one(self, image_rgb: np.ndarray) -> Detections:
         return self.detect([image_rgb])[0]

@@ -29,7 +29,6 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
-from detection.bench import box_iou
 from detection.crops import (
     BACKGROUND,
     CropNet,
@@ -42,6 +41,7 @@ from detection.crops import (
     window_of,
 )
 from detection.dataset import NOVEL_SPECIES, load_data_yaml
+from detection.evaluation import box_iou
 from detection.model import PAD_VALUE, SpeciesDetector
 from detection.train import TrainingSet, giou, hsv_jitter
 

@@ -5,14 +5,16 @@ import re
 import numpy as np
 import pytest
 
-from detection import bench
+from detection import bench, evaluation
 
 
 def test_average_precision_and_iou():
-    assert bench.average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == pytest.approx(1.0)
-    assert bench.average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == pytest.approx(0.25)
-    assert np.isnan(bench.average_precision(np.zeros(0), np.zeros(0, bool), 0))
-    iou = bench.box_iou(
+    assert evaluation.average_precision(np.array([0.9, 0.8]), np.array([True, True]), 2) == pytest.approx(1.0)
+    assert evaluation.average_precision(np.array([0.9, 0.8]), np.array([False, True]), 2) == pytest.approx(
+        0.25
+    )
+    assert np.isnan(evaluation.average_precision(np.zeros(0), np.zeros(0, bool), 0))
+    iou = evaluation.box_iou(
         np.array([[0, 0, 10, 10]]), np.array([[0, 0, 10, 10], [5, 0, 15, 10], [20, 20, 30, 30]])
     )
     np.testing.assert_allclose(iou, [[1.0, 1 / 3, 0.0]])

@@ -50,13 +50,15 @@ def test_outputs_and_checkpoint_round_trip(tmp_path):
 
 
 def test_detector_with_crop_net_rescores_and_reembeds():
-    """Scores become objectness x specimen probability; embeddings and logits come from the crop network."""
+    """One pass: scores become objectness x specimen probability; embeddings and logits come from the crop
+    network."""
     torch.manual_seed(0)
     detector = Detector(TINY_DETECTOR)
     image = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
     plain = SpeciesDetector(detector, score_threshold=0.0).detect_one(image)
     embedder = CropEmbedder(CropNet(TINY))
-    checked = SpeciesDetector(detector, 0.0, embedder=embedder).detect_one(image)
+    one_pass = {"candidate_threshold": 0.0, "refine_passes": 1, "objectness_exponent": 1.0}
+    checked = SpeciesDetector(detector, 0.0, embedder=embedder, **one_pass).detect_one(image)
     assert len(plain) > 0 and 0 < len(checked) <= len(plain)
     crop = embedder.embed(image, plain.boxes_xyxy)
     for box, score, embedding, logits in zip(
@@ -103,7 +105,7 @@ def test_shipped_crop_net_tells_specimens_from_background():
 
 
 def bench_iou(a: np.ndarray, b: np.ndarray) -> float:
-    from detection.bench import box_iou
+    from detection.evaluation import box_iou
 
     return float(box_iou(a, b)[0, 0])
 
@@ -131,7 +133,7 @@ def test_augmented_target_follows_the_object():
 
 def test_mined_crops_are_labelled(tiny_dataset):
     """Labelled boxes give patches of their species with the box as target; background has no target."""
-    from detection.bench import box_iou
+    from detection.evaluation import box_iou
     from detection.train_crops import CropTrainConfig, mine, patch_box, training_class_names
 
     names = training_class_names(tiny_dataset)
@@ -148,5 +150,7 @@ def test_crop_net_checks_at_most_max_checked_boxes():
     detector = Detector(TINY_DETECTOR.model_copy(update={"input_px": 96}))
     noise = np.random.default_rng(1).integers(0, 255, (96, 96, 3), dtype=np.uint8)
     assert len(SpeciesDetector(detector, 0.0).detect_one(noise)) > 3
-    checked = SpeciesDetector(detector, 0.0, embedder=CropEmbedder(CropNet(TINY)), max_checked=3)
+    checked = SpeciesDetector(
+        detector, 0.0, embedder=CropEmbedder(CropNet(TINY)), max_checked=3, candidate_threshold=0.0
+    )
     assert 0 < len(checked.detect_one(noise)) <= 3

@@ -93,8 +93,8 @@ def test_checkpoint_round_trip_and_bad_checkpoints(tmp_path):
 def test_shipped_checkpoint_is_small_and_detects(shipped_detector):
     assert default_weights_path().stat().st_size <= 10 * 1024 * 1024
     assert count_parameters(shipped_detector.model) <= 2_000_000
-    from detection.bench import box_iou
     from detection.dataset import RenderConfig, ViewRenderer, world_config_for_split
+    from detection.evaluation import box_iou
     from sim.world import World
 
     hits = total = 0

@@ -55,9 +55,10 @@ def test_species_added_from_reference_images_is_recognised(shipped_detector, tmp
 
     import cv2
 
-    from detection.bench import _match_known, default_catalogue_path
+    from detection.bench import default_catalogue_path
     from detection.catalogue import Catalogue, add_species_from_images
     from detection.dataset import RenderConfig, ViewRenderer, world_config_for_split
+    from detection.evaluation import match_known
     from sim.world import World
 
     rng = np.random.default_rng(5)
@@ -91,7 +92,7 @@ def test_species_added_from_reference_images_is_recognised(shipped_detector, tmp
     hits = total = 0
     for view in views:
         dets = shipped_detector.detect_one(view.image_rgb)
-        for result, j in zip(checker.match(dets), _match_known(view, dets), strict=True):
+        for result, j in zip(checker.match(dets), match_known(view, dets), strict=True):
             if j >= 0 and view.species[j] == "sim:duck":
                 total += 1
                 hits += int(result.species_id == "sim:duck")
