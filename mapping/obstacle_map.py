@@ -5,7 +5,9 @@ Per frame: disparity (:class:`mapping.disparity.StereoMatcher`, fast settings, a
 (range-limited) -> world frame with ``T_world_body @ T_body_cam0`` -> ground removal
 (:class:`mapping.ground.GroundSegmenter`) -> obstacle points between ``min_obstacle_height_m`` above the
 ground and ``max_obstacle_above_vehicle_m`` above the vehicle go into the grid as hits, every observed point
-ends a free-space ray (with heights: a ray clears only what it passed through, not a canopy above it).
+ends a free-space ray (with heights: a ray clears only what it passed through, not a canopy above it), and
+the near ground points go into the elevation map (:class:`mapping.terrain_map.TerrainMap`) that terrain
+following reads.
 With ``flight_band_m``, points that near the vehicle's height are obstacles whatever the ground segmentation
 says, and are mapped even in a frame without a ground plane (a steep descent where no plane holds).
 
@@ -33,6 +35,7 @@ from mapping.ground import GroundConfig, GroundSegmenter
 from mapping.messages import StereoFrame
 from mapping.occupancy import OccupancyConfig, OccupancyGrid
 from mapping.pointcloud import disparity_to_points, points_to_world
+from mapping.terrain_map import TerrainMap, TerrainMapConfig
 
 logger = logging.getLogger(__name__)
 
@@ -51,6 +54,7 @@ class ObstacleMapperConfig(BaseModel):
     disparity: DisparityConfig = FAST_DISPARITY
     ground: GroundConfig = GroundConfig()
     occupancy: OccupancyConfig = OccupancyConfig()
+    terrain: TerrainMapConfig = TerrainMapConfig()
     max_range_m: float = Field(15.0, gt=0.0)
     min_range_m: float = Field(0.5, gt=0.0)
     min_obstacle_height_m: float = Field(0.3, ge=0.0)
@@ -103,6 +107,7 @@ class ObstacleMapper:
         focal_baseline_px_m = rig.cam0.fx_px / self.config.disparity.downscale * rig.baseline_m  # matched px
         self.ground = GroundSegmenter(self.config.ground, focal_baseline_px_m)
         self.grid = OccupancyGrid(self.config.occupancy)
+        self.terrain = TerrainMap(self.config.terrain)
         self.obstacle_range_m = self._obstacle_range_m(focal_baseline_px_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
@@ -172,6 +177,8 @@ class ObstacleMapper:
             observed = ground.is_ground | obstacle
         obstacle &= camera_points.points_cam_m[:, 2] <= self.obstacle_range_m
         self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
+        if ground.plane is not None:
+            self.terrain.add(points_world[ground.is_ground], camera_points.points_cam_m[ground.is_ground, 2])
         timings["grid"] = 1000 * (time.perf_counter() - t0)
         if obstacle.any():
             self._pending.append(points_world[obstacle])

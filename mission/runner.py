@@ -17,9 +17,10 @@ correction, so the map stays consistent with itself and with the vehicle's posit
 "odom" and "map"). Each goal is carried into the odometry frame when it is set; the planner's direction is
 turned back into world ENU.
 
-Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the ground plane the mapper's ground
-segmenter last fitted (read ``speed / kp_altitude`` ahead, which cancels the altitude loop's lag on slopes;
-home's ground level until one is fitted).
+Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the mapper's elevation map of the
+ground seen so far, or where it has none, the ground plane its ground segmenter last fitted (read
+``speed / kp_altitude`` ahead, which cancels the altitude loop's lag on slopes; home's ground level until
+the ground is seen).
 """
 
 from __future__ import annotations
@@ -243,33 +244,41 @@ class MissionRunner:
 
     # ------------------------------------------------------------------------------------- sensing
     def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float) -> float:
-        """Terrain height the altitude is held above, from the mapper's ground plane, slope-limited.
+        """Terrain height the altitude is held above, from the mapper's elevation map, slope-limited.
 
-        ``xy`` and ``yaw`` are the vehicle's in the odometry frame, where the map is. The plane is read
+        ``xy`` and ``yaw`` are the vehicle's in the odometry frame, where the map is. The terrain is read
         ``speed / kp_altitude`` ahead along the heading (at most ``ground_lookahead_m``):
         the altitude loop lags a climb of ``slope * speed`` by ``slope * speed / kp``, and reading the terrain
         that far ahead cancels the lag, so the vehicle holds its height above the ground under it on slopes
         (a reading farther ahead, or the higher of several, flies it high on every climb, into the canopies).
-        A plane that jumps (canopy tops or a bush taken for the ground) must not make the vehicle climb
+        It is read from the mapper's elevation map (:class:`mapping.terrain_map.TerrainMap`: the ground seen
+        near, a moment earlier), and where that holds nothing, from the current frame's ground plane (one
+        tilted more than ``max_ground_tilt_deg`` is not used): the plane, fitted from 2.4 m ahead on, misses
+        the ground under the vehicle by its tilt error times that distance, and by the curvature at the
+        bottom of a descent, where the vehicle slows for a waypoint and the estimate, rate-limited, stayed
+        0.5-0.7 m low for seconds.
+        A reading that jumps (canopy tops or a bush taken for the ground) must not make the vehicle climb
         either, so the estimate changes by at most ``max_terrain_slope`` per metre flown (none while the
         vehicle hovers or climbs over one spot) and stays within ``max_terrain_offset_m`` of home's ground.
         """
         c = self.config
         moved = 0.0 if self._ground_xy is None else float(np.linalg.norm(xy - self._ground_xy))
         self._ground_xy = np.asarray(xy, dtype=float).copy()
+        if self.mission.altitude_reference != "terrain":
+            return self._ground_z
+        lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
+        p = xy + lookahead * np.array([np.cos(yaw), np.sin(yaw)])
+        terrain = getattr(self.mapper, "terrain", None)
+        z = terrain.height_at(p[0], p[1]) if terrain is not None else float("nan")
         plane = getattr(self.mapper.ground, "plane", None)
-        if self.mission.altitude_reference == "terrain" and plane is not None:
+        if not np.isfinite(z) and plane is not None:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
             if abs(n[2]) > np.cos(np.radians(c.max_ground_tilt_deg)):
-                lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
-                p = xy + lookahead * np.array([np.cos(yaw), np.sin(yaw)])
                 z = -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
-                if np.isfinite(z):
-                    limit = c.max_terrain_slope * moved
-                    self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
-                    self._ground_z = float(
-                        np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m)
-                    )
+        if np.isfinite(z):
+            limit = c.max_terrain_slope * moved
+            self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
+            self._ground_z = float(np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m))
         return self._ground_z
 
     def _ingest(self, messages: list[Message]) -> None:

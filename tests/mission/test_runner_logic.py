@@ -158,6 +158,37 @@ def test_terrain_following_holds_the_height_over_a_slope_and_not_above_it():
     assert true[phases == "takeoff", 2].max() < 3.0 + 0.1
 
 
+def test_terrain_following_reads_the_ground_seen_not_the_plane_extrapolated_past_a_slope():
+    """A 25 % climb to the east flattening at x = 12 m, the waypoint 2 m onto the flat: the ground plane
+    (fitted on the slope ahead) goes on climbing, 0.5 m above the flat at the waypoint; the elevation map
+    holds the ground the camera saw there, so the vehicle arrives, slows and turns at its height."""
+    from mapping.ground import GroundPlane
+    from mapping.terrain_map import TerrainMap
+
+    slope, top_x = 0.25, 12.0
+    vehicle = KinematicVehicle()
+    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=((14.0, 0.0),))
+    runner.mapper.grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    runner.planner.view.grid = runner.mapper.grid  # no wall: only the terrain
+    normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
+    runner.mapper.ground = SimpleNamespace(plane=GroundPlane(normal, 0.0))
+    xs, ys = np.meshgrid(np.arange(-3.0, 20.0, 0.1), np.arange(-3.0, 3.0, 0.1))
+    ground = np.column_stack([xs.ravel(), ys.ravel(), slope * np.clip(xs.ravel(), 0.0, top_x)])
+    runner.mapper.terrain = TerrainMap()
+    runner.mapper.terrain.add(ground, np.full(len(ground), 3.0))
+    log = runner.run()
+    assert runner.machine.results[0].status == "reached" and log.phases[-1] == "done"
+    true = np.array([s.position_world_m for s in log.estimated])  # the estimate is exact here
+    height = true[:, 2] - slope * np.clip(true[:, 0], 0.0, top_x)
+    speed = np.array([np.linalg.norm(s.velocity_world_mps[:2]) for s in log.estimated])
+    at_waypoint = (np.linalg.norm(true[:, :2] - [14.0, 0.0], axis=1) < 1.0) & (speed < 1.0)
+    assert at_waypoint.sum() > 5
+    # On the plane alone it flew 0.3-0.4 m high there.
+    assert np.all(np.abs(height[at_waypoint] - 3.0) < 0.2)
+    airborne = np.isin(np.array(log.phases), ["transit", "survey", "return"])
+    assert np.all(np.abs(height[airborne] - 3.0) < 0.5)
+
+
 class OdometryAndFused:
     """The estimator's two outputs: an odometry frame turned by 10° from world ENU (the map is in it) and a
     fused world estimate that jumps 0.6 m north at t = 6 s (a GPS correction)."""
