@@ -132,17 +132,24 @@ def test_estimator_lost_lands_where_it_is():
     assert np.linalg.norm(vehicle.position[:2]) > 3.0  # it did not try to fly home blind
 
 
-def test_terrain_following_holds_the_height_over_a_slope_and_not_above_it():
-    """A 20 % slope rising to the east, seen as the mapper's ground plane; the waypoint is 20 m uphill."""
+def _sloped_runner(slope: float, waypoint) -> MissionRunner:
+    """A runner over open ground whose mapper's ground plane rises ``slope`` to the east; the estimate is
+    exact."""
     from mapping.ground import GroundPlane
 
-    slope = 0.2
     vehicle = KinematicVehicle()
-    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=((20.0, 0.0),))
+    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=(waypoint,))
     runner.mapper.grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
     runner.planner.view.grid = runner.mapper.grid  # no wall: only the terrain
     normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
     runner.mapper.ground = SimpleNamespace(plane=GroundPlane(normal, 0.0))
+    return runner
+
+
+def test_terrain_following_holds_the_height_over_a_slope_and_not_above_it():
+    """A 20 % slope rising to the east, seen as the mapper's ground plane; the waypoint is 20 m uphill."""
+    slope = 0.2
+    runner = _sloped_runner(slope, (20.0, 0.0))
     log = runner.run()
     assert runner.machine.results[0].status == "reached" and log.phases[-1] == "done"
     true = np.array([s.position_world_m for s in log.estimated])  # the estimate is exact here
@@ -162,16 +169,10 @@ def test_terrain_following_reads_the_ground_seen_not_the_plane_extrapolated_past
     """A 25 % climb to the east flattening at x = 12 m, the waypoint 2 m onto the flat: the ground plane
     (fitted on the slope ahead) goes on climbing, 0.5 m above the flat at the waypoint; the elevation map
     holds the ground the camera saw there, so the vehicle arrives, slows and turns at its height."""
-    from mapping.ground import GroundPlane
     from mapping.terrain_map import TerrainMap
 
     slope, top_x = 0.25, 12.0
-    vehicle = KinematicVehicle()
-    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=((14.0, 0.0),))
-    runner.mapper.grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    runner.planner.view.grid = runner.mapper.grid  # no wall: only the terrain
-    normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
-    runner.mapper.ground = SimpleNamespace(plane=GroundPlane(normal, 0.0))
+    runner = _sloped_runner(slope, (14.0, 0.0))
     xs, ys = np.meshgrid(np.arange(-3.0, 20.0, 0.1), np.arange(-3.0, 3.0, 0.1))
     ground = np.column_stack([xs.ravel(), ys.ravel(), slope * np.clip(xs.ravel(), 0.0, top_x)])
     runner.mapper.terrain = TerrainMap()
