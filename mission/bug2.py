@@ -4,7 +4,7 @@ Motion to goal along the M-line (start -> goal) until the way ahead is blocked w
 boundary following (obstacle on the right) from the hit point until the vehicle is back on the M-line closer
 to the goal than the hit point with the way to the goal open. Back at the hit point without leaving (or out
 of path budget, or the goal inside an obstacle, decided as tangent bug does: :class:`BlockedGoal`):
-``UNREACHABLE``.
+``UNREACHABLE``; a goal the map blocks at the vehicle's height is first tried lower, as tangent bug does.
 """
 
 from __future__ import annotations
@@ -39,6 +39,11 @@ class Bug2:
         self._offsets = np.arange(self.config.rays) * (2.0 * np.pi / self.config.rays)
         self.goal_xy: np.ndarray | None = None
         self._blocked_goal = BlockedGoal(view, self.config)
+
+    @property
+    def descent_m(self) -> float:
+        """How far below the flight height the vehicle should fly for this goal (m; see BlockedGoal)."""
+        return self._blocked_goal.descent_m
 
     def set_goal(self, goal_xy, start_xy=None) -> None:
         self.goal_xy = np.asarray(goal_xy, dtype=float)[:2].copy()
@@ -107,7 +112,10 @@ class Bug2:
         if from_hit > 3.0 * c.loop_radius_m:
             self._left_hit = True
         elif self._left_hit and from_hit < 0.4 * c.loop_radius_m:  # tight: pockets pass near the hit point
-            return self._give_up("went all the way round the obstacle")
+            if not (self.view.blocked(*self.goal_xy) and self._blocked_goal.lower()):
+                return self._give_up("went all the way round the obstacle")
+            self.mode, self._hit, self._left_hit = Mode.MOTION_TO_GOAL, None, False  # lower: again from here
+            return PlanStep(np.zeros(2), 0.0, self.status, self.mode, "trying lower")
         found = follow_heading(headings, ranges, 1.0, c.follow_distance_m, min(c.sensing_range_m, 1.0))
         if found is None:
             return PlanStep(np.zeros(2), 0.0, self.status, self.mode, "boxed in")

@@ -372,6 +372,7 @@ class MissionRunner:
                 self.log.unreachable.append((index, plan.reason))
             self._hold_xy = None
             direction = local.R_world_odom_2d @ np.asarray(plan.direction_xy, dtype=float)
+            target_height -= self.planner.descent_m  # a goal blocked at the flight height is tried lower
             return self.follower.update(direction, plan.speed_mps, target_height - height, dt, yaw)
         self._goal = None
         self._goal_status = "active"

@@ -24,7 +24,10 @@ Unreachable goals: a goal inside an obstacle (:class:`BlockedGoal`: blocked for 
 scans in a row while the vehicle stands at the edge of the blocking region next to the goal), a full
 loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
 leaving it) or a path budget exhausted (``max_path_factor`` times the straight-line distance plus a slack)
-end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues.
+end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues. A goal that the
+map blocks at the vehicle's height is first tried lower, in steps down to ``max_descent_m`` below the
+flight height (:attr:`TangentBug.descent_m`, which the caller's altitude loop follows): under the edge of
+a canopy that hangs to just above the flight level, a lower vehicle clears it.
 """
 
 from __future__ import annotations
@@ -57,6 +60,10 @@ class TangentBugConfig(BaseModel):
     blocked_goal_edge_m: float = Field(
         1.5, ge=0.0, description="how far beyond the blocked goal's depth the vehicle may be when it gives up"
     )
+    max_descent_m: float = Field(
+        0.5, ge=0.0, description="how far below the flight height a goal blocked there is tried"
+    )
+    descent_step_m: float = Field(0.25, gt=0.0)
     max_path_factor: float = Field(6.0, gt=1.0)
     max_path_slack_m: float = Field(60.0, ge=0.0)
     max_speed_mps: float = Field(2.0, gt=0.0)
@@ -146,6 +153,13 @@ class BlockedGoal:
     vehicle comes closer, so a goal blocked from afar only makes the planner go on towards it. A goal deeper
     than the sensing range counts from anywhere within that range (nothing could be closer). The decision
     is made after ``blocked_goal_cycles`` such scans in a row.
+
+    On a view taken at the vehicle's height (one with a set ``flight_z_m``: the underside of a canopy is
+    then farther from a lower vehicle), each time the scans add up the goal is first tried
+    ``descent_step_m`` lower, down to ``max_descent_m`` below the flight height (:attr:`descent_m`, which
+    the caller's altitude loop follows; the count starts again), and given up only there: a waypoint under
+    the edge of a canopy hanging to just above the flight level, marginal at that height, is visited from
+    under it.
     """
 
     def __init__(self, view: MapView, config: TangentBugConfig) -> None:
@@ -153,9 +167,12 @@ class BlockedGoal:
         self.config = config
         self._headings = np.arange(config.rays) * (2.0 * np.pi / config.rays)
         self.cycles = 0
+        self.descent_m = 0.0
 
     def reset(self) -> None:
+        """A new goal: no count, back at the flight height."""
         self.cycles = 0
+        self.descent_m = 0.0
 
     def update(self, x: np.ndarray, goal: np.ndarray, d_goal: float) -> bool:
         """One scan from the vehicle at ``x`` (ENU m); True once the goal is confirmed inside an obstacle."""
@@ -168,7 +185,18 @@ class BlockedGoal:
             self.cycles = 0
             return False
         self.cycles += 1
-        return self.cycles >= c.blocked_goal_cycles
+        return self.cycles >= c.blocked_goal_cycles and not self.lower()
+
+    def lower(self) -> bool:
+        """One ``descent_step_m`` lower (the count starts again), where the view is taken at the vehicle's
+        height and ``max_descent_m`` leaves room: True; else False (the goal is given up)."""
+        c = self.config
+        if getattr(self.view, "flight_z_m", None) is None or self.descent_m >= c.max_descent_m - 1e-9:
+            return False
+        self.descent_m = min(self.descent_m + c.descent_step_m, c.max_descent_m)
+        self.cycles = 0
+        logger.debug("blocked goal: trying %.2f m below the flight height", self.descent_m)
+        return True
 
 
 class TangentBug:
@@ -198,6 +226,11 @@ class TangentBug:
         self._budget_m = np.inf
         self._winding_rad = 0.0
         self._last_bearing = 0.0
+
+    @property
+    def descent_m(self) -> float:
+        """How far below the flight height the vehicle should fly for this goal (m; see BlockedGoal)."""
+        return self._blocked_goal.descent_m
 
     def set_goal(self, goal_xy, start_xy=None) -> None:
         """A new goal (world ENU x, y); clears the previous goal's memory."""
@@ -267,6 +300,16 @@ class TangentBug:
 
     def _done(self) -> PlanStep:
         return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
+
+    def _give_up_or_lower(self, reason: str) -> PlanStep:
+        """Gives the goal up, unless the map blocks it at this height and it can be tried lower: then
+        motion to goal starts again from here (this cycle holds)."""
+        if not (self.view.blocked(*self.goal_xy) and self._blocked_goal.lower()):
+            return self._give_up(reason)
+        self.mode = Mode.MOTION_TO_GOAL
+        self._h_min = self._d_followed = np.inf
+        self._follow_start, self._follow_left_start, self._winding_rad = None, False, 0.0
+        return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, f"{reason}: trying lower")
 
     def _give_up(self, reason: str) -> PlanStep:
         self.status = PlanStatus.UNREACHABLE
@@ -381,7 +424,7 @@ class TangentBug:
         self._winding_rad += float(np.angle(np.exp(1j * (bearing - self._last_bearing))))
         self._last_bearing = bearing
         if abs(self._winding_rad) > 2.0 * np.pi + 0.2:
-            return self._give_up("the followed boundary encloses the goal")
+            return self._give_up_or_lower("the followed boundary encloses the goal")
         # Loop closure: back where the vehicle first came close to the boundary, after going round.
         if self._follow_start is None and hit.any() and ranges.min() <= c.follow_distance_m + 1.0:
             self._follow_start = x.copy()
@@ -390,7 +433,7 @@ class TangentBug:
             if distance_from_start > 3.0 * c.loop_radius_m:
                 self._follow_left_start = True
             elif self._follow_left_start and distance_from_start < c.loop_radius_m:
-                return self._give_up("went all the way round the obstacle")
+                return self._give_up_or_lower("went all the way round the obstacle")
         if not hit.any() and may_leave:
             # Lost the boundary (it was a thin obstacle or the map cleared): turn back towards the side.
             self.mode = Mode.MOTION_TO_GOAL

@@ -271,3 +271,37 @@ def test_canopy_above_the_flight_level_is_flown_under_and_one_at_it_is_flown_rou
             assert step.status is PlanStatus.REACHED and np.max(np.abs(path[:, 1])) < 0.3
         else:
             assert step.status is not PlanStatus.REACHED or np.max(np.abs(path[:, 1])) > 9.0
+
+
+@pytest.mark.parametrize("planner_class", ["tangent_bug", "bug2"])
+def test_goal_under_a_canopy_edge_just_above_the_flight_level_is_visited_from_lower(planner_class):
+    # A canopy from x = 9.25 m on, its underside 0.3 m above the flight level (3.0 m): the goal 0.25 m
+    # under its edge is blocked at 3.0 m with no free point within the goal tolerance, and free 0.5 m lower
+    # (0.8 m under the canopy). The vehicle's height follows the planner's descent (an ideal altitude
+    # loop); a trunk there instead (reaching the ground) still ends unreachable.
+    from mission.bug2 import Bug2
+
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    canopy = np.array([[i, j] for i in range(37, 60) for j in range(-20, 20)])  # x >= 9.25 m, |y| < 5 m
+    grid._add(canopy, 3.0)  # noqa: SLF001 - a known map
+    grid._lower(canopy, np.full(len(canopy), 3.3, np.float32))  # noqa: SLF001
+    goal = (9.5, 0.0)
+    view = GridView(grid)
+    planner = (TangentBug if planner_class == "tangent_bug" else Bug2)(view)
+
+    def follow_descent(x):
+        view.set_vehicle_z(3.0 - planner.descent_m)
+
+    view.set_vehicle_z(3.0)
+    headings = np.linspace(0.0, 2.0 * np.pi, 90, endpoint=False)
+    assert view.exit_distances(*goal, headings, 2.0).min() > planner.config.goal_tolerance_m - 0.1
+    step, path = fly(planner, (0.0, 0.0), goal, observe=follow_descent)
+    assert step.status is PlanStatus.REACHED, step.reason
+    assert 0.0 < planner.descent_m <= planner.config.max_descent_m
+    view.set_vehicle_z(3.0 - planner.descent_m)
+    assert not any(view.blocked(px, py) for px, py in path)
+    planner.set_goal((0.0, 0.0))
+    assert planner.descent_m == 0.0  # the next goal is flown at the flight height again
+    grid._lower(canopy, np.full(len(canopy), 0.3, np.float32))  # noqa: SLF001
+    step, path = fly(planner, (0.0, 0.0), goal, observe=follow_descent)
+    assert step.status is PlanStatus.UNREACHABLE
