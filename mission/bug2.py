@@ -88,6 +88,8 @@ class Bug2:
             return self._give_up("path budget exhausted")
         if self._blocked_goal.update(x, self.goal_xy, d_goal):
             return self._give_up("goal lies inside an obstacle")
+        if self._blocked_goal.holding:
+            return PlanStep(np.zeros(2), 0.0, self.status, self.mode, "descending under the goal")
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets
         ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)

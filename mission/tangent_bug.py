@@ -25,9 +25,9 @@ scans in a row while the vehicle stands at the edge of the blocking region next 
 loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
 leaving it) or a path budget exhausted (``max_path_factor`` times the straight-line distance plus a slack)
 end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues. A goal that the
-map blocks at the vehicle's height is first tried lower, in steps down to ``max_descent_m`` below the
-flight height (:attr:`TangentBug.descent_m`, which the caller's altitude loop follows): under the edge of
-a canopy that hangs to just above the flight level, a lower vehicle clears it.
+map blocks at the vehicle's height is first tried ``max_descent_m`` below the flight height
+(:attr:`TangentBug.descent_m`, which the caller's altitude loop follows): under the edge of a canopy that
+hangs to just above the flight level, a lower vehicle clears it.
 """
 
 from __future__ import annotations
@@ -63,7 +63,6 @@ class TangentBugConfig(BaseModel):
     max_descent_m: float = Field(
         0.5, ge=0.0, description="how far below the flight height a goal blocked there is tried"
     )
-    descent_step_m: float = Field(0.25, gt=0.0)
     max_path_factor: float = Field(6.0, gt=1.0)
     max_path_slack_m: float = Field(60.0, ge=0.0)
     max_speed_mps: float = Field(2.0, gt=0.0)
@@ -155,46 +154,56 @@ class BlockedGoal:
     is made after ``blocked_goal_cycles`` such scans in a row.
 
     On a view taken at the vehicle's height (one with a set ``flight_z_m``: the underside of a canopy is
-    then farther from a lower vehicle), each time the scans add up the goal is first tried
-    ``descent_step_m`` lower, down to ``max_descent_m`` below the flight height (:attr:`descent_m`, which
-    the caller's altitude loop follows; the count starts again), and given up only there: a waypoint under
-    the edge of a canopy hanging to just above the flight level, marginal at that height, is visited from
-    under it.
+    then farther from a lower vehicle), when the scans add up the goal is first tried ``max_descent_m``
+    below the flight height (:attr:`descent_m`, which the caller's altitude loop follows): the vehicle holds
+    where it is while it descends (:attr:`holding`, at most ``blocked_goal_cycles`` scans, while the goal is
+    still blocked), then the count starts again, and the goal is given up only down there. A waypoint under
+    the edge of a canopy hanging to just above the flight level, marginal at that height, is so visited
+    from under it.
     """
 
     def __init__(self, view: MapView, config: TangentBugConfig) -> None:
         self.view = view
         self.config = config
         self._headings = np.arange(config.rays) * (2.0 * np.pi / config.rays)
-        self.cycles = 0
-        self.descent_m = 0.0
+        self.reset()
 
     def reset(self) -> None:
         """A new goal: no count, back at the flight height."""
         self.cycles = 0
         self.descent_m = 0.0
+        self._hold = 0
+
+    @property
+    def holding(self) -> bool:
+        """Whether the vehicle should hold its position (it descends under the blocked goal)."""
+        return self._hold > 0
 
     def update(self, x: np.ndarray, goal: np.ndarray, d_goal: float) -> bool:
         """One scan from the vehicle at ``x`` (ENU m); True once the goal is confirmed inside an obstacle."""
         c = self.config
         if d_goal > c.sensing_range_m or not self.view.blocked(*goal):
-            self.cycles = 0
+            self.cycles = self._hold = 0
             return False
         depth = float(np.min(self.view.exit_distances(goal[0], goal[1], self._headings, c.sensing_range_m)))
         if depth < c.sensing_range_m and d_goal > depth + c.blocked_goal_edge_m:
-            self.cycles = 0
+            self.cycles = self._hold = 0
+            return False
+        if self._hold > 0:
+            self._hold -= 1
             return False
         self.cycles += 1
         return self.cycles >= c.blocked_goal_cycles and not self.lower()
 
     def lower(self) -> bool:
-        """One ``descent_step_m`` lower (the count starts again), where the view is taken at the vehicle's
-        height and ``max_descent_m`` leaves room: True; else False (the goal is given up)."""
+        """Down to ``max_descent_m`` below the flight height (the count starts again after a hold), where
+        the view is taken at the vehicle's height and the goal was not tried there yet: True; else False
+        (the goal is given up)."""
         c = self.config
         if getattr(self.view, "flight_z_m", None) is None or self.descent_m >= c.max_descent_m - 1e-9:
             return False
-        self.descent_m = min(self.descent_m + c.descent_step_m, c.max_descent_m)
-        self.cycles = 0
+        self.descent_m = c.max_descent_m
+        self.cycles, self._hold = 0, c.blocked_goal_cycles
         logger.debug("blocked goal: trying %.2f m below the flight height", self.descent_m)
         return True
 
@@ -270,6 +279,8 @@ class TangentBug:
         d_goal = float(np.linalg.norm(to_goal))
         if self._blocked_goal.update(x, self._aim_xy, d_goal):
             return self._give_up("goal lies inside an obstacle")
+        if self._blocked_goal.holding:
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "descending under the goal")
 
         heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
         headings = heading_goal + self._offsets
