@@ -1,10 +1,12 @@
 """Detector latency on one CPU thread: median ms per 320x320 frame (letterbox + network + NMS + the crop
-network on each candidate) on a view of test world 10000, the crop network per box, and params (detector +
-crop network).
+network's passes over the candidates) on a view of test world 10000, the crop network per box, and params
+(detector + crop network).
 
-Usage: ``.venv/bin/python bench/detector_latency.py [--repeats 50] [--weights PATH]``. Prints the figures;
-the last line is ``latency_ms=<median> p90_ms=<p90> params=<n>``. Timings on a shared machine are noisy:
-the median of ``--repeats`` runs is reported, with the network alone beside it for comparison.
+Usage: ``.venv/bin/python bench/detector_latency.py [--repeats 50] [--frames 40] [--weights PATH]``. Prints
+the figures; the last line is ``latency_ms=<median> p90_ms=<p90> params=<n>``. Timings on a shared machine
+are noisy: the median of ``--repeats`` runs is reported, with the network alone beside it for comparison,
+and, over ``--frames`` views of validation worlds (a frame's cost depends on how many boxes the crop network
+checks), the shipped settings beside the one-pass ones of ``bench/detection_breakdown.py``, timed in turn.
 """
 
 from __future__ import annotations
@@ -18,13 +20,39 @@ import numpy as np
 import torch
 
 from detection.bench import render_views
-from detection.model import SpeciesDetector, count_parameters, to_tensor
+from detection.model import ONE_PASS_SETTINGS, SpeciesDetector, count_parameters, to_tensor
+
+VALIDATION_SEEDS = [54, 59, 64, 69, 74]  # never trained on, nor used by the catalogue
+
+
+def side_by_side(weights: Path | None, frames: int) -> None:
+    """Median and p90 ms per frame over validation views: the shipped settings, then the one-pass ones."""
+    detectors = {
+        "shipped": SpeciesDetector.load(weights),
+        "one-pass": SpeciesDetector.load(weights, **ONE_PASS_SETTINGS),
+    }
+    per_world = max(1, -(-frames // len(VALIDATION_SEEDS)))
+    images = [v.image_rgb for _, v in render_views(VALIDATION_SEEDS, per_world, split="val")][:frames]
+    times = {name: [] for name in detectors}
+    with torch.inference_mode():
+        for image in images:
+            for name, detector in detectors.items():
+                t = time.perf_counter()
+                detector.detect_one(image)
+                times[name].append(time.perf_counter() - t)
+    for name, values in times.items():
+        ms = np.array(values) * 1e3
+        median, p90 = np.median(ms), np.quantile(ms, 0.9)
+        print(f"{len(images)} validation frames, {name}: median {median:.1f} ms, p90 {p90:.1f}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--repeats", type=int, default=50)
     parser.add_argument("--weights", type=Path, default=None)
+    parser.add_argument(
+        "--frames", type=int, default=40, help="validation frames timed side by side (0: none)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     detector = SpeciesDetector.load(args.weights)
@@ -64,6 +92,8 @@ def main() -> None:
                 detector.embedder.embed(frame, boxes)
                 times.append(time.perf_counter() - t)
             print(f"crop network, {n} box(es): median {np.median(times) * 1e3:.2f} ms")
+    if args.frames > 0:
+        side_by_side(args.weights, args.frames)
     print(f"latency_ms={np.median(full_ms):.1f} p90_ms={np.quantile(full_ms, 0.9):.1f} params={params}")
 
 

@@ -172,16 +172,33 @@ def georeference_errors(detector: SpeciesDetector, seeds: list[int], range_m: fl
                 )
                 pair = camera.render(T)
                 dets = detector.detect_one(pair.image_left)
-                if len(dets) == 0:
+                boxes = dets.boxes_xyxy[dets.scores >= spotter.config.min_score]  # those the Spotter keeps
+                if len(boxes) == 0:
                     continue
-                u = (dets.boxes_xyxy[:, 0] + dets.boxes_xyxy[:, 2]) / 2
+                u = (boxes[:, 0] + boxes[:, 2]) / 2
                 i = int(np.argmin(np.abs(u - cam_config.width_px / 2)))
                 nav = NavState(0, T, np.zeros(3))
-                fix = spotter.georeference(pair, nav, dets.boxes_xyxy[i])
+                fix = spotter.georeference(pair, nav, boxes[i])
                 if fix.position_world_m is not None:
                     errors.append(float(np.linalg.norm((fix.position_world_m - centre)[:2])))
             camera.close()
     return errors
+
+
+def refuse_trained_seeds(seeds: list[int], weights: Path, crop_weights: Path | None = None) -> None:
+    """Raises ValueError if a seed trained either network or built or calibrated the catalogue."""
+    _, ckpt = load_checkpoint(weights)
+    _, crop_ckpt = load_crop_checkpoint(crop_weights or default_crop_weights_path())
+    trained = set(ckpt.get("train_seeds", [])) | set(REFERENCE_SEEDS) | set(CALIBRATION_SEEDS)
+    trained |= set(crop_ckpt.get("train_seeds", []))
+    if not ckpt.get("train_seeds") or not crop_ckpt.get("train_seeds"):
+        trained |= {s for s in seeds if split_for_seed(s) == "train"}
+    refused = sorted(set(seeds) & trained)
+    if refused:
+        raise ValueError(
+            f"seeds {refused[:10]} were used to train or calibrate the shipped detector; "
+            "bench on others (e.g. 10000-10004)"
+        )
 
 
 def run(
@@ -195,18 +212,7 @@ def run(
 ) -> dict:
     """Runs the detection bench; returns the figures (see the module docstring)."""
     weights = Path(weights or default_weights_path())
-    _, ckpt = load_checkpoint(weights)
-    _, crop_ckpt = load_crop_checkpoint(crop_weights or default_crop_weights_path())
-    trained = set(ckpt.get("train_seeds", [])) | set(REFERENCE_SEEDS) | set(CALIBRATION_SEEDS)
-    trained |= set(crop_ckpt.get("train_seeds", []))
-    if not ckpt.get("train_seeds") or not crop_ckpt.get("train_seeds"):
-        trained |= {s for s in seeds if split_for_seed(s) == "train"}
-    refused = sorted(set(seeds) & trained)
-    if refused:
-        raise ValueError(
-            f"seeds {refused[:10]} were used to train or calibrate the shipped detector; "
-            "bench on others (e.g. 10000-10004)"
-        )
+    refuse_trained_seeds(seeds, weights, crop_weights)
     detector = SpeciesDetector.load(weights, crop_weights)
     with Catalogue.open(catalogue_path or default_catalogue_path(), create=False) as catalogue:
         checker = NoveltyChecker.from_catalogue(catalogue, detector.version, method or "distance")

@@ -30,7 +30,15 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from detection.model import PAD_VALUE, ResBlock, conv_bn, load_checkpoint, save_checkpoint, weights_hash
+from detection.model import (
+    PAD_VALUE,
+    InferenceNet,
+    ResBlock,
+    conv_bn,
+    load_checkpoint,
+    save_checkpoint,
+    weights_hash,
+)
 
 CROP_CHECKPOINT_FORMAT = "sylvan-crop-net"
 CROP_MODEL_VERSION = 1
@@ -161,11 +169,13 @@ class CropEmbedder:
     """The crop network ready for inference.
 
     Args:
-        model: a :class:`CropNet` (put in eval mode here).
+        model: a :class:`CropNet` (put in eval mode here; it runs as an :class:`detection.model.InferenceNet`
+            copy).
     """
 
     def __init__(self, model: CropNet) -> None:
         self.model = model.eval()
+        self._net = InferenceNet(model)
         self.version = f"crop-v{CROP_MODEL_VERSION}-{weights_hash(model)}"
 
     @classmethod
@@ -189,7 +199,7 @@ class CropEmbedder:
                 np.zeros(0, np.float32),
                 np.zeros((0, 4), np.float32),
             )
-        out = self.model(crops_tensor([crop_box(image_rgb, b, c.crop_px, c.context) for b in boxes]))
+        out = self._net(crops_tensor([crop_box(image_rgb, b, c.crop_px, c.context) for b in boxes]))
         logits = out["logits"]
         specimen = 1.0 - torch.softmax(logits, 1)[:, -1]
         refined = [

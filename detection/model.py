@@ -12,6 +12,7 @@ grey, as YOLO tools do. NMS is OpenCV's ``cv2.dnn.NMSBoxes``.
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import io
@@ -26,6 +27,7 @@ import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 if TYPE_CHECKING:
     from detection.crops import CropEmbedder
@@ -34,6 +36,14 @@ CHECKPOINT_FORMAT = "sylvan-detector"
 MODEL_VERSION = 1  # bump when the architecture or the output convention changes
 PAD_VALUE = 114
 STRIDES = (8, 16, 32)
+# SpeciesDetector settings before 2026-12-14 (one crop-network look at the detector's boxes), for comparison.
+ONE_PASS_SETTINGS = {
+    "score_threshold": 0.3,
+    "candidate_threshold": 0.3,
+    "max_checked": 32,
+    "refine_passes": 1,
+    "objectness_exponent": 1.0,
+}
 
 
 class CheckpointError(ValueError):
@@ -237,7 +247,7 @@ class Detections:
 
     Attributes:
         boxes_xyxy: (N, 4) float32.
-        scores: (N,) objectness probability.
+        scores: (N,) objectness probability, or the crop-checked score (:class:`SpeciesDetector`).
         embeddings: (N, D) unit embeddings.
         logits: (N, C) cosine classifier logits over the training species.
     """
@@ -307,28 +317,34 @@ class SpeciesDetector:
     resolution, outrank the detector's objectness on small specimens; chosen on validation worlds). Without a
     crop network, all come from the detector's head and ``score_threshold`` applies to the objectness.
 
+    The defaults were chosen on validation worlds 29-49 and 54-74 (``bench/detection_breakdown.py``): with
+    them the crop network, rather than the detector's objectness, decides which boxes are specimens, and the
+    scores are for ranking (the Spotter keeps its own ``min_score``).
+
     Args:
-        model: a :class:`Detector` (put in eval mode here).
+        model: a :class:`Detector` (put in eval mode here; it runs as an :class:`InferenceNet` copy, so later
+            changes to its weights are not seen).
         score_threshold: minimum score kept (objectness, or the crop-checked score above).
         iou_threshold: NMS IoU.
         embedder: the crop network, or None.
         max_checked: the crop network looks at this many boxes per image at most, the most confident ones
-            (its cost grows with them: a frame of noise passes hundreds of boxes).
+            (its cost grows with them: a frame of noise passes hundreds of boxes; 12 keeps a frame under
+            the 20 ms budget).
         candidate_threshold: minimum objectness of a box the crop network checks.
         refine_passes: crop-network passes (1: one look at the detector's box).
-        objectness_exponent: the objectness's weight in the crop-checked score.
+        objectness_exponent: the objectness's weight in the crop-checked score, in [0, 1].
     """
 
     def __init__(
         self,
         model: Detector,
-        score_threshold: float = 0.3,
+        score_threshold: float = 0.05,
         iou_threshold: float = 0.5,
         embedder: CropEmbedder | None = None,
-        max_checked: int = 32,
-        candidate_threshold: float = 0.3,
-        refine_passes: int = 1,
-        objectness_exponent: float = 1.0,
+        max_checked: int = 12,
+        candidate_threshold: float = 0.1,
+        refine_passes: int = 2,
+        objectness_exponent: float = 0.3,
     ) -> None:
         if refine_passes < 1 or max_checked < 1 or not 0.0 <= objectness_exponent <= 1.0:
             raise ValueError(
@@ -336,6 +352,7 @@ class SpeciesDetector:
                 f"objectness_exponent {objectness_exponent} in [0, 1]"
             )
         self.model = model.eval()
+        self._net = InferenceNet(model)
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
         self.embedder = embedder
@@ -345,7 +362,8 @@ class SpeciesDetector:
         self.objectness_exponent = objectness_exponent
         self.version = model_version_string(model)
         if embedder is not None:
-            self.version += f"+{embedder.version}"
+            # The embeddings depend on the number of passes: it is part of the version catalogues key on.
+            self.version += f"+{embedder.version}" + (f"x{refine_passes}" if refine_passes > 1 else "")
 
     @classmethod
     def load(
@@ -377,7 +395,7 @@ class SpeciesDetector:
         """Detects specimens in RGB uint8 images (any size). Raises ValueError on a malformed image."""
         px = self.model.config.input_px
         prepared = [letterbox(im, px) for im in images_rgb]
-        out = self.model(to_tensor([im for im, _ in prepared]))
+        out = self._net(to_tensor([im for im, _ in prepared]))
         threshold = self.score_threshold if self.embedder is None else self.candidate_threshold
         results = postprocess(out, (px, px), [lb for _, lb in prepared], threshold, self.iou_threshold)
         if self.embedder is None:
@@ -404,6 +422,31 @@ class SpeciesDetector:
 
     def detect_one(self, image_rgb: np.ndarray) -> Detections:
         return self.detect([image_rgb])[0]
+
+
+class InferenceNet(nn.Module):
+    """A frozen copy of a network for CPU inference: every convolution followed by batch norm folded into one
+    convolution (``torch.nn.utils.fusion.fuse_conv_bn_eval``), weights and inputs in channels-last memory
+    order. Same outputs as the eval-mode network up to float rounding, ~15 % less time on one thread.
+
+    Args:
+        model: the network (left untouched; its ``config`` is kept).
+    """
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        net = copy.deepcopy(model).eval()
+        for module in net.modules():
+            if isinstance(module, nn.Sequential):
+                for k in range(len(module) - 1):
+                    conv, bn = module[k], module[k + 1]
+                    if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                        module[k], module[k + 1] = fuse_conv_bn_eval(conv, bn), nn.Identity()
+        self.net = net.to(memory_format=torch.channels_last)
+        self.config = model.config
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        return self.net(x.contiguous(memory_format=torch.channels_last))
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -154,3 +154,52 @@ def test_crop_net_checks_at_most_max_checked_boxes():
         detector, 0.0, embedder=CropEmbedder(CropNet(TINY)), max_checked=3, candidate_threshold=0.0
     )
     assert 0 < len(checked.detect_one(noise)) <= 3
+
+
+def test_second_pass_looks_again_around_the_first_refinement():
+    """Two passes: the kept boxes of the first pass are cut again around their refined boxes; box, embedding,
+    logits and specimen probability come from that second look, the score is objectness ** 0.5 x specimen."""
+    torch.manual_seed(0)
+    detector = Detector(TINY_DETECTOR)
+    model = CropNet(TINY)
+    with torch.no_grad():
+        model.box_out.bias.copy_(torch.tensor([0.1, -0.05, -0.3, -0.2]))  # refinements that move the box
+    embedder = CropEmbedder(model)
+    image = np.random.default_rng(0).integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    plain = SpeciesDetector(detector, score_threshold=0.0).detect_one(image)
+    options = {"candidate_threshold": 0.0, "objectness_exponent": 0.5, "max_checked": 5}
+    two = SpeciesDetector(detector, 0.0, embedder=embedder, refine_passes=2, **options)
+    found = two.detect_one(image)
+    first = embedder.embed(image, plain.boxes_xyxy[:5])
+    second = embedder.embed(image, first.boxes_xyxy)  # a second look at every first-pass box
+    assert len(found) > 0 and two.version.endswith("x2")
+    assert two.version != SpeciesDetector(detector, embedder=embedder, refine_passes=1).version
+    for box, score, embedding in zip(found.boxes_xyxy, found.scores, found.embeddings, strict=True):
+        i = int(np.argmin(np.abs(second.boxes_xyxy - box).sum(1)))
+        np.testing.assert_allclose(box, second.boxes_xyxy[i], atol=1e-4)
+        assert np.abs(box - first.boxes_xyxy[i]).max() > 0.01  # not the first pass's box
+        assert score == pytest.approx(plain.scores[i] ** 0.5 * second.specimen[i], rel=1e-5)
+        np.testing.assert_allclose(embedding, second.embeddings[i], atol=1e-5)
+
+
+def test_inference_copy_gives_the_networks_outputs():
+    """Batch norm folded and channels-last memory: the same outputs; the trained module is left as it was."""
+    from detection.model import InferenceNet
+
+    torch.manual_seed(0)
+    for model, x in [
+        (Detector(TINY_DETECTOR), torch.rand(2, 3, 64, 64)),
+        (CropNet(TINY), torch.rand(5, 3, 16, 16)),
+    ]:
+        for m in model.modules():  # non-trivial statistics, so folding has something to fold
+            if isinstance(m, torch.nn.BatchNorm2d):
+                m.running_mean.uniform_(-0.5, 0.5)
+                m.running_var.uniform_(0.5, 2.0)
+        model.eval()
+        copy = InferenceNet(model)
+        with torch.inference_mode():
+            expected, got = model(x), copy(x)
+        for key, value in expected.items():
+            torch.testing.assert_close(got[key], value, atol=1e-4, rtol=1e-4)
+        assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
+        assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in copy.modules())
