@@ -145,7 +145,8 @@ def run(
     inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
     # Obstacles up to 3 m above the vehicle are mapped with their heights; the planner's view
     # (mission.mapview.GridView) leaves out what lies more than the inflation above the vehicle's current
-    # height, so canopy met on a climb is already in the map and canopy a descent passes under does not
+    # height and grows the rest by the sphere of the inflation round the flight level (as the A* reference
+    # does), so canopy met on a climb is already in the map and canopy a descent passes under does not
     # close the way.
     # Obstacle hits only from points whose expected depth error is within 0.3 m (4.4 m at 320x240,
     # 6.2 m at 640x480): farther, stereo smears canopies toward the camera and closes reachable waypoints.
