@@ -460,8 +460,11 @@ if __name__ == "__main__":
     _rep.add_argument(
         "--stop-after", type=int, default=None, help="stop training at this step (see weights/README)"
     )
+    _rep.add_argument(
+        "--weights", type=Path, default=None, help="write the three files here (default: detection/weights/)"
+    )
     _args = _parser.parse_args()
     if _args.command == "reproduce":
-        print(reproduce(_args.work, stop_after=_args.stop_after))
+        print(reproduce(_args.work, _args.weights, stop_after=_args.stop_after))
     else:
         raise SystemExit(_args.func(_args))
