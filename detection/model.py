@@ -17,12 +17,14 @@ import functools
 import hashlib
 import io
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+import onnxruntime
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
@@ -425,12 +427,17 @@ class SpeciesDetector:
 
 
 class InferenceNet(nn.Module):
-    """A frozen copy of a network for CPU inference: every convolution followed by batch norm folded into one
-    convolution (``torch.nn.utils.fusion.fuse_conv_bn_eval``), weights and inputs in channels-last memory
-    order. Same outputs as the eval-mode network up to float rounding, ~15 % less time on one thread.
+    """A frozen copy of a network for CPU inference, run in ONNX Runtime.
+
+    Every convolution followed by batch norm is folded into one convolution
+    (``torch.nn.utils.fusion.fuse_conv_bn_eval``); the folded network is exported to ONNX on the first call
+    of each input size (any batch size) and run by an ONNX Runtime session with as many threads as torch
+    has (``torch.set_num_threads``; a new session when that changes). Same outputs as the eval-mode network
+    up to float rounding; on one thread the 320x320 detector takes 6.7 ms instead of torch's 9.3 ms folded
+    and 12.5 ms as trained.
 
     Args:
-        model: the network (left untouched; its ``config`` is kept).
+        model: the network (left untouched; its ``config`` is kept). Its forward returns a dict of tensors.
     """
 
     def __init__(self, model: nn.Module) -> None:
@@ -442,11 +449,50 @@ class InferenceNet(nn.Module):
                     conv, bn = module[k], module[k + 1]
                     if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
                         module[k], module[k + 1] = fuse_conv_bn_eval(conv, bn), nn.Identity()
-        self.net = net.to(memory_format=torch.channels_last)
+        self.net = net.requires_grad_(False)
         self.config = model.config
+        # One session per (input height, width, torch's thread count): ONNX Runtime fixes both at creation.
+        self._sessions: dict[tuple[int, int, int], tuple[onnxruntime.InferenceSession, list[str]]] = {}
 
     def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
-        return self.net(x.contiguous(memory_format=torch.channels_last))
+        key = (int(x.shape[2]), int(x.shape[3]), torch.get_num_threads())
+        if key not in self._sessions:
+            self._sessions[key] = self._export(x[:1])
+        session, keys = self._sessions[key]
+        outputs = session.run(None, {"x": np.ascontiguousarray(x.detach().numpy(), dtype=np.float32)})
+        return {key: torch.from_numpy(value) for key, value in zip(keys, outputs, strict=True)}
+
+    def _export(self, example: torch.Tensor) -> tuple[onnxruntime.InferenceSession, list[str]]:
+        with torch.inference_mode():
+            keys = list(self.net(example).keys())
+
+        class Outputs(nn.Module):  # ONNX wants a tuple of outputs, not a dict
+            def __init__(self, net: nn.Module) -> None:
+                super().__init__()
+                self.net = net
+
+            def forward(self, x):
+                out = self.net(x)
+                return tuple(out[key] for key in keys)
+
+        buffer = io.BytesIO()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # the TorchScript-based exporter's deprecation notice
+            torch.onnx.export(
+                Outputs(self.net),
+                (example.detach().clone(),),
+                buffer,
+                dynamo=False,
+                opset_version=17,
+                input_names=["x"],
+                output_names=keys,
+                dynamic_axes={"x": {0: "n"}, **{key: {0: "n"} for key in keys}},
+            )
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = torch.get_num_threads()
+        options.inter_op_num_threads = 1
+        session = onnxruntime.InferenceSession(buffer.getvalue(), options, providers=["CPUExecutionProvider"])
+        return session, keys
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -183,7 +183,8 @@ def test_second_pass_looks_again_around_the_first_refinement():
 
 
 def test_inference_copy_gives_the_networks_outputs():
-    """Batch norm folded and channels-last memory: the same outputs; the trained module is left as it was."""
+    """Batch norm folded, run in ONNX Runtime: the same outputs at any batch size; the trained module is left
+    as it was."""
     from detection.model import InferenceNet
 
     torch.manual_seed(0)
@@ -198,8 +199,10 @@ def test_inference_copy_gives_the_networks_outputs():
         model.eval()
         copy = InferenceNet(model)
         with torch.inference_mode():
-            expected, got = model(x), copy(x)
-        for key, value in expected.items():
-            torch.testing.assert_close(got[key], value, atol=1e-4, rtol=1e-4)
+            for batch in (x, x[:1], torch.cat([x, x])):  # exported once per input size, any batch
+                expected, got = model(batch), copy(batch)
+                assert set(got) == set(expected)
+                for key, value in expected.items():
+                    torch.testing.assert_close(got[key], value, atol=1e-4, rtol=1e-4)
         assert any(isinstance(m, torch.nn.BatchNorm2d) for m in model.modules())
         assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in copy.modules())
