@@ -175,7 +175,7 @@ class CropEmbedder:
 
     def __init__(self, model: CropNet) -> None:
         self.model = model.eval()
-        self._net = InferenceNet(model)
+        self._net = InferenceNet(model, model.config.crop_px)
         self.version = f"crop-v{CROP_MODEL_VERSION}-{weights_hash(model)}"
 
     @classmethod

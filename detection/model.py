@@ -354,7 +354,7 @@ class SpeciesDetector:
                 f"objectness_exponent {objectness_exponent} in [0, 1]"
             )
         self.model = model.eval()
-        self._net = InferenceNet(model)
+        self._net = InferenceNet(model, model.config.input_px)
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
         self.embedder = embedder
@@ -438,9 +438,11 @@ class InferenceNet(nn.Module):
 
     Args:
         model: the network (left untouched; its ``config`` is kept). Its forward returns a dict of tensors.
+        input_px: export now for square inputs of this side (the export takes ~0.9 s: at start-up, not on
+            the first frame in flight), or None: on the first call.
     """
 
-    def __init__(self, model: nn.Module) -> None:
+    def __init__(self, model: nn.Module, input_px: int | None = None) -> None:
         super().__init__()
         net = copy.deepcopy(model).eval()
         for module in net.modules():
@@ -453,12 +455,17 @@ class InferenceNet(nn.Module):
         self.config = model.config
         # One session per (input height, width, torch's thread count): ONNX Runtime fixes both at creation.
         self._sessions: dict[tuple[int, int, int], tuple[onnxruntime.InferenceSession, list[str]]] = {}
+        if input_px is not None:
+            self._session(torch.zeros(1, 3, input_px, input_px))
 
-    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+    def _session(self, x: torch.Tensor) -> tuple[onnxruntime.InferenceSession, list[str]]:
         key = (int(x.shape[2]), int(x.shape[3]), torch.get_num_threads())
         if key not in self._sessions:
             self._sessions[key] = self._export(x[:1])
-        session, keys = self._sessions[key]
+        return self._sessions[key]
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        session, keys = self._session(x)
         outputs = session.run(None, {"x": np.ascontiguousarray(x.detach().numpy(), dtype=np.float32)})
         return {key: torch.from_numpy(value) for key, value in zip(keys, outputs, strict=True)}
 

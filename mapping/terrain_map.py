@@ -13,8 +13,8 @@ ground point along its ray, so its height error grows as ``Z·H·σd/(f·B)`` wi
 weight as ``1/Z²``. A cell's total weight is capped at ``max_weight`` (in points at ``reference_depth_m``),
 so new observations keep moving it (the estimate's frame drifts slowly). :meth:`height_at` reads a cell, or
 the weighted mean of its 3x3 neighbourhood where it holds less than ``min_weight``; NaN where that
-neighbourhood holds less too (the ground there was not seen). Memory: at most ``max_cells`` cells, the
-farthest from the last update dropped.
+neighbourhood holds less too (the ground there was not seen). Memory: at most ``max_cells`` cells; past
+that, the farthest from the last update are dropped down to 90 % of it.
 
 Coordinates are world (the estimator's odometry frame) ENU metres; cell (i, j) covers
 ``[i·res, (i+1)·res) x [j·res, (j+1)·res)``.
@@ -70,12 +70,16 @@ class TerrainMap:
         points, depth = points[keep], depth[keep]
         weight = (c.reference_depth_m / depth) ** 2
         cells = np.floor(points[:, :2] / c.resolution_m).astype(np.int64)
-        unique, inverse = np.unique(cells, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        # One integer per cell of the frame's bounding box: a 1-D unique is ~10x faster than unique rows.
+        lo = cells.min(axis=0)
+        columns = int(cells[:, 1].max() - lo[1]) + 1
+        unique, inverse = np.unique(
+            (cells[:, 0] - lo[0]) * columns + (cells[:, 1] - lo[1]), return_inverse=True
+        )
         frame_weight = np.bincount(inverse, weight)
         frame_height = np.bincount(inverse, weight * points[:, 2]) / frame_weight
-        for (i, j), w, z in zip(unique.tolist(), frame_weight, frame_height, strict=True):
-            key = (i, j)
+        rows = zip((unique // columns + lo[0]).tolist(), (unique % columns + lo[1]).tolist(), strict=True)
+        for key, w, z in zip(rows, frame_weight, frame_height, strict=True):
             old_w = self._weight.get(key, 0.0)
             total = old_w + w
             self._height[key] = (old_w * self._height.get(key, 0.0) + w * z) / total
@@ -102,9 +106,10 @@ class TerrainMap:
         return weighted / total if total >= self.config.min_weight else float("nan")
 
     def _evict(self) -> None:
-        excess = len(self._weight) - self.config.max_cells
-        if excess <= 0:
+        if len(self._weight) <= self.config.max_cells:
             return
+        # Down to 90 % of the limit: a long survey sorts its cells once in many frames, not every frame.
+        excess = len(self._weight) - int(0.9 * self.config.max_cells)
         keys = list(self._weight)
         centres = (np.array(keys, dtype=float) + 0.5) * self.config.resolution_m
         distance = np.hypot(*(centres - self._last_xy).T)

@@ -268,8 +268,7 @@ class MissionRunner:
             return self._ground_z
         lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
         p = xy + lookahead * np.array([np.cos(yaw), np.sin(yaw)])
-        terrain = getattr(self.mapper, "terrain", None)
-        z = terrain.height_at(p[0], p[1]) if terrain is not None else float("nan")
+        z = self.mapper.terrain.height_at(p[0], p[1])
         plane = getattr(self.mapper.ground, "plane", None)
         if not np.isfinite(z) and plane is not None:
             n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)

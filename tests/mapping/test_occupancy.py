@@ -163,23 +163,23 @@ def test_a_ray_to_the_ground_under_a_canopy_does_not_erase_it_but_one_through_a_
     assert grid.log_odds_at(6.0, 0.0) < grid.config.log_odds_occupied
 
 
-def test_the_planner_window_leaves_out_canopy_above_the_ceiling_only():
+def test_the_planner_window_leaves_out_canopy_above_the_flight_level_only():
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
     origin = np.array([0.0, 0.0, 3.0])
     canopy, trunk = _column(6.0, 1.5, 4.2, 4.8), _column(6.0, -1.5, 0.3, 4.0)
     flat = np.concatenate([canopy, trunk])[:, :2]  # the same points without heights
     for _ in range(2):
         grid.update(origin, np.concatenate([canopy, trunk]), np.concatenate([canopy, trunk]))
-    for ceiling, canopy_blocked in ((None, True), (3.65, False), (4.3, True)):
-        mask, corner = grid.obstacle_window(6.0, 0.0, 3.0, ceiling)
+    for flight_z, canopy_blocked in ((None, True), (3.65, False), (4.3, True)):
+        mask, corner = grid.obstacle_window(6.0, 0.0, 3.0, flight_z)
 
         def at(x, y, mask=mask, corner=corner, r=grid.config.resolution_m):
             return bool(mask[int((y - corner[1]) // r), int((x - corner[0]) // r)])
 
-        assert at(6.0, 1.5) == canopy_blocked, ceiling
-        assert at(6.0, -1.5), ceiling  # the trunk reaches the ground: blocked at every flight level
+        assert at(6.0, 1.5) == canopy_blocked, flight_z
+        assert at(6.0, -1.5), flight_z  # the trunk reaches the ground: blocked at every flight level
         assert not at(6.0, 0.0)
-    # Cells mapped without heights are obstacles at any ceiling.
+    # Cells mapped without heights are obstacles at any flight level.
     plain = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.0))
     for _ in range(2):
         plain.update(origin[:2], flat, flat)

@@ -13,6 +13,7 @@ import pytest
 
 from mapping.messages import NavState, NavStatus
 from mapping.occupancy import OccupancyConfig, OccupancyGrid
+from mapping.terrain_map import TerrainMap
 from mission.mission_config import FailsafeConfig, MissionConfig
 from mission.runner import MissionRunner, RunnerConfig
 from mission.state_machine import Phase
@@ -81,7 +82,7 @@ class EstimateOf:
 def _runner(vehicle, estimator, failsafe=None, planner_kind="tangent_bug", waypoints=((12.0, 0.0),)):
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
     grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - a wall at x = 6 m, |y| < 2 m
-    mapper = SimpleNamespace(grid=grid, ground=SimpleNamespace(plane=None), update=None)
+    mapper = SimpleNamespace(grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None)
     mission = MissionConfig(
         area={"vertices": [(0, 0), (1, 0), (1, 1)]}, failsafe=failsafe or FailsafeConfig()
     )
@@ -169,8 +170,6 @@ def test_terrain_following_reads_the_ground_seen_not_the_plane_extrapolated_past
     """A 25 % climb to the east flattening at x = 12 m, the waypoint 2 m onto the flat: the ground plane
     (fitted on the slope ahead) goes on climbing, 0.5 m above the flat at the waypoint; the elevation map
     holds the ground the camera saw there, so the vehicle arrives, slows and turns at its height."""
-    from mapping.terrain_map import TerrainMap
-
     slope, top_x = 0.25, 12.0
     runner = _sloped_runner(slope, (14.0, 0.0))
     xs, ys = np.meshgrid(np.arange(-3.0, 20.0, 0.1), np.arange(-3.0, 3.0, 0.1))
