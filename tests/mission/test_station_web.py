@@ -183,6 +183,20 @@ def _browser_or_skip():
     return webdriver.Chrome(service=Service(CHROMEDRIVER), options=options)
 
 
+def _click_and_load(driver, element, url: str, timeout_s: float = 10.0) -> None:
+    """Click and wait until the browser shows ``url`` and has finished loading it.
+
+    A click returns as soon as the event is sent, so reading the page straight after it can read the
+    old page (or none): CI once found no rows right after the login click.
+    """
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    element.click()
+    WebDriverWait(driver, timeout_s).until(
+        lambda d: d.current_url == url and d.execute_script("return document.readyState") == "complete"
+    )
+
+
 def test_review_in_headless_browser(tmp_path):
     from selenium.webdriver.common.by import By
 
@@ -201,11 +215,12 @@ def test_review_in_headless_browser(tmp_path):
         assert driver.current_url.endswith("/login")
         driver.find_element(By.ID, "username").send_keys("ana")
         driver.find_element(By.ID, "password").send_keys(PASSWORD)
-        driver.find_element(By.ID, "login").click()
+        _click_and_load(driver, driver.find_element(By.ID, "login"), base + "/")
         rows = driver.find_elements(By.CSS_SELECTOR, "tr.sighting")
         assert sorted(r.get_attribute("data-id") for r in rows) == sorted(s.sighting_id for s in sightings)
         target = sightings[1].sighting_id
-        driver.find_element(By.CSS_SELECTOR, f'tr[data-id="{target}"] a.open').click()
+        link = driver.find_element(By.CSS_SELECTOR, f'tr[data-id="{target}"] a.open')
+        _click_and_load(driver, link, f"{base}/sightings/{target}")
         assert target in driver.find_element(By.ID, "title").text
         images = driver.find_elements(By.CSS_SELECTOR, "img.burst")
         assert len(images) == 2 and all(
@@ -215,14 +230,16 @@ def test_review_in_headless_browser(tmp_path):
         driver.find_element(By.ID, "action-confirm").click()
         driver.find_element(By.ID, "scientific-name").send_keys("Saxifraga sp. nov. B")
         driver.find_element(By.ID, "note").send_keys("seen by browser test")
-        driver.find_element(By.ID, "submit-decision").click()
+        _click_and_load(driver, driver.find_element(By.ID, "submit-decision"), base + "/")
         deadline = time.monotonic() + 10
         while station.store.get_sighting(target)["status"] == "pending" and time.monotonic() < deadline:
             time.sleep(0.05)
         assert station.store.get_sighting(target)["reviewed_by"] == "ana"
-        assert target not in [
+        # The queue the browser was sent back to holds the two still pending, not the decided one.
+        pending = sorted(
             r.get_attribute("data-id") for r in driver.find_elements(By.CSS_SELECTOR, "tr.sighting")
-        ]
+        )
+        assert pending == sorted(s.sighting_id for s in sightings if s.sighting_id != target)
         # The export as the logged-in browser gets it (a CSV link downloads, so fetch it in the page).
         text = driver.execute_async_script(
             "const done = arguments[0]; fetch('/export/occurrences.csv').then(r => r.text()).then(done);"
