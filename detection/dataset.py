@@ -3,7 +3,7 @@
 Layout (readable by Ultralytics and most YOLO tools)::
 
     root/data.yaml                 path, train/val/test image folders, names, nc (+ Sylvan keys)
-    root/images/<split>/<name>.jpg RGB views, 320x240 by default
+    root/images/<split>/<name>.jpg RGB views, 640x480 by default
     root/labels/<split>/<name>.txt one line per box: ``class cx cy w h`` normalised to [0, 1]
     root/meta/<split>.jsonl        per image: world seed, camera pose, per box range (m) and visibility
 
@@ -70,14 +70,18 @@ class RenderConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    width_px: int = Field(320, ge=32, le=1280)
-    height_px: int = Field(240, ge=32, le=960)
+    # 640x480: near the ZED 2i's smallest mode (VGA, 672x376). The detector sees it letterboxed to its
+    # 320 px input; the crop network cuts each box from the full-resolution frame, where a far specimen has
+    # twice the pixels across (validation worlds 29-49, the shipped networks: mAP 0.945 on 320x240 renders,
+    # 0.958 on 640x480).
+    width_px: int = Field(640, ge=32, le=1280)
+    height_px: int = Field(480, ge=32, le=960)
     hfov_deg: float = Field(90.0, gt=10.0, lt=170.0)
     range_m: tuple[float, float] = (3.0, 25.0)
     eye_height_m: tuple[float, float] = (1.0, 8.0)
     views_per_world: int = Field(60, ge=1)
     specimens_per_world: int = Field(16, ge=0)
-    min_pixels: int = Field(10, ge=1)
+    min_pixels: int = Field(40, ge=1)  # visible pixels of a labelled specimen: 10 at 320x240
     min_visibility: float = Field(0.3, ge=0.0, le=1.0)
     # Specimens farther than this are a few pixels: they go to ``ignore_xyxy`` (neither positive nor negative)
     max_label_range_m: float = Field(30.0, gt=0.0)

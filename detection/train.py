@@ -50,7 +50,7 @@ class TrainConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    steps: int = Field(1100, ge=1)
+    steps: int = Field(4000, ge=1)
     batch_size: int = Field(16, ge=1)
     crop_px: int = Field(160, ge=32)
     lr: float = Field(3e-3, gt=0.0)
@@ -59,6 +59,9 @@ class TrainConfig(BaseModel):
     seed: int = 0
     radius: float = Field(1.5, gt=0.0)
     object_crop_fraction: float = Field(0.8, ge=0.0, le=1.0)
+    # Fraction of samples drawn from the frame at half resolution (see :func:`half_resolution`): the
+    # detector then serves a 320x240 camera (the flight's) as well as the 640x480 one it is trained on.
+    half_resolution_fraction: float = Field(0.5, ge=0.0, le=1.0)
     checkpoint_every: int = Field(200, ge=1)
     threads: int = Field(2, ge=1)
     model: DetectorConfig = DetectorConfig()
@@ -115,10 +118,23 @@ def hsv_jitter(image_rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
 
 
+def half_resolution(image_rgb: np.ndarray, *boxes_xyxy: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The frame as a camera of half the resolution renders it, and the boxes in its pixels.
+
+    Every other pixel, not an area average: a renderer (and a sensor without an optical low-pass filter)
+    samples points, so a 320x240 render is as aliased as every other pixel of a 640x480 one. The boxes are
+    halved, a quarter of a half-resolution pixel off the exact mapping of the sampled pixel centres.
+    """
+    return (np.ascontiguousarray(image_rgb[::2, ::2]), *(np.asarray(b, np.float32) / 2 for b in boxes_xyxy))
+
+
 def make_sample(data: TrainingSet, i: int, config: TrainConfig, rng: np.random.Generator):
     """One augmented crop -> (image (S, S, 3) uint8, boxes (N, 4), classes (N,), ignore (M, 4)), crop px."""
-    image, lb = letterbox(data.image(i), config.model.input_px)
-    boxes, classes, ignore = lb.to_input(data.boxes[i]), data.classes[i], lb.to_input(data.ignores[i])
+    image, boxes, ignore = data.image(i), data.boxes[i], data.ignores[i]
+    if rng.random() < config.half_resolution_fraction:
+        image, boxes, ignore = half_resolution(image, boxes, ignore)
+    image, lb = letterbox(image, config.model.input_px)
+    boxes, classes, ignore = lb.to_input(boxes), data.classes[i], lb.to_input(ignore)
     scale = float(rng.uniform(0.7, 1.4))
     size = config.crop_px
     if len(boxes) and rng.random() < config.object_crop_fraction:
@@ -403,11 +419,6 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-SHIPPED_SWITCH_STEP = 400
-SHIPPED_STEPS = 700
-SHIPPED_FINAL_STEPS = 1000
-
-
 def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int | None = None) -> Path:
     """Rebuilds the shipped checkpoint and catalogue from nothing: ``python -m detection.train reproduce``.
 
@@ -432,12 +443,7 @@ def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int |
         build_dataset(
             data, [s for s in seeds if split_for_seed(s) == "train"], RenderConfig(views_per_world=100)
         )
-    # The shipped run: the default config (1100 steps) to step 400, then the schedule shortened to 700 steps
-    # in all (the shared 2-core machine was slower than planned), then a warm restart of the cosine over
-    # 1000 steps in all from step 700; every phase is deterministic.
-    run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=SHIPPED_SWITCH_STEP)
-    run(data, work_dir / "run", resume=True, steps=SHIPPED_STEPS, export_torchscript=False)
-    summary = run(data, work_dir / "run", resume=True, stop_after=stop_after, steps=SHIPPED_FINAL_STEPS)
+    summary = run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=stop_after)
     weights_dir.mkdir(parents=True, exist_ok=True)
     target = weights_dir / "detector.pt"
     model, ckpt = load_checkpoint(summary["checkpoint"])

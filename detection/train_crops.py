@@ -1,10 +1,11 @@
 """Training the crop network (:mod:`detection.crops`) on crops cut from a rendered YOLO dataset (CPU).
 
-Mining (:func:`mine`): for every image of a split, the labelled boxes are positives of their species; the
-shipped detector is run at a low objectness threshold (``miner_threshold``) and each of its boxes with IoU of
-at least ``positive_iou`` to a labelled box is a positive too (the detector's own localisation errors), each
-overlapping no labelled or don't-care box (IoU under ``background_iou``) is a ``background`` sample (trunks,
-canopy, rocks, terrain the detector fires on). Every sample is stored as a ``patch_px`` square of
+Mining (:func:`mine`): for every image of a split, at its own and at half resolution (as the flight's 320x240
+camera sees it, :func:`detection.train.half_resolution`), the labelled boxes are positives of their species;
+the shipped detector is run at a low objectness threshold (``miner_threshold``) and each of its boxes with IoU
+of at least ``positive_iou`` to a labelled box is a positive too (the detector's own localisation errors),
+each overlapping no labelled or don't-care box (IoU under ``background_iou``) is a ``background`` sample
+(trunks, canopy, rocks, terrain the detector fires on). Every sample is stored as a ``patch_px`` square of
 ``PATCH_CONTEXT`` times the box's long side, wider than the crop, so training can jitter the box inside it.
 
 Training (:func:`run`): class-balanced batches (``background_fraction`` of background), random box scale and
@@ -43,7 +44,7 @@ from detection.crops import (
 from detection.dataset import NOVEL_SPECIES, load_data_yaml
 from detection.evaluation import box_iou
 from detection.model import PAD_VALUE, SpeciesDetector
-from detection.train import TrainingSet, giou, hsv_jitter
+from detection.train import TrainingSet, giou, half_resolution, hsv_jitter
 
 logger = logging.getLogger(__name__)
 
@@ -117,10 +118,13 @@ def mine(
     patches, labels, targets = [], [], []
     rng = np.random.default_rng([config.seed, 1])
     nan_box = np.full(4, np.nan, np.float32)
+    frames = [(i, half) for i in range(len(data)) for half in (False, True)]
     try:
-        for i in tqdm(range(len(data)), disable=not progress, desc=f"mine {split}", unit="image"):
+        for i, half in tqdm(frames, disable=not progress, desc=f"mine {split}", unit="frame"):
             image = np.ascontiguousarray(data.image(i))
             gt, classes, ignore = data.boxes[i], data.classes[i], data.ignores[i]
+            if half:
+                image, gt, ignore = half_resolution(image, gt, ignore)
             boxes = detector.detect_one(image).boxes_xyxy
             chosen = [(b, int(k), b) for b, k in zip(gt, classes, strict=True)]
             if len(boxes):

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 
+import cv2
 import numpy as np
 import pytest
 import yaml
@@ -90,3 +91,29 @@ def test_bad_labels_and_seeds(tmp_path):
     assert parse_seed_range("3-5") == [3, 4, 5] and parse_seed_range("1,7") == [1, 7]
     with pytest.raises(ValueError):
         parse_seed_range("9-2")
+
+
+def test_half_resolution_frame_is_what_a_camera_of_half_the_pixels_renders():
+    from detection.train import half_resolution
+
+    full, half = RenderConfig(), RenderConfig(width_px=320, height_px=240, min_pixels=10)
+    with World.build(world_config_for_split("train", 8), 3) as world:
+        rng = np.random.default_rng(1)
+        r_full, r_half = ViewRenderer(world, full), ViewRenderer(world, half)
+        obj = next(o for o in world.objects if o.kind == "specimen")
+        T = r_full.sample_pose(rng, obj, 8.0)
+        big, small = r_full.render(T), r_half.render(T)
+    image, boxes = half_resolution(big.image_rgb, big.boxes_xyxy)
+    assert image.shape == small.image_rgb.shape and image.flags["C_CONTIGUOUS"]
+
+    def detail(rgb):  # mean |Laplacian| of grey: how much pixel-scale texture (aliasing) a frame has
+        return np.abs(cv2.Laplacian(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY), cv2.CV_32F)).mean()
+
+    # As sharp (as aliased) as the native render; an area average, which a renderer never does, is not.
+    area = cv2.resize(big.image_rgb, (320, 240), interpolation=cv2.INTER_AREA)
+    assert abs(detail(image) / detail(small.image_rgb) - 1) < 0.05
+    assert detail(area) / detail(small.image_rgb) < 0.8
+    assert len(small.boxes_xyxy) >= 1
+    for box, species in zip(small.boxes_xyxy, small.species, strict=True):
+        same = [b for b, s in zip(boxes, big.species, strict=True) if s == species]
+        assert np.min(np.abs(np.asarray(same) - box).max(1)) <= 1.0
