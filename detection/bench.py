@@ -55,9 +55,12 @@ def default_catalogue_path() -> Path:
     return Path(__file__).resolve().parent / "weights" / "catalogue.sqlite"
 
 
-def render_views(seeds: list[int], views: int, split: str = "test"):
-    """Yields (seed, View) for ``views`` sampled views of each world (the dataset's sampler and light)."""
+def render_views(seeds: list[int], views: int, split: str = "test", camera_px: tuple[int, int] | None = None):
+    """Yields (seed, View) for ``views`` sampled views of each world (the dataset's sampler and light), from
+    the dataset's camera or one of ``camera_px`` (width, height)."""
     config = RenderConfig(views_per_world=views)
+    if camera_px is not None:
+        config = config.at_resolution(*camera_px)
     for seed in seeds:
         with World.build(world_config_for_split(split, config.specimens_per_world), seed) as world:
             renderer = ViewRenderer(world, config)
@@ -209,8 +212,10 @@ def run(
     method: str | None = None,
     georeference: bool = True,
     crop_weights: Path | None = None,
+    camera_px: tuple[int, int] | None = None,
 ) -> dict:
-    """Runs the detection bench; returns the figures (see the module docstring)."""
+    """Runs the detection bench; returns the figures (see the module docstring). ``camera_px``: render the
+    views at this (width, height) instead of the dataset's 640x480 (320x240: the flight's camera)."""
     weights = Path(weights or default_weights_path())
     refuse_trained_seeds(seeds, weights, crop_weights)
     detector = SpeciesDetector.load(weights, crop_weights)
@@ -218,7 +223,7 @@ def run(
         checker = NoveltyChecker.from_catalogue(catalogue, detector.version, method or "distance")
     if not checker.species_ids:
         raise ValueError(f"the catalogue has no embeddings for detector {detector.version}: rebuild it")
-    figures = score_views(detector, checker, render_views(seeds, views))
+    figures = score_views(detector, checker, render_views(seeds, views, camera_px=camera_px))
     frame = figures.pop("first_frame")
     figures["novelty_method"] = checker.method
     figures["params"] = count_parameters(detector.model) + (
@@ -258,6 +263,15 @@ def format_figures(f: dict) -> list[str]:
     return lines
 
 
+def parse_camera_px(text: str) -> tuple[int, int]:
+    """'320x240' -> (320, 240)."""
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"camera size must be WxH, e.g. 320x240, got {text!r}") from None
+    return width, height
+
+
 def add_bench_subcommand(bench_subparsers) -> None:
     """Registers ``detection`` under an existing ``sylvan bench`` subparsers object."""
     parser = bench_subparsers.add_parser(
@@ -270,6 +284,9 @@ def add_bench_subcommand(bench_subparsers) -> None:
     parser.add_argument("--catalogue", type=Path, default=None)
     parser.add_argument("--method", choices=METHODS, default=None)
     parser.add_argument("--no-georeference", action="store_true")
+    parser.add_argument(
+        "--camera-px", type=parse_camera_px, default=None, help="render at WxH (default 640x480)"
+    )
     parser.set_defaults(func=_main)
 
 
@@ -288,6 +305,7 @@ def _main(args: argparse.Namespace) -> int:
         args.method,
         not args.no_georeference,
         args.crop_weights,
+        args.camera_px,
     )
     for line in format_figures(figures):
         print(line)

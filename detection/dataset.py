@@ -87,6 +87,19 @@ class RenderConfig(BaseModel):
     max_label_range_m: float = Field(30.0, gt=0.0)
     jpeg_quality: int = Field(92, ge=50, le=100)
 
+    def at_resolution(self, width_px: int, height_px: int) -> RenderConfig:
+        """The same views from a camera of another resolution (same field of view), labelling the same
+        specimens: ``min_pixels`` scales with the pixel count."""
+        scale = width_px * height_px / (self.width_px * self.height_px)
+        return RenderConfig.model_validate(  # validated (model_copy would not check the new size)
+            {
+                **self.model_dump(),
+                "width_px": width_px,
+                "height_px": height_px,
+                "min_pixels": max(1, round(self.min_pixels * scale)),
+            }
+        )
+
 
 @dataclass(slots=True)
 class View:

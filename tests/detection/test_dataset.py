@@ -96,7 +96,9 @@ def test_bad_labels_and_seeds(tmp_path):
 def test_half_resolution_frame_is_what_a_camera_of_half_the_pixels_renders():
     from detection.train import half_resolution
 
-    full, half = RenderConfig(), RenderConfig(width_px=320, height_px=240, min_pixels=10)
+    full = RenderConfig()
+    half = full.at_resolution(320, 240)
+    assert half.min_pixels == full.min_pixels // 4
     with World.build(world_config_for_split("train", 8), 3) as world:
         rng = np.random.default_rng(1)
         r_full, r_half = ViewRenderer(world, full), ViewRenderer(world, half)
@@ -117,3 +119,16 @@ def test_half_resolution_frame_is_what_a_camera_of_half_the_pixels_renders():
     for box, species in zip(small.boxes_xyxy, small.species, strict=True):
         same = [b for b, s in zip(boxes, big.species, strict=True) if s == species]
         assert np.min(np.abs(np.asarray(same) - box).max(1)) <= 1.0
+
+
+def test_camera_size_is_validated():
+    assert RenderConfig().at_resolution(320, 240).min_pixels == 10
+    with pytest.raises(ValueError):
+        RenderConfig().at_resolution(8, 8)
+    from argparse import ArgumentTypeError
+
+    from detection.bench import parse_camera_px
+
+    assert parse_camera_px("320x240") == (320, 240)
+    with pytest.raises(ArgumentTypeError, match="WxH"):
+        parse_camera_px("320-240")
