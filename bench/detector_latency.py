@@ -71,14 +71,14 @@ def main() -> None:
             detector.detect_one(frame)
             full.append(time.perf_counter() - t)
             t = time.perf_counter()
-            detector.model(x)
+            detector.net(x)  # the copy detect_one runs (ONNX Runtime), not the torch model as trained
             net.append(time.perf_counter() - t)
             t = time.perf_counter()
             detector.detect_one(noise)
             worst.append(time.perf_counter() - t)
     full_ms, net_ms = np.array(full) * 1e3, np.array(net) * 1e3
     print(f"model {detector.version}, 1 thread, {args.repeats} runs")
-    print(f"network only: median {np.median(net_ms):.1f} ms")
+    print(f"detector network only (ONNX Runtime): median {np.median(net_ms):.1f} ms")
     print(f"frame of noise: median {np.median(worst) * 1e3:.1f} ms")
     print(f"test view: {len(detector.detect_one(frame))} detections")
     params = count_parameters(detector.model)

@@ -324,8 +324,8 @@ class SpeciesDetector:
     scores are for ranking (the Spotter keeps its own ``min_score``).
 
     Args:
-        model: a :class:`Detector` (put in eval mode here; it runs as an :class:`InferenceNet` copy, so later
-            changes to its weights are not seen).
+        model: a :class:`Detector` (put in eval mode here; it runs as the :class:`InferenceNet` copy
+            ``net``, so later changes to its weights are not seen).
         score_threshold: minimum score kept (objectness, or the crop-checked score above).
         iou_threshold: NMS IoU.
         embedder: the crop network, or None.
@@ -354,7 +354,7 @@ class SpeciesDetector:
                 f"objectness_exponent {objectness_exponent} in [0, 1]"
             )
         self.model = model.eval()
-        self._net = InferenceNet(model, model.config.input_px)
+        self.net = InferenceNet(model, model.config.input_px)
         self.score_threshold = score_threshold
         self.iou_threshold = iou_threshold
         self.embedder = embedder
@@ -397,7 +397,7 @@ class SpeciesDetector:
         """Detects specimens in RGB uint8 images (any size). Raises ValueError on a malformed image."""
         px = self.model.config.input_px
         prepared = [letterbox(im, px) for im in images_rgb]
-        out = self._net(to_tensor([im for im, _ in prepared]))
+        out = self.net(to_tensor([im for im, _ in prepared]))
         threshold = self.score_threshold if self.embedder is None else self.candidate_threshold
         results = postprocess(out, (px, px), [lb for _, lb in prepared], threshold, self.iou_threshold)
         if self.embedder is None:
