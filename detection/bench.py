@@ -43,6 +43,7 @@ from detection.evaluation import format_breakdown, match_known, score_views
 from detection.model import SpeciesDetector, count_parameters, default_weights_path, load_checkpoint
 from detection.novelty import METHODS, NoveltyChecker, calibrate_threshold, embed_reference
 from sim import assets
+from sim.camera import StereoCamera, StereoCameraConfig
 from sim.world import World
 
 logger = logging.getLogger(__name__)
@@ -140,23 +141,34 @@ def measure_latency_ms(detector: SpeciesDetector, image_rgb: np.ndarray, repeats
     return float(np.median(times) * 1e3)
 
 
-def georeference_errors(detector: SpeciesDetector, seeds: list[int], range_m: float = 10.0) -> list[float]:
-    """Horizontal error (m) of Spotter.georeference with SGBM depth on the sim's 640x480 stereo pair."""
+def georeference_fixes(
+    detector: SpeciesDetector,
+    seeds: list[int],
+    range_m: float = 10.0,
+    cam_config: StereoCameraConfig | None = None,
+    per_world: int = 6,
+) -> list[tuple[float, float]]:
+    """(horizontal error, stated 1-sigma) (m) of Spotter.georeference with SGBM depth, per specimen seen.
+
+    The camera (default: the sim's 640x480 stereo pair), level, ``range_m`` from each of the first
+    ``per_world`` specimens of each world; the fix is of the smallest kept box holding the specimen's
+    projected centre (a specimen not detected, or without depth, gives no fix).
+    """
     from detection.spotter import Spotter
     from mapping.frames import LocalTangentPlane
     from mapping.messages import NavState
-    from sim.camera import StereoCamera, StereoCameraConfig
 
-    errors = []
-    cam_config = StereoCameraConfig()
+    fixes = []
+    cam_config = cam_config or StereoCameraConfig()
     for seed in seeds:
         with World.build(world_config_for_split("test"), seed) as world:
             camera = StereoCamera(cam_config, world)
+            cam0 = camera.rig.cam0
             spotter = Spotter(
                 detector, NoveltyChecker([], np.zeros((0, 1))), camera.rig, LocalTangentPlane(46.5, 7.9, 1200)
             )
             rng = np.random.default_rng([seed, 9])
-            for obj in [o for o in world.objects if o.kind == "specimen"][:6]:
+            for obj in [o for o in world.objects if o.kind == "specimen"][:per_world]:
                 centre = obj.position_world_m + [0, 0, obj.height_m / 2]
                 az = rng.uniform(0, 2 * math.pi)
                 eye = centre + np.array([range_m * math.cos(az), range_m * math.sin(az), 0.0])
@@ -169,23 +181,23 @@ def georeference_errors(detector: SpeciesDetector, seeds: list[int], range_m: fl
                     [[math.cos(pitch), 0, math.sin(pitch)], [0, 1, 0], [-math.sin(pitch), 0, math.cos(pitch)]]
                 )
                 T = np.eye(4)
-                T[:3, :3], T[:3, 3] = (
-                    R_yaw @ R_pitch,
-                    eye - R_yaw @ R_pitch @ camera.rig.cam0.T_body_cam[:3, 3],
-                )
+                T[:3, :3], T[:3, 3] = R_yaw @ R_pitch, eye - R_yaw @ R_pitch @ cam0.T_body_cam[:3, 3]
                 pair = camera.render(T)
                 dets = detector.detect_one(pair.image_left)
                 boxes = dets.boxes_xyxy[dets.scores >= spotter.config.min_score]  # those the Spotter keeps
-                if len(boxes) == 0:
+                p_cam = np.linalg.inv(T @ cam0.T_body_cam) @ np.append(centre, 1.0)
+                u = cam0.fx_px * p_cam[0] / p_cam[2] + cam0.cx_px
+                v = cam0.fy_px * p_cam[1] / p_cam[2] + cam0.cy_px
+                holding = [b for b in boxes if b[0] <= u <= b[2] and b[1] <= v <= b[3]]
+                if not holding:
                     continue
-                u = (boxes[:, 0] + boxes[:, 2]) / 2
-                i = int(np.argmin(np.abs(u - cam_config.width_px / 2)))
-                nav = NavState(0, T, np.zeros(3))
-                fix = spotter.georeference(pair, nav, boxes[i])
+                box = min(holding, key=lambda b: (b[2] - b[0]) * (b[3] - b[1]))
+                fix = spotter.georeference(pair, NavState(0, T, np.zeros(3)), box)
                 if fix.position_world_m is not None:
-                    errors.append(float(np.linalg.norm((fix.position_world_m - centre)[:2])))
+                    error = float(np.linalg.norm((fix.position_world_m - centre)[:2]))
+                    fixes.append((error, fix.sigma_m))
             camera.close()
-    return errors
+    return fixes
 
 
 def refuse_trained_seeds(seeds: list[int], weights: Path, crop_weights: Path | None = None) -> None:
@@ -234,7 +246,7 @@ def run(
     letterboxed = cv2.resize(frame, (320, 320)) if frame is not None else np.zeros((320, 320, 3), np.uint8)
     figures["latency_ms"] = measure_latency_ms(detector, letterboxed)
     if georeference:
-        errors = georeference_errors(detector, seeds[:2])
+        errors = [error for error, _ in georeference_fixes(detector, seeds[:2])]
         figures["georef_error_10m_median_m"] = float(np.median(errors)) if errors else float("nan")
         figures["georef_error_10m_p90_m"] = float(np.quantile(errors, 0.9)) if errors else float("nan")
         figures["georef_samples"] = len(errors)
