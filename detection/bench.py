@@ -42,6 +42,7 @@ from detection.dataset import (
 from detection.evaluation import format_breakdown, match_known, score_views
 from detection.model import SpeciesDetector, count_parameters, default_weights_path, load_checkpoint
 from detection.novelty import METHODS, NoveltyChecker, calibrate_threshold, embed_reference
+from mapping.frames import rotation_from_rpy
 from sim import assets
 from sim.camera import StereoCamera, StereoCameraConfig
 from sim.world import World
@@ -174,20 +175,14 @@ def georeference_fixes(
                 eye = centre + np.array([range_m * math.cos(az), range_m * math.sin(az), 0.0])
                 eye[2] = max(eye[2], float(world.terrain_height_m(eye[0], eye[1])) + 1.0)
                 yaw = math.atan2(centre[1] - eye[1], centre[0] - eye[0])
-                pitch = -math.radians(cam_config.pitch_down_deg)  # level the camera
-                c, s = math.cos(yaw), math.sin(yaw)
-                R_yaw = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-                R_pitch = np.array(
-                    [[math.cos(pitch), 0, math.sin(pitch)], [0, 1, 0], [-math.sin(pitch), 0, math.cos(pitch)]]
-                )
+                # Body pitched up by the camera's tilt, so the camera looks level; the camera at ``eye``.
+                R = rotation_from_rpy(0.0, -math.radians(cam_config.pitch_down_deg), yaw)
                 T = np.eye(4)
-                T[:3, :3], T[:3, 3] = R_yaw @ R_pitch, eye - R_yaw @ R_pitch @ cam0.T_body_cam[:3, 3]
+                T[:3, :3], T[:3, 3] = R, eye - R @ cam0.T_body_cam[:3, 3]
                 pair = camera.render(T)
                 dets = detector.detect_one(pair.image_left)
                 boxes = dets.boxes_xyxy[dets.scores >= spotter.config.min_score]  # those the Spotter keeps
-                p_cam = np.linalg.inv(T @ cam0.T_body_cam) @ np.append(centre, 1.0)
-                u = cam0.fx_px * p_cam[0] / p_cam[2] + cam0.cx_px
-                v = cam0.fy_px * p_cam[1] / p_cam[2] + cam0.cy_px
+                u, v = cam0.project((np.linalg.inv(T @ cam0.T_body_cam) @ np.append(centre, 1.0))[:3])[0]
                 holding = [b for b in boxes if b[0] <= u <= b[2] and b[1] <= v <= b[3]]
                 if not holding:
                     continue
@@ -243,8 +238,9 @@ def run(
     )
     figures["model_version"] = detector.version
     figures["novelty_auroc"] = figures["auroc"][checker.method]
-    letterboxed = cv2.resize(frame, (320, 320)) if frame is not None else np.zeros((320, 320, 3), np.uint8)
-    figures["latency_ms"] = measure_latency_ms(detector, letterboxed)
+    # The target is per 320x320 frame: the first view squeezed to that size.
+    square = cv2.resize(frame, (320, 320)) if frame is not None else np.zeros((320, 320, 3), np.uint8)
+    figures["latency_ms"] = measure_latency_ms(detector, square)
     if georeference:
         errors = [error for error, _ in georeference_fixes(detector, seeds[:2])]
         figures["georef_error_10m_median_m"] = float(np.median(errors)) if errors else float("nan")

@@ -118,13 +118,17 @@ def mine(
     patches, labels, targets = [], [], []
     rng = np.random.default_rng([config.seed, 1])
     nan_box = np.full(4, np.nan, np.float32)
-    frames = [(i, half) for i in range(len(data)) for half in (False, True)]
+
+    def both_resolutions(i: int):
+        full = np.ascontiguousarray(data.image(i)), data.boxes[i], data.ignores[i]
+        return full, half_resolution(*full)
+
+    frames = ((i, frame) for i in range(len(data)) for frame in both_resolutions(i))
     try:
-        for i, half in tqdm(frames, disable=not progress, desc=f"mine {split}", unit="frame"):
-            image = np.ascontiguousarray(data.image(i))
-            gt, classes, ignore = data.boxes[i], data.classes[i], data.ignores[i]
-            if half:
-                image, gt, ignore = half_resolution(image, gt, ignore)
+        for i, (image, gt, ignore) in tqdm(
+            frames, total=2 * len(data), disable=not progress, desc=f"mine {split}", unit="frame"
+        ):
+            classes = data.classes[i]
             boxes = detector.detect_one(image).boxes_xyxy
             chosen = [(b, int(k), b) for b, k in zip(gt, classes, strict=True)]
             if len(boxes):

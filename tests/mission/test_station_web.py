@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import time
 from pathlib import Path
 
 import numpy as np
@@ -230,10 +229,8 @@ def test_review_in_headless_browser(tmp_path):
         driver.find_element(By.ID, "action-confirm").click()
         driver.find_element(By.ID, "scientific-name").send_keys("Saxifraga sp. nov. B")
         driver.find_element(By.ID, "note").send_keys("seen by browser test")
+        # The station stores the decision before it redirects to the queue, so it is there once "/" is.
         _click_and_load(driver, driver.find_element(By.ID, "submit-decision"), base + "/")
-        deadline = time.monotonic() + 10
-        while station.store.get_sighting(target)["status"] == "pending" and time.monotonic() < deadline:
-            time.sleep(0.05)
         assert station.store.get_sighting(target)["reviewed_by"] == "ana"
         # The queue the browser was sent back to holds the two still pending, not the decided one.
         pending = sorted(
