@@ -1,8 +1,8 @@
 """Where the detection AP goes, on validation worlds: the shipped inference settings beside the one-pass ones.
 
-For each setting the catalogue is rebuilt for it (:func:`detection.bench.build_reference_catalogue`: the
+For each setting the catalogue is rebuilt for it (:func:`detection.training.bench.build_reference_catalogue`: the
 embeddings depend on the crop-network passes), then the same rendered views are scored
-(:func:`detection.evaluation.score_views`): mAP@0.5 per species, recall at 5-20 m, the AUROC of every
+(:func:`detection.training.evaluation.score_views`): mAP@0.5 per species, recall at 5-20 m, the AUROC of every
 open-set score, the recall per box size, the species-oracle mAP and the species swaps, and the CPU time per
 frame on one thread. Validation worlds only (``split_for_seed == "val"``, never trained on; 4-24 calibrate
 the catalogue, so the default is 29-49 and 54-74): the settings were chosen on them, the test worlds
@@ -20,16 +20,16 @@ from pathlib import Path
 
 import torch
 
-from detection.bench import (
+from detection.runtime.catalogue import Catalogue
+from detection.runtime.model import ONE_PASS_SETTINGS, SpeciesDetector, default_weights_path
+from detection.runtime.novelty import NoveltyChecker
+from detection.training.bench import (
     build_reference_catalogue,
     refuse_trained_seeds,
     render_views,
 )
-from detection.catalogue import Catalogue
-from detection.dataset import parse_seed_range, split_for_seed
-from detection.evaluation import format_breakdown, score_views
-from detection.model import ONE_PASS_SETTINGS, SpeciesDetector, default_weights_path
-from detection.novelty import NoveltyChecker
+from detection.training.dataset import parse_seed_range, split_for_seed
+from detection.training.evaluation import format_breakdown, score_views
 
 SETTINGS = {"one-pass (before 2026-12-14)": ONE_PASS_SETTINGS, "shipped": {}}
 

@@ -19,8 +19,8 @@ import cv2
 import numpy as np
 import torch
 
-from detection.bench import render_views
-from detection.model import ONE_PASS_SETTINGS, SpeciesDetector, count_parameters, to_tensor
+from detection.runtime.model import ONE_PASS_SETTINGS, SpeciesDetector, count_parameters, to_tensor
+from detection.training.bench import render_views
 
 VALIDATION_SEEDS = [54, 59, 64, 69, 74]  # never trained on, nor used by the catalogue
 

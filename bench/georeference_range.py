@@ -2,7 +2,7 @@
 
 For each range, a level camera at that distance from each of the first six specimens of each world (never
 trained on: validation seeds 29, 34, 39 as test-style worlds, with every species), the shipped detector and
-SGBM depth at the box (:func:`detection.bench.georeference_fixes`): how many were detected with depth, the
+SGBM depth at the box (:func:`detection.training.bench.georeference_fixes`): how many were detected with depth, the
 median and p90 horizontal error, the median stated 1-sigma, and the share of errors within two sigma (is
 the stated uncertainty honest?). ``bench detection`` reports 10 m on the 640x480 camera (target ≤ 1 m).
 
@@ -16,8 +16,8 @@ import argparse
 import numpy as np
 import torch
 
-from detection.bench import georeference_fixes
-from detection.model import SpeciesDetector
+from detection.runtime.model import SpeciesDetector
+from detection.training.bench import georeference_fixes
 from sim.camera import StereoCameraConfig
 
 SEEDS = [29, 34, 39]

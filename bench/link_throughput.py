@@ -24,15 +24,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from detection.sighting import Sighting
+from detection.runtime.sighting import Sighting
 from mission.link import packet as pk
-from mission.link.drone import DroneSender, SenderConfig
-from mission.link.fixtures import make_sighting
+from mission.link.sender import DroneSender, SenderConfig
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
+from mission.link.lossy_channel import ChannelProfile, SimChannel, run_link
+from mission.link.outbox import Outbox
 from mission.link.receiver import StationReceiver
-from mission.link.simulator import ChannelProfile, SimChannel, run_link
-from mission.outbox import Outbox
 from mission.station.cli import Station
 from mission.station.store import StationStore
+from tests.mission.link.fixtures import make_sighting  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 KEY = bytes(range(32))

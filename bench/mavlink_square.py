@@ -9,14 +9,18 @@ from __future__ import annotations
 import argparse
 import logging
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
-from mission.vehicle import Vehicle
-from sim.autopilot import SimAutopilot
-from sim.autopilot_modes import AutopilotConfig
-from sim.autopilot_testing import free_port, light_scenario
+from mission.vehicle.vehicle import Vehicle
+from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.server import SimAutopilot
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
+from tests.sim.autopilot.testing import free_port, light_scenario  # noqa: E402
 
 SPEEDUP = 10.0
 

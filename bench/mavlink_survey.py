@@ -13,12 +13,15 @@ import argparse
 import json
 import logging
 import resource
+import sys
 import time
 from pathlib import Path
 
-from mission.fly import run
-from sim.autopilot_testing import ServedProcess
+from mission.simulated.fly import run
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
 from sim.scenario import load_scenario
+from tests.sim.autopilot.testing import ServedProcess  # noqa: E402
 
 
 def main() -> None:

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from mission.fly import run
-from mission.mission_config import MissionConfig
-from mission.runner import RunnerConfig
+from mission.onboard.mission_config import MissionConfig
+from mission.onboard.runner import RunnerConfig
+from mission.simulated.fly import run
 from sim.scenario import Scenario, load_scenario
 
 SURVEY = [(-6.0, -7.0), (16.0, -7.0), (16.0, 7.0), (-6.0, 7.0)]

@@ -20,10 +20,10 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mapping.occupancy import OccupancyConfig, OccupancyGrid  # noqa: E402
-from mission.bug2 import Bug2  # noqa: E402
-from mission.follower import WaypointFollower  # noqa: E402
-from mission.mapview import GridView  # noqa: E402
-from mission.tangent_bug import PlanStatus, TangentBug  # noqa: E402
+from mission.onboard.bug2 import Bug2  # noqa: E402
+from mission.onboard.follower import WaypointFollower  # noqa: E402
+from mission.onboard.mapview import GridView  # noqa: E402
+from mission.onboard.tangent_bug import PlanStatus, TangentBug  # noqa: E402
 
 FLIGHT_Z_M = 3.0
 

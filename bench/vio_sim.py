@@ -5,7 +5,7 @@ ATE <= 0.5 m (no alignment: ENU against ENU); with injected 20 m GPS jumps, no j
 than 1 m. Also the front end's CPU and wall time per frame and the smoother's cost per keyframe (median;
 ``--profile`` prints what dominates).
 
-The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.astar``) on the exact
+The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.onboard.astar``) on the exact
 true map at the flight height (pybullet contact queries, obstacles grown by ``INFLATION_M``), cut at the
 survey length, and flown on ground truth by the simulator's guided controller: a reference point runs along
 the route at up to 5 m/s (slower into corners and over ground too steep for the climb and descent limits),
@@ -15,7 +15,7 @@ This bench measures the estimator, not the planner.
 
 The front end is the real one (``mapping.odometry.StereoOdometry`` on rendered pairs, 640x480 by default, one
 OpenCV thread) unless ``--synthetic-vo`` is given: VO results synthesised from ground truth plus noise
-(``mapping.vo_synthetic``), which benches the fusion without rendering. The front end runs once, as the
+(``tests.mapping.vo_synthetic``), which benches the fusion without rendering. The front end runs once, as the
 frames are rendered; its results are replayed into the three estimator configurations.
 
     .venv/bin/python bench/vio_sim.py [--synthetic-vo] [--seed 7] [--length-m 300] [--width 640 --height 480]
@@ -30,8 +30,10 @@ import logging
 import platform
 import pstats
 import statistics
+import sys
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -42,11 +44,13 @@ from mapping.evaluation import absolute_trajectory_error, path_length_m
 from mapping.frames import rpy_from_rotation, wrap_angle
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame, merge_by_time
-from mapping.vo_synthetic import SyntheticVo
-from mission.astar import flight_level_view, shortest_path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
+from mission.onboard.astar import flight_level_view, shortest_path
 from sim.controller import VelocitySetpoint
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
+from tests.mapping.vo_synthetic import SyntheticVo  # noqa: E402
 
 logger = logging.getLogger(__name__)
 

@@ -53,15 +53,15 @@ def _cmd_world_picture(args: argparse.Namespace) -> int:
 
 # Subcommand -> (module with add_subcommand(subparsers), one-line help).
 MODULE_COMMANDS = {
-    "fly": ("mission.fly", "fly a simulated survey mission in closed loop and write a report"),
+    "fly": ("mission.simulated.fly", "fly a simulated survey mission in closed loop and write a report"),
     "replay": ("mapping.replay", "run the estimator over a EuRoC/KITTI folder, write a TUM trajectory"),
     "calibrate": ("mapping.stereo_calibration", "stereo calibration from leftNN/rightNN chessboard pairs"),
     "station": ("mission.station.cli", "run the base station (link receiver + review web page)"),
     "link-send": ("mission.link.cli", "send the drone's sightings outbox to a base station"),
-    "sim": ("sim.autopilot", "the simulated vehicle over MAVLink (serve, sitl-json)"),
-    "train": ("detection.train", "train the species detector"),
-    "catalogue": ("detection.catalogue", "manage the species catalogue (add, list, remove, import)"),
-    "bench": ("detection.bench", "benchmarks (detection)"),
+    "sim": ("sim.autopilot.server", "the simulated vehicle over MAVLink (serve, sitl-json)"),
+    "train": ("detection.training.train", "train the species detector"),
+    "catalogue": ("detection.runtime.catalogue", "manage the species catalogue (add, list, remove, import)"),
+    "bench": ("detection.training.bench", "benchmarks (detection)"),
 }
 
 

@@ -2,7 +2,7 @@
 
 A real rig's camera driver delivers frames to the companion computer over its own channel beside the
 autopilot's MAVLink (ZED streaming, a GStreamer pipeline in SITL set-ups); :class:`CameraStreamServer` is
-that channel for :class:`sim.autopilot.SimAutopilot`, :class:`CameraStreamClient` its companion end.
+that channel for :class:`sim.autopilot.server.SimAutopilot`, :class:`CameraStreamClient` its companion end.
 
 Framing: every packet is ``MAGIC (4 bytes) | kind (uint8) | payload length (uint32, little endian) |
 payload``. Kinds:

@@ -11,8 +11,9 @@ import logging
 import time
 from pathlib import Path
 
-from mission.link.drone import DroneSender, SenderConfig
+from mission.link.outbox import Outbox
 from mission.link.packet import load_key
+from mission.link.sender import DroneSender, SenderConfig
 from mission.link.transports import (
     MavlinkTunnelTransport,
     UdpTransport,
@@ -20,7 +21,6 @@ from mission.link.transports import (
     parse_udp_url,
     run_drone_link,
 )
-from mission.outbox import Outbox
 
 log = logging.getLogger(__name__)
 

@@ -16,8 +16,8 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from mission.link.drone import DroneSender
 from mission.link.receiver import StationReceiver
+from mission.link.sender import DroneSender
 
 log = logging.getLogger(__name__)
 

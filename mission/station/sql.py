@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from mission.outbox import is_disk_full
+from mission.link.outbox import is_disk_full
 
 PG_PREFIXES = ("postgresql://", "postgres://")
 

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from detection.sighting import PART_METADATA, SightingError, SightingMetadata, is_jpeg
+from detection.runtime.sighting import PART_METADATA, SightingError, SightingMetadata, is_jpeg
+from mission.link.outbox import OutboxError, SchemaVersionError, check_schema
 from mission.link.packet import STATUS_OK, STATUS_REJECTED, DataChunk
-from mission.outbox import OutboxError, SchemaVersionError, check_schema
 from mission.station.sql import Database, DatabaseUnavailableError, open_database
 
 log = logging.getLogger(__name__)

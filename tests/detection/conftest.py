@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from detection.dataset import RenderConfig, build_dataset
-from detection.model import default_weights_path
+from detection.runtime.model import default_weights_path
+from detection.training.dataset import RenderConfig, build_dataset
 
 TINY = RenderConfig(width_px=160, height_px=120, views_per_world=6, specimens_per_world=10)
 
@@ -22,7 +22,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def shipped_detector():
-    from detection.model import SpeciesDetector
+    from detection.runtime.model import SpeciesDetector
 
     path = default_weights_path()
     if not path.is_file():

@@ -1,6 +1,6 @@
 """A short simulated flight (IMU, GPS and ground truth at 10 Hz frame times) for the VIO and estimator tests.
 
-No images are rendered: VO comes from :class:`mapping.vo_synthetic.SyntheticVo` on the ground truth.
+No images are rendered: VO comes from :class:`tests.mapping.vo_synthetic.SyntheticVo` on the ground truth.
 """
 
 from __future__ import annotations

@@ -9,8 +9,8 @@ import pytest
 from mapping.estimator import Estimator, EstimatorConfig
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.messages import GpsFix, ImuSample, NavStatus, StereoFrame, merge_by_time
-from mapping.vo_synthetic import SyntheticVo
 from tests.mapping.sim_flight import fly
+from tests.mapping.vo_synthetic import SyntheticVo
 
 IMAGE = np.zeros((4, 4), np.uint8)  # synthetic VO does not look at the pixels
 

@@ -10,8 +10,8 @@ from mapping.frames import R_FLU_OPTICAL, make_transform, rpy_from_rotation
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.messages import ImuSample, NavStatus, merge_by_time
 from mapping.smoother import SmootherConfig, VisualInertialSmoother, body_motion_from_cam0
-from mapping.vo_synthetic import SyntheticVo
 from tests.mapping.sim_flight import FrameTick, fly
+from tests.mapping.vo_synthetic import SyntheticVo
 
 pytestmark = pytest.mark.sim  # a short simulated flight (IMU, GPS, ground truth; no rendering)
 

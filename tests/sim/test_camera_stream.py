@@ -14,9 +14,8 @@ import numpy as np
 import pytest
 
 from mapping.messages import StereoFrame
-from sim.autopilot import AutopilotError, SimAutopilot
-from sim.autopilot_modes import AutopilotConfig
-from sim.autopilot_testing import free_port, light_scenario
+from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.server import AutopilotError, SimAutopilot
 from sim.camera import rig_from_config
 from sim.camera_stream import (
     ACK,
@@ -34,6 +33,7 @@ from sim.camera_stream import (
     rig_from_yaml,
     rig_to_yaml,
 )
+from tests.sim.autopilot.testing import free_port, light_scenario
 
 
 def _frame(t_ns=123_000_000, shape=(6, 8, 3), seed=0) -> StereoFrame:

@@ -10,8 +10,8 @@ import threading
 import numpy as np
 import pytest
 
-from sim.autopilot_testing import free_port, light_scenario
 from sim.sitl_json import JsonBackend, SitlJsonError, pack_servo_packet, parse_servo_packet
+from tests.sim.autopilot.testing import free_port, light_scenario
 
 pytestmark = pytest.mark.sim
 RATE_HZ = 400

@@ -1,0 +1,407 @@
+"""The closed loop: sensors -> Estimator -> ObstacleMapper -> navigator (state machine, tangent bug, follower)
+-> vehicle, plus the detector hook.
+
+The runner only talks to a :class:`VehicleLink` (a small protocol: sensor messages and time in, setpoints
+out, link and landed flags), so the same loop drives the in-process simulator (:class:`SimVehicle`) now and a
+MAVLink vehicle later. It navigates on the ESTIMATED pose and the ESTIMATED map only; the simulator's ground
+truth is read by an optional ``truth`` callable for the report, never by the navigator.
+
+One control cycle per stereo frame (10 Hz by default): every message goes to the estimator, the frame and the
+estimate go to the mapper (not while the estimator is initialising or lost) and to the detector hook, then
+the state machine and the planner decide the setpoint sent for the next cycle.
+
+Frames: the waypoints, the state machine, the setpoints and the report are in world ENU (the fused
+estimate); the obstacle map, the planner and the terrain height work in the estimator's odometry frame
+(:attr:`mapping.estimator.Estimator.odometry_state`, VIO without GPS), which never jumps on a GPS
+correction, so the map stays consistent with itself and with the vehicle's position in it (ROS REP 105's
+"odom" and "map"). Each goal is carried into the odometry frame when it is set; the planner's direction is
+turned back into world ENU.
+
+Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the mapper's elevation map of the
+ground seen so far, or where it has none, the ground plane its ground segmenter last fitted (read
+``speed / kp_altitude`` ahead, which cancels the altitude loop's lag on slopes; home's ground level until
+the ground is seen).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from mapping.messages import Message, NavState, NavStatus, StereoFrame
+from mapping.obstacle_map import ObstacleMapper
+from mission.onboard.follower import FollowerConfig, WaypointFollower
+from mission.onboard.mapview import GridView
+from mission.onboard.mission_config import MissionConfig
+from mission.onboard.state_machine import Action, MissionInputs, MissionStateMachine, Phase
+from mission.onboard.tangent_bug import PlanStatus, TangentBug, TangentBugConfig
+from sim.controller import VelocitySetpoint
+
+logger = logging.getLogger(__name__)
+
+DetectorHook = Callable[[StereoFrame, NavState], None]
+
+
+def no_detector(frame: StereoFrame, state: NavState) -> None:
+    """The default detector hook: does nothing (a later issue plugs the Spotter in)."""
+
+
+class VehicleLink(Protocol):
+    """What the runner needs from a vehicle (simulated in-process, or MAVLink).
+
+    Optional: ``begin_takeoff(altitude_m)``, ``begin_landing()`` and ``end_flight()``, called once when the
+    take-off and the landing phases begin and when the mission is done (a MAVLink vehicle arms and takes off
+    in GUIDED, lands in LAND mode, as ArduCopter wants, then releases its camera stream); a link without them
+    is flown by its setpoints alone.
+    """
+
+    def poll(self) -> list[Message]:
+        """Sensor messages since the last call, in time order (blocks for at most one control period)."""
+        ...
+
+    def send(self, setpoint: VelocitySetpoint) -> None:
+        """Commands the vehicle (world ENU velocity + yaw)."""
+        ...
+
+    def time_ns(self) -> int: ...
+
+    def link_ok(self) -> bool: ...
+
+    def landed(self) -> bool: ...
+
+
+class SimVehicle:
+    """The in-process simulator as a :class:`VehicleLink`: each poll steps it to the next stereo frame."""
+
+    # ArduCopter GUIDED stops the vehicle when velocity targets stop arriving for this long.
+    SETPOINT_TIMEOUT_S = 3.0
+
+    def __init__(self, simulator, link_loss_s: tuple[float, float] | None = None) -> None:
+        self.sim = simulator
+        self.link_loss_s = link_loss_s  # (start, end) to test the link failsafe
+        self._last_setpoint_s = 0.0
+
+    def poll(self) -> list[Message]:
+        if self.sim.t_s - self._last_setpoint_s > self.SETPOINT_TIMEOUT_S and not self.sim.landed:
+            self.sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
+        messages: list[Message] = []
+        for _ in range(10_000):  # at most one frame period at any sane IMU rate
+            batch = self.sim.step()
+            messages.extend(batch)
+            if any(isinstance(m, StereoFrame) for m in batch):
+                break
+        return messages
+
+    def send(self, setpoint: VelocitySetpoint) -> None:
+        if self.link_ok():
+            self.sim.set_setpoint(setpoint)
+            self._last_setpoint_s = self.sim.t_s
+
+    def time_ns(self) -> int:
+        return int(self.sim.t_ns)
+
+    def link_ok(self) -> bool:
+        if self.link_loss_s is None:
+            return True
+        return not self.link_loss_s[0] <= self.sim.t_s < self.link_loss_s[1]
+
+    def landed(self) -> bool:
+        return bool(self.sim.landed or self.sim.crashed)
+
+    def crashed(self) -> bool:
+        return bool(self.sim.crashed)
+
+
+@dataclass
+class RunnerConfig:
+    """Closed-loop settings beyond the mission file."""
+
+    planner: TangentBugConfig = field(default_factory=TangentBugConfig)
+    planner_kind: str = "tangent_bug"  # or "bug2", for the comparison
+    follower: FollowerConfig = field(default_factory=FollowerConfig)
+    ready_s: float = 1.0  # the estimate must be usable this long before take-off
+    land_speed_mps: float = 0.8  # the simulator counts a touchdown under 1 m/s as a landing
+    climb_speed_mps: float = 1.0
+    hold_gain: float = 0.8  # x, y hold during take-off and landing, 1/s
+    max_mission_s: float = 1800.0  # hard deadline of the loop itself
+    max_terrain_slope: float = 0.5  # terrain-following: ground estimate change per metre flown
+    max_ground_tilt_deg: float = 25.0  # ground planes tilted more than this are not used
+    ground_lookahead_m: float = 6.0  # the farthest ahead the plane is read (speed / kp_altitude ahead)
+    max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
+
+
+@dataclass
+class FlightLog:
+    """What happened, for the report (estimated states; truth only when a truth callable was given)."""
+
+    estimated: list[NavState] = field(default_factory=list)
+    truth: list[NavState] = field(default_factory=list)
+    odometry: list[NavState] = field(default_factory=list)  # the estimates in the odometry (map) frame
+    phases: list[str] = field(default_factory=list)
+    setpoints: list[np.ndarray] = field(default_factory=list)
+    cycle_ms: list[float] = field(default_factory=list)
+    planner_ms: list[float] = field(default_factory=list)
+    unreachable: list[tuple[int, str]] = field(default_factory=list)
+    ground_estimate: list[tuple[float, float]] = field(default_factory=list)  # (t_s, terrain z believed)
+    map_updates: int = 0
+
+
+class _Local:
+    """The vehicle in the odometry frame, and the 2D map from world ENU into it, at one instant.
+
+    Args:
+        odometry: the estimator's odometry-frame state; fused: the world ENU state at the same time. The
+            two differ by a heading rotation and a translation (the fused rotation is the odometry's turned
+            about world up), so the 2D part of ``T_world_odom`` is exact.
+    """
+
+    def __init__(self, odometry: NavState, fused: NavState) -> None:
+        T_odom, T_world = np.asarray(odometry.T_world_body), np.asarray(fused.T_world_body)
+        self.xy = T_odom[:2, 3].copy()
+        self.z = float(T_odom[2, 3])
+        self.yaw = float(np.arctan2(T_odom[1, 0], T_odom[0, 0]))
+        heading = float(np.arctan2(T_world[1, 0], T_world[0, 0])) - self.yaw
+        self.R_world_odom_2d = np.array(
+            [[np.cos(heading), -np.sin(heading)], [np.sin(heading), np.cos(heading)]]
+        )
+        self._t_world_odom = T_world[:2, 3] - self.R_world_odom_2d @ self.xy
+
+    def from_world(self, xy_world_m: np.ndarray) -> np.ndarray:
+        """World ENU x, y (m) -> odometry-frame x, y (m)."""
+        return self.R_world_odom_2d.T @ (np.asarray(xy_world_m, dtype=float)[:2] - self._t_world_odom)
+
+
+class MissionRunner:
+    """Flies a mission over a vehicle link on the estimate.
+
+    Args:
+        vehicle: the vehicle link.
+        estimator: a :class:`mapping.estimator.Estimator` (anything with ``process(msg) -> NavState | None``;
+            without an ``odometry_state`` the map and planner work in the frame of ``process``'s output).
+        mapper: the :class:`ObstacleMapper` whose grid the planner flies on.
+        mission: the mission (altitude, speed, failsafes).
+        waypoints_xy_m: (N, 2) survey waypoints, ENU.
+        home_xy_m: where to return.
+        config: loop settings.
+        detector: the detector hook, called with every frame and its estimate.
+        truth: optional callable returning the true NavState now (report only).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleLink,
+        estimator,
+        mapper: ObstacleMapper,
+        mission: MissionConfig,
+        waypoints_xy_m: np.ndarray,
+        home_xy_m=(0.0, 0.0),
+        config: RunnerConfig | None = None,
+        detector: DetectorHook = no_detector,
+        truth: Callable[[], NavState] | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.estimator = estimator
+        self.mapper = mapper
+        self.mission = mission
+        self.config = config or RunnerConfig()
+        self.detector = detector
+        self.truth = truth
+        planner_config = self.config.planner.model_copy(update={"max_speed_mps": mission.speed_mps})
+        self.view = GridView(mapper.grid)
+        if self.config.planner_kind == "bug2":
+            from mission.onboard.bug2 import Bug2
+
+            self.planner = Bug2(self.view, planner_config)
+        elif self.config.planner_kind == "tangent_bug":
+            self.planner = TangentBug(self.view, planner_config)
+        else:
+            kind = self.config.planner_kind
+            raise ValueError(f"planner_kind must be 'tangent_bug' or 'bug2', got {kind!r}")
+        follower_config = self.config.follower.model_copy(update={"max_speed_mps": mission.speed_mps})
+        self.follower = WaypointFollower(follower_config)
+        self.machine = MissionStateMachine(
+            np.asarray(waypoints_xy_m, dtype=float),
+            np.asarray(home_xy_m, dtype=float),
+            mission.altitude_agl_m,
+            mission.failsafe,
+        )
+        self.log = FlightLog()
+        self.state: NavState | None = None
+        self.odometry: NavState | None = None  # the same instant in the odometry frame (map, planner)
+        self._ready_since: float | None = None
+        self._goal: np.ndarray | None = None
+        self._goal_status = "active"
+        self._hold_xy: np.ndarray | None = None
+        self._ground_z = 0.0
+        self._ground_xy: np.ndarray | None = None
+        self._last_t_s: float | None = None
+        self._phase = Phase.IDLE
+
+    # ------------------------------------------------------------------------------------- sensing
+    def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float) -> float:
+        """Terrain height the altitude is held above, from the mapper's elevation map, slope-limited.
+
+        ``xy`` and ``yaw`` are the vehicle's in the odometry frame, where the map is. The terrain is read
+        ``speed / kp_altitude`` ahead along the heading (at most ``ground_lookahead_m``):
+        the altitude loop lags a climb of ``slope * speed`` by ``slope * speed / kp``, and reading the terrain
+        that far ahead cancels the lag, so the vehicle holds its height above the ground under it on slopes
+        (a reading farther ahead, or the higher of several, flies it high on every climb, into the canopies).
+        It is read from the mapper's elevation map (:class:`mapping.terrain_map.TerrainMap`: the ground seen
+        near, a moment earlier), and where that holds nothing, from the current frame's ground plane (one
+        tilted more than ``max_ground_tilt_deg`` is not used): the plane, fitted from 2.4 m ahead on, misses
+        the ground under the vehicle by its tilt error times that distance, and by the curvature at the
+        bottom of a descent, where the vehicle slows for a waypoint and the estimate, rate-limited, stayed
+        0.5-0.7 m low for seconds.
+        A reading that jumps (canopy tops or a bush taken for the ground) must not make the vehicle climb
+        either, so the estimate changes by at most ``max_terrain_slope`` per metre flown (none while the
+        vehicle hovers or climbs over one spot) and stays within ``max_terrain_offset_m`` of home's ground.
+        """
+        c = self.config
+        moved = 0.0 if self._ground_xy is None else float(np.linalg.norm(xy - self._ground_xy))
+        self._ground_xy = np.asarray(xy, dtype=float).copy()
+        if self.mission.altitude_reference != "terrain":
+            return self._ground_z
+        lookahead = min(c.ground_lookahead_m, speed_mps / self.follower.config.kp_altitude)
+        p = xy + lookahead * np.array([np.cos(yaw), np.sin(yaw)])
+        z = self.mapper.terrain.height_at(p[0], p[1])
+        plane = getattr(self.mapper.ground, "plane", None)
+        if not np.isfinite(z) and plane is not None:
+            n, d = np.asarray(plane.normal_world, dtype=float), float(plane.offset_m)
+            if abs(n[2]) > np.cos(np.radians(c.max_ground_tilt_deg)):
+                z = -(n[0] * p[0] + n[1] * p[1] + d) / n[2]
+        if np.isfinite(z):
+            limit = c.max_terrain_slope * moved
+            self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
+            self._ground_z = float(np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m))
+        return self._ground_z
+
+    def _ingest(self, messages: list[Message]) -> None:
+        for message in messages:
+            state = self.estimator.process(message)
+            if state is None:
+                continue
+            self.state = state
+            self.odometry = getattr(self.estimator, "odometry_state", None) or state
+            self.log.estimated.append(state)
+            self.log.odometry.append(self.odometry)
+            if self.truth is not None:
+                self.log.truth.append(self.truth())
+            if isinstance(message, StereoFrame) and state.status in (NavStatus.OK, NavStatus.DEGRADED):
+                if self.odometry.position_world_m[2] - self._ground_z > 0.8:  # not the gear's ground
+                    update = self.mapper.update(message, self.odometry.T_world_body)
+                    self.log.map_updates += int(update.applied)
+                self.detector(message, state)
+
+    # --------------------------------------------------------------------------------------- cycle
+    def step(self) -> Phase:
+        """One control cycle; returns the mission phase."""
+        start = time.perf_counter()
+        self._ingest(self.vehicle.poll())
+        t_s = self.vehicle.time_ns() * 1e-9
+        dt = 0.1 if self._last_t_s is None else t_s - self._last_t_s
+        self._last_t_s = t_s
+        state = self.state
+        if state is None or not np.all(np.isfinite(state.position_world_m)):
+            self.vehicle.send(VelocitySetpoint(np.zeros(3)))
+            self.log.cycle_ms.append(1000 * (time.perf_counter() - start))
+            return self.machine.phase
+        xy = state.position_world_m[:2]
+        yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
+        local = _Local(self.odometry, state)
+        speed = float(np.linalg.norm(np.asarray(state.velocity_world_mps, dtype=float)[:2]))
+        ground = self._ground_height(local.xy, local.yaw, speed if np.isfinite(speed) else 0.0)
+        self.log.ground_estimate.append((t_s, ground))
+        height = local.z - ground
+        self.view.set_vehicle_z(local.z)
+        if self.machine.phase is Phase.IDLE:
+            usable = state.status in (NavStatus.OK, NavStatus.DEGRADED)
+            self._ready_since = (self._ready_since or t_s) if usable else None
+            if self._ready_since is not None and t_s - self._ready_since >= self.config.ready_s:
+                self.machine.start(t_s)
+                self._hold_xy = xy.copy()
+                self.follower.reset(yaw)
+        inputs = MissionInputs(
+            t_s, xy, height, state.status, self.vehicle.link_ok(), self._goal_status, self.vehicle.landed()
+        )
+        command = self.machine.update(inputs)
+        self._announce(command.phase)
+        t0 = time.perf_counter()
+        setpoint = self._setpoint(command, xy, yaw, height, dt, local)
+        self.log.planner_ms.append(1000 * (time.perf_counter() - t0))
+        self.vehicle.send(setpoint)
+        self.log.phases.append(command.phase.value)
+        self.log.setpoints.append(np.concatenate([setpoint.velocity_world_mps, [setpoint.yaw_rad or 0.0]]))
+        self.log.cycle_ms.append(1000 * (time.perf_counter() - start))
+        return command.phase
+
+    def _announce(self, phase: Phase) -> None:
+        """Tells the vehicle, when it wants to know, that the take-off or the landing begins, or the end."""
+        if phase is self._phase:
+            return
+        self._phase = phase
+        if phase is Phase.TAKEOFF and hasattr(self.vehicle, "begin_takeoff"):
+            self.vehicle.begin_takeoff(self.mission.altitude_agl_m)
+        elif phase is Phase.LAND and hasattr(self.vehicle, "begin_landing"):
+            self.vehicle.begin_landing()
+        elif phase is Phase.DONE and hasattr(self.vehicle, "end_flight"):
+            self.vehicle.end_flight()
+
+    def _hold(self, xy: np.ndarray) -> np.ndarray:
+        if self._hold_xy is None:
+            self._hold_xy = xy.copy()
+        return np.clip(self.config.hold_gain * (self._hold_xy - xy), -0.5, 0.5)
+
+    def _setpoint(self, command, xy, yaw, height, dt, local: _Local) -> VelocitySetpoint:
+        c = self.config
+        target_height = self.mission.altitude_agl_m
+        if command.action is Action.NAVIGATE:
+            goal = command.goal_xy
+            if self._goal is None or not np.allclose(goal, self._goal):
+                self._goal = goal.copy()
+                self.planner.set_goal(local.from_world(goal), local.xy)
+            plan = self.planner.step(local.xy)
+            self._goal_status = plan.status.value
+            if plan.status is PlanStatus.UNREACHABLE:
+                index = command.waypoint_index if command.waypoint_index is not None else -1
+                self.log.unreachable.append((index, plan.reason))
+            self._hold_xy = None
+            direction = local.R_world_odom_2d @ np.asarray(plan.direction_xy, dtype=float)
+            target_height -= self.planner.descent_m  # a goal blocked at the flight height is tried lower
+            return self.follower.update(direction, plan.speed_mps, target_height - height, dt, yaw)
+        self._goal = None
+        self._goal_status = "active"
+        if command.action is Action.CLIMB:
+            vz = float(np.clip(target_height - height, 0.2, c.climb_speed_mps))
+            v = self._hold(xy)
+            return VelocitySetpoint(np.array([v[0], v[1], vz]), yaw_rad=self.follower.state.yaw_rad)
+        if command.action is Action.HOVER:
+            sp = self.follower.update(np.zeros(2), 0.0, target_height - height, dt, yaw)
+            return sp
+        if command.action is Action.LAND:
+            v = self._hold(xy)
+            return VelocitySetpoint(
+                np.array([v[0], v[1], -c.land_speed_mps]), yaw_rad=self.follower.state.yaw_rad
+            )
+        return VelocitySetpoint(np.zeros(3), yaw_rad=None)
+
+    def run(self, on_cycle: Callable[[Phase], None] | None = None) -> FlightLog:
+        """Cycles until the mission is done, the vehicle crashed, or ``max_mission_s`` of vehicle time."""
+        deadline_ns = self.vehicle.time_ns() + int(self.config.max_mission_s * 1e9)
+        while self.vehicle.time_ns() < deadline_ns:
+            phase = self.step()
+            if on_cycle is not None:
+                on_cycle(phase)
+            if phase is Phase.DONE:
+                break
+            crashed = getattr(self.vehicle, "crashed", None)
+            if crashed is not None and crashed():
+                logger.warning("the vehicle crashed; mission ends")
+                break
+        else:
+            logger.warning("mission loop deadline (%.0f s) reached", self.config.max_mission_s)
+        return self.log

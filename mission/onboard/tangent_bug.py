@@ -1,0 +1,479 @@
+"""Tangent bug (Kamon, Rivlin and Rimon, 1998) with a finite sensing range, on an inflated obstacle map.
+
+Each :meth:`TangentBug.step` takes the vehicle's (estimated) position and returns a :class:`PlanStep`: a unit
+direction in world ENU, a speed limit and a status. The range sensor is a fan of ray casts on the map view
+(:mod:`mission.onboard.mapview`), whose obstacles are already grown by the vehicle radius plus the safety margin,
+so the vehicle's centre may go wherever a ray is free.
+
+Motion to goal: when the ray to the goal is free up to the goal (or the sensing horizon) the vehicle heads
+straight for it. Otherwise the endpoints of the blocked intervals of the scan are the tangent points ``O``;
+the vehicle heads for the one that minimises the heuristic ``|x - O| + |O - goal|`` (pushed one ray past
+the edge, so it passes the corner with the margin rather than on it). When that heuristic stops decreasing
+(a local minimum: a concave trap) the planner switches to boundary following.
+
+Boundary following: it keeps the followed obstacle on one side (the side of the tangent point it was
+heading for) at ``follow_distance_m``, tracking ``d_followed`` (the smallest goal distance of any boundary
+point sensed while following) and ``d_reach`` (the smallest goal distance of any point of the visible free
+space). It leaves as soon as ``d_reach < d_followed``.
+
+A goal that the map shows blocked, with free space within the goal tolerance of it (a waypoint at the edge
+of an inflated canopy or trunk), is visited from that edge: the planner steers for the nearest free point
+instead (:meth:`TangentBug.aim`), and the goal counts as reached once the vehicle is within the tolerance.
+
+Unreachable goals: a goal inside an obstacle (:class:`BlockedGoal`: blocked for ``blocked_goal_cycles``
+scans in a row while the vehicle stands at the edge of the blocking region next to the goal), a full
+loop around the followed obstacle (back within ``loop_radius_m`` of where the following began after
+leaving it) or a path budget exhausted (``max_path_factor`` times the straight-line distance plus a slack)
+end the plan with ``UNREACHABLE``: the caller reports it, skips the waypoint and continues. A goal that the
+map blocks at the vehicle's height is first tried ``max_descent_m`` below the flight height
+(:attr:`TangentBug.descent_m`, which the caller's altitude loop follows): under the edge of a canopy that
+hangs to just above the flight level, a lower vehicle clears it.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from mission.onboard.mapview import MapView
+
+logger = logging.getLogger(__name__)
+
+
+class TangentBugConfig(BaseModel):
+    """Planner settings (metres, radians)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    sensing_range_m: float = Field(7.0, gt=0.5)
+    rays: int = Field(90, ge=16, le=720)
+    goal_tolerance_m: float = Field(0.6, gt=0.0)
+    jump_m: float = Field(0.8, gt=0.0, description="range jump between rays that makes a discontinuity")
+    heuristic_hysteresis_m: float = Field(0.3, ge=0.0)
+    follow_distance_m: float = Field(0.4, gt=0.0, description="gap kept to the inflated boundary")
+    loop_radius_m: float = Field(1.0, gt=0.0)
+    blocked_goal_cycles: int = Field(20, ge=1)
+    blocked_goal_edge_m: float = Field(
+        1.5, ge=0.0, description="how far beyond the blocked goal's depth the vehicle may be when it gives up"
+    )
+    max_descent_m: float = Field(
+        0.5, ge=0.0, description="how far below the flight height a goal blocked there is tried"
+    )
+    max_path_factor: float = Field(6.0, gt=1.0)
+    max_path_slack_m: float = Field(60.0, ge=0.0)
+    max_speed_mps: float = Field(2.0, gt=0.0)
+    brake_accel_mps2: float = Field(1.5, gt=0.0, description="speed limit sqrt(2 a d) before obstacles")
+    arrival_speed_mps: float = Field(
+        0.5, gt=0.0, description="speed at the goal tolerance: the turn onto the next leg starts slow"
+    )
+
+
+VISIT_INSET_M = 0.06  # how far past the edge of the blocked region the visit point lies (half a ray step)
+VISIT_SLACK_M = 0.1  # how close the vehicle must still come to the visit point to be within the tolerance
+
+
+class Mode(enum.Enum):
+    MOTION_TO_GOAL = "motion_to_goal"
+    BOUNDARY_FOLLOWING = "boundary_following"
+
+
+class PlanStatus(enum.Enum):
+    ACTIVE = "active"
+    REACHED = "reached"
+    UNREACHABLE = "unreachable"
+
+
+@dataclass(slots=True)
+class PlanStep:
+    """One planner output.
+
+    Attributes:
+        direction_xy: unit vector (world ENU) to fly along; zeros when done.
+        speed_mps: the most speed the way ahead allows.
+        status: active, reached or unreachable.
+        mode: the tangent-bug mode.
+        reason: why unreachable ("" otherwise).
+    """
+
+    direction_xy: np.ndarray
+    speed_mps: float
+    status: PlanStatus
+    mode: Mode
+    reason: str = ""
+
+
+def _unit(angle_rad: float) -> np.ndarray:
+    return np.array([np.cos(angle_rad), np.sin(angle_rad)])
+
+
+def speed_limit(
+    config: TangentBugConfig, free_m: float, d_goal_m: float, goal_in_view: bool = False
+) -> float:
+    """The most speed (m/s) that can still stop 0.3 m before the obstacle ``free_m`` ahead and slow down to
+    ``arrival_speed_mps`` at the goal tolerance, braking at ``brake_accel_mps2``.
+
+    Braking into each waypoint keeps the corners of a survey tight: at full speed the vehicle would overshoot
+    a 90-degree corner by about v^2 / 2a (1.3 m at 2 m/s) and fly the way back. With ``goal_in_view`` (the
+    ray to the goal is free up to it) the vehicle may stop at the goal itself, however close the obstacle
+    beyond it: a goal visited from the edge of an inflation lies right before one.
+    """
+    a = config.brake_accel_mps2
+    stop_m = max(free_m - 0.3, d_goal_m) if goal_in_view else free_m - 0.3
+    obstacle = np.sqrt(2.0 * a * max(0.0, stop_m))
+    goal = np.sqrt(config.arrival_speed_mps**2 + 2.0 * a * max(0.0, d_goal_m - config.goal_tolerance_m))
+    return float(min(config.max_speed_mps, obstacle, goal))
+
+
+def escape(view: MapView, x: np.ndarray, headings: np.ndarray, range_m: float, mode: Mode) -> PlanStep:
+    """The step out of an inflated obstacle that grew round the vehicle (every ray blocked from the start).
+
+    The vehicle's own cell is then inflation, not obstacle (it would have collided otherwise): it leaves by
+    the shortest way to free space (the steepest descent of the distance to it), slowly; with no free space
+    within ``range_m`` it holds ("boxed in").
+    """
+    exits = view.exit_distances(x[0], x[1], headings, range_m)
+    best = int(np.argmin(exits))
+    if exits[best] >= range_m:
+        return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, mode, "boxed in")
+    return PlanStep(_unit(headings[best]), 0.3, PlanStatus.ACTIVE, mode, "escaping the inflation")
+
+
+class BlockedGoal:
+    """The "goal lies inside an obstacle" decision, on persistent evidence from close by.
+
+    A goal that the map shows blocked counts only while the vehicle stands at the edge of the blocking
+    region next to it: no farther from the goal than the goal's depth inside that region (the distance from
+    the goal to the nearest free point, scanned in ``rays`` directions) plus ``blocked_goal_edge_m``. Seen
+    from afar, stereo maps canopies and far trunks loosely and free-space rays clear them again as the
+    vehicle comes closer, so a goal blocked from afar only makes the planner go on towards it. A goal deeper
+    than the sensing range counts from anywhere within that range (nothing could be closer). The decision
+    is made after ``blocked_goal_cycles`` such scans in a row.
+
+    On a view taken at the vehicle's height (one with a set ``flight_z_m``: the underside of a canopy is
+    then farther from a lower vehicle), when the scans add up the goal is first tried ``max_descent_m``
+    below the flight height (:attr:`descent_m`, which the caller's altitude loop follows): the vehicle holds
+    where it is while it descends (:attr:`holding`, at most ``blocked_goal_cycles`` scans, while the goal is
+    still blocked), then the count starts again, and the goal is given up only down there. A waypoint under
+    the edge of a canopy hanging to just above the flight level, marginal at that height, is so visited
+    from under it.
+    """
+
+    def __init__(self, view: MapView, config: TangentBugConfig) -> None:
+        self.view = view
+        self.config = config
+        self._headings = np.arange(config.rays) * (2.0 * np.pi / config.rays)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new goal: no count, back at the flight height."""
+        self.cycles = 0
+        self.descent_m = 0.0
+        self._hold = 0
+
+    @property
+    def holding(self) -> bool:
+        """Whether the vehicle should hold its position (it descends under the blocked goal)."""
+        return self._hold > 0
+
+    def update(self, x: np.ndarray, goal: np.ndarray, d_goal: float) -> bool:
+        """One scan from the vehicle at ``x`` (ENU m); True once the goal is confirmed inside an obstacle."""
+        c = self.config
+        if d_goal > c.sensing_range_m or not self.view.blocked(*goal):
+            self.cycles = self._hold = 0
+            return False
+        depth = float(np.min(self.view.exit_distances(goal[0], goal[1], self._headings, c.sensing_range_m)))
+        if depth < c.sensing_range_m and d_goal > depth + c.blocked_goal_edge_m:
+            self.cycles = self._hold = 0
+            return False
+        if self._hold > 0:
+            self._hold -= 1
+            return False
+        self.cycles += 1
+        return self.cycles >= c.blocked_goal_cycles and not self.lower()
+
+    def lower(self) -> bool:
+        """Down to ``max_descent_m`` below the flight height (the count starts again after a hold), where
+        the view is taken at the vehicle's height and the goal was not tried there yet: True; else False
+        (the goal is given up)."""
+        c = self.config
+        if getattr(self.view, "flight_z_m", None) is None or self.descent_m >= c.max_descent_m - 1e-9:
+            return False
+        self.descent_m = c.max_descent_m
+        self.cycles, self._hold = 0, c.blocked_goal_cycles
+        logger.debug("blocked goal: trying %.2f m below the flight height", self.descent_m)
+        return True
+
+
+class TangentBug:
+    """The planner for one goal at a time; call :meth:`set_goal` then :meth:`step` every cycle."""
+
+    def __init__(self, view: MapView, config: TangentBugConfig | None = None) -> None:
+        self.view = view
+        self.config = config or TangentBugConfig()
+        self.goal_xy: np.ndarray | None = None
+        self._offsets = np.arange(self.config.rays) * (2.0 * np.pi / self.config.rays)
+        self._blocked_goal = BlockedGoal(view, self.config)
+        self._reset_goal_state()
+
+    def _reset_goal_state(self) -> None:
+        self._aim_xy = self.goal_xy
+        self.mode = Mode.MOTION_TO_GOAL
+        self.status = PlanStatus.ACTIVE
+        self.reason = ""
+        self._h_min = np.inf
+        self._d_followed = np.inf
+        self._follow_start: np.ndarray | None = None
+        self._follow_left_start = False
+        self._side = 1.0  # +1: obstacle on the right, turning counter-clockwise around it
+        self._blocked_goal.reset()
+        self._path_m = 0.0
+        self._last_xy: np.ndarray | None = None
+        self._budget_m = np.inf
+        self._winding_rad = 0.0
+        self._last_bearing = 0.0
+
+    @property
+    def descent_m(self) -> float:
+        """How far below the flight height the vehicle should fly for this goal (m; see BlockedGoal)."""
+        return self._blocked_goal.descent_m
+
+    def set_goal(self, goal_xy, start_xy=None) -> None:
+        """A new goal (world ENU x, y); clears the previous goal's memory."""
+        self.goal_xy = np.asarray(goal_xy, dtype=float)[:2].copy()
+        self._reset_goal_state()
+        if start_xy is not None:
+            straight = float(np.linalg.norm(self.goal_xy - np.asarray(start_xy, dtype=float)[:2]))
+            self._budget_m = self.config.max_path_factor * straight + self.config.max_path_slack_m
+
+    # ------------------------------------------------------------------------------------------ step
+    def step(self, position_xy) -> PlanStep:
+        """One planning cycle from the vehicle's position (world ENU x, y)."""
+        if self.goal_xy is None:
+            raise RuntimeError("set_goal first")
+        x = np.asarray(position_xy, dtype=float)[:2]
+        if self.status is not PlanStatus.ACTIVE:
+            return self._done()
+        if not np.all(np.isfinite(x)):
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "no position")
+        if self._last_xy is not None:
+            self._path_m += float(np.linalg.norm(x - self._last_xy))
+        self._last_xy = x.copy()
+        if np.isinf(self._budget_m):
+            self._budget_m = (
+                self.config.max_path_factor * float(np.linalg.norm(self.goal_xy - x))
+                + self.config.max_path_slack_m
+            )
+        c = self.config
+        if float(np.linalg.norm(self.goal_xy - x)) <= c.goal_tolerance_m:
+            self.status = PlanStatus.REACHED
+            return self._done()
+        if self._path_m > self._budget_m:
+            return self._give_up(f"path budget {self._budget_m:.0f} m exhausted")
+        # From here on "the goal" is what the planner steers for: the goal or its visit point.
+        self._aim_xy = self.aim()
+        to_goal = self._aim_xy - x
+        d_goal = float(np.linalg.norm(to_goal))
+        if self._blocked_goal.update(x, self._aim_xy, d_goal):
+            return self._give_up("goal lies inside an obstacle")
+        if self._blocked_goal.holding:
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "descending under the goal")
+
+        heading_goal = float(np.arctan2(to_goal[1], to_goal[0]))
+        headings = heading_goal + self._offsets
+        ranges = self.view.scan(x[0], x[1], headings, c.sensing_range_m)
+        if ranges.max() <= 1e-9:
+            return escape(self.view, x, headings, c.sensing_range_m, self.mode)
+        if self.mode is Mode.MOTION_TO_GOAL:
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        return self._boundary_following(x, d_goal, headings, ranges)
+
+    def aim(self) -> np.ndarray:
+        """Where the planner steers (world ENU x, y): the goal, or its visit point when the map blocks it.
+
+        The visit point is the nearest free point of the map, a little inside the free side, when it lies
+        within the goal tolerance less ``VISIT_SLACK_M`` (the vehicle must still come that close to it).
+        """
+        goal = self.goal_xy
+        if not self.view.blocked(*goal):
+            return goal
+        tolerance = self.config.goal_tolerance_m
+        exits = self.view.exit_distances(goal[0], goal[1], self._offsets, tolerance)
+        k = int(np.argmin(exits))
+        distance = float(exits[k]) + VISIT_INSET_M
+        if distance > tolerance - VISIT_SLACK_M:
+            return goal
+        point = goal + distance * _unit(self._offsets[k])
+        return goal if self.view.blocked(*point) else point
+
+    def _done(self) -> PlanStep:
+        return PlanStep(np.zeros(2), 0.0, self.status, self.mode, self.reason)
+
+    def _give_up_or_lower(self, reason: str) -> PlanStep:
+        """Gives the goal up, unless the map blocks it at this height and it can be tried lower: then
+        motion to goal starts again from here (this cycle holds)."""
+        if not (self.view.blocked(*self.goal_xy) and self._blocked_goal.lower()):
+            return self._give_up(reason)
+        self.mode = Mode.MOTION_TO_GOAL
+        self._h_min = self._d_followed = np.inf
+        self._follow_start, self._follow_left_start, self._winding_rad = None, False, 0.0
+        return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, f"{reason}: trying lower")
+
+    def _give_up(self, reason: str) -> PlanStep:
+        self.status = PlanStatus.UNREACHABLE
+        self.reason = reason
+        logger.info("goal %s unreachable: %s", np.round(self.goal_xy, 2).tolist(), reason)
+        return self._done()
+
+    def _speed(self, free_m: float, d_goal: float, goal_in_view: bool = False) -> float:
+        return speed_limit(self.config, free_m, d_goal, goal_in_view)
+
+    # ------------------------------------------------------------------------------- motion to goal
+    def _motion_to_goal(self, x, d_goal, headings, ranges) -> PlanStep:
+        c = self.config
+        if ranges[0] >= min(d_goal, c.sensing_range_m) - 1e-6:
+            self._h_min = min(self._h_min, d_goal)
+            speed = self._speed(ranges[0], d_goal, goal_in_view=ranges[0] >= d_goal - 1e-6)
+            return PlanStep(_unit(headings[0]), speed, PlanStatus.ACTIVE, self.mode)
+        best = self._best_tangent(x, headings, ranges)
+        if best is None:
+            # No tangent point in view (a pocket): go round on the side with more free space.
+            n = len(ranges)
+            left = float(np.sum(ranges[1 : n // 2]))
+            right = float(np.sum(ranges[n // 2 + 1 :]))
+            return self._start_following(x, headings, ranges, side=1.0 if left >= right else -1.0)
+        h, index, side = best
+        if h > self._h_min + c.heuristic_hysteresis_m:
+            return self._start_following(x, headings, ranges, side=side)
+        self._h_min = min(self._h_min, h)
+        return PlanStep(
+            _unit(headings[index]), self._speed(ranges[index], d_goal), PlanStatus.ACTIVE, self.mode
+        )
+
+    def _best_tangent(self, x, headings, ranges) -> tuple[float, int, float] | None:
+        """(heuristic, ray index, side) of the best tangent point, or None when the scan has none.
+
+        A discontinuity between rays i and i+1 (a range jump or a blocked/free change) has an obstacle on
+        the shorter ray's side; the vehicle aims one ray further out on the longer side.
+        """
+        c = self.config
+        n = len(ranges)
+        nxt = np.roll(ranges, -1)
+        jump = np.abs(ranges - nxt) > c.jump_m
+        edge = (ranges < c.sensing_range_m) != (nxt < c.sensing_range_m)
+        candidates = np.flatnonzero(jump | edge)
+        if candidates.size == 0:
+            return None
+        best = None
+        for i in candidates:
+            j = (i + 1) % n
+            if ranges[i] < ranges[j]:  # obstacle at i: pass on the j side (counter-clockwise)
+                aim, near, side = (j + 1) % n, i, 1.0
+            else:
+                aim, near, side = (i - 1) % n, j, -1.0
+            if ranges[aim] <= ranges[near] + 0.2:
+                continue  # no room beyond the edge
+            distance = min(ranges[aim], ranges[near] + c.jump_m)
+            point = x + distance * _unit(headings[aim])
+            h = distance + float(np.linalg.norm(self._aim_xy - point))
+            if best is None or h < best[0]:
+                best = (h, int(aim), side)
+        return best
+
+    # ---------------------------------------------------------------------------- boundary following
+    def _start_following(self, x, headings, ranges, side: float) -> PlanStep:
+        self.mode = Mode.BOUNDARY_FOLLOWING
+        self._side = side
+        self._follow_start = None
+        self._follow_left_start = False
+        self._d_followed = np.inf
+        self._winding_rad = 0.0
+        self._last_bearing = float(np.arctan2(*(x - self._aim_xy)[::-1]))
+        logger.debug("boundary following (side %+d) from %s", side, np.round(x, 2).tolist())
+        return self._boundary_following(
+            x, float(np.linalg.norm(self._aim_xy - x)), headings, ranges, may_leave=False
+        )
+
+    def _followed_segment(self, ranges: np.ndarray, hit: np.ndarray) -> np.ndarray:
+        n = len(ranges)
+        nearest = int(np.argmin(ranges))
+        members = [nearest]
+        for direction in (1, -1):
+            k = nearest
+            for _ in range(n - 1):
+                nxt = (k + direction) % n
+                if not hit[nxt] or abs(ranges[nxt] - ranges[k]) > self.config.jump_m or nxt == nearest:
+                    break
+                members.append(nxt)
+                k = nxt
+        return np.unique(members)
+
+    def _boundary_following(self, x, d_goal, headings, ranges, may_leave: bool = True) -> PlanStep:
+        c = self.config
+        directions = np.stack([np.cos(headings), np.sin(headings)], axis=1)
+        hit = ranges < c.sensing_range_m
+        if hit.any():
+            # d_followed counts only the followed boundary: the run of hit rays, without range jumps,
+            # around the nearest one (other obstacles in view are not the one being followed).
+            segment = self._followed_segment(ranges, hit)
+            points = x + ranges[segment, None] * directions[segment]
+            self._d_followed = min(
+                self._d_followed, float(np.min(np.linalg.norm(points - self._aim_xy, axis=1)))
+            )
+        # d_reach: the closest point of the visible free space to the goal.
+        along = np.clip(directions @ (self._aim_xy - x), 0.0, ranges)
+        d_reach = float(np.min(np.linalg.norm(x + along[:, None] * directions - self._aim_xy, axis=1)))
+        if may_leave and d_reach < self._d_followed - 1e-6:
+            self.mode = Mode.MOTION_TO_GOAL
+            self._h_min = np.inf
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        # Winding round the goal once while following one boundary: that boundary encloses the goal.
+        bearing = float(np.arctan2(*(x - self._aim_xy)[::-1]))
+        self._winding_rad += float(np.angle(np.exp(1j * (bearing - self._last_bearing))))
+        self._last_bearing = bearing
+        if abs(self._winding_rad) > 2.0 * np.pi + 0.2:
+            return self._give_up_or_lower("the followed boundary encloses the goal")
+        # Loop closure: back where the vehicle first came close to the boundary, after going round.
+        if self._follow_start is None and hit.any() and ranges.min() <= c.follow_distance_m + 1.0:
+            self._follow_start = x.copy()
+        if self._follow_start is not None:
+            distance_from_start = float(np.linalg.norm(x - self._follow_start))
+            if distance_from_start > 3.0 * c.loop_radius_m:
+                self._follow_left_start = True
+            elif self._follow_left_start and distance_from_start < c.loop_radius_m:
+                return self._give_up_or_lower("went all the way round the obstacle")
+        if not hit.any() and may_leave:
+            # Lost the boundary (it was a thin obstacle or the map cleared): turn back towards the side.
+            self.mode = Mode.MOTION_TO_GOAL
+            self._h_min = np.inf
+            return self._motion_to_goal(x, d_goal, headings, ranges)
+        found = follow_heading(headings, ranges, self._side, c.follow_distance_m, min(c.sensing_range_m, 1.0))
+        if found is None:
+            return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
+        heading, free_m = found
+        return PlanStep(_unit(heading), self._speed(free_m, d_goal), PlanStatus.ACTIVE, self.mode)
+
+
+def follow_heading(
+    headings: np.ndarray, ranges: np.ndarray, side: float, follow_distance_m: float, lookahead_m: float
+) -> tuple[float, float] | None:
+    """Heading (rad) that follows the nearest boundary, and the free distance along it; None when boxed in.
+
+    The tangent to the boundary (obstacle on the right for ``side`` +1, rays counter-clockwise), turned
+    towards the obstacle when farther than ``follow_distance_m`` and away when closer; when that ray has no
+    ``lookahead_m`` of room, the first ray with room sweeping towards ``side``.
+    """
+    n = len(ranges)
+    nearest = int(np.argmin(ranges))
+    step_rad = 2.0 * np.pi / n
+    gap_error = follow_distance_m - float(ranges[nearest])
+    heading = headings[nearest] + side * (np.pi / 2 + np.clip(1.5 * gap_error, -0.6, 0.6))
+    start_index = int(np.round((heading - headings[0]) / step_rad)) % n
+    for k in range(n):
+        index = (start_index + int(side) * k) % n
+        if ranges[index] >= lookahead_m:
+            return (float(heading) if index == start_index else float(headings[index])), float(ranges[index])
+    return None

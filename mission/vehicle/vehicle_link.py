@@ -1,0 +1,262 @@
+"""The mission runner's :class:`mission.onboard.runner.VehicleLink` over MAVLink and a camera stream: the companion
+computer's view of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --camera``).
+
+* Sensors: every HIGHRES_IMU becomes an :class:`ImuSample` and every 3D GPS_RAW_INT a :class:`GpsFix`
+  (:mod:`mission.vehicle.sensors`), taken from a :meth:`mission.vehicle.vehicle.Vehicle.subscribe` queue so that none
+  is skipped; frames come from :class:`sim.camera_stream.CameraStreamClient`. :meth:`poll` returns the IMU and
+  GPS messages up to the next frame's time, then the frame, in the order the in-process simulator gives them
+  (at equal times: frame, fix, IMU sample), after waiting (deadline) until the IMU has reached the frame.
+  The camera and the autopilot must stamp on one clock (the simulated autopilot: simulated time).
+* Commands: :meth:`send` is SET_POSITION_TARGET_LOCAL_NED velocity + yaw (ArduCopter GUIDED), sent between
+  take-off and landing only. Take-off and landing follow ArduCopter: :meth:`begin_takeoff` is GUIDED, arm,
+  MAV_CMD_NAV_TAKEOFF (ArduCopter ignores velocity targets on the ground); :meth:`begin_landing` switches to
+  LAND, after which the autopilot lands and disarms by itself.
+* State: :meth:`landed` from EXTENDED_SYS_STATE (on ground) or a disarmed HEARTBEAT, :meth:`link_ok` from the
+  vehicle's heartbeats, :meth:`crashed` from the autopilot's "Crash" STATUSTEXT.
+* Truth (report only, never for navigation): the simulated camera's frames carry the simulator's ground
+  truth; :meth:`truth_state`, :attr:`collisions`, :attr:`crashed_truth` and :attr:`t_s` read it for the
+  flight report.
+
+Lockstep: the frame returned by :meth:`poll` is acknowledged on the next :meth:`poll`, after the runner has
+sent the command it computed from it; a lockstep server holds the simulation until then. :meth:`end_flight`
+releases the stream when the mission is done.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import time
+from collections import Counter
+
+import numpy as np
+
+from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame
+from mission.vehicle.connection import VehicleTimeoutError, mavlink
+from mission.vehicle.sensors import gps_fix_from_raw, imu_from_highres
+from mission.vehicle.vehicle import Vehicle
+from sim.camera_stream import CameraStreamClient
+from sim.controller import VelocitySetpoint
+from sim.simulator import Collision
+
+log = logging.getLogger(__name__)
+
+_ORDER = {StereoFrame: 0, GpsFix: 1, ImuSample: 2}  # the simulator's order within one IMU period
+PRE_STREAM_WAIT_S = 0.5  # without any IMU sample this long, the frame predates our subscription
+
+
+class MavlinkVehicleLink:
+    """A :class:`mission.onboard.runner.VehicleLink` over a connected vehicle and camera stream; ``with`` closes both.
+
+    Args:
+        vehicle: the connected :class:`mission.vehicle.vehicle.Vehicle`.
+        camera: the connected camera stream.
+        frame_timeout_s: wall seconds :meth:`poll` waits for a frame.
+        imu_timeout_s: wall seconds :meth:`poll` waits for the IMU to reach the frame's time.
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        camera: CameraStreamClient,
+        frame_timeout_s: float = 30.0,
+        imu_timeout_s: float = 5.0,
+    ) -> None:
+        self.vehicle = vehicle
+        self.camera = camera
+        self.frame_timeout_s = frame_timeout_s
+        self.imu_timeout_s = imu_timeout_s
+        self.counters: Counter[str] = Counter()
+        self.max_imu_gap_ns = 0
+        self.truth: dict = {}
+        self._sensors = vehicle.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
+        self._pending: list[Message] = []
+        self._last_imu_ns: int | None = None
+        self._last_gps_ns: int | None = None
+        self._first_frame_ns: int | None = None
+        self._frame_ns: int | None = None
+        self._unacked_ns: int | None = None
+        self._guided = False
+        self._since_wall_s = time.monotonic()
+
+    @classmethod
+    def connect(
+        cls, vehicle_url: str, camera_url: str, timeout_s: float = 10.0, **kwargs
+    ) -> MavlinkVehicleLink:
+        """Connects to the vehicle (MAVLink) and its camera stream, each within ``timeout_s``.
+
+        Raises:
+            VehicleLinkError, VehicleTimeoutError: the vehicle did not answer.
+            CameraStreamError: the camera stream did not answer.
+        """
+        vehicle = Vehicle.connect(vehicle_url, timeout_s=timeout_s)
+        try:
+            camera = CameraStreamClient.connect(camera_url, timeout_s=timeout_s)
+        except Exception:
+            vehicle.close()
+            raise
+        return cls(vehicle, camera, **kwargs)
+
+    def close(self) -> None:
+        self.camera.close()
+        self.vehicle.close()
+
+    def __enter__(self) -> MavlinkVehicleLink:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------------------------- sensors
+    def _take(self, msg) -> None:
+        if msg.get_type() == "HIGHRES_IMU":
+            sample = imu_from_highres(msg)
+            if self._last_imu_ns is not None:
+                if sample.t_ns <= self._last_imu_ns:
+                    self.counters["imu_out_of_order"] += 1
+                    return
+                self.max_imu_gap_ns = max(self.max_imu_gap_ns, sample.t_ns - self._last_imu_ns)
+            self._last_imu_ns = sample.t_ns
+            self.counters["imu"] += 1
+            self._pending.append(sample)
+            return
+        fix = gps_fix_from_raw(msg)
+        if fix is None or (self._last_gps_ns is not None and fix.t_ns <= self._last_gps_ns):
+            self.counters["gps_skipped"] += 1  # no 3D fix, or the same fix sent again
+            return
+        self._last_gps_ns = fix.t_ns
+        self.counters["gps"] += 1
+        self._pending.append(fix)
+
+    def poll(self) -> list[Message]:
+        """The IMU samples and GPS fixes up to the next frame, then the frame (see the module docstring).
+
+        Raises:
+            CameraStreamError: no frame within ``frame_timeout_s`` or a malformed stream.
+            VehicleTimeoutError: the IMU did not reach the frame's time within ``imu_timeout_s``.
+        """
+        if self._unacked_ns is not None:
+            self.camera.ack(self._unacked_ns)
+            self._unacked_ns = None
+        streamed = self.camera.next_frame(self.frame_timeout_s)
+        frame = streamed.frame
+        deadline = time.monotonic() + self.imu_timeout_s
+        while self._last_imu_ns is None or self._last_imu_ns < frame.t_ns:
+            remaining = deadline - time.monotonic()
+            if self._last_imu_ns is None and remaining < self.imu_timeout_s - PRE_STREAM_WAIT_S:
+                # No sample yet: this frame's IMU went out before we subscribed, and a lockstep server
+                # holds until the frame is acknowledged. Skip it; the next frame's IMU reaches us.
+                self.camera.ack(frame.t_ns)
+                self.counters["frames_before_sensors"] += 1
+                streamed = self.camera.next_frame(self.frame_timeout_s)
+                frame = streamed.frame
+            if remaining <= 0.0:
+                reached = "none" if self._last_imu_ns is None else f"t_ns={self._last_imu_ns}"
+                raise VehicleTimeoutError(
+                    f"HIGHRES_IMU did not reach the frame at t_ns={frame.t_ns} within "
+                    f"{self.imu_timeout_s:.1f} s (last sample: {reached})"
+                )
+            try:
+                self._take(self._sensors.get(timeout=min(remaining, 0.1)))
+            except queue.Empty:
+                continue
+        while True:
+            try:
+                self._take(self._sensors.get_nowait())
+            except queue.Empty:
+                break
+        ready = [m for m in self._pending if m.t_ns <= frame.t_ns]
+        self._pending = [m for m in self._pending if m.t_ns > frame.t_ns]
+        ready.append(frame)
+        ready.sort(key=lambda m: (m.t_ns, _ORDER[type(m)]))
+        self.truth = streamed.truth
+        self._first_frame_ns = frame.t_ns if self._first_frame_ns is None else self._first_frame_ns
+        self._frame_ns = self._unacked_ns = frame.t_ns
+        self.counters["frames"] += 1
+        return ready
+
+    # ------------------------------------------------------------------------------------ commands
+    def send(self, setpoint: VelocitySetpoint) -> None:
+        """GUIDED velocity (world ENU) + yaw target; nothing before take-off or after landing began."""
+        if not self._guided:
+            return
+        self.vehicle.set_velocity_enu(setpoint.velocity_world_mps, setpoint.yaw_rate_radps, setpoint.yaw_rad)
+        self.counters["setpoints"] += 1
+
+    def begin_takeoff(self, altitude_m: float) -> None:
+        """ArduCopter take-off: GUIDED, arm, MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home.
+
+        Raises:
+            CommandRejectedError, ArmingError, VehicleTimeoutError: the vehicle refused or did not answer.
+        """
+        self.vehicle.set_mode("GUIDED")
+        self.vehicle.arm()
+        self.vehicle.takeoff(altitude_m)
+        self._guided = True
+        log.info("take-off to %.1f m above home", altitude_m)
+
+    def begin_landing(self) -> None:
+        """LAND mode: the autopilot descends, lands and disarms."""
+        self._guided = False
+        self.vehicle.set_mode("LAND")
+        log.info("landing (LAND mode)")
+
+    def end_flight(self) -> None:
+        """The mission is over: acknowledges the last frame and closes the camera stream (a lockstep server
+        then runs on by itself); :meth:`poll` must not be called afterwards. MAVLink stays open."""
+        if self._unacked_ns is not None:
+            self.camera.ack(self._unacked_ns)
+            self._unacked_ns = None
+        self.camera.close()
+
+    # --------------------------------------------------------------------------------------- state
+    def time_ns(self) -> int:
+        """The latest frame's time (before the first frame: the latest IMU sample's, else 0)."""
+        if self._frame_ns is not None:
+            return self._frame_ns
+        imu = self.vehicle.imu_sample()
+        return 0 if imu is None else imu.t_ns
+
+    def link_ok(self) -> bool:
+        return self.vehicle.link_ok
+
+    def landed(self) -> bool:
+        ext = self.vehicle.message("EXTENDED_SYS_STATE")
+        on_ground = ext is not None and ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+        return on_ground or not self.vehicle.armed
+
+    def crashed(self) -> bool:
+        return any(text.startswith("Crash") for text in self.vehicle.statustexts(self._since_wall_s))
+
+    # --------------------------------------------------------------------------- truth (report only)
+    def truth_state(self) -> NavState | None:
+        """The simulator's true state at the latest frame (report only), or None without truth."""
+        if "T_world_body" not in self.truth or self._frame_ns is None:
+            return None
+        T = np.asarray(self.truth["T_world_body"], dtype=float).reshape(4, 4)
+        return NavState(self._frame_ns, T, np.asarray(self.truth["velocity_world_mps"], dtype=float))
+
+    @property
+    def collisions(self) -> list[Collision]:
+        """The simulator's collisions so far (report only)."""
+        return [
+            Collision(
+                int(c["t_ns"]),
+                int(c.get("object_id", -1)),
+                str(c["kind"]),
+                tuple(float(v) for v in c["position_world_m"]),
+                float(c["speed_mps"]),
+            )
+            for c in self.truth.get("collisions", [])
+        ]
+
+    @property
+    def crashed_truth(self) -> bool:
+        return bool(self.truth.get("crashed", False))
+
+    @property
+    def t_s(self) -> float:
+        """Seconds of vehicle time from the first frame to the latest."""
+        if self._frame_ns is None:
+            return 0.0
+        return (self._frame_ns - self._first_frame_ns) * 1e-9

@@ -1,0 +1,79 @@
+"""The vehicle end of the simulated autopilot's MAVLink link (pymavlink mavutil, MAVLink 2, ArduPilot).
+
+Listen URLs: ``tcp:HOST:PORT`` (listen for one ground station, as SITL), ``udp:HOST:PORT`` / ``udpin:``
+(listen, answer whoever sent), ``udpout:HOST:PORT`` (send to a ground station, as SITL ``--out``).
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import socket
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+from sim.autopilot.modes import AutopilotConfig  # noqa: E402
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # someone imported pymavlink before us without MAVLINK20
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect("ardupilotmega")
+mavlink = mavutil.mavlink
+
+
+
+class AutopilotError(RuntimeError):
+    """The simulated autopilot cannot start (bad listen URL, port in use, bad configuration)."""
+
+
+def mavutil_listen_url(listen: str) -> str:
+    """Maps a Sylvan/SITL listen URL to the mavutil device that listens there.
+
+    Raises:
+        AutopilotError: unknown scheme or malformed host:port.
+    """
+    scheme, _, rest = listen.partition(":")
+    host, _, port = rest.rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise AutopilotError(f"listen URL {listen!r}: expected SCHEME:HOST:PORT, e.g. tcp:127.0.0.1:5760")
+    mapping = {"tcp": "tcpin", "tcpin": "tcpin", "udp": "udpin", "udpin": "udpin", "udpout": "udpout"}
+    if scheme not in mapping:
+        raise AutopilotError(f"listen URL {listen!r}: scheme must be one of tcp, udp, udpin, udpout")
+    return f"{mapping[scheme]}:{host}:{port}"
+
+
+def _check_udp_port_free(host: str, port: int, listen: str) -> None:
+    # mavutil binds UDP with SO_REUSEADDR, which would silently share a port: probe without it first.
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host, port))
+    except OSError as error:
+        raise AutopilotError(f"cannot listen on {listen}: {error.strerror or error}") from None
+    finally:
+        probe.close()
+
+
+def open_vehicle_link(listen: str, config: AutopilotConfig):
+    """Opens the vehicle's end of the link with mavutil; errors name the URL."""
+    device = mavutil_listen_url(listen)
+    scheme, host, port = device.split(":")
+    if scheme == "udpin":
+        _check_udp_port_free(host, int(port), listen)
+    try:
+        conn = mavutil.mavlink_connection(
+            device,
+            source_system=config.system_id,
+            source_component=config.component_id,
+            dialect="ardupilotmega",
+        )
+    except OSError as error:
+        reason = (
+            "address already in use" if error.errno == errno.EADDRINUSE else (error.strerror or str(error))
+        )
+        raise AutopilotError(f"cannot listen on {listen}: {reason}") from None
+    conn.mav.robust_parsing = True
+    if config.signing_key_hex:
+        conn.setup_signing(
+            bytes.fromhex(config.signing_key_hex), sign_outgoing=True, allow_unsigned_callback=None
+        )
+    return conn

@@ -1,0 +1,106 @@
+"""The onboard pipeline (Spotter -> outbox, one sighting per organism) and the report's truth check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from detection.runtime.sighting import Sighting
+from mission.link.outbox import Outbox
+from mission.onboard.sightings_pipeline import SightingsPipeline
+from mission.simulated.sightings_report import markdown_lines, summarise_sightings
+from sim.world import WorldObject
+from tests.detection.runtime.test_spotter import HOME, frame, make_spotter, nav
+
+RED, BLUE = (255, 0, 0), (0, 0, 255)  # the stub detector's known (sim:duck) and novel animals
+
+
+def _fly_past(pipeline: SightingsPipeline, t0: int, squares, frames_in_view: int = 6, gap: int = 6) -> int:
+    for t in range(t0, t0 + frames_in_view):
+        pipeline(frame(t, squares), nav(t))
+    for t in range(t0 + frames_in_view, t0 + frames_in_view + gap):
+        pipeline(frame(t, []), nav(t))
+    return t0 + frames_in_view + gap
+
+
+def test_one_sighting_per_organism_and_every_nth_frame(tmp_path):
+    outbox = Outbox(tmp_path / "outbox.db")
+    pipeline = SightingsPipeline(make_spotter(), outbox)
+    t = _fly_past(pipeline, 0, [(RED, 160, 120)])
+    assert outbox.sighting_count() == 1
+    # The same duck in view again (the return leg): a re-sighting, not sent; a novel animal beside it is.
+    t = _fly_past(pipeline, t, [(RED, 160, 120), (BLUE, 60, 200)])
+    pipeline.finish()
+    assert outbox.sighting_count() == 2 and pipeline.stats.resightings_dropped == 1
+    assert [s.novel for s in pipeline.sightings] == [False, True]
+    assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == t
+    outbox.close()
+
+    outbox = Outbox(tmp_path / "outbox2.db")
+    every_third = SightingsPipeline(make_spotter(), outbox, every_n_frames=3)
+    _fly_past(every_third, 0, [(RED, 160, 120)], frames_in_view=12, gap=12)
+    assert every_third.stats.frames_detected == 8 and every_third.stats.frames_seen == 24
+    assert outbox.sighting_count() == 1
+    outbox.close()
+
+
+def test_bad_settings_are_refused(tmp_path):
+    with Outbox(tmp_path / "outbox.db") as outbox:
+        with pytest.raises(ValueError, match="every_n_frames"):
+            SightingsPipeline(make_spotter(), outbox, every_n_frames=0)
+        with pytest.raises(ValueError, match="merge_m"):
+            SightingsPipeline(make_spotter(), outbox, merge_m=float("nan"))
+
+
+def _sighting_at(east_m: float, north_m: float, species: str | None, novel: bool) -> Sighting:
+    lat, lon, alt = HOME.to_wgs84(np.array([east_m, north_m, 0.5]))
+    jpeg = bytes.fromhex("ffd8ffe000104a464946") + bytes(16) + bytes.fromhex("ffd9")
+    return Sighting.create(
+        t_ns=5_000_000_000, lat_deg=lat, lon_deg=lon, alt_m=alt, uncertainty_m=0.3, novel=novel,
+        thumbnail_jpeg=jpeg, species_id=species,
+    )  # fmt: skip
+
+
+def _specimen(species: str, east_m: float, north_m: float) -> WorldObject:
+    return WorldObject(-1, "specimen", species, np.array([east_m, north_m, 0.0]), 0.3, 1.0)
+
+
+def test_georeference_errors_against_the_truth():
+    specimens = [
+        _specimen("sim:duck", 10.0, 0.0),
+        _specimen("sim:cat", 10.5, 0.0),
+        _specimen("shared:fish", 0, 9),
+    ]
+    duck = _sighting_at(10.4, 0.3, "sim:duck", novel=False)  # nearest specimen is the cat, 0.3 m away
+    fish = _sighting_at(1.0, 9.0, "sim:cat", novel=True)  # novel: measured against non-catalogue species
+    ghost = _sighting_at(-20.0, -20.0, "sim:teddy", novel=False)  # no teddy in the world
+    summary = summarise_sightings(
+        [duck, fish, ghost],
+        [duck.sighting_id, fish.sighting_id],
+        specimens,
+        HOME,
+        {"sim:duck", "sim:cat", "sim:teddy"},
+        undelivered=[ghost.sighting_id],
+        pending_parts=2,
+    )
+    rows = {r.sighting_id: r for r in summary.items}
+    assert rows[duck.sighting_id].georef_error_m == pytest.approx(0.5, abs=1e-3)
+    assert rows[duck.sighting_id].nearest_species == "sim:cat"
+    assert rows[duck.sighting_id].nearest_distance_m == pytest.approx(np.hypot(0.1, 0.3), abs=1e-3)
+    assert rows[fish.sighting_id].georef_error_m == pytest.approx(1.0, abs=1e-3)
+    assert rows[ghost.sighting_id].georef_error_m is None and not rows[ghost.sighting_id].delivered
+    assert (summary.count, summary.novel, summary.known, summary.delivered) == (3, 1, 2, 2)
+    assert summary.by_species == {"novel": 1, "sim:duck": 1, "sim:teddy": 1}
+    assert summary.georef_error_median_m == pytest.approx(0.75, abs=1e-3)
+    # From the specimens: all three have a sighting within 3 m; the cat has none labelled cat.
+    assert (summary.specimens_sighted, summary.specimens_labelled, summary.near_a_specimen) == (3, 2, 2)
+    assert summary.specimen_error_median_m == pytest.approx(0.5, abs=1e-3)
+    cat = summary.specimens[1]
+    assert (
+        cat["nearest_sighting_m"] == pytest.approx(np.hypot(0.1, 0.3))
+        and cat["nearest_correct_sighting_m"] is None
+    )
+    text = "\n".join(markdown_lines(summary))
+    assert "delivered to the station: **2 of 3**" in text and "still undelivered: 1 (2 parts)" in text
+    assert all(s.sighting_id[:8] in text for s in (duck, fish, ghost))
+    assert "--no-station" in "\n".join(markdown_lines(None))
