@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository r
 from mission.link.lossy_channel import ChannelProfile, SimChannel, run_link
 from mission.link.outbox import Outbox
 from mission.link.receiver import StationReceiver
-from mission.station.cli import Station
+from mission.station.service import Station
 from mission.station.store import StationStore
 from tests.mission.link.fixtures import make_sighting  # noqa: E402
 

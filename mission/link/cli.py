@@ -8,30 +8,17 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import time
 from pathlib import Path
 
+from mapping.cli_args import parse_address
+from mission.link.keys import read_key_file
 from mission.link.outbox import Outbox
-from mission.link.packet import load_key
 from mission.link.sender import DroneSender, SenderConfig
-from mission.link.transports import (
-    MavlinkTunnelTransport,
-    UdpTransport,
-    mavlink2_connection,
-    parse_udp_url,
-    run_drone_link,
-)
+from mission.link.transports import MavlinkTunnelTransport, UdpTransport, mavlink2_connection, run_drone_link
 
 log = logging.getLogger(__name__)
-
-
-def read_key_file(path: str | Path) -> bytes:
-    """The link key from a file of hex text. Raises ValueError/FileNotFoundError with the path."""
-    path = Path(path)
-    try:
-        return load_key(path.read_text())
-    except ValueError as error:
-        raise ValueError(f"{path}: {error}") from error
 
 
 def run(
@@ -47,7 +34,8 @@ def run(
             config = SenderConfig.radio(rate_bps or 57600.0, mtu_bytes=transport.mtu_bytes)
         elif to:
             transport = UdpTransport()
-            station_addr = parse_udp_url(to)
+            _, host, port = parse_address(to, ("udp",), "udp:127.0.0.1:14600")
+            station_addr = (host, port)
             config = SenderConfig(rate_bps=rate_bps)
         else:
             raise ValueError("give --to udp:HOST:PORT or --mavlink CONNECTION")
@@ -80,8 +68,6 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
 
 
 if __name__ == "__main__":
-    import sys
-
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     parser = argparse.ArgumentParser(prog="sylvan")
     add_subcommand(parser.add_subparsers(dest="command", required=True))

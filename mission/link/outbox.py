@@ -8,7 +8,7 @@ thumbnail before the burst, oldest first.
 
 A full disk (or the configured size cap, ``PRAGMA max_page_count``) makes ``put`` raise
 :class:`OutboxFullError`; what the queue already holds is kept. A database written by a newer schema makes
-the constructor raise :class:`SchemaVersionError` without touching it.
+the constructor raise :class:`~mission.link.schema.SchemaVersionError` without touching it.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from detection.runtime.sighting import Sighting
+from mission.link.schema import LinkStoreError, LinkStoreFullError, check_schema, is_disk_full
 
 log = logging.getLogger(__name__)
 
@@ -29,17 +30,12 @@ DEFAULT_MAX_IMAGE_BYTES = 4 * 1024 * 1024
 _TIER = {0: 0, 1: 1}
 
 
-class OutboxError(RuntimeError):
+class OutboxError(LinkStoreError):
     """Base class of outbox errors."""
 
 
-class OutboxFullError(OutboxError):
+class OutboxFullError(OutboxError, LinkStoreFullError):
     """The disk (or the configured size cap) is full; the sighting was not queued, nothing else was lost."""
-
-
-class SchemaVersionError(OutboxError, ValueError):
-    """The database was written by a newer (or unknown) version of Sylvan (a ValueError, so the CLI prints
-    it as bad input rather than a traceback)."""
 
 
 class SightingTooLargeError(OutboxError, ValueError):
@@ -54,26 +50,6 @@ class PartRef:
     part_index: int
     size: int
     novel: bool
-
-
-def check_schema(conn: sqlite3.Connection, expected: int, what: str) -> None:
-    """Create the schema_version table or check it; raise SchemaVersionError for a newer database."""
-    conn.execute("CREATE TABLE IF NOT EXISTS schema_version (version INTEGER NOT NULL)")
-    row = conn.execute("SELECT max(version) FROM schema_version").fetchone()
-    if row[0] is None:
-        conn.execute("INSERT INTO schema_version (version) VALUES (?)", (expected,))
-    elif row[0] > expected:
-        raise SchemaVersionError(
-            f"{what} database has schema version {row[0]}, newer than this Sylvan ({expected}); "
-            "upgrade Sylvan — the database was left untouched"
-        )
-    elif row[0] < expected:
-        raise SchemaVersionError(f"{what} database schema version {row[0]} is older and has no migration")
-
-
-def is_disk_full(error: sqlite3.Error) -> bool:
-    """True for SQLite's 'database or disk is full' (SQLITE_FULL)."""
-    return getattr(error, "sqlite_errorcode", None) == sqlite3.SQLITE_FULL or "full" in str(error).lower()
 
 
 class Outbox:

@@ -10,8 +10,8 @@ Every packet::
     last 16     Poly1305 tag over header + payload
 
 The payload is encrypted and the whole packet authenticated with ChaCha20-Poly1305 under a key derived
-(HMAC-SHA256) from the fleet's shared key and the sender session, so the issue's "no one without the key may
-inject or read sightings" holds: the AEAD tag plays the role of the per-packet HMAC and also hides the
+(HMAC-SHA256) from the fleet's shared key and the sender session, so no one without the key may inject or
+read sightings: the AEAD tag plays the role of the per-packet HMAC and also hides the
 contents. Replay protection needs no clock and no persistent state: a receiver accepts data only when the
 packet names the receiver's *current* session (so packets captured before either side restarted are
 stale), and within a session a sliding window rejects repeated sequence numbers.
@@ -32,6 +32,8 @@ from dataclasses import dataclass
 from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
+from mapping.errors import LinkError
+
 VERSION = 1
 HELLO, DATA, ACK = 1, 2, 3
 PACKET_TYPES = (HELLO, DATA, ACK)
@@ -48,7 +50,7 @@ STATUS_OK, STATUS_REJECTED = 0, 1
 MAX_PART_INDEX = 31
 
 
-class PacketError(ValueError):
+class PacketError(LinkError, ValueError):
     """A packet was dropped. ``reason`` is the counter it goes to: 'malformed' or 'bad_auth'."""
 
     def __init__(self, reason: str, message: str) -> None:

@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mission.link import packet as pk
-from mission.station.store import StationStore, StoreFullError
+from mission.link.inbox import Inbox
+from mission.link.schema import LinkStoreFullError
 
 log = logging.getLogger(__name__)
 
@@ -32,17 +33,17 @@ class _Peer:
 
 
 class StationReceiver:
-    """Receives sightings from any number of drones (each known by its session) into a store.
+    """Receives sightings from any number of drones (each known by its session) into an inbox.
 
     Args:
-        store: the station database.
+        store: where the parts go (the station's store).
         key: the fleet's link key.
         mtu_bytes: largest packet this carrier takes (ACKs are packed to fit).
         session: fixed session nonce (tests); random by default (new at every start).
     """
 
     def __init__(
-        self, store: StationStore, key: bytes, mtu_bytes: int = 1200, session: bytes | None = None
+        self, store: Inbox, key: bytes, mtu_bytes: int = 1200, session: bytes | None = None
     ) -> None:
         self.store = store
         self.codec = pk.PacketCodec(key, session)
@@ -116,7 +117,7 @@ class StationReceiver:
             staged, self._staged = self._staged, []
             try:
                 results = self.store.add_chunks([chunk for _, chunk in staged])
-            except StoreFullError as error:
+            except LinkStoreFullError as error:
                 # Not acknowledged: the drones keep the data and send it again later.
                 self.stats["store_full"] += len(staged)
                 log.error("%s; %d chunks not acknowledged", error, len(staged))

@@ -10,6 +10,7 @@ Every blocking wait has a deadline (``recv(timeout_s)``), and the loops stop on 
 from __future__ import annotations
 
 import logging
+import os
 import socket
 import threading
 import time
@@ -24,15 +25,6 @@ log = logging.getLogger(__name__)
 MAVLINK_TUNNEL_MTU = 128
 # MAV_TUNNEL_PAYLOAD_TYPE: values from 32768 up are free for private use.
 SYLVAN_TUNNEL_PAYLOAD_TYPE = 32801
-
-
-def parse_udp_url(url: str) -> tuple[str, int]:
-    """``udp:HOST:PORT`` -> (host, port). Raises ValueError naming the problem."""
-    scheme, _, rest = url.partition(":")
-    host, _, port = rest.rpartition(":")
-    if scheme != "udp" or not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ValueError(f"link address {url!r} must look like udp:127.0.0.1:14600")
-    return host, int(port)
 
 
 class UdpTransport:
@@ -78,9 +70,7 @@ def mavlink2_connection(
     pymavlink picks the protocol version from the ``MAVLINK20`` environment variable when a dialect is
     loaded, so this sets it for the process.
     """
-    import os
-
-    from pymavlink import mavutil
+    from pymavlink import mavutil  # imported on use: pymavlink loads its dialects at import
 
     os.environ["MAVLINK20"] = "1"
     return mavutil.mavlink_connection(url, source_system=source_system, dialect=dialect, **kwargs)

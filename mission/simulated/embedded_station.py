@@ -1,14 +1,16 @@
 """The base station embedded in a simulated flight: outbox -> encrypted UDP link -> store + review page.
 
 :class:`EmbeddedStation` runs, in threads of the flying process, both ends of the real sightings link on
-loopback: the drone's :class:`~mission.link.sender.DroneSender` reading the :class:`~mission.link.outbox.Outbox`
-(``outbox.db`` in the report directory) and a :class:`~mission.station.cli.Station` (link receiver into a
-SQLite :class:`~mission.station.store.StationStore`, ``station.db``, and the Flask review page on
-``http_address``). The link key is fresh: the station's new database creates it. A reviewer account
-``reviewer`` with a random password is created; the password is written to ``station_login.txt`` (mode
-0600) in the report directory, never logged.
+loopback: the drone's :class:`~mission.link.drone_link.DroneLink` (its
+:class:`~mission.link.outbox.Outbox`, ``outbox.db`` in the report directory, and the sender thread) and a
+:class:`~mission.station.service.Station` (link receiver into a SQLite
+:class:`~mission.station.store.StationStore`, ``station.db``, and the Flask review page on
+``http_address``). The composition makes a fresh link key and gives it to both ends: the station's database
+keeps it (so ``sylvan station --db station.db`` serves the same drones after the flight) and the drone's
+link is handed it. A reviewer account ``reviewer`` with a random password is created; the password is
+written to ``station_login.txt`` (mode 0600) in the report directory, never logged.
 
-At the end of the flight :meth:`EmbeddedStation.drain` waits, with a deadline, until the station has
+At the end of the flight :meth:`EmbeddedStation.finish` waits, with a deadline, until the station has
 acknowledged every queued part, and :meth:`EmbeddedStation.close` stops the threads (each join bounded).
 """
 
@@ -17,17 +19,15 @@ from __future__ import annotations
 import logging
 import os
 import secrets
-import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from detection.runtime.catalogue import SpeciesEntry
+from mission.link.drone_link import DroneLink
 from mission.link.outbox import Outbox
-from mission.link.sender import DroneSender
-from mission.link.transports import UdpTransport, run_drone_link
+from mission.link.packet import new_key
 from mission.station import auth
-from mission.station.cli import Station
+from mission.station.service import Station
 
 logger = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ def _remove_previous(directory: Path) -> None:
 
 
 class EmbeddedStation:
-    """Outbox, drone link and station, all running; use as a context manager or call :meth:`close`.
+    """Drone link (with its outbox) and station, all running; use as a context manager or call :meth:`close`.
 
     Args:
         directory: the report directory (databases and the login file go there; earlier ones are removed).
@@ -78,35 +78,30 @@ class EmbeddedStation:
         self.directory.mkdir(parents=True, exist_ok=True)
         _remove_previous(self.directory)
         self.station_db = self.directory / "station.db"
-        self.station: Station | None = Station(self.station_db, http=http, link="udp:127.0.0.1:0").start()
+        key = new_key()
+        self.station: Station | None = Station(
+            self.station_db, http=http, link="udp:127.0.0.1:0", key=key
+        ).start()
         host, port = self.station.http_address
         self.url = f"http://{host}:{port}/"  # the review page
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.outbox: Outbox | None = None
-        self.transport: UdpTransport | None = None
+        self.drone: DroneLink | None = None
         try:
             self.login_file = self._add_reviewer()
             for entry in catalogue:
                 self.station.store.add_species(
                     entry.species_id, entry.scientific_name, entry.common_name, source="drone catalogue"
                 )
-            self.outbox = Outbox(self.directory / "outbox.db")
-            key = bytes.fromhex(self.station.store.setting("link_key"))
-            self.sender = DroneSender(self.outbox, key)
-            self.transport = UdpTransport()
-            self._thread = threading.Thread(
-                target=run_drone_link,
-                args=(self.sender, self.transport, self.station.link_address, self._stop),
-                kwargs={"until_idle": False},
-                name="drone-link",
-                daemon=True,
-            )
-            self._thread.start()
+            self.drone = DroneLink(self.directory / "outbox.db", key, self.station.link_address)
         except BaseException:
             self._shutdown(5.0)
             raise
+        self.sender = self.drone.sender
         logger.info("embedded station: review page %s (login in %s)", self.url, self.login_file)
+
+    @property
+    def outbox(self) -> Outbox | None:
+        """The drone's outbox, where the onboard pipeline queues sightings (None once closed)."""
+        return self.drone.outbox if self.drone is not None else None
 
     def _add_reviewer(self) -> Path:
         password = secrets.token_urlsafe(12)
@@ -124,16 +119,16 @@ class EmbeddedStation:
             ids: the sightings queued in this flight (the report's list).
             timeout_s: deadline of the wait for the link to drain.
             poll_s: how often the outbox is checked.
+
+        Raises:
+            RuntimeError: the embedded station is already closed.
         """
-        if self.outbox is None or self._thread is None:
-            raise RuntimeError("the onboard station is already closed")
-        start = time.monotonic()
-        deadline = start + timeout_s
-        while self.outbox.pending_count() and time.monotonic() < deadline and self._thread.is_alive():
-            time.sleep(poll_s)
-        waited_s = time.monotonic() - start
-        undelivered = {ref.sighting_id for ref in self.outbox.pending(limit=1_000_000)}
-        pending_parts = self.outbox.pending_count()
+        outbox = self.outbox
+        if outbox is None:
+            raise RuntimeError("the embedded station is already closed")
+        waited_s = self.drone.wait_delivered(timeout_s, poll_s)
+        undelivered = {ref.sighting_id for ref in outbox.pending(limit=1_000_000)}
+        pending_parts = outbox.pending_count()
         self._shutdown(5.0)
         delivery = Delivery(
             delivered=[i for i in ids if i not in undelivered],
@@ -156,22 +151,13 @@ class EmbeddedStation:
         self._shutdown(5.0)
 
     def _shutdown(self, timeout_s: float) -> None:
-        """Stops the link thread and the station, each wait bounded by ``timeout_s``; idempotent."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-            if self._thread.is_alive():
-                logger.error("the drone link thread did not stop within %.0f s", timeout_s)
-            self._thread = None
-        if self.transport is not None:
-            self.transport.close()
-            self.transport = None
+        """Stops the drone link and the station, each wait bounded by ``timeout_s``; idempotent."""
+        if self.drone is not None:
+            self.drone.close(timeout_s)
+            self.drone = None
         if self.station is not None:
             self.station.stop(timeout_s)
             self.station = None
-        if self.outbox is not None:
-            self.outbox.close()
-            self.outbox = None
 
     def __enter__(self) -> EmbeddedStation:
         return self

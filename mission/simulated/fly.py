@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.cli_args import parse_address
 from mapping.estimator import Estimator, EstimatorConfig
 from mapping.evaluation import absolute_trajectory_error
 from mapping.imu_preintegration import EUROC_IMU_NOISE
@@ -46,7 +47,6 @@ from mission.simulated import served_flight
 from mission.simulated.embedded_station import EmbeddedStation
 from mission.simulated.report import FlightSummary, coverage_fraction, write_report
 from mission.simulated.sightings_report import SightingsSummary, summarise_sightings
-from mission.station.cli import parse_http
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
 
@@ -121,7 +121,7 @@ def run(
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
     if station:
-        parse_http(station_http)
+        parse_address(station_http, ("http",), "127.0.0.1:8080")
         if detect_every_n_frames < 1:
             raise ValueError(f"detect_every_n_frames must be >= 1, got {detect_every_n_frames}")
     if isinstance(world, Scenario):

@@ -5,8 +5,8 @@ What differs lives here: column types in the schema, placeholder style, how a wr
 concurrent writers to the same sighting are serialised, and which errors mean "disk full" or "database
 gone" (both answered by not acknowledging, so the drones keep the data and send it again).
 
-A location is a SQLite file path, or a ``postgresql://`` / ``postgres://`` DSN (see
-:mod:`mission.station.store_pg`).
+This module holds the shared base and the SQLite engine; :mod:`mission.station.store_pg` the PostgreSQL one,
+and :func:`mission.station.database.open_database` picks one for a location.
 """
 
 from __future__ import annotations
@@ -14,12 +14,10 @@ from __future__ import annotations
 import sqlite3
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
-from mission.link.outbox import is_disk_full
-
-PG_PREFIXES = ("postgresql://", "postgres://")
+from mapping.errors import StationError
+from mission.link.schema import is_disk_full
 
 # The schema once, with the types that differ between engines as {placeholders}.
 SCHEMA_TEMPLATE = """
@@ -56,12 +54,9 @@ CREATE TABLE IF NOT EXISTS web_sessions (
 """
 
 
-class DatabaseUnavailableError(Exception):
-    """The database server cannot be reached (the batch was not stored); raised as StoreUnavailableError."""
-
-
-def is_postgres(location: str | Path) -> bool:
-    return isinstance(location, str) and location.startswith(PG_PREFIXES)
+class DatabaseUnavailableError(StationError):
+    """The database server cannot be reached (the batch was not stored); the store raises it as
+    :class:`~mission.station.store.StoreUnavailableError`."""
 
 
 class Database:
@@ -211,11 +206,3 @@ class SqliteDatabase(Database):
     def set_max_pages(self, max_pages: int) -> None:
         self.conn.execute(f"PRAGMA max_page_count={int(max_pages)}")
 
-
-def open_database(location: str | Path) -> Database:
-    """A :class:`Database` for a SQLite path or a PostgreSQL DSN."""
-    if is_postgres(location):
-        from mission.station.store_pg import PostgresDatabase
-
-        return PostgresDatabase(str(location))
-    return SqliteDatabase(str(location))

@@ -8,7 +8,8 @@ the review queue. The link acknowledges a chunk only after the transaction holdi
 
 The logic is written once over :mod:`mission.station.sql`, so the same store runs on SQLite (a file, the
 default) and on PostgreSQL (a ``postgresql://`` DSN, for a fleet: several drones and station processes
-writing one database at once).
+writing one database at once). :class:`StationStore` is the link receiver's
+:class:`~mission.link.inbox.Inbox`.
 """
 
 from __future__ import annotations
@@ -19,14 +20,16 @@ import logging
 import threading
 import uuid
 from contextlib import contextmanager
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
 from detection.runtime.sighting import PART_METADATA, SightingError, SightingMetadata, is_jpeg
-from mission.link.outbox import OutboxError, SchemaVersionError, check_schema
+from mapping.errors import StationError
+from mission.link.inbox import ChunkResult
 from mission.link.packet import STATUS_OK, STATUS_REJECTED, DataChunk
-from mission.station.sql import Database, DatabaseUnavailableError, open_database
+from mission.link.schema import LinkStoreFullError, check_schema
+from mission.station.database import open_database
+from mission.station.sql import Database, DatabaseUnavailableError
 
 log = logging.getLogger(__name__)
 
@@ -36,13 +39,8 @@ FUTURE_SKEW_LIMIT_S = 300.0
 ACTIONS = ("confirm_new", "assign", "reject")
 STATUS_BY_ACTION = {"confirm_new": "confirmed_new", "assign": "assigned", "reject": "rejected"}
 
-__all__ = [
-    "SchemaVersionError", "StationStore", "StoreFullError", "StoreUnavailableError", "ReviewError",
-    "ChunkResult",
-]  # fmt: skip
 
-
-class StoreFullError(OutboxError):
+class StoreFullError(StationError, LinkStoreFullError):
     """The station's disk (or size cap) is full: the batch was not stored and not acknowledged."""
 
 
@@ -50,17 +48,8 @@ class StoreUnavailableError(StoreFullError):
     """The database server is unreachable: the batch was not stored and not acknowledged (sent again)."""
 
 
-class ReviewError(ValueError):
+class ReviewError(StationError, ValueError):
     """A review action is invalid (unknown sighting, action or species); the message says which."""
-
-
-@dataclass(frozen=True)
-class ChunkResult:
-    """What to acknowledge for one received chunk: the chunk itself, or its whole part (``done``)."""
-
-    chunk: DataChunk
-    done: bool
-    status: int = STATUS_OK
 
 
 def utc_now_iso() -> str:

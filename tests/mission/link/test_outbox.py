@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from detection.runtime.sighting import Sighting, SightingMetadata
-from mission.link.outbox import Outbox, OutboxFullError, SchemaVersionError, SightingTooLargeError
+from mission.link.outbox import Outbox, OutboxFullError, SightingTooLargeError
+from mission.link.schema import SchemaVersionError
 from tests.mission.link.fixtures import make_sighting, small_jpeg
 
 ROOT = Path(__file__).resolve().parents[3]

@@ -13,7 +13,7 @@ import pytest
 from mapping.frames import LocalTangentPlane
 from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import add_subcommand, run
-from mission.station.cli import Station
+from mission.station.service import Station
 from mission.station.store import StationStore
 from sim.world import World
 from tests.mission.onboard.test_runner import small_forest

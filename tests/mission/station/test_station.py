@@ -15,8 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mission.link.outbox import Outbox, SchemaVersionError
+from mission.link.outbox import Outbox
 from mission.link.receiver import StationReceiver
+from mission.link.schema import SchemaVersionError
 from mission.link.sender import DroneSender, SenderConfig
 from mission.link.transports import (
     MavlinkTunnelTransport,
@@ -26,8 +27,10 @@ from mission.link.transports import (
     run_station_link,
 )
 from mission.station import auth
-from mission.station.cli import Station, add_subcommand, run_adduser, run_key
-from mission.station.sql import open_database
+from mission.station.admin import run_adduser, run_key
+from mission.station.cli import add_subcommand
+from mission.station.database import open_database
+from mission.station.service import Station
 from mission.station.store import StationStore
 from tests.mission.link.fixtures import make_sighting
 from tests.mission.station.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL

@@ -16,11 +16,13 @@ import time
 import numpy as np
 import pytest
 
-from mission.link.outbox import Outbox, SchemaVersionError
+from mission.link.outbox import Outbox
+from mission.link.schema import SchemaVersionError
 from mission.link.sender import DroneSender
 from mission.link.transports import UdpTransport, run_drone_link
 from mission.station import pg_cluster
-from mission.station.cli import Station, run_key
+from mission.station.admin import run_key
+from mission.station.service import Station
 from mission.station.store import StationStore, StoreUnavailableError
 from tests.mission.link.fixtures import make_sighting
 

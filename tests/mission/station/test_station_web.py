@@ -199,7 +199,7 @@ def _click_and_load(driver, element, url: str, timeout_s: float = 10.0) -> None:
 def test_review_in_headless_browser(tmp_path):
     from selenium.webdriver.common.by import By
 
-    from mission.station.cli import Station
+    from mission.station.service import Station
 
     driver = _browser_or_skip()
     station = Station(tmp_path / "station.db", http="127.0.0.1:0", link="udp:127.0.0.1:0").start()

@@ -1,0 +1,42 @@
+"""Station administration as plain functions: reviewer accounts, the link key for drones, exports."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mission.link.keys import write_key_file
+from mission.station import auth
+from mission.station.exports import build_csv, build_dwca
+from mission.station.link_key import station_key
+from mission.station.store import StationStore
+
+
+def run_adduser(db: str | Path, username: str, password: str) -> None:
+    """Add a reviewer account (raises ValueError for a bad or existing name or a short password)."""
+    store = StationStore(db)
+    try:
+        auth.add_user(store, username, password)
+    finally:
+        store.close()
+
+
+def run_key(db: str | Path, out: Path) -> Path:
+    """Write the station's link key (hex) to ``out`` (mode 0600) for provisioning drones."""
+    store = StationStore(db)
+    try:
+        key = station_key(store)
+    finally:
+        store.close()
+    return write_key_file(key, out)
+
+
+def run_export(db: str | Path, dwca: Path | None = None, csv_path: Path | None = None) -> None:
+    """Write the Darwin Core Archive and/or the CSV."""
+    store = StationStore(db)
+    try:
+        if dwca:
+            dwca.write_bytes(build_dwca(store))
+        if csv_path:
+            csv_path.write_text(build_csv(store))
+    finally:
+        store.close()
