@@ -11,5 +11,6 @@ outbox parts from the drones to the station. It imports nothing of the station.
 - ``transports``: UDP and MAVLink (TUNNEL) carriers and the real-time loops driving sender and receiver.
 - ``drone_link``: the drone's end running in the background (outbox, sender, UDP socket, thread).
 - ``lossy_channel``: a lossy-link simulator with a simulated clock, for tests and benches.
-- ``cli``: ``sylvan link-send``.
+- ``send``: sending an outbox to a station until it is empty (what ``sylvan link-send`` runs).
+- ``cli``: ``sylvan link-send``'s arguments.
 """

@@ -2,6 +2,8 @@
 
 sylvan link-send --outbox OUTBOX.db --key-file link.key --to udp:127.0.0.1:14600
 sylvan link-send --outbox OUTBOX.db --key-file link.key --mavlink udpout:127.0.0.1:14550
+
+This module only parses arguments: the work is :func:`mission.link.send.send_outbox`.
 """
 
 from __future__ import annotations
@@ -9,49 +11,15 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 from pathlib import Path
 
-from mapping.cli_args import parse_address
 from mission.link.keys import read_key_file
-from mission.link.outbox import Outbox
-from mission.link.sender import DroneSender, SenderConfig
-from mission.link.transports import MavlinkTunnelTransport, UdpTransport, mavlink2_connection, run_drone_link
-
-log = logging.getLogger(__name__)
-
-
-def run(
-    outbox_path: Path, key: bytes, to: str | None = None, mavlink: str | None = None,
-    timeout_s: float = 3600.0, rate_bps: float | None = None,
-) -> bool:  # fmt: skip
-    """Send everything in the outbox; True when all of it was acknowledged before ``timeout_s``."""
-    outbox = Outbox(outbox_path)
-    try:
-        if mavlink:
-            transport = MavlinkTunnelTransport(mavlink2_connection(mavlink))
-            station_addr = None
-            config = SenderConfig.radio(rate_bps or 57600.0, mtu_bytes=transport.mtu_bytes)
-        elif to:
-            transport = UdpTransport()
-            _, host, port = parse_address(to, ("udp",), "udp:127.0.0.1:14600")
-            station_addr = (host, port)
-            config = SenderConfig(rate_bps=rate_bps)
-        else:
-            raise ValueError("give --to udp:HOST:PORT or --mavlink CONNECTION")
-        sender = DroneSender(outbox, key, config)
-        try:
-            done = run_drone_link(sender, transport, station_addr, deadline_s=time.monotonic() + timeout_s)
-        finally:
-            transport.close()
-        log.info("link: %s; outbox states %s", dict(sender.stats), outbox.states())
-        return done
-    finally:
-        outbox.close()
+from mission.link.send import send_outbox
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    done = run(args.outbox, read_key_file(args.key_file), args.to, args.mavlink, args.timeout, args.rate_bps)
+    key = read_key_file(args.key_file)
+    done = send_outbox(args.outbox, key, args.to, args.mavlink, args.timeout, args.rate_bps)
     return 0 if done else 1
 
 

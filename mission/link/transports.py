@@ -70,9 +70,9 @@ def mavlink2_connection(
     pymavlink picks the protocol version from the ``MAVLINK20`` environment variable when a dialect is
     loaded, so this sets it for the process.
     """
-    from pymavlink import mavutil  # imported on use: pymavlink loads its dialects at import
-
     os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil  # on use only: ~0.2 s of import the UDP-only station does not need
+
     return mavutil.mavlink_connection(url, source_system=source_system, dialect=dialect, **kwargs)
 
 
