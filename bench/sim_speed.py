@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from sim.controller import VelocitySetpoint
+from mapping.messages import VelocitySetpoint
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
 

@@ -43,11 +43,10 @@ from mapping.estimator import Estimator, EstimatorConfig
 from mapping.evaluation import absolute_trajectory_error, path_length_m
 from mapping.frames import rpy_from_rotation, wrap_angle
 from mapping.imu_preintegration import EUROC_IMU_NOISE
-from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame, merge_by_time
+from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame, VelocitySetpoint, merge_by_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
 from mission.onboard.astar import flight_level_view, shortest_path
-from sim.controller import VelocitySetpoint
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
 from tests.mapping.vo_synthetic import SyntheticVo  # noqa: E402

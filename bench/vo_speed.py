@@ -32,7 +32,8 @@ def simulated_frames(
 ) -> tuple[StereoRig, list[StereoFrame], np.ndarray, tuple[float, float]]:
     """(rig, frames, T_world_body per frame, (lowest, highest) height above ground m) of a hover-then-forward
     flight; with ``hold_agl_m`` the forward leg follows the terrain at that height (the low survey)."""
-    from sim.controller import PositionSetpoint, VelocitySetpoint
+    from mapping.messages import VelocitySetpoint
+    from sim.controller import PositionSetpoint
     from sim.scenario import load_scenario
     from sim.simulator import Simulator
 

@@ -2,6 +2,8 @@
 
 ``Estimator.process(message)`` takes StereoFrame / ImuSample / GpsFix in time order and returns a
 :class:`NavState` of the body (FLU) in local ENU for every stereo frame (None for the other messages).
+With :attr:`Estimator.odometry_state` it is the :class:`mapping.contracts.StateEstimator` the mission runner
+flies on.
 
 Frames: the smoother works in an odometry world (z up, origin at the start, heading ``initial_yaw_enu_rad``);
 the GPS EKF (:class:`mapping.gps_fusion.GpsEkf`) is predicted on the smoother's position increments and

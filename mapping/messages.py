@@ -1,9 +1,11 @@
-"""Timestamped sensor and state messages shared by the simulator, dataset readers and the live drone.
+"""The messages and commands that cross Sylvan's boundaries: sensor and state messages shared by the
+simulator, dataset readers and the live drone; the velocity command the navigator sends a vehicle; the
+ground-truth records a simulated flight's report reads.
 
-Every message carries ``t_ns`` (int nanoseconds; the simulator starts at 0). Vectors are numpy arrays of
-float64 with their frame in the field name. Constructors check shapes and types and raise ``ValueError``
-naming the field; they do not reject NaN values, because recorded data can hold them: consumers call
-``is_finite()`` and degrade as documented instead of crashing.
+Every sensor and state message carries ``t_ns`` (int nanoseconds; the simulator starts at 0). Vectors are
+numpy arrays of float64 with their frame in the field name. Constructors check shapes and types and raise
+``ValueError`` naming the field; they do not reject NaN values, because recorded data can hold them:
+consumers call ``is_finite()`` and degrade as documented instead of crashing.
 """
 
 from __future__ import annotations
@@ -196,3 +198,53 @@ Message = StereoFrame | ImuSample | GpsFix | NavState
 def merge_by_time(*streams: Iterable[Message]) -> Iterator[Message]:
     """Merges time-ordered message streams into one stream ordered by ``t_ns`` (stable on ties)."""
     return heapq.merge(*streams, key=lambda message: message.t_ns)
+
+
+@dataclass
+class VelocitySetpoint:
+    """The navigator's command to a vehicle: fly at a velocity (ArduCopter GUIDED velocity + yaw target).
+
+    Attributes:
+        velocity_world_mps: target velocity in world ENU, m/s (the vehicle clamps it to its speed limits).
+        yaw_rate_radps: heading rate (ENU, CCW positive), rad/s; used when ``yaw_rad`` is None.
+        yaw_rad: heading target (ENU, CCW from east), rad; overrides ``yaw_rate_radps``.
+    """
+
+    velocity_world_mps: np.ndarray
+    yaw_rate_radps: float = 0.0
+    yaw_rad: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Collision:
+    """A contact of a simulated vehicle with something it should not have touched (ground truth, report only).
+
+    Attributes:
+        t_ns: time of first contact, ns.
+        object_id: simulator body id of the obstacle (the terrain's id for ground strikes; -1 when unknown).
+        kind: the obstacle's kind ("tree", "rock", "bush", "specimen", "terrain").
+        position_world_m: vehicle position at contact, ENU.
+        speed_mps: vehicle speed at contact.
+    """
+
+    t_ns: int
+    object_id: int
+    kind: str
+    position_world_m: tuple[float, float, float]
+    speed_mps: float
+
+
+@dataclass(frozen=True, slots=True)
+class TruthRecord:
+    """A simulator's ground truth at one instant, for the flight report only: a navigator must never read it.
+
+    Attributes:
+        state: the true state (body FLU in world ENU: ``T_world_body``, ``velocity_world_mps``) at its
+            ``t_ns``.
+        collisions: every collision since the simulation started, oldest first.
+        crashed: whether the vehicle has crashed (it stays where it hit).
+    """
+
+    state: NavState
+    collisions: tuple[Collision, ...] = ()
+    crashed: bool = False

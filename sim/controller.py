@@ -7,7 +7,8 @@ counter-clockwise from east (ENU), wrapped with :func:`mapping.frames.wrap_angle
 
 Setpoints:
 
-* :class:`PositionSetpoint` (GUIDED position target), :class:`VelocitySetpoint` (GUIDED velocity target).
+* :class:`PositionSetpoint` (GUIDED position target), :class:`mapping.messages.VelocitySetpoint` (GUIDED
+  velocity target, the command the navigator sends).
 * :class:`StickInput` (RC sticks, PWM 1000-2000, 1500 centre), in ``ALT_HOLD`` or ``STABILIZE`` mode.
   ArduCopter RC conventions, mapped to FLU/ENU:
 
@@ -39,6 +40,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from mapping.frames import rotation_from_rpy, wrap_angle
+from mapping.messages import VelocitySetpoint
 from sim.quadrotor import GRAVITY_MPS2, QuadrotorConfig, QuadrotorState
 
 logger = logging.getLogger(__name__)
@@ -112,21 +114,6 @@ class PositionSetpoint:
     position_world_m: np.ndarray
     yaw_rad: float | None = None
     velocity_world_mps: np.ndarray | None = None
-
-
-@dataclass
-class VelocitySetpoint:
-    """Fly at a velocity.
-
-    Attributes:
-        velocity_world_mps: target velocity in world ENU, m/s (clamped to the speed limits).
-        yaw_rate_radps: heading rate (ENU, CCW positive), rad/s; used when ``yaw_rad`` is None.
-        yaw_rad: heading target (ENU, CCW from east), rad; overrides ``yaw_rate_radps``.
-    """
-
-    velocity_world_mps: np.ndarray
-    yaw_rate_radps: float = 0.0
-    yaw_rad: float | None = None
 
 
 @dataclass

@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from sim.controller import PositionSetpoint, VelocitySetpoint
+from mapping.messages import VelocitySetpoint
+from sim.controller import PositionSetpoint
 from sim.picture import write_world_picture
 from sim.recorder import Recorder
 from sim.scenario import Scenario

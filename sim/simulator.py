@@ -6,22 +6,21 @@ rates). Ground truth (pose, velocity, IMU biases, collisions, the object list) i
 never mixed into them, so the same consumers run on simulated and on recorded data.
 
 Contact model: the vehicle is a sphere of ``vehicle.radius_m``. Touching an obstacle is a recorded collision
-and stops the vehicle where it is (a crash: it stays there). Touching the terrain is a landing when the
-vehicle comes down slowly and nearly level, and a collision otherwise.
+(:class:`mapping.messages.Collision`) and stops the vehicle where it is (a crash: it stays there). Touching
+the terrain is a landing when the vehicle comes down slowly and nearly level, and a collision otherwise.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
 
 from mapping.frames import LocalTangentPlane
-from mapping.messages import Message, NavState, StereoFrame
+from mapping.messages import Collision, Message, NavState, StereoFrame
 from sim.camera import StereoCamera
-from sim.controller import GuidedController, PositionSetpoint, StickInput, VelocitySetpoint
+from sim.controller import GuidedController, PositionSetpoint, Setpoint
 from sim.gps import GpsModel
 from sim.imu import ImuModel
 from sim.quadrotor import Quadrotor, QuadrotorState
@@ -30,33 +29,12 @@ from sim.world import World, WorldObject
 
 log = logging.getLogger(__name__)
 
-Setpoint = PositionSetpoint | VelocitySetpoint | StickInput
-
 # A touchdown gentler than this is a landing, anything harder a collision with the ground.
 LANDING_MAX_DESCENT_MPS = 1.0
 LANDING_MAX_HORIZONTAL_MPS = 1.0
 LANDING_MAX_TILT_RAD = np.radians(20.0)
 # Height of the body origin above the ground when standing on the landing gear.
 GEAR_HEIGHT_M = 0.12
-
-
-@dataclass(frozen=True, slots=True)
-class Collision:
-    """A contact of the vehicle with something it should not have touched.
-
-    Attributes:
-        t_ns: time of first contact, ns.
-        object_id: pybullet body id of the obstacle (the terrain's id for ground strikes).
-        kind: the obstacle's kind ("tree", "rock", "bush", "specimen", "terrain").
-        position_world_m: vehicle position at contact, ENU.
-        speed_mps: vehicle speed at contact.
-    """
-
-    t_ns: int
-    object_id: int
-    kind: str
-    position_world_m: tuple[float, float, float]
-    speed_mps: float
 
 
 class Simulator:

@@ -19,7 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from mapping.frames import wrap_angle
-from sim.controller import VelocitySetpoint
+from mapping.messages import VelocitySetpoint
 
 
 class FollowerConfig(BaseModel):

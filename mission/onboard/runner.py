@@ -1,10 +1,13 @@
 """The closed loop: sensors -> Estimator -> ObstacleMapper -> navigator (state machine, tangent bug, follower)
 -> vehicle, plus the detector hook.
 
-The runner only talks to a :class:`VehicleLink` (a small protocol: sensor messages and time in, setpoints
-out, link and landed flags), so the same loop drives the in-process simulator (:class:`SimVehicle`) now and a
-MAVLink vehicle later. It navigates on the ESTIMATED pose and the ESTIMATED map only; the simulator's ground
-truth is read by an optional ``truth`` callable for the report, never by the navigator.
+The runner only talks to a :class:`mapping.contracts.VehicleLink` (sensor messages and time in, setpoints
+out, link, landed and crashed flags, the flight's phase changes) and a
+:class:`mapping.contracts.StateEstimator`, so the same loop drives the in-process simulator
+(:class:`mission.simulated.sim_vehicle.SimVehicle`) and a MAVLink vehicle
+(:class:`mission.vehicle.vehicle_link.MavlinkVehicleLink`). It navigates on the ESTIMATED pose and the
+ESTIMATED map only; the simulator's ground truth is read by an optional ``truth`` callable for the report,
+never by the navigator.
 
 One control cycle per stereo frame (10 Hz by default): every message goes to the estimator, the frame and the
 estimate go to the mapper (not while the estimator is initialising or lost) and to the detector hook, then
@@ -29,18 +32,18 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
 
 import numpy as np
 
-from mapping.messages import Message, NavState, NavStatus, StereoFrame
+from mapping.contracts import StateEstimator, VehicleLink
+from mapping.messages import Message, NavState, NavStatus, StereoFrame, VelocitySetpoint
 from mapping.obstacle_map import ObstacleMapper
+from mission.onboard.bug2 import Bug2
 from mission.onboard.follower import FollowerConfig, WaypointFollower
 from mission.onboard.mapview import GridView
 from mission.onboard.mission_config import MissionConfig
 from mission.onboard.state_machine import Action, MissionInputs, MissionStateMachine, Phase
 from mission.onboard.tangent_bug import PlanStatus, TangentBug, TangentBugConfig
-from sim.controller import VelocitySetpoint
 
 logger = logging.getLogger(__name__)
 
@@ -48,73 +51,7 @@ DetectorHook = Callable[[StereoFrame, NavState], None]
 
 
 def no_detector(frame: StereoFrame, state: NavState) -> None:
-    """The default detector hook: does nothing (a later issue plugs the Spotter in)."""
-
-
-class VehicleLink(Protocol):
-    """What the runner needs from a vehicle (simulated in-process, or MAVLink).
-
-    Optional: ``begin_takeoff(altitude_m)``, ``begin_landing()`` and ``end_flight()``, called once when the
-    take-off and the landing phases begin and when the mission is done (a MAVLink vehicle arms and takes off
-    in GUIDED, lands in LAND mode, as ArduCopter wants, then releases its camera stream); a link without them
-    is flown by its setpoints alone.
-    """
-
-    def poll(self) -> list[Message]:
-        """Sensor messages since the last call, in time order (blocks for at most one control period)."""
-        ...
-
-    def send(self, setpoint: VelocitySetpoint) -> None:
-        """Commands the vehicle (world ENU velocity + yaw)."""
-        ...
-
-    def time_ns(self) -> int: ...
-
-    def link_ok(self) -> bool: ...
-
-    def landed(self) -> bool: ...
-
-
-class SimVehicle:
-    """The in-process simulator as a :class:`VehicleLink`: each poll steps it to the next stereo frame."""
-
-    # ArduCopter GUIDED stops the vehicle when velocity targets stop arriving for this long.
-    SETPOINT_TIMEOUT_S = 3.0
-
-    def __init__(self, simulator, link_loss_s: tuple[float, float] | None = None) -> None:
-        self.sim = simulator
-        self.link_loss_s = link_loss_s  # (start, end) to test the link failsafe
-        self._last_setpoint_s = 0.0
-
-    def poll(self) -> list[Message]:
-        if self.sim.t_s - self._last_setpoint_s > self.SETPOINT_TIMEOUT_S and not self.sim.landed:
-            self.sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
-        messages: list[Message] = []
-        for _ in range(10_000):  # at most one frame period at any sane IMU rate
-            batch = self.sim.step()
-            messages.extend(batch)
-            if any(isinstance(m, StereoFrame) for m in batch):
-                break
-        return messages
-
-    def send(self, setpoint: VelocitySetpoint) -> None:
-        if self.link_ok():
-            self.sim.set_setpoint(setpoint)
-            self._last_setpoint_s = self.sim.t_s
-
-    def time_ns(self) -> int:
-        return int(self.sim.t_ns)
-
-    def link_ok(self) -> bool:
-        if self.link_loss_s is None:
-            return True
-        return not self.link_loss_s[0] <= self.sim.t_s < self.link_loss_s[1]
-
-    def landed(self) -> bool:
-        return bool(self.sim.landed or self.sim.crashed)
-
-    def crashed(self) -> bool:
-        return bool(self.sim.crashed)
+    """The detector hook of a flight without detection: ignores every frame and its estimate."""
 
 
 @dataclass
@@ -181,8 +118,8 @@ class MissionRunner:
 
     Args:
         vehicle: the vehicle link.
-        estimator: a :class:`mapping.estimator.Estimator` (anything with ``process(msg) -> NavState | None``;
-            without an ``odometry_state`` the map and planner work in the frame of ``process``'s output).
+        estimator: the estimator (:class:`mapping.estimator.Estimator`; while its ``odometry_state`` is None
+            the map and planner work in the frame of ``process``'s output).
         mapper: the :class:`ObstacleMapper` whose grid the planner flies on.
         mission: the mission (altitude, speed, failsafes).
         waypoints_xy_m: (N, 2) survey waypoints, ENU.
@@ -195,7 +132,7 @@ class MissionRunner:
     def __init__(
         self,
         vehicle: VehicleLink,
-        estimator,
+        estimator: StateEstimator,
         mapper: ObstacleMapper,
         mission: MissionConfig,
         waypoints_xy_m: np.ndarray,
@@ -214,8 +151,6 @@ class MissionRunner:
         planner_config = self.config.planner.model_copy(update={"max_speed_mps": mission.speed_mps})
         self.view = GridView(mapper.grid)
         if self.config.planner_kind == "bug2":
-            from mission.onboard.bug2 import Bug2
-
             self.planner = Bug2(self.view, planner_config)
         elif self.config.planner_kind == "tangent_bug":
             self.planner = TangentBug(self.view, planner_config)
@@ -286,7 +221,7 @@ class MissionRunner:
             if state is None:
                 continue
             self.state = state
-            self.odometry = getattr(self.estimator, "odometry_state", None) or state
+            self.odometry = self.estimator.odometry_state or state
             self.log.estimated.append(state)
             self.log.odometry.append(self.odometry)
             if self.truth is not None:
@@ -340,15 +275,15 @@ class MissionRunner:
         return command.phase
 
     def _announce(self, phase: Phase) -> None:
-        """Tells the vehicle, when it wants to know, that the take-off or the landing begins, or the end."""
+        """Tells the vehicle, once each, that the take-off or the landing begins, or that the flight ends."""
         if phase is self._phase:
             return
         self._phase = phase
-        if phase is Phase.TAKEOFF and hasattr(self.vehicle, "begin_takeoff"):
+        if phase is Phase.TAKEOFF:
             self.vehicle.begin_takeoff(self.mission.altitude_agl_m)
-        elif phase is Phase.LAND and hasattr(self.vehicle, "begin_landing"):
+        elif phase is Phase.LAND:
             self.vehicle.begin_landing()
-        elif phase is Phase.DONE and hasattr(self.vehicle, "end_flight"):
+        elif phase is Phase.DONE:
             self.vehicle.end_flight()
 
     def _hold(self, xy: np.ndarray) -> np.ndarray:
@@ -398,8 +333,7 @@ class MissionRunner:
                 on_cycle(phase)
             if phase is Phase.DONE:
                 break
-            crashed = getattr(self.vehicle, "crashed", None)
-            if crashed is not None and crashed():
+            if self.vehicle.crashed():
                 logger.warning("the vehicle crashed; mission ends")
                 break
         else:

@@ -3,7 +3,7 @@
 ``run(report_dir, world=None, seed=None, mission=None)`` builds the scenario (the default world when no file
 is given), plans the lawnmower over the mission area (the world's survey area when no mission file is
 given), checks the mission before take-off, flies it in closed loop (:class:`mission.onboard.runner.MissionRunner`
-on :class:`mission.onboard.runner.SimVehicle`) and writes ``report.json`` + ``report.md`` (see
+on :class:`mission.simulated.sim_vehicle.SimVehicle`) and writes ``report.json`` + ``report.md`` (see
 :mod:`mission.simulated.report`).
 
 By default the flight carries the detector and an embedded base station: the runner's detector hook is a
@@ -39,13 +39,14 @@ from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
 from mission.onboard.astar import flight_level_view, tour_length_m
 from mission.onboard.mission_config import MissionConfig, check_mission, load_mission
-from mission.onboard.runner import MissionRunner, RunnerConfig, SimVehicle, no_detector
+from mission.onboard.runner import MissionRunner, RunnerConfig, no_detector
 from mission.onboard.sightings_pipeline import SightingsPipeline, load_spotter
 from mission.onboard.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from mission.simulated import served_flight
 from mission.simulated.embedded_station import EmbeddedStation
 from mission.simulated.report import FlightSummary, coverage_fraction, write_report
 from mission.simulated.sightings_report import SightingsSummary, summarise_sightings
+from mission.simulated.sim_vehicle import SimVehicle
 from mission.station.cli import parse_http
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator

@@ -14,10 +14,10 @@ aside (its size is the server's): a different world or seed is an error before t
 from __future__ import annotations
 
 from mapping.frames import LocalTangentPlane
-from mapping.messages import NavState
+from mapping.messages import Collision, NavState
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.scenario import Scenario
-from sim.simulator import Collision, Simulator
+from sim.simulator import Simulator
 from sim.world import World
 
 

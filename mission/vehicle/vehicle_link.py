@@ -1,11 +1,12 @@
-"""The mission runner's :class:`mission.onboard.runner.VehicleLink` over MAVLink and a camera stream: the companion
-computer's view of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --camera``).
+"""A :class:`mapping.contracts.VehicleLink` over MAVLink and a camera stream: the companion computer's view
+of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --camera``).
 
 * Sensors: every HIGHRES_IMU becomes an :class:`ImuSample` and every 3D GPS_RAW_INT a :class:`GpsFix`
-  (:mod:`mission.vehicle.sensors`), taken from a :meth:`mission.vehicle.vehicle.Vehicle.subscribe` queue so that none
-  is skipped; frames come from :class:`sim.camera_stream.CameraStreamClient`. :meth:`poll` returns the IMU and
-  GPS messages up to the next frame's time, then the frame, in the order the in-process simulator gives them
-  (at equal times: frame, fix, IMU sample), after waiting (deadline) until the IMU has reached the frame.
+  (:mod:`mission.vehicle.sensors`), taken from a :meth:`mission.vehicle.vehicle.Vehicle.subscribe` queue so
+  that none is skipped; frames come from :class:`mission.vehicle.camera_client.CameraStreamClient`.
+  :meth:`poll` returns the IMU and GPS messages up to the next frame's time, then the frame, in the order
+  the in-process simulator gives them (at equal times: frame, fix, IMU sample), after waiting (deadline)
+  until the IMU has reached the frame.
   The camera and the autopilot must stamp on one clock (the simulated autopilot: simulated time).
 * Commands: :meth:`send` is SET_POSITION_TARGET_LOCAL_NED velocity + yaw (ArduCopter GUIDED), sent between
   take-off and landing only. Take-off and landing follow ArduCopter: :meth:`begin_takeoff` is GUIDED, arm,
@@ -14,8 +15,8 @@ computer's view of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --
 * State: :meth:`landed` from EXTENDED_SYS_STATE (on ground) or a disarmed HEARTBEAT, :meth:`link_ok` from the
   vehicle's heartbeats, :meth:`crashed` from the autopilot's "Crash" STATUSTEXT.
 * Truth (report only, never for navigation): the simulated camera's frames carry the simulator's ground
-  truth; :meth:`truth_state`, :attr:`collisions`, :attr:`crashed_truth` and :attr:`t_s` read it for the
-  flight report.
+  truth (:class:`mapping.messages.TruthRecord`, in :attr:`truth`); :meth:`truth_state`, :attr:`collisions`,
+  :attr:`crashed_truth` and :attr:`t_s` read it for the flight report.
 
 Lockstep: the frame returned by :meth:`poll` is acknowledged on the next :meth:`poll`, after the runner has
 sent the command it computed from it; a lockstep server holds the simulation until then. :meth:`end_flight`
@@ -29,15 +30,20 @@ import queue
 import time
 from collections import Counter
 
-import numpy as np
-
-from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame
+from mapping.messages import (
+    Collision,
+    GpsFix,
+    ImuSample,
+    Message,
+    NavState,
+    StereoFrame,
+    TruthRecord,
+    VelocitySetpoint,
+)
+from mission.vehicle.camera_client import CameraStreamClient
 from mission.vehicle.connection import VehicleTimeoutError, mavlink
 from mission.vehicle.sensors import gps_fix_from_raw, imu_from_highres
 from mission.vehicle.vehicle import Vehicle
-from sim.camera_stream import CameraStreamClient
-from sim.controller import VelocitySetpoint
-from sim.simulator import Collision
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +52,8 @@ PRE_STREAM_WAIT_S = 0.5  # without any IMU sample this long, the frame predates 
 
 
 class MavlinkVehicleLink:
-    """A :class:`mission.onboard.runner.VehicleLink` over a connected vehicle and camera stream; ``with`` closes both.
+    """A :class:`mapping.contracts.VehicleLink` over a connected vehicle and camera stream; ``with`` closes
+    both.
 
     Args:
         vehicle: the connected :class:`mission.vehicle.vehicle.Vehicle`.
@@ -68,7 +75,7 @@ class MavlinkVehicleLink:
         self.imu_timeout_s = imu_timeout_s
         self.counters: Counter[str] = Counter()
         self.max_imu_gap_ns = 0
-        self.truth: dict = {}
+        self.truth: TruthRecord | None = None
         self._sensors = vehicle.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
         self._pending: list[Message] = []
         self._last_imu_ns: int | None = None
@@ -231,28 +238,16 @@ class MavlinkVehicleLink:
     # --------------------------------------------------------------------------- truth (report only)
     def truth_state(self) -> NavState | None:
         """The simulator's true state at the latest frame (report only), or None without truth."""
-        if "T_world_body" not in self.truth or self._frame_ns is None:
-            return None
-        T = np.asarray(self.truth["T_world_body"], dtype=float).reshape(4, 4)
-        return NavState(self._frame_ns, T, np.asarray(self.truth["velocity_world_mps"], dtype=float))
+        return None if self.truth is None else self.truth.state
 
     @property
     def collisions(self) -> list[Collision]:
         """The simulator's collisions so far (report only)."""
-        return [
-            Collision(
-                int(c["t_ns"]),
-                int(c.get("object_id", -1)),
-                str(c["kind"]),
-                tuple(float(v) for v in c["position_world_m"]),
-                float(c["speed_mps"]),
-            )
-            for c in self.truth.get("collisions", [])
-        ]
+        return [] if self.truth is None else list(self.truth.collisions)
 
     @property
     def crashed_truth(self) -> bool:
-        return bool(self.truth.get("crashed", False))
+        return self.truth is not None and self.truth.crashed
 
     @property
     def t_s(self) -> float:

@@ -42,7 +42,8 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from sim.controller import PositionSetpoint, StickInput, StickMode, VelocitySetpoint
+from mapping.messages import VelocitySetpoint
+from sim.controller import PositionSetpoint, StickInput, StickMode
 from sim.simulator import Simulator
 
 log = logging.getLogger(__name__)

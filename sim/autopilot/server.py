@@ -19,7 +19,7 @@ clock with the camera stream). With ``AutopilotConfig.sensor_streams`` every IMU
 sent as it is produced (what a companion computer's VIO needs) instead of on the rate timers.
 
 Camera: with ``camera=CameraStreamConfig(listen="tcp:127.0.0.1:5770")`` the stereo camera is rendered and
-served to one companion client by :mod:`sim.camera_stream` (calibration in its HELLO, lockstep on its
+served to one companion client by :mod:`sim.camera_server` (calibration in its HELLO, lockstep on its
 acknowledgements, the simulator's truth attached to each frame for the flight report only). While lockstep
 holds the simulation the link is still polled and a HEARTBEAT goes out every wall second, so commands are
 answered and the ground station does not think the link lost.
@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.camera_wire import CameraStreamError, truth_record
 from mapping.frames import (
     frd_to_flu,
     make_transform,
@@ -53,7 +54,7 @@ from sim.autopilot.mission import MissionStore
 from sim.autopilot.modes import ARMING_FORCE_MAGIC, AutopilotConfig, CopterLogic, CopterMode, Severity
 from sim.autopilot.params import ParameterTable
 from sim.autopilot.telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
-from sim.camera_stream import CameraStreamConfig, CameraStreamError, CameraStreamServer, truth_record
+from sim.camera_server import CameraStreamConfig, CameraStreamServer
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
 

@@ -10,9 +10,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from mapping.messages import GpsFix, ImuSample, NavState
+from mapping.messages import GpsFix, ImuSample, NavState, VelocitySetpoint
 from sim.camera import rig_from_config
-from sim.controller import VelocitySetpoint
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
 

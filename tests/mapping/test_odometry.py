@@ -70,7 +70,8 @@ def test_euroc_hover_is_near_zero_motion(shared_data):
 @pytest.fixture(scope="module")
 def simulated_flight():
     """A 6 s flight at 3 m/s, 6 m up, 320x240 stereo: (rig, frames, T_world_body at each frame)."""
-    from sim.controller import PositionSetpoint, VelocitySetpoint
+    from mapping.messages import VelocitySetpoint
+    from sim.controller import PositionSetpoint
     from sim.scenario import load_scenario
     from sim.simulator import Simulator
 
@@ -118,7 +119,8 @@ def test_simulated_flight_against_ground_truth(simulated_flight):
 def test_low_survey_flight_tracks_throughout():
     """The survey flies low among the trees (3 m above the terrain, following it): 320x240 VO must track
     every frame, through the hover-to-forward pitch, and stay close to ground truth."""
-    from sim.controller import PositionSetpoint, VelocitySetpoint
+    from mapping.messages import VelocitySetpoint
+    from sim.controller import PositionSetpoint
     from sim.scenario import load_scenario
     from sim.simulator import Simulator
 

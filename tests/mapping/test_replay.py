@@ -59,7 +59,7 @@ def test_replay_with_imu_fuses_a_simulated_recording(tmp_path):
     """`replay --imu` runs the visual-inertial estimator over a recorded sim flight (EuRoC layout + gps0)."""
     import numpy as np
 
-    from sim.controller import VelocitySetpoint
+    from mapping.messages import VelocitySetpoint
     from sim.recorder import Recorder
     from sim.scenario import load_scenario
     from sim.simulator import Simulator

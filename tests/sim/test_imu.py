@@ -7,7 +7,8 @@ import pydantic
 import pytest
 
 from mapping.frames import so3_exp, so3_log
-from sim.controller import GuidedController, PositionSetpoint, StickInput, VelocitySetpoint
+from mapping.messages import VelocitySetpoint
+from sim.controller import GuidedController, PositionSetpoint, StickInput
 from sim.imu import ImuConfig, ImuModel
 from sim.quadrotor import GRAVITY_MPS2, Quadrotor, QuadrotorConfig, QuadrotorState
 

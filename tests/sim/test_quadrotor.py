@@ -7,7 +7,8 @@ import pydantic
 import pytest
 
 from mapping.frames import is_rigid_transform, rotation_from_rpy
-from sim.controller import ControllerConfig, GuidedController, StickInput, VelocitySetpoint
+from mapping.messages import VelocitySetpoint
+from sim.controller import ControllerConfig, GuidedController, StickInput
 from sim.quadrotor import GRAVITY_MPS2, Quadrotor, QuadrotorConfig, QuadrotorState
 
 DT_S = 0.005

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mapping.datasets.base import open_dataset
-from mapping.messages import GpsFix, ImuSample, StereoFrame
-from sim.controller import PositionSetpoint, VelocitySetpoint
+from mapping.messages import GpsFix, ImuSample, StereoFrame, VelocitySetpoint
+from sim.controller import PositionSetpoint
 from sim.recorder import Recorder
 from sim.scenario import ScenarioError, load_scenario, scenario_from_dict
 from sim.simulator import Simulator

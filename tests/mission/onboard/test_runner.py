@@ -13,8 +13,9 @@ from mapping.messages import NavStatus
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
 from mission.onboard.mission_config import MissionConfig
-from mission.onboard.runner import MissionRunner, RunnerConfig, SimVehicle
+from mission.onboard.runner import MissionRunner, RunnerConfig
 from mission.onboard.state_machine import Phase
+from mission.simulated.sim_vehicle import SimVehicle
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
 
@@ -60,6 +61,18 @@ class ProtocolOnly:
 
     def landed(self):
         return self._v.landed()
+
+    def crashed(self):
+        return self._v.crashed()
+
+    def begin_takeoff(self, altitude_m):
+        self._v.begin_takeoff(altitude_m)
+
+    def begin_landing(self):
+        self._v.begin_landing()
+
+    def end_flight(self):
+        self._v.end_flight()
 
 
 def _tree_in_the_way(sim):

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from mapping.messages import NavState, NavStatus
+from mapping.messages import ImuSample, NavState, NavStatus
 from mapping.occupancy import OccupancyConfig, OccupancyGrid
 from mapping.terrain_map import TerrainMap
 from mission.onboard.mission_config import FailsafeConfig, MissionConfig
@@ -19,13 +19,12 @@ from mission.onboard.runner import MissionRunner, RunnerConfig
 from mission.onboard.state_machine import Phase
 
 
-class Tick:
-    def __init__(self, t_ns: int) -> None:
-        self.t_ns = t_ns
-
-
 class KinematicVehicle:
-    """Integrates the commanded velocity every 0.1 s; the link can drop for a while."""
+    """Integrates the commanded velocity every 0.1 s; the link can drop for a while.
+
+    Each poll returns one IMU sample at rest (the estimator stand-ins read only its time); it is flown by its
+    setpoints alone, so the phase methods do nothing, and it never crashes.
+    """
 
     def __init__(self, link_down_s=(np.inf, np.inf)) -> None:
         self.t_ns = 0
@@ -43,7 +42,7 @@ class KinematicVehicle:
             self.position[2] = 0.0
         else:
             self.flown = True
-        return [Tick(self.t_ns)]
+        return [ImuSample(self.t_ns, np.zeros(3), np.array([0.0, 0.0, 9.81]))]
 
     def send(self, setpoint):
         self.sent.append(setpoint)
@@ -61,9 +60,23 @@ class KinematicVehicle:
     def landed(self):
         return self.flown and self.position[2] <= 0.0
 
+    def crashed(self):
+        return False
+
+    def begin_takeoff(self, altitude_m):
+        pass
+
+    def begin_landing(self):
+        pass
+
+    def end_flight(self):
+        pass
+
 
 class EstimateOf:
     """Reports the vehicle's position shifted by a constant offset (the estimate is not the truth)."""
+
+    odometry_state = None  # no separate odometry frame: the map is in world ENU
 
     def __init__(self, vehicle, offset=(0.4, -0.3, 0.0), lost_s=(np.inf, np.inf)) -> None:
         self.vehicle, self.offset, self.lost_s = vehicle, np.asarray(offset), lost_s

@@ -17,7 +17,7 @@ from mission.vehicle.connection import VehicleTimeoutError
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.autopilot.modes import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
-from sim.camera_stream import CameraStreamConfig
+from sim.camera_server import CameraStreamConfig
 from sim.simulator import Simulator
 from tests.mission.onboard.test_runner import small_forest
 from tests.sim.autopilot.testing import ServedProcess, free_port, light_scenario

@@ -1,0 +1,181 @@
+"""The simulated stereo camera's server end: frames to one companion client over TCP, in lockstep.
+
+:class:`CameraStreamServer` is the camera channel of :class:`sim.autopilot.server.SimAutopilot`; it speaks
+the format of :mod:`mapping.camera_wire` to the companion's
+:class:`mission.vehicle.camera_client.CameraStreamClient`.
+
+Lockstep: with ``lockstep`` the server does not step the simulation further while more than
+``frames_ahead`` frames are unacknowledged (``frames_ahead=0``: the vehicle waits at each frame until the
+client is done with it, so the command computed on a frame takes effect right after it, as in the in-process
+loop; 1: the simulation runs on to the next frame meanwhile, as Gazebo/PX4 lockstep). A client that does
+not acknowledge within ``ack_timeout_s`` (wall) is counted and the simulation goes on, so a stalled client
+cannot freeze the vehicle. Without a client frames are dropped (counted) and nothing waits.
+"""
+
+from __future__ import annotations
+
+import errno
+import logging
+import socket
+import time
+from collections import Counter
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from mapping.calibration import StereoRig
+from mapping.camera_wire import (
+    ACK,
+    FRAME,
+    HELLO,
+    CameraStreamClosed,
+    CameraStreamError,
+    PacketReader,
+    frame_payload,
+    hello_payload,
+    pack,
+    parse_ack,
+    parse_tcp_url,
+)
+from mapping.messages import StereoFrame
+
+log = logging.getLogger(__name__)
+
+
+class CameraStreamConfig(BaseModel):
+    """The camera stream of a served vehicle.
+
+    Attributes:
+        listen: ``tcp:HOST:PORT`` to listen on for one client.
+        lockstep: hold the simulation until frames are acknowledged (see the module docstring).
+        frames_ahead: unacknowledged frames the simulation may run ahead by (0 or more).
+        ack_timeout_s: wall seconds to wait for an acknowledgement before counting it and going on.
+    """
+
+    model_config = ConfigDict(extra="forbid")
+
+    listen: str = "tcp:127.0.0.1:5770"
+    lockstep: bool = True
+    frames_ahead: int = Field(0, ge=0)
+    ack_timeout_s: float = Field(10.0, gt=0.0)
+
+
+class CameraStreamServer:
+    """The vehicle end: serves frames to one client; the autopilot loop calls it (not thread-safe).
+
+    Args:
+        config: where to listen, lockstep settings.
+        rig: the calibration sent in HELLO.
+        scenario_json: the served scenario (report only), sent in HELLO.
+
+    Raises:
+        CameraStreamError: bad URL or port in use.
+    """
+
+    def __init__(self, config: CameraStreamConfig, rig: StereoRig, scenario_json: dict | None = None) -> None:
+        self.config = config
+        host, port = parse_tcp_url(config.listen)
+        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            self._listener.bind((host, port))
+        except OSError as error:
+            self._listener.close()
+            reason = (
+                "address already in use" if error.errno == errno.EADDRINUSE else (error.strerror or error)
+            )
+            raise CameraStreamError(f"cannot listen on {config.listen}: {reason}") from None
+        self._listener.listen(1)
+        self._listener.setblocking(False)
+        self._hello = pack(HELLO, hello_payload(rig, scenario_json))
+        self._client: socket.socket | None = None
+        self._reader: PacketReader | None = None
+        self._unacked: list[int] = []
+        self._waiting_since: float | None = None
+        self.counters: Counter[str] = Counter()
+
+    @property
+    def connected(self) -> bool:
+        return self._client is not None
+
+    def close(self) -> None:
+        self._drop_client("server closing")
+        self._listener.close()
+
+    def _drop_client(self, reason: str) -> None:
+        if self._client is not None:
+            log.info("camera client dropped: %s", reason)
+            self._client.close()
+        self._client, self._reader, self._unacked, self._waiting_since = None, None, [], None
+
+    def poll(self) -> None:
+        """Accepts a client and reads its acknowledgements, without blocking."""
+        if self._client is None:
+            try:
+                client, peer = self._listener.accept()
+            except BlockingIOError:
+                return
+            client.setblocking(True)
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._client, self._reader = client, PacketReader(client, f"camera client {peer[0]}:{peer[1]}")
+            self.counters["clients"] += 1
+            log.info("camera client %s:%d connected", *peer)
+            if not self._write(self._hello):
+                return
+        self.read_acks(None)
+
+    def read_acks(self, timeout_s: float | None) -> None:
+        """Reads acknowledgements (waiting up to ``timeout_s`` for the first; None: no wait)."""
+        while self._reader is not None:
+            try:
+                packet = self._reader.read(timeout_s, "an ACK")
+            except CameraStreamError as error:
+                closed = isinstance(error, CameraStreamClosed)
+                self.counters["clients_closed" if closed else "client_errors"] += 1
+                self._drop_client(str(error))
+                return
+            if packet is None:
+                return
+            timeout_s = None
+            kind, payload = packet
+            t_ns = parse_ack(payload) if kind == ACK else None
+            if t_ns is None:
+                self.counters["bad_packets"] += 1
+                continue
+            self._unacked = [t for t in self._unacked if t > t_ns]
+            self._waiting_since = None
+            self.counters["acks"] += 1
+
+    def _write(self, data: bytes) -> bool:
+        try:
+            self._client.sendall(data)
+            return True
+        except OSError as error:
+            self.counters["client_errors"] += 1
+            self._drop_client(f"send failed: {error.strerror or error}")
+            return False
+
+    def send_frame(self, frame: StereoFrame, truth: dict | None = None) -> None:
+        """Sends one frame with its truth record (:func:`mapping.camera_wire.truth_record`) to the client;
+        dropped and counted without a client."""
+        if self._client is None:
+            self.counters["frames_dropped"] += 1
+            return
+        if self._write(pack(FRAME, frame_payload(frame, truth))):
+            self._unacked.append(frame.t_ns)
+            self.counters["frames_sent"] += 1
+
+    def must_wait(self) -> bool:
+        """Whether lockstep holds the simulation now; gives up (counted) once ``ack_timeout_s`` passed."""
+        if not (self.config.lockstep and self._client is not None):
+            return False
+        if len(self._unacked) <= self.config.frames_ahead:
+            return False
+        now = time.monotonic()
+        if self._waiting_since is None:
+            self._waiting_since = now
+        if now - self._waiting_since > self.config.ack_timeout_s:
+            self.counters["ack_timeouts"] += 1
+            log.warning("camera client silent %.1f s: simulation goes on", now - self._waiting_since)
+            self._unacked = self._unacked[-self.config.frames_ahead :] if self.config.frames_ahead else []
+            self._waiting_since = None
+            return False
+        return True

@@ -1,0 +1,61 @@
+"""Every VehicleLink the runner flies keeps the contract (mapping.contracts.check_vehicle_link): the
+in-process simulator, the MAVLink link to a vehicle served in another process, and the runner tests' fakes."""
+
+from __future__ import annotations
+
+import contextlib
+
+import pytest
+
+from mapping.contracts import check_vehicle_link
+from mission.simulated.sim_vehicle import SimVehicle
+from mission.vehicle.vehicle_link import MavlinkVehicleLink
+from sim.simulator import Simulator
+from tests.mission.onboard.test_runner import ProtocolOnly
+from tests.mission.onboard.test_runner_logic import KinematicVehicle
+from tests.sim.autopilot.testing import ServedProcess, light_scenario
+
+
+@contextlib.contextmanager
+def _sim_vehicle(tmp_path):
+    with Simulator(light_scenario(camera_px=(64, 48))) as sim:
+        yield SimVehicle(sim)
+
+
+@contextlib.contextmanager
+def _protocol_only(tmp_path):
+    with _sim_vehicle(tmp_path) as vehicle:
+        yield ProtocolOnly(vehicle)
+
+
+@contextlib.contextmanager
+def _kinematic(tmp_path):
+    yield KinematicVehicle()
+
+
+@contextlib.contextmanager
+def _mavlink_served(tmp_path):
+    server = ServedProcess(light_scenario(camera_px=(64, 48)), tmp_path)
+    try:
+        with MavlinkVehicleLink.connect(server.vehicle_url, server.camera_url, timeout_s=30.0) as link:
+            yield link
+    finally:
+        server.stop()
+
+
+@pytest.mark.parametrize(
+    "make_link",
+    [
+        pytest.param(_sim_vehicle, id="SimVehicle", marks=pytest.mark.sim),
+        pytest.param(_mavlink_served, id="MavlinkVehicleLink-served", marks=pytest.mark.sim),
+        pytest.param(_protocol_only, id="ProtocolOnly-fake", marks=pytest.mark.sim),
+        pytest.param(_kinematic, id="KinematicVehicle-fake"),
+    ],
+)
+def test_every_vehicle_link_keeps_the_contract(make_link, tmp_path):
+    with make_link(tmp_path) as link:
+        check_vehicle_link(link, polls=4)
+        batch = link.poll()  # still a working link afterwards, on one clock, not crashed
+        assert batch and max(m.t_ns for m in batch) <= link.time_ns()
+        assert not link.crashed()
+

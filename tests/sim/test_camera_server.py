@@ -1,0 +1,79 @@
+"""The simulated camera's server: bad addresses are clear errors, and lockstep holds the served simulation
+until the client acknowledges."""
+
+from __future__ import annotations
+
+import math
+import socket
+import time
+
+import pytest
+
+from mapping.camera_wire import CameraStreamError
+from mission.vehicle.camera_client import CameraStreamClient
+from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.server import AutopilotError, SimAutopilot
+from sim.camera import rig_from_config
+from sim.camera_server import CameraStreamConfig, CameraStreamServer
+from tests.sim.autopilot.testing import free_port, light_scenario
+
+
+def _listener():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(1)
+    return sock, f"tcp:127.0.0.1:{sock.getsockname()[1]}"
+
+
+def test_bad_urls_and_port_in_use():
+    rig = rig_from_config(light_scenario().camera)
+    for url in ("udp:127.0.0.1:5770", "tcp:127.0.0.1", "tcp::5770", "tcp:127.0.0.1:99999"):
+        with pytest.raises(CameraStreamError, match="expected tcp:HOST:PORT"):
+            CameraStreamServer(CameraStreamConfig(listen=url), rig)
+    listener, url = _listener()
+    with pytest.raises(CameraStreamError, match="address already in use"):
+        CameraStreamServer(CameraStreamConfig(listen=url), rig)
+    listener.close()
+
+
+@pytest.mark.sim
+def test_lockstep_holds_the_simulation_until_acknowledged_then_gives_up_at_the_deadline():
+    scenario = light_scenario(camera_px=(64, 48))
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", ack_timeout_s=1.0)
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    with pytest.raises(AutopilotError, match="already in use"):
+        blocker, url = _listener()
+        try:
+            SimAutopilot(scenario, listen, camera=config.model_copy(update={"listen": url}))
+        finally:
+            blocker.close()
+    with SimAutopilot(scenario, listen, AutopilotConfig(sensor_streams=True), math.inf, camera=config) as ap:
+        ap.start()
+        client = CameraStreamClient.connect(config.listen, timeout_s=10.0)
+        first = client.next_frame(10.0).frame
+        time.sleep(0.5)  # no acknowledgement: the simulation waits right after the frame
+        assert ap.sim.t_ns == first.t_ns + ap.sim.dt_ns
+        client.ack(first.t_ns)
+        second = client.next_frame(10.0).frame
+        assert second.t_ns - first.t_ns == round(1e9 / scenario.camera.rate_hz)
+        assert client.scenario["seed"] == scenario.seed
+        time.sleep(1.6)  # past ack_timeout_s: counted, and the simulation goes on
+        assert ap.camera.counters["ack_timeouts"] >= 1
+        assert ap.sim.t_ns > second.t_ns + ap.sim.dt_ns
+        client.close()
+
+
+@pytest.mark.sim
+def test_lockstep_one_frame_ahead_runs_on_to_the_next_frame_and_holds_there():
+    scenario = light_scenario(camera_px=(64, 48))
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", frames_ahead=1)
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    with SimAutopilot(scenario, listen, speedup=math.inf, camera=config) as ap:
+        ap.start()
+        with CameraStreamClient.connect(config.listen, timeout_s=10.0) as client:
+            first = client.next_frame(10.0).frame
+            second = client.next_frame(10.0).frame  # sent although the first is not acknowledged
+            time.sleep(0.5)
+            assert ap.sim.t_ns == second.t_ns + ap.sim.dt_ns
+            client.ack(first.t_ns)
+            assert client.next_frame(10.0).frame.t_ns > second.t_ns
