@@ -1,8 +1,8 @@
 """The companion computer's end of the camera stream (:mod:`mapping.camera_wire`): stereo frames over TCP.
 
 :class:`CameraStreamClient` connects to a camera server (the simulated camera of ``sylvan sim serve
---camera``, :mod:`sim.camera_server`), reads the rig's calibration from its HELLO, then waits for frames
-(every wait has a deadline) and acknowledges each when done with it, which a lockstep server waits for.
+--camera``), reads the rig's calibration from its HELLO, then waits for frames (every wait has a deadline)
+and acknowledges each when done with it, which a lockstep server waits for.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
 """Every VehicleLink the runner flies keeps the contract (mapping.contracts.check_vehicle_link): the
-in-process simulator, the MAVLink link to a vehicle served in another process, and the runner tests' fakes."""
+in-process simulator, the MAVLink link to a vehicle served in another process, and the runner tests' fakes;
+and every estimator it flies on has what StateEstimator names."""
 
 from __future__ import annotations
 
@@ -7,12 +8,13 @@ import contextlib
 
 import pytest
 
-from mapping.contracts import check_vehicle_link
+from mapping.contracts import StateEstimator, check_vehicle_link
+from mapping.estimator import Estimator
 from mission.simulated.sim_vehicle import SimVehicle
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.simulator import Simulator
 from tests.mission.onboard.test_runner import ProtocolOnly
-from tests.mission.onboard.test_runner_logic import KinematicVehicle
+from tests.mission.onboard.test_runner_logic import EstimateOf, KinematicVehicle, OdometryAndFused
 from tests.sim.autopilot.testing import ServedProcess, light_scenario
 
 
@@ -59,3 +61,11 @@ def test_every_vehicle_link_keeps_the_contract(make_link, tmp_path):
         assert batch and max(m.t_ns for m in batch) <= link.time_ns()
         assert not link.crashed()
 
+
+
+def test_every_estimator_the_runner_flies_on_has_the_state_estimator_members():
+    members = {name for name in vars(StateEstimator) if not name.startswith("_")}
+    assert members == {"process", "odometry_state"}
+    assert isinstance(Estimator.odometry_state, property) and callable(Estimator.process)
+    for fake in (EstimateOf(KinematicVehicle()), OdometryAndFused(KinematicVehicle())):
+        assert callable(fake.process) and fake.odometry_state is None  # none before the first estimate
