@@ -7,6 +7,7 @@ import pydantic
 import pytest
 
 from mapping.frames import wrap_angle
+from mapping.messages import VelocitySetpoint
 from sim.controller import (
     OVERSHOOT_BOUND_FRACTION,
     ControllerConfig,
@@ -14,7 +15,6 @@ from sim.controller import (
     PositionSetpoint,
     StickInput,
     StickMode,
-    VelocitySetpoint,
     sqrt_controller,
 )
 from sim.quadrotor import Quadrotor, QuadrotorConfig, QuadrotorState
