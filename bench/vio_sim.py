@@ -5,7 +5,7 @@ ATE <= 0.5 m (no alignment: ENU against ENU); with injected 20 m GPS jumps, no j
 than 1 m. Also the front end's CPU and wall time per frame and the smoother's cost per keyframe (median;
 ``--profile`` prints what dominates).
 
-The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.onboard.astar``) on the exact
+The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.simulated.astar``) on the exact
 true map at the flight height (pybullet contact queries, obstacles grown by ``INFLATION_M``), cut at the
 survey length, and flown on ground truth by the simulator's guided controller: a reference point runs along
 the route at up to 5 m/s (slower into corners and over ground too steep for the climb and descent limits),
@@ -46,7 +46,7 @@ from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame, VelocitySetpoint, merge_by_time
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
-from mission.onboard.astar import flight_level_view, shortest_path
+from mission.simulated.astar import flight_level_view, shortest_path
 from sim.scenario import load_scenario
 from sim.simulator import Simulator
 from tests.mapping.vo_synthetic import SyntheticVo  # noqa: E402

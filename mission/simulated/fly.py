@@ -38,12 +38,12 @@ from mapping.evaluation import absolute_trajectory_error
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
-from mission.onboard.astar import flight_level_view, tour_length_m
 from mission.onboard.mission_config import MissionConfig, check_mission, load_mission
 from mission.onboard.runner import MissionRunner, RunnerConfig, no_detector
 from mission.onboard.sightings_pipeline import SightingsPipeline, load_spotter
 from mission.onboard.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from mission.simulated import served_flight
+from mission.simulated.astar import flight_level_view, tour_length_m
 from mission.simulated.embedded_station import EmbeddedStation
 from mission.simulated.report import FlightSummary, coverage_fraction, write_report
 from mission.simulated.sightings_report import SightingsSummary, summarise_sightings
