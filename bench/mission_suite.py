@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.cli_args import parse_seed_range
 from mission.onboard.mission_config import MissionConfig
 from mission.onboard.runner import RunnerConfig
 from mission.simulated.fly import run
@@ -57,25 +58,18 @@ def suite_mission() -> MissionConfig:
     return MissionConfig(area={"vertices": SURVEY}, line_spacing_m=7.0, inset_m=1.0, speed_mps=2.0)
 
 
-def parse_seeds(text: str) -> list[int]:
-    if "-" in text:
-        a, b = (int(v) for v in text.split("-", 1))
-        return list(range(a, b + 1))
-    return [int(v) for v in text.split(",")]
-
-
 def success(summary: dict) -> bool:
     return summary["collisions"] == 0 and summary["waypoints_reached"] >= summary["waypoints_reachable"]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", default="0-49", help="A-B or a comma list")
+    parser.add_argument("--seeds", type=parse_seed_range, default="0-49", help="A-B or a comma list")
     parser.add_argument("--planners", default="tangent_bug,bug2")
     parser.add_argument("--out", type=Path, default=Path("/tmp/sylvan_mission_suite"))
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    seeds = parse_seeds(args.seeds)
+    seeds = args.seeds
     planners = args.planners.split(",")
     results: dict[str, list[dict]] = {p: [] for p in planners}
     print(

@@ -19,6 +19,7 @@ import numpy as np
 from mapping.frames import make_transform, rotation_from_rpy
 from mapping.messages import StereoFrame
 from mapping.obstacle_map import ObstacleMapper
+from mission.onboard.survey import lawnmower_rectangle
 from sim.camera import StereoCamera, StereoCameraConfig
 from sim.world import World, WorldConfig
 
@@ -45,13 +46,19 @@ def flight_poses(world: World, frames: int, altitude_m: float = 2.5) -> list[np.
 def lawnmower_poses(
     world: World, half_side_m: float = 20.0, spacing_m: float = 8.0, step_m: float = 1.0, altitude_m=2.5
 ) -> list[np.ndarray]:
-    """Back-and-forth legs along x, ``spacing_m`` apart in y, heading along each leg, a pose every step_m."""
+    """Back-and-forth legs along x, ``spacing_m`` apart in y, heading along each leg, a pose every step_m.
+
+    The legs are :func:`mission.onboard.survey.lawnmower_rectangle`'s (the first on ``y = -half_side_m``);
+    the poses of every leg are the same x stations, ``step_m`` apart from ``x = -half_side_m``, so the legs
+    flown west pass the points the legs flown east do.
+    """
+    h = half_side_m
     poses = []
-    ys = np.arange(-half_side_m, half_side_m + 1e-9, spacing_m)
-    for k, y in enumerate(ys):
-        xs = np.arange(-half_side_m, half_side_m + 1e-9, step_m)
-        yaw = 0.0 if k % 2 == 0 else np.pi
-        for x in xs if k % 2 == 0 else xs[::-1]:
+    for line in lawnmower_rectangle(-h, h, -h, h, spacing_m):
+        (x0, y), (x1, _) = line.start_xy_m, line.end_xy_m
+        xs = np.arange(min(x0, x1), max(x0, x1) + 1e-9, step_m)
+        yaw = float(np.arctan2(0.0, x1 - x0))
+        for x in xs if x1 > x0 else xs[::-1]:
             z = world.terrain_height_m(x, y) + altitude_m
             poses.append(make_transform(rotation_from_rpy(0.0, 0.0, yaw), [x, y, z]))
     return poses

@@ -12,8 +12,8 @@ log = logging.getLogger("sylvan")
 
 
 def _cmd_record_survey(args: argparse.Namespace) -> int:
+    from mission.simulated.scripted_survey import run_scripted_survey
     from sim.scenario import load_scenario
-    from sim.scripted_survey import run_scripted_survey
 
     summary = run_scripted_survey(load_scenario(args.scenario, seed=args.seed), args.out)
     log.info(

@@ -8,15 +8,17 @@ Example::
     altitude_agl_m: 3.0     # low, under the canopies (see DEFAULT_ALTITUDE_AGL_M)
     speed_mps: 2.0
     overlap: 0.3
-    catalogue: null         # path of the species catalogue (a later issue reads it)
-    station: null           # base-station address, e.g. udp:10.0.0.2:14650
+    catalogue: null         # species catalogue path (the simulated flight uses the detector's own)
+    station: null           # base-station address, e.g. udp:10.0.0.2:14650 (simulated: embedded)
     failsafe: {max_duration_s: 900, battery_budget_s: 1200, estimator_lost_s: 3, link_lost_s: 5,
                action: return}
 
 :func:`load_mission` validates the file (errors name the file and the dotted field); :func:`check_mission`
 adds the checks that need the world: the polygon is simple and not empty, no waypoint lies inside a known
-obstacle, the flight altitude clears the terrain. Every problem is listed in one :class:`MissionError`
-before take-off.
+obstacle, the flight altitude clears the terrain. Every problem is listed in one
+:class:`mapping.errors.MissionError` before take-off.
+
+Loading goes through :mod:`mapping.config`, so a bad field reads ``FILE:LINE: field a.b: message (got v)``.
 """
 
 from __future__ import annotations
@@ -27,9 +29,10 @@ from typing import Literal
 
 import numpy as np
 import pydantic
-import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from mapping.config import read_yaml, validate
+from mapping.errors import ConfigError, MissionError
 from mapping.frames import LocalTangentPlane
 from mission.onboard.survey import PolygonError, validate_polygon, wgs84_polygon_to_enu
 
@@ -40,8 +43,12 @@ from mission.onboard.survey import PolygonError, validate_polygon, wgs84_polygon
 DEFAULT_ALTITUDE_AGL_M = 3.0
 
 
-class MissionError(ValueError):
-    """An invalid mission; the message lists every problem, one per line."""
+class MissionFileError(ConfigError, MissionError):
+    """A mission file or mapping that cannot be read or has invalid fields (one line per problem).
+
+    A :class:`mapping.errors.ConfigError` (bad file contents) that is also a
+    :class:`mapping.errors.MissionError` (the mission cannot be flown).
+    """
 
 
 class AreaConfig(BaseModel):
@@ -105,35 +112,30 @@ class MissionConfig(BaseModel):
         return wgs84_polygon_to_enu(vertices, home)
 
 
-def _format(source: str, error: pydantic.ValidationError) -> str:
-    lines = []
-    for item in error.errors():
-        field = ".".join(str(part) for part in item["loc"]) or "(top level)"
-        lines.append(f"{source}: field {field}: {item['msg']}")
-    return "\n".join(lines)
+def mission_from_dict(data, source: str = "mission", lines: dict[tuple, int] | None = None) -> MissionConfig:
+    """Validates parsed mission data.
 
+    Args:
+        data: the mapping (None: the defaults).
+        source: the file or name quoted in errors.
+        lines: key path -> line in ``source``, when the data came from a file.
 
-def mission_from_dict(data, source: str = "mission") -> MissionConfig:
-    if not isinstance(data, dict):
-        raise MissionError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
-    try:
-        return MissionConfig.model_validate(data)
-    except pydantic.ValidationError as error:
-        raise MissionError(_format(source, error)) from None
+    Raises:
+        MissionFileError: the top is not a mapping, or a field is invalid (one line each).
+    """
+    return validate(MissionConfig, data, source, lines, MissionFileError)
 
 
 def load_mission(path: str | Path | None) -> MissionConfig:
-    """Reads a mission YAML (defaults when ``path`` is None). Raises MissionError naming file and field."""
+    """Reads a mission YAML (the defaults when ``path`` is None).
+
+    Raises:
+        MissionFileError: the file is missing or not YAML, or a field is invalid (naming file, line, field).
+    """
     if path is None:
         return MissionConfig()
-    path = Path(path)
-    if not path.is_file():
-        raise MissionError(f"mission file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise MissionError(f"{path}: not valid YAML: {error}") from None
-    return mission_from_dict(data if data is not None else {}, str(path))
+    data, lines = read_yaml(path, MissionFileError)
+    return mission_from_dict(data, str(path), lines)
 
 
 def check_mission(

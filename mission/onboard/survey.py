@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mapping.errors import ConfigError, MissionError
 from mapping.frames import LocalTangentPlane
 
 logger = logging.getLogger(__name__)
@@ -31,12 +32,16 @@ MAV_FRAME_GLOBAL = 0
 MAV_FRAME_GLOBAL_RELATIVE_ALT = 3
 
 
-class PolygonError(ValueError):
+class PolygonError(MissionError):
     """An unusable survey polygon (empty, degenerate, self-intersecting, non-finite)."""
 
 
-class WaypointFileError(ValueError):
-    """A QGC WPL file that cannot be read; the message names the file and line."""
+class WaypointFileError(ConfigError, MissionError):
+    """A QGC WPL file that cannot be read; the message names the file and line.
+
+    A :class:`mapping.errors.ConfigError` (bad file contents) that is also a
+    :class:`mapping.errors.MissionError` (the plan cannot be flown).
+    """
 
 
 # ------------------------------------------------------------------------------------------- polygons
@@ -192,6 +197,23 @@ def lawnmower(
             lines.append(SurveyLine((float(start[0]), float(start[1])), (float(end[0]), float(end[1]))))
         forward = not forward
     return lines
+
+
+def lawnmower_rectangle(
+    xmin_m: float, xmax_m: float, ymin_m: float, ymax_m: float, spacing_m: float
+) -> list[SurveyLine]:
+    """Lines along x (east) across an axis-aligned rectangle, anchored on its southern edge.
+
+    The first line lies on ``y = ymin_m`` and is flown east; the others follow every ``spacing_m`` north,
+    alternating direction, the last within ``spacing_m`` of ``ymax_m``. They are the lines
+    :func:`lawnmower` lays over the band their swaths (``spacing_m`` wide each) cover.
+    """
+    if not spacing_m > 0:
+        raise ValueError(f"spacing_m must be > 0, got {spacing_m}")
+    count = int(np.floor((ymax_m - ymin_m) / spacing_m + 1e-9)) + 1
+    south, north = ymin_m - spacing_m / 2.0, ymin_m + (count - 0.5) * spacing_m
+    band = [(xmin_m, south), (xmax_m, south), (xmax_m, north), (xmin_m, north)]
+    return lawnmower(band, spacing_m, sweep_angle_rad=0.0)
 
 
 def lines_to_waypoints(lines: list[SurveyLine]) -> np.ndarray:

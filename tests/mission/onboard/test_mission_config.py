@@ -7,10 +7,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from mapping.errors import ConfigError, MissionError
 from mapping.frames import LocalTangentPlane
 from mission.onboard.mission_config import (
     MissionConfig,
-    MissionError,
     check_mission,
     load_mission,
     mission_from_dict,
@@ -57,6 +57,15 @@ def test_missing_and_non_yaml_files(tmp_path):
     (tmp_path / "list.yaml").write_text("- 1\n")
     with pytest.raises(MissionError, match="mapping"):
         load_mission(tmp_path / "list.yaml")
+
+
+def test_a_bad_field_in_a_file_names_its_line_and_is_a_config_error(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text("speed_mps: 2.0\nfailsafe:\n  action: explode\n")
+    with pytest.raises(ConfigError) as info:
+        load_mission(path)
+    assert isinstance(info.value, MissionError)
+    assert f"{path}:3: field failsafe.action" in str(info.value) and "'explode'" in str(info.value)
 
 
 def test_wgs84_area_needs_home_and_converts():

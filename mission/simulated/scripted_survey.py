@@ -1,7 +1,9 @@
-"""A scripted survey flight: take off, fly a lawnmower over the survey area above the canopy, return, land.
+"""The scripted (open-loop) survey behind ``sylvan record-survey``: take off, fly a lawnmower over the
+survey area above the canopy, return, land, recording what the sensors saw.
 
-This is the open-loop job behind ``make demo`` until the closed-loop mission (tangent bug on the estimated
-map) exists: it flies fixed position setpoints on ground truth and records what the sensors saw.
+It flies fixed position setpoints on the simulator's ground truth (no estimator, no obstacle avoidance: the
+route clears the tallest object), so the recording is a clean dataset for the estimator and mapper. The
+lines are planned by :mod:`mission.onboard.survey` (see :func:`survey_waypoints`).
 """
 
 from __future__ import annotations
@@ -15,11 +17,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from mission.onboard.survey import lawnmower_rectangle, lines_to_waypoints
 from sim.controller import PositionSetpoint, VelocitySetpoint
 from sim.picture import write_world_picture
 from sim.recorder import Recorder
 from sim.scenario import Scenario
 from sim.simulator import Simulator
+from sim.world import SurveyAreaConfig
 
 log = logging.getLogger(__name__)
 
@@ -48,14 +52,12 @@ class SurveySummary:
     picture: str = ""
 
 
-def lawnmower_waypoints(xmin: float, xmax: float, ymin: float, ymax: float, spacing_m: float) -> np.ndarray:
-    """Boustrophedon waypoints (N, 2) covering the rectangle with lines along x, ``spacing_m`` apart."""
-    ys = np.arange(ymin, ymax + 1e-9, spacing_m)
-    points = []
-    for i, y in enumerate(ys):
-        xs = (xmin, xmax) if i % 2 == 0 else (xmax, xmin)
-        points.extend([(xs[0], y), (xs[1], y)])
-    return np.array(points)
+def survey_waypoints(area: SurveyAreaConfig, spacing_m: float) -> np.ndarray:
+    """Lawnmower waypoints (N, 2), world ENU metres, over the survey rectangle: lines along x from
+    ``xmin_m`` to ``xmax_m``, ``spacing_m`` apart, the first on ``ymin_m``
+    (:func:`mission.onboard.survey.lawnmower_rectangle`)."""
+    lines = lawnmower_rectangle(area.xmin_m, area.xmax_m, area.ymin_m, area.ymax_m, spacing_m)
+    return lines_to_waypoints(lines)
 
 
 def survey_altitude_m(simulator: Simulator) -> float:
@@ -120,7 +122,7 @@ def run_scripted_survey(
     with Simulator(scenario) as simulator, Recorder(simulator, out_dir / "dataset") as recorder:
         area = scenario.world.survey_area
         altitude_m = survey_altitude_m(simulator)
-        xy = lawnmower_waypoints(area.xmin_m, area.xmax_m, area.ymin_m, area.ymax_m, line_spacing_m)
+        xy = survey_waypoints(area, line_spacing_m)
         home = simulator.state.position_world_m.copy()
         route = [np.array([home[0], home[1], altitude_m])]
         route += [np.array([x, y, altitude_m]) for x, y in xy]
