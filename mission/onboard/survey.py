@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -223,6 +224,32 @@ def lines_to_waypoints(lines: list[SurveyLine]) -> np.ndarray:
     return np.array([p for line in lines for p in (line.start_xy_m, line.end_xy_m)], dtype=float)
 
 
+@dataclass(frozen=True, slots=True)
+class Route:
+    """Waypoints given one by one (a plan file, a point to inspect) instead of planned over an area.
+
+    Attributes:
+        points: (N, 2): ENU ``[x_m, y_m]`` about home (``frame="enu"``) or WGS84 ``[lat_deg, lon_deg]``.
+        frame: ``"enu"`` or ``"wgs84"``.
+    """
+
+    points: tuple[tuple[float, float], ...]
+    frame: Literal["enu", "wgs84"] = "enu"
+
+    def xy_enu_m(self, home: LocalTangentPlane | None) -> np.ndarray:
+        """(N, 2) world ENU metres (``home`` is needed for a WGS84 route).
+
+        Raises:
+            MissionError: a WGS84 route without ``home``.
+        """
+        points = np.asarray(self.points, dtype=float).reshape(-1, 2)
+        if self.frame == "enu":
+            return points
+        if home is None:
+            raise MissionError("route: a wgs84 route needs the home position")
+        return wgs84_polygon_to_enu(points, home)
+
+
 def wgs84_polygon_to_enu(vertices_lat_lon_deg, home: LocalTangentPlane) -> np.ndarray:
     """(N, 2) lat/lon degrees -> (N, 2) ENU x, y metres about ``home``."""
     alt0 = home.to_wgs84(np.zeros(3))[2]
@@ -302,6 +329,30 @@ def read_qgc_wpl(path: str | Path) -> list[WplItem]:
             raise WaypointFileError(f"{path}:{number}: latitude/longitude/altitude out of range")
         items.append(WplItem(seq, current, frame, command, (p1, p2, p3, p4), lat, lon, alt, auto))
     return items
+
+
+def wpl_route(items: list[WplItem]) -> tuple[Route, np.ndarray]:
+    """The NAV_WAYPOINT items after the home item as a WGS84 route and their altitudes above home (m).
+
+    Altitudes in MAV_FRAME_GLOBAL_RELATIVE_ALT are taken as they are; absolute ones (MAV_FRAME_GLOBAL) less
+    the home item's altitude (item 0, as QGroundControl writes it).
+
+    Raises:
+        WaypointFileError: no home item, or no NAV_WAYPOINT after it.
+    """
+    home = next((it for it in items if it.seq == 0), None)
+    if home is None:
+        raise WaypointFileError("the plan has no home item (seq 0)")
+    points, altitudes = [], []
+    for it in items:
+        if it.seq == 0 or it.command != MAV_CMD_NAV_WAYPOINT:
+            continue
+        points.append((it.latitude_deg, it.longitude_deg))
+        rel = it.frame == MAV_FRAME_GLOBAL_RELATIVE_ALT
+        altitudes.append(it.altitude_m if rel else it.altitude_m - home.altitude_m)
+    if not points:
+        raise WaypointFileError("the plan has no NAV_WAYPOINT (16) item after home")
+    return Route(tuple(points), "wgs84"), np.array(altitudes)
 
 
 def wpl_to_enu(items: list[WplItem], home: LocalTangentPlane) -> np.ndarray:

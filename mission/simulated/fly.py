@@ -1,16 +1,18 @@
 """``sylvan fly``: a complete simulated survey flown on the estimate, ending in a report a person can open.
 
-``run(report_dir, world=None, seed=None, mission=None)`` builds the scenario (the default world when no file
-is given), plans the lawnmower over the mission area (the world's survey area when no mission file is
-given), checks the mission before take-off, flies it in closed loop (:class:`mission.onboard.runner.MissionRunner`
-on :class:`mission.onboard.runner.SimVehicle`) and writes ``report.json`` + ``report.md`` (see
-:mod:`mission.simulated.report`).
+:func:`fly_mission` is the composition every simulated flight goes through (``sylvan fly``'s :func:`run` and
+:func:`mission.scripting.fly`): it plans the lawnmower over the mission area (or takes a given
+:class:`mission.onboard.survey.Route`), checks the mission before take-off, flies it in closed loop
+(:class:`mission.onboard.runner.MissionRunner` on :class:`mission.onboard.runner.SimVehicle`) and writes
+``report.json`` + ``report.md`` (see :mod:`mission.simulated.report`, figures from
+:mod:`mission.simulated.flight_figures`). :func:`run` resolves the command's files first: the scenario (the
+default world when no file is given) and the mission (the world's survey area when no mission file is given).
 
 By default the flight carries the detector and an embedded base station: the runner's detector hook is a
 :class:`mission.onboard.sightings_pipeline.SightingsPipeline` (Spotter -> outbox), and an
-:class:`mission.simulated.embedded_station.EmbeddedStation` sends the outbox over the encrypted UDP link on loopback
-into the station's store while its review page is served (``station_http``). After landing the open tracks
-are flushed and the link drained (bounded wait) before the report is written. ``station=False`` flies
+:class:`mission.simulated.embedded_station.EmbeddedStation` sends the outbox over the encrypted UDP link on
+loopback into the station's store while its review page is served (``station_http``). After landing the open
+tracks are flushed and the link drained (bounded wait) before the report is written. ``station=False`` flies
 without them.
 
 Speed: rendering dominates the simulator, so the camera is rendered at ``camera_width_px`` (320 x 240 by
@@ -18,33 +20,40 @@ default; the scenario's own size with ``camera_width_px=None``).
 
 Through MAVLink: with ``vehicle_url`` and ``camera_url`` (``sylvan fly --vehicle tcp:127.0.0.1:5760 --camera
 tcp:127.0.0.1:5770``) the same estimator, mapper, runner and report fly the vehicle served by ``sylvan sim
-serve --camera`` in another process (:mod:`mission.simulated.served_flight`): sensors and commands go over MAVLink and
-the camera stream, and the report's truth is the simulator's, attached to each streamed frame for the report
-only. The served world and seed must be the ones given here; the camera size is the server's.
+serve --camera`` in another process (:mod:`mission.simulated.served_flight`): sensors and commands go over
+MAVLink and the camera stream, and the report's truth is the simulator's, attached to each streamed frame for
+the report only. The served world and seed must be the ones given here; the camera size is the server's.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mapping.estimator import Estimator, EstimatorConfig
-from mapping.evaluation import absolute_trajectory_error
 from mapping.imu_preintegration import EUROC_IMU_NOISE
+from mapping.messages import NavState, StereoFrame
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
-from mission.onboard.astar import flight_level_view, tour_length_m
 from mission.onboard.mission_config import MissionConfig, check_mission, load_mission
-from mission.onboard.runner import MissionRunner, RunnerConfig, SimVehicle, no_detector
+from mission.onboard.runner import (
+    DetectorHook,
+    FlightLog,
+    MissionRunner,
+    RunnerConfig,
+    SimVehicle,
+    no_detector,
+)
 from mission.onboard.sightings_pipeline import SightingsPipeline, load_spotter
-from mission.onboard.survey import footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
+from mission.onboard.survey import Route, footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from mission.simulated import served_flight
 from mission.simulated.embedded_station import EmbeddedStation
-from mission.simulated.report import FlightSummary, coverage_fraction, write_report
+from mission.simulated.flight_figures import heights_above_ground, summarise_flight
+from mission.simulated.report import FlightSummary, write_report
 from mission.simulated.sightings_report import SightingsSummary, summarise_sightings
 from mission.station.cli import parse_http
 from sim.scenario import Scenario, load_scenario
@@ -70,7 +79,19 @@ def plan_waypoints(
     return lines_to_waypoints(lines), spacing
 
 
-def _scenario_for_flight(scenario: Scenario, camera_width_px: int | None) -> Scenario:
+def flight_scenario(
+    world: str | Path | Scenario | None = None, seed: int | None = None, camera_width_px: int | None = 320
+) -> Scenario:
+    """The scenario a flight is flown in: the file (or Scenario; None: the default world), ``seed`` over its
+    own, the camera rendered ``camera_width_px`` wide (aspect kept; None keeps the scenario's).
+
+    Raises:
+        ScenarioError: a missing or invalid scenario file.
+    """
+    if isinstance(world, Scenario):
+        scenario = world if seed is None else world.model_copy(update={"seed": int(seed)})
+    else:
+        scenario = load_scenario(world, seed)
     if camera_width_px is None:
         return scenario
     camera = scenario.camera
@@ -78,6 +99,49 @@ def _scenario_for_flight(scenario: Scenario, camera_width_px: int | None) -> Sce
     return scenario.model_copy(
         update={"camera": camera.model_copy(update={"width_px": camera_width_px, "height_px": height})}
     )
+
+
+def flight_mission(mission: str | Path | MissionConfig | None, scenario: Scenario) -> MissionConfig:
+    """The mission flown: the file (or MissionConfig), or with None the scenario's survey area, defaults.
+
+    Raises:
+        MissionFileError: a missing or invalid mission file.
+    """
+    if isinstance(mission, MissionConfig):
+        return mission
+    if mission is not None:
+        return load_mission(mission)
+    area = scenario.world.survey_area
+    vertices = [
+        (area.xmin_m, area.ymin_m),
+        (area.xmax_m, area.ymin_m),
+        (area.xmax_m, area.ymax_m),
+        (area.xmin_m, area.ymax_m),
+    ]
+    return MissionConfig(area={"frame": "enu", "vertices": vertices})
+
+
+@dataclass
+class Flight:
+    """One simulated flight, as :func:`fly_mission` flew it.
+
+    Attributes:
+        summary: the report's figures (``report.json``).
+        sightings: the sightings against the true specimens (None without the station).
+        log: the runner's log: estimates (world ENU and odometry frame), truth, phases, setpoints.
+        waypoints_xy_m: (N, 2) the waypoints flown, world ENU metres (home at the origin).
+        waypoint_status: per waypoint "reached", "unreachable" or "pending".
+        polygon_xy_m: (M, 2) the mission area, world ENU metres.
+        report_dir: where ``report.json`` and ``report.md`` were written.
+    """
+
+    summary: FlightSummary
+    sightings: SightingsSummary | None
+    log: FlightLog
+    waypoints_xy_m: np.ndarray
+    waypoint_status: list[str]
+    polygon_xy_m: np.ndarray
+    report_dir: Path
 
 
 def run(
@@ -97,7 +161,7 @@ def run(
     detect_every_n_frames: int = 1,
     drain_timeout_s: float = 60.0,
 ) -> FlightSummary:
-    """Flies one simulated survey and writes the report.
+    """Flies one simulated survey and writes the report (``sylvan fly``'s headless function).
 
     Args:
         report_dir: where report.json, report.md and the images go.
@@ -120,34 +184,74 @@ def run(
         MissionError, ScenarioError: bad input, before take-off.
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
+    _check_station_args(station, station_http, detect_every_n_frames)
+    scenario = flight_scenario(world, seed, camera_width_px)
+    flight = fly_mission(
+        report_dir,
+        scenario,
+        flight_mission(mission, scenario),
+        known_map=known_map,
+        progress=progress,
+        runner_config=runner_config,
+        link_loss_s=link_loss_s,
+        vehicle_url=vehicle_url,
+        camera_url=camera_url,
+        station=station,
+        station_http=station_http,
+        detect_every_n_frames=detect_every_n_frames,
+        drain_timeout_s=drain_timeout_s,
+    )
+    return flight.summary
+
+
+def _check_station_args(station: bool, station_http: str, detect_every_n_frames: int) -> None:
     if station:
         parse_http(station_http)
         if detect_every_n_frames < 1:
             raise ValueError(f"detect_every_n_frames must be >= 1, got {detect_every_n_frames}")
-    if isinstance(world, Scenario):
-        scenario = world if seed is None else world.model_copy(update={"seed": int(seed)})
-    else:
-        scenario = load_scenario(world, seed)
-    scenario = _scenario_for_flight(scenario, camera_width_px)
-    if isinstance(mission, MissionConfig):
-        mission_config = mission
-    elif mission is not None:
-        mission_config = load_mission(mission)
-    else:
-        area = scenario.world.survey_area
-        vertices = [
-            (area.xmin_m, area.ymin_m),
-            (area.xmax_m, area.ymin_m),
-            (area.xmax_m, area.ymax_m),
-            (area.xmin_m, area.ymax_m),
-        ]
-        mission_config = MissionConfig(area={"frame": "enu", "vertices": vertices})
+
+
+def fly_mission(
+    report_dir: str | Path,
+    scenario: Scenario,
+    mission_config: MissionConfig,
+    *,
+    route: Route | None = None,
+    known_map: bool = False,
+    progress: bool = True,
+    runner_config: RunnerConfig | None = None,
+    link_loss_s: tuple[float, float] | None = None,
+    vehicle_url: str | None = None,
+    camera_url: str | None = None,
+    station: bool = True,
+    station_http: str = "127.0.0.1:0",
+    detect_every_n_frames: int = 1,
+    drain_timeout_s: float = 60.0,
+    frame_hook: DetectorHook | None = None,
+) -> Flight:
+    """Flies ``mission_config`` in ``scenario`` in closed loop and writes the report into ``report_dir``.
+
+    Args:
+        report_dir: where report.json, report.md and the images go.
+        scenario: the world, vehicle and sensors (see :func:`flight_scenario`).
+        mission_config: altitude, speed, failsafes, and the area the lawnmower covers.
+        route: fly these waypoints instead of the lawnmower over the area (which the report still draws).
+        frame_hook: called with every usable stereo frame and its estimate (world ENU), after the detector.
+        known_map, progress, runner_config, link_loss_s, vehicle_url, camera_url, station, station_http,
+            detect_every_n_frames, drain_timeout_s: as in :func:`run`.
+
+    Raises:
+        MissionError, ScenarioError: bad input, before take-off.
+        ValueError: a bad ``station_http`` or ``detect_every_n_frames``, or ``link_loss_s`` with
+            ``vehicle_url``.
+    """
+    _check_station_args(station, station_http, detect_every_n_frames)
     inflation = scenario.vehicle.radius_m + SAFETY_MARGIN_M
     # Obstacles up to 3 m above the vehicle are mapped with their heights; the planner's view
-    # (mission.onboard.mapview.GridView) leaves out what lies more than the inflation above the vehicle's current
-    # height and grows the rest by the sphere of the inflation round the flight level (as the A* reference
-    # does), so canopy met on a climb is already in the map and canopy a descent passes under does not
-    # close the way.
+    # (mission.onboard.mapview.GridView) leaves out what lies more than the inflation above the vehicle's
+    # current height and grows the rest by the sphere of the inflation round the flight level (as the A*
+    # reference does), so canopy met on a climb is already in the map and canopy a descent passes under
+    # does not close the way.
     # Obstacle hits only from points whose expected depth error is within 0.3 m (4.4 m at 320x240,
     # 6.2 m at 640x480): farther, stereo smears canopies toward the camera and closes reachable waypoints.
     mapper_config = ObstacleMapperConfig(
@@ -164,6 +268,8 @@ def run(
         home = sim.tangent_plane
         polygon = mission_config.polygon_enu(home)
         waypoints, spacing = plan_waypoints(mission_config, scenario, polygon, mapper_config.max_range_m)
+        if route is not None:
+            waypoints = route.xy_enu_m(home)
         obstacles = sim.world.obstacles()
         check_mission(
             mission_config,
@@ -172,7 +278,7 @@ def run(
             obstacles=obstacles if known_map else None,
             obstacle_clearance_m=inflation,
         )
-        logger.info("survey: %d waypoints, line spacing %.1f m", len(waypoints), spacing)
+        logger.info("%d waypoints%s", len(waypoints), "" if route else f", line spacing {spacing:.1f} m")
         rig = sim.camera.rig
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
@@ -187,7 +293,7 @@ def run(
                 waypoints,
                 (0.0, 0.0),
                 runner_config,
-                detector=onboard.pipeline if onboard else no_detector,
+                detector=_frame_hooks(onboard.pipeline if onboard else no_detector, frame_hook),
                 truth=sim.ground_truth,
             )
             log = _fly(runner, sim, len(waypoints), progress)
@@ -195,9 +301,10 @@ def run(
         finally:
             if onboard is not None:
                 onboard.close()
-        summary, true_view = _summarise(
+        summary, true_view = summarise_flight(
             runner, log, sim, scenario, mission_config, polygon, waypoints, spacing, inflation
         )
+        status = [r.status for r in runner.machine.results]
         write_report(
             report_dir,
             summary,
@@ -212,14 +319,26 @@ def run(
                 if o.kind == "tree" or o.height_m >= mission_config.altitude_agl_m - inflation
             ],
             mapper.grid,
-            [r.status for r in runner.machine.results],
+            status,
             true_view,
-            _heights(log, sim),
+            heights_above_ground(log, sim),
             sightings,
             np.array([s.position_world_m for s in log.odometry]),
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
-    return summary
+    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir))
+
+
+def _frame_hooks(detector: DetectorHook, frame_hook: DetectorHook | None) -> DetectorHook:
+    """The runner's one hook: the detector, then the caller's ``frame_hook`` when given."""
+    if frame_hook is None:
+        return detector
+
+    def both(frame: StereoFrame, state: NavState) -> None:
+        detector(frame, state)
+        frame_hook(frame, state)
+
+    return both
 
 
 def _fly(runner: MissionRunner, sim, num_waypoints: int, progress: bool):
@@ -286,80 +405,6 @@ class _Onboard:
 
     def close(self) -> None:
         self.station.close()
-
-
-def _heights(log, sim):
-    """(times, believed height above ground, true height above ground) at the estimate times."""
-    if not log.ground_estimate or not log.truth:
-        return None
-    t_ground = np.array([t for t, _ in log.ground_estimate])
-    ground = np.array([g for _, g in log.ground_estimate])
-    t = np.array([s.t_ns * 1e-9 for s in log.estimated])
-    est_z = np.array([s.position_world_m[2] for s in log.odometry])  # the frame the terrain is held in
-    true = np.array([s.position_world_m for s in log.truth])
-    believed = est_z - np.interp(t, t_ground, ground)
-    actual = true[:, 2] - np.array([sim.world.terrain_height_m(x, y) for x, y in true[:, :2]])
-    return t, believed, actual
-
-
-def _summarise(runner, log, sim, scenario, mission, polygon, waypoints, spacing, inflation):
-    truth = np.array([s.position_world_m for s in log.truth]).reshape(-1, 3)
-    est = np.array([s.position_world_m for s in log.estimated]).reshape(-1, 3)
-    airborne = (
-        truth[truth[:, 2] - np.array([sim.world.terrain_height_m(x, y) for x, y in truth[:, :2]]) > 0.3]
-        if len(truth)
-        else truth
-    )
-    path_length = (
-        float(np.sum(np.linalg.norm(np.diff(airborne[:, :2], axis=0), axis=1))) if len(airborne) > 1 else 0.0
-    )
-    margin = 10.0
-    lo = np.minimum(polygon.min(axis=0), 0.0) - margin
-    hi = np.maximum(polygon.max(axis=0), 0.0) + margin
-    view = flight_level_view(sim.world, mission.altitude_agl_m, inflation, (lo[0], hi[0], lo[1], hi[1]))
-    tour = np.vstack([[0.0, 0.0], waypoints, [0.0, 0.0]])
-    astar_length, reachable = tour_length_m(view, tour)
-    ate = float("nan")
-    if len(est) and len(est) == len(truth):
-        ate = float(absolute_trajectory_error(log.estimated, log.truth, alignment="none").translation_m.rmse)
-    survey = np.array([p in ("transit", "survey") for p in log.phases])
-    track = truth[: len(survey)][survey[: len(truth)]] if len(truth) else truth
-    machine = runner.machine
-    # The reference for the path ratio covers the same waypoints the vehicle actually reached.
-    visited = [k for k, r in enumerate(machine.results) if r.status == "reached"]
-    reference, _ = tour_length_m(view, np.vstack([[0.0, 0.0], waypoints[visited], [0.0, 0.0]]))
-    summary = FlightSummary(
-        collisions=len(sim.collisions),
-        waypoints_total=len(waypoints),
-        waypoints_reached=machine.waypoints_reached,
-        path_length_m=path_length,
-        astar_length_m=float(reference),
-        ate_rmse_m=ate,
-        duration_s=float(sim.t_s),
-        waypoints_reachable=int(sum(reachable[1:-1])),
-        waypoints_unreachable_reported=machine.waypoints_unreachable,
-        path_ratio=path_length / reference if reference > 0 else None,
-        astar_all_waypoints_m=float(astar_length),
-        coverage_fraction=coverage_fraction(polygon, track[:, :2], spacing / 2) if len(track) else 0.0,
-        failsafe=machine.failsafe_reason,
-        completed=machine.phase.value == "done",
-        crashed=bool(sim.crashed),
-        seed=scenario.seed,
-        altitude_agl_m=mission.altitude_agl_m,
-        planner_ms_median=float(np.median(log.planner_ms)) if log.planner_ms else 0.0,
-        cycle_ms_median=float(np.median(log.cycle_ms)) if log.cycle_ms else 0.0,
-        collision_details=[
-            {
-                "t_s": c.t_ns * 1e-9,
-                "kind": c.kind,
-                "position_world_m": list(c.position_world_m),
-                "speed_mps": c.speed_mps,
-            }
-            for c in sim.collisions
-        ],
-        unreachable=[list(u) for u in log.unreachable],
-    )
-    return summary, view
 
 
 def add_subcommand(subparsers) -> argparse.ArgumentParser:

@@ -10,7 +10,8 @@ import time
 import numpy as np
 import pytest
 
-from mission.onboard.mission_config import MissionConfig, MissionError
+from mapping.errors import MissionError
+from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import add_subcommand, run
 from tests.mission.onboard.test_runner import small_forest
 
