@@ -5,18 +5,25 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mapping.errors import ConfigError, MissionError
 from mapping.frames import LocalTangentPlane
 from mission.onboard.survey import (
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_FRAME_GLOBAL,
     PolygonError,
+    Route,
     WaypointFileError,
+    WplItem,
     footprint_width_m,
     lawnmower,
+    lawnmower_rectangle,
     line_spacing_m,
     lines_to_waypoints,
     point_in_polygon,
     read_qgc_wpl,
     validate_polygon,
     wgs84_polygon_to_enu,
+    wpl_route,
     wpl_to_enu,
     write_qgc_wpl,
 )
@@ -131,3 +138,47 @@ def test_bad_wpl_files_name_the_line(tmp_path):
     (tmp_path / "c").write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t146.5\t7.9\t1200\t1\n")
     with pytest.raises(WaypointFileError, match=":2:"):
         read_qgc_wpl(tmp_path / "c")
+
+
+def test_survey_errors_are_mission_errors(tmp_path):
+    with pytest.raises(MissionError):
+        validate_polygon([(0, 0), (1, 1), (2, 2)])
+    with pytest.raises(ConfigError) as info:
+        read_qgc_wpl(tmp_path / "missing")
+    assert isinstance(info.value, MissionError)
+
+
+def test_wpl_route_keeps_the_waypoints_and_their_height_above_home(tmp_path):
+    home = LocalTangentPlane(46.5, 7.9, 1200.0)
+    write_qgc_wpl(tmp_path / "m.waypoints", np.array([[5.0, 0.0], [5.0, 8.0]]), home, 4.0)
+    items = read_qgc_wpl(tmp_path / "m.waypoints")
+    lat, lon, _ = home.to_wgs84(np.array([-2.0, 3.0, 0.0]))
+    items += [
+        WplItem(3, 0, MAV_FRAME_GLOBAL, 16, (0, 0, 0, 0), lat, lon, 1204.5),  # absolute: 4.5 m above home
+        WplItem(4, 0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0), lat, lon, 1210.0),  # left out
+    ]
+    route, altitudes = wpl_route(items)
+    assert route.frame == "wgs84" and len(route.points) == 3
+    np.testing.assert_allclose(route.xy_enu_m(home), [(5.0, 0.0), (5.0, 8.0), (-2.0, 3.0)], atol=0.01)
+    np.testing.assert_allclose(altitudes, [4.0, 4.0, 4.5], atol=1e-6)
+    with pytest.raises(MissionError, match="home position"):
+        route.xy_enu_m(None)
+    with pytest.raises(WaypointFileError, match="no NAV_WAYPOINT"):
+        wpl_route(items[:1])
+    with pytest.raises(WaypointFileError, match="home item"):
+        wpl_route(items[1:])
+
+
+def test_enu_route_is_its_points():
+    route = Route(((1.0, 2.0), (3.0, -4.0)))
+    np.testing.assert_array_equal(route.xy_enu_m(None), [(1.0, 2.0), (3.0, -4.0)])
+
+
+@pytest.mark.parametrize(("ymin", "ymax", "spacing", "lines"), [(0.0, 20.0, 5.0, 5), (0.0, 21.0, 5.0, 5)])
+def test_rectangle_lawnmower_starts_on_the_south_edge(ymin, ymax, spacing, lines):
+    result = lawnmower_rectangle(-3.0, 7.0, ymin, ymax, spacing)
+    assert len(result) == lines
+    ys = [line.start_xy_m[1] for line in result]
+    np.testing.assert_allclose(ys, ymin + spacing * np.arange(lines), atol=1e-9)
+    assert result[0].start_xy_m[0] == -3.0 and result[0].end_xy_m[0] == 7.0  # the first flown east
+    assert result[1].start_xy_m[0] == 7.0 and result[1].end_xy_m[0] == -3.0
