@@ -3,7 +3,7 @@
 :func:`fly_mission` is the composition every simulated flight goes through (``sylvan fly``'s :func:`run` and
 :func:`mission.scripting.fly`): it plans the lawnmower over the mission area (or takes a given
 :class:`mission.onboard.survey.Route`), checks the mission before take-off, flies it in closed loop
-(:class:`mission.onboard.runner.MissionRunner` on :class:`mission.onboard.runner.SimVehicle`) and writes
+(:class:`mission.onboard.runner.MissionRunner` on the in-process simulator's ``SimVehicle``) and writes
 ``report.json`` + ``report.md`` (see :mod:`mission.simulated.report`, figures from
 :mod:`mission.simulated.flight_figures`). :func:`run` resolves the command's files first: the scenario (the
 default world when no file is given) and the mission (the world's survey area when no mission file is given).

@@ -36,7 +36,7 @@ CANOPY_CLEARANCE_M = 4.0
 
 @dataclass
 class SurveySummary:
-    """What a scripted survey did, for the demo report."""
+    """What a scripted survey did (written as summary.json)."""
 
     duration_s: float
     distance_flown_m: float
