@@ -42,7 +42,7 @@ from mapping.messages import NavState, StereoFrame
 from mission.onboard.mission_config import DEFAULT_ALTITUDE_AGL_M, MissionConfig, mission_from_dict
 from mission.onboard.runner import RunnerConfig
 from mission.onboard.survey import Route, read_qgc_wpl, wpl_route
-from mission.simulated.fly import Flight, flight_scenario, fly_mission
+from mission.simulated import fly as simulated_flight
 from mission.simulated.report import FlightSummary
 from mission.simulated.sightings_report import SightingRow, SightingsSummary
 from sim.scenario import Scenario
@@ -272,7 +272,7 @@ class FlightResult:
         return float(np.hypot(*self.true_positions_m[-1, :2])) if len(self.true_positions_m) else float("nan")
 
     @classmethod
-    def _from_flight(cls, flight: Flight) -> FlightResult:
+    def _from_flight(cls, flight: simulated_flight.Flight) -> FlightResult:
         log = flight.log
         return cls(
             report=flight.summary,
@@ -322,15 +322,15 @@ def fly(
         VehicleError, CameraStreamError: a MAVLink vehicle that does not answer.
     """
     if isinstance(vehicle, SimulatedVehicle):
-        scenario = flight_scenario(vehicle.world, vehicle.seed, vehicle.camera_width_px)
+        scenario = simulated_flight.flight_scenario(vehicle.world, vehicle.seed, vehicle.camera_width_px)
         urls = {}
     elif isinstance(vehicle, MavlinkVehicle):
-        scenario = flight_scenario(vehicle.world, vehicle.seed)
+        scenario = simulated_flight.flight_scenario(vehicle.world, vehicle.seed)
         urls = {"vehicle_url": vehicle.vehicle_url, "camera_url": vehicle.camera_url}
     else:
         kind = type(vehicle).__name__
         raise TypeError(f"vehicle must be a SimulatedVehicle or a MavlinkVehicle, got {kind}")
-    flight = fly_mission(
+    flight = simulated_flight.fly_mission(
         report_dir,
         scenario,
         plan.mission,

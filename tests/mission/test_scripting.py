@@ -121,3 +121,25 @@ def test_fly_refuses_what_is_not_a_vehicle(tmp_path):
     vehicle = MavlinkVehicle("tcp:127.0.0.1:1", "tcp:127.0.0.1:1")
     with pytest.raises(ValueError, match="'nonsense'"):  # before any connection is tried
         fly(plan_route([(1.0, 0.0)]), vehicle, tmp_path, station_http="nonsense")
+
+
+def test_the_api_and_sylvan_fly_fly_through_one_function(tmp_path, monkeypatch):
+    """`sylvan fly`'s run() and fly() hand the same scenario and mission to fly_mission."""
+    from mission.simulated import fly as simulated_flight
+
+    calls = []
+
+    def record(report_dir, scenario, mission, **kwargs):
+        calls.append((scenario, mission, kwargs))
+        raise RuntimeError("recorded")
+
+    monkeypatch.setattr(simulated_flight, "fly_mission", record)
+    plan = plan_survey([(-8, -1), (-3, -1), (-3, 1), (-8, 1)], line_spacing_m=4.0, inset_m=0.5)
+    world = small_forest(seed=11, density_per_ha=40.0)
+    with pytest.raises(RuntimeError, match="recorded"):
+        simulated_flight.run(tmp_path, world, mission=plan.mission, station=False)
+    with pytest.raises(RuntimeError, match="recorded"):
+        fly(plan, SimulatedVehicle(world=world), tmp_path, station=False)
+    (cli_scenario, cli_mission, cli_kwargs), (api_scenario, api_mission, api_kwargs) = calls
+    assert cli_scenario == api_scenario and cli_mission == api_mission
+    assert api_kwargs["route"] is None and cli_kwargs["station"] is api_kwargs["station"] is False
