@@ -6,7 +6,8 @@ the estimated occupancy grid; the estimator's position error over time. Figures:
 ATE RMSE (estimate vs truth in the same ENU frame, no alignment: the error the planner actually flew on),
 coverage (share of the survey polygon within half a line spacing of the true track during the survey).
 With the embedded station: the sightings over the true specimens on the map, and their section
-(:mod:`mission.simulated.sightings_report`); report.json gains a ``sightings`` object (null without the station).
+(:mod:`mission.simulated.sightings_report`); report.json gains a ``sightings`` object (null without the
+station).
 """
 
 from __future__ import annotations
