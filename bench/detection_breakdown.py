@@ -1,12 +1,12 @@
 """Where the detection AP goes, on validation worlds: the shipped inference settings beside the one-pass ones.
 
-For each setting the catalogue is rebuilt for it (:func:`detection.training.bench.build_reference_catalogue`: the
-embeddings depend on the crop-network passes), then the same rendered views are scored
+For each setting the catalogue is rebuilt for it (:func:`detection.training.bench.build_reference_catalogue`:
+the embeddings depend on the crop-network passes), then the same rendered views are scored
 (:func:`detection.training.evaluation.score_views`): mAP@0.5 per species, recall at 5-20 m, the AUROC of every
 open-set score, the recall per box size, the species-oracle mAP and the species swaps, and the CPU time per
-frame on one thread. Validation worlds only (``split_for_seed == "val"``, never trained on; 4-24 calibrate
-the catalogue, so the default is 29-49 and 54-74): the settings were chosen on them, the test worlds
-(>= 10000) are for ``bench detection``.
+frame on one thread. Validation worlds only (``split_for_seed == "val"``, never trained on; 4-24 calibrate the
+catalogue, so the default is 29-49 and 54-74): the settings were chosen on them, the test worlds (>= 10000)
+are for ``bench detection``.
 
 Usage: ``.venv/bin/python bench/detection_breakdown.py [--seeds 29,34,...] [--views 40]``.
 """
@@ -21,17 +21,19 @@ from pathlib import Path
 import torch
 
 from detection.runtime.catalogue import Catalogue
-from detection.runtime.model import ONE_PASS_SETTINGS, SpeciesDetector, default_weights_path
+from detection.runtime.checkpoints import default_weights_path
+from detection.runtime.detector import ONE_PASS_SETTINGS, SpeciesDetector
 from detection.runtime.novelty import NoveltyChecker
 from detection.training.bench import (
     build_reference_catalogue,
     refuse_trained_seeds,
     render_views,
 )
-from detection.training.dataset import parse_seed_range, split_for_seed
+from detection.training.dataset import split_for_seed
 from detection.training.evaluation import format_breakdown, score_views
+from mapping.cli_args import parse_seed_range
 
-SETTINGS = {"one-pass (before 2026-12-14)": ONE_PASS_SETTINGS, "shipped": {}}
+SETTINGS = {"one-pass": ONE_PASS_SETTINGS, "shipped": {}}
 
 
 def main() -> None:

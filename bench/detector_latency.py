@@ -19,7 +19,9 @@ import cv2
 import numpy as np
 import torch
 
-from detection.runtime.model import ONE_PASS_SETTINGS, SpeciesDetector, count_parameters, to_tensor
+from detection.runtime.detector import ONE_PASS_SETTINGS, SpeciesDetector
+from detection.runtime.network import count_parameters
+from detection.runtime.preprocess import to_tensor
 from detection.training.bench import render_views
 
 VALIDATION_SEEDS = [54, 59, 64, 69, 74]  # never trained on, nor used by the catalogue

@@ -2,9 +2,10 @@
 
 For each range, a level camera at that distance from each of the first six specimens of each world (never
 trained on: validation seeds 29, 34, 39 as test-style worlds, with every species), the shipped detector and
-SGBM depth at the box (:func:`detection.training.bench.georeference_fixes`): how many were detected with depth, the
-median and p90 horizontal error, the median stated 1-sigma, and the share of errors within two sigma (is
-the stated uncertainty honest?). ``bench detection`` reports 10 m on the 640x480 camera (target ≤ 1 m).
+SGBM depth at the box (:func:`detection.training.bench.georeference_fixes`): how many were detected with
+depth, the median and p90 horizontal error, the median stated 1-sigma, and the share of errors within two
+sigma (is the stated uncertainty honest?). ``bench detection`` reports 10 m on the 640x480 camera (target ≤ 1
+m).
 
 Usage: ``.venv/bin/python bench/georeference_range.py [--ranges 5,10,15,20,25,30]``.
 """
@@ -16,7 +17,7 @@ import argparse
 import numpy as np
 import torch
 
-from detection.runtime.model import SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
 from detection.training.bench import georeference_fixes
 from sim.camera import StereoCameraConfig
 

@@ -1,8 +1,8 @@
 """The species catalogue: an SQLite file of species, their reference images and those images' embeddings.
 
 New species are added from reference images alone: each image is embedded by the detector
-(:func:`detection.runtime.novelty.embed_reference`) and the species' prototype is the mean of its embeddings, so no
-retraining is needed. Embeddings are stored per detector ``model_version``; :meth:`Catalogue.reembed`
+(:func:`detection.runtime.novelty.embed_reference`) and the species' prototype is the mean of its embeddings,
+so no retraining is needed. Embeddings are stored per detector ``model_version``; :meth:`Catalogue.reembed`
 refreshes them for a new detector from the stored images. Calibrated novelty thresholds live in the
 ``calibration`` table.
 
@@ -28,6 +28,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from mapping.errors import DetectionError
+
 logger = logging.getLogger(__name__)
 
 CATALOGUE_FORMAT = "sylvan-catalogue"
@@ -52,7 +54,7 @@ CREATE TABLE IF NOT EXISTS calibration (
 """
 
 
-class CatalogueError(ValueError):
+class CatalogueError(DetectionError):
     """The file is not a Sylvan catalogue, or a catalogue operation got bad input (message says which)."""
 
 
@@ -335,7 +337,7 @@ def run(
     weights: Path | None = None,
 ) -> list[SpeciesEntry]:
     """Headless ``sylvan catalogue add|list|remove|import``; returns the species list afterwards."""
-    from detection.runtime.model import SpeciesDetector
+    from detection.runtime.detector import SpeciesDetector
 
     with Catalogue.open(db, create=action != "list") as catalogue:
         if action == "add":

@@ -1,8 +1,8 @@
 """The crop network: species embedding and specimen check of each detected box, from a small square crop.
 
-The one-stage detector (``detection.runtime.model``) finds candidate boxes; this network looks at each box again,
-cut from the full-resolution frame as a square of ``context`` times the box's long side around its centre and
-resized to ``crop_px``, and gives:
+The one-stage detector (:mod:`detection.runtime.network`) finds candidate boxes; this network looks at each
+box again, cut from the full-resolution frame as a square of ``context`` times the box's long side around its
+centre and resized to ``crop_px``, and gives:
 
 - a unit embedding (``embedding_dim``), compared with the catalogue prototypes for species and novelty
   (:mod:`detection.runtime.novelty`), so a species added from reference images needs no retraining;
@@ -30,15 +30,15 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from detection.runtime.model import (
-    PAD_VALUE,
-    InferenceNet,
-    ResBlock,
-    conv_bn,
+from detection.runtime.checkpoints import (
+    default_crop_weights_path,
     load_checkpoint,
     save_checkpoint,
     weights_hash,
 )
+from detection.runtime.inference import InferenceNet
+from detection.runtime.network import ResBlock, conv_bn
+from detection.runtime.preprocess import PAD_VALUE
 
 CROP_CHECKPOINT_FORMAT = "sylvan-crop-net"
 CROP_MODEL_VERSION = 1
@@ -169,8 +169,8 @@ class CropEmbedder:
     """The crop network ready for inference.
 
     Args:
-        model: a :class:`CropNet` (put in eval mode here; it runs as an :class:`detection.runtime.model.InferenceNet`
-            copy).
+        model: a :class:`CropNet` (put in eval mode here; it runs as an
+            :class:`detection.runtime.inference.InferenceNet` copy).
     """
 
     def __init__(self, model: CropNet) -> None:
@@ -209,12 +209,8 @@ class CropEmbedder:
         return CropResult(out["emb"].numpy(), logits[:, :-1].numpy(), specimen.numpy(), np.stack(refined))
 
 
-def default_crop_weights_path() -> Path:
-    return Path(__file__).resolve().parents[1] / "weights" / "crop_net.pt"
-
-
 def save_crop_checkpoint(path: Path, model: CropNet, **extra) -> None:
-    """Writes a crop-network checkpoint atomically (:func:`detection.runtime.model.save_checkpoint`)."""
+    """Writes a crop-network checkpoint atomically (:func:`detection.runtime.checkpoints.save_checkpoint`)."""
     save_checkpoint(path, model, CROP_CHECKPOINT_FORMAT, CROP_MODEL_VERSION, **extra)
 
 

@@ -22,7 +22,9 @@ import numpy as np
 from scipy.special import logsumexp, softmax
 from scipy.stats import rankdata
 
-from detection.runtime.model import PAD_VALUE, Detections, SpeciesDetector, check_image
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.postprocess import Detections
+from detection.runtime.preprocess import PAD_VALUE, check_image
 
 METHODS = ("distance", "proto_energy", "max_logit", "energy")
 DEFAULT_METHOD = "distance"

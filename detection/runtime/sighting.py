@@ -15,13 +15,15 @@ from datetime import UTC, datetime
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from mapping.errors import DetectionError
+
 JPEG_MAGIC = b"\xff\xd8\xff"
 MAX_BURST_IMAGES = 30
 PART_METADATA = 0
 PART_THUMBNAIL = 1
 
 
-class SightingError(ValueError):
+class SightingError(DetectionError):
     """A sighting (or one of its parts) is malformed; the message names the bad field."""
 
 

@@ -1,19 +1,19 @@
 """``sylvan bench detection --seeds A-B``: the shipped detector and catalogue check on never-trained worlds.
 
 Renders ``views`` labelled views of each test world (all species, the held-out ``NOVEL_SPECIES`` included),
-runs the shipped detector with its crop network (``detection.runtime.crops``) and the shipped catalogue, and prints,
-on its LAST line::
+runs the shipped detector with its crop network (``detection.runtime.crops``) and the shipped catalogue, and
+prints, on its LAST line::
 
     map50=<mAP@0.5, catalogue species> novelty_auroc=<AUROC, chosen method> latency_ms=<median, 1 thread>
 
 Earlier lines give recall at 5-20 m, the AUROC of every open-set score, the georeferencing error at 10 m
 (sim stereo pair, SGBM depth), the parameter count and where AP goes (recall per box size, species swaps:
-:mod:`detection.training.evaluation`, which also gives the mAP rule). Seeds the shipped detector was trained or
-calibrated on are refused.
+:mod:`detection.training.evaluation`, which also gives the mAP rule). Seeds the shipped detector was trained
+or calibrated on are refused.
 
 The shipped catalogue (``detection/weights/catalogue.sqlite``) is rebuilt by :func:`build_reference_catalogue`
-(``python -m detection.training.bench --build-catalogue``): reference crops rendered in training worlds, embeddings by
-the shipped detector's crop network, thresholds calibrated on validation worlds.
+(``python -m detection.training.bench --build-catalogue``): reference crops rendered in training worlds,
+embeddings by the shipped detector's crop network, thresholds calibrated on validation worlds.
 """
 
 from __future__ import annotations
@@ -30,19 +30,28 @@ import numpy as np
 import torch
 
 from detection.runtime.catalogue import Catalogue
-from detection.runtime.crops import default_crop_weights_path, load_crop_checkpoint
-from detection.runtime.model import SpeciesDetector, count_parameters, default_weights_path, load_checkpoint
+from detection.runtime.checkpoints import (
+    default_catalogue_path,
+    default_crop_weights_path,
+    default_weights_path,
+    load_checkpoint,
+)
+from detection.runtime.crops import load_crop_checkpoint
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.network import count_parameters
 from detection.runtime.novelty import METHODS, NoveltyChecker, calibrate_threshold, embed_reference
+from detection.runtime.spotter import Spotter
 from detection.training.dataset import (
     NOVEL_SPECIES,
     RenderConfig,
     ViewRenderer,
-    parse_seed_range,
     split_for_seed,
     world_config_for_split,
 )
 from detection.training.evaluation import format_breakdown, match_known, score_views
-from mapping.frames import rotation_from_rpy
+from mapping.cli_args import parse_seed_range, parse_wxh
+from mapping.frames import LocalTangentPlane, rotation_from_rpy
+from mapping.messages import NavState
 from sim import assets
 from sim.camera import StereoCamera, StereoCameraConfig
 from sim.world import World
@@ -51,10 +60,6 @@ logger = logging.getLogger(__name__)
 
 REFERENCE_SEEDS = (0, 1, 2, 3, 5, 6)  # training worlds: the reference crops come from them
 CALIBRATION_SEEDS = (4, 9, 14, 19, 24)  # validation worlds (never trained on, only known species)
-
-
-def default_catalogue_path() -> Path:
-    return Path(__file__).resolve().parents[1] / "weights" / "catalogue.sqlite"
 
 
 def render_views(seeds: list[int], views: int, split: str = "test", camera_px: tuple[int, int] | None = None):
@@ -155,10 +160,6 @@ def georeference_fixes(
     ``per_world`` specimens of each world; the fix is of the smallest kept box holding the specimen's
     projected centre (a specimen not detected, or without depth, gives no fix).
     """
-    from detection.runtime.spotter import Spotter
-    from mapping.frames import LocalTangentPlane
-    from mapping.messages import NavState
-
     fixes = []
     cam_config = cam_config or StereoCameraConfig()
     for seed in seeds:
@@ -271,30 +272,21 @@ def format_figures(f: dict) -> list[str]:
     return lines
 
 
-def parse_camera_px(text: str) -> tuple[int, int]:
-    """'320x240' -> (320, 240)."""
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"camera size must be WxH, e.g. 320x240, got {text!r}") from None
-    return width, height
-
-
 def add_bench_subcommand(bench_subparsers) -> None:
     """Registers ``detection`` under an existing ``sylvan bench`` subparsers object."""
     parser = bench_subparsers.add_parser(
         "detection", help="detector + catalogue check on never-trained worlds"
     )
-    parser.add_argument("--seeds", default="10000-10004", help="world seeds, 'A-B' or 'A,B,C'")
+    parser.add_argument(
+        "--seeds", type=parse_seed_range, default="10000-10004", help="world seeds, 'A-B' or 'A,B,C'"
+    )
     parser.add_argument("--views", type=int, default=40, help="views per world")
     parser.add_argument("--weights", type=Path, default=None)
     parser.add_argument("--crop-weights", type=Path, default=None, help="crop network (default: shipped)")
     parser.add_argument("--catalogue", type=Path, default=None)
     parser.add_argument("--method", choices=METHODS, default=None)
     parser.add_argument("--no-georeference", action="store_true")
-    parser.add_argument(
-        "--camera-px", type=parse_camera_px, default=None, help="render at WxH (default 640x480)"
-    )
+    parser.add_argument("--camera-px", type=parse_wxh, default=None, help="render at WxH (default 640x480)")
     parser.set_defaults(func=_main)
 
 
@@ -306,7 +298,7 @@ def add_subcommand(subparsers) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     figures = run(
-        parse_seed_range(args.seeds),
+        args.seeds,
         args.views,
         args.weights,
         args.catalogue,

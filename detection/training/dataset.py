@@ -417,16 +417,3 @@ def load_data_yaml(root: Path) -> dict:
     names = data["names"]
     data["names"] = [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
     return data
-
-
-def parse_seed_range(text: str) -> list[int]:
-    """``"A-B"`` (inclusive) or ``"A,B,C"`` -> list of seeds."""
-    try:
-        if "-" in text:
-            a, b = (int(t) for t in text.split("-", 1))
-            if b < a:
-                raise ValueError
-            return list(range(a, b + 1))
-        return [int(t) for t in text.split(",") if t.strip()]
-    except ValueError as error:
-        raise ValueError(f"seeds {text!r}: expected 'A-B' or 'A,B,C' with A <= B") from error

@@ -19,8 +19,9 @@ from collections.abc import Iterable
 
 import numpy as np
 
-from detection.runtime.model import Detections, SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
 from detection.runtime.novelty import METHODS, NoveltyChecker, auroc
+from detection.runtime.postprocess import Detections
 from detection.training.dataset import NOVEL_SPECIES, View
 
 SIZE_EDGES_PX = (0, 8, 12, 16, 24, 48)  # box long side buckets of the breakdown (the last is open)

@@ -1,12 +1,13 @@
 """Training the crop network (:mod:`detection.runtime.crops`) on crops cut from a rendered YOLO dataset (CPU).
 
 Mining (:func:`mine`): for every image of a split, at its own and at half resolution (as the flight's 320x240
-camera sees it, :func:`detection.training.train.half_resolution`), the labelled boxes are positives of their species;
-the shipped detector is run at a low objectness threshold (``miner_threshold``) and each of its boxes with IoU
-of at least ``positive_iou`` to a labelled box is a positive too (the detector's own localisation errors),
-each overlapping no labelled or don't-care box (IoU under ``background_iou``) is a ``background`` sample
-(trunks, canopy, rocks, terrain the detector fires on). Every sample is stored as a ``patch_px`` square of
-``PATCH_CONTEXT`` times the box's long side, wider than the crop, so training can jitter the box inside it.
+camera sees it, :func:`detection.training.training_set.half_resolution`), the labelled boxes are positives of
+their species; the shipped detector is run at a low objectness threshold (``miner_threshold``) and each of its
+boxes with IoU of at least ``positive_iou`` to a labelled box is a positive too (the detector's own
+localisation errors), each overlapping no labelled or don't-care box (IoU under ``background_iou``) is a
+``background`` sample (trunks, canopy, rocks, terrain the detector fires on). Every sample is stored as a
+``patch_px`` square of ``PATCH_CONTEXT`` times the box's long side, wider than the crop, so training can
+jitter the box inside it.
 
 Training (:func:`run`): class-balanced batches (``background_fraction`` of background), random box scale and
 shift, flip, HSV jitter, blur, grey occlusion; cross-entropy of the cosine classifier (with a CosFace margin)
@@ -41,10 +42,12 @@ from detection.runtime.crops import (
     save_crop_checkpoint,
     window_of,
 )
-from detection.runtime.model import PAD_VALUE, SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.preprocess import PAD_VALUE
 from detection.training.dataset import NOVEL_SPECIES, load_data_yaml
 from detection.training.evaluation import box_iou
-from detection.training.train import TrainingSet, giou, half_resolution, hsv_jitter
+from detection.training.train_detector import giou
+from detection.training.training_set import TrainingSet, half_resolution, hsv_jitter
 
 logger = logging.getLogger(__name__)
 
@@ -336,7 +339,9 @@ def train_shipped(
 def main() -> None:
     logging.basicConfig(level=logging.INFO)
     parser = argparse.ArgumentParser(prog="python -m detection.training.train_crops")
-    parser.add_argument("--data", type=Path, required=True, help="YOLO dataset (detection.training.dataset layout)")
+    parser.add_argument(
+        "--data", type=Path, required=True, help="YOLO dataset (detection.training.dataset layout)"
+    )
     parser.add_argument("--work", type=Path, required=True, help="mined crops and the checkpoint go here")
     parser.add_argument("--steps", type=int, default=CropTrainConfig().steps)
     parser.add_argument("--weights", type=Path, default=None, help="detector that mines (default shipped)")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from detection.runtime.model import default_weights_path
+from detection.runtime.checkpoints import default_weights_path
 from detection.training.dataset import RenderConfig, build_dataset
 
 TINY = RenderConfig(width_px=160, height_px=120, views_per_world=6, specimens_per_world=10)
@@ -22,9 +22,9 @@ def tiny_dataset(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def shipped_detector():
-    from detection.runtime.model import SpeciesDetector
+    from detection.runtime.detector import SpeciesDetector
 
     path = default_weights_path()
     if not path.is_file():
-        pytest.fail(f"shipped checkpoint {path} is missing (python -m detection.reproduce)")
+        pytest.fail(f"shipped checkpoint {path} is missing (python -m detection.training.reproduce)")
     return SpeciesDetector.load(path)

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from detection.runtime.checkpoints import CheckpointError
 from detection.runtime.crops import (
     CropEmbedder,
     CropNet,
@@ -13,7 +14,9 @@ from detection.runtime.crops import (
     load_crop_checkpoint,
     save_crop_checkpoint,
 )
-from detection.runtime.model import PAD_VALUE, CheckpointError, Detector, SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.network import Detector
+from detection.runtime.preprocess import PAD_VALUE
 from tests.detection.runtime.test_model import TINY as TINY_DETECTOR
 
 TINY = CropNetConfig(crop_px=16, widths=(4, 4, 8, 8), embedding_dim=4, class_names=("a", "b"))
@@ -185,7 +188,7 @@ def test_second_pass_looks_again_around_the_first_refinement():
 def test_inference_copy_gives_the_networks_outputs():
     """Batch norm folded, run in ONNX Runtime: the same outputs at any batch size; the trained module is left
     as it was."""
-    from detection.runtime.model import InferenceNet
+    from detection.runtime.inference import InferenceNet
 
     torch.manual_seed(0)
     for model, x in [

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from detection.runtime.model import SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
 
 
 def test_no_detection_gives_empty_arrays():

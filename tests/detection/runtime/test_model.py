@@ -4,18 +4,16 @@ import numpy as np
 import pytest
 import torch
 
-from detection.runtime.model import (
+from detection.runtime.checkpoints import (
     CheckpointError,
-    Detector,
-    DetectorConfig,
-    SpeciesDetector,
-    count_parameters,
     default_weights_path,
-    letterbox,
     load_checkpoint,
-    nms,
     save_checkpoint,
 )
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.network import Detector, DetectorConfig, count_parameters
+from detection.runtime.postprocess import nms
+from detection.runtime.preprocess import letterbox
 
 TINY = DetectorConfig(
     widths=(4, 8, 8, 8, 8),

@@ -3,8 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detection.runtime.model import Detections
 from detection.runtime.novelty import NoveltyChecker, auroc, calibrate_threshold, open_set_scores
+from detection.runtime.postprocess import Detections
 
 
 def dets(embeddings, logits=None) -> Detections:
@@ -56,7 +56,7 @@ def test_species_added_from_reference_images_is_recognised(shipped_detector, tmp
     import cv2
 
     from detection.runtime.catalogue import Catalogue, add_species_from_images
-    from detection.training.bench import default_catalogue_path
+    from detection.runtime.checkpoints import default_catalogue_path
     from detection.training.dataset import RenderConfig, ViewRenderer, world_config_for_split
     from detection.training.evaluation import match_known
     from sim.world import World

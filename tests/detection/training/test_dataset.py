@@ -14,11 +14,12 @@ from detection.training.dataset import (
     ViewRenderer,
     all_species_ids,
     look_at,
-    parse_seed_range,
     read_yolo_labels,
     split_for_seed,
     world_config_for_split,
 )
+from mapping.cli_args import parse_seed_range, parse_wxh
+from mapping.errors import ConfigError
 from sim.world import World
 
 
@@ -94,7 +95,7 @@ def test_bad_labels_and_seeds(tmp_path):
 
 
 def test_half_resolution_frame_is_what_a_camera_of_half_the_pixels_renders():
-    from detection.training.train import half_resolution
+    from detection.training.training_set import half_resolution
 
     full = RenderConfig()
     half = full.at_resolution(320, 240)
@@ -125,10 +126,6 @@ def test_camera_size_is_validated():
     assert RenderConfig().at_resolution(320, 240).min_pixels == 10
     with pytest.raises(ValueError):
         RenderConfig().at_resolution(8, 8)
-    from argparse import ArgumentTypeError
-
-    from detection.training.bench import parse_camera_px
-
-    assert parse_camera_px("320x240") == (320, 240)
-    with pytest.raises(ArgumentTypeError, match="WxH"):
-        parse_camera_px("320-240")
+    assert parse_wxh("320x240", "camera size") == (320, 240)
+    with pytest.raises(ConfigError, match="WxH"):
+        parse_wxh("320-240", "camera size")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detection.runtime.model import Detections
 from detection.runtime.novelty import NoveltyChecker
+from detection.runtime.postprocess import Detections
 from detection.training.dataset import View
 from detection.training.evaluation import SIZE_EDGES_PX, SpeciesAP, format_breakdown, score_views
 

@@ -3,8 +3,18 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from detection.runtime.model import Detector, DetectorConfig, grid_points, load_checkpoint, to_tensor
-from detection.training.train import TrainConfig, TrainingSet, assign, compute_loss, export, make_sample, run
+from detection.runtime.checkpoints import load_checkpoint
+from detection.runtime.network import Detector, DetectorConfig, grid_points
+from detection.runtime.preprocess import to_tensor
+from detection.training.train_detector import (
+    TrainConfig,
+    assign,
+    compute_loss,
+    export,
+    make_sample,
+    run,
+)
+from detection.training.training_set import TrainingSet
 
 TINY_MODEL = DetectorConfig(
     widths=(8, 8, 16, 16, 16), depths=(0, 0, 0, 0), neck_channels=16, embedding_dim=8, input_px=160

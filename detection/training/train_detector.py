@@ -14,8 +14,6 @@ uninterrupted run.
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import math
 import time
@@ -28,19 +26,11 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
-from detection.runtime.model import (
-    PAD_VALUE,
-    STRIDES,
-    Detector,
-    DetectorConfig,
-    decode_boxes,
-    grid_points,
-    letterbox,
-    load_checkpoint,
-    save_checkpoint,
-    to_tensor,
-)
-from detection.training.dataset import NOVEL_SPECIES, load_data_yaml, read_yolo_labels
+from detection.runtime.checkpoints import load_checkpoint, save_checkpoint
+from detection.runtime.network import STRIDES, Detector, DetectorConfig, decode_boxes, grid_points
+from detection.runtime.preprocess import PAD_VALUE, letterbox, to_tensor
+from detection.training.dataset import NOVEL_SPECIES, load_data_yaml
+from detection.training.training_set import TrainingSet, half_resolution, hsv_jitter
 
 logger = logging.getLogger(__name__)
 
@@ -65,67 +55,6 @@ class TrainConfig(BaseModel):
     checkpoint_every: int = Field(200, ge=1)
     threads: int = Field(2, ge=1)
     model: DetectorConfig = DetectorConfig()
-
-
-class TrainingSet:
-    """Image paths and labels of one split, with species mapped to the training classes."""
-
-    def __init__(self, root: Path, split: str, class_names: tuple[str, ...]) -> None:
-        data = load_data_yaml(root)
-        names = data["names"]
-        width, height = data.get("sylvan_image_size", [320, 240])
-        folder = Path(root) / "images" / split
-        self.paths = sorted(folder.glob("*.jpg")) + sorted(folder.glob("*.png"))
-        if not self.paths:
-            raise FileNotFoundError(f"no images in {folder}")
-        meta = {}
-        meta_path = Path(root) / "meta" / f"{split}.jsonl"
-        if meta_path.is_file():
-            for line in meta_path.read_text().splitlines():
-                row = json.loads(line)
-                meta[row["name"]] = row
-        self.seeds = sorted({int(row["seed"]) for row in meta.values() if "seed" in row})
-        index = {name: i for i, name in enumerate(class_names)}
-        self.boxes, self.classes, self.ignores = [], [], []
-        for path in self.paths:
-            label = Path(root) / "labels" / split / (path.stem + ".txt")
-            boxes, classes = read_yolo_labels(label, width, height, len(names))
-            mapped = np.array([index.get(names[k], -1) for k in classes], np.int64)
-            # Boxes of species not trained on (novel ones, should a file hold them) become don't-care regions.
-            ignore = [boxes[mapped < 0]]
-            ignore.append(
-                np.asarray(meta.get(path.stem, {}).get("ignore_xyxy", []), np.float32).reshape(-1, 4)
-            )
-            self.boxes.append(boxes[mapped >= 0])
-            self.classes.append(mapped[mapped >= 0])
-            self.ignores.append(np.concatenate(ignore))
-
-    def __len__(self) -> int:
-        return len(self.paths)
-
-    def image(self, i: int) -> np.ndarray:
-        image = cv2.imread(str(self.paths[i]), cv2.IMREAD_COLOR)
-        if image is None:
-            raise ValueError(f"cannot decode image {self.paths[i]}")
-        return image[:, :, ::-1]
-
-
-def hsv_jitter(image_rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    hsv = cv2.cvtColor(image_rgb, cv2.COLOR_RGB2HSV).astype(np.float32)
-    hsv[..., 0] = (hsv[..., 0] + rng.uniform(-6, 6)) % 180
-    hsv[..., 1] *= rng.uniform(0.6, 1.4)
-    hsv[..., 2] *= rng.uniform(0.6, 1.4)
-    return cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
-
-
-def half_resolution(image_rgb: np.ndarray, *boxes_xyxy: np.ndarray) -> tuple[np.ndarray, ...]:
-    """The frame as a camera of half the resolution renders it, and the boxes in its pixels.
-
-    Every other pixel, not an area average: a renderer (and a sensor without an optical low-pass filter)
-    samples points, so a 320x240 render is as aliased as every other pixel of a 640x480 one. The boxes are
-    halved, a quarter of a half-resolution pixel off the exact mapping of the sampled pixel centres.
-    """
-    return (np.ascontiguousarray(image_rgb[::2, ::2]), *(np.asarray(b, np.float32) / 2 for b in boxes_xyxy))
 
 
 def make_sample(data: TrainingSet, i: int, config: TrainConfig, rng: np.random.Generator):
@@ -384,93 +313,3 @@ def export(model: Detector, path: Path) -> Path:
         traced = torch.jit.trace(_Exported(model), torch.zeros(1, 3, size, size))
     traced.save(str(path))
     return path
-
-
-def add_subcommand(subparsers) -> None:
-    """Registers ``sylvan train`` (render a dataset first with ``--render-seeds``, or pass ``--data``)."""
-    parser = subparsers.add_parser("train", help="train the species detector from scratch")
-    parser.add_argument(
-        "--data", type=Path, required=True, help="YOLO dataset folder (detection.training.dataset layout)"
-    )
-    parser.add_argument("--out", type=Path, default=Path("runs/detector"))
-    parser.add_argument("--steps", type=int, default=TrainConfig().steps)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--resume", action="store_true")
-    parser.add_argument(
-        "--render-seeds",
-        default=None,
-        help="render this seed range into --data first (e.g. 0-49; test seeds are refused)",
-    )
-    parser.add_argument("--views-per-world", type=int, default=100)
-    parser.set_defaults(func=_main)
-
-
-def _main(args: argparse.Namespace) -> int:
-    if args.render_seeds:
-        from detection.training.dataset import RenderConfig, build_dataset, parse_seed_range, split_for_seed
-
-        seeds = parse_seed_range(args.render_seeds)
-        test = [s for s in seeds if split_for_seed(s) == "test"]
-        if test:
-            raise SystemExit(f"seeds {test[:5]}... are test worlds: never render them for training")
-        build_dataset(args.data, seeds, RenderConfig(views_per_world=args.views_per_world))
-    summary = run(args.data, args.out, TrainConfig(steps=args.steps, seed=args.seed), resume=args.resume)
-    print(summary["checkpoint"])
-    return 0
-
-
-def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int | None = None) -> Path:
-    """Rebuilds the shipped checkpoint and catalogue from nothing: ``python -m detection.training.train reproduce``.
-
-    Renders the dataset (training worlds 0-49 without the validation seeds, 100 views each; validation worlds,
-    40 views each), trains with the default :class:`TrainConfig` (seed 0), copies ``detector.pt`` into
-    ``detection/weights/``, mines crops with it and trains the crop network there (``crop_net.pt``,
-    :mod:`detection.training.train_crops`), and rebuilds ``catalogue.sqlite`` there (``detection.training.bench``).
-    """
-    from detection.runtime.model import SpeciesDetector, default_weights_path
-    from detection.training.bench import build_reference_catalogue
-    from detection.training.dataset import RenderConfig, build_dataset, split_for_seed
-    from detection.training.train_crops import train_shipped
-
-    work_dir = Path(work_dir)
-    weights_dir = Path(weights_dir) if weights_dir else default_weights_path().parent
-    data = work_dir / "data"
-    if not (data / "data.yaml").is_file():
-        seeds = range(50)
-        build_dataset(
-            data, [s for s in seeds if split_for_seed(s) == "val"], RenderConfig(views_per_world=40)
-        )
-        build_dataset(
-            data, [s for s in seeds if split_for_seed(s) == "train"], RenderConfig(views_per_world=100)
-        )
-    summary = run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=stop_after)
-    weights_dir.mkdir(parents=True, exist_ok=True)
-    target = weights_dir / "detector.pt"
-    model, ckpt = load_checkpoint(summary["checkpoint"])
-    extra = {k: ckpt[k] for k in ("train_config", "steps", "train_seeds") if k in ckpt}
-    extra.setdefault("steps", ckpt.get("step"))
-    extra.setdefault("train_seeds", TrainingSet(data, "train", model.config.class_names).seeds)
-    save_checkpoint(target, model, **extra)
-    crop_weights = train_shipped(data, work_dir / "crops", target, weights_dir / "crop_net.pt")
-    build_reference_catalogue(weights_dir / "catalogue.sqlite", SpeciesDetector.load(target, crop_weights))
-    return target
-
-
-if __name__ == "__main__":
-    logging.basicConfig(level=logging.INFO)
-    _parser = argparse.ArgumentParser(prog="python -m detection.training.train")
-    _sub = _parser.add_subparsers(dest="command", required=True)
-    add_subcommand(_sub)
-    _rep = _sub.add_parser("reproduce", help="rebuild detection/weights/ (dataset, training, catalogue)")
-    _rep.add_argument("--work", type=Path, default=Path("runs/reproduce"))
-    _rep.add_argument(
-        "--stop-after", type=int, default=None, help="stop training at this step (see weights/README)"
-    )
-    _rep.add_argument(
-        "--weights", type=Path, default=None, help="write the three files here (default: detection/weights/)"
-    )
-    _args = _parser.parse_args()
-    if _args.command == "reproduce":
-        print(reproduce(_args.work, _args.weights, stop_after=_args.stop_after))
-    else:
-        raise SystemExit(_args.func(_args))
