@@ -24,7 +24,8 @@ WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
 
 
 class CheckpointError(DetectionError):
-    """A checkpoint is not a Sylvan detector checkpoint, or is one of another model version."""
+    """A file is not a Sylvan checkpoint of the expected network, holds another model version, or holds
+    weights that do not fit its recorded config."""
 
 
 def weights_hash(model: nn.Module) -> str:

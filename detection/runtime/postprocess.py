@@ -1,4 +1,4 @@
-"""Post-processing of detector outputs: decoded boxes, OpenCV NMS, per-image :class:`Detections`."""
+"""Post-processing of detector outputs: decoded boxes, OpenCV NMS, per-image :class:`Detections`, box IoU."""
 
 from __future__ import annotations
 
@@ -31,6 +31,16 @@ class Detections:
 
     def __len__(self) -> int:
         return len(self.scores)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, M) IoU of xyxy boxes."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), 2)
+    area_a, area_b = np.prod(a[:, 2:] - a[:, :2], 1), np.prod(b[:, 2:] - b[:, :2], 1)
+    return inter / np.maximum(area_a[:, None] + area_b[None] - inter, 1e-9)
 
 
 def nms(

@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.novelty import NoveltyChecker
-from detection.runtime.postprocess import Detections
+from detection.runtime.postprocess import Detections, box_iou
 from detection.runtime.preprocess import check_image
 from detection.runtime.sighting import Sighting
 from mapping.calibration import StereoRig
@@ -366,8 +366,8 @@ class Spotter:
                 gate = max(self.config.gate_m, 3.0 * math.hypot(sigma, fix.sigma_m))
                 if distance < gate and distance < best_cost:
                     best, best_cost = track, distance
-            elif track.missed <= 1 and _iou(box, track.box_xyxy) > 0.3:
-                cost = 1.0 - _iou(box, track.box_xyxy)
+            elif track.missed <= 1 and (iou := float(box_iou(box, track.box_xyxy)[0, 0])) > 0.3:
+                cost = 1.0 - iou
                 if cost < best_cost:
                     best, best_cost = track, cost
         return best
@@ -460,10 +460,3 @@ class Spotter:
         except ValueError as error:
             logger.error("dropping track %d: %s", track.track_id, error)
             return None
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    lt, rb = np.maximum(a[:2], b[:2]), np.minimum(a[2:], b[2:])
-    inter = float(np.prod(np.clip(rb - lt, 0, None)))
-    union = float(np.prod(a[2:] - a[:2]) + np.prod(b[2:] - b[:2]) - inter)
-    return inter / union if union > 0 else 0.0

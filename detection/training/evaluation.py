@@ -21,20 +21,10 @@ import numpy as np
 
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.novelty import METHODS, NoveltyChecker, auroc
-from detection.runtime.postprocess import Detections
+from detection.runtime.postprocess import Detections, box_iou
 from detection.training.dataset import NOVEL_SPECIES, View
 
 SIZE_EDGES_PX = (0, 8, 12, 16, 24, 48)  # box long side buckets of the breakdown (the last is open)
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, M) IoU of xyxy boxes."""
-    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), 2)
-    area_a, area_b = np.prod(a[:, 2:] - a[:, :2], 1), np.prod(b[:, 2:] - b[:, :2], 1)
-    return inter / np.maximum(area_a[:, None] + area_b[None] - inter, 1e-9)
 
 
 def average_precision(scores: np.ndarray, is_tp: np.ndarray, num_gt: int) -> float:

@@ -43,9 +43,9 @@ from detection.runtime.crops import (
     window_of,
 )
 from detection.runtime.detector import SpeciesDetector
+from detection.runtime.postprocess import box_iou
 from detection.runtime.preprocess import PAD_VALUE
 from detection.training.dataset import NOVEL_SPECIES, load_data_yaml
-from detection.training.evaluation import box_iou
 from detection.training.train_detector import giou
 from detection.training.training_set import TrainingSet, half_resolution, hsv_jitter
 

@@ -15,7 +15,9 @@ from detection.runtime.crops import (
     save_crop_checkpoint,
 )
 from detection.runtime.detector import SpeciesDetector
+from detection.runtime.inference import InferenceNet
 from detection.runtime.network import Detector
+from detection.runtime.postprocess import box_iou
 from detection.runtime.preprocess import PAD_VALUE
 from tests.detection.runtime.test_model import TINY as TINY_DETECTOR
 
@@ -108,8 +110,6 @@ def test_shipped_crop_net_tells_specimens_from_background():
 
 
 def bench_iou(a: np.ndarray, b: np.ndarray) -> float:
-    from detection.training.evaluation import box_iou
-
     return float(box_iou(a, b)[0, 0])
 
 
@@ -136,7 +136,6 @@ def test_augmented_target_follows_the_object():
 
 def test_mined_crops_are_labelled(tiny_dataset):
     """Labelled boxes give patches of their species with the box as target; background has no target."""
-    from detection.training.evaluation import box_iou
     from detection.training.train_crops import CropTrainConfig, mine, patch_box, training_class_names
 
     names = training_class_names(tiny_dataset)
@@ -188,7 +187,6 @@ def test_second_pass_looks_again_around_the_first_refinement():
 def test_inference_copy_gives_the_networks_outputs():
     """Batch norm folded, run in ONNX Runtime: the same outputs at any batch size; the trained module is left
     as it was."""
-    from detection.runtime.inference import InferenceNet
 
     torch.manual_seed(0)
     for model, x in [

@@ -12,7 +12,7 @@ from detection.runtime.checkpoints import (
 )
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.network import Detector, DetectorConfig, count_parameters
-from detection.runtime.postprocess import nms
+from detection.runtime.postprocess import box_iou, nms
 from detection.runtime.preprocess import letterbox
 
 TINY = DetectorConfig(
@@ -92,7 +92,6 @@ def test_shipped_checkpoint_is_small_and_detects(shipped_detector):
     assert default_weights_path().stat().st_size <= 10 * 1024 * 1024
     assert count_parameters(shipped_detector.model) <= 2_000_000
     from detection.training.dataset import RenderConfig, ViewRenderer, world_config_for_split
-    from detection.training.evaluation import box_iou
     from sim.world import World
 
     hits = total = 0
