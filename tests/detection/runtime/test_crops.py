@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from detection.runtime.checkpoints import CheckpointError
 from detection.runtime.crops import (
     CropEmbedder,
     CropNet,
@@ -13,7 +14,11 @@ from detection.runtime.crops import (
     load_crop_checkpoint,
     save_crop_checkpoint,
 )
-from detection.runtime.model import PAD_VALUE, CheckpointError, Detector, SpeciesDetector
+from detection.runtime.detector import SpeciesDetector
+from detection.runtime.inference import InferenceNet
+from detection.runtime.network import Detector
+from detection.runtime.postprocess import box_iou
+from detection.runtime.preprocess import PAD_VALUE
 from tests.detection.runtime.test_model import TINY as TINY_DETECTOR
 
 TINY = CropNetConfig(crop_px=16, widths=(4, 4, 8, 8), embedding_dim=4, class_names=("a", "b"))
@@ -105,8 +110,6 @@ def test_shipped_crop_net_tells_specimens_from_background():
 
 
 def bench_iou(a: np.ndarray, b: np.ndarray) -> float:
-    from detection.training.evaluation import box_iou
-
     return float(box_iou(a, b)[0, 0])
 
 
@@ -133,7 +136,6 @@ def test_augmented_target_follows_the_object():
 
 def test_mined_crops_are_labelled(tiny_dataset):
     """Labelled boxes give patches of their species with the box as target; background has no target."""
-    from detection.training.evaluation import box_iou
     from detection.training.train_crops import CropTrainConfig, mine, patch_box, training_class_names
 
     names = training_class_names(tiny_dataset)
@@ -185,7 +187,6 @@ def test_second_pass_looks_again_around_the_first_refinement():
 def test_inference_copy_gives_the_networks_outputs():
     """Batch norm folded, run in ONNX Runtime: the same outputs at any batch size; the trained module is left
     as it was."""
-    from detection.runtime.model import InferenceNet
 
     torch.manual_seed(0)
     for model, x in [
