@@ -28,7 +28,7 @@ SPEEDUP = 10.0
 def _worst(vehicle, value, duration_s: float) -> float:
     worst, end = 0.0, time.monotonic() + duration_s
     while time.monotonic() < end:
-        worst = max(worst, value(vehicle.telemetry()))
+        worst = max(worst, value(vehicle.telemetry.snapshot()))
         time.sleep(0.02)
     return worst
 
@@ -37,28 +37,28 @@ def one_run(scenario) -> dict:
     listen = f"tcp:127.0.0.1:{free_port()}"
     config = AutopilotConfig(gcs_failsafe_timeout_s=2.0)
     with SimAutopilot(scenario, listen, config, speedup=SPEEDUP).start() as ap, Vehicle.connect(listen) as v:
-        v.set_mode("GUIDED")
-        v.arm()
-        v.takeoff(10.0)
-        v.wait_relative_altitude(10.0, 0.3, 30)
+        v.action.set_mode("GUIDED")
+        v.action.arm()
+        v.action.takeoff(10.0)
+        v.telemetry.wait_relative_altitude(10.0, 0.3, 30)
         time.sleep(0.3)
         height_error = _worst(v, lambda t: abs(t.relative_altitude_m - 10.0), 0.5)
         z = ap.logic.home_world_m[2] + 10.0
         corner_errors = []
         for east, north in [(10, 0), (10, 10), (0, 10), (0, 0)]:
             corner = np.array([east, north, z], float)
-            v.goto_enu(corner)
-            v.wait_position_enu(corner, 0.5, 30)
+            v.offboard.set_position_enu(corner)
+            v.telemetry.wait_position_enu(corner, 0.5, 30)
             time.sleep(0.2)
             corner_errors.append(
                 _worst(v, lambda t, c=corner: float(np.linalg.norm(t.position_enu_m - c)), 0.3)
             )
-        v.set_gcs_heartbeat(False)
+        v.connection.set_gcs_heartbeat(False)
         stopped = time.monotonic()
-        v.wait_mode("RTL", 10)
+        v.telemetry.wait_mode("RTL", 10)
         failsafe_s = time.monotonic() - stopped
         sim_start = ap.sim.t_s
-        v.wait_disarmed(90)
+        v.telemetry.wait_disarmed(90)
         return {
             "height_error_m": height_error,
             "corner_error_m": max(corner_errors),

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
+from mapping.errors import DataError
 from mapping.frames import (
     LocalTangentPlane,
     frd_to_flu,
@@ -40,7 +41,7 @@ logger = logging.getLogger(__name__)
 MIN_ACCURACY_M = 0.05  # GPA reports 0 when the receiver gives no accuracy; GpsFix needs a positive sigma
 
 
-class AutopilotLogError(ValueError):
+class AutopilotLogError(DataError):
     """The log cannot be read or lacks what was asked for; the message names the file."""
 
 
@@ -101,7 +102,7 @@ def _reference_state(msg) -> NavState:
     )
 
 
-def open_dataflash(path: Path | str, error: type[ValueError] = AutopilotLogError):
+def open_dataflash(path: Path | str, error: type[DataError] = AutopilotLogError):
     """Opens a DataFlash log with pymavlink.
 
     Raises:

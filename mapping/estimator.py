@@ -28,9 +28,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
 from mapping.calibration import StereoRig
-from mapping.datasets.euroc import ImuNoise
 from mapping.frames import LocalTangentPlane, make_transform
 from mapping.gps_fusion import GpsEkf, GpsFusionConfig, rotation_z
+from mapping.imu_preintegration import ImuNoise
 from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
 from mapping.smoother import SmootherConfig, VisualInertialSmoother
 

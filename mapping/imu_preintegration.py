@@ -5,8 +5,8 @@ chooses the conventions explicitly and guards the input:
 
 * Gravity: the world is z-up (Sylvan's local ENU, and EuRoC's Vicon frame), so the params come from
   ``MakeSharedU(g)``: gravity is ``[0, 0, -g]`` in the world.
-* Noise: EuRoC/Kalibr continuous-time densities (:class:`mapping.datasets.euroc.ImuNoise`); gtsam takes the
-  squared densities as continuous-time covariances and discretises with the actual ``dt`` itself.
+* Noise: EuRoC/Kalibr continuous-time densities (:class:`ImuNoise`); gtsam takes the squared densities as
+  continuous-time covariances and discretises with the actual ``dt`` itself.
 * Sample timing: a sample is held (zero-order hold) from its own time until the next sample's time, the way
   the simulator produces them (``sim/imu.py``) and the way a real IMU's sample-and-hold output is read.
 * Bad input is rejected and counted, never integrated: non-finite values, a timestamp equal to the previous
@@ -17,17 +17,39 @@ chooses the conventions explicitly and guards the input:
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import gtsam
 import numpy as np
 
-from mapping.datasets.euroc import ImuNoise
 from mapping.messages import ImuSample
 
 logger = logging.getLogger(__name__)
 
 GRAVITY_MPS2 = 9.81
+
+
+@dataclass(slots=True)
+class ImuNoise:
+    """IMU noise figures, continuous-time, as EuRoC's ``imu0/sensor.yaml`` and Kalibr give them.
+
+    Attributes:
+        gyroscope_noise_density: rad/s/sqrt(Hz).
+        gyroscope_random_walk: rad/s^2/sqrt(Hz).
+        accelerometer_noise_density: m/s^2/sqrt(Hz).
+        accelerometer_random_walk: m/s^3/sqrt(Hz).
+        rate_hz: sample rate, Hz.
+    """
+
+    gyroscope_noise_density: float
+    gyroscope_random_walk: float
+    accelerometer_noise_density: float
+    accelerometer_random_walk: float
+    rate_hz: float
+
+    def as_dict(self) -> dict[str, float]:
+        """The figures under their EuRoC key names (and ``rate_hz``)."""
+        return asdict(self)
 
 #: EuRoC MAV (ADIS16448) figures, the simulator's defaults too.
 EUROC_IMU_NOISE = ImuNoise(

@@ -34,9 +34,14 @@ from gtsam.symbol_shorthand import B, V, X
 from pydantic import BaseModel, ConfigDict, Field
 
 from mapping.calibration import StereoRig
-from mapping.datasets.euroc import ImuNoise
 from mapping.frames import invert_transform
-from mapping.imu_preintegration import GRAVITY_MPS2, ImuPreintegrator, make_bias, make_combined_params
+from mapping.imu_preintegration import (
+    GRAVITY_MPS2,
+    ImuNoise,
+    ImuPreintegrator,
+    make_bias,
+    make_combined_params,
+)
 from mapping.messages import ImuSample, NavState, NavStatus
 
 logger = logging.getLogger(__name__)

@@ -58,7 +58,7 @@ MODULE_COMMANDS = {
     "calibrate": ("mapping.stereo_calibration", "stereo calibration from leftNN/rightNN chessboard pairs"),
     "station": ("mission.station.cli", "run the base station (link receiver + review web page)"),
     "link-send": ("mission.link.cli", "send the drone's sightings outbox to a base station"),
-    "sim": ("sim.autopilot.server", "the simulated vehicle over MAVLink (serve, sitl-json)"),
+    "sim": ("sim.autopilot.cli", "the simulated vehicle over MAVLink (serve, sitl-json)"),
     "train": ("detection.training.train", "train the species detector"),
     "catalogue": ("detection.runtime.catalogue", "manage the species catalogue (add, list, remove, import)"),
     "bench": ("detection.training.bench", "benchmarks (detection)"),

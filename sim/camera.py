@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.frames import R_FLU_OPTICAL, make_transform
 from sim.render_worker import RightImageWorker
-from sim.world import World
+from sim.world import World, WorldConfig
 
 logger = logging.getLogger(__name__)
 
@@ -109,6 +109,7 @@ class StereoCamera:
         self._worker = None
         if config.parallel_right_image:
             self._worker = RightImageWorker(
+                RightImageRenderer,
                 world.config.model_dump_json(),
                 world.seed,
                 config.model_dump_json(exclude={"parallel_right_image"}),
@@ -184,6 +185,27 @@ class StereoCamera:
         if self._worker is not None:
             self._worker.close()
             self._worker = None
+
+
+class RightImageRenderer:
+    """The right camera of a copy of a world, for :class:`sim.render_worker.RightImageWorker`'s child.
+
+    Args:
+        world_config_json, seed: the world to build (the same as the parent's: ``World.build`` is
+            deterministic).
+        camera_config_json: the camera (without ``parallel_right_image``).
+    """
+
+    def __init__(self, world_config_json: str, seed: int, camera_config_json: str) -> None:
+        self.world = World.build(WorldConfig.model_validate_json(world_config_json), seed)
+        self.camera = StereoCamera(StereoCameraConfig.model_validate_json(camera_config_json), self.world)
+
+    def render(self, T_world_body: np.ndarray) -> np.ndarray:
+        """The right image from the body pose: RGB uint8 HxWx3."""
+        return self.camera.render_right(T_world_body)
+
+    def close(self) -> None:
+        self.world.close()
 
 
 def boxes_from_segmentation(

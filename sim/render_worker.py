@@ -1,15 +1,21 @@
-"""Renders the right camera in a child process that holds its own copy of the world.
+"""Renders images in a child process that holds its own renderer (used for the right camera of a pair).
 
 TinyRenderer is a single-threaded software rasteriser, and it is most of the simulator's cost. With a second
 core, rendering cam1 in a child process while the parent renders cam0 nearly halves the time of a stereo
-pair. The child builds the same world from the same config and seed (``World.build`` is deterministic), so
-its images are identical to what the parent would render. Objects added to the parent's world after it was
-built (test markers) are not in the copy.
+pair. The child opens its renderer itself (:class:`sim.camera.RightImageRenderer` builds the same world
+from the same config and seed, ``World.build`` being deterministic), so its images are identical to what
+the parent would render. Objects added to the parent's world after it was built (test markers) are not in
+the copy.
+
+Protocol on the pipe: the child sends ``"ready"`` once its renderer is open, then answers each body pose
+(4x4) with an image; ``None`` ends it.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 
@@ -17,35 +23,43 @@ START_TIMEOUT_S = 120.0
 RENDER_TIMEOUT_S = 30.0
 
 
-def _serve(conn, world_config_json: str, seed: int, camera_config_json: str) -> None:
-    from sim.camera import StereoCamera, StereoCameraConfig
-    from sim.world import World, WorldConfig
+class PoseRenderer(Protocol):
+    """What the child renders with: an image per body pose, and a close."""
 
-    world = World.build(WorldConfig.model_validate_json(world_config_json), seed)
-    camera = StereoCamera(StereoCameraConfig.model_validate_json(camera_config_json), world)
+    def render(self, T_world_body: np.ndarray) -> np.ndarray: ...
+
+    def close(self) -> None: ...
+
+
+def _serve(conn, open_renderer: Callable[..., PoseRenderer], args: tuple) -> None:
+    renderer = open_renderer(*args)
     conn.send("ready")
     try:
         while (T_world_body := conn.recv()) is not None:
-            conn.send(camera.render_right(T_world_body))
+            conn.send(renderer.render(T_world_body))
     except EOFError:  # the parent went away
         pass
     finally:
-        world.close()
+        renderer.close()
 
 
 class RightImageWorker:
-    """A child process answering body poses with right-camera images.
+    """A child process answering body poses with the images of a renderer it opens.
 
     Args:
-        world_config_json, seed, camera_config_json: what the child needs to rebuild the world and camera.
+        open_renderer: builds the child's :class:`PoseRenderer` from ``args``; module-level (the child is
+            spawned, so it is passed by name).
+        *args: what ``open_renderer`` needs (picklable).
+
+    Raises:
+        TimeoutError: the child did not start within ``START_TIMEOUT_S``.
+        RuntimeError: the child died or sent something else than its greeting.
     """
 
-    def __init__(self, world_config_json: str, seed: int, camera_config_json: str) -> None:
+    def __init__(self, open_renderer: Callable[..., PoseRenderer], *args) -> None:
         context = mp.get_context("spawn")  # never fork a process that holds a pybullet client
         self._conn, child_conn = context.Pipe()
-        self._process = context.Process(
-            target=_serve, args=(child_conn, world_config_json, seed, camera_config_json), daemon=True
-        )
+        self._process = context.Process(target=_serve, args=(child_conn, open_renderer, args), daemon=True)
         self._process.start()
         child_conn.close()
         if self._receive(START_TIMEOUT_S, "start") != "ready":

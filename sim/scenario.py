@@ -1,8 +1,9 @@
 """Scenario files: one YAML that says which world, vehicle and sensors a simulation uses.
 
 A scenario has the sections ``world``, ``camera``, ``vehicle``, ``controller``, ``imu`` and ``gps`` (each
-optional: defaults live in the section's pydantic model) and a ``seed``. Loading validates everything and
-raises :class:`ScenarioError` naming the file and the dotted field path of the first bad values.
+optional: defaults live in the section's pydantic model) and a ``seed``. Loading goes through
+:mod:`mapping.config`: it validates everything and raises :class:`ScenarioError` with one line per bad
+value, ``FILE:LINE: field a.b.c: message (got value)``.
 """
 
 from __future__ import annotations
@@ -10,8 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import pydantic
-import yaml
 
+from mapping.config import read_yaml, validate
+from mapping.errors import ConfigError
 from sim.camera import StereoCameraConfig
 from sim.controller import ControllerConfig
 from sim.gps import GpsConfig
@@ -22,7 +24,7 @@ from sim.world import WorldConfig
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file is missing, is not YAML, or holds invalid values (the message says which)."""
 
 
@@ -45,24 +47,20 @@ def default_scenario_path() -> Path:
     return SCENARIO_DIR / "default.yaml"
 
 
-def format_validation_error(source: str, error: pydantic.ValidationError) -> str:
-    """One line per bad field: ``source: field a.b.c: message (got value)``."""
-    lines = []
-    for item in error.errors():
-        field = ".".join(str(part) for part in item["loc"]) or "(top level)"
-        got = f" (got {item['input']!r})" if "input" in item and not isinstance(item["input"], dict) else ""
-        lines.append(f"{source}: field {field}: {item['msg']}{got}")
-    return "\n".join(lines)
+def scenario_from_dict(
+    data: dict, source: str = "scenario", lines: dict[tuple, int] | None = None
+) -> Scenario:
+    """Validates a parsed scenario mapping.
 
+    Args:
+        data: the parsed mapping.
+        source: the file (or a name) the errors name.
+        lines: key path -> line in ``source`` (from :func:`mapping.config.read_yaml`), for the errors.
 
-def scenario_from_dict(data: dict, source: str = "scenario") -> Scenario:
-    """Validates a parsed scenario mapping; errors name ``source`` and the field."""
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
-    try:
-        return Scenario.model_validate(data)
-    except pydantic.ValidationError as error:
-        raise ScenarioError(format_validation_error(source, error)) from None
+    Raises:
+        ScenarioError: the top is not a mapping, or fields are invalid (one line each).
+    """
+    return validate(Scenario, data, source, lines, error=ScenarioError)
 
 
 def load_scenario(path: str | Path | None = None, seed: int | None = None) -> Scenario:
@@ -76,13 +74,8 @@ def load_scenario(path: str | Path | None = None, seed: int | None = None) -> Sc
         ScenarioError: the file is missing, unreadable, not YAML, or a field is invalid.
     """
     path = Path(path) if path is not None else default_scenario_path()
-    if not path.is_file():
-        raise ScenarioError(f"scenario file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as error:
-        raise ScenarioError(f"{path}: not valid YAML: {error}") from None
-    scenario = scenario_from_dict(data if data is not None else {}, str(path))
+    data, lines = read_yaml(path, error=ScenarioError)
+    scenario = scenario_from_dict(data, str(path), lines)
     if seed is not None:
         scenario = scenario.model_copy(update={"seed": int(seed)})
     return scenario

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from mapping.errors import SimulationError
 from mapping.frames import (
     enu_to_ned,
     flu_to_frd,
@@ -53,7 +54,7 @@ PACKET_16 = struct.Struct("<HHI16H")
 PACKET_32 = struct.Struct("<HHI32H")
 
 
-class SitlJsonError(ValueError):
+class SitlJsonError(SimulationError):
     """A servo packet that is not ArduPilot's (size, magic, frame rate), or a port that cannot be used."""
 
 

@@ -1,8 +1,9 @@
 """Dataset readers and writers (EuRoC, KITTI, TUM)."""
 
-from mapping.datasets.base import Dataset, DatasetFormatError, open_dataset
-from mapping.datasets.euroc import EurocDataset, EurocWriter, ImuNoise
+from mapping.datasets.base import Dataset, DatasetFormatError
+from mapping.datasets.euroc import EurocDataset, EurocWriter
 from mapping.datasets.kitti import KittiOdometry
+from mapping.datasets.layout import open_dataset
 from mapping.datasets.tum import TumTrajectory, read_tum, read_tum_states, write_tum
 
 __all__ = [
@@ -10,7 +11,6 @@ __all__ = [
     "DatasetFormatError",
     "EurocDataset",
     "EurocWriter",
-    "ImuNoise",
     "KittiOdometry",
     "TumTrajectory",
     "open_dataset",

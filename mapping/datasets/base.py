@@ -1,4 +1,4 @@
-"""The common interface of recorded datasets, strict text-file parsing helpers, and layout detection.
+"""The common interface of recorded datasets and strict text-file parsing helpers for their readers.
 
 Every reader exposes the same :class:`Dataset` interface so that the estimator, the mapper and the CLI's
 ``replay`` do not care whether the messages come from EuRoC, KITTI or a Sylvan simulator recording.
@@ -23,13 +23,19 @@ import numpy as np
 import yaml
 
 from mapping.calibration import StereoRig
+from mapping.errors import DataError
 from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame, merge_by_time
 
 logger = logging.getLogger(__name__)
 
 
-class DatasetFormatError(ValueError):
-    """A dataset file is missing or malformed. The message names the file and, where known, the line."""
+class DatasetFormatError(DataError):
+    """A dataset file is missing or malformed. The message names the file and, where known, the line.
+
+    Attributes:
+        path: the file (or folder).
+        line: the 1-based line, where known.
+    """
 
     def __init__(self, path: Path | str, message: str, line: int | None = None) -> None:
         self.path = Path(path)
@@ -248,32 +254,3 @@ def sensor_yaml_text(sensor_type: str, comment: str, T_BS: np.ndarray, extra: li
         *extra,
     ]
     return "\n".join(lines) + "\n"
-
-
-# ---------------------------------------------------------------------------------------- layout detection
-def open_dataset(path: Path | str, **kwargs) -> Dataset:
-    """Opens a dataset folder, detecting its layout.
-
-    * EuRoC (and Sylvan recordings): the folder holds ``mav0/``, or is ``mav0`` itself.
-    * KITTI odometry: the folder holds ``calib.txt`` and an image folder (``image_0``/``image_l``).
-
-    Args:
-        path: the dataset folder.
-        **kwargs: passed to the reader (e.g. ``ground_truth_tum=`` for EuRoC, ``rate_hz=`` for KITTI).
-
-    Raises:
-        DatasetFormatError: naming the path when it is missing or no known layout matches.
-    """
-    from mapping.datasets.euroc import EurocDataset
-    from mapping.datasets.kitti import KittiOdometry
-
-    path = Path(path)
-    if not path.is_dir():
-        raise DatasetFormatError(path, "dataset folder is missing")
-    if (path / "mav0").is_dir() or path.name == "mav0":
-        return EurocDataset(path, **kwargs)
-    if (path / "calib.txt").is_file() and any((path / name).is_dir() for name in KittiOdometry.LEFT_FOLDERS):
-        return KittiOdometry(path, **kwargs)
-    raise DatasetFormatError(
-        path, "unknown dataset layout: expected mav0/ (EuRoC) or calib.txt with image_0/ or image_l/ (KITTI)"
-    )

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TextIO
 
@@ -48,6 +47,7 @@ from mapping.datasets.base import (
 )
 from mapping.datasets.tum import read_tum_states
 from mapping.frames import invert_transform, pose_from_transform, transform_from_pose
+from mapping.imu_preintegration import ImuNoise
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
 
 logger = logging.getLogger(__name__)
@@ -75,36 +75,18 @@ NOISE_KEYS = (
 )
 
 
-@dataclass(slots=True)
-class ImuNoise:
-    """IMU noise figures as in EuRoC's ``imu0/sensor.yaml``.
+def read_imu_noise(values: dict, path: Path | str = "<dict>") -> ImuNoise:
+    """The IMU noise figures of a mapping with the EuRoC ``imu0/sensor.yaml`` keys (and ``rate_hz``).
 
-    Attributes:
-        gyroscope_noise_density: rad/s/sqrt(Hz).
-        gyroscope_random_walk: rad/s^2/sqrt(Hz).
-        accelerometer_noise_density: m/s^2/sqrt(Hz).
-        accelerometer_random_walk: m/s^3/sqrt(Hz).
-        rate_hz: sample rate, Hz.
+    Raises:
+        DatasetFormatError: naming ``path`` and the missing or bad key.
     """
-
-    gyroscope_noise_density: float
-    gyroscope_random_walk: float
-    accelerometer_noise_density: float
-    accelerometer_random_walk: float
-    rate_hz: float
-
-    @classmethod
-    def from_dict(cls, values: dict, path: Path | str = "<dict>") -> ImuNoise:
-        """Builds from a mapping with the EuRoC keys, naming the missing or bad key in the error."""
-        numbers = {}
-        for key in (*NOISE_KEYS, "rate_hz"):
-            if key not in values:
-                raise DatasetFormatError(path, f"missing key {key!r}")
-            numbers[key] = yaml_float(values[key], path, key)
-        return cls(**numbers)
-
-    def as_dict(self) -> dict[str, float]:
-        return asdict(self)
+    numbers = {}
+    for key in (*NOISE_KEYS, "rate_hz"):
+        if key not in values:
+            raise DatasetFormatError(path, f"missing key {key!r}")
+        numbers[key] = yaml_float(values[key], path, key)
+    return ImuNoise(**numbers)
 
 
 def read_camera_yaml(path: Path) -> tuple[PinholeCamera, float]:
@@ -186,7 +168,7 @@ class EurocDataset(Dataset):
             if "T_BS" in config:
                 self.T_body_imu = read_T_BS(config, imu_yaml)
             if all(key in config for key in NOISE_KEYS):
-                self.imu_noise = ImuNoise.from_dict(config, imu_yaml)
+                self.imu_noise = read_imu_noise(config, imu_yaml)
         gps_yaml = self.root / "gps0" / "sensor.yaml"
         self.gps_info: dict | None = load_yaml(gps_yaml) if gps_yaml.is_file() else None
         self._imu: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -414,7 +396,7 @@ class EurocWriter:
                 (self.root / name / "data").mkdir(exist_ok=True)
         extra = []
         if imu_noise is not None:
-            noise = imu_noise if isinstance(imu_noise, ImuNoise) else ImuNoise.from_dict(imu_noise)
+            noise = imu_noise if isinstance(imu_noise, ImuNoise) else read_imu_noise(imu_noise)
             extra = [f"{key}: {format_float(value)}" for key, value in noise.as_dict().items()]
         self._open("imu0", IMU_HEADER, sensor_yaml_text("imu", f"{comment} IMU", np.eye(4), extra))
         if gps:

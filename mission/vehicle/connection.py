@@ -1,6 +1,13 @@
-"""The ground-station end of a MAVLink link: opening it by URL, a receiver thread, heartbeats out, errors.
+"""The ground-station end of a MAVLink connection to one vehicle, and the vehicle errors.
 
-Every byte goes through pymavlink's ``mavutil`` (MAVLink 2, ArduPilot dialect). URLs are mavutil's:
+:func:`open_link` opens a URL, a :class:`mission.vehicle.mavlink_io.Link` runs it, and
+:class:`Connection` keeps what one vehicle (one system id) says: its identity, its latest message of each
+type, subscriptions that miss nothing, its STATUSTEXT lines, and COMMAND_LONG with retries until the ack.
+Every wait has a deadline and ends early, with :class:`VehicleLinkError`, when the vehicle's heartbeat is
+lost. The capabilities of :class:`mission.vehicle.vehicle.Vehicle` (telemetry, action, offboard, mission,
+RC) all talk through one :class:`Connection`.
+
+Every byte goes through pymavlink's ``mavutil`` (:mod:`mission.vehicle.mavlink_io`). URLs are mavutil's:
 
 * ``udpin:HOST:PORT`` / ``udp:HOST:PORT``: listen (the vehicle sends to us, as SITL ``--out`` or a radio
   bridge), ``udpout:HOST:PORT``: send to a vehicle that listens;
@@ -13,27 +20,18 @@ from __future__ import annotations
 import errno
 import logging
 import os
-import select
+import queue
 import threading
 import time
-from collections import Counter
+from collections import deque
 from collections.abc import Callable
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from mapping.errors import VehicleError
+from mission.vehicle.mavlink_io import Link, mavlink, mavutil
 
-if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # imported earlier without MAVLINK20: switch to MAVLink 2
-    os.environ["MAVLINK20"] = "1"
-    mavutil.set_dialect("ardupilotmega")
-mavlink = mavutil.mavlink
 log = logging.getLogger(__name__)
 
 NETWORK_SCHEMES = ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:")
-RECEIVE_POLL_S = 0.05
-
-
-class VehicleError(RuntimeError):
-    """Something went wrong talking to the vehicle (base class)."""
 
 
 class VehicleLinkError(VehicleError):
@@ -47,16 +45,21 @@ class VehicleTimeoutError(VehicleError, TimeoutError):
 class CommandRejectedError(VehicleError):
     """The vehicle answered a command with something other than MAV_RESULT_ACCEPTED.
 
+    As MAVSDK's ``ActionError(result, "arm()")``, the error carries the result and what was refused.
+
     Attributes:
-        command: the MAV_CMD name.
-        result: the MAV_RESULT name.
+        origin: the command refused (the MAV_CMD name, or the mission step such as ``"mission upload"``).
+        result: the MAV_RESULT (or MAV_MISSION_RESULT) name.
+        result_code: its number, when the vehicle sent one.
         reasons: STATUSTEXT lines the vehicle gave with the refusal (e.g. ArduPilot's ``PreArm:`` texts).
     """
 
-    def __init__(self, command: str, result: str, reasons: list[str] | None = None) -> None:
-        self.command, self.result, self.reasons = command, result, list(reasons or [])
+    def __init__(
+        self, command: str, result: str, reasons: list[str] | None = None, result_code: int | None = None
+    ) -> None:
+        self.result, self.result_code, self.reasons = result, result_code, list(reasons or [])
         detail = f": {'; '.join(self.reasons)}" if self.reasons else ""
-        super().__init__(f"{command} refused by the vehicle ({result}){detail}")
+        super().__init__(f"refused by the vehicle ({result}){detail}", origin=command)
 
 
 class ArmingError(CommandRejectedError):
@@ -114,99 +117,272 @@ def open_link(url: str, source_system: int = 255, source_component: int = 190, b
     return conn
 
 
-class Link:
-    """A receiver thread that hands every parsed message to a callback, plus a 1 Hz GCS heartbeat.
+class Connection:
+    """One vehicle's end of a running :class:`Link`: its identity, latest messages, waits and commands.
+
+    Messages from other system ids, GCS heartbeats and messages addressed to another ground station are
+    dropped. Build with :meth:`open`.
 
     Args:
-        conn: a mavutil connection (see :func:`open_link`).
-        on_message: called on the receiver thread for every message that parsed (not BAD_DATA).
-        heartbeat_rate_hz: GCS heartbeat rate (0 disables).
+        conn: an open mavutil connection (see :func:`open_link`).
+        target_system: the vehicle's system id; None takes the first autopilot heartbeat's.
+        target_component: the vehicle's component id (replaced by the heartbeat's when ``target_system``
+            is None).
+        heartbeat_timeout_s: vehicle heartbeat silence, wall seconds, after which the link counts as lost.
     """
 
-    def __init__(self, conn, on_message: Callable, heartbeat_rate_hz: float = 1.0) -> None:
-        self.conn = conn
-        self.on_message = on_message
-        self.heartbeat_rate_hz = heartbeat_rate_hz
-        self.heartbeat_enabled = heartbeat_rate_hz > 0.0
-        self.counters: Counter[str] = Counter()
-        # pymavlink connections are not thread-safe: a udpin connection adds peers to a set while
-        # receiving and iterates that set while sending. Every read and write of ``conn`` holds this
-        # lock; the receiver waits for data with select() outside it, so senders never wait on it.
-        self._io_lock = threading.Lock()
-        self._stop = threading.Event()
-        self._threads = [
-            threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
-            threading.Thread(target=self._heartbeat_loop, name="mavlink-hb", daemon=True),
-        ]
-        for thread in self._threads:
-            thread.start()
+    def __init__(
+        self, conn, target_system: int | None, target_component: int, heartbeat_timeout_s: float
+    ) -> None:
+        self.target_system = target_system
+        self.target_component = target_component
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.ignored_other_system = 0
+        self._cond = threading.Condition()
+        self._latest: dict[str, object] = {}
+        self._received_wall_s: dict[str, float] = {}
+        self._acks: dict[int, list] = {}
+        self._statustexts: deque[tuple[float, int, str]] = deque(maxlen=200)
+        self._subscribers: list[tuple[frozenset[str], queue.Queue]] = []
+        self._source_system = conn.mav.srcSystem
+        self.link = Link(conn, self._on_message)
 
-    def send(self, name: str, **fields) -> None:
-        """Sends one message by name (``"COMMAND_LONG"``, ...) with its fields; thread-safe."""
-        with self._io_lock:
-            getattr(self.conn.mav, name.lower() + "_send")(**fields)
+    @classmethod
+    def open(
+        cls,
+        url: str,
+        timeout_s: float = 10.0,
+        target_system: int | None = None,
+        source_system: int = 255,
+        source_component: int = 190,
+        heartbeat_timeout_s: float = 3.0,
+        signing_key: bytes | None = None,
+        baud: int = 57600,
+    ) -> Connection:
+        """Opens ``url`` and waits for a vehicle heartbeat (of ``target_system`` when given).
 
-    def write_raw(self, data: bytes) -> None:
-        """Writes bytes as they are (tests use it to put garbage on the link)."""
-        with self._io_lock:
-            self.conn.write(data)
+        Args:
+            url: a mavutil URL (see the module docstring).
+            timeout_s: wall seconds for the link to open and the first heartbeat to arrive.
+            target_system: the vehicle's system id (None: the first autopilot heard).
+            source_system, source_component: our own MAVLink identity.
+            heartbeat_timeout_s: see the class.
+            signing_key: 32-byte MAVLink 2 signing key; outgoing messages are then signed.
+            baud: serial baud rate.
 
-    def close(self, timeout_s: float = 2.0) -> None:
-        self._stop.set()
-        for thread in self._threads:
-            if thread is not threading.current_thread():
-                thread.join(timeout_s)
-        self.conn.close()
-
-    def _receive_one(self):
-        """Waits up to RECEIVE_POLL_S for data, then parses under the I/O lock; None when nothing came."""
-        fd = getattr(self.conn, "fd", None)
-        if fd is None:  # no selectable descriptor (e.g. some serial ports): pymavlink's own timed wait
-            with self._io_lock:
-                return self.conn.recv_match(blocking=True, timeout=RECEIVE_POLL_S)
-        select.select([fd], [], [], RECEIVE_POLL_S)
-        with self._io_lock:
-            # Parse what has arrived, and what an earlier read left buffered, without blocking.
-            return self.conn.recv_match(blocking=False)
-
-    def _receive_loop(self) -> None:
-        while not self._stop.is_set():
+        Raises:
+            VehicleLinkError: the URL cannot be opened (port in use, refused, no such device).
+            VehicleTimeoutError: no vehicle heartbeat within ``timeout_s``.
+            ValueError: ``signing_key`` is not 32 bytes.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:  # a TCP vehicle that is still starting refuses: retry until the deadline
             try:
-                msg = self._receive_one()
-            except (mavlink.MAVError, ValueError, IndexError, TypeError, OSError) as error:
-                self.counters["bad_data"] += 1
-                log.debug("bad data on the link: %s", error)
-                if self._stop.is_set():
-                    return
-                time.sleep(0.01)
-                continue
-            if msg is None:
-                continue
-            if msg.get_type() in ("BAD_DATA", "UNKNOWN"):
-                self.counters["bad_data"] += 1
-                continue
-            self.counters["received"] += 1
-            try:
-                self.on_message(msg)
-            except Exception:  # a bad message must not kill the receiver
-                log.exception("error handling %s", msg.get_type())
+                conn = open_link(url, source_system, source_component, baud)
+                break
+            except VehicleLinkError as error:
+                if "refused" not in str(error).lower() or time.monotonic() + 0.5 > deadline:
+                    raise
+                time.sleep(0.5)
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                conn.close()
+                raise ValueError(f"signing_key must be 32 bytes, got {len(signing_key)}")
+            conn.setup_signing(bytes(signing_key), sign_outgoing=True, allow_unsigned_callback=None)
+        connection = cls(conn, target_system, 1, heartbeat_timeout_s)
+        try:
+            connection.wait(
+                lambda: "HEARTBEAT" in connection._latest,
+                max(deadline - time.monotonic(), 0.1),
+                f"HEARTBEAT from a vehicle on {url}",
+            )
+        except VehicleError:
+            connection.close()
+            raise
+        return connection
 
-    def _heartbeat_loop(self) -> None:
-        period = 1.0 / self.heartbeat_rate_hz if self.heartbeat_rate_hz > 0 else 1.0
-        while not self._stop.is_set():
-            if not self.heartbeat_enabled:
-                self._stop.wait(period)
-                continue
+    def close(self) -> None:
+        self.link.close()
+
+    # ------------------------------------------------------------------------------------- receive
+    def _on_message(self, msg) -> None:
+        kind = msg.get_type()
+        source = msg.get_srcSystem()
+        if self.target_system is None:
+            if (
+                kind != "HEARTBEAT"
+                or msg.type == mavlink.MAV_TYPE_GCS
+                or msg.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+            ):
+                return
+            self.target_system, self.target_component = source, msg.get_srcComponent()
+        if source != self.target_system:
+            self.ignored_other_system += 1
+            return
+        if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS:
+            return  # another ground station borrowing the system id
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self._source_system):
+            return  # addressed to another ground station
+        now = time.monotonic()
+        with self._cond:
+            if kind == "COMMAND_ACK":
+                entry = self._acks.setdefault(msg.command, [None, 0])
+                entry[0], entry[1] = msg.result, entry[1] + 1
+            elif kind == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+                self._statustexts.append((now, msg.severity, text.rstrip("\x00")))
+                log.info("vehicle: %s", text)
+            for kinds, subscriber in self._subscribers:
+                if kind in kinds:
+                    try:
+                        subscriber.put_nowait(msg)
+                    except queue.Full:
+                        self.link.counters["subscriber_overflow"] += 1
+            self._latest[kind] = msg
+            self._received_wall_s[kind] = now
+            self._cond.notify_all()
+
+    def wait(self, predicate: Callable[[], object], timeout_s: float, what: str):
+        """Waits until ``predicate()`` is truthy and returns its value.
+
+        The predicate runs under the connection's lock, so it sees a consistent set of latest messages
+        (it may call :meth:`message`).
+
+        Raises:
+            VehicleTimeoutError: not within ``timeout_s`` wall seconds; the message names ``what``.
+            VehicleLinkError: the vehicle's heartbeat was lost while waiting.
+        """
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                value = predicate()
+                if value:
+                    return value
+                now = time.monotonic()
+                if now >= deadline:
+                    who = f"system {self.target_system}" if self.target_system is not None else "the vehicle"
+                    raise VehicleTimeoutError(f"no {what} from {who} within {timeout_s:.1f} s")
+                age = self.heartbeat_age_s
+                if age is not None and age > self.heartbeat_timeout_s:
+                    raise VehicleLinkError(
+                        f"heartbeat of system {self.target_system} lost ({age:.1f} s silent) "
+                        f"while waiting for {what}"
+                    )
+                self._cond.wait(min(0.1, deadline - now))
+
+    def subscribe(self, *kinds: str, maxsize: int = 100_000) -> queue.Queue:
+        """A queue that receives every message of these types from the vehicle, in arrival order.
+
+        Unlike :meth:`message`, which keeps only the latest, nothing is skipped (a VIO needs every
+        HIGHRES_IMU). A full queue drops new messages and counts them in ``link.counters``.
+        """
+        subscriber: queue.Queue = queue.Queue(maxsize)
+        with self._cond:
+            self._subscribers.append((frozenset(kinds), subscriber))
+        return subscriber
+
+    def message(self, name: str):
+        """The latest message of that type from the vehicle, or None."""
+        with self._cond:
+            return self._latest.get(name)
+
+    def wait_message(self, name: str, timeout_s: float = 3.0, newer_than_s: float | None = None):
+        """Waits for a message of type ``name`` received after wall time ``newer_than_s`` (default: now)."""
+        since = time.monotonic() if newer_than_s is None else newer_than_s
+        self.wait(lambda: self._received_wall_s.get(name, -1.0) > since, timeout_s, name)
+        return self.message(name)
+
+    def statustexts(self, since_s: float = 0.0) -> list[str]:
+        """STATUSTEXT lines received after wall time ``since_s`` (time.monotonic)."""
+        with self._cond:
+            return [text for t, _, text in self._statustexts if t >= since_s]
+
+    # ---------------------------------------------------------------------------------- link state
+    @property
+    def heartbeat_age_s(self) -> float | None:
+        """Wall seconds since the vehicle's last heartbeat (None before the first)."""
+        t = self._received_wall_s.get("HEARTBEAT")
+        return None if t is None else time.monotonic() - t
+
+    @property
+    def link_ok(self) -> bool:
+        """The vehicle's heartbeat arrived within ``heartbeat_timeout_s``."""
+        age = self.heartbeat_age_s
+        return age is not None and age <= self.heartbeat_timeout_s
+
+    def set_gcs_heartbeat(self, enabled: bool) -> None:
+        """Starts or stops our GCS heartbeat (stopping it exercises the vehicle's GCS failsafe)."""
+        self.link.heartbeat_enabled = enabled
+
+    # -------------------------------------------------------------------------------------- send
+    def send_to_vehicle(self, name: str, **fields) -> None:
+        """Sends one message addressed to the vehicle (its target system and component filled in)."""
+        self.link.send(
+            name, target_system=self.target_system, target_component=self.target_component, **fields
+        )
+
+    def command_long(
+        self, command: int, params: list[float] | tuple = (), timeout_s: float = 1.0, retries: int = 3
+    ) -> int:
+        """Sends COMMAND_LONG until its COMMAND_ACK arrives (``retries`` tries, ``confirmation`` counting up).
+
+        Args:
+            command: the MAV_CMD.
+            params: up to 7 parameters (the rest are 0).
+            timeout_s: wall seconds each try waits for the ack.
+            retries: tries before giving up.
+
+        Returns:
+            the MAV_RESULT value of the ack.
+
+        Raises:
+            VehicleTimeoutError: no ack after all tries (``origin``: the MAV_CMD name).
+        """
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        with self._cond:
+            seen = self._acks.get(command, [None, 0])[1]
+
+        def answered():
+            entry = self._acks.get(command)
+            return entry is not None and entry[1] > seen and entry[0] != mavlink.MAV_RESULT_IN_PROGRESS
+
+        for attempt in range(max(1, retries)):
+            self.send_to_vehicle(
+                "COMMAND_LONG",
+                command=command,
+                confirmation=attempt,
+                param1=p[0],
+                param2=p[1],
+                param3=p[2],
+                param4=p[3],
+                param5=p[4],
+                param6=p[5],
+                param7=p[6],
+            )
             try:
-                self.send(
-                    "HEARTBEAT",
-                    type=mavlink.MAV_TYPE_GCS,
-                    autopilot=mavlink.MAV_AUTOPILOT_INVALID,
-                    base_mode=0,
-                    custom_mode=0,
-                    system_status=mavlink.MAV_STATE_ACTIVE,
-                )
-            except OSError as error:
-                self.counters["send_errors"] += 1
-                log.debug("heartbeat not sent: %s", error)
-            self._stop.wait(period)
+                self.wait(answered, timeout_s, f"COMMAND_ACK for {command_name(command)}")
+                with self._cond:
+                    return self._acks[command][0]
+            except VehicleTimeoutError:
+                log.debug("%s: no ack (try %d of %d)", command_name(command), attempt + 1, retries)
+        raise VehicleTimeoutError(
+            f"no COMMAND_ACK for {command_name(command)} from system {self.target_system} "
+            f"after {retries} tries of {timeout_s:.1f} s",
+            origin=command_name(command),
+        )
+
+    def command_ok(self, command: int, params=(), timeout_s: float = 1.0, retries: int = 3) -> None:
+        """:meth:`command_long` that must be accepted.
+
+        Raises:
+            CommandRejectedError: any other MAV_RESULT, with the STATUSTEXT lines that came with it.
+            VehicleTimeoutError: no ack after all tries.
+        """
+        since = time.monotonic()
+        result = self.command_long(command, params, timeout_s, retries)
+        if result != mavlink.MAV_RESULT_ACCEPTED:
+            time.sleep(0.1)  # STATUSTEXT explaining a refusal may trail the ack
+            raise CommandRejectedError(
+                command_name(command), result_name(result), self.statustexts(since), result_code=result
+            )

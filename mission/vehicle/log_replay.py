@@ -19,9 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from mapping.autopilot_logs import AutopilotLogError, FlightLog, open_dataflash, read_dataflash
+from mapping.errors import DataError
 from mapping.frames import rotation_from_rpy, rotation_ned_frd_to_enu_flu
 from mapping.messages import Message, merge_by_time
-from mission.vehicle.connection import mavutil
+from mission.vehicle.mavlink_io import mavutil
 from mission.vehicle.mission_transfer import MissionItem
 
 log = logging.getLogger(__name__)
@@ -29,7 +30,7 @@ log = logging.getLogger(__name__)
 TELEMETRY_TYPES = ["ATT", "POS", "MODE", "ARM", "BAT", "RCIN", "RCOU", "CMD", "MSG"]
 
 
-class LogReplayError(ValueError):
+class LogReplayError(DataError):
     """The log cannot be read or holds no telemetry; the message names the file."""
 
 

@@ -1,4 +1,4 @@
-"""Mission items and the MAVLink mission transfer (MISSION_ITEM_INT protocol) for the Vehicle.
+"""Mission items and the MAVLink mission transfer (MISSION_ITEM_INT protocol), MAVSDK's mission plugin.
 
 Upload: MISSION_COUNT -> the vehicle requests each item (MISSION_REQUEST_INT, or the older MISSION_REQUEST)
 -> MISSION_ITEM_INT -> MISSION_ACK. Download: MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT per
@@ -14,11 +14,19 @@ import queue
 import time
 from dataclasses import dataclass
 
-from mission.vehicle.connection import CommandRejectedError, VehicleTimeoutError, mavlink
+from mission.vehicle.connection import CommandRejectedError, Connection, VehicleTimeoutError
+from mission.vehicle.mavlink_io import mavlink
 
 log = logging.getLogger(__name__)
 
 RETRIES = 3
+MISSION_MESSAGES = (  # what the vehicle sends in a transfer (MISSION_CURRENT etc. are telemetry)
+    "MISSION_REQUEST_INT",
+    "MISSION_REQUEST",
+    "MISSION_ACK",
+    "MISSION_COUNT",
+    "MISSION_ITEM_INT",
+)
 
 
 @dataclass(frozen=True)
@@ -114,16 +122,20 @@ class MissionItem:
 
 
 class MissionTransfer:
-    """Runs mission transfers over a :class:`mission.vehicle.vehicle.Vehicle`'s link (one at a time)."""
+    """Runs mission transfers with the vehicle on ``connection`` (one at a time).
 
-    def __init__(self, vehicle) -> None:
-        self.vehicle = vehicle
+    The mission protocol's messages from the vehicle are queued from construction on, so none is missed
+    between a request and the wait for its answer.
+    """
+
+    def __init__(self, connection: Connection) -> None:
+        self.connection = connection
+        self._queue = connection.subscribe(*MISSION_MESSAGES)
 
     def _drain(self) -> None:
-        q = self.vehicle._mission_queue
         while True:
             try:
-                q.get_nowait()
+                self._queue.get_nowait()
             except queue.Empty:
                 return
 
@@ -134,18 +146,28 @@ class MissionTransfer:
             if remaining <= 0:
                 return None
             try:
-                msg = self.vehicle._mission_queue.get(timeout=remaining)
+                msg = self._queue.get(timeout=remaining)
             except queue.Empty:
                 return None
             if msg.get_type() in kinds and getattr(msg, "mission_type", 0) == 0:
                 return msg
 
     def _send(self, name: str, **fields) -> None:
-        v = self.vehicle
-        v.link.send(name, target_system=v.target_system, target_component=v.target_component, **fields)
+        self.connection.send_to_vehicle(name, **fields)
 
-    def upload(self, items: list[MissionItem], timeout_s: float) -> None:
-        v = self.vehicle
+    def upload(self, items: list[MissionItem], timeout_s: float = 2.0) -> None:
+        """Uploads ``items`` (home is added as item 0, ArduPilot's convention) with MISSION_ITEM_INT.
+
+        Args:
+            items: the mission, without home.
+            timeout_s: wall seconds each step waits for the vehicle's answer (each step is tried 3 times).
+
+        Raises:
+            VehicleTimeoutError: the vehicle stopped answering; the message names the step.
+            CommandRejectedError: the vehicle refused the mission (MAV_MISSION_RESULT) or asked for an
+                item that does not exist.
+        """
+        v = self.connection
         all_items = [MissionItem(mavlink.MAV_CMD_NAV_WAYPOINT, frame=mavlink.MAV_FRAME_GLOBAL_INT)] + list(
             items
         )
@@ -169,7 +191,9 @@ class MissionTransfer:
             if msg.get_type() == "MISSION_ACK":
                 if msg.type != mavlink.MAV_MISSION_ACCEPTED:
                     raise CommandRejectedError(
-                        "mission upload", mavlink.enums["MAV_MISSION_RESULT"][msg.type].name
+                        "mission upload",
+                        mavlink.enums["MAV_MISSION_RESULT"][msg.type].name,
+                        result_code=msg.type,
                     )
                 log.info("uploaded %d mission items", len(items))
                 return
@@ -182,8 +206,13 @@ class MissionTransfer:
             last_sent = ("MISSION_ITEM_INT", fields)
             self._send(*last_sent[:1], **fields)
 
-    def download(self, timeout_s: float) -> list[MissionItem]:
-        v = self.vehicle
+    def download(self, timeout_s: float = 2.0) -> list[MissionItem]:
+        """Downloads the mission (without ArduPilot's home item 0).
+
+        Raises:
+            VehicleTimeoutError: the vehicle stopped answering; the message names the step.
+        """
+        v = self.connection
         self._drain()
         count_msg = None
         for _ in range(RETRIES):
@@ -210,8 +239,13 @@ class MissionTransfer:
         self._send("MISSION_ACK", type=mavlink.MAV_MISSION_ACCEPTED, mission_type=0)
         return items[1:]
 
-    def clear(self, timeout_s: float) -> None:
-        v = self.vehicle
+    def clear(self, timeout_s: float = 2.0) -> None:
+        """Clears the vehicle's mission (MISSION_CLEAR_ALL).
+
+        Raises:
+            VehicleTimeoutError, CommandRejectedError: no MISSION_ACK after 3 tries, or a refusal.
+        """
+        v = self.connection
         self._drain()
         for _ in range(RETRIES):
             self._send("MISSION_CLEAR_ALL", mission_type=0)
@@ -219,7 +253,9 @@ class MissionTransfer:
             if ack is not None:
                 if ack.type != mavlink.MAV_MISSION_ACCEPTED:
                     raise CommandRejectedError(
-                        "MISSION_CLEAR_ALL", mavlink.enums["MAV_MISSION_RESULT"][ack.type].name
+                        "MISSION_CLEAR_ALL",
+                        mavlink.enums["MAV_MISSION_RESULT"][ack.type].name,
+                        result_code=ack.type,
                     )
                 return
         raise VehicleTimeoutError(f"no MISSION_ACK for MISSION_CLEAR_ALL from system {v.target_system}")

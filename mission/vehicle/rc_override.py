@@ -9,7 +9,8 @@ switching to LAND. Here they keep that behaviour and add what made them unsafe t
   RC_OVERRIDE_TIME, 3 s by default, so a single message is not enough), and on leaving its ``with`` block,
   normally or by an exception, releases every channel (RC_CHANNELS_OVERRIDE 0 on ch1-8, UINT16_MAX - 1 on
   ch9-18), several times because the link may drop one.
-* Every loop has a deadline and raises :class:`mission.vehicle.vehicle.VehicleTimeoutError` naming what it waited for.
+* Every loop has a deadline and raises :class:`mission.vehicle.connection.VehicleTimeoutError` naming
+  what it waited for.
 * The altitude-hold thread stops on :meth:`AltitudeHold.stop` (and on the context manager's exit).
 
 Note on the seed's +-5 PWM moves: ArduCopter's stick deadzone (RCx_DZ, 20 PWM on ch1/2/4) and the
@@ -27,7 +28,9 @@ import time
 
 import numpy as np
 
-from mission.vehicle.vehicle import Vehicle, VehicleError, VehicleTimeoutError
+from mapping.errors import VehicleError
+from mission.vehicle.connection import VehicleTimeoutError
+from mission.vehicle.vehicle import Vehicle
 
 log = logging.getLogger(__name__)
 
@@ -76,7 +79,7 @@ class RcOverride:
         with self._lock:
             self._channels.update(update)
             snapshot = dict(self._channels)
-        self.vehicle.rc_override(snapshot)
+        self.vehicle.rc.override(snapshot)
 
     def get(self, channel: int) -> int:
         with self._lock:
@@ -92,7 +95,7 @@ class RcOverride:
             self._channels.clear()
         for _ in range(self.release_repeats):
             try:
-                self.vehicle.release_rc()
+                self.vehicle.rc.release()
             except OSError as error:  # the link may be gone; nothing more we can do but say so
                 log.error("could not release RC overrides: %s", error)
             time.sleep(0.02)
@@ -103,13 +106,13 @@ class RcOverride:
                 snapshot = dict(self._channels)
             if snapshot:
                 try:
-                    self.vehicle.rc_override(snapshot)
+                    self.vehicle.rc.override(snapshot)
                 except OSError as error:
                     log.warning("RC override not sent: %s", error)
 
 
 def _relative_altitude_m(vehicle: Vehicle) -> float:
-    telemetry = vehicle.telemetry()
+    telemetry = vehicle.telemetry.snapshot()
     if telemetry.relative_altitude_m is None:
         raise VehicleTimeoutError("no GLOBAL_POSITION_INT from the vehicle: altitude unknown")
     return telemetry.relative_altitude_m
@@ -129,9 +132,9 @@ def rc_takeoff(
     Returns:
         the height above home when the ramp stopped, m.
     """
-    vehicle.set_mode("ALT_HOLD")
+    vehicle.action.set_mode("ALT_HOLD")
     rc.set(roll=CENTRE_PWM, pitch=CENTRE_PWM, yaw=CENTRE_PWM, throttle=CENTRE_PWM)
-    vehicle.arm()
+    vehicle.action.arm()
     throttle = CENTRE_PWM
     deadline = time.monotonic() + timeout_s
     while (altitude := _relative_altitude_m(vehicle)) < TAKEOFF_FRACTION * target_altitude_m:
@@ -235,9 +238,9 @@ def rc_land(
         throttle = max(throttle - step_pwm, min_throttle_pwm)
         rc.set(throttle=throttle)
         time.sleep(step_period_s)
-    vehicle.set_mode("LAND")
+    vehicle.action.land()
     rc.release()
-    vehicle.wait_disarmed(max(deadline - time.monotonic(), 5.0))
+    vehicle.telemetry.wait_disarmed(max(deadline - time.monotonic(), 5.0))
 
 
 # ------------------------------------------------------------------------------------ GUIDED equivalents
@@ -245,18 +248,18 @@ def guided_takeoff(
     vehicle: Vehicle, altitude_m: float, tolerance_m: float = 0.3, timeout_s: float = 60.0
 ) -> float:
     """GUIDED, arm, MAV_CMD_NAV_TAKEOFF, wait until within ``tolerance_m`` of the height above home."""
-    vehicle.set_mode("GUIDED")
-    vehicle.arm()
-    vehicle.takeoff(altitude_m)
-    return vehicle.wait_relative_altitude(altitude_m, tolerance_m, timeout_s)
+    vehicle.action.set_mode("GUIDED")
+    vehicle.action.arm()
+    vehicle.action.takeoff(altitude_m)
+    return vehicle.telemetry.wait_relative_altitude(altitude_m, tolerance_m, timeout_s)
 
 
 def guided_hold(vehicle: Vehicle) -> np.ndarray:
     """Holds the current position (a position target where the vehicle is); returns it (ENU, m)."""
-    position = vehicle.telemetry().position_enu_m
+    position = vehicle.telemetry.snapshot().position_enu_m
     if position is None:
         raise VehicleTimeoutError("no LOCAL_POSITION_NED from the vehicle: position unknown")
-    vehicle.goto_enu(position)
+    vehicle.offboard.set_position_enu(position)
     return position
 
 
@@ -264,15 +267,15 @@ def guided_move(
     vehicle: Vehicle, offset_enu_m, tolerance_m: float = 0.5, timeout_s: float = 60.0
 ) -> np.ndarray:
     """Flies ``offset_enu_m`` (world ENU, m) from the current position; returns the position reached."""
-    start = vehicle.telemetry().position_enu_m
+    start = vehicle.telemetry.snapshot().position_enu_m
     if start is None:
         raise VehicleTimeoutError("no LOCAL_POSITION_NED from the vehicle: position unknown")
     target = start + np.asarray(offset_enu_m, dtype=float)
-    vehicle.goto_enu(target)
-    return vehicle.wait_position_enu(target, tolerance_m, timeout_s)
+    vehicle.offboard.set_position_enu(target)
+    return vehicle.telemetry.wait_position_enu(target, tolerance_m, timeout_s)
 
 
 def guided_land(vehicle: Vehicle, timeout_s: float = 120.0) -> None:
     """LAND mode, then wait until the vehicle disarms on the ground."""
-    vehicle.set_mode("LAND")
-    vehicle.wait_disarmed(timeout_s)
+    vehicle.action.land()
+    vehicle.telemetry.wait_disarmed(timeout_s)

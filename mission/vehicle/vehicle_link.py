@@ -32,7 +32,8 @@ from collections import Counter
 import numpy as np
 
 from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame
-from mission.vehicle.connection import VehicleTimeoutError, mavlink
+from mission.vehicle.connection import VehicleTimeoutError
+from mission.vehicle.mavlink_io import mavlink
 from mission.vehicle.sensors import gps_fix_from_raw, imu_from_highres
 from mission.vehicle.vehicle import Vehicle
 from sim.camera_stream import CameraStreamClient
@@ -69,7 +70,7 @@ class MavlinkVehicleLink:
         self.counters: Counter[str] = Counter()
         self.max_imu_gap_ns = 0
         self.truth: dict = {}
-        self._sensors = vehicle.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
+        self._sensors = vehicle.connection.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
         self._pending: list[Message] = []
         self._last_imu_ns: int | None = None
         self._last_gps_ns: int | None = None
@@ -180,7 +181,9 @@ class MavlinkVehicleLink:
         """GUIDED velocity (world ENU) + yaw target; nothing before take-off or after landing began."""
         if not self._guided:
             return
-        self.vehicle.set_velocity_enu(setpoint.velocity_world_mps, setpoint.yaw_rate_radps, setpoint.yaw_rad)
+        self.vehicle.offboard.set_velocity_enu(
+            setpoint.velocity_world_mps, setpoint.yaw_rate_radps, setpoint.yaw_rad
+        )
         self.counters["setpoints"] += 1
 
     def begin_takeoff(self, altitude_m: float) -> None:
@@ -189,16 +192,16 @@ class MavlinkVehicleLink:
         Raises:
             CommandRejectedError, ArmingError, VehicleTimeoutError: the vehicle refused or did not answer.
         """
-        self.vehicle.set_mode("GUIDED")
-        self.vehicle.arm()
-        self.vehicle.takeoff(altitude_m)
+        self.vehicle.action.set_mode("GUIDED")
+        self.vehicle.action.arm()
+        self.vehicle.action.takeoff(altitude_m)
         self._guided = True
         log.info("take-off to %.1f m above home", altitude_m)
 
     def begin_landing(self) -> None:
         """LAND mode: the autopilot descends, lands and disarms."""
         self._guided = False
-        self.vehicle.set_mode("LAND")
+        self.vehicle.action.land()
         log.info("landing (LAND mode)")
 
     def end_flight(self) -> None:
@@ -214,19 +217,21 @@ class MavlinkVehicleLink:
         """The latest frame's time (before the first frame: the latest IMU sample's, else 0)."""
         if self._frame_ns is not None:
             return self._frame_ns
-        imu = self.vehicle.imu_sample()
+        imu = self.vehicle.telemetry.imu_sample()
         return 0 if imu is None else imu.t_ns
 
     def link_ok(self) -> bool:
-        return self.vehicle.link_ok
+        return self.vehicle.connection.link_ok
 
     def landed(self) -> bool:
-        ext = self.vehicle.message("EXTENDED_SYS_STATE")
+        ext = self.vehicle.connection.message("EXTENDED_SYS_STATE")
         on_ground = ext is not None and ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-        return on_ground or not self.vehicle.armed
+        return on_ground or not self.vehicle.telemetry.armed
 
     def crashed(self) -> bool:
-        return any(text.startswith("Crash") for text in self.vehicle.statustexts(self._since_wall_s))
+        return any(
+            text.startswith("Crash") for text in self.vehicle.connection.statustexts(self._since_wall_s)
+        )
 
     # --------------------------------------------------------------------------- truth (report only)
     def truth_state(self) -> NavState | None:

@@ -13,6 +13,8 @@ import socket
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
+from mapping.cli_args import parse_address  # noqa: E402
+from mapping.errors import ConfigError, SimulationError  # noqa: E402
 from sim.autopilot.modes import AutopilotConfig  # noqa: E402
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # someone imported pymavlink before us without MAVLINK20
@@ -21,25 +23,29 @@ if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # someone imported pymavlink
 mavlink = mavutil.mavlink
 
 
-
-class AutopilotError(RuntimeError):
+class AutopilotError(SimulationError):
     """The simulated autopilot cannot start (bad listen URL, port in use, bad configuration)."""
+
+
+LISTEN_DEVICES = {"tcp": "tcpin", "tcpin": "tcpin", "udp": "udpin", "udpin": "udpin", "udpout": "udpout"}
 
 
 def mavutil_listen_url(listen: str) -> str:
     """Maps a Sylvan/SITL listen URL to the mavutil device that listens there.
 
     Raises:
-        AutopilotError: unknown scheme or malformed host:port.
+        AutopilotError: unknown scheme, malformed host:port, or port 0 (a vehicle's port is fixed).
     """
-    scheme, _, rest = listen.partition(":")
-    host, _, port = rest.rpartition(":")
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+    scheme = listen.partition(":")[0]
+    try:  # the shape first, whatever the scheme, so that the error says what is wrong
+        _, host, port = parse_address(listen, (scheme,), "tcp:127.0.0.1:5760")
+    except ConfigError:
+        port = 0
+    if port == 0:
         raise AutopilotError(f"listen URL {listen!r}: expected SCHEME:HOST:PORT, e.g. tcp:127.0.0.1:5760")
-    mapping = {"tcp": "tcpin", "tcpin": "tcpin", "udp": "udpin", "udpin": "udpin", "udpout": "udpout"}
-    if scheme not in mapping:
+    if scheme not in LISTEN_DEVICES:
         raise AutopilotError(f"listen URL {listen!r}: scheme must be one of tcp, udp, udpin, udpout")
-    return f"{mapping[scheme]}:{host}:{port}"
+    return f"{LISTEN_DEVICES[scheme]}:{host}:{port}"
 
 
 def _check_udp_port_free(host: str, port: int, listen: str) -> None:

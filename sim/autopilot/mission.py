@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapping.frames import ned_to_enu
+from sim.autopilot.modes import CopterMode
 from sim.controller import PositionSetpoint
 
 log = logging.getLogger(__name__)
@@ -270,8 +271,6 @@ class MissionStore:
 
     def update(self, logic):
         """The AUTO setpoint for this period (advances through the items)."""
-        from sim.autopilot.modes import CopterMode
-
         while self.current_seq < len(self.items):
             item = self.items[self.current_seq]
             if item.command == MAV_CMD_NAV_TAKEOFF:

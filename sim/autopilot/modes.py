@@ -3,7 +3,8 @@
 :class:`CopterLogic` owns what an ArduCopter vehicle decides by itself: the flight mode, arming and its
 pre-arm checks, home, the guided targets, RC overrides, the failsafes and the landing detector. Every
 IMU period the simulated autopilot calls :meth:`CopterLogic.update`, which turns the mode and its inputs into
-a setpoint of :mod:`sim.controller` (world ENU, body FLU). MAVLink and NED/FRD live in :mod:`sim.autopilot.server`.
+a setpoint of :mod:`sim.controller` (world ENU, body FLU). MAVLink and NED/FRD live in
+:mod:`sim.autopilot.server`.
 
 Behaviour (the subset of ArduCopter 4.x that Sylvan needs; parameter names in brackets):
 

@@ -11,7 +11,7 @@ import pytest
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.datasets import open_dataset
 from mapping.datasets.base import DatasetFormatError
-from mapping.datasets.euroc import EurocDataset, EurocWriter, ImuNoise
+from mapping.datasets.euroc import EurocDataset, EurocWriter, read_imu_noise
 from mapping.frames import R_FLU_OPTICAL, invert_transform, make_transform, rotation_from_rpy
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
 
@@ -193,7 +193,7 @@ def test_open_dataset_rejects_unknown_layout(tmp_path):
 
 def test_imu_noise_names_missing_key():
     with pytest.raises(DatasetFormatError, match="gyroscope_random_walk"):
-        ImuNoise.from_dict({"gyroscope_noise_density": 1.0})
+        read_imu_noise({"gyroscope_noise_density": 1.0})
 
 
 # ------------------------------------------------------------------------------------------- real data

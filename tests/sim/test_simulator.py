@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapping.datasets.base import open_dataset
+from mapping.datasets.layout import open_dataset
 from mapping.messages import GpsFix, ImuSample, StereoFrame
 from sim.controller import PositionSetpoint, VelocitySetpoint
 from sim.recorder import Recorder
@@ -134,7 +134,7 @@ def test_malformed_scenarios_name_the_field(tmp_path):
         load_scenario(tmp_path / "missing.yaml")
     bad_yaml = tmp_path / "bad.yaml"
     bad_yaml.write_text("world: [unclosed\n")
-    with pytest.raises(ScenarioError, match="bad.yaml: not valid YAML"):
+    with pytest.raises(ScenarioError, match=r"bad\.yaml:2: not valid YAML"):
         load_scenario(bad_yaml)
 
 

@@ -72,7 +72,7 @@ def test_rc_takeoff_hold_move_land_ends_on_the_ground_released(pair):
         with AltitudeHold(v, rc, target_m, tolerance_m=0.3):
             end = time.monotonic() + 10.0 / SPEEDUP  # 10 simulated seconds
             while time.monotonic() < end:
-                heights.append(v.telemetry().relative_altitude_m)
+                heights.append(v.telemetry.snapshot().relative_altitude_m)
                 time.sleep(0.02)
             for channel in (1, 2, 4):
                 for delta in (5, -5):
@@ -80,9 +80,9 @@ def test_rc_takeoff_hold_move_land_ends_on_the_ground_released(pair):
                     assert _eventually(lambda ch=channel: ap.logic.active_overrides().get(ch) == 1500)
         assert max(abs(h - target_m) for h in heights[len(heights) // 2 :]) < 0.5, heights
         rc_land(v, rc, timeout_s=60)
-    assert not v.armed and ap.sim.landed and not ap.sim.collisions
+    assert not v.telemetry.armed and ap.sim.landed and not ap.sim.collisions
     assert _wait_released(ap) == {}
-    assert v.wait_message("RC_CHANNELS").chan3_raw == 1500  # the idle transmitter again
+    assert v.connection.wait_message("RC_CHANNELS").chan3_raw == 1500  # the idle transmitter again
 
 
 def test_channels_are_released_when_a_routine_fails(pair):
@@ -97,18 +97,18 @@ def test_channels_are_released_when_a_routine_fails(pair):
 
 def test_override_conventions_ignore_release_and_expiry(pair):
     ap, v = pair
-    v.rc_override({1: 1600, 2: 1400, 10: 1700})
+    v.rc.override({1: 1600, 2: 1400, 10: 1700})
     assert _eventually(lambda: ap.logic.active_overrides() == {1: 1600, 2: 1400, 10: 1700})
-    v.rc_override({2: None})  # release ch2; UINT16_MAX on the others leaves them alone
+    v.rc.override({2: None})  # release ch2; UINT16_MAX on the others leaves them alone
     assert _eventually(lambda: ap.logic.active_overrides() == {1: 1600, 10: 1700})
-    v.rc_override({10: None})  # ch9-18 release with UINT16_MAX - 1
+    v.rc.override({10: None})  # ch9-18 release with UINT16_MAX - 1
     assert _eventually(lambda: ap.logic.active_overrides() == {1: 1600})
     time.sleep(1.2)  # nothing re-sent for longer than RC_OVERRIDE_TIME: the override expires
     assert ap.logic.active_overrides() == {}
     with pytest.raises(ValueError, match="outside 800-2200"):
-        v.rc_override({3: 3000})
+        v.rc.override({3: 3000})
     with pytest.raises(ValueError, match="1-18"):
-        v.rc_override({19: 1500})
+        v.rc.override({19: 1500})
 
 
 def test_altitude_hold_corrections_are_small_and_signed():
@@ -128,4 +128,4 @@ def test_guided_equivalents(pair):
     reached = guided_move(v, [3.0, 2.0, 0.0], tolerance_m=0.3, timeout_s=20)
     assert np.linalg.norm(reached - (held + [3.0, 2.0, 0.0])) <= 0.3
     guided_land(v, timeout_s=60)
-    assert not v.armed and ap.sim.landed and not ap.sim.collisions
+    assert not v.telemetry.armed and ap.sim.landed and not ap.sim.collisions

@@ -1,4 +1,4 @@
-"""mission.vehicle.vehicle.Vehicle: connection errors, missions, other system ids, link loss (sim autopilot)."""
+"""Vehicle against the sim autopilot: connection errors, missions, other system ids, link loss."""
 
 from __future__ import annotations
 
@@ -9,9 +9,12 @@ import time
 import numpy as np
 import pytest
 
-from mission.vehicle.vehicle import MissionItem, Vehicle, VehicleLinkError, VehicleTimeoutError
+from mission.vehicle.connection import VehicleLinkError, VehicleTimeoutError
+from mission.vehicle.mavlink_io import mavlink, mavutil
+from mission.vehicle.mission_transfer import MissionItem
+from mission.vehicle.vehicle import Vehicle
 from sim.autopilot.modes import AutopilotConfig
-from sim.autopilot.server import SimAutopilot, mavlink, mavutil
+from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 
 pytestmark = pytest.mark.sim
@@ -80,11 +83,13 @@ def test_commands_time_out_with_the_command_name_when_nobody_acks():
             start = time.monotonic()
             with pytest.raises(
                 VehicleTimeoutError, match="COMMAND_ACK for MAV_CMD_COMPONENT_ARM_DISARM.*3 tries"
-            ):
-                v.arm()
+            ) as timed_out:
+                v.action.arm()
+            assert timed_out.value.origin == "MAV_CMD_COMPONENT_ARM_DISARM"
             assert time.monotonic() - start < 3 * 1.0 + 3.0  # 3 tries of 1 s: no hang (slack: shared CPU)
-            assert v.mode == "GUIDED" and not v.armed  # system 2's LAND/armed heartbeats were ignored
-            assert v.ignored_other_system > 0 and v.link.counters["bad_data"] > 0
+            # system 2's LAND/armed heartbeats were ignored
+            assert v.telemetry.mode == "GUIDED" and not v.telemetry.armed
+            assert v.connection.ignored_other_system > 0 and v.connection.link.counters["bad_data"] > 0
     finally:
         stop.set()
         thread.join(2)
@@ -95,11 +100,11 @@ def test_link_loss_is_detected_and_ends_waits(scenario):
     ap = SimAutopilot(scenario, listen, speedup=10).start()
     try:
         v = Vehicle.connect(listen, heartbeat_timeout_s=0.5)
-        assert v.link_ok
+        assert v.connection.link_ok
         ap.stop()  # the vehicle goes silent
         with pytest.raises(VehicleLinkError, match="heartbeat of system 1 lost"):
-            v.wait_relative_altitude(50.0, 0.1, timeout_s=10)
-        assert not v.link_ok
+            v.telemetry.wait_relative_altitude(50.0, 0.1, timeout_s=10)
+        assert not v.connection.link_ok
         v.close()
     finally:
         ap.close()
@@ -117,16 +122,16 @@ def test_mission_upload_download_and_auto_flight(scenario):
         items = [MissionItem.takeoff(6.0)]
         items += [MissionItem.waypoint(lat, lon, 6.0) for lat, lon in latlon]
         items += [MissionItem.return_to_launch()]
-        v.upload_mission(items)
-        back = v.download_mission()
+        v.mission.upload(items)
+        back = v.mission.download()
         assert [i.command for i in back] == [i.command for i in items]
         for sent, got in zip(items, back, strict=True):
             assert got.latitude_deg == pytest.approx(sent.latitude_deg, abs=1e-7)
             assert got.longitude_deg == pytest.approx(sent.longitude_deg, abs=1e-7)
             assert got.altitude_m == pytest.approx(sent.altitude_m)
-        v.set_mode("GUIDED")
-        v.arm()
-        v.set_mode("AUTO")
+        v.action.set_mode("GUIDED")
+        v.action.arm()
+        v.action.set_mode("AUTO")
         reached = []
         deadline = time.monotonic() + 40
         while ap.logic.armed and time.monotonic() < deadline:
@@ -138,8 +143,8 @@ def test_mission_upload_download_and_auto_flight(scenario):
         assert reached == [0, 1]
         assert not ap.logic.armed and ap.sim.landed and not ap.sim.collisions
         assert np.linalg.norm(ap.sim.state.position_world_m[:2] - ap.logic.home_world_m[:2]) < 1.0
-        v.clear_mission()
-        assert v.download_mission() == []
+        v.mission.clear()
+        assert v.mission.download() == []
 
 
 def test_mission_upload_to_a_silent_vehicle_names_the_missing_step():
@@ -158,9 +163,9 @@ def test_mission_upload_to_a_silent_vehicle_names_the_missing_step():
     try:
         with Vehicle.connect(f"udpin:127.0.0.1:{port}", timeout_s=3) as v:
             with pytest.raises(VehicleTimeoutError, match="MISSION_REQUEST_INT.*after MISSION_COUNT"):
-                v.upload_mission([MissionItem.takeoff(5.0)], timeout_s=0.2)
+                v.mission.upload([MissionItem.takeoff(5.0)], timeout_s=0.2)
             with pytest.raises(VehicleTimeoutError, match="MISSION_COUNT"):
-                v.download_mission(timeout_s=0.2)
+                v.mission.download(timeout_s=0.2)
     finally:
         stop.set()
         thread.join(2)

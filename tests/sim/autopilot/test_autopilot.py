@@ -2,21 +2,22 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import socket
+import threading
 import time
 
 import numpy as np
 import pytest
 
-from mission.vehicle.vehicle import (
-    ArmingError,
-    CommandRejectedError,
-    Vehicle,
-    VehicleTimeoutError,
-)
+from mapping.errors import VehicleError
+from mission.vehicle.connection import ArmingError, CommandRejectedError, VehicleTimeoutError
+from mission.vehicle.vehicle import Vehicle
+from sim.autopilot.cli import add_subcommand, run
+from sim.autopilot.connection import AutopilotError, mavlink, mavutil, mavutil_listen_url
 from sim.autopilot.modes import AutopilotConfig, CopterMode
-from sim.autopilot.server import AutopilotError, SimAutopilot, mavlink, mavutil, mavutil_listen_url
+from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 
 pytestmark = pytest.mark.sim
@@ -41,7 +42,7 @@ def _client_url(listen: str) -> str:
 def _sample(vehicle: Vehicle, duration_s: float, period_s: float = 0.02) -> list:
     samples, end = [], time.monotonic() + duration_s
     while time.monotonic() < end:
-        samples.append(vehicle.telemetry())
+        samples.append(vehicle.telemetry.snapshot())
         time.sleep(period_s)
     return samples
 
@@ -49,28 +50,28 @@ def _sample(vehicle: Vehicle, duration_s: float, period_s: float = 0.02) -> list
 def test_guided_takeoff_square_rtl_land(scenario):
     """Figure: arm, take off to 10 m (settles within 0.3 m), square within 0.5 m of each corner, RTL, land."""
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen), timeout_s=10) as v:
-        assert v.mode == "STABILIZE" and not v.armed
-        v.set_mode("GUIDED")
-        v.arm()
-        v.takeoff(10.0)
-        v.wait_relative_altitude(10.0, 0.3, timeout_s=20)
+        assert v.telemetry.mode == "STABILIZE" and not v.telemetry.armed
+        v.action.set_mode("GUIDED")
+        v.action.arm()
+        v.action.takeoff(10.0)
+        v.telemetry.wait_relative_altitude(10.0, 0.3, timeout_s=20)
         time.sleep(0.3)  # 3 simulated seconds to settle, then every sample must be in the band
         heights = [t.relative_altitude_m for t in _sample(v, 0.4)]
         assert max(abs(h - 10.0) for h in heights) <= 0.3, heights
         z = ap.logic.home_world_m[2] + 10.0
         for east, north in [(10, 0), (10, 10), (0, 10), (0, 0)]:
             corner = np.array([east, north, z], dtype=float)
-            v.goto_enu(corner)
-            v.wait_position_enu(corner, 0.5, timeout_s=20)
+            v.offboard.set_position_enu(corner)
+            v.telemetry.wait_position_enu(corner, 0.5, timeout_s=20)
             time.sleep(0.2)
             errors = [np.linalg.norm(t.position_enu_m - corner) for t in _sample(v, 0.2)]
             assert max(errors) <= 0.5, (corner, errors)
             assert np.linalg.norm(ap.sim.state.position_world_m - corner) <= 0.5  # ground truth agrees
-        v.set_mode("RTL")
-        v.wait_disarmed(timeout_s=60)
+        v.action.return_to_launch()
+        v.telemetry.wait_disarmed(timeout_s=60)
         assert ap.sim.landed and not ap.sim.collisions
         assert np.linalg.norm(ap.sim.state.position_world_m[:2] - ap.logic.home_world_m[:2]) < 1.0
-        assert "Land complete: Disarming" in v.statustexts()
+        assert "Land complete: Disarming" in v.connection.statustexts()
         assert ap.error is None
 
 
@@ -106,20 +107,20 @@ def test_gcs_heartbeat_loss_triggers_failsafe_within_timeout(scenario):
         _autopilot(scenario, gcs_failsafe_timeout_s=timeout_s) as ap,
         Vehicle.connect(_client_url(ap.listen)) as v,
     ):
-        v.set_mode("GUIDED")
-        v.arm()
-        v.takeoff(5.0)
-        v.wait_relative_altitude(5.0, 0.5, timeout_s=20)
+        v.action.set_mode("GUIDED")
+        v.action.arm()
+        v.action.takeoff(5.0)
+        v.telemetry.wait_relative_altitude(5.0, 0.5, timeout_s=20)
         time.sleep(timeout_s + 0.5)  # heartbeats flowing: no failsafe
-        assert v.mode == "GUIDED" and not ap.logic.failsafe_active
-        v.set_gcs_heartbeat(False)
+        assert v.telemetry.mode == "GUIDED" and not ap.logic.failsafe_active
+        v.connection.set_gcs_heartbeat(False)
         stopped = time.monotonic()
-        v.wait_mode("RTL", timeout_s=timeout_s + 3.0)
+        v.telemetry.wait_mode("RTL", timeout_s=timeout_s + 3.0)
         engaged_after_s = time.monotonic() - stopped
         # The last heartbeat went out up to 1 s before we stopped them; the vehicle checks every step.
         assert timeout_s - 1.0 <= engaged_after_s <= timeout_s + 0.5, engaged_after_s
-        assert "GCS Failsafe" in v.statustexts() and ap.logic.failsafe_active
-        v.wait_disarmed(timeout_s=60)  # RTL brings it home and lands
+        assert "GCS Failsafe" in v.connection.statustexts() and ap.logic.failsafe_active
+        v.telemetry.wait_disarmed(timeout_s=60)  # RTL brings it home and lands
         assert ap.sim.landed and not ap.sim.collisions
 
 
@@ -127,38 +128,42 @@ def test_prearm_failures_and_refused_modes_are_reported(scenario):
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
         ap.logic.injected_prearm_failures.append("Compass not calibrated")
         with pytest.raises(ArmingError) as refused:
-            v.arm()
+            v.action.arm()
         assert "PreArm: Compass not calibrated" in refused.value.reasons
         assert "Compass not calibrated" in str(refused.value)
+        assert refused.value.origin == "MAV_CMD_COMPONENT_ARM_DISARM"  # what failed, as MAVSDK's ActionError
+        assert refused.value.result_code == mavlink.MAV_RESULT_FAILED
+        assert refused.value.result == "MAV_RESULT_FAILED" and isinstance(refused.value, VehicleError)
         ap.logic.injected_prearm_failures.clear()
         with pytest.raises(CommandRejectedError, match="UNSUPPORTED"):
-            v.set_mode("ACRO")
+            v.action.set_mode("ACRO")
         with pytest.raises(CommandRejectedError, match="mission"):
-            v.set_mode("AUTO")  # no mission uploaded
+            v.action.set_mode("AUTO")  # no mission uploaded
         with pytest.raises(ValueError, match="unknown ArduCopter mode"):
-            v.set_mode("HOVER")
-        v.set_mode("RTL")
+            v.action.set_mode("HOVER")
+        v.action.set_mode("RTL")
         with pytest.raises(ArmingError) as refused:
-            v.arm()
+            v.action.arm()
         assert "Arm: Mode not armable" in refused.value.reasons
-        v.set_mode("GUIDED")
+        v.action.set_mode("GUIDED")
         with pytest.raises(CommandRejectedError):
-            v.takeoff(10.0)  # not armed
-        assert not v.armed and ap.sim.landed
+            v.action.takeoff(10.0)  # not armed
+        assert not v.telemetry.armed and ap.sim.landed
 
 
 def test_garbage_truncated_packets_and_other_system_ids(scenario):
     rng = np.random.default_rng(3)
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
-        v.link.write_raw(rng.integers(0, 256, 2000, dtype=np.uint8).tobytes())
-        good = v.link.conn.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(v.link.conn.mav)
-        v.link.write_raw(good[: len(good) // 2])  # a truncated packet, then garbage with MAVLink start bytes
-        v.link.write_raw(bytes([0xFD, 0x09, 0x00, 0x00, 0xFE, 0x05]) * 50)
+        link = v.connection.link
+        link.write_raw(rng.integers(0, 256, 2000, dtype=np.uint8).tobytes())
+        good = link.conn.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(link.conn.mav)
+        link.write_raw(good[: len(good) // 2])  # a truncated packet, then garbage with MAVLink start bytes
+        link.write_raw(bytes([0xFD, 0x09, 0x00, 0x00, 0xFE, 0x05]) * 50)
         assert not ap.logic.armed
         # A command for another system must be ignored: no ack, no action. (Sent a few times: the parser
         # may swallow the first message after garbage while it resynchronises, which is why commands retry.)
         for _ in range(3):
-            v.link.send(
+            link.send(
                 "COMMAND_LONG",
                 target_system=7,
                 target_component=1,
@@ -175,8 +180,8 @@ def test_garbage_truncated_packets_and_other_system_ids(scenario):
             time.sleep(0.1)
         time.sleep(0.2)
         assert not ap.logic.armed and ap.counters["other_system"] >= 1
-        v.set_mode("GUIDED")  # still understood after all that
-        v.arm()
+        v.action.set_mode("GUIDED")  # still understood after all that
+        v.action.arm()
         assert ap.logic.armed and ap.counters["bad_data"] > 0 and ap.error is None
 
 
@@ -200,11 +205,11 @@ def test_signed_link_refuses_unsigned_commands(scenario):
     key = bytes(range(32))
     with _autopilot(scenario, signing_key_hex=key.hex()) as ap:
         with Vehicle.connect(_client_url(ap.listen), signing_key=key) as v:
-            v.set_mode("GUIDED")
+            v.action.set_mode("GUIDED")
             assert ap.logic.mode is CopterMode.GUIDED
         with Vehicle.connect(_client_url(ap.listen)) as unsigned:
             with pytest.raises(VehicleTimeoutError, match="COMMAND_ACK for MAV_CMD_DO_SET_MODE"):
-                unsigned.command_long(
+                unsigned.connection.command_long(
                     mavlink.MAV_CMD_DO_SET_MODE, [1, CopterMode.LOITER], timeout_s=0.3, retries=2
                 )
         assert ap.logic.mode is CopterMode.GUIDED
@@ -212,20 +217,20 @@ def test_signed_link_refuses_unsigned_commands(scenario):
 
 def test_telemetry_matches_ground_truth_in_sylvan_frames(scenario):
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
-        v.wait_message("HIGHRES_IMU")
-        imu = v.imu_sample()
+        v.connection.wait_message("HIGHRES_IMU")
+        imu = v.telemetry.imu_sample()
         assert imu.specific_force_body_mps2[2] == pytest.approx(9.81, abs=0.3)  # FLU: +g up at rest
-        v.set_mode("GUIDED")
-        v.arm()
-        v.takeoff(4.0)
-        v.wait_relative_altitude(4.0, 0.3, timeout_s=20)
+        v.action.set_mode("GUIDED")
+        v.action.arm()
+        v.action.takeoff(4.0)
+        v.telemetry.wait_relative_altitude(4.0, 0.3, timeout_s=20)
         target = np.array([3.0, -2.0, ap.logic.home_world_m[2] + 4.0])
-        v.goto_enu(target, yaw_enu_rad=0.8)
-        v.wait_position_enu(target, 0.2, timeout_s=20)
+        v.offboard.set_position_enu(target, yaw_enu_rad=0.8)
+        v.telemetry.wait_position_enu(target, 0.2, timeout_s=20)
         time.sleep(0.5)
         ap.stop()  # freeze the vehicle so telemetry and truth are from the same instant
         time.sleep(0.1)
-        t = v.telemetry()
+        t = v.telemetry.snapshot()
         truth = ap.sim.state
         assert np.allclose(t.position_enu_m, truth.position_world_m, atol=0.05)
         assert np.allclose(t.R_world_body, truth.R_world_body, atol=0.01)
@@ -244,7 +249,7 @@ def test_odometry_round_trips_to_the_autopilot(scenario):
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
         T = make_transform(rotation_from_rpy(0.1, -0.2, 2.0), [4.0, -3.0, 7.0])
         state = NavState(123_000_000, T, np.array([1.0, 2.0, -0.5]))
-        v.send_odometry(state)
+        v.external_nav.send_odometry(state)
         deadline = time.monotonic() + 3
         while ap.odometry is None and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -254,18 +259,13 @@ def test_odometry_round_trips_to_the_autopilot(scenario):
 
 
 def test_serve_run_and_cli_registration():
-    import argparse
-    import threading
-
-    from sim.autopilot.server import add_subcommand, run
-
     listen = f"tcp:127.0.0.1:{free_port()}"
     result = {}
     thread = threading.Thread(target=lambda: result.update(run(listen, speedup=5.0, duration_s=4.0)))
     thread.start()
     try:
         with Vehicle.connect(listen, timeout_s=10) as v:  # the default world: texture build takes a moment
-            v.set_mode("LOITER")
+            v.action.set_mode("LOITER")
     finally:
         thread.join(15)
     assert result["mode"] == "LOITER" and result["received"] > 0 and not result["armed"]
