@@ -62,7 +62,7 @@ class ServedProcess:
         if camera_width_px is not None:
             command += ["--camera-width", str(int(camera_width_px))]
         self._log = (folder / "server.log").open("w")
-        repo = Path(__file__).resolve().parents[2]
+        repo = Path(__file__).resolve().parents[3]  # tests/sim/autopilot/testing.py -> the repository
         self.process = subprocess.Popen(command, cwd=repo, stdout=self._log, stderr=subprocess.STDOUT)
 
     def stop(self, timeout_s: float = 30.0) -> dict:
