@@ -10,6 +10,7 @@ from mapping.datasets import KittiOdometry, open_dataset
 from mapping.datasets.base import DatasetFormatError
 from mapping.datasets.kitti import T_BODY_CAM0, read_calib
 from mapping.frames import R_FLU_OPTICAL, invert_transform
+from tests.mapping.test_euroc import median_row_offset_px
 
 P0_LINE = "7.070912e+02 0 6.018873e+02 0 0 7.070912e+02 1.831104e+02 0 0 0 1 0"
 P1_LINE = "7.070912e+02 0 6.018873e+02 -3.798145e+02 0 7.070912e+02 1.831104e+02 0 0 0 1 0"
@@ -121,8 +122,6 @@ def test_seq1_ground_truth_is_forward_in_flu(seq1):
 
 @pytest.mark.data
 def test_seq1_rows_are_aligned(seq1):
-    from tests.mapping.test_euroc import median_row_offset_px
-
     frame = seq1.read_frame(0)
     median_dy, median_disparity, count = median_row_offset_px(frame.image_left, frame.image_right)
     assert count > 100

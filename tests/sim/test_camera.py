@@ -9,6 +9,7 @@ from pydantic import ValidationError
 
 from mapping.frames import invert_transform, make_transform, rotation_from_rpy, transform_points
 from sim.camera import StereoCamera, StereoCameraConfig, boxes_from_segmentation
+from sim.scenario import load_scenario
 from sim.world import World, WorldConfig
 
 from .test_world import SMALL
@@ -212,8 +213,6 @@ def test_segmentation_maps_to_world_objects(world):
 
 def test_parallel_right_image_matches_serial_render():
     """The child-process right image is the same image the parent renders itself."""
-    from sim.scenario import load_scenario
-
     scenario = load_scenario(seed=11)
     world = World.build(scenario.world, scenario.seed)
     serial = StereoCamera(scenario.camera.model_copy(update={"width_px": 160, "height_px": 120}), world)

@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from mapping.errors import VehicleError
+from mapping.frames import make_transform, rotation_from_rpy
+from mapping.messages import NavState
 from mission.vehicle.connection import ArmingError, CommandRejectedError, VehicleTimeoutError
 from mission.vehicle.vehicle import Vehicle
 from sim.autopilot.cli import add_subcommand, run
@@ -243,9 +245,6 @@ def test_telemetry_matches_ground_truth_in_sylvan_frames(scenario):
 
 
 def test_odometry_round_trips_to_the_autopilot(scenario):
-    from mapping.frames import make_transform, rotation_from_rpy
-    from mapping.messages import NavState
-
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
         T = make_transform(rotation_from_rpy(0.1, -0.2, 2.0), [4.0, -3.0, 7.0])
         state = NavState(123_000_000, T, np.array([1.0, 2.0, -0.5]))
