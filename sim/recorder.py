@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mapping.datasets.euroc import EurocWriter
+from mapping.datasets.euroc_writer import EurocWriter
 from mapping.messages import GpsFix, ImuSample, Message, StereoFrame
 from sim.simulator import Simulator
 

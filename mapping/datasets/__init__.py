@@ -1,7 +1,8 @@
 """Dataset readers and writers (EuRoC, KITTI, TUM)."""
 
 from mapping.datasets.base import Dataset, DatasetFormatError
-from mapping.datasets.euroc import EurocDataset, EurocWriter
+from mapping.datasets.euroc import EurocDataset
+from mapping.datasets.euroc_writer import EurocWriter
 from mapping.datasets.kitti import KittiOdometry
 from mapping.datasets.layout import open_dataset
 from mapping.datasets.tum import TumTrajectory, read_tum, read_tum_states, write_tum

@@ -11,7 +11,8 @@ import pytest
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.datasets import open_dataset
 from mapping.datasets.base import DatasetFormatError
-from mapping.datasets.euroc import EurocDataset, EurocWriter, read_imu_noise
+from mapping.datasets.euroc import EurocDataset, read_imu_noise
+from mapping.datasets.euroc_writer import EurocWriter
 from mapping.frames import R_FLU_OPTICAL, invert_transform, make_transform, rotation_from_rpy
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
 
