@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mission.vehicle.vehicle import Vehicle
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers

@@ -15,7 +15,7 @@ import signal
 import threading
 from pathlib import Path
 
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
 from sim.camera_stream import CameraStreamConfig
 from sim.scenario import load_scenario

@@ -15,7 +15,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from mapping.cli_args import parse_address  # noqa: E402
 from mapping.errors import ConfigError, SimulationError  # noqa: E402
-from sim.autopilot.modes import AutopilotConfig  # noqa: E402
+from sim.autopilot.config import AutopilotConfig  # noqa: E402
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # someone imported pymavlink before us without MAVLINK20
     os.environ["MAVLINK20"] = "1"

@@ -1,7 +1,7 @@
 """A small ArduCopter parameter table for the simulated autopilot (PARAM_REQUEST_LIST / _READ / PARAM_SET).
 
 Ground stations download parameters on connect; the table answers with the ArduPilot names of the
-:class:`sim.autopilot.modes.AutopilotConfig` fields (in ArduPilot's units) and applies PARAM_SET to them.
+:class:`sim.autopilot.config.AutopilotConfig` fields (in ArduPilot's units) and applies PARAM_SET to them.
 Unknown names in PARAM_SET are stored and echoed, so a ground station's own settings round-trip.
 """
 

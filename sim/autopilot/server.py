@@ -44,9 +44,10 @@ from mapping.frames import (
     yaw_ned_to_enu,
 )
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.connection import AutopilotError, mavlink, open_vehicle_link
 from sim.autopilot.mission import MissionStore
-from sim.autopilot.modes import ARMING_FORCE_MAGIC, AutopilotConfig, CopterLogic, CopterMode, Severity
+from sim.autopilot.modes import ARMING_FORCE_MAGIC, CopterLogic, CopterMode, Severity
 from sim.autopilot.params import ParameterTable
 from sim.autopilot.telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
 from sim.camera_stream import CameraStreamConfig, CameraStreamError, CameraStreamServer, truth_record

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from mapping.messages import StereoFrame
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import AutopilotError, SimAutopilot
 from sim.camera import rig_from_config
 from sim.camera_stream import (

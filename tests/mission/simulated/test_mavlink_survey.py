@@ -15,7 +15,7 @@ from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import run
 from mission.vehicle.connection import VehicleTimeoutError
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
 from sim.camera_stream import CameraStreamConfig
 from sim.simulator import Simulator

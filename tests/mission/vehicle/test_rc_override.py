@@ -19,7 +19,7 @@ from mission.vehicle.rc_override import (
     rc_takeoff,
 )
 from mission.vehicle.vehicle import Vehicle
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 

@@ -13,7 +13,7 @@ from mission.vehicle.connection import VehicleLinkError, VehicleTimeoutError
 from mission.vehicle.mavlink_io import mavlink, mavutil
 from mission.vehicle.mission_transfer import MissionItem
 from mission.vehicle.vehicle import Vehicle
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 

@@ -17,8 +17,9 @@ from mapping.messages import NavState
 from mission.vehicle.connection import ArmingError, CommandRejectedError, VehicleTimeoutError
 from mission.vehicle.vehicle import Vehicle
 from sim.autopilot.cli import add_subcommand, run
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.connection import AutopilotError, mavlink, mavutil, mavutil_listen_url
-from sim.autopilot.modes import AutopilotConfig, CopterMode
+from sim.autopilot.modes import CopterMode
 from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 
