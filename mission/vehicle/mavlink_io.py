@@ -31,7 +31,7 @@ class Link:
     """A receiver thread that hands every parsed message to a callback, plus a 1 Hz GCS heartbeat.
 
     Args:
-        conn: a mavutil connection (see :func:`open_link`).
+        conn: a mavutil connection (see :func:`mission.vehicle.connection.open_link`).
         on_message: called on the receiver thread for every message that parsed (not BAD_DATA).
         heartbeat_rate_hz: GCS heartbeat rate (0 disables).
     """

@@ -1,23 +1,23 @@
-"""Flying by RC override (the seed's four routines, made safe) and their GUIDED-mode equivalents.
+"""Flying an ArduCopter by RC override, as a transmitter would, and the same flights in GUIDED mode.
 
-The seed flew an ArduCopter in ALT_HOLD by overriding the transmitter: take off by ramping the throttle until
-95 % of the target altitude, hold the altitude in a thread with small throttle corrections, move with timed
-+-5 PWM nudges of roll (ch1), pitch (ch2) and yaw (ch4), and land by ramping the throttle down to 13 cm before
-switching to LAND. Here they keep that behaviour and add what made them unsafe to leave out:
+The RC routines fly in ALT_HOLD: :func:`rc_takeoff` ramps the throttle up until 95 % of the target height,
+:class:`AltitudeHold` keeps the height in a thread with small throttle corrections, :func:`rc_move` nudges
+roll (ch1), pitch (ch2) or yaw (ch4) for a time, and :func:`rc_land` ramps the throttle down to 13 cm above
+home before switching to LAND. What keeps them safe:
 
 * :class:`RcOverride` re-sends the overrides at ``rate_hz`` (ArduPilot drops an override after
   RC_OVERRIDE_TIME, 3 s by default, so a single message is not enough), and on leaving its ``with`` block,
-  normally or by an exception, releases every channel (RC_CHANNELS_OVERRIDE 0 on ch1-8, UINT16_MAX - 1 on
-  ch9-18), several times because the link may drop one.
+  normally or by an exception, releases every channel (:meth:`mission.vehicle.rc_channels.RcChannels.release`)
+  several times, because the link may drop one.
 * Every loop has a deadline and raises :class:`mission.vehicle.connection.VehicleTimeoutError` naming
   what it waited for.
 * The altitude-hold thread stops on :meth:`AltitudeHold.stop` (and on the context manager's exit).
 
-Note on the seed's +-5 PWM moves: ArduCopter's stick deadzone (RCx_DZ, 20 PWM on ch1/2/4) and the
-simulator's (10 PWM) swallow them, so they command no motion; the amplitude is a parameter.
+Small nudges command no motion: ArduCopter's stick deadzone (RCx_DZ, 20 PWM on ch1/2/4) and the simulator's
+(10 PWM) swallow a +-5 PWM move; the amplitude is a parameter.
 
 GUIDED equivalents (:func:`guided_takeoff`, :func:`guided_hold`, :func:`guided_move`, :func:`guided_land`)
-do the same flight with position targets; they are what the mission runner uses by default.
+do the same flight with position targets.
 """
 
 from __future__ import annotations
