@@ -11,7 +11,7 @@ import pytest
 
 from mapping.camera_wire import CameraStreamError
 from mission.vehicle.camera_client import CameraStreamClient
-from sim.autopilot.modes import AutopilotConfig
+from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import AutopilotError, SimAutopilot
 from sim.camera import rig_from_config
 from sim.camera_server import CameraStreamConfig, CameraStreamServer
