@@ -42,6 +42,7 @@ demo: setup
 	$(VENV)/bin/sylvan fly --report $(OUT)/demo
 
 test: setup system-test
+	$(VENV)/bin/lint-imports
 	$(PY) -m pytest
 
 lint: setup

@@ -7,6 +7,7 @@ client, the link and the station run with ``sim`` and pybullet unimportable.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -42,7 +43,7 @@ def tree_copy(tmp_path_factory) -> Path:
 def test_contracts_hold_on_the_tree():
     result = lint_imports(ROOT)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert " broken" not in result.stdout and "0 broken" in result.stdout
+    assert re.search(r"Contracts: \d+ kept, 0 broken\.", result.stdout), result.stdout
 
 
 @pytest.mark.parametrize(
