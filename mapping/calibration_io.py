@@ -17,10 +17,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from mapping.calibration import PinholeCamera, StereoRig
-from mapping.datasets.base import DatasetFormatError
+from mapping.datasets.base import DatasetFormatError, load_yaml
 from mapping.datasets.euroc import read_camera_yaml
 from mapping.datasets.kitti import T_BODY_CAM0, read_calib, rig_from_calib
 from mapping.frames import invert_transform, make_transform
@@ -159,14 +158,8 @@ def read_kalibr_camchain(path: Path | str, rate_hz: float = 20.0) -> StereoRig:
     The body is the IMU when the file has ``T_cam_imu``; else an FLU frame at cam0. cam1 comes from its
     ``T_cam_imu`` when present, else from ``T_cn_cnm1`` (``p_cam1 = T_cn_cnm1 p_cam0``).
     """
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetFormatError(path, "file is missing")
-    try:
-        content = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as error:
-        raise DatasetFormatError(path, f"YAML error: {error}") from None
-    if not isinstance(content, dict) or "cam0" not in content or "cam1" not in content:
+    content = load_yaml(path)
+    if "cam0" not in content or "cam1" not in content:
         raise DatasetFormatError(path, "a Kalibr camchain needs 'cam0' and 'cam1'")
     cam0, _ = _kalibr_camera(content["cam0"], "cam0", path)
     cam1, T_cam1_cam0 = _kalibr_camera(content["cam1"], "cam1", path)

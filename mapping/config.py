@@ -1,4 +1,4 @@
-"""The one loader for Sylvan's YAML configuration: scenarios, missions and rigs.
+"""The one loader for Sylvan's YAML files: scenarios, missions, rigs and dataset descriptions.
 
 A file is parsed with PyYAML keeping the line of every key, validated by a pydantic model, and every bad
 field is reported on its own line as ``FILE:LINE: field a.b.c: message (got value)``, so a person can go
@@ -83,28 +83,44 @@ def validate(
         raise error(format_validation_error(source, invalid, lines)) from None
 
 
+def _not_yaml(error: type[ConfigError], path: Path, problem: str, line: int | None) -> ConfigError:
+    where = f"{path}:{line}" if line is not None else str(path)
+    failure = error(f"{where}: not valid YAML: {problem}")
+    failure.line, failure.problem = line, problem
+    return failure
+
+
 def read_yaml(path: str | Path, error: type[ConfigError] = ConfigError) -> tuple[Any, dict[tuple, int]]:
-    """Parses a YAML file; returns its data and the line of every key.
+    """Parses a YAML file; returns its data and the 1-based line of every key.
+
+    OpenCV's ``%YAML:1.0`` first line, which PyYAML rejects, is skipped (lines still count from the file's
+    first), so calibration files read here too.
 
     Raises:
-        ConfigError (or ``error``): the file is missing or unreadable, or not YAML (with the line).
+        ConfigError (or ``error``): the file is missing or unreadable, or is not YAML; then the error's
+            ``line`` (1-based, None where PyYAML does not know it) and ``problem`` (PyYAML's words) say why.
     """
     path = Path(path)
     if not path.is_file():
         raise error(f"{path} does not exist")
     try:
         text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as failure:
+        raise error(f"{path}: cannot be read: {failure}") from None
+    offset = 0
+    if text.startswith("%YAML:"):
+        text = text.split("\n", 1)[1] if "\n" in text else ""
+        offset = 1
+    try:
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = yaml.safe_load(text)
-    except OSError as failure:
-        raise error(f"{path}: cannot be read: {failure}") from None
     except yaml.MarkedYAMLError as failure:
         mark = failure.problem_mark
-        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
-        raise error(f"{where}: not valid YAML: {failure.problem}") from None
+        raise _not_yaml(error, path, str(failure.problem), mark.line + 1 + offset if mark else None) from None
     except yaml.YAMLError as failure:
-        raise error(f"{path}: not valid YAML: {failure}") from None
-    return data, (_key_lines(node) if node is not None else {})
+        raise _not_yaml(error, path, str(failure), None) from None
+    lines = {key: line + offset for key, line in _key_lines(node).items()} if node is not None else {}
+    return data, lines
 
 
 def load_yaml_model(

@@ -17,6 +17,7 @@ import numpy as np
 
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.calibration_io import rectify_rig, write_opencv_yaml
+from mapping.cli_args import parse_wxh
 from mapping.datasets.kitti import T_BODY_CAM0
 from mapping.frames import invert_transform, make_transform
 
@@ -167,14 +168,6 @@ def run(
     return result
 
 
-def _parse_board(text: str) -> tuple[int, int]:
-    try:
-        columns, rows = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"board must look like 9x6, got {text!r}") from None
-    return columns, rows
-
-
 def _command(args: argparse.Namespace) -> int:
     result = run(args.folder, args.output, args.board, args.square_m)
     logger.info("RMS reprojection error %.3f px over %d pairs", result.rms_px, len(result.pairs_used))
@@ -188,7 +181,12 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("folder", type=Path, help="folder of leftNN.* and rightNN.* images")
     parser.add_argument("--output", type=Path, default=None, help="OpenCV YAML to write")
-    parser.add_argument("--board", type=_parse_board, default=(9, 6), help="inner corners, columns x rows")
+    parser.add_argument(
+        "--board",
+        type=lambda text: parse_wxh(text, "board", "9x6"),
+        default=(9, 6),
+        help="inner corners, columns x rows",
+    )
     parser.add_argument("--square-m", type=float, default=0.025, help="board square side, metres")
     parser.set_defaults(func=_command)
     return parser

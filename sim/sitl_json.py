@@ -34,7 +34,8 @@ from pathlib import Path
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from mapping.errors import SimulationError
+from mapping.cli_args import parse_address
+from mapping.errors import ConfigError, SimulationError
 from mapping.frames import (
     enu_to_ned,
     flu_to_frd,
@@ -252,18 +253,19 @@ class JsonBackend:
             "attitude": list(rpy_from_rotation(R_ned_frd)),
         }
 
-    def serve(self, listen: str = "0.0.0.0:9002", duration_s: float | None = None, stop_event=None) -> None:
+    def serve(self, listen: str = "127.0.0.1:9002", duration_s: float | None = None, stop_event=None) -> None:
         """Receives servo packets on UDP ``listen`` and answers each sender until stopped.
 
         Raises:
             SitlJsonError: the address is malformed or the port is in use.
         """
-        host, _, port = listen.rpartition(":")
-        if not host or not port.isdigit():
-            raise SitlJsonError(f"listen address {listen!r}: expected HOST:PORT, e.g. 0.0.0.0:9002")
+        try:
+            _, host, port = parse_address(listen, ("udp",), "127.0.0.1:9002", default_scheme="udp")
+        except ConfigError as error:
+            raise SitlJsonError(str(error)) from None
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
-            sock.bind((host, int(port)))
+            sock.bind((host, port))
         except OSError as error:
             sock.close()
             raise SitlJsonError(f"cannot listen on udp {listen}: {error.strerror or error}") from None
@@ -287,7 +289,7 @@ class JsonBackend:
 
 
 def run(
-    listen: str = "0.0.0.0:9002",
+    listen: str = "127.0.0.1:9002",
     world: str | Path | None = None,
     seed: int | None = None,
     duration_s: float | None = None,

@@ -28,6 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from tqdm import tqdm
 
 from mapping.calibration import PinholeCamera
+from mapping.config import read_yaml
 from sim import assets
 from sim.camera import StereoCameraConfig, boxes_from_segmentation, rig_from_config
 from sim.world import (
@@ -411,7 +412,7 @@ def load_data_yaml(root: Path) -> dict:
     path = Path(root) / "data.yaml"
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: not a YOLO dataset folder")
-    data = yaml.safe_load(path.read_text())
+    data, _ = read_yaml(path)
     if not isinstance(data, dict) or "names" not in data:
         raise ValueError(f"{path}: no 'names' key")
     names = data["names"]

@@ -20,10 +20,10 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import yaml
 
 from mapping.calibration import StereoRig
-from mapping.errors import DataError
+from mapping.config import read_yaml
+from mapping.errors import ConfigError, DataError
 from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame, merge_by_time
 
 logger = logging.getLogger(__name__)
@@ -161,7 +161,7 @@ def format_float(value: float) -> str:
 
 
 def load_yaml(path: Path) -> dict:
-    """Loads an (OpenCV-style) YAML mapping, stripping the ``%YAML:1.0`` header PyYAML rejects.
+    """Loads a YAML mapping (OpenCV-style ``%YAML:1.0`` files too) with :func:`mapping.config.read_yaml`.
 
     Raises:
         DatasetFormatError: naming the file and line on a syntax error, or when the top is not a mapping.
@@ -169,18 +169,12 @@ def load_yaml(path: Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise DatasetFormatError(path, "file is missing")
-    text = path.read_text(encoding="utf-8")
-    offset = 0
-    if text.startswith("%YAML:"):
-        text = text.split("\n", 1)[1] if "\n" in text else ""
-        offset = 1
     try:
-        content = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as error:
-        line = error.problem_mark.line + 1 + offset if error.problem_mark is not None else None
-        raise DatasetFormatError(path, f"YAML error: {error.problem}", line) from None
-    except yaml.YAMLError as error:
-        raise DatasetFormatError(path, f"YAML error: {error}") from None
+        content, _ = read_yaml(path)
+    except ConfigError as error:
+        problem = getattr(error, "problem", None)  # set when the file is not YAML
+        message = f"YAML error: {problem}" if problem is not None else str(error)
+        raise DatasetFormatError(path, message, getattr(error, "line", None)) from None
     if content is None:
         content = {}
     if not isinstance(content, dict):

@@ -140,7 +140,9 @@ def add_subcommand(subparsers) -> None:
     serve.add_argument("--summary", type=Path, default=None, help="write the session summary JSON here")
     serve.set_defaults(func=_cmd_serve)
     backend = commands.add_parser("sitl-json", help="ArduPilot SITL physics backend (--model JSON)")
-    backend.add_argument("--listen", default="0.0.0.0:9002", help="HOST:PORT to receive servo packets on")
+    backend.add_argument(
+        "--listen", default="127.0.0.1:9002", help="HOST:PORT to receive servo packets on (default: loopback)"
+    )
     backend.add_argument("--world", type=Path, default=None, help="scenario YAML (default world if omitted)")
     backend.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     backend.add_argument("--duration", type=float, default=None, help="stop after this many wall seconds")

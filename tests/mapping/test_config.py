@@ -82,3 +82,26 @@ def test_error_root_carries_origin():
     assert isinstance(error, SylvanError) and isinstance(error, RuntimeError)
     assert str(error) == "command denied [arm()]"
     assert isinstance(ConfigError("x"), ValueError)
+
+
+def test_opencv_header_is_skipped_and_lines_count_from_the_file(tmp_path):
+    path = tmp_path / "rig.yaml"
+    path.write_text("%YAML:1.0\nname: a\ninner:\n  rate_hz: 0\n")
+    with pytest.raises(ConfigError, match=rf"{path}:4: field inner\.rate_hz"):
+        load_yaml_model(path, Outer)
+    path.write_text("%YAML:1.0\nname: [a,\n")
+    with pytest.raises(ConfigError) as info:
+        load_yaml_model(path, Outer)
+    assert info.value.line is not None and info.value.line >= 2 and info.value.problem
+
+
+def test_argument_errors_reach_argparse_with_their_message(capsys):
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--size", type=parse_wxh)
+    parser.add_argument("--listen", type=lambda t: parse_address(t, ("udp",), "127.0.0.1:9002", "udp"))
+    assert parser.parse_args(["--listen", "127.0.0.1:9002"]).listen == ("udp", "127.0.0.1", 9002)
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--size", "wide"])
+    assert "size must look like WxH, e.g. 320x240, got 'wide'" in capsys.readouterr().err
