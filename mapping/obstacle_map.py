@@ -73,22 +73,6 @@ class ObstacleMapperConfig(BaseModel):
     max_points: int = Field(15_000, ge=100, description="disparity pixels are thinned to about this many")
 
 
-@dataclass(frozen=True, slots=True)
-class FrameDisparity:
-    """The disparity the mapper matched for one frame (read only: the mapper keeps using it).
-
-    Attributes:
-        t_ns: capture time of the frame it was matched from.
-        disparity_px: (h, w) float32 disparity of the left image in pixels of the matched image, NaN invalid.
-        scale: frame-image pixels per matched pixel (the matcher's downscale): multiply a disparity or a
-            matched-image coordinate by it to get frame-image pixels.
-    """
-
-    t_ns: int
-    disparity_px: np.ndarray
-    scale: float
-
-
 @dataclass(slots=True)
 class MapUpdate:
     """What one frame did.
@@ -127,7 +111,6 @@ class ObstacleMapper:
         self.obstacle_range_m = self._obstacle_range_m(focal_baseline_px_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
-        self.last_disparity: FrameDisparity | None = None
 
     def _obstacle_range_m(self, focal_baseline_px_m: float) -> float:
         """The farthest depth (m) whose points may make obstacle hits.
@@ -152,7 +135,6 @@ class ObstacleMapper:
             return MapUpdate(False, "bad pose")
         start = time.perf_counter()
         disparity, scale = self.matcher.compute_native(frame.image_left, frame.image_right)
-        self.last_disparity = FrameDisparity(int(frame.t_ns), disparity, scale)
         timings["disparity"] = 1000 * (time.perf_counter() - start)
         c = self.config
         t0 = time.perf_counter()
@@ -206,12 +188,6 @@ class ObstacleMapper:
             int(obstacle.sum()),
             timings,
         )
-
-    def disparity_of(self, frame: StereoFrame) -> FrameDisparity | None:
-        """The disparity matched for ``frame`` by the last :meth:`update`, or None if that update was of
-        another frame or matched nothing (a frame skipped for its pose)."""
-        last = self.last_disparity
-        return last if last is not None and last.t_ns == int(frame.t_ns) else None
 
     def point_cloud(self) -> o3d.geometry.PointCloud:
         """The obstacle cloud (world ENU), voxel-downsampled with ``voxel_size_m``."""

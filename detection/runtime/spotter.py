@@ -1,8 +1,8 @@
 """The Spotter: detector + catalogue check on the onboard frames, one georeferenced Sighting per organism.
 
 For every stereo frame and the navigation state at its time, the Spotter detects specimens, measures each
-one's depth from stereo disparity, puts it in the world (ENU, via the camera pose on the body and
-``NavState.T_world_body``) and associates it with a track: the nearest track
+one's depth by SGBM stereo matching on a strip around its box (OpenCV), puts it in the world (ENU, via the
+camera pose on the body and ``NavState.T_world_body``) and associates it with a track: the nearest track
 within a gate in the world or, without depth, the track whose last box overlaps it. A track keeps a burst
 of its best crops while in view. When it has not been seen for ``max_missed_frames`` frames (or on
 :meth:`Spotter.flush`) and was seen in at least ``min_hits`` frames, it becomes one
@@ -10,13 +10,10 @@ of its best crops while in view. When it has not been seen for ``max_missed_fram
 WGS84 with :class:`mapping.frames.LocalTangentPlane`), uncertainty in metres, species or novel from the mean
 embedding, scores, model version and the JPEG crops.
 
-Depth comes from the disparity the obstacle mapper matched for the frame
-(:class:`mapping.obstacle_map.FrameDisparity`) where that is fine enough, else from SGBM stereo matching on a
-strip around the box (OpenCV, at the frame's resolution). The mapper matches at half resolution, so its depth
-error is about twice the strip's: at 10 m on the 320x240 camera the horizontal error's p90 is 0.97 m from it
-against 0.41 m from the strip. Its disparity therefore serves only boxes where it is at least
-``min_shared_disparity_px`` matched pixels (nearer than 2.4 m on the 320x240 flight camera, 4.8 m on the
-640x480 one), where both give the same errors within noise.
+The Spotter matches its own full-resolution strip around each box and does not use the obstacle mapper's
+disparity of the frame: the mapper matches the whole frame at half resolution, tuned for obstacles, so its
+disparity error in frame pixels, and with it the depth error at a given range, is about twice the strip's,
+and specimens georeferenced from it land farther from the truth.
 
 Bad frames (malformed or truncated images, frames of one flat colour, a pose that is not finite) are
 skipped and counted in :attr:`Spotter.stats`; they never raise.
@@ -40,7 +37,6 @@ from detection.runtime.sighting import Sighting
 from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState
-from mapping.obstacle_map import FrameDisparity
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +55,6 @@ class SpotterConfig(BaseModel):
     max_range_m: float = Field(40.0, gt=0.0)
     disparity_sigma_px: float = Field(0.25, gt=0.0)
     max_disparity_px: int = Field(64, ge=16)
-    min_shared_disparity_px: float = Field(4.0, gt=0.0)  # matched px of a given disparity to depth a box
     use_ground_truth_depth: bool = False
     drone_id: str = "drone"
 
@@ -105,48 +100,6 @@ class Track:
         w = np.array([1.0 / f.sigma_m**2 for f in good])
         p = (np.stack([f.position_world_m for f in good]) * w[:, None]).sum(0) / w.sum()
         return p, float(1.0 / math.sqrt(w.sum()))
-
-
-def depth_from_disparity(
-    disparity: FrameDisparity,
-    box_xyxy: np.ndarray,
-    fx_px: float,
-    baseline_m: float,
-    min_disparity_px: float,
-) -> tuple[float, float] | None:
-    """Depth (m) of what fills the centre of a box, from a disparity matched for its frame; with its spread.
-
-    The centre is the box's middle half in each direction, as in :func:`stereo_depth_at_box`, on the matched
-    image's pixel grid.
-
-    Args:
-        disparity: the frame's disparity (its ``scale`` maps matched pixels to frame pixels).
-        box_xyxy: the box, frame pixels.
-        fx_px: focal length at the frame's resolution, px.
-        baseline_m: stereo baseline, m.
-        min_disparity_px: the median disparity in the box must be at least this (matched pixels).
-
-    Returns:
-        (depth_m, disparity_mad_px in frame pixels), or None when fewer than 4 pixels of the box centre have
-        a disparity or their median is under ``min_disparity_px``.
-    """
-    scale = float(disparity.scale)
-    image = disparity.disparity_px
-    h, w = image.shape
-    x0, y0, x1, y1 = (int(round(float(v) / scale)) for v in box_xyxy)
-    x0, x1, y0, y1 = max(0, x0), min(w, x1), max(0, y0), min(h, y1)
-    if x1 - x0 < 1 or y1 - y0 < 1:
-        return None
-    bw, bh = x1 - x0, y1 - y0
-    inner = image[y0 + bh // 4 : y1 - bh // 4 + 1, x0 + bw // 4 : x1 - bw // 4 + 1]
-    valid = inner[np.isfinite(inner) & (inner > 0.1 / scale)]
-    if len(valid) < 4:
-        return None
-    d = float(np.median(valid))
-    if d < min_disparity_px:
-        return None
-    mad = float(np.median(np.abs(valid - d)))
-    return fx_px * baseline_m / (d * scale), mad * scale
 
 
 def stereo_depth_at_box(
@@ -249,23 +202,13 @@ class Spotter:
         return True
 
     # --------------------------------------------------------------------------------------- georeference
-    def georeference(
-        self, frame, nav: NavState, box_xyxy: np.ndarray, disparity: FrameDisparity | None = None
-    ) -> Fix:
-        """ENU position (m) and 1-sigma (m) of the thing in a box, from stereo depth and the pose.
-
-        Args:
-            frame: the stereo frame (its ``image_right`` may be None: no depth then, unless ``disparity``).
-            nav: the navigation state at the frame's time.
-            box_xyxy: the box, pixels of ``frame.image_left``.
-            disparity: the disparity matched for this frame (the mapper's), or None: the Spotter matches
-                a strip around the box itself.
-        """
+    def georeference(self, frame, nav: NavState, box_xyxy: np.ndarray) -> Fix:
+        """ENU position (m) and 1-sigma (m) of the thing in a box, from stereo depth and the pose."""
         cam = self.rig.cam0
         sx = frame.image_left.shape[1] / cam.width_px
         sy = frame.image_left.shape[0] / cam.height_px
         fx, fy, cx, cy = cam.fx_px * sx, cam.fy_px * sy, cam.cx_px * sx, cam.cy_px * sy
-        depth, spread, sigma_d_floor_px = None, 0.0, self.config.disparity_sigma_px
+        depth, spread = None, 0.0
         if self.config.use_ground_truth_depth and getattr(frame, "depth_left_m", None) is not None:
             x0, y0, x1, y1 = (int(v) for v in box_xyxy)
             patch = frame.depth_left_m[
@@ -273,24 +216,15 @@ class Spotter:
             ]
             patch = patch[np.isfinite(patch)]
             depth = float(np.median(patch)) if len(patch) else None
-        else:
-            measured = None
-            if disparity is not None:
-                measured = depth_from_disparity(
-                    disparity, box_xyxy, fx, self.rig.baseline_m, self.config.min_shared_disparity_px
-                )
-                if measured is not None:
-                    # Its disparity noise is that of the matched pixels, in frame pixels.
-                    sigma_d_floor_px *= disparity.scale
-            if measured is None and frame.image_right is not None:
-                measured = stereo_depth_at_box(
-                    frame.image_left,
-                    frame.image_right,
-                    box_xyxy,
-                    fx,
-                    self.rig.baseline_m,
-                    self.config.max_disparity_px,
-                )
+        elif frame.image_right is not None:
+            measured = stereo_depth_at_box(
+                frame.image_left,
+                frame.image_right,
+                box_xyxy,
+                fx,
+                self.rig.baseline_m,
+                self.config.max_disparity_px,
+            )
             if measured is not None:
                 depth, spread = measured
         if depth is None or not math.isfinite(depth) or depth > self.config.max_range_m:
@@ -301,7 +235,9 @@ class Spotter:
         p_world = T_world_cam[:3, :3] @ p_cam + T_world_cam[:3, 3]
         # Depth error from the disparity error (sigma_z = z^2 / (f b) sigma_d), the lateral error of the box
         # centre (a tenth of the box, at depth), and the pose's own position uncertainty.
-        sigma_d = max(sigma_d_floor_px, spread / math.sqrt(max(1.0, (box_xyxy[2] - box_xyxy[0]) / 2)))
+        sigma_d = max(
+            self.config.disparity_sigma_px, spread / math.sqrt(max(1.0, (box_xyxy[2] - box_xyxy[0]) / 2))
+        )
         sigma_z = depth**2 / (fx * self.rig.baseline_m) * sigma_d
         sigma_lat = 0.1 * (box_xyxy[2] - box_xyxy[0]) * depth / fx
         sigma_pose = 0.0
@@ -310,12 +246,8 @@ class Spotter:
         return Fix(p_world, float(math.sqrt(sigma_z**2 + sigma_lat**2 + sigma_pose**2 + 0.05**2)))
 
     # --------------------------------------------------------------------------------------------- stream
-    def process(self, frame, nav: NavState, disparity: FrameDisparity | None = None) -> list[Sighting]:
-        """Handles one frame (and the pose at its time); returns the sightings of tracks that ended.
-
-        ``disparity``: the disparity matched for this frame (the mapper's), used for depth where it is fine
-        enough (see :meth:`georeference`); None: the Spotter matches each box itself.
-        """
+    def process(self, frame, nav: NavState) -> list[Sighting]:
+        """Handles one frame (and the pose at its time); returns the sightings of tracks that ended."""
         self.stats.frames += 1
         if not self._usable(frame, nav):
             return []
@@ -333,7 +265,7 @@ class Spotter:
             detections.logits[keep],
         )
         self.stats.detections += len(dets)
-        fixes = [self.georeference(frame, nav, dets.boxes_xyxy[i], disparity) for i in range(len(dets))]
+        fixes = [self.georeference(frame, nav, dets.boxes_xyxy[i]) for i in range(len(dets))]
         matched = set()
         for i in np.argsort(-dets.scores):
             track = self._associate(dets.boxes_xyxy[i], fixes[i], matched)

@@ -4,10 +4,8 @@
 stereo frame whose estimate is usable; every ``every_n_frames``-th frame goes to the
 :class:`detection.runtime.spotter.Spotter`, and each sighting it emits (a track that left the view) is put in
 the persistent :class:`mission.link.outbox.Outbox`, from which the link sends it.
-:meth:`SightingsPipeline.finish` ends the open tracks at the end of the mission. Given the obstacle mapper,
-the pipeline hands the Spotter the disparity the mapper matched for the same frame (the runner updates the map
-before it calls the hook), so the Spotter does not match the frame again where that disparity serves. The time
-spent in the hook is counted (wall and CPU), so the report can say what detection costs per frame.
+:meth:`SightingsPipeline.finish` ends the open tracks at the end of the mission. The time spent in the hook is
+counted (wall and CPU), so the report can say what detection costs per frame.
 
 One sighting per organism per flight: the Spotter ends a track when its organism has been out of view for a
 moment (a turn at a waypoint, a trunk in front, the return leg), and the next track of it would be a second
@@ -35,7 +33,6 @@ from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState, StereoFrame
-from mapping.obstacle_map import ObstacleMapper
 from mission.link.outbox import Outbox, OutboxError
 
 logger = logging.getLogger(__name__)
@@ -90,23 +87,20 @@ class PipelineStats:
 class SightingsPipeline:
     """Spotter -> Outbox, as the runner's detector hook.
 
+    The Spotter matches its own full-resolution strip around each box for depth; the pipeline does not hand
+    it the obstacle mapper's disparity of the frame, which is matched at half resolution and tuned for
+    obstacles, and would georeference specimens worse.
+
     Args:
         spotter: the Spotter (its rig must match the frames).
         outbox: where sightings are queued for the link.
         every_n_frames: run the Spotter on every n-th usable frame (1: all); its track gates and
             ``max_missed_frames`` count the frames it is given.
         merge_m: a sighting labelled like a queued one within this distance (m) is a re-sighting.
-        mapper: the flight's obstacle mapper, whose disparity of each frame the Spotter is given
-            (:meth:`mapping.obstacle_map.ObstacleMapper.disparity_of`), or None: the Spotter matches alone.
     """
 
     def __init__(
-        self,
-        spotter: Spotter,
-        outbox: Outbox,
-        every_n_frames: int = 1,
-        merge_m: float = 3.0,
-        mapper: ObstacleMapper | None = None,
+        self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, merge_m: float = 3.0
     ) -> None:
         if every_n_frames < 1:
             raise ValueError(f"every_n_frames must be >= 1, got {every_n_frames}")
@@ -116,7 +110,6 @@ class SightingsPipeline:
         self.outbox = outbox
         self.every_n_frames = every_n_frames
         self.merge_m = merge_m
-        self.mapper = mapper
         self._queued_xy: list[tuple[str, np.ndarray]] = []  # (label, ENU xy) of the queued sightings
         self.sightings: list[Sighting] = []
         self.stats = PipelineStats()
@@ -127,8 +120,7 @@ class SightingsPipeline:
             return
         wall, cpu = time.perf_counter(), time.process_time()
         self.stats.frames_detected += 1
-        disparity = self.mapper.disparity_of(frame) if self.mapper is not None else None
-        self._queue(self.spotter.process(frame, state, disparity))
+        self._queue(self.spotter.process(frame, state))
         self.stats.wall_s += time.perf_counter() - wall
         self.stats.cpu_s += time.process_time() - cpu
 

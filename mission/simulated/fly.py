@@ -283,9 +283,7 @@ def fly_mission(
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
         vehicle = SimVehicle(sim, link_loss_s) if isinstance(sim, Simulator) else sim.link
-        onboard = (
-            _Onboard(report_dir, rig, home, station_http, detect_every_n_frames, mapper) if station else None
-        )
+        onboard = _Onboard(report_dir, rig, home, station_http, detect_every_n_frames) if station else None
         try:
             runner = MissionRunner(
                 vehicle,
@@ -367,12 +365,12 @@ def _fly(runner: MissionRunner, sim, num_waypoints: int, progress: bool):
 class _Onboard:
     """The detector hook and the embedded station of one flight."""
 
-    def __init__(self, report_dir, rig, home, station_http: str, every_n: int, mapper) -> None:
+    def __init__(self, report_dir, rig, home, station_http: str, every_n: int) -> None:
         self.home = home
         spotter, self.catalogue = load_spotter(rig, home)
         self.station = EmbeddedStation(report_dir, station_http, self.catalogue)
         try:
-            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n, mapper=mapper)
+            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n)
         except BaseException:
             self.station.close()
             raise

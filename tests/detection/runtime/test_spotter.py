@@ -127,25 +127,21 @@ def test_bad_frames_are_skipped_and_counted():
     assert spotter.flush() == []
 
 
-def _georeference_errors(range_m: float) -> tuple[list[float], list[float]]:
-    """Horizontal errors (m) of Spotter.georeference at ``range_m`` from specimens of a test world (640x480
-    sim pair, the box from the segmentation): matching the box itself, and given the mapper's disparity of
-    the frame (:meth:`mapping.obstacle_map.ObstacleMapper.disparity_of`, as in flight)."""
+@pytest.mark.sim
+def test_stereo_georeference_within_a_metre_at_10m():
     from detection.training.dataset import world_config_for_split
-    from mapping.obstacle_map import ObstacleMapper
     from sim.camera import StereoCamera, boxes_from_segmentation
     from sim.world import World
 
     config = StereoCameraConfig()
-    own, shared = [], []
+    errors = []
     with World.build(world_config_for_split("test", 8), 10_050) as world:
         camera = StereoCamera(config, world)
         spotter = Spotter(StubDetector(), NoveltyChecker([], np.zeros((0, 3))), camera.rig, HOME)
-        mapper = ObstacleMapper(camera.rig)
         for obj in [o for o in world.objects if o.kind == "specimen"][:4]:
             centre = obj.position_world_m + [0, 0, obj.height_m / 2]
             for az in (0.3, 2.0):
-                eye = centre + range_m * np.array([math.cos(az), math.sin(az), 0.0])
+                eye = centre + 10.0 * np.array([math.cos(az), math.sin(az), 0.0])
                 eye[2] = max(eye[2], world.terrain_height_m(eye[0], eye[1]) + 1.0)
                 yaw = math.atan2(centre[1] - eye[1], centre[0] - eye[0])
                 pitch = -math.radians(config.pitch_down_deg)
@@ -163,34 +159,13 @@ def _georeference_errors(range_m: float) -> tuple[list[float], list[float]]:
                 if not boxes or boxes[0][6] < 200:
                     continue  # hidden behind something
                 _, _, x0, y0, x1, y1, _ = boxes[0]
-                box = np.array([x0, y0, x1 + 1, y1 + 1], float)
-                nav = NavState(0, T, np.zeros(3))
-                fix = spotter.georeference(pair, nav, box)
+                fix = spotter.georeference(
+                    pair, NavState(0, T, np.zeros(3)), np.array([x0, y0, x1 + 1, y1 + 1], float)
+                )
                 assert fix.position_world_m is not None
-                own.append(float(np.linalg.norm((fix.position_world_m - centre)[:2])))
+                errors.append(np.linalg.norm((fix.position_world_m - centre)[:2]))
                 assert 0.05 < fix.sigma_m < 3.0
-                frame = StereoFrame(0, pair.image_left, pair.image_right)
-                mapper.update(frame, T)
-                fix = spotter.georeference(frame, nav, box, mapper.disparity_of(frame))
-                assert fix.position_world_m is not None and 0.05 < fix.sigma_m < 3.0
-                shared.append(float(np.linalg.norm((fix.position_world_m - centre)[:2])))
         camera.close()
-    print(f"georeference errors at {range_m} m (m): own matching {np.round(own, 2).tolist()}")
-    print(f"georeference errors at {range_m} m (m): mapper's disparity {np.round(shared, 2).tolist()}")
-    return own, shared
-
-
-@pytest.mark.sim
-def test_stereo_georeference_within_a_metre_at_10m():
-    errors, shared = _georeference_errors(10.0)
+    print(f"georeference errors at 10 m (m): {np.round(errors, 2).tolist()}")
     assert len(errors) >= 4
     assert np.median(errors) <= 1.0, errors
-    assert np.median(shared) <= 1.0, shared
-
-
-@pytest.mark.sim
-def test_the_mappers_disparity_georeferences_near_specimens_as_well_as_own_matching():
-    own, shared = _georeference_errors(4.0)
-    assert len(own) >= 4
-    assert np.median(own) <= 0.5 and np.median(shared) <= 0.5, (own, shared)
-    assert abs(np.median(shared) - np.median(own)) <= 0.1, (own, shared)

@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 
 from detection.runtime.sighting import Sighting
-from mapping.obstacle_map import ObstacleMapper
 from mission.link.outbox import Outbox
 from mission.onboard.sightings_pipeline import SightingsPipeline
 from mission.simulated.sightings_report import markdown_lines, summarise_sightings
 from sim.world import WorldObject
-from tests.detection.runtime.test_spotter import HOME, RIG, frame, make_spotter, nav
+from tests.detection.runtime.test_spotter import HOME, frame, make_spotter, nav
 
 RED, BLUE = (255, 0, 0), (0, 0, 255)  # the stub detector's known (sim:duck) and novel animals
 
@@ -105,24 +104,3 @@ def test_georeference_errors_against_the_truth():
     assert "delivered to the station: **2 of 3**" in text and "still undelivered: 1 (2 parts)" in text
     assert all(s.sighting_id[:8] in text for s in (duck, fish, ghost))
     assert "--no-station" in "\n".join(markdown_lines(None))
-
-
-def test_the_spotter_is_given_the_mappers_disparity_of_the_same_frame(tmp_path):
-    spotter = make_spotter()
-    given = []
-    process = spotter.process
-
-    def recording_process(frame, nav, disparity=None):
-        given.append(disparity)
-        return process(frame, nav, disparity)
-
-    spotter.process = recording_process
-    mapper = ObstacleMapper(RIG)
-    with Outbox(tmp_path / "outbox.db") as outbox:
-        pipeline = SightingsPipeline(spotter, outbox, mapper=mapper)
-        first, second = frame(0, [(RED, 160, 120)]), frame(1, [(RED, 160, 120)])
-        mapper.update(first, nav(0).T_world_body)  # the runner's order: the mapper, then the hook
-        pipeline(first, nav(0))
-        pipeline(second, nav(1))  # a frame the mapper did not see (near the ground): nothing stale
-    assert given[0] is mapper.last_disparity and given[0].t_ns == first.t_ns
-    assert given[1] is None
