@@ -22,7 +22,8 @@ from mapping.frames import make_transform, rotation_from_rpy
 from mapping.messages import StereoFrame
 from mapping.obstacle_map import FAST_DISPARITY, ObstacleMapper, ObstacleMapperConfig
 from sim.camera import StereoCamera, StereoCameraConfig
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 VARIANTS = {
     "default (grey, 64 px range)": ObstacleMapperConfig(),

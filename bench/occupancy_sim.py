@@ -21,7 +21,8 @@ from mapping.messages import StereoFrame
 from mapping.obstacle_map import ObstacleMapper
 from mission.onboard.survey import lawnmower_rectangle
 from sim.camera import StereoCamera, StereoCameraConfig
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 WORLD = {
     "terrain": {"size_m": 60.0, "cell_m": 1.0, "texture_px": 512, "relief_amplitude_m": 0.8},

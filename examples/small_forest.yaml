@@ -1,5 +1,5 @@
 # A small forest for the examples: a 60 m world, 40 trees per hectare, no specimens, seed 11 (whose
-# take-off area and the few metres west of it are clear). The `world:` section is sim.world.WorldConfig
+# take-off area and the few metres west of it are clear). The `world:` section is sim.world_config.WorldConfig
 # (ENU metres, origin = home on the ground); the camera renders 320 x 240, the flight camera's size.
 seed: 11
 

@@ -24,7 +24,8 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.frames import R_FLU_OPTICAL, make_transform
 from sim.render_worker import RightImageWorker
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 logger = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ from sim.controller import ControllerConfig
 from sim.gps import GpsConfig
 from sim.imu import ImuConfig
 from sim.quadrotor import QuadrotorConfig
-from sim.world import WorldConfig
+from sim.world_config import WorldConfig
 
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 

@@ -30,12 +30,12 @@ from tqdm import tqdm
 from mapping.calibration import PinholeCamera
 from sim import assets
 from sim.camera import StereoCameraConfig, boxes_from_segmentation, rig_from_config
-from sim.world import (
+from sim.world import World
+from sim.world_config import (
     ScatterConfig,
     SpecimensConfig,
     SurveyAreaConfig,
     TerrainConfig,
-    World,
     WorldConfig,
 )
 

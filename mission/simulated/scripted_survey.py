@@ -24,7 +24,7 @@ from sim.picture import write_world_picture
 from sim.recorder import Recorder
 from sim.scenario import Scenario
 from sim.simulator import Simulator
-from sim.world import SurveyAreaConfig
+from sim.world_config import SurveyAreaConfig
 
 log = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-# Default Sylvan scenario. The `world:` section is sim.world.WorldConfig (ENU metres, origin = home on the
+# Default Sylvan scenario. The `world:` section is sim.world_config.WorldConfig (ENU metres, origin = home on the
 # ground); other sections (camera, imu, gps, vehicle) are added by their owners.
 seed: 7
 

@@ -9,7 +9,8 @@ from mapping.frames import make_transform, rotation_from_rpy
 from mapping.obstacle_map import FAST_DISPARITY
 from mapping.pointcloud import disparity_to_points, points_to_world
 from sim.camera import StereoCamera, StereoCameraConfig
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 WIDTH, HEIGHT = 320, 240
 

@@ -10,7 +10,8 @@ from pydantic import ValidationError
 from mapping.frames import invert_transform, make_transform, rotation_from_rpy, transform_points
 from sim.camera import StereoCamera, StereoCameraConfig, boxes_from_segmentation
 from sim.scenario import load_scenario
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 from .test_world import SMALL
 

@@ -11,7 +11,8 @@ import yaml
 from pydantic import ValidationError
 
 from sim.assets import available_species
-from sim.world import World, WorldConfig
+from sim.world import World
+from sim.world_config import WorldConfig
 
 SMALL = {
     "terrain": {"size_m": 40.0, "cell_m": 1.0, "texture_px": 256, "relief_amplitude_m": 1.0},

@@ -10,7 +10,7 @@ from bench.occupancy_sim import lawnmower_poses
 from mapping.frames import make_transform, rotation_from_rpy
 from mission.simulated.scripted_survey import survey_waypoints
 from sim.scenario import load_scenario
-from sim.world import SurveyAreaConfig
+from sim.world_config import SurveyAreaConfig
 
 
 def reference_route(xmin, xmax, ymin, ymax, spacing_m):
