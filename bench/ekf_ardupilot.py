@@ -1,4 +1,4 @@
-"""IMU+GPS EKF (mapping.gps_fusion.ImuGpsEkf) on a real ArduCopter log, against ArduPilot's own EKF3 (XKF1).
+"""IMU+GPS EKF (mapping.imu_gps_fusion.ImuGpsEkf) on a real ArduCopter log, against ArduPilot EKF3 (XKF1).
 
 Feeds the log's IMU (instance 0) and GPS through the EKF and reports the horizontal RMS distance to the
 primary EKF3 core's XKF1 position over the flight (target <= 1.0 m), for two heading priors: none (yaw 0
@@ -19,7 +19,7 @@ import numpy as np
 
 from mapping.autopilot_logs import FlightLog, read_dataflash
 from mapping.frames import rpy_from_rotation
-from mapping.gps_fusion import ImuGpsEkf
+from mapping.imu_gps_fusion import ImuGpsEkf
 from mapping.messages import ImuSample, merge_by_time
 from mapping.paths import shared_data_dir
 

@@ -7,7 +7,7 @@ import pytest
 
 from mapping.autopilot_logs import AutopilotLogError, read_dataflash
 from mapping.frames import R_FRD_FLU, rotation_from_rpy
-from mapping.gps_fusion import ImuGpsEkf
+from mapping.imu_gps_fusion import ImuGpsEkf
 from mapping.messages import ImuSample, merge_by_time
 
 LOG = "flight-logs/ardupilot-dataflash/uob_2023-07-06_10-12-18.bin"

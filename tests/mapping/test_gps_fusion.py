@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from mapping.frames import LocalTangentPlane
-from mapping.gps_fusion import GpsEkf, GpsFusionConfig, ImuGpsEkf, is_valid_fix
+from mapping.gps_fusion import GpsEkf, GpsFusionConfig, is_valid_fix
+from mapping.imu_gps_fusion import ImuGpsEkf
 from mapping.messages import GpsFix, ImuSample, NavStatus
 
 HOME = LocalTangentPlane(46.5, 7.9, 1200.0)
