@@ -23,7 +23,8 @@ from mapping.occupancy import OccupancyConfig, OccupancyGrid  # noqa: E402
 from mission.onboard.bug2 import Bug2  # noqa: E402
 from mission.onboard.follower import WaypointFollower  # noqa: E402
 from mission.onboard.mapview import GridView  # noqa: E402
-from mission.onboard.tangent_bug import PlanStatus, TangentBug  # noqa: E402
+from mission.onboard.planning import PlanStatus  # noqa: E402
+from mission.onboard.tangent_bug import TangentBug  # noqa: E402
 
 FLIGHT_Z_M = 3.0
 

@@ -14,7 +14,7 @@ import logging
 import numpy as np
 
 from mission.onboard.mapview import MapView
-from mission.onboard.tangent_bug import (
+from mission.onboard.planning import (
     BlockedGoal,
     Mode,
     PlanStatus,

@@ -42,8 +42,9 @@ from mission.onboard.bug2 import Bug2
 from mission.onboard.follower import FollowerConfig, WaypointFollower
 from mission.onboard.mapview import GridView
 from mission.onboard.mission_config import MissionConfig
+from mission.onboard.planning import PlanStatus, TangentBugConfig
 from mission.onboard.state_machine import Action, MissionInputs, MissionStateMachine, Phase
-from mission.onboard.tangent_bug import PlanStatus, TangentBug, TangentBugConfig
+from mission.onboard.tangent_bug import TangentBug
 
 logger = logging.getLogger(__name__)
 

@@ -7,7 +7,8 @@ import pytest
 
 from mapping.occupancy import OccupancyConfig, OccupancyGrid
 from mission.onboard.mapview import GridView, MaskView, cast_rays
-from mission.onboard.tangent_bug import Mode, PlanStatus, TangentBug, TangentBugConfig
+from mission.onboard.planning import Mode, PlanStatus, TangentBugConfig
+from mission.onboard.tangent_bug import TangentBug
 from tests.mission.onboard._worlds import (
     empty,
     enclosed_goal,
