@@ -53,7 +53,7 @@ def _cmd_world_picture(args: argparse.Namespace) -> int:
 
 # Subcommand -> (module with add_subcommand(subparsers), one-line help).
 MODULE_COMMANDS = {
-    "fly": ("mission.simulated.fly", "fly a simulated survey mission in closed loop and write a report"),
+    "fly": ("mission.simulated.fly_cli", "fly a simulated survey mission in closed loop and write a report"),
     "replay": ("mapping.replay", "run the estimator over a EuRoC/KITTI folder, write a TUM trajectory"),
     "calibrate": ("mapping.stereo_calibration", "stereo calibration from leftNN/rightNN chessboard pairs"),
     "station": ("mission.station.cli", "run the base station (link receiver + review web page)"),

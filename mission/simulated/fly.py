@@ -23,11 +23,12 @@ tcp:127.0.0.1:5770``) the same estimator, mapper, runner and report fly the vehi
 serve --camera`` in another process (:mod:`mission.simulated.served_flight`): sensors and commands go over
 MAVLink and the camera stream, and the report's truth is the simulator's, attached to each streamed frame for
 the report only. The served world and seed must be the ones given here; the camera size is the server's.
+
+The command's arguments are parsed in :mod:`mission.simulated.fly_cli`.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -407,53 +408,3 @@ class _Onboard:
 
     def close(self) -> None:
         self.station.close()
-
-
-def add_subcommand(subparsers) -> argparse.ArgumentParser:
-    """Registers ``fly [--world SCENARIO.yaml] [--seed N] [--mission MISSION.yaml] --report DIR``."""
-    parser = subparsers.add_parser("fly", help="fly a simulated survey mission and write a report")
-    parser.add_argument("--world", type=Path, default=None, help="scenario YAML (default world when omitted)")
-    parser.add_argument("--seed", type=int, default=None, help="overrides the scenario seed")
-    parser.add_argument("--mission", type=Path, default=None, help="mission YAML (default: the world's area)")
-    parser.add_argument("--report", type=Path, required=True, help="directory for report.md / report.json")
-    parser.add_argument("--camera-width", type=int, default=320, help="render width in pixels (default 320)")
-    parser.add_argument(
-        "--known-map", action="store_true", help="check waypoints against the world's obstacles"
-    )
-    parser.add_argument(
-        "--vehicle", default=None, help="fly over MAVLink the vehicle served there (e.g. tcp:127.0.0.1:5760)"
-    )
-    parser.add_argument(
-        "--camera", default=None, help="with --vehicle: its camera stream (e.g. tcp:127.0.0.1:5770)"
-    )
-    parser.add_argument(
-        "--no-station", action="store_true", help="fly without the detector and the embedded base station"
-    )
-    parser.add_argument(
-        "--station-http",
-        default="127.0.0.1:0",
-        help="review page address HOST:PORT while flying (default: a free port on 127.0.0.1)",
-    )
-    parser.add_argument(
-        "--detect-every", type=int, default=1, help="run the detector on every N-th frame (default 1)"
-    )
-    parser.set_defaults(func=_main)
-    return parser
-
-
-def _main(args) -> int:
-    summary = run(
-        args.report,
-        args.world,
-        args.seed,
-        args.mission,
-        camera_width_px=args.camera_width,
-        known_map=args.known_map,
-        vehicle_url=args.vehicle,
-        camera_url=args.camera,
-        station=not args.no_station,
-        station_http=args.station_http,
-        detect_every_n_frames=args.detect_every,
-    )
-    print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
-    return 0 if summary.collisions == 0 else 1

@@ -12,7 +12,8 @@ import pytest
 
 from mapping.errors import MissionError
 from mission.onboard.mission_config import MissionConfig
-from mission.simulated.fly import add_subcommand, run
+from mission.simulated.fly import run
+from mission.simulated.fly_cli import add_subcommand
 from tests.mission.onboard.test_runner import small_forest
 
 REQUIRED = (

@@ -12,7 +12,8 @@ import pytest
 
 from mapping.frames import LocalTangentPlane
 from mission.onboard.mission_config import MissionConfig
-from mission.simulated.fly import add_subcommand, run
+from mission.simulated.fly import run
+from mission.simulated.fly_cli import add_subcommand
 from mission.station.service import Station
 from mission.station.store import StationStore
 from sim.world import World
