@@ -31,12 +31,12 @@ from mapping.calibration import PinholeCamera
 from mapping.config import read_yaml
 from sim import assets
 from sim.camera import StereoCameraConfig, boxes_from_segmentation, rig_from_config
-from sim.world import (
+from sim.world import World
+from sim.world_config import (
     ScatterConfig,
     SpecimensConfig,
     SurveyAreaConfig,
     TerrainConfig,
-    World,
     WorldConfig,
 )
 
