@@ -46,7 +46,7 @@ test: setup system-test
 	$(PY) -m pytest
 
 lint: setup
-	$(VENV)/bin/ruff check mapping detection mission sim tests bench
+	$(VENV)/bin/ruff check mapping detection mission sim tests bench examples
 
 bench: setup
 	$(PY) bench/sim_speed.py

@@ -5,13 +5,13 @@ ATE <= 0.5 m (no alignment: ENU against ENU); with injected 20 m GPS jumps, no j
 than 1 m. Also the front end's CPU and wall time per frame and the smoother's cost per keyframe (median;
 ``--profile`` prints what dominates).
 
-The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.simulated.astar``) on the exact
-true map at the flight height (pybullet contact queries, obstacles grown by ``INFLATION_M``), cut at the
-survey length, and flown on ground truth by the simulator's guided controller: a reference point runs along
-the route at up to 5 m/s (slower into corners and over ground too steep for the climb and descent limits),
-the vehicle faces along the route (yaw rate limited) and follows the terrain at ``--agl-m`` (3.3 m, held
-within 2.5-4 m; the forward 0.12 m-baseline stereo sees no usable depth at survey heights of 16 m).
-This bench measures the estimator, not the planner.
+The flight: a lawnmower over the default forest world (seed 7), routed by A* (``mission.simulated.astar``) on
+the exact true map at the flight height (pybullet contact queries, obstacles grown by ``INFLATION_M``), cut at
+the survey length, and flown on ground truth by the simulator's guided controller: a reference point runs
+along the route at up to 5 m/s (slower into corners and over ground too steep for the climb and descent
+limits), the vehicle faces along the route (yaw rate limited) and follows the terrain at ``--agl-m`` (3.3 m,
+held within 2.5-4 m; the forward 0.12 m-baseline stereo sees no usable depth at survey heights of 16 m). This
+bench measures the estimator, not the planner.
 
 The front end is the real one (``mapping.odometry.StereoOdometry`` on rendered pairs, 640x480 by default, one
 OpenCV thread) unless ``--synthetic-vo`` is given: VO results synthesised from ground truth plus noise

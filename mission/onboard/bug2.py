@@ -20,10 +20,10 @@ from mission.onboard.planning import (
     PlanStatus,
     PlanStep,
     TangentBugConfig,
-    _unit,
     escape,
     follow_heading,
     speed_limit,
+    unit_heading,
 )
 
 logger = logging.getLogger(__name__)
@@ -99,7 +99,7 @@ class Bug2:
         if self.mode is Mode.MOTION_TO_GOAL:
             if open_to_goal:
                 return PlanStep(
-                    _unit(heading_goal), speed_limit(c, ranges[0], d_goal), self.status, self.mode
+                    unit_heading(heading_goal), speed_limit(c, ranges[0], d_goal), self.status, self.mode
                 )
             self.mode = Mode.BOUNDARY_FOLLOWING
             self._hit, self._hit_distance, self._left_hit = x.copy(), d_goal, False
@@ -109,7 +109,8 @@ class Bug2:
         offset = abs(float(line[0] * rel[1] - line[1] * rel[0])) / max(float(np.linalg.norm(line)), 1e-9)
         if offset < 0.3 and d_goal < self._hit_distance - 0.5 and open_to_goal:
             self.mode = Mode.MOTION_TO_GOAL
-            return PlanStep(_unit(heading_goal), speed_limit(c, ranges[0], d_goal), self.status, self.mode)
+            speed = speed_limit(c, ranges[0], d_goal)
+            return PlanStep(unit_heading(heading_goal), speed, self.status, self.mode)
         from_hit = float(np.linalg.norm(x - self._hit))
         if from_hit > 3.0 * c.loop_radius_m:
             self._left_hit = True
@@ -122,4 +123,4 @@ class Bug2:
         if found is None:
             return PlanStep(np.zeros(2), 0.0, self.status, self.mode, "boxed in")
         heading, free_m = found
-        return PlanStep(_unit(heading), speed_limit(c, free_m, d_goal), self.status, self.mode)
+        return PlanStep(unit_heading(heading), speed_limit(c, free_m, d_goal), self.status, self.mode)

@@ -82,7 +82,7 @@ class PlanStep:
     reason: str = ""
 
 
-def _unit(angle_rad: float) -> np.ndarray:
+def unit_heading(angle_rad: float) -> np.ndarray:
     return np.array([np.cos(angle_rad), np.sin(angle_rad)])
 
 
@@ -115,7 +115,7 @@ def escape(view: MapView, x: np.ndarray, headings: np.ndarray, range_m: float, m
     best = int(np.argmin(exits))
     if exits[best] >= range_m:
         return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, mode, "boxed in")
-    return PlanStep(_unit(headings[best]), 0.3, PlanStatus.ACTIVE, mode, "escaping the inflation")
+    return PlanStep(unit_heading(headings[best]), 0.3, PlanStatus.ACTIVE, mode, "escaping the inflation")
 
 
 class BlockedGoal:

@@ -44,10 +44,10 @@ from mission.onboard.planning import (
     PlanStatus,
     PlanStep,
     TangentBugConfig,
-    _unit,
     escape,
     follow_heading,
     speed_limit,
+    unit_heading,
 )
 
 logger = logging.getLogger(__name__)
@@ -155,7 +155,7 @@ class TangentBug:
         distance = float(exits[k]) + VISIT_INSET_M
         if distance > tolerance - VISIT_SLACK_M:
             return goal
-        point = goal + distance * _unit(self._offsets[k])
+        point = goal + distance * unit_heading(self._offsets[k])
         return goal if self.view.blocked(*point) else point
 
     def _done(self) -> PlanStep:
@@ -186,7 +186,7 @@ class TangentBug:
         if ranges[0] >= min(d_goal, c.sensing_range_m) - 1e-6:
             self._h_min = min(self._h_min, d_goal)
             speed = self._speed(ranges[0], d_goal, goal_in_view=ranges[0] >= d_goal - 1e-6)
-            return PlanStep(_unit(headings[0]), speed, PlanStatus.ACTIVE, self.mode)
+            return PlanStep(unit_heading(headings[0]), speed, PlanStatus.ACTIVE, self.mode)
         best = self._best_tangent(x, headings, ranges)
         if best is None:
             # No tangent point in view (a pocket): go round on the side with more free space.
@@ -199,7 +199,7 @@ class TangentBug:
             return self._start_following(x, headings, ranges, side=side)
         self._h_min = min(self._h_min, h)
         return PlanStep(
-            _unit(headings[index]), self._speed(ranges[index], d_goal), PlanStatus.ACTIVE, self.mode
+            unit_heading(headings[index]), self._speed(ranges[index], d_goal), PlanStatus.ACTIVE, self.mode
         )
 
     def _best_tangent(self, x, headings, ranges) -> tuple[float, int, float] | None:
@@ -226,7 +226,7 @@ class TangentBug:
             if ranges[aim] <= ranges[near] + 0.2:
                 continue  # no room beyond the edge
             distance = min(ranges[aim], ranges[near] + c.jump_m)
-            point = x + distance * _unit(headings[aim])
+            point = x + distance * unit_heading(headings[aim])
             h = distance + float(np.linalg.norm(self._aim_xy - point))
             if best is None or h < best[0]:
                 best = (h, int(aim), side)
@@ -303,4 +303,4 @@ class TangentBug:
         if found is None:
             return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
         heading, free_m = found
-        return PlanStep(_unit(heading), self._speed(free_m, d_goal), PlanStatus.ACTIVE, self.mode)
+        return PlanStep(unit_heading(heading), self._speed(free_m, d_goal), PlanStatus.ACTIVE, self.mode)
