@@ -76,11 +76,16 @@ NO_SIM_TESTS = [
     "tests/mission/onboard/test_runner_logic.py",
     "tests/mission/onboard/test_state_machine.py",
     "tests/mission/onboard/test_tangent_bug.py",
+    "tests/mission/onboard/test_follower.py",
+    "tests/mission/onboard/test_mission_config.py",
+    "tests/mission/vehicle/test_vehicle_link_peer.py",
     "tests/mission/vehicle/test_log_replay.py",
+    "tests/mission/vehicle/test_errors.py",
     "tests/mission/link/test_link.py",
     "tests/mission/link/test_outbox.py",
+    "tests/mission/link/test_link_contracts.py",
+    "tests/mission/station/test_station_keys.py",
     "tests/mission/station/test_exports.py",
-    "tests/mission/station/test_station_web.py",
 ]
 
 
@@ -93,7 +98,7 @@ def test_flight_code_runs_without_sim_or_pybullet():
         "            raise ImportError(f'{name} is made unimportable by tests/test_layers.py')\n"
         "sys.meta_path.insert(0, Blocked())\n"
         "import pytest\n"
-        "import mission.onboard.runner, mission.vehicle.vehicle_link, mission.station.web\n"
+        "import mission.onboard.runner, mission.vehicle.vehicle_link, mission.station.service\n"
         "sys.exit(pytest.main(sys.argv[1:]))\n"
     )
     result = subprocess.run(
