@@ -102,7 +102,8 @@ def test_flight_code_runs_without_sim_or_pybullet():
         "sys.exit(pytest.main(sys.argv[1:]))\n"
     )
     result = subprocess.run(
-        [sys.executable, "-c", blocker, "-q", "-p", "no:cacheprovider", "-m", "not slow", *NO_SIM_TESTS],
+        [sys.executable, "-c", blocker, "-q", "-p", "no:cacheprovider", "-m", "not slow", *NO_SIM_TESTS]
+        + ["-k", "not 1000_sightings"],  # the link's long soak runs once, in the suite itself
         cwd=ROOT, capture_output=True, text=True, timeout=600,
     )
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
