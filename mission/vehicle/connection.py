@@ -26,12 +26,13 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from mapping.errors import VehicleError
+from mapping.cli_args import parse_address
+from mapping.errors import ConfigError, VehicleError
 from mission.vehicle.mavlink_io import Link, mavlink, mavutil
 
 log = logging.getLogger(__name__)
 
-NETWORK_SCHEMES = ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:")
+NETWORK_SCHEMES = ("udp", "udpin", "udpout", "tcp", "tcpin")
 
 
 class VehicleLinkError(VehicleError):
@@ -84,16 +85,16 @@ def open_link(url: str, source_system: int = 255, source_component: int = 190, b
     """
     if not isinstance(url, str) or not url:
         raise VehicleLinkError(f"vehicle URL must be a non-empty string, got {url!r}")
-    is_network = url.startswith(NETWORK_SCHEMES)
+    is_network = url.startswith(tuple(f"{scheme}:" for scheme in NETWORK_SCHEMES))
     if not is_network and (":" in url.split(",")[0] and not url.startswith(("/", "COM"))):
         raise VehicleLinkError(
             f"vehicle URL {url!r}: use udp:, udpin:, udpout:, tcp:, tcpin: or a serial device"
         )
     if is_network:
-        host_port = url.split(":", 1)[1]
-        host, _, port = host_port.rpartition(":")
-        if not host or not port.isdigit():
-            raise VehicleLinkError(f"vehicle URL {url!r}: expected SCHEME:HOST:PORT")
+        try:
+            parse_address(url, NETWORK_SCHEMES, "tcp:127.0.0.1:5760")
+        except ConfigError as error:
+            raise VehicleLinkError(f"vehicle URL {url!r}: expected SCHEME:HOST:PORT ({error})") from None
     elif not os.path.exists(url.split(",")[0]):
         raise VehicleLinkError(f"serial device {url.split(',')[0]} does not exist")
     try:
