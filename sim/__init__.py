@@ -1,1 +1,1 @@
-"""Sylvan sim."""
+"""Sylvan sim: the pybullet world, quadrotor, sensors, simulator loop, camera server and autopilot."""
