@@ -1,6 +1,6 @@
 """The ground-station end of a MAVLink connection to one vehicle, and the vehicle errors.
 
-:func:`open_link` opens a URL, a :class:`mission.vehicle.mavlink_io.Link` runs it, and
+:func:`open_link` opens a URL, a :class:`mission.vehicle.mavlink_io.MavlinkIo` runs it, and
 :class:`Connection` keeps what one vehicle (one system id) says: its identity, its latest message of each
 type, subscriptions that miss nothing, its STATUSTEXT lines, and COMMAND_LONG with retries until the ack.
 Every wait has a deadline and ends early, with :class:`VehicleLinkError`, when the vehicle's heartbeat is
@@ -28,7 +28,7 @@ from collections.abc import Callable
 
 from mapping.cli_args import parse_address
 from mapping.errors import ConfigError, VehicleError
-from mission.vehicle.mavlink_io import Link, mavlink, mavutil
+from mission.vehicle.mavlink_io import MavlinkIo, mavlink, mavutil
 
 log = logging.getLogger(__name__)
 
@@ -119,7 +119,7 @@ def open_link(url: str, source_system: int = 255, source_component: int = 190, b
 
 
 class Connection:
-    """One vehicle's end of a running :class:`Link`: its identity, latest messages, waits and commands.
+    """One vehicle's end of a running :class:`MavlinkIo`: its identity, latest messages, waits and commands.
 
     Messages from other system ids, GCS heartbeats and messages addressed to another ground station are
     dropped. Build with :meth:`open`.
@@ -146,7 +146,7 @@ class Connection:
         self._statustexts: deque[tuple[float, int, str]] = deque(maxlen=200)
         self._subscribers: list[tuple[frozenset[str], queue.Queue]] = []
         self._source_system = conn.mav.srcSystem
-        self.link = Link(conn, self._on_message)
+        self.io = MavlinkIo(conn, self._on_message)
 
     @classmethod
     def open(
@@ -203,7 +203,7 @@ class Connection:
         return connection
 
     def close(self) -> None:
-        self.link.close()
+        self.io.close()
 
     # ------------------------------------------------------------------------------------- receive
     def _on_message(self, msg) -> None:
@@ -239,7 +239,7 @@ class Connection:
                     try:
                         subscriber.put_nowait(msg)
                     except queue.Full:
-                        self.link.counters["subscriber_overflow"] += 1
+                        self.io.counters["subscriber_overflow"] += 1
             self._latest[kind] = msg
             self._received_wall_s[kind] = now
             self._cond.notify_all()
@@ -314,12 +314,12 @@ class Connection:
 
     def set_gcs_heartbeat(self, enabled: bool) -> None:
         """Starts or stops our GCS heartbeat (stopping it exercises the vehicle's GCS failsafe)."""
-        self.link.heartbeat_enabled = enabled
+        self.io.heartbeat_enabled = enabled
 
     # -------------------------------------------------------------------------------------- send
     def send_to_vehicle(self, name: str, **fields) -> None:
         """Sends one message addressed to the vehicle (its target system and component filled in)."""
-        self.link.send(
+        self.io.send(
             name, target_system=self.target_system, target_component=self.target_component, **fields
         )
 

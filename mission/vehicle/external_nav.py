@@ -40,7 +40,7 @@ class ExternalNav:
             pose_cov = [0.0] * 21
             pose_cov[0], pose_cov[6], pose_cov[11] = c[1, 1], c[0, 0], c[2, 2]  # ENU x/y swap to NED
             pose_cov[15], pose_cov[18], pose_cov[20] = c[3, 3], c[4, 4], c[5, 5]
-        self.connection.link.send(
+        self.connection.io.send(
             "ODOMETRY",
             time_usec=nav_state.t_ns // 1000,
             frame_id=mavlink.MAV_FRAME_LOCAL_FRD,

@@ -1,8 +1,8 @@
 """pymavlink set up for Sylvan (MAVLink 2, ArduPilot dialect) and the thread that runs one link.
 
 Importing this module selects MAVLink 2 before pymavlink parses anything; ``mavlink`` and ``mavutil`` are
-the modules every vehicle-side caller uses. :class:`Link` owns a mavutil connection: a receiver thread that
-hands each parsed message to a callback, a GCS heartbeat, and a lock that makes sending thread-safe.
+the modules every vehicle-side caller uses. :class:`MavlinkIo` owns a mavutil connection: a receiver thread
+that hands each parsed message to a callback, a GCS heartbeat, and a lock that makes sending thread-safe.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ log = logging.getLogger(__name__)
 RECEIVE_POLL_S = 0.05
 
 
-class Link:
+class MavlinkIo:
     """A receiver thread that hands every parsed message to a callback, plus a 1 Hz GCS heartbeat.
 
     Args:

@@ -89,7 +89,7 @@ def test_commands_time_out_with_the_command_name_when_nobody_acks():
             assert time.monotonic() - start < 3 * 1.0 + 3.0  # 3 tries of 1 s: no hang (slack: shared CPU)
             # system 2's LAND/armed heartbeats were ignored
             assert v.telemetry.mode == "GUIDED" and not v.telemetry.armed
-            assert v.connection.ignored_other_system > 0 and v.connection.link.counters["bad_data"] > 0
+            assert v.connection.ignored_other_system > 0 and v.connection.io.counters["bad_data"] > 0
     finally:
         stop.set()
         thread.join(2)
