@@ -157,7 +157,7 @@ def test_prearm_failures_and_refused_modes_are_reported(scenario):
 def test_garbage_truncated_packets_and_other_system_ids(scenario):
     rng = np.random.default_rng(3)
     with _autopilot(scenario) as ap, Vehicle.connect(_client_url(ap.listen)) as v:
-        link = v.connection.link
+        link = v.connection.io
         link.write_raw(rng.integers(0, 256, 2000, dtype=np.uint8).tobytes())
         good = link.conn.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(link.conn.mav)
         link.write_raw(good[: len(good) // 2])  # a truncated packet, then garbage with MAVLink start bytes
