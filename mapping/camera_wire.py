@@ -21,6 +21,7 @@ payload``. Kinds:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import select
 import socket
@@ -151,16 +152,7 @@ def truth_record(state: NavState, collisions: list[Collision], crashed: bool) ->
     return {
         "T_world_body": np.asarray(state.T_world_body).reshape(-1).tolist(),
         "velocity_world_mps": np.asarray(state.velocity_world_mps).tolist(),
-        "collisions": [
-            {
-                "t_ns": c.t_ns,
-                "object_id": c.object_id,
-                "kind": c.kind,
-                "position_world_m": list(c.position_world_m),
-                "speed_mps": c.speed_mps,
-            }
-            for c in collisions
-        ],
+        "collisions": [dataclasses.asdict(c) for c in collisions],
         "crashed": bool(crashed),
     }
 

@@ -50,7 +50,11 @@ def parse_seed_range(text: str) -> list[int]:
 
 
 def parse_address(
-    text: str, schemes: tuple[str, ...], example: str, default_scheme: str | None = None
+    text: str,
+    schemes: tuple[str, ...],
+    example: str,
+    default_scheme: str | None = None,
+    origin: str | None = None,
 ) -> tuple[str, str, int]:
     """``SCHEME:HOST:PORT`` (or ``SCHEME://HOST:PORT``) -> (scheme, host, port).
 
@@ -60,6 +64,7 @@ def parse_address(
         example: a valid address, quoted in the error.
         default_scheme: the scheme of a bare ``HOST:PORT`` (None: a scheme is required). ``http`` addresses
             may always be bare (``127.0.0.1:8080``).
+        origin: what gave the address (an option such as ``"--http"``), carried by the error.
 
     Raises:
         ConfigError: unknown scheme, no host, or a port outside 0..65535 (0: "pick a free one").
@@ -74,5 +79,7 @@ def parse_address(
         scheme, rest = default_scheme, text  # HOST:PORT with the scheme left out
     host, _, port = rest.rpartition(":")
     if scheme not in schemes or not host or not port.isdigit() or not 0 <= int(port) < 65536:
-        raise ArgumentError(f"address {text!r}: expected {'|'.join(schemes)}:HOST:PORT, e.g. {example}")
+        raise ArgumentError(
+            f"address {text!r}: expected {'|'.join(schemes)}:HOST:PORT, e.g. {example}", origin=origin
+        )
     return scheme, host, int(port)

@@ -111,14 +111,17 @@ def read_yaml(path: str | Path, error: type[ConfigError] = ConfigError) -> tuple
     if text.startswith("%YAML:"):
         text = text.split("\n", 1)[1] if "\n" in text else ""
         offset = 1
-    try:
-        node = yaml.compose(text, Loader=yaml.SafeLoader)
-        data = yaml.safe_load(text)
+    loader = yaml.SafeLoader(text)
+    try:  # one parse: the node tree gives the key lines, the same tree the data
+        node = loader.get_single_node()
+        data = loader.construct_document(node) if node is not None else None
     except yaml.MarkedYAMLError as failure:
         mark = failure.problem_mark
         raise _not_yaml(error, path, str(failure.problem), mark.line + 1 + offset if mark else None) from None
     except yaml.YAMLError as failure:
         raise _not_yaml(error, path, str(failure), None) from None
+    finally:
+        loader.dispose()
     lines = {key: line + offset for key, line in _key_lines(node).items()} if node is not None else {}
     return data, lines
 

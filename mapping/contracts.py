@@ -12,14 +12,14 @@
 from __future__ import annotations
 
 import inspect
-from typing import Protocol
+from typing import Protocol, get_args
 
 import numpy as np
 
 from mapping.errors import VehicleError
-from mapping.messages import GpsFix, ImuSample, Message, NavState, StereoFrame, VelocitySetpoint
+from mapping.messages import Message, NavState, VelocitySetpoint
 
-MESSAGE_TYPES = (StereoFrame, ImuSample, GpsFix, NavState)  # the members of mapping.messages.Message
+MESSAGE_TYPES = get_args(Message)  # the members of the mapping.messages.Message union
 
 
 class VehicleLink(Protocol):

@@ -30,7 +30,15 @@ class SylvanError(Exception):
 
 
 class ConfigError(SylvanError, ValueError):
-    """A configuration file or value (scenario, mission, rig, command-line argument) is invalid."""
+    """A configuration file or value (scenario, mission, rig, command-line argument) is invalid.
+
+    Attributes:
+        line: for a file that is not YAML, the 1-based line of the problem where PyYAML knows it.
+        problem: for a file that is not YAML, PyYAML's words for what is wrong; None otherwise.
+    """
+
+    line: int | None = None
+    problem: str | None = None
 
 
 class DataError(SylvanError, ValueError):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pydantic
 
-from mapping.config import read_yaml, validate
+from mapping.config import load_yaml_model, validate
 from mapping.errors import ConfigError
 from sim.camera import StereoCameraConfig
 from sim.controller import ControllerConfig
@@ -74,8 +74,7 @@ def load_scenario(path: str | Path | None = None, seed: int | None = None) -> Sc
         ScenarioError: the file is missing, unreadable, not YAML, or a field is invalid.
     """
     path = Path(path) if path is not None else default_scenario_path()
-    data, lines = read_yaml(path, error=ScenarioError)
-    scenario = scenario_from_dict(data, str(path), lines)
+    scenario = load_yaml_model(path, Scenario, ScenarioError)
     if seed is not None:
         scenario = scenario.model_copy(update={"seed": int(seed)})
     return scenario

@@ -38,7 +38,7 @@ from detection.runtime.checkpoints import (
 )
 from detection.runtime.inference import InferenceNet
 from detection.runtime.network import ResBlock, conv_bn
-from detection.runtime.preprocess import PAD_VALUE
+from detection.runtime.preprocess import PAD_VALUE, to_tensor
 
 CROP_CHECKPOINT_FORMAT = "sylvan-crop-net"
 CROP_MODEL_VERSION = 1
@@ -143,11 +143,6 @@ def crop_box(image_rgb: np.ndarray, box_xyxy: np.ndarray, crop_px: int, context:
     return out
 
 
-def crops_tensor(crops: list[np.ndarray]) -> torch.Tensor:
-    """(B, S, S, 3) uint8 crops -> (B, 3, S, S) float in [0, 1]."""
-    return torch.from_numpy(np.ascontiguousarray(np.stack(crops))).permute(0, 3, 1, 2).float().div_(255.0)
-
-
 @dataclass(frozen=True, slots=True)
 class CropResult:
     """The crop network's view of N boxes.
@@ -199,7 +194,7 @@ class CropEmbedder:
                 np.zeros(0, np.float32),
                 np.zeros((0, 4), np.float32),
             )
-        out = self._net(crops_tensor([crop_box(image_rgb, b, c.crop_px, c.context) for b in boxes]))
+        out = self._net(to_tensor([crop_box(image_rgb, b, c.crop_px, c.context) for b in boxes]))
         logits = out["logits"]
         specimen = 1.0 - torch.softmax(logits, 1)[:, -1]
         refined = [

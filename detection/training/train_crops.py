@@ -38,13 +38,12 @@ from detection.runtime.crops import (
     box_from_window,
     box_to_window,
     crop_box,
-    crops_tensor,
     save_crop_checkpoint,
     window_of,
 )
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.postprocess import box_iou
-from detection.runtime.preprocess import PAD_VALUE
+from detection.runtime.preprocess import PAD_VALUE, to_tensor
 from detection.training.dataset import NOVEL_SPECIES, load_data_yaml
 from detection.training.train_detector import giou
 from detection.training.training_set import TrainingSet, half_resolution, hsv_jitter
@@ -201,7 +200,7 @@ def sample_batch(crops: CropSet, config: CropTrainConfig, rng: np.random.Generat
     ks = np.concatenate([np.full(n_bg, background), rng.choice(present, config.batch_size - n_bg)])
     idx = np.array([by_class[k][rng.integers(len(by_class[k]))] for k in ks])
     samples = [augment(crops.patches[i], crops.targets[i], config, rng) for i in idx]
-    x = crops_tensor([c for c, _ in samples])
+    x = to_tensor([c for c, _ in samples])
     return x, torch.from_numpy(crops.labels[idx]), torch.from_numpy(np.stack([t for _, t in samples]))
 
 
@@ -230,7 +229,7 @@ def accuracy(model: CropNet, crops: CropSet) -> dict[str, float]:
     preds, refined = [], []
     for start in range(0, len(crops.labels), 512):
         out = model(
-            crops_tensor(
+            to_tensor(
                 [crop_box(p, box, net.crop_px, net.context) for p in crops.patches[start : start + 512]]
             )
         )

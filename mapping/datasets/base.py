@@ -172,9 +172,8 @@ def load_yaml(path: Path) -> dict:
     try:
         content, _ = read_yaml(path)
     except ConfigError as error:
-        problem = getattr(error, "problem", None)  # set when the file is not YAML
-        message = f"YAML error: {problem}" if problem is not None else str(error)
-        raise DatasetFormatError(path, message, getattr(error, "line", None)) from None
+        message = f"YAML error: {error.problem}" if error.problem is not None else str(error)
+        raise DatasetFormatError(path, message, error.line) from None
     if content is None:
         content = {}
     if not isinstance(content, dict):

@@ -9,11 +9,16 @@ from pathlib import Path
 from mapping.cli_args import parse_address
 from mission.link.outbox import Outbox
 from mission.link.sender import DroneSender, SenderConfig
-from mission.link.transports import MavlinkTunnelTransport, UdpTransport, mavlink2_connection, run_drone_link
+from mission.link.transports import (
+    LINK_ADDRESS,
+    MavlinkTunnelTransport,
+    UdpTransport,
+    mavlink2_connection,
+    run_drone_link,
+)
 
 log = logging.getLogger(__name__)
 
-UDP_EXAMPLE = "udp:127.0.0.1:14600"
 
 
 def send_outbox(
@@ -40,7 +45,8 @@ def send_outbox(
             station_addr = None
             config = SenderConfig.radio(rate_bps or 57600.0, mtu_bytes=transport.mtu_bytes)
         elif to:
-            _, host, port = parse_address(to, ("udp",), UDP_EXAMPLE)  # before the socket: none left open
+            # Parsed before the socket opens, so a bad address leaves none open.
+            _, host, port = parse_address(to, ("udp",), LINK_ADDRESS, origin="--to")
             station_addr = (host, port)
             transport = UdpTransport()
             config = SenderConfig(rate_bps=rate_bps)

@@ -23,6 +23,8 @@ from mission.link.sender import DroneSender
 log = logging.getLogger(__name__)
 
 MAVLINK_TUNNEL_MTU = 128
+LINK_ADDRESS = "udp:127.0.0.1:14600"  # the station's link port by default: loopback, as every listener here
+
 # MAV_TUNNEL_PAYLOAD_TYPE: values from 32768 up are free for private use.
 SYLVAN_TUNNEL_PAYLOAD_TYPE = 32801
 

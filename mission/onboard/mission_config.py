@@ -31,7 +31,7 @@ import numpy as np
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field
 
-from mapping.config import read_yaml, validate
+from mapping.config import load_yaml_model, validate
 from mapping.errors import ConfigError, MissionError
 from mapping.frames import LocalTangentPlane
 from mission.onboard.survey import PolygonError, validate_polygon, wgs84_polygon_to_enu
@@ -134,8 +134,7 @@ def load_mission(path: str | Path | None) -> MissionConfig:
     """
     if path is None:
         return MissionConfig()
-    data, lines = read_yaml(path, MissionFileError)
-    return mission_from_dict(data, str(path), lines)
+    return load_yaml_model(path, MissionConfig, MissionFileError)
 
 
 def check_mission(

@@ -177,15 +177,12 @@ class TangentBug:
         logger.info("goal %s unreachable: %s", np.round(self.goal_xy, 2).tolist(), reason)
         return self._done()
 
-    def _speed(self, free_m: float, d_goal: float, goal_in_view: bool = False) -> float:
-        return speed_limit(self.config, free_m, d_goal, goal_in_view)
-
     # ------------------------------------------------------------------------------- motion to goal
     def _motion_to_goal(self, x, d_goal, headings, ranges) -> PlanStep:
         c = self.config
         if ranges[0] >= min(d_goal, c.sensing_range_m) - 1e-6:
             self._h_min = min(self._h_min, d_goal)
-            speed = self._speed(ranges[0], d_goal, goal_in_view=ranges[0] >= d_goal - 1e-6)
+            speed = speed_limit(self.config, ranges[0], d_goal, goal_in_view=ranges[0] >= d_goal - 1e-6)
             return PlanStep(unit_heading(headings[0]), speed, PlanStatus.ACTIVE, self.mode)
         best = self._best_tangent(x, headings, ranges)
         if best is None:
@@ -198,9 +195,8 @@ class TangentBug:
         if h > self._h_min + c.heuristic_hysteresis_m:
             return self._start_following(x, headings, ranges, side=side)
         self._h_min = min(self._h_min, h)
-        return PlanStep(
-            unit_heading(headings[index]), self._speed(ranges[index], d_goal), PlanStatus.ACTIVE, self.mode
-        )
+        speed = speed_limit(self.config, ranges[index], d_goal)
+        return PlanStep(unit_heading(headings[index]), speed, PlanStatus.ACTIVE, self.mode)
 
     def _best_tangent(self, x, headings, ranges) -> tuple[float, int, float] | None:
         """(heuristic, ray index, side) of the best tangent point, or None when the scan has none.
@@ -303,4 +299,5 @@ class TangentBug:
         if found is None:
             return PlanStep(np.zeros(2), 0.0, PlanStatus.ACTIVE, self.mode, "boxed in")
         heading, free_m = found
-        return PlanStep(unit_heading(heading), self._speed(free_m, d_goal), PlanStatus.ACTIVE, self.mode)
+        speed = speed_limit(self.config, free_m, d_goal)
+        return PlanStep(unit_heading(heading), speed, PlanStatus.ACTIVE, self.mode)

@@ -151,16 +151,7 @@ def run(
     seed: int | None = None,
     mission: str | Path | MissionConfig | None = None,
     camera_width_px: int | None = 320,
-    known_map: bool = False,
-    progress: bool = True,
-    runner_config: RunnerConfig | None = None,
-    link_loss_s: tuple[float, float] | None = None,
-    vehicle_url: str | None = None,
-    camera_url: str | None = None,
-    station: bool = True,
-    station_http: str = "127.0.0.1:0",
-    detect_every_n_frames: int = 1,
-    drain_timeout_s: float = 60.0,
+    **flight_options,
 ) -> FlightSummary:
     """Flies one simulated survey and writes the report (``sylvan fly``'s headless function).
 
@@ -170,39 +161,16 @@ def run(
         seed: overrides the scenario's seed.
         mission: mission YAML (or a MissionConfig); None = the world's survey area with default settings.
         camera_width_px: render width (aspect kept); None keeps the scenario's.
-        known_map: check the waypoints against the world's obstacles before take-off (as with a prior map).
-        progress: a tqdm bar over the mission time.
-        runner_config: loop settings.
-        link_loss_s: (start, end) of a simulated vehicle-link outage, seconds (in-process only).
-        vehicle_url: fly the vehicle served there over MAVLink (e.g. ``tcp:127.0.0.1:5760``), not in-process.
-        camera_url: its camera stream (e.g. ``tcp:127.0.0.1:5770``); needed with ``vehicle_url``.
-        station: fly the detector and the embedded base station (False: neither).
-        station_http: the review page's ``HOST:PORT`` (port 0: a free one; the URL is logged and reported).
-        detect_every_n_frames: run the Spotter on every n-th usable frame.
-        drain_timeout_s: how long (wall s) to wait after landing for the link to deliver what is queued.
+        **flight_options: the keyword arguments of :func:`fly_mission` (``known_map``, ``progress``,
+            ``runner_config``, ``link_loss_s``, ``vehicle_url``, ``camera_url``, ``station``,
+            ``station_http``, ``detect_every_n_frames``, ``drain_timeout_s``, ...).
 
     Raises:
         MissionError, ScenarioError: bad input, before take-off.
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
-    _check_station_args(station, station_http, detect_every_n_frames)
     scenario = flight_scenario(world, seed, camera_width_px)
-    flight = fly_mission(
-        report_dir,
-        scenario,
-        flight_mission(mission, scenario),
-        known_map=known_map,
-        progress=progress,
-        runner_config=runner_config,
-        link_loss_s=link_loss_s,
-        vehicle_url=vehicle_url,
-        camera_url=camera_url,
-        station=station,
-        station_http=station_http,
-        detect_every_n_frames=detect_every_n_frames,
-        drain_timeout_s=drain_timeout_s,
-    )
-    return flight.summary
+    return fly_mission(report_dir, scenario, flight_mission(mission, scenario), **flight_options).summary
 
 
 def _check_station_args(station: bool, station_http: str, detect_every_n_frames: int) -> None:
@@ -270,7 +238,7 @@ def fly_mission(
         polygon = mission_config.polygon_enu(home)
         waypoints, spacing = plan_waypoints(mission_config, scenario, polygon, mapper_config.max_range_m)
         if route is not None:
-            waypoints = route.xy_enu_m(home)
+            waypoints = route.xy_enu_m(home)  # the lawnmower's spacing still sets the report's coverage
         obstacles = sim.world.obstacles()
         check_mission(
             mission_config,

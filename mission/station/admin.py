@@ -13,30 +13,21 @@ from mission.station.store import StationStore
 
 def run_adduser(db: str | Path, username: str, password: str) -> None:
     """Add a reviewer account (raises ValueError for a bad or existing name or a short password)."""
-    store = StationStore(db)
-    try:
+    with StationStore(db) as store:
         auth.add_user(store, username, password)
-    finally:
-        store.close()
 
 
 def run_key(db: str | Path, out: Path) -> Path:
     """Write the station's link key (hex) to ``out`` (mode 0600) for provisioning drones."""
-    store = StationStore(db)
-    try:
+    with StationStore(db) as store:
         key = station_key(store)
-    finally:
-        store.close()
     return write_key_file(key, out)
 
 
 def run_export(db: str | Path, dwca: Path | None = None, csv_path: Path | None = None) -> None:
     """Write the Darwin Core Archive and/or the CSV."""
-    store = StationStore(db)
-    try:
+    with StationStore(db) as store:
         if dwca:
             dwca.write_bytes(build_dwca(store))
         if csv_path:
             csv_path.write_text(build_csv(store))
-    finally:
-        store.close()

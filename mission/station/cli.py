@@ -23,8 +23,9 @@ import logging
 import sys
 from pathlib import Path
 
+from mission.link.transports import LINK_ADDRESS
 from mission.station.admin import run_adduser, run_export, run_key
-from mission.station.service import HTTP_EXAMPLE, LINK_EXAMPLE, run_station
+from mission.station.service import HTTP_EXAMPLE, run_station
 from mission.station.store import StoreFullError
 
 log = logging.getLogger(__name__)
@@ -60,7 +61,7 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("station", help="run the base station (link receiver + review web page)")
     p.add_argument("--db", help=DB_HELP)
     p.add_argument("--http", default=HTTP_EXAMPLE, help="web page address HOST:PORT")
-    p.add_argument("--link", default=LINK_EXAMPLE, help="link address udp:HOST:PORT")
+    p.add_argument("--link", default=LINK_ADDRESS, help="link address udp:HOST:PORT")
     p.add_argument("--key-file", type=Path, default=None, help="link key (hex); default: the database's")
     p.set_defaults(func=_cmd)
     actions = p.add_subparsers(dest="station_action")

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from mission.station.sql import Database, SqliteDatabase
-from mission.station.store_pg import PostgresDatabase
 
 PG_PREFIXES = ("postgresql://", "postgres://")
 
@@ -24,5 +23,8 @@ def open_database(location: str | Path) -> Database:
         RuntimeError: a DSN, and psycopg 3 is not installed.
     """
     if is_postgres(location):
+        # Imported here: psycopg (~0.2 s) loads only for a fleet's DSN, not for every SQLite station.
+        from mission.station.store_pg import PostgresDatabase
+
         return PostgresDatabase(str(location))
     return SqliteDatabase(str(location))

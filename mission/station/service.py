@@ -9,9 +9,8 @@ from pathlib import Path
 from werkzeug.serving import make_server
 
 from mapping.cli_args import parse_address
-from mapping.errors import ConfigError
 from mission.link.receiver import StationReceiver
-from mission.link.transports import UdpTransport, run_station_link
+from mission.link.transports import LINK_ADDRESS, UdpTransport, run_station_link
 from mission.station.link_key import keep_link_key, station_key
 from mission.station.store import StationStore
 from mission.station.web import create_app
@@ -19,16 +18,6 @@ from mission.station.web import create_app
 log = logging.getLogger(__name__)
 
 HTTP_EXAMPLE = "127.0.0.1:8080"
-LINK_EXAMPLE = "udp:127.0.0.1:14600"
-
-
-def _parse_option(text: str, scheme: str, example: str, option: str) -> tuple[str, int]:
-    """(host, port) of an address option; a ConfigError names the option as its origin."""
-    try:
-        _, host, port = parse_address(text, (scheme,), example)
-    except ConfigError as error:
-        raise ConfigError(str(error), origin=option) from None
-    return host, port
 
 
 class Station:
@@ -51,7 +40,7 @@ class Station:
     """
 
     def __init__(
-        self, db: str | Path, http: str = HTTP_EXAMPLE, link: str = LINK_EXAMPLE,
+        self, db: str | Path, http: str = HTTP_EXAMPLE, link: str = LINK_ADDRESS,
         key_file: Path | None = None, max_pages: int | None = None, key: bytes | None = None,
     ) -> None:  # fmt: skip
         if key is not None and key_file is not None:
@@ -61,8 +50,9 @@ class Station:
         try:
             key = keep_link_key(self.store, key) if key is not None else station_key(self.store, key_file)
             # Both addresses before any socket is bound: a bad one leaves none open.
-            host, port = _parse_option(http, "http", HTTP_EXAMPLE, "--http")
-            self.transport = UdpTransport(_parse_option(link, "udp", LINK_EXAMPLE, "--link"))
+            _, host, port = parse_address(http, ("http",), HTTP_EXAMPLE, origin="--http")
+            _, link_host, link_port = parse_address(link, ("udp",), LINK_ADDRESS, origin="--link")
+            self.transport = UdpTransport((link_host, link_port))
             self.receiver = StationReceiver(self.store, key, mtu_bytes=self.transport.mtu_bytes)
             try:
                 self.http = make_server(host, port, create_app(self.store), threaded=True)

@@ -110,6 +110,12 @@ class StationStore:
         with self.lock:
             self.db.close()
 
+    def __enter__(self) -> StationStore:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
     @contextmanager
     def transaction(self, keys: list[str] | None = None):
         """Locked write transaction; engine errors for a full disk or a lost server become StoreFullError."""

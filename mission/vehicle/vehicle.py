@@ -48,33 +48,20 @@ class Vehicle:
         self.external_nav = ExternalNav(connection)
 
     @classmethod
-    def connect(
-        cls,
-        url: str,
-        timeout_s: float = 10.0,
-        target_system: int | None = None,
-        source_system: int = 255,
-        source_component: int = 190,
-        heartbeat_timeout_s: float = 3.0,
-        signing_key: bytes | None = None,
-        baud: int = 57600,
-    ) -> Vehicle:
-        """Opens ``url`` and waits for a vehicle heartbeat (see :meth:`Connection.open` for the arguments).
+    def connect(cls, url: str, timeout_s: float = 10.0, **options) -> Vehicle:
+        """Opens ``url`` and waits for a vehicle heartbeat within ``timeout_s``.
+
+        Args:
+            url: a mavutil URL.
+            timeout_s: wall seconds for the link to open and the first heartbeat.
+            **options: the other arguments of :meth:`Connection.open` (target and source ids, heartbeat
+                timeout, signing key, baud).
 
         Raises:
             VehicleLinkError: the URL cannot be opened (port in use, refused, no such device).
             VehicleTimeoutError: no vehicle heartbeat within ``timeout_s``.
         """
-        connection = Connection.open(
-            url,
-            timeout_s=timeout_s,
-            target_system=target_system,
-            source_system=source_system,
-            source_component=source_component,
-            heartbeat_timeout_s=heartbeat_timeout_s,
-            signing_key=signing_key,
-            baud=baud,
-        )
+        connection = Connection.open(url, timeout_s=timeout_s, **options)
         vehicle = cls(connection)
         log.info(
             "connected to system %d on %s (mode %s)", connection.target_system, url, vehicle.telemetry.mode

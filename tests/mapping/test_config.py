@@ -92,7 +92,8 @@ def test_opencv_header_is_skipped_and_lines_count_from_the_file(tmp_path):
     path.write_text("%YAML:1.0\nname: [a,\n")
     with pytest.raises(ConfigError) as info:
         load_yaml_model(path, Outer)
-    assert info.value.line is not None and info.value.line >= 2 and info.value.problem
+    # The same text without the header fails on line 2: with it, one line later, counted from the file's top.
+    assert info.value.line == 3 and "expected" in info.value.problem
 
 
 def test_argument_errors_reach_argparse_with_their_message(capsys):

@@ -10,6 +10,7 @@ import pytest
 
 from mapping.contracts import StateEstimator, check_vehicle_link
 from mapping.estimator import Estimator
+from mapping.messages import NavState
 from mission.simulated.sim_vehicle import SimVehicle
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.simulator import Simulator
@@ -69,3 +70,13 @@ def test_every_estimator_the_runner_flies_on_has_the_state_estimator_members():
     assert isinstance(Estimator.odometry_state, property) and callable(Estimator.process)
     for fake in (EstimateOf(KinematicVehicle()), OdometryAndFused(KinematicVehicle())):
         assert callable(fake.process) and fake.odometry_state is None  # none before the first estimate
+        # What the runner relies on: every message in gives the fused state at its time, and an estimator
+        # with a separate odometry frame has that frame's state at the same time.
+        messages = fake.vehicle.poll()
+        assert messages
+        for message in messages:
+            state = fake.process(message)
+            assert isinstance(state, NavState) and state.t_ns == message.t_ns
+            assert (fake.odometry_state is None) == isinstance(fake, EstimateOf)
+            if fake.odometry_state is not None:
+                assert fake.odometry_state.t_ns == message.t_ns

@@ -13,7 +13,7 @@ import pytest
 from mapping.errors import MissionError
 from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import run
-from mission.simulated.fly_cli import add_subcommand
+from mission.simulated.fly_cli import _main, add_subcommand
 from tests.mission.onboard.test_runner import small_forest
 
 REQUIRED = (
@@ -92,3 +92,4 @@ def test_subcommand_parses_the_stable_interface():
     assert (str(args.world), args.seed, str(args.report), str(args.mission)) == ("w.yaml", 3, "out", "m.yaml")
     assert callable(args.func)
     assert np.isfinite(args.camera_width)
+    assert args.func is _main and args.camera_width == 320  # the command's entry and its documented default
