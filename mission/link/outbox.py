@@ -1,10 +1,10 @@
 """Onboard outbox: a persistent store-and-forward queue of sightings (SQLite, WAL journal).
 
-Each sighting is stored as link *parts* (0 metadata JSON, 1 thumbnail, 2.. burst) in one transaction, so a
-crash at any point leaves either the whole sighting or none of it. A part leaves the queue only when the
-station has acknowledged it durably (``mark_delivered``); a crash before that means it is sent again and the
-station deduplicates by sighting id. Order: novel sightings first, and within that metadata before the
-thumbnail before the burst, oldest first.
+Each sighting (or update of one) is stored as link *parts* (0 metadata JSON, 1 thumbnail, 2.. burst) in one
+transaction, so a crash at any point leaves either the whole sighting or none of it. A part leaves the queue
+only when the station has acknowledged it durably (``mark_delivered``); a crash before that means it is sent
+again and the station deduplicates by sighting id. Order: novel sightings first, and within that metadata
+before the thumbnail before the burst, oldest first.
 
 A full disk (or the configured size cap, ``PRAGMA max_page_count``) makes ``put`` raise
 :class:`OutboxFullError`; what the queue already holds is kept. A database written by a newer schema makes
@@ -19,7 +19,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import Sighting, SightingUpdate
 from mission.link.schema import LinkStoreError, LinkStoreFullError, check_schema, is_disk_full
 
 log = logging.getLogger(__name__)
@@ -28,6 +28,7 @@ SCHEMA_VERSION = 1
 DEFAULT_MAX_IMAGE_BYTES = 4 * 1024 * 1024
 # Part tiers: metadata before the thumbnail before the burst.
 _TIER = {0: 0, 1: 1}
+_UPDATE_TIERS = {0: 1, 1: 2}
 
 
 class OutboxError(LinkStoreError):
@@ -118,11 +119,14 @@ class Outbox:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def put(self, sighting: Sighting) -> bool:
-        """Queue a sighting (all its parts, atomically).
+    def put(self, sighting: Sighting | SightingUpdate) -> bool:
+        """Queue a sighting or an update of one (all its parts, atomically), under its ``link_id``.
+
+        An update's JSON goes with the thumbnails (after every queued sighting's metadata) and its photo
+        with the bursts, so a new individual's first record overtakes the updates of older ones.
 
         Returns:
-            True if queued, False if a sighting with this id was already queued (idempotent).
+            True if queued, False if a record with this id was already queued (idempotent).
 
         Raises:
             SightingTooLargeError: an image is larger than ``max_image_bytes``.
@@ -131,11 +135,12 @@ class Outbox:
         for index, image in enumerate(sighting.images):
             if len(image) > self.max_image_bytes:
                 raise SightingTooLargeError(
-                    f"sighting {sighting.sighting_id} image part {index + 1} is {len(image)} bytes, "
+                    f"sighting {sighting.link_id} image part {index + 1} is {len(image)} bytes, "
                     f"over the {self.max_image_bytes}-byte limit"
                 )
         parts = sighting.parts()
         novel = int(sighting.novel)
+        tiers = _UPDATE_TIERS if isinstance(sighting, SightingUpdate) else _TIER
         with self._lock:
             if self.max_pages is not None:
                 used = self._conn.execute("PRAGMA page_count").fetchone()[0]
@@ -144,14 +149,14 @@ class Outbox:
                 if used + needed > self.max_pages:
                     raise OutboxFullError(
                         f"outbox {self.path} is full ({used} of {self.max_pages} pages used); sighting "
-                        f"{sighting.sighting_id} not queued, the queued sightings are kept"
+                        f"{sighting.link_id} not queued, the queued sightings are kept"
                     )
             try:
                 with self._conn:
                     self._conn.execute("BEGIN IMMEDIATE")
                     cursor = self._conn.execute(
                         "INSERT OR IGNORE INTO sightings (sighting_id, novel) VALUES (?, ?)",
-                        (sighting.sighting_id, novel),
+                        (sighting.link_id, novel),
                     )
                     if cursor.rowcount == 0:
                         return False
@@ -160,14 +165,14 @@ class Outbox:
                         "INSERT INTO parts (sighting_id, part_index, tier, novel, seq, data) "
                         "VALUES (?, ?, ?, ?, ?, ?)",
                         [
-                            (sighting.sighting_id, index, _TIER.get(index, 2), novel, seq, data)
+                            (sighting.link_id, index, tiers.get(index, 2), novel, seq, data)
                             for index, data in enumerate(parts)
                         ],
                     )
             except sqlite3.OperationalError as error:
                 if is_disk_full(error):
                     raise OutboxFullError(
-                        f"outbox {self.path} is full ({error}); sighting {sighting.sighting_id} not queued, "
+                        f"outbox {self.path} is full ({error}); sighting {sighting.link_id} not queued, "
                         "the queued sightings are kept"
                     ) from error
                 raise
