@@ -17,6 +17,12 @@ packet names the receiver's *current* session (so packets captured before either
 stale), and within a session a sliding window rejects repeated sequence numbers.
 
 Overhead: 37 bytes per packet (21 header + 16 tag).
+
+Types: HELLO (the handshake, both ways; a drone's HELLO may carry its catalogue status), DATA (a chunk of an
+outbox part, drone to station), ACK (station to drone), CATALOGUE (catalogue changes, station to drone) and
+CATALOGUE_STATUS (the drone's applied catalogue revision and detector, drone to station); the catalogue
+payloads are laid out in :mod:`mission.link.catalogue_sync`. CATALOGUE and CATALOGUE_STATUS go through the
+same session checks and replay windows as DATA and ACK.
 """
 
 from __future__ import annotations
@@ -35,8 +41,8 @@ from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 from mapping.errors import LinkError
 
 VERSION = 1
-HELLO, DATA, ACK = 1, 2, 3
-PACKET_TYPES = (HELLO, DATA, ACK)
+HELLO, DATA, ACK, CATALOGUE, CATALOGUE_STATUS = 1, 2, 3, 4, 5
+PACKET_TYPES = (HELLO, DATA, ACK, CATALOGUE, CATALOGUE_STATUS)
 HEADER = struct.Struct("!B8s8sI")
 TAG_BYTES = 16
 OVERHEAD_BYTES = HEADER.size + TAG_BYTES

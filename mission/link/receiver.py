@@ -5,6 +5,10 @@ staged chunks (one transaction per poll: group commit) and get the ACK packets t
 ``(bytes, addr)`` pairs. Dropped packets are counted in ``stats`` by reason: ``malformed``, ``bad_auth``,
 ``replayed``, ``stale_session`` (names an old station session: sent before a restart, or replayed),
 ``unexpected``, ``store_full``.
+
+Given a catalogue source (the station's catalogue), the receiver also answers each drone's catalogue status
+(in its HELLO, or a CATALOGUE_STATUS packet) with the changes it lacks, in CATALOGUE packets packed to the MTU
+(:mod:`mission.link.catalogue_link`); new changes reach a drone that is in step at its next contact.
 """
 
 from __future__ import annotations
@@ -14,7 +18,9 @@ from collections import Counter, OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
+from mission.link import catalogue_sync as cs
 from mission.link import packet as pk
+from mission.link.catalogue_link import CataloguePeer, CatalogueServer
 from mission.link.inbox import Inbox
 from mission.link.schema import LinkStoreFullError
 
@@ -30,6 +36,7 @@ class _Peer:
     replay: pk.ReplayWindow = field(default_factory=pk.ReplayWindow)
     acks: list[pk.AckEntry] = field(default_factory=list)
     last_hello_s: float = -1e9
+    catalogue: CataloguePeer | None = None
 
 
 class StationReceiver:
@@ -40,15 +47,19 @@ class StationReceiver:
         key: the fleet's link key.
         mtu_bytes: largest packet this carrier takes (ACKs are packed to fit).
         session: fixed session nonce (tests); random by default (new at every start).
+        catalogue: the station's catalogue to keep the drones in step with (None: sightings only); its
+            tuning is on :attr:`catalogue` (a :class:`~mission.link.catalogue_link.CatalogueServer`).
     """
 
     def __init__(
-        self, store: Inbox, key: bytes, mtu_bytes: int = 1200, session: bytes | None = None
-    ) -> None:
+        self, store: Inbox, key: bytes, mtu_bytes: int = 1200, session: bytes | None = None,
+        catalogue: cs.CatalogueSource | None = None,
+    ) -> None:  # fmt: skip
         self.store = store
         self.codec = pk.PacketCodec(key, session)
         self.mtu_bytes = mtu_bytes
         self.stats: Counter[str] = Counter()
+        self.catalogue = None if catalogue is None else CatalogueServer(catalogue, mtu_bytes, self.stats)
         self._peers: OrderedDict[bytes, _Peer] = OrderedDict()
         self._staged: list[tuple[bytes, pk.DataChunk]] = []
         self._hellos: list[tuple[bytes, Any]] = []
@@ -77,8 +88,10 @@ class StationReceiver:
                 self.stats["replayed"] += 1
                 return
             self._send_hello(packet.sender_session, peer, now_s, force=True)
+            if packet.payload:
+                self._catalogue_status(peer, packet.payload)
             return
-        if packet.ptype != pk.DATA:
+        if packet.ptype not in (pk.DATA, pk.CATALOGUE_STATUS):
             self.stats["unexpected"] += 1
             return
         if packet.peer_session != self.codec.session:
@@ -91,6 +104,11 @@ class StationReceiver:
         if not peer.replay.accept(packet.seq):
             self.stats["replayed"] += 1
             return
+        if packet.ptype == pk.CATALOGUE_STATUS:
+            self._catalogue_status(peer, packet.payload)
+            return
+        if peer.catalogue is not None:
+            peer.catalogue.touched = True  # a contact: new changes go out with the answer to it
         try:
             chunk = pk.decode_data(packet.payload, self.store.max_part_bytes)
         except pk.PacketError as error:
@@ -103,6 +121,16 @@ class StationReceiver:
             peer.acks.append(pk.AckEntry(chunk.sighting_id, chunk.part_index, pk.PART_DONE, status))
             return
         self._staged.append((packet.sender_session, chunk))
+
+    def _catalogue_status(self, peer: _Peer, payload: bytes) -> None:
+        try:
+            status = cs.decode_status(payload)
+        except pk.PacketError as error:
+            self.stats[error.reason] += 1
+            return
+        self.stats["catalogue_status"] += 1
+        if self.catalogue is not None:
+            peer.catalogue = self.catalogue.on_status(peer.catalogue, status)
 
     def _send_hello(self, session: bytes, peer: _Peer, now_s: float, force: bool = False) -> None:
         if not force and now_s - peer.last_hello_s < HELLO_MIN_INTERVAL_S:
@@ -136,6 +164,9 @@ class StationReceiver:
                     peer.acks.append(pk.AckEntry(chunk.sighting_id, chunk.part_index, chunk.offset))
         per_packet = pk.acks_per_packet(self.mtu_bytes)
         for session, peer in self._peers.items():
+            if self.catalogue is not None and peer.catalogue is not None and peer.catalogue.touched:
+                for payload in self.catalogue.poll_peer(peer.catalogue, now_s):
+                    out.append((self.codec.encode(pk.CATALOGUE, session, payload), peer.addr))
             if not peer.acks:
                 continue
             # One DONE per part is enough even if several of its chunks came in this batch.

@@ -10,6 +10,10 @@ flooded, and the number of unacknowledged chunks is capped. When nothing has bee
 a while (an outage) only one probe is sent per backoff interval. A part is marked delivered in the outbox
 only on the station's PART_DONE, which the station sends after its commit: a crash on either side at any
 moment means at worst a part is sent again, and the station deduplicates by sighting id.
+
+Given a catalogue sink (the onboard catalogue), the sender also keeps it in step with the station's: its
+HELLO and periodic CATALOGUE_STATUS packets say the applied revision, and the station's CATALOGUE packets are
+applied in revision order (:mod:`mission.link.catalogue_link`).
 """
 
 from __future__ import annotations
@@ -21,6 +25,8 @@ from dataclasses import dataclass, field
 from pydantic import BaseModel, ConfigDict, Field
 
 from mission.link import packet as pk
+from mission.link.catalogue_link import CatalogueClient
+from mission.link.catalogue_sync import CatalogueSink
 from mission.link.outbox import Outbox, OutboxFullError
 
 log = logging.getLogger(__name__)
@@ -42,6 +48,15 @@ class SenderConfig(BaseModel):
     outage_after_s: float = Field(default=3.0, gt=0, description="silence after which only probes are sent")
     refill_interval_s: float = Field(
         default=0.5, gt=0, description="how often an idle sender rereads the outbox"
+    )
+    catalogue_interval_s: float = Field(
+        default=5.0, gt=0, description="catalogue status interval once in step (the idle drone's contact)"
+    )
+    catalogue_behind_interval_s: float = Field(
+        default=1.0, gt=0, description="catalogue status interval while behind the station"
+    )
+    catalogue_ack_delay_s: float = Field(
+        default=0.2, ge=0, description="status delay after a catalogue packet (lets a burst end)"
     )
 
     @classmethod
@@ -73,15 +88,23 @@ class DroneSender:
         key: the fleet's link key.
         config: tuning.
         session: fixed session nonce (tests); random by default.
+        catalogue: the onboard catalogue to keep in step with the station's (None: sightings only).
     """
 
     def __init__(
-        self, outbox: Outbox, key: bytes, config: SenderConfig | None = None, session: bytes | None = None
-    ) -> None:
+        self, outbox: Outbox, key: bytes, config: SenderConfig | None = None, session: bytes | None = None,
+        catalogue: CatalogueSink | None = None,
+    ) -> None:  # fmt: skip
         self.outbox = outbox
         self.config = config or SenderConfig()
         self.codec = pk.PacketCodec(key, session)
         self.stats: Counter[str] = Counter()
+        self.catalogue: CatalogueClient | None = None
+        if catalogue is not None:
+            self.catalogue = CatalogueClient(
+                catalogue, self.stats, self.config.catalogue_interval_s,
+                self.config.catalogue_behind_interval_s, self.config.catalogue_ack_delay_s,
+            )  # fmt: skip
         self.station_session: bytes | None = None
         self._replay = pk.ReplayWindow()
         self._parts: OrderedDict[tuple[str, int], _Part] = OrderedDict()
@@ -105,6 +128,15 @@ class DroneSender:
             for c in p.chunks.values()
             if c.sent_at is not None and not c.acked
         )
+
+    @property
+    def catalogue_revision(self) -> int | None:
+        """The catalogue revision applied (None without a catalogue)."""
+        return None if self.catalogue is None else self.catalogue.revision
+
+    def catalogue_in_step(self) -> bool:
+        """The station said its catalogue revision and this drone has applied it (False without one)."""
+        return self.catalogue is not None and self.catalogue.in_step
 
     def idle(self) -> bool:
         """Nothing in memory and nothing pending in the outbox."""
@@ -140,10 +172,19 @@ class DroneSender:
         out: list[bytes] = []
         if self.station_session is None:
             if now_s >= self._next_hello_s:
-                out.append(self.codec.encode(pk.HELLO, pk.NO_SESSION, b""))
+                payload = b"" if self.catalogue is None else self.catalogue.status_payload()
+                out.append(self.codec.encode(pk.HELLO, pk.NO_SESSION, payload))
                 self._next_hello_s = now_s + self.config.hello_interval_s
                 self.stats["hello_sent"] += 1
             return out
+        if self.catalogue is not None and now_s >= self.catalogue.next_status_s():
+            out.append(
+                self.codec.encode(pk.CATALOGUE_STATUS, self.station_session, self.catalogue.status_payload())
+            )
+            self.catalogue.status_sent(now_s)
+            self.stats["catalogue_status_sent"] += 1
+            if self.config.rate_bps is not None:
+                self._next_send_s = max(now_s, self._next_send_s) + len(out[-1]) * 8 / self.config.rate_bps
         self._refill(now_s)
         outage = self._outage(now_s)
         in_flight = self.in_flight
@@ -186,6 +227,8 @@ class DroneSender:
         if self.station_session is None:
             return self._next_hello_s
         wake = now_s + self.config.refill_interval_s
+        if self.catalogue is not None:
+            wake = min(wake, max(now_s, self.catalogue.next_status_s()))
         if len(self._parts) < self.config.lookahead_parts:
             wake = min(wake, max(now_s, self._next_refill_s))
         outage = self._outage(now_s)
@@ -206,7 +249,8 @@ class DroneSender:
 
     # -- receiving --------------------------------------------------------------------------------------
     def receive(self, data: bytes, now_s: float) -> None:
-        """Handle one packet from the station: HELLO (session) or ACK. Bad packets are counted, dropped."""
+        """Handle one packet from the station: HELLO (session), ACK or CATALOGUE. Bad packets are counted and
+        dropped."""
         try:
             packet = self.codec.decode(data)
         except pk.PacketError as error:
@@ -220,6 +264,8 @@ class DroneSender:
                 log.info("station session %s", packet.sender_session.hex())
                 self.station_session = packet.sender_session
                 self._replay = pk.ReplayWindow()
+                if self.catalogue is not None:
+                    self.catalogue.new_station_session()
                 for part in self._parts.values():
                     for chunk in part.chunks.values():
                         chunk.sent_at, chunk.retries = None, 0
@@ -228,11 +274,21 @@ class DroneSender:
                 return
             self._heard(now_s)
             return
-        if packet.sender_session != self.station_session or packet.ptype != pk.ACK:
+        expected = (pk.ACK,) if self.catalogue is None else (pk.ACK, pk.CATALOGUE)
+        if packet.sender_session != self.station_session or packet.ptype not in expected:
             self.stats["unexpected"] += 1
             return
         if not self._replay.accept(packet.seq):
             self.stats["replayed"] += 1
+            return
+        if packet.ptype == pk.CATALOGUE and self.catalogue is not None:
+            try:
+                self.catalogue.receive(packet.payload, now_s)
+            except pk.PacketError as error:
+                self.stats[error.reason] += 1
+                return
+            self.stats["catalogue_received"] += 1
+            self._heard(now_s)
             return
         try:
             entries = pk.decode_acks(packet.payload)
