@@ -12,11 +12,19 @@ compared side by side (``bench detection`` prints the AUROC of each):
 
 The decision threshold is calibrated on validation worlds, which hold only catalogue species: the score that
 keeps ``known_acceptance`` (default 95 %) of known detections known.
+
+A checker takes the station's catalogue changes (:meth:`NoveltyChecker.with_changes`): a species added with a
+prototype is known from then on, since the calibrated thresholds of the prototype methods (``distance``,
+``proto_energy``) hold for the distance to any prototype; the logit methods know the training species only.
+:mod:`detection.runtime.catalogue_updates` keeps the drone's checker in step with the station's.
 """
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.special import logsumexp, softmax
@@ -26,9 +34,20 @@ from detection.runtime.detector import SpeciesDetector
 from detection.runtime.postprocess import Detections
 from detection.runtime.preprocess import PAD_VALUE, check_image
 
+log = logging.getLogger(__name__)
+
 METHODS = ("distance", "proto_energy", "max_logit", "energy")
+PROTOTYPE_METHODS = ("distance", "proto_energy")
 DEFAULT_METHOD = "distance"
 PROTOTYPE_SCALE = 16.0
+
+
+@dataclass(frozen=True, slots=True)
+class SpeciesNames:
+    """A species' names for onboard labels (the vernacular name may be empty)."""
+
+    scientific_name: str
+    vernacular_name: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,6 +94,10 @@ class NoveltyChecker:
         thresholds: calibrated threshold per method (a method without one flags nothing as novel unless the
             catalogue is empty).
         method: the score that decides ``novel``.
+        names: species names by id, for labels (species without a prototype may have names too).
+
+    A checker is not changed once built (:meth:`with_changes` returns a new one), so a thread may swap the
+    checker another one reads.
     """
 
     def __init__(
@@ -83,6 +106,7 @@ class NoveltyChecker:
         prototypes: np.ndarray,
         thresholds: dict[str, float] | None = None,
         method: str = DEFAULT_METHOD,
+        names: dict[str, SpeciesNames] | None = None,
     ) -> None:
         if method not in METHODS:
             raise ValueError(f"method {method!r} is not one of {METHODS}")
@@ -93,13 +117,58 @@ class NoveltyChecker:
         )
         self.thresholds = dict(thresholds or {})
         self.method = method
+        self.names = dict(names or {})
 
     @classmethod
     def from_catalogue(cls, catalogue, model_version: str, method: str = DEFAULT_METHOD) -> NoveltyChecker:
-        """Prototypes and thresholds the catalogue holds for a detector version."""
+        """Prototypes, thresholds and names the catalogue holds for a detector version."""
         species, protos = catalogue.prototypes(model_version)
         thresholds = {m: t for m in METHODS if (t := catalogue.threshold(model_version, m)) is not None}
-        return cls(species, protos, thresholds, method)
+        names = {
+            e.species_id: SpeciesNames(e.scientific_name, e.common_name) for e in catalogue.list_species()
+        }
+        return cls(species, protos, thresholds, method, names)
+
+    def with_changes(self, changes: Iterable[Any]) -> NoveltyChecker:
+        """A new checker with the station's catalogue changes applied in the order given.
+
+        Args:
+            changes: objects with ``species_id``, ``scientific_name``, ``vernacular_name``, ``prototype``
+                (a (D,) vector or None) and ``removed``, as ``mission.link.catalogue_sync.CatalogueChange``
+                (the runtime imports nothing of mission). A removal drops the species; a prototype adds the
+                species or replaces its prototype (normalised to unit length); names are kept for labels; a
+                change without a prototype keeps the prototype the checker has. A prototype of another
+                length than the checker's, or not finite, is skipped and logged.
+
+        Returns:
+            The new checker: same thresholds and method; species added after the known ones.
+        """
+        dims = self.prototypes.shape[1] if len(self.species_ids) else None
+        protos = dict(zip(self.species_ids, self.prototypes, strict=True))
+        names = dict(self.names)
+        for change in changes:
+            sid = change.species_id
+            if change.removed:
+                protos.pop(sid, None)
+                names.pop(sid, None)
+                continue
+            names[sid] = SpeciesNames(change.scientific_name, change.vernacular_name)
+            if change.prototype is None:
+                continue
+            vector = np.asarray(change.prototype, np.float64).ravel()
+            norm = float(np.linalg.norm(vector))
+            if (dims is not None and vector.size != dims) or not np.isfinite(norm) or norm < 1e-9:
+                log.warning("species %s: prototype of %d values (the detector's have %s) skipped", sid,
+                            vector.size, dims)  # fmt: skip
+                continue
+            if sid not in protos and self.method not in PROTOTYPE_METHODS:
+                log.warning("species %s is matched by prototype, but method %s decides novelty from the "
+                            "classifier's training species only", sid, self.method)  # fmt: skip
+            dims = vector.size
+            protos[sid] = vector / norm
+        ids = list(protos)
+        matrix = np.stack([protos[s] for s in ids]) if ids else np.zeros((0, dims or 1))
+        return NoveltyChecker(ids, matrix, self.thresholds, self.method, names)
 
     def match(self, detections: Detections) -> list[CatalogueMatch]:
         """One :class:`CatalogueMatch` per detection."""
