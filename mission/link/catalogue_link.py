@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 ANSWER_MIN_INTERVAL_S = 0.25
 MAX_PARTIAL_MESSAGES = 4
+MAX_HELD_MESSAGES = 64
 
 
 @dataclass
@@ -36,6 +37,7 @@ class CataloguePeer:
     touched: bool = True
     sent_through: int = -1
     sent_s: float = -math.inf
+    burst_last_id: int = -1
     answered_s: float = -math.inf
 
 
@@ -79,8 +81,8 @@ class CatalogueServer:
             )  # fmt: skip
         if peer is None or peer.status.model_version != status.model_version:
             return CataloguePeer(status)
-        revision = max(peer.status.revision, status.revision)  # a reordered older status changes nothing
-        peer.status = cs.CatalogueStatus(status.schema, revision, status.model_version)
+        if status.revision >= peer.status.revision:  # a reordered older status changes nothing
+            peer.status = status
         peer.answer = peer.touched = True
         return peer
 
@@ -99,8 +101,9 @@ class CatalogueServer:
                 if not answer or now_s - peer.answered_s < ANSWER_MIN_INTERVAL_S:
                     return []
                 peer.answered_s = now_s
-                return self._fragments(cs.encode_message(revision, revision, revision, model_version, []))
-            if revision < peer.sent_through and now_s - peer.sent_s < self.retry_s:
+                return self._fragments(cs.encode_message(head, head, head, model_version, []))
+            burst_seen = peer.status.last_message == peer.burst_last_id
+            if revision < peer.sent_through and not burst_seen and now_s - peer.sent_s < self.retry_s:
                 return []  # the last burst may still be arriving
             changes = self.source.catalogue_changes(revision, model_version, self.batch_limit)
         except Exception:  # noqa: BLE001 - the store's trouble must not stop the link thread; retried later
@@ -109,9 +112,13 @@ class CatalogueServer:
             return []
         complete = len(changes) < self.batch_limit
         out: list[bytes] = []
-        for through, message in self._messages(revision, head, model_version, changes, complete):
-            out += self._fragments(message)
+        held = set(peer.status.held)
+        for base, through, message in self._messages(revision, head, model_version, changes, complete):
             peer.sent_through = through
+            if base in held and base > revision:
+                continue  # the drone has it, waiting for the one before
+            out += self._fragments(message)
+            peer.burst_last_id = self._message_id
             if len(out) >= self.burst_packets:
                 break
         peer.sent_s = now_s
@@ -119,15 +126,15 @@ class CatalogueServer:
         return out
 
     def _fragments(self, message: bytes) -> list[bytes]:
-        self._message_id = (self._message_id + 1) & 0xFFFF
+        self._message_id = self._message_id % 0xFFFF + 1  # 1..65535: 0 is "none" in a status
         return cs.fragment_message(message, self._message_id, self.payload_bytes - cs.FRAGMENT_HEAD.size)
 
     def _messages(
         self, base: int, head: int, model_version: str, changes: list[cs.CatalogueChange], complete: bool
-    ) -> list[tuple[int, bytes]]:
-        """Messages ``(through, bytes)`` covering ``changes`` after ``base``, each one packet if it can be."""
+    ) -> list[tuple[int, int, bytes]]:
+        """Messages ``(base, through, bytes)`` for ``changes`` after ``base``, a packet each if they fit."""
         room = self.payload_bytes - cs.message_overhead(model_version)
-        out: list[tuple[int, bytes]] = []
+        out: list[tuple[int, int, bytes]] = []
         current: list[bytes] = []
         start = last = base
         for change in sorted(changes, key=lambda c: c.revision):
@@ -142,41 +149,48 @@ class CatalogueServer:
                 self.stats["catalogue_unsendable"] += 1
                 last = change.revision  # covered by the next message's range, so no drone waits for it
                 continue
-            if current and sum(map(len, current)) + len(encoded) > room:
-                out.append((last, cs.encode_message(start, last, head, model_version, current)))
+            if current and (sum(map(len, current)) + len(encoded) > room or len(current) == 255):
+                out.append((start, last, cs.encode_message(start, last, head, model_version, current)))
                 start, current = last, []
             current.append(encoded)
             last = change.revision
         through = max(head, last) if complete else last
         if current or through > start or not out:
-            out.append(
-                (through, cs.encode_message(start, through, max(head, through), model_version, current))
-            )
+            message = cs.encode_message(start, through, max(head, through), model_version, current)
+            out.append((start, through, message))
         return out
 
 
 class CatalogueClient:
     """The drone's end: applies the station's messages to a catalogue sink (the onboard catalogue).
 
+    Messages that arrive after one that was lost are held (at most ``MAX_HELD_MESSAGES``) and applied once the
+    gap is filled; the status names them so the station sends only what is missing.
+
     Args:
         sink: the onboard catalogue.
         stats: where counters go (the sender's).
         interval_s: status interval once in step (the drone's contact when it has nothing else to send).
         behind_interval_s: status interval while behind or not yet told the station's revision.
-        ack_delay_s: a status this long after the last catalogue packet (a burst's end).
+        ack_delay_s: a status this long after the last catalogue packet (a burst's end); no periodic status
+            goes out while a burst arrives.
+        mtu_bytes: the largest packet the carrier takes (the status is trimmed to fit).
     """
 
     def __init__(
         self, sink: cs.CatalogueSink, stats: Counter[str] | None = None, interval_s: float = 5.0,
-        behind_interval_s: float = 1.0, ack_delay_s: float = 0.2,
+        behind_interval_s: float = 1.0, ack_delay_s: float = 0.2, mtu_bytes: int = 1200,
     ) -> None:  # fmt: skip
         self.sink = sink
         self.stats = stats if stats is not None else Counter()
         self.interval_s, self.behind_interval_s, self.ack_delay_s = interval_s, behind_interval_s, ack_delay_s
         self.station_revision: int | None = None
         self.refused: str | None = None
+        self._status_bytes = mtu_bytes - OVERHEAD_BYTES
         self._revision = int(sink.catalogue_revision)
         self._partial: OrderedDict[int, tuple[int, dict[int, bytes]]] = OrderedDict()
+        self._held: dict[int, cs.CatalogueMessage] = {}
+        self._last_message = 0
         self._next_status_s = 0.0
         self._ack_s = math.inf
         self._ahead_warned = False
@@ -194,12 +208,20 @@ class CatalogueClient:
 
     def status_payload(self) -> bytes:
         """This drone's CATALOGUE_STATUS (and HELLO) payload."""
-        status = cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, self.revision, self.sink.model_version)
-        return cs.encode_status(status)
+        revision = self.revision
+        held = tuple(sorted(b for b in self._held if b > revision))[: cs.MAX_HELD]
+        while True:
+            status = cs.CatalogueStatus(
+                cs.CATALOGUE_SCHEMA_VERSION, revision, self.sink.model_version, self._last_message, held
+            )
+            payload = cs.encode_status(status)
+            if len(payload) <= self._status_bytes or not held:
+                return payload
+            held = held[:-1]
 
     def next_status_s(self) -> float:
-        """When the next status is due."""
-        return min(self._next_status_s, self._ack_s)
+        """When the next status is due: after a burst, or at the periodic time when no burst is arriving."""
+        return self._ack_s if self._ack_s < math.inf else self._next_status_s
 
     def status_sent(self, now_s: float) -> None:
         """A status left: schedule the next."""
@@ -209,6 +231,8 @@ class CatalogueClient:
     def new_station_session(self) -> None:
         """The station restarted (or was first heard): its message ids start again; tell it our revision."""
         self._partial.clear()
+        self._held.clear()
+        self._last_message = 0
         self._next_status_s = 0.0
 
     def receive(self, payload: bytes, now_s: float) -> None:
@@ -222,8 +246,9 @@ class CatalogueClient:
                 self.refused = str(error)
             return
         data = self._join(fragment)
+        self._last_message = fragment.message_id
         if data is not None:
-            self._apply(cs.decode_message(data), now_s)
+            self._receive_message(cs.decode_message(data), now_s)
 
     def _join(self, fragment: cs.CatalogueFragment) -> bytes | None:
         if fragment.count == 1:
@@ -241,7 +266,7 @@ class CatalogueClient:
         del self._partial[fragment.message_id]
         return b"".join(pieces[i] for i in range(count))
 
-    def _apply(self, message: cs.CatalogueMessage, now_s: float) -> None:
+    def _receive_message(self, message: cs.CatalogueMessage, now_s: float) -> None:
         revision = self.revision
         self.station_revision = max(self.station_revision or 0, message.head)
         if message.base == message.through:  # "in step at base": nothing to apply
@@ -260,20 +285,36 @@ class CatalogueClient:
                 message.model_version, self.sink.model_version,
             )  # fmt: skip
             return
-        if revision < message.base:
-            self.stats["catalogue_gap"] += 1  # an earlier packet was lost: it comes again
-            return
         if revision >= message.through:
             self.stats["catalogue_duplicate"] += 1
             return
+        if revision < message.base:
+            self.stats["catalogue_gap"] += 1  # one before it was lost: it comes again
+            held = self._held.get(message.base)
+            if (held is None or held.through < message.through) and len(self._held) < MAX_HELD_MESSAGES:
+                self._held[message.base] = message
+            return
+        while self._apply(message):
+            revision = self.revision
+            for base in [b for b, m in self._held.items() if m.through <= revision]:
+                del self._held[base]
+            ready = [m for m in self._held.values() if m.base <= revision < m.through]
+            if not ready:
+                break
+            message = max(ready, key=lambda m: m.through)
+            del self._held[message.base]
+        if self.in_step:
+            log.info("catalogue in step with the station at revision %d", self.revision)
+
+    def _apply(self, message: cs.CatalogueMessage) -> bool:
+        revision = self.revision
         changes = [c for c in message.changes if c.revision > revision]
         try:
             self.sink.apply_catalogue_changes(changes)
         except Exception:  # noqa: BLE001 - a sink's bug must not stop the link; the update comes again
             log.exception("the onboard catalogue failed to apply revisions %d..%d", revision, message.through)
             self.stats["catalogue_apply_failed"] += 1
-            return
+            return False
         self._revision = max(self._revision, message.through)
         self.stats["catalogue_changes_applied"] += len(changes)
-        if self.in_step:
-            log.info("catalogue in step with the station at revision %d", self._revision)
+        return True

@@ -15,7 +15,8 @@ is :mod:`mission.link.catalogue_link`):
 
 - ``CATALOGUE_STATUS`` (drone to station; also the drone's HELLO payload)::
 
-      u8 schema the drone reads | u32 applied revision | u8 n | n bytes model_version (UTF-8)
+      u8 schema the drone reads | u32 applied revision | u16 last message id received
+      | u8 n | n bytes model_version (UTF-8) | u8 k | k u32: bases of messages it holds beyond a gap
 
 - ``CATALOGUE`` (station to drone): one fragment of a *message*::
 
@@ -24,7 +25,7 @@ is :mod:`mission.link.catalogue_link`):
   A message, once its fragments are joined (most fit one packet: a change with a 32-float prototype and
   names of a few dozen bytes fits a 255-byte radio packet)::
 
-      u32 base | u32 through | u32 head | u8 n | n bytes model_version | changes...
+      u32 base | u32 through | u32 head | u8 changes | u8 n | n bytes model_version | changes...
       change: u32 revision | u8 flags | u8 dims | u8 len + species_id | u8 len + scientific name
               | u8 len + vernacular name | [u8 len + model_version if FLAG_OTHER_MODEL]
               | dims float32 or float16 (FLAG_FLOAT16) big-endian prototype values if FLAG_PROTOTYPE
@@ -111,9 +112,11 @@ class CatalogueSink(Protocol):
 
 
 # -- wire format --------------------------------------------------------------------------------------------
-STATUS_HEAD = struct.Struct("!BIB")  # schema, applied revision, model_version length
+STATUS_HEAD = struct.Struct("!BIHB")  # schema, applied revision, last message id, model_version length
+HELD = struct.Struct("!I")
+MAX_HELD = 16
 FRAGMENT_HEAD = struct.Struct("!BHBB")  # schema, message id, fragment index, fragment count
-MESSAGE_HEAD = struct.Struct("!IIIB")  # base, through, head, model_version length
+MESSAGE_HEAD = struct.Struct("!IIIBB")  # base, through, head, number of changes, model_version length
 CHANGE_HEAD = struct.Struct("!IBB")  # revision, flags, prototype dims
 FLAG_REMOVED, FLAG_PROTOTYPE, FLAG_FLOAT16, FLAG_OTHER_MODEL = 1, 2, 4, 8
 KNOWN_FLAGS = FLAG_REMOVED | FLAG_PROTOTYPE | FLAG_FLOAT16 | FLAG_OTHER_MODEL
@@ -130,11 +133,23 @@ class CatalogueWireError(PacketError):
 
 @dataclass(frozen=True)
 class CatalogueStatus:
-    """What a drone says of its catalogue: the schema it reads, the revision it applied, its detector."""
+    """What a drone says of its catalogue.
+
+    Attributes:
+        schema: the catalogue schema it reads.
+        revision: the revision it applied.
+        model_version: its detector.
+        last_message: the id of the last CATALOGUE message it received (0: none), so the station knows
+            whether the status answers its latest burst.
+        held: the ``base`` of each message it holds, received after one that was lost (the station need not
+            send them again).
+    """
 
     schema: int
     revision: int
     model_version: str
+    last_message: int = 0
+    held: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -196,18 +211,26 @@ class _Reader:
 def encode_status(status: CatalogueStatus) -> bytes:
     """The CATALOGUE_STATUS payload (and the drone's HELLO payload)."""
     mv = status.model_version.encode()[:MAX_TEXT_BYTES]
-    return STATUS_HEAD.pack(status.schema, status.revision, len(mv)) + mv
+    held = status.held[:MAX_HELD]
+    return (
+        STATUS_HEAD.pack(status.schema, status.revision, status.last_message & 0xFFFF, len(mv))
+        + mv
+        + bytes([len(held)])
+        + b"".join(HELD.pack(base) for base in held)
+    )
 
 
 def decode_status(payload: bytes) -> CatalogueStatus:
     """Parse a CATALOGUE_STATUS payload. Raises CatalogueWireError."""
     reader = _Reader(payload)
-    schema, revision, _ = reader.unpack(STATUS_HEAD)
+    schema, revision, last_message, _ = reader.unpack(STATUS_HEAD)
     reader.pos -= 1  # the length byte starts the text
     model_version = reader.text()
-    if not reader.done() or schema == 0:
-        raise CatalogueWireError("catalogue status has trailing bytes or schema 0")
-    return CatalogueStatus(schema, revision, model_version)
+    count = reader.take(1)[0]
+    held = tuple(reader.unpack(HELD)[0] for _ in range(min(count, MAX_HELD)))
+    if not reader.done() or schema == 0 or count > MAX_HELD:
+        raise CatalogueWireError("catalogue status has trailing bytes, schema 0 or too many held messages")
+    return CatalogueStatus(schema, revision, model_version, last_message, held)
 
 
 def encode_change(change: CatalogueChange, model_version: str, float16: bool = False) -> bytes:
@@ -236,8 +259,10 @@ def encode_change(change: CatalogueChange, model_version: str, float16: bool = F
 
 def encode_message(base: int, through: int, head: int, model_version: str, changes: list[bytes]) -> bytes:
     """A message from already encoded changes (:func:`encode_change`)."""
+    if len(changes) > 255:
+        raise CatalogueSyncError(f"{len(changes)} changes in one catalogue message (at most 255)")
     mv = model_version.encode()[:MAX_TEXT_BYTES]
-    return MESSAGE_HEAD.pack(base, through, head, len(mv)) + mv + b"".join(changes)
+    return MESSAGE_HEAD.pack(base, through, head, len(changes), len(mv)) + mv + b"".join(changes)
 
 
 def message_overhead(model_version: str) -> int:
@@ -248,11 +273,11 @@ def message_overhead(model_version: str) -> int:
 def decode_message(data: bytes) -> CatalogueMessage:
     """Parse a joined message and check its revisions. Raises CatalogueWireError."""
     reader = _Reader(data)
-    base, through, head, _ = reader.unpack(MESSAGE_HEAD)
+    base, through, head, count, _ = reader.unpack(MESSAGE_HEAD)
     reader.pos -= 1
     model_version = reader.text()
     changes, last = [], base
-    while not reader.done():
+    for _ in range(count):
         revision, flags, dims = reader.unpack(CHANGE_HEAD)
         if flags & ~KNOWN_FLAGS or revision <= last:
             raise CatalogueWireError(
@@ -271,7 +296,7 @@ def decode_message(data: bytes) -> CatalogueMessage:
             CatalogueChange(revision, species_id, scientific, vernacular, change_model, prototype, removed)
         )
         last = revision
-    if not base <= through <= head or last > through:
+    if not reader.done() or not base <= through <= head or last > through:
         raise CatalogueWireError(f"catalogue message revisions out of order: {base}, {through}, {head}")
     return CatalogueMessage(base, through, head, model_version, tuple(changes))
 

@@ -3,6 +3,10 @@
 :class:`DroneLink` owns the outbox (it opens and closes it) and is given its link key and the station's
 address; a thread drives the sans-IO :class:`~mission.link.sender.DroneSender` over UDP until
 :meth:`DroneLink.close`, so sightings the onboard pipeline queues leave while the drone flies.
+
+Given the onboard catalogue (a :class:`~mission.link.catalogue_sync.CatalogueSink`), the same thread keeps it
+in step with the station's; :meth:`DroneLink.sync_catalogue` waits, with a deadline, until it is (what a drone
+does before a flight starts).
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from mission.link.catalogue_sync import CatalogueSink
 from mission.link.outbox import Outbox
 from mission.link.sender import DroneSender, SenderConfig
 from mission.link.transports import UdpTransport, run_drone_link
@@ -28,6 +33,7 @@ class DroneLink:
         key: the fleet's link key (the station's).
         station_address: the station's link socket ``(host, port)``.
         config: sender tuning (the default suits a fast IP link).
+        catalogue: the onboard catalogue to keep in step with the station's (None: sightings only).
 
     Raises:
         SchemaVersionError: the outbox was written by a newer Sylvan (nothing is left open).
@@ -35,14 +41,15 @@ class DroneLink:
     """
 
     def __init__(
-        self, outbox_path: str | Path, key: bytes, station_address: Any, config: SenderConfig | None = None
-    ) -> None:
+        self, outbox_path: str | Path, key: bytes, station_address: Any, config: SenderConfig | None = None,
+        catalogue: CatalogueSink | None = None,
+    ) -> None:  # fmt: skip
         self.outbox: Outbox | None = Outbox(outbox_path)
         self.transport: UdpTransport | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         try:
-            self.sender = DroneSender(self.outbox, key, config)
+            self.sender = DroneSender(self.outbox, key, config, catalogue=catalogue)
             self.transport = UdpTransport()
             self._thread = threading.Thread(
                 target=run_drone_link,
@@ -70,6 +77,38 @@ class DroneLink:
         while self.outbox.pending_count() and time.monotonic() < deadline and self.is_running():
             time.sleep(poll_s)
         return time.monotonic() - start
+
+    def sync_catalogue(self, timeout_s: float, poll_s: float = 0.05) -> bool:
+        """Waits until the onboard catalogue is at the station's revision, or ``timeout_s`` (wall seconds).
+
+        Returns:
+            True when in step. False (logged, with the revision the drone goes on with and why when known: no
+            answer, or updates refused) when the deadline passed, the thread stopped or there is no
+            catalogue: the flight goes on with what the drone has, and updates keep coming while it flies.
+        """
+        client = self.sender.catalogue
+        if client is None:
+            log.warning("the drone link has no onboard catalogue to keep in step")
+            return False
+        deadline = time.monotonic() + timeout_s
+        while not client.in_step and time.monotonic() < deadline and self.is_running():
+            time.sleep(poll_s)
+        if client.in_step:
+            log.info("catalogue in step with the station at revision %d", client.revision)
+            return True
+        if client.refused is not None:
+            why = client.refused
+        elif client.station_revision is None:
+            why = "no answer from the station"
+        else:
+            why = f"the station is at revision {client.station_revision}"
+        log.warning(
+            "catalogue not in step within %.1f s (%s): flying with revision %d",
+            timeout_s,
+            why,
+            client.revision,
+        )
+        return False
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Stops the thread (join bounded by ``timeout_s``), closes the socket and the outbox; idempotent."""

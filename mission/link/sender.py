@@ -104,6 +104,7 @@ class DroneSender:
             self.catalogue = CatalogueClient(
                 catalogue, self.stats, self.config.catalogue_interval_s,
                 self.config.catalogue_behind_interval_s, self.config.catalogue_ack_delay_s,
+                self.config.mtu_bytes,
             )  # fmt: skip
         self.station_session: bytes | None = None
         self._replay = pk.ReplayWindow()
