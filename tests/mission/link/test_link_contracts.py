@@ -23,7 +23,7 @@ from tests.mission.link.fixtures import make_sighting
 KEY = bytes(range(32))
 LINK_MODULES = (
     "packet", "keys", "schema", "outbox", "sender", "inbox", "receiver", "transports", "drone_link",
-    "lossy_channel", "send", "cli",
+    "lossy_channel", "send", "cli", "catalogue_sync", "catalogue_link",
 )  # fmt: skip
 
 
