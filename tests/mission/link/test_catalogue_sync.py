@@ -111,8 +111,9 @@ def test_malformed_and_newer_schema_payloads():
 
 
 # -- the link ---------------------------------------------------------------------------------------------
-def test_drone_converges_to_the_station_catalogue_over_10pct_loss_alongside_sightings(tmp_path):
-    """40 species (one renamed and re-embedded, one removed), 20 sightings, a lossy 57.6 kbit/s radio."""
+@pytest.mark.parametrize("mtu_bytes", [255, 128])  # a 57.6 kbit/s radio; a MAVLink TUNNEL (fragments)
+def test_drone_converges_to_the_station_catalogue_over_10pct_loss_alongside_sightings(tmp_path, mtu_bytes):
+    """40 species (renamed, re-embedded and removed ones, some while the drone catches up), 20 sightings."""
     rng = np.random.default_rng(4)
     source = station_catalogue(rng, 40)
     source.add("gbif:1003", unit(rng), scientific_name="Genus species3 renamed")
@@ -123,16 +124,29 @@ def test_drone_converges_to_the_station_catalogue_over_10pct_loss_alongside_sigh
     for s in sightings:
         outbox.put(s)
     inbox = MemoryInbox()
-    sender = DroneSender(outbox, KEY, RADIO, catalogue=catalogue)
-    receiver = StationReceiver(inbox, KEY, mtu_bytes=RADIO.mtu_bytes, catalogue=source)
+    config = SenderConfig.radio(rate_bps=57600.0, mtu_bytes=mtu_bytes)
+    sender = DroneSender(outbox, KEY, config, catalogue=catalogue)
+    receiver = StationReceiver(inbox, KEY, mtu_bytes=mtu_bytes, catalogue=source)
     up, down = _channels(5, **RADIO_PROFILE)
-    result = run_link(sender, receiver, up, down, until_s=300.0,
-                      stop_when=lambda now: sender.catalogue_in_step() and sender.idle())  # fmt: skip
+    mid_sync: list[int] = []
+
+    def done(now: float) -> bool:
+        if now > 1.5 and not mid_sync:  # the station changes its catalogue while the drone catches up
+            mid_sync.append(catalogue.revision)
+            for species in ("gbif:1001", "gbif:1038"):
+                source.add(species, unit(rng), scientific_name="Genus species re-embedded")
+            source.add("gbif:1039", None, removed=True)
+            source.add("gbif:late", unit(rng), scientific_name="Genus species late")
+        return sender.catalogue_in_step() and sender.idle()
+
+    result = run_link(sender, receiver, up, down, until_s=300.0, stop_when=done)
     assert result.delivered_all, (sender.stats, receiver.stats)
-    assert result.sim_time_s < 120.0
+    assert 0 < mid_sync[0] < 40, "the changes came while the drone was catching up"
+    assert result.sim_time_s < 60.0
     assert down.stats["lost"] > 0 and up.stats["lost"] > 0, "the link lost packets both ways"
+    assert sender.stats["catalogue_gap"] > 0, "catalogue packets were lost and sent again"
     _assert_in_step(catalogue, source, {"shipped:0", "shipped:1", "shipped:2"})
-    assert "gbif:1007" not in catalogue.checker.names
+    assert "gbif:1007" not in catalogue.checker.names and "gbif:1039" not in catalogue.checker.species_ids
     assert catalogue.checker.names["gbif:1003"].scientific_name == "Genus species3 renamed"
     assert set(inbox.parts) == {(s.sighting_id, i) for s in sightings for i in range(len(s.parts()))}
     assert outbox.pending_count() == 0
@@ -273,4 +287,18 @@ def test_a_change_for_another_detector_is_skipped_but_counted_as_seen(tmp_path):
     ).delivered_all
     assert "gbif:mine" in catalogue.checker.species_ids and "gbif:other" not in catalogue.checker.species_ids
     assert catalogue.revision == source.catalogue_revision()
+    outbox.close()
+
+
+def test_an_idle_drone_in_step_gets_a_new_species_at_its_periodic_status(tmp_path):
+    """With no sightings to send, the drone's periodic status is its contact: the change follows it."""
+    rng, source, catalogue, sender, receiver, _, (up, down, outbox) = _in_step_pair(tmp_path, 14)
+    revision = catalogue.revision
+    t0 = 40.0
+    run_link(sender, receiver, up, down, until_s=t0, start_s=30.0, stop_when=lambda now: False)
+    source.add("gbif:idle", unit(rng))
+    result = run_link(sender, receiver, up, down, until_s=t0 + 60.0, start_s=t0,
+                      stop_when=lambda now: catalogue.revision > revision)  # fmt: skip
+    assert result.delivered_all and result.sim_time_s <= sender.config.catalogue_interval_s + 0.5
+    assert "gbif:idle" in catalogue.checker.species_ids
     outbox.close()
