@@ -235,8 +235,16 @@ class CatalogueClient:
         self._last_message = 0
         self._next_status_s = 0.0
 
-    def receive(self, payload: bytes, now_s: float) -> None:
-        """One authenticated CATALOGUE payload. Raises PacketError ('malformed') when it does not parse."""
+    def receive(self, payload: bytes, now_s: float) -> bool:
+        """One authenticated CATALOGUE payload.
+
+        Returns:
+            False when it is refused (from a newer schema: counted ``catalogue_refused``, the reason logged
+            once and kept in :attr:`refused`), True when taken (applied, held, or a duplicate).
+
+        Raises:
+            PacketError: ('malformed') it does not parse.
+        """
         try:
             fragment = cs.decode_fragment(payload)
         except cs.CatalogueSyncError as error:
@@ -244,11 +252,12 @@ class CatalogueClient:
             if str(error) != self.refused:
                 log.warning("%s", error)
                 self.refused = str(error)
-            return
+            return False
         data = self._join(fragment)
-        self._last_message = fragment.message_id
         if data is not None:
             self._receive_message(cs.decode_message(data), now_s)
+        self._last_message = fragment.message_id
+        return True
 
     def _join(self, fragment: cs.CatalogueFragment) -> bytes | None:
         if fragment.count == 1:

@@ -323,7 +323,9 @@ def decode_fragment(payload: bytes) -> CatalogueFragment:
     """
     if not payload:
         raise CatalogueWireError("empty catalogue payload")
-    if payload[0] > CATALOGUE_SCHEMA_VERSION or payload[0] == 0:
+    if payload[0] == 0:
+        raise CatalogueWireError("catalogue payload of schema 0")
+    if payload[0] > CATALOGUE_SCHEMA_VERSION:
         raise CatalogueSyncError(
             f"catalogue update of schema {payload[0]}, this drone reads schema {CATALOGUE_SCHEMA_VERSION}: "
             "not applied (update the drone's Sylvan to take it)"

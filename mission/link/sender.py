@@ -284,11 +284,12 @@ class DroneSender:
             return
         if packet.ptype == pk.CATALOGUE and self.catalogue is not None:
             try:
-                self.catalogue.receive(packet.payload, now_s)
+                taken = self.catalogue.receive(packet.payload, now_s)
             except pk.PacketError as error:
                 self.stats[error.reason] += 1
                 return
-            self.stats["catalogue_received"] += 1
+            if taken:
+                self.stats["catalogue_received"] += 1
             self._heard(now_s)
             return
         try:
