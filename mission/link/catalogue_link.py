@@ -1,14 +1,16 @@
 """The catalogue downlink's protocol: the station's :class:`CatalogueServer` and the drone's
 :class:`CatalogueClient`, which the receiver and the sender drive (sans-IO, any clock).
 
-The drone says its applied revision and detector (``CATALOGUE_STATUS``, and in its HELLO): after a change,
-``ack_delay_s`` after the last catalogue packet of a burst, and otherwise every ``behind_interval_s`` while it
-is behind (or does not know the station's revision yet) and every ``interval_s`` once in step, which is also
-its contact when it has no sightings to send. The station answers a status with the changes after that
-revision, at most ``burst_packets`` packets at a time, or with an empty "in step" message; a burst the drone
-has not confirmed is sent again ``retry_s`` after it left, at the drone's next contact. Nothing is
-acknowledged per packet: the drone's revision is the acknowledgement, and a lost packet only costs a resend,
-so the exchange converges over any loss below one.
+The drone says its applied revision and detector (``CATALOGUE_STATUS``, and in its HELLO): ``ack_delay_s``
+after the last catalogue packet of a burst, and otherwise every ``behind_interval_s`` while it is behind (or
+does not know the station's revision yet) and every ``interval_s`` once in step, which is also its contact
+when it has no sightings to send. The station answers a status with the changes after that revision, at most
+``burst_packets`` packets at a time, or with an empty "in step" message; a drone already in step gets new
+changes at its next contact (any packet). Nothing is acknowledged per packet: the drone's revision is the
+acknowledgement. A message that arrives after a lost one is held by the drone and named in its status, so the
+station sends only what is missing: at once when the status shows the drone saw the burst's last message,
+else ``retry_s`` after the burst, at the drone's next contact. A lost packet only costs a resend, so the
+exchange converges over any loss below one.
 """
 
 from __future__ import annotations
