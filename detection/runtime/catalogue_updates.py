@@ -9,7 +9,8 @@ tracks::
 
     catalogue = OnboardCatalogue.from_catalogue(shipped, detector.version)
     ...
-    revision, checker = catalogue.snapshot()      # on the main thread, per frame
+    spotter = Spotter(detector, catalogue, rig, home)   # reads catalogue() (the checker in force) per frame
+    revision, checker = catalogue.snapshot()            # the revision and its checker, read together
     if revision != seen: recheck(catalogue.changes_since(seen)); seen = revision
 """
 
@@ -63,6 +64,10 @@ class OnboardCatalogue:
     def revision(self) -> int:
         """The station revision applied; it changes with every update, so a reader can watch it."""
         return self._state[0]
+
+    def __call__(self) -> NoveltyChecker:
+        """The current checker, so a Spotter may be given the catalogue itself as its ``checker`` callable."""
+        return self._state[1]
 
     def snapshot(self) -> tuple[int, NoveltyChecker]:
         """The revision and the checker that goes with it, read together."""

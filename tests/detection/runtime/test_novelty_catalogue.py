@@ -107,6 +107,7 @@ def test_onboard_catalogue_applies_in_revision_order_once(shipped, caplog):
     assert "other" in caplog.text
     assert [c.revision for c in catalogue.changes_since(1)] == [2, 3]
     assert catalogue.changes_since(3) == [] and catalogue.model_version == MODEL
+    assert catalogue() is catalogue.checker, "callable: what a Spotter's checker may be"
 
 
 def test_changes_since_says_when_history_no_longer_reaches(shipped):
