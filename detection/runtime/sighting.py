@@ -126,7 +126,8 @@ class SightingMetadata(BaseModel):
         embedding: the track's mean appearance embedding (unit vector) under ``model_version``: what the
             station merges individuals and grows the catalogue by.
         observations: detections in the track.
-        revision: 0 for this first record; updates count up from 1.
+        revision: 0 in the record the drone sends first; a state with updates applied carries the latest
+            update's revision (:func:`apply_update`).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -151,7 +152,7 @@ class SightingMetadata(BaseModel):
     covariance_en_m2: list[float] | None = Field(default=None, min_length=3, max_length=3)
     embedding: list[float] = Field(default_factory=list, max_length=MAX_EMBEDDING_DIM)
     observations: int = Field(default=1, ge=1)
-    revision: int = Field(default=0, ge=0, le=0)
+    revision: int = Field(default=0, ge=0)
 
     @field_validator("sighting_id")
     @classmethod
@@ -420,6 +421,27 @@ class SightingUpdate(BaseModel):
         if photo_jpeg is not None:
             fields.update(photo_sha256=hashlib.sha256(photo_jpeg).hexdigest(), photo_size=len(photo_jpeg))
         return cls(update_id=update_id or str(uuid.uuid4()), photo_jpeg=photo_jpeg, **fields)
+
+
+def apply_update(metadata: SightingMetadata, update: SightingUpdate) -> SightingMetadata:
+    """The individual's state with ``update`` applied, or ``metadata`` when the update is not newer.
+
+    Raises:
+        SightingError: the update is of another individual.
+    """
+    if update.sighting_id != metadata.sighting_id:
+        raise SightingError(
+            f"update {update.update_id} is of {update.sighting_id}, not {metadata.sighting_id}"
+        )
+    if update.revision <= metadata.revision:
+        return metadata
+    fields = update.model_dump(
+        include={
+            "lat_deg", "lon_deg", "alt_m", "uncertainty_m", "covariance_en_m2", "species_id", "novel",
+            "scores", "embedding", "last_seen_t_ns", "observations", "revision",
+        }
+    )  # fmt: skip
+    return SightingMetadata.model_validate({**metadata.model_dump(), **fields})
 
 
 def parse_record(data: bytes) -> SightingMetadata | SightingUpdate:

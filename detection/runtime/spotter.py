@@ -1,73 +1,88 @@
-"""The Spotter: detector + catalogue check on the onboard frames, one georeferenced Sighting per organism.
+"""The Spotter: detector, individuals and catalogue check on the onboard frames; records for the station.
 
-For every stereo frame and the navigation state at its time, the Spotter detects specimens, measures each
-one's depth by SGBM stereo matching on a strip around its box (OpenCV), puts it in the world (ENU, via the
-camera pose on the body and ``NavState.T_world_body``) and associates it with a track: the nearest track
-within a gate in the world or, without depth, the track whose last box overlaps it. A track keeps a burst
-of its best crops while in view. When it has not been seen for ``max_missed_frames`` frames (or on
-:meth:`Spotter.flush`) and was seen in at least ``min_hits`` frames, it becomes one
-:class:`~detection.runtime.sighting.Sighting`: position (inverse-variance mean of its fixes, converted to
-WGS84 with :class:`mapping.frames.LocalTangentPlane`), uncertainty in metres, species or novel from the mean
-embedding, scores, model version and the JPEG crops.
+For every stereo frame and the navigation state at its time, the Spotter detects specimens, finds each
+one's own pixels in its box (:mod:`detection.runtime.specimen_pixels`), and turns it into a bearing ray in
+the world (ENU, via the camera pose on the body and ``NavState.T_world_body``), with its stereo depth (SGBM
+on a full-resolution strip round the box) as a prior along the ray where the rig resolves it. The
+:class:`~detection.runtime.individuals.IndividualTracker` associates the detections with individuals and
+triangulates each from its rays (:mod:`detection.runtime.triangulation`); the species comes from the mean
+embedding of its views.
+
+Records: an individual is reported once, as a :class:`~detection.runtime.sighting.Sighting`, when it is
+confirmed (``min_hits`` views and a position); later a :class:`~detection.runtime.sighting.SightingUpdate`
+carries a refined position, a better photo or a changed label, at most one per ``update_interval_s`` while
+it is in view, and a last one with its last-seen time when it leaves the view (or at :meth:`Spotter.flush`).
+
+Uncertainty: per view, the bearing's pixel noise and the pose's own noise; shared by the views of one
+individual, the pose estimate's position error (its covariance) and the heading error's lateral effect at
+the individual's range, which do not average out over the views (the estimate drifts slowly).
 
 The Spotter matches its own full-resolution strip around each box and does not use the obstacle mapper's
 disparity of the frame: the mapper matches the whole frame at half resolution, tuned for obstacles, so its
-disparity error in frame pixels, and with it the depth error at a given range, is about twice the strip's,
-and specimens georeferenced from it land farther from the truth.
+disparity error in frame pixels, and with it the depth error at a given range, is about twice the strip's.
 
 Bad frames (malformed or truncated images, frames of one flat colour, a pose that is not finite) are
-skipped and counted in :attr:`Spotter.stats`; they never raise.
+skipped and counted in :attr:`Spotter.stats`; they never raise. A frame whose pose is lost
+(``NavState.status`` not OK) still feeds appearance and photos but gives no ray.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from detection.runtime.detector import SpeciesDetector
-from detection.runtime.novelty import NoveltyChecker
-from detection.runtime.postprocess import Detections, box_iou
+from detection.runtime.individuals import CameraView, Individual, IndividualTracker, TrackerConfig, View
+from detection.runtime.novelty import CatalogueMatch, NoveltyChecker
+from detection.runtime.photos import crop_photo, thumbnail, touches_edge
+from detection.runtime.postprocess import Detections
 from detection.runtime.preprocess import check_image
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import Sighting, SightingUpdate
+from detection.runtime.specimen_pixels import specimen_centre_px, specimen_mask, stereo_depth_at_box
+from detection.runtime.triangulation import RayObservation, radius_95_m
 from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
-from mapping.messages import NavState
+from mapping.messages import NavState, NavStatus
 
 logger = logging.getLogger(__name__)
 
+Record = Sighting | SightingUpdate
+
 
 class SpotterConfig(BaseModel):
-    """Spotter settings (pixels, metres, frames)."""
+    """Spotter settings (pixels, metres, seconds)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     min_score: float = Field(0.4, ge=0.0, le=1.0)
-    min_hits: int = Field(3, ge=1)
-    max_missed_frames: int = Field(8, ge=1)
-    gate_m: float = Field(2.0, gt=0.0)
+    tracker: TrackerConfig = TrackerConfig()
     burst_size: int = Field(6, ge=0, le=30)
     thumbnail_px: int = Field(128, ge=16)
     max_range_m: float = Field(40.0, gt=0.0)
+    pixel_sigma_px: float = Field(1.0, gt=0.0)
     disparity_sigma_px: float = Field(0.25, gt=0.0)
     max_disparity_px: int = Field(64, ge=16)
-    use_ground_truth_depth: bool = False
+    heading_sigma_rad: float = Field(0.01, ge=0.0)
+    update_interval_s: float = Field(2.0, ge=0.0)
+    update_move_fraction: float = Field(0.25, gt=0.0)
     drone_id: str = "drone"
 
 
 @dataclass(slots=True)
 class SpotterStats:
-    """Counters: frames seen, skipped as corrupt or empty, detections, sightings emitted."""
+    """Counters: frames seen, skipped as corrupt or empty, detections, individuals reported, updates sent."""
 
     frames: int = 0
     skipped_corrupt: int = 0
     skipped_empty: int = 0
+    frames_pose_lost: int = 0
     detections: int = 0
     sightings: int = 0
+    updates: int = 0
 
 
 @dataclass(slots=True)
@@ -78,86 +93,13 @@ class Fix:
     sigma_m: float
 
 
-@dataclass(slots=True)
-class Track:
-    track_id: int
-    box_xyxy: np.ndarray
-    last_t_ns: int
-    hits: int = 0
-    missed: int = 0
-    fixes: list[Fix] = field(default_factory=list)
-    embeddings: list[np.ndarray] = field(default_factory=list)
-    logits: list[np.ndarray] = field(default_factory=list)
-    scores: list[float] = field(default_factory=list)
-    crops: list[tuple[float, int, bytes]] = field(default_factory=list)  # (quality, t_ns, jpeg)
-    last_nav: NavState | None = None
-
-    def position(self) -> tuple[np.ndarray | None, float]:
-        """Inverse-variance mean of the fixes and its sigma (m)."""
-        good = [f for f in self.fixes if f.position_world_m is not None]
-        if not good:
-            return None, math.inf
-        w = np.array([1.0 / f.sigma_m**2 for f in good])
-        p = (np.stack([f.position_world_m for f in good]) * w[:, None]).sum(0) / w.sum()
-        return p, float(1.0 / math.sqrt(w.sum()))
-
-
-def stereo_depth_at_box(
-    left_rgb: np.ndarray,
-    right_rgb: np.ndarray,
-    box_xyxy: np.ndarray,
-    fx_px: float,
-    baseline_m: float,
-    max_disparity_px: int = 64,
-) -> tuple[float, float] | None:
-    """Depth (m) of what fills the centre of a box, by SGBM on a strip around it; with its disparity spread.
-
-    Returns (depth_m, disparity_mad_px), or None when too few pixels of the box centre get a disparity.
-    """
-    h, w = left_rgb.shape[:2]
-    x0, y0, x1, y1 = (int(round(v)) for v in box_xyxy)
-    x0, x1, y0, y1 = max(0, x0), min(w, x1), max(0, y0), min(h, y1)
-    if x1 - x0 < 2 or y1 - y0 < 2:
-        return None
-    num = int(math.ceil(max_disparity_px / 16) * 16)
-    block = 5
-    ya, yb = max(0, y0 - block), min(h, y1 + block)
-    xa, xb = max(0, x0 - num - block), min(w, x1 + block)
-    if xb - xa - num <= block // 2:
-        # A box at the image's left edge: no column of it has ``num`` pixels of search range to its left
-        # (SGBM refuses such a strip); without depth the track falls back to the others of its frames.
-        return None
-    grey = [
-        cv2.cvtColor(np.ascontiguousarray(im[ya:yb, xa:xb]), cv2.COLOR_RGB2GRAY)
-        for im in (left_rgb, right_rgb)
-    ]
-    sgbm = cv2.StereoSGBM_create(
-        minDisparity=0,
-        numDisparities=num,
-        blockSize=block,
-        P1=8 * block * block,
-        P2=32 * block * block,
-        uniquenessRatio=5,
-        disp12MaxDiff=1,
-    )
-    disparity = sgbm.compute(grey[0], grey[1]).astype(np.float32) / 16.0
-    bw, bh = x1 - x0, y1 - y0
-    inner = disparity[y0 - ya + bh // 4 : y1 - ya - bh // 4 + 1, x0 - xa + bw // 4 : x1 - xa - bw // 4 + 1]
-    # Columns closer than ``num`` to the strip's left edge have no disparity: SGBM leaves them at -1.
-    valid = inner[inner > 0.1]
-    if len(valid) < 4:
-        return None
-    d = float(np.median(valid))
-    mad = float(np.median(np.abs(valid - d)))
-    return fx_px * baseline_m / d, mad
-
-
 class Spotter:
     """Runs on the frame stream; see the module docstring.
 
     Args:
         detector: the loaded detector.
-        checker: catalogue prototypes and thresholds.
+        checker: catalogue prototypes and thresholds (a callable returning one, for a catalogue that the
+            link updates during the flight, is also accepted).
         rig: the stereo calibration of the frames (cam0 = left, its ``T_body_cam``).
         home: the tangent plane whose ENU frame ``NavState`` poses are in.
         config: settings.
@@ -172,13 +114,17 @@ class Spotter:
         config: SpotterConfig | None = None,
     ) -> None:
         self.detector = detector
-        self.checker = checker
+        self._checker = checker
         self.rig = rig
         self.home = home
         self.config = config or SpotterConfig()
         self.stats = SpotterStats()
-        self.tracks: list[Track] = []
-        self._next_id = 0
+        self.tracker = IndividualTracker(self.config.tracker, self._same_label)
+
+    @property
+    def checker(self) -> NoveltyChecker:
+        """The catalogue check in force now."""
+        return self._checker() if callable(self._checker) else self._checker
 
     # -------------------------------------------------------------------------------------- frame checks
     def _usable(self, frame, nav: NavState) -> bool:
@@ -201,53 +147,97 @@ class Spotter:
             return False
         return True
 
-    # --------------------------------------------------------------------------------------- georeference
-    def georeference(self, frame, nav: NavState, box_xyxy: np.ndarray) -> Fix:
-        """ENU position (m) and 1-sigma (m) of the thing in a box, from stereo depth and the pose."""
+    def _camera(self, frame, nav: NavState) -> CameraView:
         cam = self.rig.cam0
-        sx = frame.image_left.shape[1] / cam.width_px
-        sy = frame.image_left.shape[0] / cam.height_px
-        fx, fy, cx, cy = cam.fx_px * sx, cam.fy_px * sy, cam.cx_px * sx, cam.cy_px * sy
-        depth, spread = None, 0.0
-        if self.config.use_ground_truth_depth and getattr(frame, "depth_left_m", None) is not None:
-            x0, y0, x1, y1 = (int(v) for v in box_xyxy)
-            patch = frame.depth_left_m[
-                y0 + (y1 - y0) // 4 : y1 - (y1 - y0) // 4 + 1, x0 + (x1 - x0) // 4 : x1 - (x1 - x0) // 4 + 1
-            ]
-            patch = patch[np.isfinite(patch)]
-            depth = float(np.median(patch)) if len(patch) else None
-        elif frame.image_right is not None:
-            measured = stereo_depth_at_box(
-                frame.image_left,
-                frame.image_right,
-                box_xyxy,
-                fx,
-                self.rig.baseline_m,
-                self.config.max_disparity_px,
-            )
-            if measured is not None:
-                depth, spread = measured
-        if depth is None or not math.isfinite(depth) or depth > self.config.max_range_m:
-            return Fix(None, math.inf)
-        u, v = (box_xyxy[0] + box_xyxy[2]) / 2, (box_xyxy[1] + box_xyxy[3]) / 2
-        p_cam = depth * np.array([(u - cx) / fx, (v - cy) / fy, 1.0])
-        T_world_cam = nav.T_world_body @ cam.T_body_cam
-        p_world = T_world_cam[:3, :3] @ p_cam + T_world_cam[:3, 3]
-        # Depth error from the disparity error (sigma_z = z^2 / (f b) sigma_d), the lateral error of the box
-        # centre (a tenth of the box, at depth), and the pose's own position uncertainty.
+        h, w = frame.image_left.shape[:2]
+        sx, sy = w / cam.width_px, h / cam.height_px
+        return CameraView(
+            cam.fx_px * sx,
+            cam.fy_px * sy,
+            cam.cx_px * sx,
+            cam.cy_px * sy,
+            nav.T_world_body @ cam.T_body_cam,
+            w,
+            h,
+        )
+
+    # --------------------------------------------------------------------------------------- georeference
+    def _depth(self, frame, camera: CameraView, box_xyxy: np.ndarray, mask) -> tuple[float, float] | None:
+        """Stereo depth (m) of the specimen's pixels and its 1-sigma (m), or None."""
+        if frame.image_right is None:
+            return None
+        measured = stereo_depth_at_box(
+            frame.image_left, frame.image_right, box_xyxy, camera.fx_px, self.rig.baseline_m,
+            self.config.max_disparity_px, mask,
+        )  # fmt: skip
+        if measured is None:
+            return None
+        depth, spread = measured
+        if not math.isfinite(depth) or depth > self.config.max_range_m:
+            return None
+        # Depth error from the disparity error: sigma_z = z^2 / (f b) sigma_d.
         sigma_d = max(
             self.config.disparity_sigma_px, spread / math.sqrt(max(1.0, (box_xyxy[2] - box_xyxy[0]) / 2))
         )
-        sigma_z = depth**2 / (fx * self.rig.baseline_m) * sigma_d
-        sigma_lat = 0.1 * (box_xyxy[2] - box_xyxy[0]) * depth / fx
-        sigma_pose = 0.0
+        return depth, depth**2 / (camera.fx_px * self.rig.baseline_m) * sigma_d
+
+    def _ray(self, frame, nav: NavState, camera: CameraView, box_xyxy: np.ndarray) -> RayObservation:
+        """The world ray through the specimen's pixels in a box, with its stereo depth prior."""
+        mask, corner = specimen_mask(frame.image_left, box_xyxy)
+        u, v = specimen_centre_px(mask, corner)
+        bearing_cam = np.array([(u - camera.cx_px) / camera.fx_px, (v - camera.cy_px) / camera.fy_px, 1.0])
+        R = camera.T_world_cam[:3, :3]
+        bearing = R @ (bearing_cam / np.linalg.norm(bearing_cam))
+        size_px = max(box_xyxy[2] - box_xyxy[0], box_xyxy[3] - box_xyxy[1])
+        # A box cut by the image edge holds part of the specimen: its centre is off by up to half a box.
+        sigma_px = self.config.pixel_sigma_px + (
+            0.5 * size_px if touches_edge(box_xyxy, camera.width_px, camera.height_px) else 0.05 * size_px
+        )
+        depth = self._depth(frame, camera, box_xyxy, mask)
+        return RayObservation(
+            camera.T_world_cam[:3, 3].copy(),
+            bearing,
+            sigma_px / camera.fx_px,
+            0.02,
+            None if depth is None else depth[0],
+            math.inf if depth is None else depth[1],
+        )
+
+    def georeference(self, frame, nav: NavState, box_xyxy: np.ndarray) -> Fix:
+        """ENU position (m) and 1-sigma (m) of the thing in a box from this frame alone (stereo depth)."""
+        camera = self._camera(frame, nav)
+        ray = self._ray(frame, nav, camera, box_xyxy)
+        if ray.depth_m is None:
+            return Fix(None, math.inf)
+        sigma_lateral = ray.sigma_angle_rad * ray.depth_m
+        return Fix(
+            ray.centre_world_m + ray.depth_m * ray.bearing_world,
+            float(math.sqrt(ray.sigma_depth_m**2 + sigma_lateral**2 + self._pose_sigma2(nav) + 0.05**2)),
+        )
+
+    @staticmethod
+    def _pose_sigma2(nav: NavState) -> float:
+        """Horizontal position variance of the pose estimate (m^2), 0 without a covariance."""
+        if nav.covariance is not None and np.all(np.isfinite(nav.covariance[:2, :2])):
+            return max(0.0, float(np.trace(nav.covariance[:2, :2])))
+        return 0.0
+
+    def _shared_covariance(self, nav: NavState, ind: Individual) -> np.ndarray:
+        """The error all views of an individual share: the pose's position and heading errors (m^2)."""
+        covariance = np.zeros((3, 3))
         if nav.covariance is not None and np.all(np.isfinite(nav.covariance[:3, :3])):
-            sigma_pose = math.sqrt(max(0.0, float(np.trace(nav.covariance[:2, :2]))))
-        return Fix(p_world, float(math.sqrt(sigma_z**2 + sigma_lat**2 + sigma_pose**2 + 0.05**2)))
+            covariance += nav.covariance[:3, :3]
+        if ind.estimate is not None:
+            offset = ind.estimate.position_world_m - nav.T_world_body[:3, 3]
+            across = np.array(
+                [-offset[1], offset[0], 0.0]
+            )  # a heading error moves it across the line of sight
+            covariance += np.outer(across, across) * self.config.heading_sigma_rad**2
+        return covariance
 
     # --------------------------------------------------------------------------------------------- stream
-    def process(self, frame, nav: NavState) -> list[Sighting]:
-        """Handles one frame (and the pose at its time); returns the sightings of tracks that ended."""
+    def process(self, frame, nav: NavState) -> list[Record]:
+        """Handles one frame (and the pose at its time); returns the records to send (new and updated)."""
         self.stats.frames += 1
         if not self._usable(frame, nav):
             return []
@@ -258,137 +248,168 @@ class Spotter:
             logger.warning("skipping frame: %s", error)
             return []
         keep = detections.scores >= self.config.min_score
-        dets = Detections(
-            detections.boxes_xyxy[keep],
-            detections.scores[keep],
-            detections.embeddings[keep],
-            detections.logits[keep],
-        )
-        self.stats.detections += len(dets)
-        fixes = [self.georeference(frame, nav, dets.boxes_xyxy[i]) for i in range(len(dets))]
-        matched = set()
-        for i in np.argsort(-dets.scores):
-            track = self._associate(dets.boxes_xyxy[i], fixes[i], matched)
-            if track is None:
-                track = Track(self._next_id, dets.boxes_xyxy[i], frame.t_ns)
-                self._next_id += 1
-                self.tracks.append(track)
-            matched.add(track.track_id)
-            self._update(track, frame, nav, dets, int(i), fixes[i])
-        ended = []
-        for track in self.tracks:
-            if track.track_id not in matched:
-                track.missed += 1
-                if track.missed > self.config.max_missed_frames:
-                    ended.append(track)
-        return self._finish(ended)
-
-    def flush(self) -> list[Sighting]:
-        """Ends every open track (end of the mission); returns their sightings."""
-        return self._finish(list(self.tracks))
-
-    def _associate(self, box: np.ndarray, fix: Fix, taken: set[int]) -> Track | None:
-        best, best_cost = None, math.inf
-        for track in self.tracks:
-            if track.track_id in taken:
-                continue
-            position, sigma = track.position()
-            if fix.position_world_m is not None and position is not None:
-                distance = float(np.linalg.norm((fix.position_world_m - position)[:2]))
-                gate = max(self.config.gate_m, 3.0 * math.hypot(sigma, fix.sigma_m))
-                if distance < gate and distance < best_cost:
-                    best, best_cost = track, distance
-            elif track.missed <= 1 and (iou := float(box_iou(box, track.box_xyxy)[0, 0])) > 0.3:
-                cost = 1.0 - iou
-                if cost < best_cost:
-                    best, best_cost = track, cost
-        return best
-
-    def _update(self, track: Track, frame, nav: NavState, dets: Detections, i: int, fix: Fix) -> None:
-        track.hits += 1
-        track.missed = 0
-        track.box_xyxy = dets.boxes_xyxy[i]
-        track.last_t_ns = int(frame.t_ns)
-        track.last_nav = nav
-        track.fixes.append(fix)
-        track.embeddings.append(dets.embeddings[i])
-        track.logits.append(dets.logits[i])
-        track.scores.append(float(dets.scores[i]))
-        if self.config.burst_size == 0 and track.crops:
-            return
-        image = frame.image_left
-        x0, y0, x1, y1 = dets.boxes_xyxy[i]
-        bw, bh = x1 - x0, y1 - y0
-        h, w = image.shape[:2]
-        cx0, cy0 = int(max(0, x0 - 0.25 * bw)), int(max(0, y0 - 0.25 * bh))
-        cx1, cy1 = int(min(w, x1 + 0.25 * bw)) + 1, int(min(h, y1 + 0.25 * bh)) + 1
-        if cx1 - cx0 < 2 or cy1 - cy0 < 2:
-            return
-        touches_edge = x0 <= 1 or y0 <= 1 or x1 >= w - 2 or y1 >= h - 2
-        quality = float(dets.scores[i]) * min(1.0, bw * bh / 48.0**2) * (0.3 if touches_edge else 1.0)
-        ok, jpg = cv2.imencode(
-            ".jpg", np.ascontiguousarray(image[cy0:cy1, cx0:cx1, ::-1]), [cv2.IMWRITE_JPEG_QUALITY, 90]
-        )
-        if ok:
-            track.crops.append((quality, int(frame.t_ns), jpg.tobytes()))
-            track.crops.sort(key=lambda c: -c[0])
-            del track.crops[max(1, self.config.burst_size) :]
-
-    def _finish(self, ended: list[Track]) -> list[Sighting]:
-        sightings = []
-        for track in ended:
-            self.tracks.remove(track)
-            if track.hits < self.config.min_hits or not track.crops:
-                continue
-            sighting = self._sighting(track)
-            if sighting is not None:
-                sightings.append(sighting)
-                self.stats.sightings += 1
-        return sightings
-
-    def _sighting(self, track: Track) -> Sighting | None:
-        embedding = np.mean(track.embeddings, 0)
-        embedding /= max(float(np.linalg.norm(embedding)), 1e-9)
-        logits = np.mean(track.logits, 0)
-        match = self.checker.match(
-            Detections(np.zeros((1, 4), np.float32), np.ones(1, np.float32), embedding[None], logits[None])
-        )[0]
-        position, sigma = track.position()
-        if position is None:
-            # Degraded mode: no depth in any frame; report the drone's own position with a wide uncertainty.
-            position, sigma = track.last_nav.T_world_body[:3, 3], self.config.max_range_m
-        lat, lon, alt = self.home.to_wgs84(position)
-        best = track.crops[0]
-        thumb = cv2.imdecode(np.frombuffer(best[2], np.uint8), cv2.IMREAD_COLOR)
-        scale = self.config.thumbnail_px / max(thumb.shape[:2])
-        if scale < 1.0:
-            thumb = cv2.resize(
-                thumb,
-                (max(1, round(thumb.shape[1] * scale)), max(1, round(thumb.shape[0] * scale))),
-                interpolation=cv2.INTER_AREA,
+        order = np.argsort(-detections.scores[keep])
+        boxes, scores = detections.boxes_xyxy[keep][order], detections.scores[keep][order]
+        embeddings, logits = detections.embeddings[keep][order], detections.logits[keep][order]
+        self.stats.detections += len(scores)
+        pose_ok = nav.status == NavStatus.OK
+        if not pose_ok:
+            self.stats.frames_pose_lost += 1
+        camera = self._camera(frame, nav)
+        views = [
+            View(
+                int(frame.t_ns), boxes[i], float(scores[i]), embeddings[i], logits[i],
+                self._ray(frame, nav, camera, boxes[i]) if pose_ok else None,
             )
-        thumbnail = cv2.imencode(".jpg", thumb, [cv2.IMWRITE_JPEG_QUALITY, 85])[1].tobytes()
+            for i in range(len(scores))
+        ]  # fmt: skip
+        seen, left = self.tracker.step(camera, views)
+        records = []
+        t_ns = int(frame.t_ns)
+        for ind in seen:
+            view = ind.views[-1]
+            photo = crop_photo(frame.image_left, view.box_xyxy, view.score, view.t_ns)
+            if photo is not None and (self.config.burst_size or not ind.photos):
+                ind.add_photo(photo, self.config.burst_size)
+            ind.shared_covariance_m2 = self._shared_covariance(nav, ind)
+            if self.tracker.ready(ind):
+                ind = self.tracker.confirm(ind)
+            if ind.confirmed:
+                records += self._records(ind, t_ns, final=False)
+        for ind in left:
+            if ind.confirmed:
+                records += self._records(ind, t_ns, final=True)
+        return records
+
+    def flush(self) -> list[Record]:
+        """Ends every track (end of the mission): confirms those that qualify, returns their last records."""
+        records = []
+        t_ns = max((ind.last_seen_t_ns for ind in self.tracker.individuals), default=0)
+        for ind in list(self.tracker.individuals):
+            if self.tracker.ready(ind):
+                ind = self.tracker.confirm(ind)
+            if ind.confirmed:
+                records += self._records(ind, t_ns, final=True)
+        return records
+
+    # --------------------------------------------------------------------------------------------- labels
+    def _match(self, ind: Individual) -> CatalogueMatch:
+        embedding = ind.embedding
+        return self.checker.match(
+            Detections(
+                np.zeros((1, 4), np.float32), np.ones(1, np.float32), embedding[None], ind.mean_logits[None]
+            )
+        )[0]
+
+    def _same_label(self, a: Individual, b: Individual) -> bool:
+        ma, mb = self._match(a), self._match(b)
+        return ma.novel == mb.novel and (ma.novel or ma.species_id == mb.species_id)
+
+    # -------------------------------------------------------------------------------------------- records
+    def _records(self, ind: Individual, t_ns: int, final: bool) -> list[Record]:
+        """The first record of a newly confirmed individual, or an update when enough has changed."""
+        if ind.estimate is None:
+            return []
+        state = self._state(ind)
+        if ind.sent_revision < 0:
+            record = self._sighting(ind, state)
+            self.stats.sightings += int(record is not None)
+        else:
+            if not ind.dirty or not self._worth_updating(ind, state, t_ns, final):
+                return []
+            record = self._update(ind, state, t_ns)
+            self.stats.updates += int(record is not None)
+        if record is None:
+            return []
+        ind.sent_revision += 1
+        ind.sent = {**state, "t_ns": t_ns, "photo_quality": ind.photos[0].quality if ind.photos else 0.0}
+        ind.dirty = False
+        return [record]
+
+    def _state(self, ind: Individual) -> dict:
+        match = self._match(ind)
+        estimate = ind.estimate
+        lat, lon, alt = self.home.to_wgs84(estimate.position_world_m)
+        cov = estimate.covariance_en_m2
         scores = {
-            "detector": float(np.mean(track.scores)),
+            "detector": float(np.mean([v.score for v in ind.views])),
             "species_probability": match.probability,
-            "frames": float(track.hits),
+            "frames": float(ind.hits),
         }
         scores.update({f"novelty_{k}": float(np.clip(v, -1e6, 1e6)) for k, v in match.scores.items()})
+        return {
+            "position_world_m": estimate.position_world_m.copy(),
+            "lat_deg": lat,
+            "lon_deg": lon,
+            "alt_m": alt,
+            "uncertainty_m": min(radius_95_m(cov), 1e5),
+            "covariance_en_m2": [float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])],
+            "species_id": match.species_id,
+            "novel": match.novel,
+            "scores": scores,
+            "embedding": [round(float(x), 4) for x in ind.embedding],
+        }
+
+    def _worth_updating(self, ind: Individual, state: dict, t_ns: int, final: bool) -> bool:
+        sent = ind.sent
+        moved = float(np.linalg.norm((state["position_world_m"] - sent["position_world_m"])[:2]))
+        changed = (
+            moved > self.config.update_move_fraction * max(sent["uncertainty_m"], 0.4)
+            or state["uncertainty_m"] < 0.7 * sent["uncertainty_m"]
+            or state["novel"] != sent["novel"]
+            or state["species_id"] != sent["species_id"]
+            or (ind.photos and ind.photos[0].quality > 1.25 * sent["photo_quality"])
+        )
+        # When it leaves the view, any change goes (the last-seen time and the view count are news too).
+        return final or (bool(changed) and (t_ns - sent["t_ns"]) * 1e-9 >= self.config.update_interval_s)
+
+    def _sighting(self, ind: Individual, state: dict) -> Sighting | None:
+        best = ind.photos[0] if ind.photos else None
+        if best is None:
+            return None
         try:
             return Sighting.create(
-                t_ns=best[1],
-                lat_deg=lat,
-                lon_deg=lon,
-                alt_m=alt,
-                uncertainty_m=min(float(sigma), 1e5),
-                novel=match.novel,
-                species_id=match.species_id,
-                thumbnail_jpeg=thumbnail,
-                burst_jpeg=[c[2] for c in track.crops[: self.config.burst_size]],
-                scores=scores,
+                t_ns=best.t_ns,
+                lat_deg=state["lat_deg"],
+                lon_deg=state["lon_deg"],
+                alt_m=state["alt_m"],
+                uncertainty_m=state["uncertainty_m"],
+                novel=state["novel"],
+                species_id=state["species_id"],
+                thumbnail_jpeg=thumbnail(best.jpeg, self.config.thumbnail_px),
+                burst_jpeg=[p.jpeg for p in ind.photos[: self.config.burst_size]],
+                scores=state["scores"],
                 model_version=self.detector.version,
                 drone_id=self.config.drone_id,
+                sighting_id=ind.individual_id,
+                first_seen_t_ns=ind.first_seen_t_ns,
+                last_seen_t_ns=ind.last_seen_t_ns,
+                covariance_en_m2=state["covariance_en_m2"],
+                embedding=state["embedding"],
+                observations=ind.hits,
             )
         except ValueError as error:
-            logger.error("dropping track %d: %s", track.track_id, error)
+            logger.error("individual %s not reported: %s", ind.individual_id[:8], error)
+            return None
+
+    def _update(self, ind: Individual, state: dict, t_ns: int) -> SightingUpdate | None:
+        photo = None
+        if ind.photos and ind.photos[0].quality > 1.25 * ind.sent["photo_quality"]:
+            photo = ind.photos[0].jpeg
+        try:
+            return SightingUpdate.create(
+                photo_jpeg=photo,
+                sighting_id=ind.individual_id,
+                drone_id=self.config.drone_id,
+                revision=ind.sent_revision + 1,
+                t_ns=t_ns,
+                last_seen_t_ns=ind.last_seen_t_ns,
+                observations=ind.hits,
+                **{k: state[k] for k in (
+                    "lat_deg", "lon_deg", "alt_m", "uncertainty_m", "covariance_en_m2", "species_id", "novel",
+                    "scores", "embedding",
+                )},
+            )  # fmt: skip
+        except ValueError as error:
+            logger.error("update of individual %s not sent: %s", ind.individual_id[:8], error)
             return None

@@ -1,18 +1,13 @@
-"""The onboard sightings pipeline: the runner's detector hook runs the Spotter and queues its sightings.
+"""The onboard sightings pipeline: the runner's detector hook runs the Spotter and queues its records.
 
 :class:`SightingsPipeline` is a :data:`mission.onboard.runner.DetectorHook`: the runner calls it with every
 stereo frame whose estimate is usable; every ``every_n_frames``-th frame goes to the
-:class:`detection.runtime.spotter.Spotter`, and each sighting it emits (a track that left the view) is put in
-the persistent :class:`mission.link.outbox.Outbox`, from which the link sends it.
-:meth:`SightingsPipeline.finish` ends the open tracks at the end of the mission. The time spent in the hook is
-counted (wall and CPU), so the report can say what detection costs per frame.
-
-One sighting per organism per flight: the Spotter ends a track when its organism has been out of view for a
-moment (a turn at a waypoint, a trunk in front, the return leg), and the next track of it would be a second
-sighting. A sighting with the same label (species, or novel) as one already queued within ``merge_m``
-(horizontal, ENU; 3 m by default: two sightings of one organism were seen 2.4 m apart) of it is a
-re-sighting: counted, not sent. The price: a second organism of the same species within 3 m of a reported
-one is not reported either; the reviewers still get the place and the species.
+:class:`detection.runtime.spotter.Spotter`, and each record it emits (an individual's first record when its
+track is confirmed, an update when its position, photo or label improved) is put in the persistent
+:class:`mission.link.outbox.Outbox`, from which the link sends it. :meth:`SightingsPipeline.finish` ends the
+open tracks at the end of the mission. The time spent in the hook is counted (wall and CPU), so the report can
+say what detection costs per frame. The pipeline keeps each individual's latest state (its first record with
+its updates applied) for the flight's report.
 """
 
 from __future__ import annotations
@@ -21,14 +16,13 @@ import logging
 import time
 from dataclasses import dataclass
 
-import numpy as np
 import torch
 
 from detection.runtime.catalogue import Catalogue, SpeciesEntry
 from detection.runtime.checkpoints import default_catalogue_path
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.novelty import NoveltyChecker
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import Sighting, SightingMetadata, SightingUpdate, apply_update
 from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
@@ -73,13 +67,14 @@ def load_spotter(
 
 @dataclass
 class PipelineStats:
-    """Frames seen by the hook and given to the Spotter, sightings queued, time in the hook (s)."""
+    """Frames seen by the hook and given to the Spotter, records queued, time in the hook (s)."""
 
     frames_seen: int = 0
     frames_detected: int = 0
     sightings_queued: int = 0
+    updates_queued: int = 0
     sightings_not_queued: int = 0
-    resightings_dropped: int = 0
+    updates_not_queued: int = 0
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU while the hook ran (torch's worker threads included)
 
@@ -87,32 +82,24 @@ class PipelineStats:
 class SightingsPipeline:
     """Spotter -> Outbox, as the runner's detector hook.
 
-    The Spotter matches its own full-resolution strip around each box for depth; the pipeline does not hand
-    it the obstacle mapper's disparity of the frame, which is matched at half resolution and tuned for
-    obstacles, and would georeference specimens worse.
-
     Args:
         spotter: the Spotter (its rig must match the frames).
-        outbox: where sightings are queued for the link.
+        outbox: where records are queued for the link.
         every_n_frames: run the Spotter on every n-th usable frame (1: all); its track gates and
             ``max_missed_frames`` count the frames it is given.
-        merge_m: a sighting labelled like a queued one within this distance (m) is a re-sighting.
     """
 
-    def __init__(
-        self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, merge_m: float = 3.0
-    ) -> None:
+    def __init__(self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1) -> None:
         if every_n_frames < 1:
             raise ValueError(f"every_n_frames must be >= 1, got {every_n_frames}")
-        if not merge_m >= 0.0:
-            raise ValueError(f"merge_m must be >= 0, got {merge_m}")
         self.spotter = spotter
         self.outbox = outbox
         self.every_n_frames = every_n_frames
-        self.merge_m = merge_m
-        self._queued_xy: list[tuple[str, np.ndarray]] = []  # (label, ENU xy) of the queued sightings
-        self.sightings: list[Sighting] = []
+        self.sightings: list[Sighting] = []  # first records queued, in order
+        self.latest: dict[str, SightingMetadata] = {}  # each queued individual's state with its updates
+        self.confirmed_t_ns: dict[str, int] = {}  # mission time each individual's first record was queued
         self.stats = PipelineStats()
+        self._now_t_ns = 0
 
     def __call__(self, frame: StereoFrame, state: NavState) -> None:
         self.stats.frames_seen += 1
@@ -120,36 +107,44 @@ class SightingsPipeline:
             return
         wall, cpu = time.perf_counter(), time.process_time()
         self.stats.frames_detected += 1
+        self._now_t_ns = int(frame.t_ns)
         self._queue(self.spotter.process(frame, state))
         self.stats.wall_s += time.perf_counter() - wall
         self.stats.cpu_s += time.process_time() - cpu
 
-    def finish(self) -> list[Sighting]:
-        """Ends every open track and queues its sighting (end of the mission); returns all sightings."""
+    def finish(self) -> list[SightingMetadata]:
+        """Ends every open track and queues its last records (end of the mission); returns the individuals'
+        latest states, in the order they were first queued."""
         self._queue(self.spotter.flush())
-        return self.sightings
+        return list(self.latest.values())
 
-    def _label_xy(self, sighting: Sighting) -> tuple[str, np.ndarray]:
-        m = sighting.metadata
-        label = "novel" if m.novel else str(m.species_id)
-        return label, self.spotter.home.to_enu(m.lat_deg, m.lon_deg, m.alt_m)[:2]
-
-    def _queue(self, sightings: list[Sighting]) -> None:
-        for sighting in sightings:
-            label, xy = self._label_xy(sighting)
-            if any(q == label and np.linalg.norm(p - xy) < self.merge_m for q, p in self._queued_xy):
-                self.stats.resightings_dropped += 1
-                logger.info("sighting %s re-sights a queued %s: not sent", sighting.sighting_id, label)
+    def _queue(self, records: list[Sighting | SightingUpdate]) -> None:
+        for record in records:
+            is_update = isinstance(record, SightingUpdate)
+            if is_update and record.sighting_id not in self.latest:
+                # Its first record never made it into the outbox: the update would name an unknown individual.
+                logger.error(
+                    "update %s of unqueued individual %s: not sent", record.update_id, record.sighting_id
+                )
+                self.stats.updates_not_queued += 1
                 continue
             try:
-                self.outbox.put(sighting)
+                self.outbox.put(record)
             except OutboxError as error:
-                # The flight goes on; the report lists the sighting as not queued.
-                logger.error("sighting %s not queued: %s", sighting.sighting_id, error)
-                self.stats.sightings_not_queued += 1
+                # The flight goes on; the report counts what was not queued.
+                logger.error("record %s not queued: %s", record.link_id, error)
+                if is_update:
+                    self.stats.updates_not_queued += 1
+                else:
+                    self.stats.sightings_not_queued += 1
                 continue
-            self.sightings.append(sighting)
-            self._queued_xy.append((label, xy))
+            if is_update:
+                self.latest[record.sighting_id] = apply_update(self.latest[record.sighting_id], record)
+                self.stats.updates_queued += 1
+                continue
+            self.sightings.append(record)
+            self.latest[record.sighting_id] = record.metadata
+            self.confirmed_t_ns[record.sighting_id] = self._now_t_ns
             self.stats.sightings_queued += 1
-            kind = "possible new species" if sighting.novel else sighting.metadata.species_id
-            logger.info("sighting %s queued: %s", sighting.sighting_id, kind)
+            kind = "possible new species" if record.novel else record.metadata.species_id
+            logger.info("individual %s queued: %s", record.sighting_id, kind)

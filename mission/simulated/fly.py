@@ -54,6 +54,7 @@ from mission.onboard.survey import Route, footprint_width_m, lawnmower, line_spa
 from mission.simulated import served_flight
 from mission.simulated.embedded_station import EmbeddedStation
 from mission.simulated.flight_figures import heights_above_ground, summarise_flight
+from mission.simulated.individuals_report import summarise_individuals
 from mission.simulated.report import FlightSummary, write_report
 from mission.simulated.sightings_report import SightingsSummary, summarise_sightings
 from mission.simulated.sim_vehicle import SimVehicle
@@ -266,7 +267,7 @@ def fly_mission(
                 truth=sim.ground_truth,
             )
             log = _fly(runner, sim, len(waypoints), progress)
-            sightings = onboard.finish(sim, drain_timeout_s) if onboard else None
+            sightings = onboard.finish(sim, drain_timeout_s, log.truth) if onboard else None
         finally:
             if onboard is not None:
                 onboard.close()
@@ -335,7 +336,7 @@ class _Onboard:
     """The detector hook and the embedded station of one flight."""
 
     def __init__(self, report_dir, rig, home, station_http: str, every_n: int) -> None:
-        self.home = home
+        self.home, self.rig = home, rig
         spotter, self.catalogue = load_spotter(rig, home)
         self.station = EmbeddedStation(report_dir, station_http, self.catalogue)
         try:
@@ -344,19 +345,24 @@ class _Onboard:
             self.station.close()
             raise
 
-    def finish(self, sim, drain_timeout_s: float) -> SightingsSummary:
+    def finish(self, sim, drain_timeout_s: float, truth: list[NavState]) -> SightingsSummary:
         """Flushes the open tracks, drains the link, stops the station; compares with the true specimens."""
-        sightings = self.pipeline.finish()
+        individuals = self.pipeline.finish()
         station_url, station_db = self.station.url, str(self.station.station_db)
-        delivery = self.station.finish([s.sighting_id for s in sightings], drain_timeout_s)
+        delivery = self.station.finish([s.sighting_id for s in individuals], drain_timeout_s)
         stats = self.pipeline.stats
         frames = max(stats.frames_detected, 1)
+        specimens = [o for o in sim.world.objects if o.kind == "specimen"]
+        catalogue_species = {e.species_id for e in self.catalogue}
         return summarise_sightings(
-            sightings,
+            individuals,
             delivery.delivered,
-            [o for o in sim.world.objects if o.kind == "specimen"],
+            specimens,
             self.home,
-            {e.species_id for e in self.catalogue},
+            catalogue_species,
+            individuals=summarise_individuals(
+                individuals, specimens, self.home, catalogue_species, truth, self.rig
+            ),
             undelivered=delivery.undelivered,
             pending_parts=delivery.pending_parts,
             drain_wait_s=delivery.waited_s,

@@ -57,6 +57,7 @@ class FlightSummary:
     collision_details: list[dict] = field(default_factory=list)
     unreachable: list[list] = field(default_factory=list)
     sightings: dict | None = None  # SightingsSummary.to_dict(); None when flown without the station
+    individuals: dict | None = None  # mission.simulated.individuals_report; None without the station
 
 
 def coverage_fraction(
@@ -105,6 +106,7 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     if sightings is not None:
         summary.sightings = sightings.to_dict()
+        summary.individuals = summary.sightings.pop("individuals")
     (out / "report.json").write_text(json.dumps(asdict(summary), indent=2, default=float))
     est = np.asarray(estimated_xyz, float).reshape(-1, 3)
     true = np.asarray(true_xyz, float).reshape(-1, 3)

@@ -1,5 +1,6 @@
 """The sightings part of the flight report: what the Spotter sent, what the station got, against the truth.
 
+A sighting here is one individual in its latest state (its first record with the updates queued after it).
 :func:`summarise_sightings` compares each sighting with the world's true specimens (the simulator knows them):
 its georeferencing error is the horizontal distance (m, ENU) to the nearest true specimen of the species it
 was labelled with, or, for a sighting flagged novel, to the nearest specimen of a species the catalogue
@@ -16,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import SightingMetadata
 from mapping.frames import LocalTangentPlane
 
 
@@ -62,6 +63,9 @@ class SightingsSummary:
     link: dict = field(default_factory=dict)
     items: list[SightingRow] = field(default_factory=list)
     specimens: list[dict] = field(default_factory=list)  # truth: species_id, position_world_m, in_catalogue
+    individuals: dict = field(
+        default_factory=dict
+    )  # mission.simulated.individuals_report (report.json's own key)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -71,7 +75,7 @@ SIGHTED_WITHIN_M = 3.0
 
 
 def summarise_sightings(
-    sightings: list[Sighting],
+    sightings: list[SightingMetadata],
     delivered_ids: list[str],
     specimens: list,
     home: LocalTangentPlane,
@@ -85,11 +89,12 @@ def summarise_sightings(
     station_login_file: str = "",
     detector: dict | None = None,
     link: dict | None = None,
+    individuals: dict | None = None,
 ) -> SightingsSummary:
     """Matches the sightings to the true specimens.
 
     Args:
-        sightings: what the Spotter emitted and the outbox queued.
+        sightings: the individuals the outbox queued, each in its latest state.
         delivered_ids: the ids the station acknowledged in full.
         specimens: the world's specimen objects (``species_id``, ``position_world_m``: ENU base, m).
         home: the tangent plane of the ENU frame (sightings carry WGS84).
@@ -99,8 +104,7 @@ def summarise_sightings(
     truth_species = [o.species_id for o in specimens]
     delivered = set(delivered_ids)
     rows, near = [], 0
-    for s in sightings:
-        m = s.metadata
+    for m in sightings:
         p = home.to_enu(m.lat_deg, m.lon_deg, m.alt_m)
         d = np.linalg.norm(truth_xy - p[:2], axis=1) if len(truth_xy) else np.zeros(0)
         nearest = int(np.argmin(d)) if len(d) else None
@@ -178,6 +182,7 @@ def summarise_sightings(
         link=dict(link or {}),
         items=rows,
         specimens=truth,
+        individuals=dict(individuals or {}),
     )
 
 
@@ -235,8 +240,7 @@ def markdown_lines(summary: SightingsSummary | None) -> list[str]:
         "(the others are false detections)",
         f"- detector: {det.get('frames_detected', 0)} frames, "
         f"{_fmt(det.get('wall_ms_per_frame'), 1)} ms wall and {_fmt(det.get('cpu_ms_per_frame'), 1)} ms CPU "
-        f"per frame; re-sightings of an organism already reported (not sent): "
-        f"{det.get('resightings_dropped', 0)}",
+        f"per frame; updates of individuals already reported: {det.get('updates_queued', 0)}",
         f"- station: review page {s.station_url} (served during the flight; reopen with "
         f"`sylvan station --db {s.station_db}`), login in `{s.station_login_file}`",
         "",

@@ -8,10 +8,16 @@ import pytest
 
 from detection.runtime.novelty import NoveltyChecker
 from detection.runtime.postprocess import Detections
-from detection.runtime.sighting import SightingMetadata
+from detection.runtime.sighting import (
+    Sighting,
+    SightingMetadata,
+    SightingUpdate,
+    apply_update,
+    parse_record,
+)
 from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.frames import LocalTangentPlane
-from mapping.messages import NavState, StereoFrame
+from mapping.messages import NavState, NavStatus, StereoFrame
 from sim.camera import StereoCameraConfig, rig_from_config
 
 HOME = LocalTangentPlane(46.5, 7.9, 1200.0)
@@ -40,68 +46,100 @@ class StubDetector:
         )
 
 
-def frame(t: int, squares: list[tuple[tuple[int, int, int], int, int]], depth_m: float = 10.0) -> StereoFrame:
+def frame(t: int, squares: list[tuple[tuple[int, int, int], float, float]]) -> StereoFrame:
+    """Noise with flat-colour 16 px squares at (u, v); right image = left (no disparity: rays alone)."""
     rng = np.random.default_rng(t)
     image = rng.integers(40, 200, (240, 320, 3), dtype=np.uint8)
-    depth = np.full((240, 320), 50.0, np.float32)
     for colour, u, v in squares:
-        image[v - 8 : v + 8, u - 8 : u + 8] = colour
-        depth[v - 8 : v + 8, u - 8 : u + 8] = depth_m
-    return StereoFrame(t * 100_000_000, image, image.copy(), depth_left_m=depth)
+        u0, v0 = int(round(u)) - 8, int(round(v)) - 8
+        image[max(0, v0) : max(0, v0 + 16), max(0, u0) : max(0, u0 + 16)] = colour
+    return StereoFrame(t * 100_000_000, image, image.copy())
 
 
-def nav(t: int, x_m: float = 0.0) -> NavState:
+def nav(t: int, x_m: float = 0.0, status: NavStatus = NavStatus.OK) -> NavState:
     T = np.eye(4)
     T[:3, 3] = [x_m, 0.0, 2.0]
-    return NavState(t * 100_000_000, T, np.zeros(3))
+    return NavState(t * 100_000_000, T, np.zeros(3), covariance=np.eye(9) * 0.01**2, status=status)
 
 
-def expected_world(u: float, v: float, z: float, T_world_body: np.ndarray) -> np.ndarray:
+def pixel_of(point_world_m: np.ndarray, state: NavState) -> tuple[float, float]:
     cam = RIG.cam0
-    p_cam = z * np.array([(u - cam.cx_px) / cam.fx_px, (v - cam.cy_px) / cam.fy_px, 1.0])
-    T = T_world_body @ cam.T_body_cam
-    return T[:3, :3] @ p_cam + T[:3, 3]
+    T_cam_world = np.linalg.inv(state.T_world_body @ cam.T_body_cam)
+    p = T_cam_world[:3, :3] @ point_world_m + T_cam_world[:3, 3]
+    return cam.fx_px * p[0] / p[2] + cam.cx_px, cam.fy_px * p[1] / p[2] + cam.cy_px
 
 
 def make_spotter(**config) -> Spotter:
     checker = NoveltyChecker(["sim:duck", "sim:cat"], np.array([[1.0, 0, 0], [0, 1.0, 0]]), {"distance": 0.3})
-    return Spotter(
-        StubDetector(),
-        checker,
-        RIG,
-        HOME,
-        SpotterConfig(use_ground_truth_depth=True, max_missed_frames=3, burst_size=4, **config),
-    )
+    return Spotter(StubDetector(), checker, RIG, HOME, SpotterConfig(burst_size=4, **config))
 
 
-def test_one_sighting_per_animal_georeferenced():
+DUCK = np.array([12.0, 4.0, 0.3])  # red: a catalogue species
+NOVEL = np.array([11.0, -2.0, 0.3])  # blue: no catalogue species
+
+
+def fly(spotter: Spotter, frames: range, visible, speed_mps: float = 2.0) -> list:
+    """The drone flies east at ``speed_mps``; at frame t it sees the specimens ``visible(t)`` names."""
+    records = []
+    for t in frames:
+        state = nav(t, speed_mps * t * 0.1)
+        squares = [((255, 0, 0), *pixel_of(DUCK, state))] if "duck" in visible(t) else []
+        squares += [((0, 0, 255), *pixel_of(NOVEL, state))] if "novel" in visible(t) else []
+        records += spotter.process(frame(t, squares), state)
+    return records
+
+
+def test_one_record_per_individual_then_updates_triangulated():
     spotter = make_spotter()
-    sightings = []
-    # A known animal (red) for 10 frames while the drone moves 0.1 m per frame (the pixel stays put here,
-    # so it is a different ENU point each frame unless compensated: the square moves to keep the point fixed).
-    target = expected_world(160.0, 120.0, 10.0, nav(0).T_world_body)
-    for t in range(10):
-        n = nav(t, 0.0)
-        sightings += spotter.process(
-            frame(
-                t, [((255, 0, 0), 160, 120), ((0, 0, 255), 60, 200)] if t < 6 else [((255, 0, 0), 160, 120)]
-            ),
-            n,
-        )
-    for t in range(10, 16):
-        sightings += spotter.process(frame(t, []), nav(t))
-    assert len(sightings) == 2 and spotter.stats.sightings == 2
-    by_novel = {s.novel: s for s in sightings}
-    known, novel = by_novel[False], by_novel[True]
-    assert known.metadata.species_id == "sim:duck" and known.metadata.scores["species_probability"] > 0.9
-    assert known.metadata.scores["frames"] == 10
-    lat, lon, alt = HOME.to_wgs84(target)
-    position = HOME.to_enu(known.metadata.lat_deg, known.metadata.lon_deg, known.metadata.alt_m)
-    assert np.linalg.norm(position - target) < 0.05
-    assert 0.0 < known.metadata.uncertainty_m < 1.0
-    assert 1 <= len(known.burst_jpeg) <= 4 and known.metadata.model_version == "stub-v1"
-    SightingMetadata.from_json_bytes(known.metadata.to_json_bytes())  # valid for the link
-    assert novel.novel and novel.metadata.scores["novelty_distance"] > 0.3
+    records = fly(spotter, range(30), lambda t: {"duck", "novel"} if t < 12 else {"duck"})
+    records += fly(spotter, range(30, 45), lambda t: set())
+    records += spotter.flush()
+    firsts = [r for r in records if isinstance(r, Sighting)]
+    updates = [r for r in records if isinstance(r, SightingUpdate)]
+    assert len(firsts) == 2 and spotter.stats.sightings == 2
+    by_novel = {s.novel: s for s in firsts}
+    duck, novel = by_novel[False], by_novel[True]
+    assert duck.metadata.species_id == "sim:duck"
+    assert novel.metadata.scores["novelty_distance"] > 0.3
+    # The first record goes out at confirmation (the 3rd view), the updates refine it.
+    assert duck.metadata.observations == 3 and duck.metadata.first_seen_t_ns == 0
+    duck_updates = [u for u in updates if u.sighting_id == duck.sighting_id]
+    assert duck_updates and [u.revision for u in duck_updates] == list(range(1, len(duck_updates) + 1))
+    final = duck.metadata
+    for update in duck_updates:
+        final = apply_update(final, update)
+    position = HOME.to_enu(final.lat_deg, final.lon_deg, final.alt_m)
+    assert np.linalg.norm((position - DUCK)[:2]) < 0.1
+    assert np.linalg.norm((position - DUCK)[:2]) <= final.uncertainty_m < 1.0
+    assert final.uncertainty_m < duck.metadata.uncertainty_m  # more views, a tighter radius
+    assert final.observations == 30 and final.last_seen_t_ns == 29 * 100_000_000
+    assert 1 <= len(duck.burst_jpeg) <= 4 and duck.metadata.model_version == "stub-v1"
+    assert len(duck.metadata.embedding) == 3 and abs(np.linalg.norm(duck.metadata.embedding) - 1) < 1e-3
+    SightingMetadata.from_json_bytes(duck.metadata.to_json_bytes())  # valid for the link
+    assert all(parse_record(u.to_json_bytes()) == u.model_copy(update={"photo_jpeg": None}) for u in updates)
+
+
+def test_seen_again_after_a_gap_is_the_same_individual():
+    spotter = make_spotter()
+    # In view, hidden for 20 frames (beyond max_missed_frames: the track leaves the view), in view again.
+    records = fly(spotter, range(40), lambda t: {"duck"} if t < 10 or t >= 30 else set())
+    records += spotter.flush()
+    assert sum(isinstance(r, Sighting) for r in records) == 1
+    assert {r.sighting_id for r in records} == {records[0].sighting_id}
+    assert spotter.tracker.stats.reattached == 1
+
+
+def test_a_detection_seen_twice_is_refused_and_a_lost_pose_gives_no_ray():
+    spotter = make_spotter()
+    records = fly(spotter, range(2), lambda t: {"novel"})
+    records += fly(spotter, range(2, 15), lambda t: set())
+    assert records == [] and spotter.tracker.stats.refused_unconfirmed == 1
+    lost = make_spotter()
+    for t in range(6):
+        state = nav(t, 0.2 * t, NavStatus.LOST)
+        assert lost.process(frame(t, [((255, 0, 0), *pixel_of(DUCK, state))]), state) == []
+    assert lost.stats.frames_pose_lost == 6 and lost.tracker.individuals[0].hits == 6
+    assert lost.tracker.individuals[0].estimate is None  # no ray from a lost pose: not confirmed
 
 
 def test_bad_frames_are_skipped_and_counted():
@@ -123,7 +161,7 @@ def test_bad_frames_are_skipped_and_counted():
         assert spotter.process(f, n) == []
     assert spotter.stats.frames == 6
     assert spotter.stats.skipped_corrupt == 4 and spotter.stats.skipped_empty == 1
-    # A track with too few hits gives no sighting.
+    # A track with too few views gives no record.
     assert spotter.flush() == []
 
 

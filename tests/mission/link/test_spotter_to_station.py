@@ -4,24 +4,23 @@ from __future__ import annotations
 
 import numpy as np
 
+from detection.runtime.sighting import Sighting
 from mission.link.lossy_channel import run_link
 from mission.link.outbox import Outbox
 from mission.link.receiver import StationReceiver
 from mission.link.sender import DroneSender, SenderConfig
 from mission.station.store import StationStore
-from tests.detection.runtime.test_spotter import HOME, frame, make_spotter, nav
+from tests.detection.runtime.test_spotter import HOME, fly, make_spotter
 from tests.mission.link.test_link import KEY, _channels, _check_delivered_exactly
 
 
 def test_spotter_sightings_reach_the_review_queue_novel_first(tmp_path):
     spotter = make_spotter()
-    sightings = []
     # A known animal (red) in view for 10 frames, a novel one (blue) for the first 6; then nothing.
-    for t in range(10):
-        squares = [((255, 0, 0), 160, 120)] + ([((0, 0, 255), 60, 200)] if t < 6 else [])
-        sightings += spotter.process(frame(t, squares), nav(t))
-    for t in range(10, 16):
-        sightings += spotter.process(frame(t, []), nav(t))
+    records = fly(
+        spotter, range(16), lambda t: set() if t >= 10 else {"duck", "novel"} if t < 6 else {"duck"}
+    )
+    sightings = [r for r in records if isinstance(r, Sighting)]
     assert len(sightings) == 2
 
     outbox = Outbox(tmp_path / "outbox.db")

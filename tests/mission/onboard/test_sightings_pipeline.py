@@ -10,37 +10,39 @@ from mission.link.outbox import Outbox
 from mission.onboard.sightings_pipeline import SightingsPipeline
 from mission.simulated.sightings_report import markdown_lines, summarise_sightings
 from sim.world import WorldObject
-from tests.detection.runtime.test_spotter import HOME, frame, make_spotter, nav
-
-RED, BLUE = (255, 0, 0), (0, 0, 255)  # the stub detector's known (sim:duck) and novel animals
+from tests.detection.runtime.test_spotter import DUCK, HOME, NOVEL, frame, make_spotter, nav, pixel_of
 
 
-def _fly_past(pipeline: SightingsPipeline, t0: int, squares, frames_in_view: int = 6, gap: int = 6) -> int:
-    for t in range(t0, t0 + frames_in_view):
-        pipeline(frame(t, squares), nav(t))
-    for t in range(t0 + frames_in_view, t0 + frames_in_view + gap):
-        pipeline(frame(t, []), nav(t))
-    return t0 + frames_in_view + gap
+def _fly(pipeline: SightingsPipeline, frames: range, visible) -> None:
+    """The drone flies east at 2 m/s; at frame t it sees the specimens ``visible(t)`` names."""
+    for t in frames:
+        state = nav(t, 0.2 * t)
+        squares = [((255, 0, 0), *pixel_of(DUCK, state))] if "duck" in visible(t) else []
+        squares += [((0, 0, 255), *pixel_of(NOVEL, state))] if "novel" in visible(t) else []
+        pipeline(frame(t, squares), state)
 
 
-def test_one_sighting_per_organism_and_every_nth_frame(tmp_path):
+def test_one_individual_per_organism_its_updates_and_every_nth_frame(tmp_path):
     outbox = Outbox(tmp_path / "outbox.db")
     pipeline = SightingsPipeline(make_spotter(), outbox)
-    t = _fly_past(pipeline, 0, [(RED, 160, 120)])
-    assert outbox.sighting_count() == 1
-    # The same duck in view again (the return leg): a re-sighting, not sent; a novel animal beside it is.
-    t = _fly_past(pipeline, t, [(RED, 160, 120), (BLUE, 60, 200)])
-    pipeline.finish()
-    assert outbox.sighting_count() == 2 and pipeline.stats.resightings_dropped == 1
-    assert [s.novel for s in pipeline.sightings] == [False, True]
-    assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == t
+    # The duck, out of view for 20 frames, then in view again beside a novel animal.
+    _fly(pipeline, range(40), lambda t: {"duck"} if t < 10 else set() if t < 30 else {"duck", "novel"})
+    individuals = pipeline.finish()
+    assert pipeline.stats.sightings_queued == 2 and pipeline.stats.updates_queued >= 1
+    assert [s.novel for s in individuals] == [False, True]
+    assert outbox.sighting_count() == 2 + pipeline.stats.updates_queued  # the outbox counts every record
+    duck = individuals[0]
+    assert duck.revision >= 1  # its latest state has its updates applied
+    assert duck.observations == 20 and pipeline.confirmed_t_ns[duck.sighting_id] == 2 * 100_000_000
+    assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == 40
     outbox.close()
 
     outbox = Outbox(tmp_path / "outbox2.db")
     every_third = SightingsPipeline(make_spotter(), outbox, every_n_frames=3)
-    _fly_past(every_third, 0, [(RED, 160, 120)], frames_in_view=12, gap=12)
+    _fly(every_third, range(24), lambda t: {"duck"} if t < 12 else set())
+    every_third.finish()
     assert every_third.stats.frames_detected == 8 and every_third.stats.frames_seen == 24
-    assert outbox.sighting_count() == 1
+    assert every_third.stats.sightings_queued == 1
     outbox.close()
 
 
@@ -48,8 +50,6 @@ def test_bad_settings_are_refused(tmp_path):
     with Outbox(tmp_path / "outbox.db") as outbox:
         with pytest.raises(ValueError, match="every_n_frames"):
             SightingsPipeline(make_spotter(), outbox, every_n_frames=0)
-        with pytest.raises(ValueError, match="merge_m"):
-            SightingsPipeline(make_spotter(), outbox, merge_m=float("nan"))
 
 
 def _sighting_at(east_m: float, north_m: float, species: str | None, novel: bool) -> Sighting:
@@ -75,7 +75,7 @@ def test_georeference_errors_against_the_truth():
     fish = _sighting_at(1.0, 9.0, "sim:cat", novel=True)  # novel: measured against non-catalogue species
     ghost = _sighting_at(-20.0, -20.0, "sim:teddy", novel=False)  # no teddy in the world
     summary = summarise_sightings(
-        [duck, fish, ghost],
+        [duck.metadata, fish.metadata, ghost.metadata],
         [duck.sighting_id, fish.sighting_id],
         specimens,
         HOME,
