@@ -38,7 +38,31 @@ logger = logging.getLogger(__name__)
 
 
 class TrackerConfig(BaseModel):
-    """Association and confirmation settings (pixels, frames, metres)."""
+    """Association and confirmation settings (pixels, frames, metres, seconds).
+
+    Attributes:
+        min_hits: views before a track can be confirmed.
+        max_missed_frames: frames without a detection before a track leaves the view.
+        recent_gate_px: smallest gate (pixel radius) round the predicted position of a track in view.
+        projected_gate_sigma: gate in sigmas of the projected position uncertainty.
+        min_similarity: appearance (embedding cosine) a detection needs to continue a track in view; the
+            same specimen's detections are above 0.73 in 95 % of pairs, two species' above 0.66 in 25 %.
+        reidentify_similarity: appearance needed to pick up an individual out of view, or to merge two.
+        max_views: views kept per individual (thinned evenly over the track beyond it).
+        min_mean_score: mean detector score a track needs: rocks, bushes and trunks the detector takes for
+            specimens score 0.5-0.73 over a track, specimens 0.75-1.0.
+        confirm_range_m: a track is confirmed only once a view came this close to it (farther, bearings
+            of a few pixels place it metres off).
+        confirm_radius_m: ... and only once its 95 % radius is this small.
+        merge_m: a confirmed track within this distance (or the projected gate) of an earlier individual
+            that looks the same is that individual.
+        correlation_time_s: consecutive views within this time share their box and pose errors.
+        independent_depths: what a track's stereo depths are worth together, in independent depths.
+        guess_range_m: range assumed for a view without depth when predicting where it moves in the image.
+        reattach_max_gate_px, reattach_max_radius_m: an individual out of view is looked for again only
+            within this gate, and only when placed within this radius.
+        max_individuals: individuals kept for re-identification.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
@@ -46,9 +70,18 @@ class TrackerConfig(BaseModel):
     max_missed_frames: int = Field(8, ge=1)
     recent_gate_px: float = Field(24.0, gt=0.0)
     projected_gate_sigma: float = Field(4.0, gt=0.0)
-    min_similarity: float = Field(0.5, ge=-1.0, le=1.0)
-    reidentify_similarity: float = Field(0.7, ge=-1.0, le=1.0)
-    max_views: int = Field(60, ge=2)
+    min_similarity: float = Field(0.75, ge=-1.0, le=1.0)
+    reidentify_similarity: float = Field(0.8, ge=-1.0, le=1.0)
+    max_views: int = Field(60, ge=3)
+    min_mean_score: float = Field(0.75, ge=0.0, le=1.0)
+    confirm_range_m: float = Field(25.0, gt=0.0)
+    confirm_radius_m: float = Field(2.0, gt=0.0)
+    merge_m: float = Field(2.0, ge=0.0)
+    correlation_time_s: float = Field(0.5, ge=0.0)
+    independent_depths: float | None = Field(1.0, gt=0.0)
+    guess_range_m: float = Field(15.0, gt=0.0)
+    reattach_max_gate_px: float = Field(60.0, gt=0.0)
+    reattach_max_radius_m: float = Field(3.0, gt=0.0)
     max_individuals: int = Field(2000, ge=1)
 
 
@@ -102,6 +135,21 @@ class Individual:
         return self.embedding_sum / max(float(np.linalg.norm(self.embedding_sum)), 1e-9)
 
     @property
+    def nearest_range_m(self) -> float:
+        """Closest its views came to its position (m, camera centre to estimate); inf without both."""
+        if self.estimate is None:
+            return math.inf
+        centres = [v.ray.centre_world_m for v in self.views if v.ray is not None]
+        if not centres:
+            return math.inf
+        return float(np.min(np.linalg.norm(np.array(centres) - self.estimate.position_world_m, axis=1)))
+
+    @property
+    def mean_score(self) -> float:
+        """Mean detector score of its kept views."""
+        return float(np.mean([v.score for v in self.views]))
+
+    @property
     def mean_logits(self) -> np.ndarray:
         return self.logits_sum / max(self.hits, 1)
 
@@ -122,9 +170,15 @@ class Individual:
         self.logits_sum = view.logits.copy() if self.logits_sum is None else self.logits_sum + view.logits
         self.views.append(view)
         if len(self.views) > max_views:
-            # Keep the first view (the widest baseline to the latest) and the latest ones.
-            del self.views[1]
+            self._thin()
         self.dirty = True
+
+    def _thin(self) -> None:
+        """Drops the view closest in time to its neighbours (never the first or the latest), so the kept
+        views spread over the whole track: its baseline."""
+        times = np.array([v.t_ns for v in self.views], float)
+        gaps = times[2:] - times[:-2]
+        del self.views[1 + int(np.argmin(gaps))]
 
     def add_photo(self, photo: Photo, keep: int) -> None:
         """Keeps the ``keep`` best photos (at least one)."""
@@ -132,10 +186,24 @@ class Individual:
         self.photos.sort(key=lambda p: -p.quality)
         del self.photos[max(1, keep) :]
 
-    def refit(self) -> None:
-        """Re-triangulates from its rays (the estimate stays as it was when the rays do not fix a point)."""
-        rays = [v.ray for v in self.views if v.ray is not None]
-        estimate = triangulate(rays, self.shared_covariance_m2) if rays else None
+    def refit(self, correlation_time_s: float = 0.0, independent_depths: float | None = None) -> None:
+        """Re-triangulates from its rays (the estimate stays as it was when the rays do not fix a point).
+
+        Args:
+            correlation_time_s: views closer in time than this share their errors (one independent view
+                per this much track time); 0: every view is independent.
+            independent_depths: what the stereo depths of its views are worth together, in independent
+                depths (:func:`~detection.runtime.triangulation.triangulate`).
+        """
+        timed = [(v.t_ns, v.ray) for v in self.views if v.ray is not None]
+        if not timed:
+            return
+        independent = None
+        if correlation_time_s > 0:
+            independent = 1.0 + (timed[-1][0] - timed[0][0]) * 1e-9 / correlation_time_s
+        estimate = triangulate(
+            [ray for _, ray in timed], self.shared_covariance_m2, independent, independent_depths
+        )
         if estimate is not None:
             self.estimate = estimate
 
@@ -144,7 +212,8 @@ class Individual:
         for view in other.views:
             self.views.append(view)
         self.views.sort(key=lambda v: v.t_ns)
-        del self.views[1 : max(1, len(self.views) - max_views + 1)]
+        while len(self.views) > max_views:
+            self._thin()
         self.hits += other.hits
         self.embedding_sum = self.embedding_sum + other.embedding_sum
         self.logits_sum = self.logits_sum + other.logits_sum
@@ -189,6 +258,8 @@ class TrackerStats:
     confirmed: int = 0
     refused_unconfirmed: int = 0
     refused_no_position: int = 0
+    refused_low_score: int = 0
+    refused_unplaced: int = 0
     merged_reidentified: int = 0
     reattached: int = 0
 
@@ -255,7 +326,7 @@ class IndividualTracker:
             self.individuals.append(ind)
             seen.append(ind)
         for ind in seen:
-            ind.refit()
+            ind.refit(c.correlation_time_s, c.independent_depths)
         left = []
         seen_ids = {id(ind) for ind in seen}
         for ind in list(self.individuals):
@@ -266,11 +337,23 @@ class IndividualTracker:
                 left.append(ind)
                 if not ind.confirmed:
                     self.individuals.remove(ind)
-                    if ind.hits >= c.min_hits:
+                    if ind.hits >= c.min_hits and ind.estimate is None:
                         self.stats.refused_no_position += 1
                         logger.info(
                             "track %s refused: %d views but no position (no parallax, no depth)",
                             ind.individual_id[:8], ind.hits,
+                        )  # fmt: skip
+                    elif ind.hits >= c.min_hits and ind.mean_score >= c.min_mean_score:
+                        self.stats.refused_unplaced += 1
+                        logger.info(
+                            "track %s refused: placed no better than %.1f m (95 %%), nearest view %.0f m",
+                            ind.individual_id[:8], ind.radius_95_m, ind.nearest_range_m,
+                        )  # fmt: skip
+                    elif ind.hits >= c.min_hits:
+                        self.stats.refused_low_score += 1
+                        logger.info(
+                            "track %s refused: mean detector score %.2f under %.2f",
+                            ind.individual_id[:8], ind.mean_score, c.min_mean_score,
                         )  # fmt: skip
                     else:
                         self.stats.refused_unconfirmed += 1
@@ -287,7 +370,7 @@ class IndividualTracker:
         earlier = self._same_as(ind)
         if earlier is not None:
             earlier.absorb(ind, self.config.max_views)
-            earlier.refit()
+            earlier.refit(self.config.correlation_time_s, self.config.independent_depths)
             self.individuals.remove(ind)
             self.stats.merged_reidentified += 1
             logger.info(
@@ -302,13 +385,33 @@ class IndividualTracker:
 
     def ready(self, ind: Individual) -> bool:
         """True when a tentative individual has enough views and a position to be confirmed."""
-        return not ind.confirmed and ind.hits >= self.config.min_hits and ind.estimate is not None
+        return (
+            not ind.confirmed
+            and ind.hits >= self.config.min_hits
+            and ind.estimate is not None
+            and ind.mean_score >= self.config.min_mean_score
+            and ind.nearest_range_m <= self.config.confirm_range_m
+            and ind.radius_95_m <= self.config.confirm_radius_m
+        )
 
     def _same_as(self, ind: Individual) -> Individual | None:
         best, best_distance = None, math.inf
         for other in self.individuals:
             if other is ind or not other.confirmed or other.estimate is None or ind.estimate is None:
                 continue
+            if logger.isEnabledFor(logging.DEBUG):
+                d = float(np.hypot(*(other.estimate.position_world_m - ind.estimate.position_world_m)[:2]))
+                if d < 6:
+                    logger.debug(
+                        "merge? %s->%s d=%.2f sim=%.2f label=%s r95=%.2f/%.2f",
+                        ind.individual_id[:8],
+                        other.individual_id[:8],
+                        d,
+                        float(other.embedding @ ind.embedding),
+                        self.same_label(other, ind),
+                        ind.radius_95_m,
+                        other.radius_95_m,
+                    )
             if float(other.embedding @ ind.embedding) < self.config.reidentify_similarity:
                 continue
             if not self.same_label(other, ind):
@@ -316,7 +419,10 @@ class IndividualTracker:
             delta = (other.estimate.position_world_m - ind.estimate.position_world_m)[:2]
             covariance = other.estimate.covariance_en_m2 + ind.estimate.covariance_en_m2
             distance2 = float(delta @ np.linalg.solve(covariance, delta))
-            if distance2 <= self.config.projected_gate_sigma**2 and distance2 < best_distance:
+            close = (
+                distance2 <= self.config.projected_gate_sigma**2 or np.hypot(*delta) <= self.config.merge_m
+            )
+            if close and distance2 < best_distance:
                 best, best_distance = other, distance2
         return best
 
@@ -338,12 +444,32 @@ class IndividualTracker:
                     gate_cov = pixel_cov * c.projected_gate_sigma**2
                     if recent:
                         gate_cov = gate_cov + np.eye(2) * c.recent_gate_px**2
-                    return uv, np.linalg.inv(gate_cov), recent
+                        return uv, np.linalg.inv(gate_cov), recent
+                    # Out of view for a while: only a well placed individual is looked for again, and only
+                    # near where it should be (a loose gate would hand it another specimen's views).
+                    if ind.radius_95_m <= c.reattach_max_radius_m:
+                        largest = float(np.linalg.eigvalsh(gate_cov)[1])
+                        if largest > c.reattach_max_gate_px**2:
+                            gate_cov = gate_cov * (c.reattach_max_gate_px**2 / largest)
+                        return uv, np.linalg.inv(gate_cov), recent
+                    return None
         if recent:
             size = float(np.hypot(*(ind.last_box_xyxy[2:] - ind.last_box_xyxy[:2])))
-            radius = max(c.recent_gate_px, 1.5 * size) * (1.0 + 0.25 * ind.missed)
-            return box_centre(ind.last_box_xyxy), np.eye(2) / radius**2, True
+            radius = max(c.recent_gate_px, size) * (1.0 + 0.25 * ind.missed)
+            return self._predicted_last(ind, camera), np.eye(2) / radius**2, True
         return None
+
+    def _predicted_last(self, ind: Individual, camera: CameraView) -> np.ndarray:
+        """Where the last view's specimen appears in this view: its ray at its stereo depth (or at
+        ``guess_range_m``) projected, so a turn or a climb between frames does not lose the track; the last
+        box without a ray."""
+        ray = ind.views[-1].ray
+        if ray is not None:
+            depth = ray.depth_m if ray.depth_m is not None else self.config.guess_range_m
+            projected = camera.project(ray.centre_world_m + depth * ray.bearing_world)
+            if projected is not None:
+                return projected[0]
+        return box_centre(ind.last_box_xyxy)
 
     def _bound(self) -> None:
         """Forgets the oldest confirmed individuals past ``max_individuals`` (their records are sent)."""

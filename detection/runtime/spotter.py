@@ -54,15 +54,33 @@ Record = Sighting | SightingUpdate
 
 
 class SpotterConfig(BaseModel):
-    """Spotter settings (pixels, metres, seconds)."""
+    """Spotter settings (pixels, metres, seconds).
+
+    Attributes:
+        min_score: detections below this detector score are left out.
+        min_box_px: so are boxes narrower or lower than this (a specimen beyond ~20 m at 320x240: its
+            bearing is a pixel or two of box and its depth no depth).
+        tracker: association and confirmation (:class:`~detection.runtime.individuals.TrackerConfig`).
+        burst_size: photos kept (and sent) per individual; thumbnail_px: the thumbnail's longer side.
+        max_depth_prior_m: stereo depths beyond this are not used (a fraction of a pixel of disparity).
+        pixel_sigma_px: bearing noise of a specimen's centre (px), plus 5 % of its box (half a box when the
+            box is cut by the image edge).
+        disparity_sigma_px: smallest disparity 1-sigma (px); max_disparity_px: the strip's search range.
+        heading_sigma_rad: heading error of the pose estimate, shared by the views of an individual.
+        update_interval_s, update_move_fraction: an update goes at most this often while the individual
+            is in view, and only when it moved by this fraction of its last sent 95 % radius (or the radius
+            shrank by 30 %, the label changed, or a photo 25 % better came).
+        drone_id: the vehicle's name in its records.
+    """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     min_score: float = Field(0.4, ge=0.0, le=1.0)
+    min_box_px: float = Field(5.0, ge=0.0)
     tracker: TrackerConfig = TrackerConfig()
     burst_size: int = Field(6, ge=0, le=30)
     thumbnail_px: int = Field(128, ge=16)
-    max_range_m: float = Field(40.0, gt=0.0)
+    max_depth_prior_m: float = Field(20.0, gt=0.0)
     pixel_sigma_px: float = Field(1.0, gt=0.0)
     disparity_sigma_px: float = Field(0.25, gt=0.0)
     max_disparity_px: int = Field(64, ge=16)
@@ -173,7 +191,7 @@ class Spotter:
         if measured is None:
             return None
         depth, spread = measured
-        if not math.isfinite(depth) or depth > self.config.max_range_m:
+        if not math.isfinite(depth) or depth > self.config.max_depth_prior_m:
             return None
         # Depth error from the disparity error: sigma_z = z^2 / (f b) sigma_d.
         sigma_d = max(
@@ -247,7 +265,13 @@ class Spotter:
             self.stats.skipped_corrupt += 1
             logger.warning("skipping frame: %s", error)
             return []
-        keep = detections.scores >= self.config.min_score
+        keep = (detections.scores >= self.config.min_score) & (
+            np.minimum(
+                detections.boxes_xyxy[:, 2] - detections.boxes_xyxy[:, 0],
+                detections.boxes_xyxy[:, 3] - detections.boxes_xyxy[:, 1],
+            )
+            >= self.config.min_box_px
+        )
         order = np.argsort(-detections.scores[keep])
         boxes, scores = detections.boxes_xyxy[keep][order], detections.scores[keep][order]
         embeddings, logits = detections.embeddings[keep][order], detections.logits[keep][order]
@@ -302,8 +326,10 @@ class Spotter:
         )[0]
 
     def _same_label(self, a: Individual, b: Individual) -> bool:
+        """False only for two different catalogue species: a novelty score near its threshold flips between
+        two tracks of one specimen, so novel and known may be one individual (appearance decides)."""
         ma, mb = self._match(a), self._match(b)
-        return ma.novel == mb.novel and (ma.novel or ma.species_id == mb.species_id)
+        return ma.novel or mb.novel or ma.species_id == mb.species_id
 
     # -------------------------------------------------------------------------------------------- records
     def _records(self, ind: Individual, t_ns: int, final: bool) -> list[Record]:

@@ -111,7 +111,10 @@ def _solve(per_view: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.nda
 
 
 def triangulate(
-    observations: list[RayObservation], shared_covariance_m2: np.ndarray | None = None
+    observations: list[RayObservation],
+    shared_covariance_m2: np.ndarray | None = None,
+    independent_views: float | None = None,
+    independent_depths: float | None = None,
 ) -> PointEstimate | None:
     """The point the rays meet at (see the module docstring), or None when they do not fix one.
 
@@ -119,6 +122,12 @@ def triangulate(
         observations: the views (at least one; one view needs a stereo depth).
         shared_covariance_m2: 3x3 position error common to all views (the pose estimate's drift), added to
             the covariance; None adds nothing.
+        independent_views: how many of the views carry independent noise (consecutive frames see the same
+            box error and pose error); the per-view part of the covariance is scaled by the views used over
+            this. None: every view is independent.
+        independent_depths: how many independent stereo depths the views' depths are worth together (the
+            stereo bias of one specimen is much the same in every frame): each depth's weight is scaled by
+            this over the number of views with depth, when there are more. None: each depth counts fully.
 
     Returns:
         The estimate, or None when the information is singular (one ray without depth, parallel rays
@@ -127,6 +136,9 @@ def triangulate(
     if not observations:
         return None
     views = _stack(observations)
+    depth_count = int(views["has_depth"].sum())
+    if independent_depths is not None and depth_count > independent_depths:
+        views["sigma_depth"] = views["sigma_depth"] * np.sqrt(depth_count / independent_depths)
     keep = np.ones(len(observations), bool)
     point = None
     # A first solve gives the ranges for the lateral sigmas; then the worst view goes while it is an outlier
@@ -157,9 +169,11 @@ def triangulate(
     if np.any(np.einsum("ij,ij->i", kept["d"], point - kept["c"]) <= 0.0):
         return None
     covariance = np.linalg.inv(info)
+    used = int(keep.sum())
+    if independent_views is not None:
+        covariance = covariance * max(1.0, used / max(independent_views, 1.0))
     if shared_covariance_m2 is not None:
         covariance = covariance + shared_covariance_m2
-    used = int(keep.sum())
     return PointEstimate(point, 0.5 * (covariance + covariance.T), used, len(observations) - used)
 
 

@@ -56,9 +56,9 @@ def frame(t: int, squares: list[tuple[tuple[int, int, int], float, float]]) -> S
     return StereoFrame(t * 100_000_000, image, image.copy())
 
 
-def nav(t: int, x_m: float = 0.0, status: NavStatus = NavStatus.OK) -> NavState:
+def nav(t: int, x_m: float = 0.0, status: NavStatus = NavStatus.OK, y_m: float = 0.0) -> NavState:
     T = np.eye(4)
-    T[:3, 3] = [x_m, 0.0, 2.0]
+    T[:3, 3] = [x_m, y_m, 2.0]
     return NavState(t * 100_000_000, T, np.zeros(3), covariance=np.eye(9) * 0.01**2, status=status)
 
 
@@ -74,15 +74,16 @@ def make_spotter(**config) -> Spotter:
     return Spotter(StubDetector(), checker, RIG, HOME, SpotterConfig(burst_size=4, **config))
 
 
-DUCK = np.array([12.0, 4.0, 0.3])  # red: a catalogue species
-NOVEL = np.array([11.0, -2.0, 0.3])  # blue: no catalogue species
+DUCK = np.array([10.0, 1.0, 0.3])  # red: a catalogue species
+NOVEL = np.array([9.0, -2.0, 0.3])  # blue: no catalogue species
 
 
-def fly(spotter: Spotter, frames: range, visible, speed_mps: float = 2.0) -> list:
-    """The drone flies east at ``speed_mps``; at frame t it sees the specimens ``visible(t)`` names."""
+def fly(spotter: Spotter, frames: range, visible, speed_mps: float = 1.0) -> list:
+    """The drone faces east and flies north from y = -3 m at ``speed_mps`` (10 frames a second); at frame t
+    it sees the specimens ``visible(t)`` names."""
     records = []
     for t in frames:
-        state = nav(t, speed_mps * t * 0.1)
+        state = nav(t, y_m=-3.0 + speed_mps * t * 0.1)
         squares = [((255, 0, 0), *pixel_of(DUCK, state))] if "duck" in visible(t) else []
         squares += [((0, 0, 255), *pixel_of(NOVEL, state))] if "novel" in visible(t) else []
         records += spotter.process(frame(t, squares), state)
@@ -91,7 +92,7 @@ def fly(spotter: Spotter, frames: range, visible, speed_mps: float = 2.0) -> lis
 
 def test_one_record_per_individual_then_updates_triangulated():
     spotter = make_spotter()
-    records = fly(spotter, range(30), lambda t: {"duck", "novel"} if t < 12 else {"duck"})
+    records = fly(spotter, range(30), lambda t: {"duck", "novel"} if t < 20 else {"duck"})
     records += fly(spotter, range(30, 45), lambda t: set())
     records += spotter.flush()
     firsts = [r for r in records if isinstance(r, Sighting)]
@@ -101,8 +102,9 @@ def test_one_record_per_individual_then_updates_triangulated():
     duck, novel = by_novel[False], by_novel[True]
     assert duck.metadata.species_id == "sim:duck"
     assert novel.metadata.scores["novelty_distance"] > 0.3
-    # The first record goes out at confirmation (the 3rd view), the updates refine it.
-    assert duck.metadata.observations == 3 and duck.metadata.first_seen_t_ns == 0
+    # The first record goes out at confirmation (once placed within 2 m), the updates refine it.
+    assert 3 <= duck.metadata.observations < 30 and duck.metadata.first_seen_t_ns == 0
+    assert duck.metadata.uncertainty_m <= 2.0
     duck_updates = [u for u in updates if u.sighting_id == duck.sighting_id]
     assert duck_updates and [u.revision for u in duck_updates] == list(range(1, len(duck_updates) + 1))
     final = duck.metadata
@@ -110,7 +112,7 @@ def test_one_record_per_individual_then_updates_triangulated():
         final = apply_update(final, update)
     position = HOME.to_enu(final.lat_deg, final.lon_deg, final.alt_m)
     assert np.linalg.norm((position - DUCK)[:2]) < 0.1
-    assert np.linalg.norm((position - DUCK)[:2]) <= final.uncertainty_m < 1.0
+    assert np.linalg.norm((position - DUCK)[:2]) <= final.uncertainty_m < 1.5
     assert final.uncertainty_m < duck.metadata.uncertainty_m  # more views, a tighter radius
     assert final.observations == 30 and final.last_seen_t_ns == 29 * 100_000_000
     assert 1 <= len(duck.burst_jpeg) <= 4 and duck.metadata.model_version == "stub-v1"
@@ -121,8 +123,8 @@ def test_one_record_per_individual_then_updates_triangulated():
 
 def test_seen_again_after_a_gap_is_the_same_individual():
     spotter = make_spotter()
-    # In view, hidden for 20 frames (beyond max_missed_frames: the track leaves the view), in view again.
-    records = fly(spotter, range(40), lambda t: {"duck"} if t < 10 or t >= 30 else set())
+    # In view, hidden for 12 frames (beyond max_missed_frames: the track leaves the view), in view again.
+    records = fly(spotter, range(60), lambda t: {"duck"} if t < 30 or t >= 42 else set())
     records += spotter.flush()
     assert sum(isinstance(r, Sighting) for r in records) == 1
     assert {r.sighting_id for r in records} == {records[0].sighting_id}
@@ -136,7 +138,7 @@ def test_a_detection_seen_twice_is_refused_and_a_lost_pose_gives_no_ray():
     assert records == [] and spotter.tracker.stats.refused_unconfirmed == 1
     lost = make_spotter()
     for t in range(6):
-        state = nav(t, 0.2 * t, NavStatus.LOST)
+        state = nav(t, 0.2 * t, NavStatus.LOST, y_m=-2.0)
         assert lost.process(frame(t, [((255, 0, 0), *pixel_of(DUCK, state))]), state) == []
     assert lost.stats.frames_pose_lost == 6 and lost.tracker.individuals[0].hits == 6
     assert lost.tracker.individuals[0].estimate is None  # no ray from a lost pose: not confirmed

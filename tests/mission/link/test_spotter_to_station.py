@@ -16,9 +16,9 @@ from tests.mission.link.test_link import KEY, _channels, _check_delivered_exactl
 
 def test_spotter_sightings_reach_the_review_queue_novel_first(tmp_path):
     spotter = make_spotter()
-    # A known animal (red) in view for 10 frames, a novel one (blue) for the first 6; then nothing.
+    # A known animal (red) in view for 30 frames, a novel one (blue) for the first 20; then nothing.
     records = fly(
-        spotter, range(16), lambda t: set() if t >= 10 else {"duck", "novel"} if t < 6 else {"duck"}
+        spotter, range(40), lambda t: set() if t >= 30 else {"duck", "novel"} if t < 20 else {"duck"}
     )
     sightings = [r for r in records if isinstance(r, Sighting)]
     assert len(sightings) == 2

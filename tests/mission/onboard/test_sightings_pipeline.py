@@ -14,9 +14,9 @@ from tests.detection.runtime.test_spotter import DUCK, HOME, NOVEL, frame, make_
 
 
 def _fly(pipeline: SightingsPipeline, frames: range, visible) -> None:
-    """The drone flies east at 2 m/s; at frame t it sees the specimens ``visible(t)`` names."""
+    """The drone faces east and flies north at 1 m/s; at frame t it sees the specimens ``visible(t)``."""
     for t in frames:
-        state = nav(t, 0.2 * t)
+        state = nav(t, y_m=-3.0 + 0.1 * t)
         squares = [((255, 0, 0), *pixel_of(DUCK, state))] if "duck" in visible(t) else []
         squares += [((0, 0, 255), *pixel_of(NOVEL, state))] if "novel" in visible(t) else []
         pipeline(frame(t, squares), state)
@@ -25,23 +25,23 @@ def _fly(pipeline: SightingsPipeline, frames: range, visible) -> None:
 def test_one_individual_per_organism_its_updates_and_every_nth_frame(tmp_path):
     outbox = Outbox(tmp_path / "outbox.db")
     pipeline = SightingsPipeline(make_spotter(), outbox)
-    # The duck, out of view for 20 frames, then in view again beside a novel animal.
-    _fly(pipeline, range(40), lambda t: {"duck"} if t < 10 else set() if t < 30 else {"duck", "novel"})
+    # The duck, out of view for 12 frames, then in view again beside a novel animal.
+    _fly(pipeline, range(72), lambda t: {"duck"} if t < 30 else set() if t < 42 else {"duck", "novel"})
     individuals = pipeline.finish()
     assert pipeline.stats.sightings_queued == 2 and pipeline.stats.updates_queued >= 1
     assert [s.novel for s in individuals] == [False, True]
     assert outbox.sighting_count() == 2 + pipeline.stats.updates_queued  # the outbox counts every record
     duck = individuals[0]
     assert duck.revision >= 1  # its latest state has its updates applied
-    assert duck.observations == 20 and pipeline.confirmed_t_ns[duck.sighting_id] == 2 * 100_000_000
-    assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == 40
+    assert duck.observations == 60 and pipeline.confirmed_t_ns[duck.sighting_id] < 30 * 100_000_000
+    assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == 72
     outbox.close()
 
     outbox = Outbox(tmp_path / "outbox2.db")
     every_third = SightingsPipeline(make_spotter(), outbox, every_n_frames=3)
-    _fly(every_third, range(24), lambda t: {"duck"} if t < 12 else set())
+    _fly(every_third, range(90), lambda t: {"duck"} if t < 60 else set())
     every_third.finish()
-    assert every_third.stats.frames_detected == 8 and every_third.stats.frames_seen == 24
+    assert every_third.stats.frames_detected == 30 and every_third.stats.frames_seen == 90
     assert every_third.stats.sightings_queued == 1
     outbox.close()
 
