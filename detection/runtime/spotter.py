@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from detection.runtime.catalogue_updates import OnboardCatalogue
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.individuals import CameraView, Individual, IndividualTracker, TrackerConfig, View
 from detection.runtime.novelty import CatalogueMatch, NoveltyChecker
@@ -101,6 +102,7 @@ class SpotterStats:
     detections: int = 0
     sightings: int = 0
     updates: int = 0
+    relabelled: int = 0  # updates sent because a catalogue change changed an individual's label
 
 
 @dataclass(slots=True)
@@ -116,8 +118,10 @@ class Spotter:
 
     Args:
         detector: the loaded detector.
-        checker: catalogue prototypes and thresholds (a callable returning one, for a catalogue that the
-            link updates during the flight, is also accepted).
+        checker: catalogue prototypes and thresholds, or the :class:`OnboardCatalogue` the link updates
+            during the flight: when its revision changes, every individual already reported is checked
+            against it again and an update goes for each whose label changed (a species the station
+            confirmed is no longer novel).
         rig: the stereo calibration of the frames (cam0 = left, its ``T_body_cam``).
         home: the tangent plane whose ENU frame ``NavState`` poses are in.
         config: settings.
@@ -126,23 +130,25 @@ class Spotter:
     def __init__(
         self,
         detector: SpeciesDetector,
-        checker: NoveltyChecker,
+        checker: NoveltyChecker | OnboardCatalogue,
         rig: StereoRig,
         home: LocalTangentPlane,
         config: SpotterConfig | None = None,
     ) -> None:
         self.detector = detector
-        self._checker = checker
+        self.catalogue = checker
+        self._revision, self.checker = self._snapshot()
         self.rig = rig
         self.home = home
         self.config = config or SpotterConfig()
         self.stats = SpotterStats()
         self.tracker = IndividualTracker(self.config.tracker, self._same_label)
 
-    @property
-    def checker(self) -> NoveltyChecker:
-        """The catalogue check in force now."""
-        return self._checker() if callable(self._checker) else self._checker
+    def _snapshot(self) -> tuple[int, NoveltyChecker]:
+        """The catalogue revision and its checker, read together (revision 0 for a fixed checker)."""
+        if isinstance(self.catalogue, OnboardCatalogue):
+            return self.catalogue.snapshot()
+        return 0, self.catalogue
 
     # -------------------------------------------------------------------------------------- frame checks
     def _usable(self, frame, nav: NavState) -> bool:
@@ -257,14 +263,15 @@ class Spotter:
     def process(self, frame, nav: NavState) -> list[Record]:
         """Handles one frame (and the pose at its time); returns the records to send (new and updated)."""
         self.stats.frames += 1
+        relabelled = self._follow_catalogue(int(getattr(frame, "t_ns", 0) or 0))
         if not self._usable(frame, nav):
-            return []
+            return relabelled
         try:
             detections = self.detector.detect_one(frame.image_left)
         except ValueError as error:
             self.stats.skipped_corrupt += 1
             logger.warning("skipping frame: %s", error)
-            return []
+            return relabelled
         keep = (detections.scores >= self.config.min_score) & (
             np.minimum(
                 detections.boxes_xyxy[:, 2] - detections.boxes_xyxy[:, 0],
@@ -288,7 +295,7 @@ class Spotter:
             for i in range(len(scores))
         ]  # fmt: skip
         seen, left = self.tracker.step(camera, views)
-        records = []
+        records = relabelled
         t_ns = int(frame.t_ns)
         for ind in seen:
             view = ind.views[-1]
@@ -314,6 +321,33 @@ class Spotter:
                 ind = self.tracker.confirm(ind)
             if ind.confirmed:
                 records += self._records(ind, t_ns, final=True)
+        return records
+
+    def _follow_catalogue(self, t_ns: int) -> list[Record]:
+        """Takes the catalogue's latest revision; updates for the reported individuals it relabels."""
+        revision, checker = self._snapshot()
+        if revision == self._revision:
+            return []
+        self._revision, self.checker = revision, checker
+        records = []
+        for ind in self.tracker.individuals:
+            if not ind.confirmed or ind.sent_revision < 0 or ind.estimate is None:
+                continue
+            state = self._state(ind)
+            if (state["novel"], state["species_id"]) == (ind.sent["novel"], ind.sent["species_id"]):
+                continue
+            logger.info(
+                "catalogue revision %d relabels individual %s: %s -> %s", revision, ind.individual_id[:8],
+                "novel" if ind.sent["novel"] else ind.sent["species_id"],
+                "novel" if state["novel"] else state["species_id"],
+            )  # fmt: skip
+            record = self._update(ind, state, t_ns)
+            if record is not None:
+                self.stats.updates += 1
+                self.stats.relabelled += 1
+                ind.sent_revision += 1
+                ind.sent = {**ind.sent, **state, "t_ns": t_ns}
+                records.append(record)
         return records
 
     # --------------------------------------------------------------------------------------------- labels

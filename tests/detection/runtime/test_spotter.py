@@ -6,6 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from detection.runtime.catalogue_updates import OnboardCatalogue
 from detection.runtime.novelty import NoveltyChecker
 from detection.runtime.postprocess import Detections
 from detection.runtime.sighting import (
@@ -18,6 +19,7 @@ from detection.runtime.sighting import (
 from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState, NavStatus, StereoFrame
+from mission.link.catalogue_sync import CatalogueChange
 from sim.camera import StereoCameraConfig, rig_from_config
 
 HOME = LocalTangentPlane(46.5, 7.9, 1200.0)
@@ -209,3 +211,22 @@ def test_stereo_georeference_within_a_metre_at_10m():
     print(f"georeference errors at 10 m (m): {np.round(errors, 2).tolist()}")
     assert len(errors) >= 4
     assert np.median(errors) <= 1.0, errors
+
+
+def test_a_species_confirmed_at_the_station_relabels_a_reported_novel_individual():
+    checker = NoveltyChecker(["sim:duck", "sim:cat"], np.array([[1.0, 0, 0], [0, 1.0, 0]]), {"distance": 0.3})
+    catalogue = OnboardCatalogue(checker, "stub-v1")
+    spotter = Spotter(StubDetector(), catalogue, RIG, HOME, SpotterConfig(burst_size=2))
+    records = fly(spotter, range(30), lambda t: {"novel"})
+    (first,) = [r for r in records if isinstance(r, Sighting)]
+    assert first.novel
+    # The station confirms the blue animal as a new species; the change reaches the drone mid-flight.
+    catalogue.apply_catalogue_changes(
+        [CatalogueChange(1, "new:bluebird", "Cyanornis novus", "", "stub-v1", np.array([0.0, 0.0, 1.0]))]
+    )
+    records = fly(spotter, range(30, 31), lambda t: set())
+    (relabel,) = records
+    assert isinstance(relabel, SightingUpdate) and relabel.sighting_id == first.sighting_id
+    assert not relabel.novel and relabel.species_id == "new:bluebird" and spotter.stats.relabelled == 1
+    # Seen again after the change: known from the start, no further relabelling.
+    assert fly(spotter, range(31, 32), lambda t: set()) == []
