@@ -19,7 +19,17 @@ from typing import Any
 from mapping.errors import StationError
 from mission.link.schema import is_disk_full
 
-# The schema once, with the types that differ between engines as {placeholders}.
+# Columns schema version 2 added to version 1's tables (name, type): the migration adds them as they are.
+V2_COLUMNS = {
+    "sightings": [
+        ("revision", "INTEGER NOT NULL DEFAULT 0"), ("first_seen_t_ns", "{bigint}"),
+        ("last_seen_t_ns", "{bigint}"), ("observations", "INTEGER NOT NULL DEFAULT 1"),
+        ("covariance_en_m2", "TEXT"), ("embedding", "{blob}"), ("merged_into", "TEXT"),
+    ],
+    "catalogue": [("revision", "INTEGER NOT NULL DEFAULT 0"), ("removed", "INTEGER NOT NULL DEFAULT 0")],
+}  # fmt: skip
+
+# The schema once (version 2), with the types that differ between engines as {placeholders}.
 SCHEMA_TEMPLATE = """
 CREATE TABLE IF NOT EXISTS settings (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS sightings (
@@ -29,8 +39,13 @@ CREATE TABLE IF NOT EXISTS sightings (
     model_version TEXT NOT NULL, part_count INTEGER NOT NULL, received_utc TEXT NOT NULL,
     clock_skew_s {real} NOT NULL, clock_suspect INTEGER NOT NULL DEFAULT 0,
     status TEXT NOT NULL DEFAULT 'pending', scientific_name TEXT, decided_species_id TEXT,
-    reviewed_by TEXT, reviewed_utc TEXT);
+    reviewed_by TEXT, reviewed_utc TEXT{sightings_v2});
 CREATE INDEX IF NOT EXISTS sightings_status ON sightings (status, novel DESC, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_merged ON sightings (merged_into);
+CREATE TABLE IF NOT EXISTS updates (
+    update_id TEXT PRIMARY KEY, sighting_id TEXT NOT NULL, drone_id TEXT NOT NULL, revision INTEGER NOT NULL,
+    metadata TEXT NOT NULL, received_utc TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS updates_sighting ON updates (sighting_id, revision);
 CREATE TABLE IF NOT EXISTS images (
     sighting_id TEXT NOT NULL, part_index INTEGER NOT NULL, data {blob} NOT NULL, sha256 TEXT NOT NULL,
     received_utc TEXT NOT NULL, PRIMARY KEY (sighting_id, part_index));
@@ -46,7 +61,11 @@ CREATE TABLE IF NOT EXISTS decisions (
     decided_utc TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS catalogue (
     species_id TEXT PRIMARY KEY, scientific_name TEXT NOT NULL, vernacular_name TEXT,
-    source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL);
+    source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL{catalogue_v2});
+CREATE TABLE IF NOT EXISTS catalogue_embeddings (
+    id {serial_pk}, species_id TEXT NOT NULL, model_version TEXT NOT NULL, vector {blob} NOT NULL,
+    source TEXT NOT NULL, added_utc TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS catalogue_embeddings_species ON catalogue_embeddings (species_id, model_version);
 CREATE TABLE IF NOT EXISTS users (
     username TEXT PRIMARY KEY, password_hash TEXT NOT NULL, created_utc TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS web_sessions (
@@ -109,8 +128,17 @@ class Database:
         return statement
 
     # -- shared ------------------------------------------------------------------------------------------
+    def column_type(self, template: str) -> str:
+        """A column type of :data:`V2_COLUMNS` (``{bigint}``...) in this engine's words."""
+        return template.format(**self.types)
+
     def schema_statements(self) -> list[str]:
-        text = SCHEMA_TEMPLATE.format(**self.types)
+        """The CREATE statements of the current schema (each ``IF NOT EXISTS``)."""
+        added = {
+            f"{table}_v2": "".join(f", {name} {self.column_type(kind)}" for name, kind in columns)
+            for table, columns in V2_COLUMNS.items()
+        }
+        text = SCHEMA_TEMPLATE.format(**self.types, **added)
         return [s.strip() for s in text.split(";") if s.strip()]
 
     def execute(self, statement: str, params: Sequence[Any] = ()) -> Any:
@@ -205,4 +233,3 @@ class SqliteDatabase(Database):
 
     def set_max_pages(self, max_pages: int) -> None:
         self.conn.execute(f"PRAGMA max_page_count={int(max_pages)}")
-

@@ -1,43 +1,54 @@
-"""The station's database (SQLite, WAL): inbox of sightings, partial transfers, review decisions, catalogue.
+"""The station's database (SQLite, WAL): individuals and their updates, partial transfers, review
+decisions, the fleet's catalogue.
 
-Ingest is idempotent by (sighting id, part index): a part is stored once however often it arrives. Chunks of
-parts larger than one packet are kept in ``chunks`` until the part is whole, so a transfer resumes after a
-station restart. Every part is validated before it is stored (metadata against the Sighting schema, images
-as JPEG with the SHA-256 the metadata declares); an invalid part is recorded in ``rejected_parts``, never in
-the review queue. The link acknowledges a chunk only after the transaction holding it has committed.
+Ingest is idempotent by (link id, part index): a part is stored once however often it arrives. A link id is
+a sighting's id (an individual's first record) or an update's own id (a
+:class:`~detection.runtime.sighting.SightingUpdate`). Chunks of parts larger than one packet are kept in
+``chunks`` until the part is whole, so a transfer resumes after a station restart. Every part is validated
+before it is stored (part 0 against the Sighting or SightingUpdate schema, images as JPEG with the SHA-256
+the record declares); an invalid part is recorded in ``rejected_parts``, never in the review queue. The link
+acknowledges a chunk only after the transaction holding it has committed.
+
+Updates are applied by revision and individuals of several drones merged as
+:mod:`mission.station.individuals` says; reviews as :mod:`mission.station.review` says; the catalogue, its
+revisions and its reference embeddings as :mod:`mission.station.catalogue_store` says. A database of an
+older schema version is migrated on opening (:mod:`mission.station.migrations`).
 
 The logic is written once over :mod:`mission.station.sql`, so the same store runs on SQLite (a file, the
 default) and on PostgreSQL (a ``postgresql://`` DSN, for a fleet: several drones and station processes
 writing one database at once). :class:`StationStore` is the link receiver's
-:class:`~mission.link.inbox.Inbox`.
+:class:`~mission.link.inbox.Inbox` (the parts themselves: :mod:`mission.station.ingest`) and the catalogue
+sync's :class:`~mission.link.catalogue_sync.CatalogueSource`.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import threading
-import uuid
 from contextlib import contextmanager
-from datetime import UTC, datetime
 from pathlib import Path
 
-from detection.runtime.sighting import PART_METADATA, SightingError, SightingMetadata, is_jpeg
 from mapping.errors import StationError
+from mission.link.catalogue_sync import CatalogueChange
 from mission.link.inbox import ChunkResult
-from mission.link.packet import STATUS_OK, STATUS_REJECTED, DataChunk
+from mission.link.packet import STATUS_OK, DataChunk
 from mission.link.schema import LinkStoreFullError, check_schema
+from mission.station import catalogue_store, individuals, ingest, review
 from mission.station.database import open_database
+from mission.station.ingest import FUTURE_SKEW_LIMIT_S, utc_now_iso
+from mission.station.migrations import migrate
+from mission.station.review import ACTIONS, STATUS_BY_ACTION, ReviewError
 from mission.station.sql import Database, DatabaseUnavailableError
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_MAX_PART_BYTES = 8 * 1024 * 1024
-FUTURE_SKEW_LIMIT_S = 300.0
-ACTIONS = ("confirm_new", "assign", "reject")
-STATUS_BY_ACTION = {"confirm_new": "confirmed_new", "assign": "assigned", "reject": "rejected"}
+__all__ = [
+    "ACTIONS", "FUTURE_SKEW_LIMIT_S", "STATUS_BY_ACTION", "ReviewError", "StationStore", "StoreFullError",
+    "StoreUnavailableError", "utc_now_iso",
+]  # fmt: skip
 
 
 class StoreFullError(StationError, LinkStoreFullError):
@@ -48,18 +59,6 @@ class StoreUnavailableError(StoreFullError):
     """The database server is unreachable: the batch was not stored and not acknowledged (sent again)."""
 
 
-class ReviewError(StationError, ValueError):
-    """A review action is invalid (unknown sighting, action or species); the message says which."""
-
-
-def utc_now_iso() -> str:
-    return datetime.now(tz=UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
-
-
-def _parse_utc(text: str) -> datetime:
-    return datetime.fromisoformat(text.replace("Z", "+00:00"))
-
-
 class StationStore:
     """Thread-safe access to the station database (one connection behind a lock).
 
@@ -68,6 +67,8 @@ class StationStore:
             (the database must exist; the tables are created on first use).
         max_part_bytes: largest accepted part (bytes).
         max_pages: optional database size cap in pages (``PRAGMA max_page_count``; SQLite only).
+
+    A database of schema version 1 is migrated to the current one on opening, its rows intact.
 
     Raises:
         SchemaVersionError: the database was written by a newer Sylvan (left untouched).
@@ -91,6 +92,7 @@ class StationStore:
                 raise ValueError("max_pages (a size cap in pages) exists only for a SQLite station database")
             with self.db.transaction():
                 self.db.lock_schema()
+                migrate(self.db, SCHEMA_VERSION)
                 check_schema(self.db, SCHEMA_VERSION, "station")
                 for statement in self.db.schema_statements():
                     self.db.execute(statement)
@@ -161,26 +163,12 @@ class StationStore:
             return self._done_status[key]
         try:
             with self.lock:
-                status = self._part_status_db(key)
+                status = ingest.part_status(self.db, key)
         except DatabaseUnavailableError:
             return None  # unknown for now: the chunk is staged and the batch reports the outage
         if status is not None:
             self._done_status[key] = status
         return status
-
-    def _part_status_db(self, key: tuple[str, int]) -> int | None:
-        # One round trip (it matters on a PostgreSQL server): rejected?, stored?
-        if key[1] == PART_METADATA:
-            stored, stored_args = "SELECT count(*) FROM sightings WHERE sighting_id=?", (key[0],)
-        else:
-            stored, stored_args = "SELECT count(*) FROM images WHERE sighting_id=? AND part_index=?", key
-        rejected, found = self.db.one(
-            f"SELECT (SELECT count(*) FROM rejected_parts WHERE sighting_id=? AND part_index=?), ({stored})",
-            (*key, *stored_args),
-        )
-        if rejected:
-            return STATUS_REJECTED
-        return STATUS_OK if found else None
 
     def add_chunks(self, chunks: list[DataChunk]) -> list[ChunkResult]:
         """Store a batch of chunks in one transaction; completes, validates and stores whole parts.
@@ -195,9 +183,9 @@ class StationStore:
                 key = (chunk.sighting_id, chunk.part_index)
                 status = finished.get(key)
                 if status is None:
-                    status = self._part_status_db(key)
+                    status = ingest.part_status(self.db, key)
                 if status is None:
-                    status = self._add_chunk(key, chunk)
+                    status = ingest.add_chunk(self.db, key, chunk, self.max_part_bytes)
                 if status is not None:
                     finished[key] = status
                 results.append(ChunkResult(chunk, status is not None, status or STATUS_OK))
@@ -210,104 +198,9 @@ class StationStore:
             for r in results
         ]
 
-    def _add_chunk(self, key: tuple[str, int], chunk: DataChunk) -> int | None:
-        if chunk.total > self.max_part_bytes:
-            return self._reject(key, f"part of {chunk.total} bytes over the {self.max_part_bytes}-byte limit")
-        if chunk.offset == 0 and len(chunk.data) == chunk.total:
-            return self._complete_part(key, chunk.data)
-        row = self.db.one("SELECT total FROM chunks WHERE sighting_id=? AND part_index=? LIMIT 1", key)
-        if row is not None and row[0] != chunk.total:
-            log.warning("chunk of %s declares %d bytes, earlier chunks %d: dropped", key, chunk.total, row[0])
-            return None
-        self.db.execute(
-            'INSERT INTO chunks (sighting_id, part_index, "offset", total, data) VALUES (?,?,?,?,?) '
-            "ON CONFLICT DO NOTHING",
-            (*key, chunk.offset, chunk.total, chunk.data),
-        )
-        rows = self.db.all(
-            'SELECT "offset", data FROM chunks WHERE sighting_id=? AND part_index=? ORDER BY "offset"', key
-        )
-        buffer, covered = bytearray(), 0
-        for offset, data in rows:
-            if offset > covered:
-                return None  # a gap: not complete yet
-            end = offset + len(data)
-            if end > covered:
-                buffer += data[covered - offset :]
-                covered = end
-        if covered < chunk.total:
-            return None
-        self.db.execute("DELETE FROM chunks WHERE sighting_id=? AND part_index=?", key)
-        return self._complete_part(key, bytes(buffer))
-
-    def _reject(self, key: tuple[str, int], reason: str) -> int:
-        log.warning("rejected part %s: %s", key, reason)
-        self.db.execute(
-            "INSERT INTO rejected_parts (sighting_id, part_index, reason, received_utc) VALUES (?,?,?,?) "
-            "ON CONFLICT DO NOTHING",
-            (*key, reason, utc_now_iso()),
-        )
-        return STATUS_REJECTED
-
-    def _complete_part(self, key: tuple[str, int], data: bytes) -> int:
-        sighting_id, part_index = key
-        now = utc_now_iso()
-        if part_index == PART_METADATA:
-            try:
-                meta = SightingMetadata.from_json_bytes(data)
-            except SightingError as error:
-                return self._reject(key, str(error)[:500])
-            if meta.sighting_id != sighting_id:
-                return self._reject(key, "metadata sighting_id differs from the packet's")
-            skew_s = (_parse_utc(meta.time_utc) - _parse_utc(now)).total_seconds()
-            self.db.execute(
-                "INSERT INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, "
-                "lon_deg, alt_m, uncertainty_m, species_id, novel, scores, model_version, part_count, "
-                "received_utc, clock_skew_s, clock_suspect) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
-                "ON CONFLICT DO NOTHING",
-                (
-                    sighting_id, meta.drone_id, data.decode(), meta.t_ns, meta.time_utc, meta.lat_deg,
-                    meta.lon_deg, meta.alt_m, meta.uncertainty_m, meta.species_id, int(meta.novel),
-                    json.dumps(meta.scores), meta.model_version, meta.part_count, now, skew_s,
-                    int(skew_s > FUTURE_SKEW_LIMIT_S),
-                ),
-            )  # fmt: skip
-            if skew_s > FUTURE_SKEW_LIMIT_S:
-                log.warning(
-                    "sighting %s is dated %.0f s in the future: drone clock skew", sighting_id, skew_s
-                )
-            self._check_images(meta)
-            return STATUS_OK
-        if not is_jpeg(data):
-            return self._reject(key, "image part is not a JPEG")
-        digest = hashlib.sha256(data).hexdigest()
-        meta_row = self.db.one("SELECT metadata FROM sightings WHERE sighting_id=?", (sighting_id,))
-        if meta_row is not None:
-            meta = SightingMetadata.model_validate_json(meta_row[0])
-            if part_index >= meta.part_count or meta.image_sha256[part_index - 1] != digest:
-                return self._reject(key, "image does not match the SHA-256 in the metadata")
-        self.db.execute(
-            "INSERT INTO images (sighting_id, part_index, data, sha256, received_utc) VALUES (?,?,?,?,?) "
-            "ON CONFLICT DO NOTHING",
-            (sighting_id, part_index, data, digest, now),
-        )
-        return STATUS_OK
-
-    def _check_images(self, meta: SightingMetadata) -> None:
-        """Images that arrived before their metadata must match it; mismatches are removed and logged."""
-        for part_index, digest in self.db.all(
-            "SELECT part_index, sha256 FROM images WHERE sighting_id=?", (meta.sighting_id,)
-        ):
-            if part_index >= meta.part_count or meta.image_sha256[part_index - 1] != digest:
-                log.error("image %s/%d does not match its metadata: removed", meta.sighting_id, part_index)
-                self.db.execute(
-                    "DELETE FROM images WHERE sighting_id=? AND part_index=?", (meta.sighting_id, part_index)
-                )
-                self._reject((meta.sighting_id, part_index), "image did not match the metadata")
-
     # -- queries ----------------------------------------------------------------------------------------
     def counts(self) -> dict[str, int]:
-        """Sightings by status, plus images, partial chunks and rejected parts."""
+        """Individuals by status (``merged`` ones apart), plus images, partial chunks and rejected parts."""
         with self.lock:
             out = {r[0]: r[1] for r in self.db.all("SELECT status, count(*) FROM sightings GROUP BY status")}
             for name, table in (("images", "images"), ("partial_chunks", "chunks"),
@@ -316,7 +209,18 @@ class StationStore:
         return out
 
     def list_sightings(self, status: str | None = "pending", limit: int = 100, offset: int = 0) -> list[dict]:
-        """Sightings (newest-novel first for the review queue), without image bytes."""
+        """Individuals (novel first for the review queue), without image bytes.
+
+        Args:
+            status: one status ('pending' is the review queue: merged individuals are not in it; 'merged'
+                lists those), or None for all.
+
+        Returns:
+            Dicts of the ``sightings`` columns (``lat_deg``... of a survivor are its fused position,
+            ``covariance_en_m2`` a list or None, ``embedding`` a list, ``merged_into`` the survivor's id
+            or None), with ``images`` (its own part indices) and ``photos`` (its own and its updates',
+            see :func:`mission.station.individuals.photos`).
+        """
         query = "SELECT * FROM sightings"
         args: list = []
         if status is not None:
@@ -332,15 +236,16 @@ class StationStore:
         out["novel"] = bool(out["novel"])
         out["clock_suspect"] = bool(out["clock_suspect"])
         out["metadata"] = json.loads(out["metadata"])
-        out["images"] = [
-            r[0]
-            for r in self.db.all(
-                "SELECT part_index FROM images WHERE sighting_id=? ORDER BY part_index", (out["sighting_id"],)
-            )
-        ]
+        out["covariance_en_m2"] = json.loads(out["covariance_en_m2"]) if out["covariance_en_m2"] else None
+        out["embedding"] = individuals.embedding_list(out["embedding"])
+        out["photos"] = individuals.photos(self.db, out["sighting_id"])
+        out["images"] = [p["part_index"] for p in out["photos"] if p["source"] == "sighting"]
         return out
 
     def get_sighting(self, sighting_id: str) -> dict | None:
+        """One individual as :meth:`list_sightings` gives it, plus ``decisions``, ``members`` (the
+        individuals merged into it, each as in :meth:`list_sightings`) and ``all_photos`` (its photos, then
+        its members')."""
         with self.lock:
             rows = self.db.dicts("SELECT * FROM sightings WHERE sighting_id=?", (sighting_id,))
             if not rows:
@@ -349,50 +254,130 @@ class StationStore:
             out["decisions"] = self.db.dicts(
                 "SELECT * FROM decisions WHERE sighting_id=? ORDER BY id", (sighting_id,)
             )
+            out["members"] = [
+                self._row_dict(row)
+                for row in self.db.dicts(
+                    "SELECT * FROM sightings WHERE merged_into=? ORDER BY sighting_id", (sighting_id,)
+                )
+            ]
+        out["all_photos"] = out["photos"] + [p for m in out["members"] for p in m["photos"]]
         return out
 
-    def get_image(self, sighting_id: str, part_index: int) -> bytes | None:
+    def get_image(self, link_id: str, part_index: int) -> bytes | None:
+        """The bytes of a photo: part ``part_index`` of a sighting or of an update (``link_id``)."""
         with self.lock:
             row = self.db.one(
-                "SELECT data FROM images WHERE sighting_id=? AND part_index=?", (sighting_id, part_index)
+                "SELECT data FROM images WHERE sighting_id=? AND part_index=?", (link_id, part_index)
             )
         return bytes(row[0]) if row else None
 
-    def image_rows(self, sighting_ids: list[str] | None = None) -> list[tuple[str, int, bytes]]:
+    def image_rows(self, sighting_ids: list[str] | None = None) -> list[tuple[str, str, int, bytes]]:
+        """Every photo of the individuals (all, or those named) and of those merged into them.
+
+        Returns:
+            ``(sighting_id, link_id, part_index, data)``: the individual the photo belongs to (a merged
+            one's photos belong to its survivor), where it was stored (a sighting's or an update's id) and
+            its bytes; by individual, then as :meth:`get_sighting`'s ``all_photos``.
+        """
         with self.lock:
-            rows = self.db.all(
-                "SELECT sighting_id, part_index, data FROM images ORDER BY sighting_id, part_index"
-            )
-        wanted = set(sighting_ids) if sighting_ids is not None else None
-        return [(r[0], r[1], bytes(r[2])) for r in rows if wanted is None or r[0] in wanted]
+            if sighting_ids is None:
+                sighting_ids = [r[0] for r in self.db.all(
+                    "SELECT sighting_id FROM sightings WHERE merged_into IS NULL ORDER BY sighting_id"
+                )]  # fmt: skip
+            out = []
+            for sighting_id in sorted(set(sighting_ids)):
+                group = [sighting_id, *individuals.members(self.db, sighting_id)]
+                for member in group:
+                    for photo in individuals.photos(self.db, member):
+                        data = self.get_image(photo["link_id"], photo["part_index"])
+                        if data is not None:
+                            out.append((sighting_id, photo["link_id"], photo["part_index"], data))
+        return out
 
     # -- catalogue and review ------------------------------------------------------------------------
     def add_species(
         self, species_id: str, scientific_name: str, vernacular_name: str | None = None,
         source: str = "catalogue", added_by: str | None = None,
-    ) -> None:  # fmt: skip
-        """Add (or replace) a catalogue species."""
-        if not species_id.strip() or not scientific_name.strip():
-            raise ReviewError("species_id and scientific_name must not be empty")
-        with self.transaction() as db:
-            db.execute(
-                "INSERT INTO catalogue (species_id, scientific_name, vernacular_name, source, added_by, "
-                "added_utc) VALUES (?,?,?,?,?,?) ON CONFLICT (species_id) DO UPDATE SET "
-                "scientific_name=excluded.scientific_name, vernacular_name=excluded.vernacular_name, "
-                "source=excluded.source, added_by=excluded.added_by, added_utc=excluded.added_utc",
-                (species_id, scientific_name, vernacular_name, source, added_by, utc_now_iso()),
-            )
+    ) -> int:  # fmt: skip
+        """Add (or rename) a catalogue species; its catalogue revision (unchanged when nothing changed).
+
+        Raises:
+            ReviewError: an empty id or name.
+        """
+        try:
+            with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
+                return catalogue_store.add_species(
+                    db, species_id, scientific_name, vernacular_name, source, added_by, utc_now_iso()
+                )
+        except catalogue_store.CatalogueInputError as error:
+            raise ReviewError(str(error)) from None
+
+    def remove_species(self, species_id: str) -> int:
+        """Remove a catalogue species (drones drop it at their next sync); its revision.
+
+        Raises:
+            ReviewError: no such species.
+        """
+        try:
+            with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
+                return catalogue_store.remove_species(db, species_id)
+        except catalogue_store.CatalogueInputError as error:
+            raise ReviewError(str(error)) from None
+
+    def add_reference_embedding(
+        self, species_id: str, model_version: str, vector, source: str = "reference"
+    ) -> int | None:
+        """Add a reference embedding (a vector under ``model_version``) to a species; its new revision, or
+        None for an unusable vector. Raises ReviewError for an unknown species."""
+        with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
+            if not db.one("SELECT 1 FROM catalogue WHERE species_id=? AND removed=0", (species_id,)):
+                raise ReviewError(f"no catalogue species {species_id!r}")
+            return catalogue_store.add_embedding(db, species_id, model_version, vector, source, utc_now_iso())
+
+    def seed_catalogue(self, path: str | Path | None = None) -> int:
+        """Seed an empty station catalogue, once, from a catalogue file (default: the shipped one).
+
+        Returns:
+            The species added (0 when the catalogue had changes or was seeded before, or the file is
+            missing).
+        """
+        with self.lock:
+            if self.catalogue_revision() or self.setting(catalogue_store.SEEDED_SETTING) is not None:
+                return 0  # the usual restart: no need to look for the file
+        if path is None:
+            from detection.runtime.checkpoints import default_catalogue_path  # torch: first start only
+
+            path = default_catalogue_path()
+        with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
+            return catalogue_store.seed_from_file(db, Path(path), utc_now_iso())
 
     def catalogue(self) -> list[dict]:
-        """The species catalogue (what the next flight should know), sorted by id."""
+        """The species catalogue (what the next flight should know), sorted by id; removed ones left out."""
         with self.lock:
-            return self.db.dicts("SELECT * FROM catalogue ORDER BY species_id")
+            return self.db.dicts(
+                "SELECT species_id, scientific_name, vernacular_name, source, added_by, added_utc, revision "
+                "FROM catalogue WHERE removed=0 ORDER BY species_id"
+            )
+
+    def catalogue_revision(self) -> int:
+        """The latest catalogue revision (0 for an empty catalogue)."""
+        with self.lock:
+            return catalogue_store.catalogue_revision(self.db)
+
+    def catalogue_changes(
+        self, since_revision: int, model_version: str, limit: int = 64
+    ) -> list[CatalogueChange]:
+        """Changes with ``revision > since_revision``, oldest first, at most ``limit``: the latest change of
+        each species, with its unit float32 prototype for ``model_version`` (None without embeddings)."""
+        with self.lock:
+            return catalogue_store.catalogue_changes(self.db, since_revision, model_version, limit)
 
     def decide(
         self, sighting_id: str, action: str, username: str, note: str = "",
         species_id: str | None = None, scientific_name: str | None = None,
     ) -> dict:  # fmt: skip
-        """Record a reviewer's decision and update the sighting (and the catalogue for a new species).
+        """Record a reviewer's decision and update the individual and the catalogue (see
+        :mod:`mission.station.review`).
 
         Args:
             action: 'confirm_new' (needs ``scientific_name``, e.g. a provisional name; adds a catalogue
@@ -401,44 +386,10 @@ class StationStore:
             username: who decided (stored with the decision).
 
         Returns:
-            The updated sighting. Raises ReviewError for invalid input.
+            The updated sighting. Raises ReviewError for invalid input (or a merged individual).
         """
-        if action not in ACTIONS:
-            raise ReviewError(f"unknown action {action!r}; expected one of {', '.join(ACTIONS)}")
-        note = (note or "")[:4000]
-        now = utc_now_iso()
-        # Two reviewers deciding at once (or two stations on one PostgreSQL) serialise on the sighting and
-        # on the catalogue, so a species id is taken once.
-        with self.transaction([f"review:{sighting_id}", "catalogue"]) as db:
-            if not db.one("SELECT 1 FROM sightings WHERE sighting_id=?", (sighting_id,)):
-                raise ReviewError(f"no sighting {sighting_id!r}")
-            if action == "confirm_new":
-                name = (scientific_name or "").strip()
-                if not name or len(name) > 200:
-                    raise ReviewError("confirm_new needs a scientific_name (1-200 characters)")
-                species_id = (species_id or "").strip() or f"new-{uuid.uuid4().hex[:8]}"
-                if db.one("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)):
-                    raise ReviewError(f"species_id {species_id!r} already exists; use assign")
-                db.execute(
-                    "INSERT INTO catalogue (species_id, scientific_name, source, added_by, added_utc) "
-                    "VALUES (?,?,?,?,?)",
-                    (species_id, name, f"sighting:{sighting_id}", username, now),
-                )
-            elif action == "assign":
-                row = db.one("SELECT scientific_name FROM catalogue WHERE species_id=?", (species_id or "",))
-                if row is None:
-                    raise ReviewError(f"assign needs a catalogue species_id; {species_id!r} is unknown")
-                name = row[0]
-            else:
-                species_id, name = None, None
-            db.execute(
-                "INSERT INTO decisions (sighting_id, action, species_id, scientific_name, note, username, "
-                "decided_utc) VALUES (?,?,?,?,?,?,?)",
-                (sighting_id, action, species_id, name, note, username, now),
-            )
-            db.execute(
-                "UPDATE sightings SET status=?, scientific_name=?, decided_species_id=?, reviewed_by=?, "
-                "reviewed_utc=? WHERE sighting_id=?",
-                (STATUS_BY_ACTION[action], name, species_id, username, now, sighting_id),
-            )
+        # Two reviewers deciding at once (or two stations on one PostgreSQL) serialise on the sighting, the
+        # catalogue (a species id is taken once, revisions are numbered once) and the merging.
+        with self.transaction(review.lock_keys(sighting_id)) as db:
+            review.decide(db, sighting_id, action, username, note, species_id, scientific_name, utc_now_iso())
         return self.get_sighting(sighting_id) or {}
