@@ -8,8 +8,10 @@
 
 ``--db`` is a SQLite file (the default store) or a ``postgresql://user[:password]@host[:port]/dbname`` DSN
 (the database must exist; tables are created on first use; prefer ``~/.pgpass`` or ``PGPASSWORD`` to a
-password in the DSN). The link key is ``--key-file`` if given, else the one kept in the database (generated
-at the first start, shared by every station process on the same PostgreSQL database).
+password in the DSN). At its first start a station's catalogue is seeded from the shipped species catalogue
+(or ``--catalogue FILE``); from then on the station's catalogue is the fleet's. The link key is
+``--key-file`` if given, else the one kept in the database (generated at the first start, shared by every
+station process on the same PostgreSQL database).
 
 This module only parses arguments: the work is :func:`mission.station.service.run_station` and the runners
 of :mod:`mission.station.admin`.
@@ -49,7 +51,7 @@ def _cmd(args: argparse.Namespace) -> int:
     else:
         if args.db is None:
             raise ValueError("--db is required")
-        run_station(args.db, args.http, args.link, args.key_file)
+        run_station(args.db, args.http, args.link, args.key_file, catalogue_file=args.catalogue)
     return 0
 
 
@@ -63,6 +65,8 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--http", default=HTTP_EXAMPLE, help="web page address HOST:PORT")
     p.add_argument("--link", default=LINK_ADDRESS, help="link address udp:HOST:PORT")
     p.add_argument("--key-file", type=Path, default=None, help="link key (hex); default: the database's")
+    p.add_argument("--catalogue", type=Path, default=None,
+                   help="species catalogue a new station starts from (default: the shipped one)")  # fmt: skip
     p.set_defaults(func=_cmd)
     actions = p.add_subparsers(dest="station_action")
     db_kw = dict(required=True, help=DB_HELP)

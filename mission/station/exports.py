@@ -1,7 +1,9 @@
 """Exports a biologist can use: a Darwin Core Archive (occurrence core + Simple Multimedia extension,
 meta.xml, eml.xml, images) and a flat occurrence CSV.
 
-Rejected sightings are left out. A sighting that no one has reviewed is a ``MachineObservation`` named by
+One occurrence per individual: rejected ones are left out, and so are those merged into another (the same
+animal seen by another drone), whose photos appear with the survivor's, as do the photos of its updates. A
+sighting that no one has reviewed is a ``MachineObservation`` named by
 the detector's catalogue match (empty name and a remark for a possible new species); a reviewed one is a
 ``HumanObservation`` with the reviewer's identification (``identifiedBy``, ``dateIdentified``).
 """
@@ -27,14 +29,14 @@ MULTIMEDIA_TERMS = [("type", DC), ("format", DC), ("identifier", DC), ("title", 
 
 
 def occurrence_rows(store: StationStore) -> list[dict[str, str]]:
-    """One Darwin Core occurrence per sighting not rejected, in time order."""
+    """One Darwin Core occurrence per individual neither rejected nor merged, in time order."""
     names = {row["species_id"]: row["scientific_name"] for row in store.catalogue()}
     rows = []
     sightings = sorted(
         store.list_sightings(status=None, limit=10**9), key=lambda s: (s["time_utc"], s["sighting_id"])
     )
     for s in sightings:
-        if s["status"] == "rejected":
+        if s["status"] in ("rejected", "merged"):
             continue
         reviewed = s["status"] in ("confirmed_new", "assigned")
         note = ""
@@ -119,6 +121,12 @@ def _eml_xml(title: str) -> str:
 """
 
 
+def _photo_title(sighting_id: str, link_id: str, part_index: int) -> str:
+    if link_id != sighting_id:
+        return f"photo {link_id}"  # an update's, or an individual's merged into this one
+    return "thumbnail" if part_index == 1 else f"burst frame {part_index - 1}"
+
+
 def build_dwca(store: StationStore, title: str = "Sylvan drone survey sightings") -> bytes:
     """The Darwin Core Archive as zip bytes: occurrence.txt, multimedia.txt, meta.xml, eml.xml, media/."""
     occurrences = occurrence_rows(store)
@@ -127,11 +135,11 @@ def build_dwca(store: StationStore, title: str = "Sylvan drone survey sightings"
     buffer = io.BytesIO()
     media_rows = []
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for sighting_id, part_index, data in store.image_rows(wanted):
-            path = f"media/{sighting_id}_{part_index}.jpg"
+        for sighting_id, link_id, part_index, data in store.image_rows(wanted):
+            path = f"media/{link_id}_{part_index}.jpg"
             archive.writestr(path, data)
             occurrence_id = f"urn:uuid:{sighting_id}"
-            title_text = "thumbnail" if part_index == 1 else f"burst frame {part_index - 1}"
+            title_text = _photo_title(sighting_id, link_id, part_index)
             media_rows.append(
                 [occurrence_id, "StillImage", "image/jpeg", path, title_text, event_dates[occurrence_id]]
             )

@@ -105,7 +105,7 @@ def complete_part(db: Database, key: tuple[str, int], data: bytes) -> int:
             record = parse_record(data)
         except SightingError as error:
             return reject(db, key, str(error)[:500])
-        if record.link_id != link_id:
+        if (record.link_id if isinstance(record, SightingUpdate) else record.sighting_id) != link_id:
             return reject(db, key, f"{record.record} id differs from the packet's")
         # Individuals are applied and merged one transaction at a time (see individuals.py).
         db.lock_keys([individuals.MERGE_LOCK])

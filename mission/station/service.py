@@ -33,6 +33,9 @@ class Station:
         key_file: the link key (hex); default: the database's (created on first use).
         key: the link key, made by the caller; the database keeps it. Not together with ``key_file``.
         max_pages: optional database size cap (SQLite pages).
+        catalogue_file: the species catalogue a new station starts from (default: the shipped one,
+            :func:`detection.runtime.checkpoints.default_catalogue_path`); read once, at the first start.
+        seed_catalogue: False to start with an empty catalogue instead.
 
     Raises:
         ValueError: a bad address or key, or both ``key`` and ``key_file``; nothing is left open.
@@ -42,6 +45,7 @@ class Station:
     def __init__(
         self, db: str | Path, http: str = HTTP_EXAMPLE, link: str = LINK_ADDRESS,
         key_file: Path | None = None, max_pages: int | None = None, key: bytes | None = None,
+        catalogue_file: Path | None = None, seed_catalogue: bool = True,
     ) -> None:  # fmt: skip
         if key is not None and key_file is not None:
             raise ValueError("give the station a link key or a key file, not both")
@@ -49,6 +53,8 @@ class Station:
         self.transport: UdpTransport | None = None
         try:
             key = keep_link_key(self.store, key) if key is not None else station_key(self.store, key_file)
+            if seed_catalogue:
+                self.store.seed_catalogue(catalogue_file)
             # Both addresses before any socket is bound: a bad one leaves none open.
             _, host, port = parse_address(http, ("http",), HTTP_EXAMPLE, origin="--http")
             _, link_host, link_port = parse_address(link, ("udp",), LINK_ADDRESS, origin="--link")
@@ -93,10 +99,13 @@ class Station:
 
 def run_station(
     db: str | Path, http: str, link: str, key_file: Path | None = None, stop: threading.Event | None = None,
-    ready: threading.Event | None = None,
+    ready: threading.Event | None = None, catalogue_file: Path | None = None,
 ) -> None:  # fmt: skip
-    """Run the station until ``stop`` is set (or Ctrl-C); ``ready`` is set once it listens."""
-    station = Station(db, http, link, key_file).start()
+    """Run the station until ``stop`` is set (or Ctrl-C); ``ready`` is set once it listens.
+
+    ``catalogue_file`` is the catalogue a new station starts from (default: the shipped one).
+    """
+    station = Station(db, http, link, key_file, catalogue_file=catalogue_file).start()
     if ready is not None:
         ready.set()
     try:

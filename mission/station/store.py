@@ -29,6 +29,7 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
+from detection.runtime.sighting import PART_METADATA
 from mapping.errors import StationError
 from mission.link.catalogue_sync import CatalogueChange
 from mission.link.inbox import ChunkResult
@@ -101,7 +102,8 @@ class StationStore:
         except BaseException:
             self.db.close()
             raise
-        self._done_status: dict[tuple[str, int], int] = {}
+        # Parts known stored or rejected, by link id then part index (a record may reject its images).
+        self._done_status: dict[str, dict[int, int]] = {}
 
     @property
     def conn(self) -> Database:
@@ -159,15 +161,16 @@ class StationStore:
     def part_status(self, sighting_id: str, part_index: int) -> int | None:
         """STATUS_OK / STATUS_REJECTED if the part is already stored or rejected, else None."""
         key = (sighting_id, part_index)
-        if key in self._done_status:
-            return self._done_status[key]
+        known = self._done_status.get(sighting_id, {}).get(part_index)
+        if known is not None:
+            return known
         try:
             with self.lock:
                 status = ingest.part_status(self.db, key)
         except DatabaseUnavailableError:
             return None  # unknown for now: the chunk is staged and the batch reports the outage
         if status is not None:
-            self._done_status[key] = status
+            self._done_status.setdefault(sighting_id, {})[part_index] = status
         return status
 
     def add_chunks(self, chunks: list[DataChunk]) -> list[ChunkResult]:
@@ -189,7 +192,11 @@ class StationStore:
                 if status is not None:
                     finished[key] = status
                 results.append(ChunkResult(chunk, status is not None, status or STATUS_OK))
-        self._done_status.update(finished)
+        for link_id, part_index in finished:
+            if part_index == PART_METADATA:  # its record may have rejected images stored before it
+                self._done_status.pop(link_id, None)
+        for (link_id, part_index), status in finished.items():
+            self._done_status.setdefault(link_id, {})[part_index] = status
         # A chunk of a part finished later in the same batch is covered by the part's DONE.
         return [
             ChunkResult(r.chunk, True, finished[(r.chunk.sighting_id, r.chunk.part_index)])

@@ -26,7 +26,7 @@ from mission.station.store import ACTIONS, ReviewError, StationStore
 log = logging.getLogger(__name__)
 SESSION_COOKIE = "sylvan_session"
 LOGIN_CSRF_COOKIE = "sylvan_login_csrf"
-STATUSES = ("pending", "confirmed_new", "assigned", "rejected")
+STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
 
 _BASE = """<!doctype html><html><head><meta charset="utf-8"><title>Sylvan review</title>
 <style>body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}td,th{padding:4px 8px;
@@ -75,9 +75,17 @@ _DETAIL = _BASE.replace(
 ± {{ '%.1f'|format(s.uncertainty_m) }} m</p>
 <p>{% if s.novel %}<span class="novel">Possible new species</span>{% else %}Detector match: {{ s.species_id }}
 {% endif %} · scores: {% for k, v in s.scores.items() %}{{ k }} {{ '%.3f'|format(v) }} {% endfor %}</p>
-<p id="status">Status: {{ s.status }}{% if s.scientific_name %} — {{ s.scientific_name }}{% endif %}</p>
-{{ svg|safe }}<div>{% for part in s.images %}<img class="burst" src="/images/{{ s.sighting_id }}/{{ part }}"
-alt="image {{ part }}">{% endfor %}{% if s.images|length < s.part_count - 1 %}<p>
+<p id="status">Status: {{ s.status }}{% if s.scientific_name %} — {{ s.scientific_name }}{% endif %}
+{% if s.merged_into %} — the same individual as <a id="survivor" href="/sightings/{{ s.merged_into }}">
+{{ s.merged_into }}</a>{% endif %}</p>
+<p>Seen {{ s.observations }} time(s){% if s.revision %}, refined {{ s.revision }} time(s) by the drone{% endif %}</p>
+{% if s.members %}<h3>Also reported by</h3><ul id="members">{% for m in s.members %}<li class="member">
+<a href="/sightings/{{ m.sighting_id }}">{{ m.sighting_id }}</a> · drone {{ m.drone_id }} · {{ m.time_utc }} ·
+{{ '%.7f'|format(m.lat_deg) }}, {{ '%.7f'|format(m.lon_deg) }} ± {{ '%.1f'|format(m.uncertainty_m) }} m</li>
+{% endfor %}</ul>{% endif %}
+{{ svg|safe }}<div id="photos">{% for p in s.all_photos %}<img class="burst"
+src="/images/{{ p.link_id }}/{{ p.part_index }}" alt="photo {{ loop.index }}">{% endfor %}
+{% if s.images|length < s.part_count - 1 %}<p>
 {{ s.part_count - 1 - s.images|length }} image(s) still in transfer</p>{% endif %}</div>
 <form method="post" action="/sightings/{{ s.sighting_id }}/decision" id="decide">
 <input type="hidden" name="csrf_token" value="{{ csrf }}">
@@ -247,8 +255,12 @@ def create_app(store: StationStore) -> Flask:
 
     @app.post("/sightings/<sighting_id>/decision")
     def decide_form(sighting_id: str):
+        form = request.form.to_dict()
+        if form.get("action") == "confirm_new":
+            # The page's species list belongs to "assign": a new species gets a new id.
+            form.pop("species_id", None)
         try:
-            decide(sighting_id, request.form)
+            decide(sighting_id, form)
         except ReviewError as error:
             return page(
                 _BASE.replace("{% block body %}{% endblock %}", "<p id='error'>{{ e }}</p>"), e=error
