@@ -192,11 +192,13 @@ class StationStore:
                 if status is not None:
                     finished[key] = status
                 results.append(ChunkResult(chunk, status is not None, status or STATUS_OK))
-        for link_id, part_index in finished:
-            if part_index == PART_METADATA:  # its record may have rejected images stored before it
-                self._done_status.pop(link_id, None)
+        # A record that arrived may have rejected images stored before it: those are asked again.
+        records = {link_id for link_id, part_index in finished if part_index == PART_METADATA}
+        for link_id in records:
+            self._done_status.pop(link_id, None)
         for (link_id, part_index), status in finished.items():
-            self._done_status.setdefault(link_id, {})[part_index] = status
+            if part_index == PART_METADATA or link_id not in records:
+                self._done_status.setdefault(link_id, {})[part_index] = status
         # A chunk of a part finished later in the same batch is covered by the part's DONE.
         return [
             ChunkResult(r.chunk, True, finished[(r.chunk.sighting_id, r.chunk.part_index)])

@@ -181,7 +181,7 @@ def test_fusion_of_two_equal_circles_is_the_midpoint_with_radius_over_sqrt2():
     )
 
 
-def test_two_stations_on_one_postgres_merge_each_pair_once(pg_cluster_fixture):
+def test_two_stations_on_one_postgres_merge_each_pair_once(pg_cluster_fixture):  # noqa: F811
     """Two station processes' stores ingest the two drones' reports of 12 animals at once: each animal ends
     as one pending individual and one merged into it, whichever station took which."""
     dsn = pg_cluster_fixture.create_database()
