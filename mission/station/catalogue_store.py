@@ -35,6 +35,7 @@ log = logging.getLogger(__name__)
 
 CATALOGUE_LOCK = "catalogue"
 SEEDED_SETTING = "catalogue_seeded_from"
+MAX_PROTOTYPE_DIMS = 255  # a CATALOGUE change carries at most 255 prototype values (catalogue_sync.py)
 
 
 class CatalogueInputError(StationError, ValueError):
@@ -96,11 +97,15 @@ def add_embedding(
     With ``touch`` the species takes a new revision (its prototype changed); without, the caller's change
     of the species in the same transaction (just made) carries it.
 
-    A vector that is empty, not finite, or of another length than the embeddings already kept for
-    ``model_version`` is not added (logged): it could not be averaged with them.
+    A vector that is empty, not finite, longer than a catalogue change carries, or of another length than
+    the embeddings already kept for ``model_version`` is not added (logged).
     """
     vector = np.asarray(vector, np.float32).reshape(-1)
     if not len(vector) or not np.all(np.isfinite(vector)) or not np.linalg.norm(vector) > 0:
+        return None
+    if len(vector) > MAX_PROTOTYPE_DIMS:
+        log.warning("embedding of %s has %d values, over the catalogue link's %d: not added",
+                    source, len(vector), MAX_PROTOTYPE_DIMS)  # fmt: skip
         return None
     other = db.one("SELECT vector FROM catalogue_embeddings WHERE model_version=? LIMIT 1", (model_version,))
     if other is not None and len(bytes(other[0])) != vector.nbytes:

@@ -18,6 +18,7 @@ from mission.station.individuals import embedding_list
 from mission.station.sql import Database
 
 ACTIONS = ("confirm_new", "assign", "reject")
+MAX_SPECIES_ID = 128  # as a sighting's species_id
 STATUS_BY_ACTION = {"confirm_new": "confirmed_new", "assign": "assigned", "reject": "rejected"}
 
 
@@ -54,6 +55,8 @@ def decide(
         if not name or len(name) > 200:
             raise ReviewError("confirm_new needs a scientific_name (1-200 characters)")
         species_id = (species_id or "").strip() or f"new-{uuid.uuid4().hex[:8]}"
+        if len(species_id) > MAX_SPECIES_ID:
+            raise ReviewError(f"species_id is over {MAX_SPECIES_ID} characters")
         if db.one("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)):
             raise ReviewError(f"species_id {species_id!r} already exists; use assign")
         catalogue_store.remove_embeddings(db, source)

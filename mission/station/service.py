@@ -1,4 +1,5 @@
-"""A running base station: the link receiver (UDP) and the review web page (HTTP) over one store."""
+"""A running base station: the link receiver (UDP; sightings in, the catalogue out to the drones) and the
+review web page (HTTP) over one store."""
 
 from __future__ import annotations
 
@@ -59,7 +60,10 @@ class Station:
             _, host, port = parse_address(http, ("http",), HTTP_EXAMPLE, origin="--http")
             _, link_host, link_port = parse_address(link, ("udp",), LINK_ADDRESS, origin="--link")
             self.transport = UdpTransport((link_host, link_port))
-            self.receiver = StationReceiver(self.store, key, mtu_bytes=self.transport.mtu_bytes)
+            # The store is the inbox and the catalogue the drones are kept in step with.
+            self.receiver = StationReceiver(
+                self.store, key, mtu_bytes=self.transport.mtu_bytes, catalogue=self.store
+            )
             try:
                 self.http = make_server(host, port, create_app(self.store), threaded=True)
             except SystemExit:  # werkzeug exits the process when it cannot bind; a flight must go on

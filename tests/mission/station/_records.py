@@ -31,14 +31,14 @@ def unit(*values: float) -> list[float]:
 def sighting(
     rng: np.random.Generator, drone_id: str = "drone-1", east_m: float = 0.0, north_m: float = 0.0,
     radius_m: float = 3.0, species_id: str | None = "sp-1", embedding: list[float] | None = None,
-    covariance_en_m2: list[float] | None = None, burst: int = 1,
+    covariance_en_m2: list[float] | None = None, burst: int = 1, model_version: str = MODEL,
 ) -> Sighting:  # fmt: skip
     """A sighting of ``species_id`` (None: novel) at an ENU offset, with a 95 % radius ``radius_m``."""
     lat, lon = at(east_m, north_m)
     return Sighting.create(
         t_ns=1_000_000_000, lat_deg=lat, lon_deg=lon, alt_m=ORIGIN[2], uncertainty_m=radius_m,
-        novel=species_id is None, species_id=species_id, scores={"detector": 0.9}, model_version=MODEL,
-        drone_id=drone_id, thumbnail_jpeg=small_jpeg(rng),
+        novel=species_id is None, species_id=species_id, scores={"detector": 0.9},
+        model_version=model_version, drone_id=drone_id, thumbnail_jpeg=small_jpeg(rng),
         burst_jpeg=[small_jpeg(rng, 32) for _ in range(burst)],
         first_seen_t_ns=1_000_000_000, last_seen_t_ns=1_000_000_000,
         embedding=embedding if embedding is not None else [], covariance_en_m2=covariance_en_m2,

@@ -1,5 +1,6 @@
 """The station's catalogue as the fleet's truth: revisions, changes with prototypes, reviewers teaching it,
-the shipped catalogue seeded once, and a version-1 station database migrated with its rows intact."""
+the shipped catalogue seeded once, a confirmed species reaching a drone over the link, and a version-1
+station database migrated with its rows intact."""
 
 from __future__ import annotations
 
@@ -12,9 +13,18 @@ import pytest
 from detection.runtime.catalogue import Catalogue
 from detection.runtime.checkpoints import default_catalogue_path
 from mission.link.catalogue_sync import CatalogueChange, CatalogueSource
+from mission.link.lossy_channel import run_link
+from mission.link.outbox import Outbox
+from mission.link.receiver import StationReceiver
+from mission.link.sender import DroneSender, SenderConfig
 from mission.station.database import open_database
 from mission.station.service import Station
 from mission.station.store import SCHEMA_VERSION, StationStore
+from tests.mission.link.catalogue_fixtures import MODEL as LINK_MODEL
+from tests.mission.link.catalogue_fixtures import onboard
+from tests.mission.link.catalogue_fixtures import unit as unit_vector
+from tests.mission.link.test_link import KEY as LINK_KEY
+from tests.mission.link.test_link import _channels
 from tests.mission.station._records import MODEL, send, sighting, unit, update
 from tests.mission.station.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
 
@@ -232,3 +242,34 @@ def test_a_version_1_database_is_migrated_with_its_rows_intact(station_db):  # n
     with StationStore(station_db) as store:  # opening again migrates nothing more
         assert store.conn.one("SELECT count(*) FROM schema_version")[0] == 1
         assert store.counts()["merged"] == 1
+
+
+def test_a_confirmed_species_reaches_a_drone_over_the_link(tmp_path):
+    """The station's store is the link's catalogue source: a reviewer's new species, with the individual's
+    embedding as its prototype, is in the drone's novelty check after the next contact (10 % loss)."""
+    rng = np.random.default_rng(14)
+    catalogue = onboard(rng)
+    embedding = np.asarray(unit_vector(rng), np.float32)
+    novel = sighting(rng, species_id=None, embedding=embedding.tolist(), model_version=LINK_MODEL)
+    with StationStore(tmp_path / "station.db") as store, Outbox(tmp_path / "outbox.db") as outbox:
+        outbox.put(novel)
+        sender = DroneSender(outbox, LINK_KEY, SenderConfig.radio(rate_bps=57600.0), catalogue=catalogue)
+        receiver = StationReceiver(store, LINK_KEY, mtu_bytes=255, catalogue=store)
+        up, down = _channels(
+            15, bandwidth_bps=57600.0, bits_per_byte=10, latency_s=0.1, jitter_s=0.1, loss=0.1
+        )
+        result = run_link(sender, receiver, up, down, until_s=60.0, stop_when=lambda now: sender.idle())
+        assert result.delivered_all and store.list_sightings("pending")[0]["sighting_id"] == novel.sighting_id
+        assert "new-x" not in catalogue.checker.species_ids
+        store.decide(
+            novel.sighting_id, "confirm_new", "ana", species_id="new-x", scientific_name="Genus novus"
+        )
+        start = result.sim_time_s
+        run_link(sender, receiver, up, down, until_s=start + 60.0, start_s=start,
+                 stop_when=lambda now: catalogue.revision == store.catalogue_revision())  # fmt: skip
+        assert catalogue.revision == store.catalogue_revision() == 1
+        index = catalogue.checker.species_ids.index("new-x")
+        assert catalogue.checker.prototypes[index] == pytest.approx(
+            embedding / np.linalg.norm(embedding), abs=1e-6
+        )
+        assert catalogue.checker.names["new-x"].scientific_name == "Genus novus"
