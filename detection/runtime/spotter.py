@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -103,6 +104,7 @@ class SpotterStats:
     sightings: int = 0
     updates: int = 0
     relabelled: int = 0  # updates sent because a catalogue change changed an individual's label
+    track_ms: list[float] = field(default_factory=list)  # per frame: everything but the detector (wall ms)
 
 
 @dataclass(slots=True)
@@ -111,6 +113,11 @@ class Fix:
 
     position_world_m: np.ndarray | None
     sigma_m: float
+
+
+def _short(value: float) -> float:
+    """``value`` to four significant digits: what the station needs of a score or a variance."""
+    return float(f"{float(value):.4g}")
 
 
 class Spotter:
@@ -272,6 +279,14 @@ class Spotter:
             self.stats.skipped_corrupt += 1
             logger.warning("skipping frame: %s", error)
             return relabelled
+        start = time.perf_counter()
+        records = self._track(frame, nav, detections, relabelled)
+        self.stats.track_ms.append((time.perf_counter() - start) * 1e3)
+        return records
+
+    def _track(self, frame, nav: NavState, detections: Detections, relabelled: list[Record]) -> list[Record]:
+        """Everything after the detector: rays, association, positions, photos, records."""
+        records = list(relabelled)
         keep = (detections.scores >= self.config.min_score) & (
             np.minimum(
                 detections.boxes_xyxy[:, 2] - detections.boxes_xyxy[:, 0],
@@ -295,7 +310,6 @@ class Spotter:
             for i in range(len(scores))
         ]  # fmt: skip
         seen, left = self.tracker.step(camera, views)
-        records = relabelled
         t_ns = int(frame.t_ns)
         for ind in seen:
             view = ind.views[-1]
@@ -403,11 +417,12 @@ class Spotter:
             "lon_deg": lon,
             "alt_m": alt,
             "uncertainty_m": min(radius_95_m(cov), 1e5),
-            "covariance_en_m2": [float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])],
+            "covariance_en_m2": [_short(cov[0, 0]), _short(cov[0, 1]), _short(cov[1, 1])],
             "species_id": match.species_id,
             "novel": match.novel,
-            "scores": scores,
-            "embedding": [round(float(x), 4) for x in ind.embedding],
+            "scores": {name: _short(value) for name, value in scores.items()},
+            # Three decimals move a cosine similarity by under 0.002 and halve the record on the radio.
+            "embedding": [round(float(x), 3) for x in ind.embedding],
         }
 
     def _worth_updating(self, ind: Individual, state: dict, t_ns: int, final: bool) -> bool:

@@ -3,8 +3,10 @@
 Each sighting (or update of one) is stored as link *parts* (0 metadata JSON, 1 thumbnail, 2.. burst) in one
 transaction, so a crash at any point leaves either the whole sighting or none of it. A part leaves the queue
 only when the station has acknowledged it durably (``mark_delivered``); a crash before that means it is sent
-again and the station deduplicates by sighting id. Order: novel sightings first, and within that metadata
-before the thumbnail before the burst, oldest first.
+again and the station deduplicates by sighting id. Order: every queued metadata, then every thumbnail,
+then every update, then the images of bursts and updates, so a new individual's first record overtakes
+the bursts and updates of those queued before it; within each tier novel sightings first, then oldest
+first.
 
 A full disk (or the configured size cap, ``PRAGMA max_page_count``) makes ``put`` raise
 :class:`OutboxFullError`; what the queue already holds is kept. A database written by a newer schema makes
@@ -27,8 +29,9 @@ log = logging.getLogger(__name__)
 SCHEMA_VERSION = 1
 DEFAULT_MAX_IMAGE_BYTES = 4 * 1024 * 1024
 # Part tiers: metadata before the thumbnail before the burst.
+# Tiers: a sighting's metadata (0), its thumbnail (1), an update (2), images of bursts and updates (3).
 _TIER = {0: 0, 1: 1}
-_UPDATE_TIERS = {0: 1, 1: 2}
+_UPDATE_TIERS = {0: 2, 1: 3}
 
 
 class OutboxError(LinkStoreError):
@@ -45,12 +48,17 @@ class SightingTooLargeError(OutboxError, ValueError):
 
 @dataclass(frozen=True)
 class PartRef:
-    """One queued part: which sighting, which part, its size (bytes) and whether the sighting is novel."""
+    """One queued part: which sighting, which part, its size (bytes) and whether the sighting is novel.
+
+    ``priority`` sorts parts in the order they should go (lower first): tier (metadata, thumbnail or
+    update, burst), novel first, oldest first.
+    """
 
     sighting_id: str
     part_index: int
     size: int
     novel: bool
+    priority: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
 class Outbox:
@@ -97,8 +105,9 @@ class Outbox:
                         state TEXT NOT NULL DEFAULT 'pending',
                         PRIMARY KEY (sighting_id, part_index)
                     );
-                    CREATE INDEX IF NOT EXISTS parts_order
-                        ON parts (state, novel DESC, tier, seq, part_index);
+                    DROP INDEX IF EXISTS parts_order;
+                    CREATE INDEX IF NOT EXISTS parts_priority
+                        ON parts (state, tier, novel DESC, seq, part_index);
                     """
                 )
             self.max_pages = max_pages
@@ -122,8 +131,8 @@ class Outbox:
     def put(self, sighting: Sighting | SightingUpdate) -> bool:
         """Queue a sighting or an update of one (all its parts, atomically), under its ``link_id``.
 
-        An update's JSON goes with the thumbnails (after every queued sighting's metadata) and its photo
-        with the bursts, so a new individual's first record overtakes the updates of older ones.
+        An update's JSON goes after every queued sighting's metadata and thumbnail, and its photo with the
+        bursts, so a new individual's first record overtakes the updates of older ones.
 
         Returns:
             True if queued, False if a record with this id was already queued (idempotent).
@@ -165,7 +174,7 @@ class Outbox:
                         "INSERT INTO parts (sighting_id, part_index, tier, novel, seq, data) "
                         "VALUES (?, ?, ?, ?, ?, ?)",
                         [
-                            (sighting.link_id, index, tiers.get(index, 2), novel, seq, data)
+                            (sighting.link_id, index, tiers.get(index, 3), novel, seq, data)
                             for index, data in enumerate(parts)
                         ],
                     )
@@ -183,11 +192,15 @@ class Outbox:
         exclude = exclude or set()
         with self._lock:
             rows = self._conn.execute(
-                "SELECT sighting_id, part_index, length(data), novel FROM parts WHERE state='pending' "
-                "ORDER BY novel DESC, tier, seq, part_index LIMIT ?",
+                "SELECT sighting_id, part_index, length(data), novel, tier, seq FROM parts "
+                "WHERE state='pending' ORDER BY tier, novel DESC, seq, part_index LIMIT ?",
                 (limit + len(exclude),),
             ).fetchall()
-        refs = [PartRef(r[0], r[1], r[2], bool(r[3])) for r in rows if (r[0], r[1]) not in exclude]
+        refs = [
+            PartRef(r[0], r[1], r[2], bool(r[3]), (r[4], -r[3], r[5], r[1]))
+            for r in rows
+            if (r[0], r[1]) not in exclude
+        ]
         return refs[:limit]
 
     def read_part(self, sighting_id: str, part_index: int) -> bytes:

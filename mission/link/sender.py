@@ -62,7 +62,11 @@ class SenderConfig(BaseModel):
     @classmethod
     def radio(cls, rate_bps: float = 57600.0, mtu_bytes: int = 255) -> SenderConfig:
         """Settings for a serial telemetry radio (8N1 framing: 10 bits on air per byte)."""
-        return cls(mtu_bytes=mtu_bytes, rate_bps=rate_bps * 0.8, window_chunks=24, min_rto_s=0.5)
+        # Few parts in hand and a quick reread: a new individual's first record waits behind little.
+        return cls(
+            mtu_bytes=mtu_bytes, rate_bps=rate_bps * 0.8, window_chunks=24, min_rto_s=0.5,
+            lookahead_parts=8, refill_interval_s=0.1,
+        )  # fmt: skip
 
 
 @dataclass
@@ -78,6 +82,7 @@ class _Chunk:
 class _Part:
     total: int
     chunks: dict[int, _Chunk] = field(default_factory=dict)
+    priority: tuple = ()
 
 
 class DroneSender:
@@ -152,10 +157,14 @@ class DroneSender:
                 data = self.outbox.read_part(ref.sighting_id, ref.part_index)
             except KeyError:
                 continue
-            part = _Part(total=len(data))
+            part = _Part(total=len(data), priority=ref.priority)
             for offset in range(0, len(data), self._chunk_size):
                 part.chunks[offset] = _Chunk(offset, data[offset : offset + self._chunk_size])
             self._parts[(ref.sighting_id, ref.part_index)] = part
+        if refs:
+            # Parts go in priority order, not in the order they were read: a new individual's metadata
+            # read after bursts already in hand goes before them.
+            self._parts = OrderedDict(sorted(self._parts.items(), key=lambda item: item[1].priority))
         if len(self._parts) < self.config.lookahead_parts:
             self._next_refill_s = now_s + self.config.refill_interval_s
 

@@ -97,7 +97,7 @@ class SightingsPipeline:
         self.every_n_frames = every_n_frames
         self.sightings: list[Sighting] = []  # first records queued, in order
         self.latest: dict[str, SightingMetadata] = {}  # each queued individual's state with its updates
-        self.confirmed_t_ns: dict[str, int] = {}  # mission time each individual's first record was queued
+        self.queued: list[tuple[int, Sighting | SightingUpdate]] = []  # (mission t_ns, record), in order
         self.stats = PipelineStats()
         self._now_t_ns = 0
 
@@ -138,13 +138,13 @@ class SightingsPipeline:
                 else:
                     self.stats.sightings_not_queued += 1
                 continue
+            self.queued.append((self._now_t_ns, record))
             if is_update:
                 self.latest[record.sighting_id] = apply_update(self.latest[record.sighting_id], record)
                 self.stats.updates_queued += 1
                 continue
             self.sightings.append(record)
             self.latest[record.sighting_id] = record.metadata
-            self.confirmed_t_ns[record.sighting_id] = self._now_t_ns
             self.stats.sightings_queued += 1
             kind = "possible new species" if record.novel else record.metadata.species_id
             logger.info("individual %s queued: %s", record.sighting_id, kind)

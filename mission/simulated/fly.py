@@ -30,7 +30,7 @@ The command's arguments are parsed in :mod:`mission.simulated.fly_cli`.
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +135,8 @@ class Flight:
         waypoint_status: per waypoint "reached", "unreachable" or "pending".
         polygon_xy_m: (M, 2) the mission area, world ENU metres.
         report_dir: where ``report.json`` and ``report.md`` were written.
+        records: what the drone queued for the station, with the mission time (ns) each was queued at:
+            each individual's first record and its updates (empty without the station).
     """
 
     summary: FlightSummary
@@ -144,6 +146,7 @@ class Flight:
     waypoint_status: list[str]
     polygon_xy_m: np.ndarray
     report_dir: Path
+    records: list = field(default_factory=list)
 
 
 def run(
@@ -296,7 +299,8 @@ def fly_mission(
             np.array([s.position_world_m for s in log.odometry]),
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
-    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir))
+    records = onboard.pipeline.queued if onboard else []
+    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir), records)
 
 
 def _frame_hooks(detector: DetectorHook, frame_hook: DetectorHook | None) -> DetectorHook:
@@ -374,9 +378,22 @@ class _Onboard:
                 "wall_ms_per_frame": 1e3 * stats.wall_s / frames,
                 "cpu_ms_per_frame": 1e3 * stats.cpu_s / frames,
                 "every_n_frames": self.pipeline.every_n_frames,
+                **_tracking_figures(self.pipeline.spotter),
             },
             link=delivery.link_stats,
         )
 
     def close(self) -> None:
         self.station.close()
+
+
+def _tracking_figures(spotter) -> dict:
+    """The report's figures of the tracking: its cost per frame (wall ms, detector excluded) and what the
+    tracker confirmed, refused and re-identified."""
+    track_ms = spotter.stats.track_ms
+    return {
+        "track_ms_median": float(np.median(track_ms)) if track_ms else None,
+        "track_ms_p90": float(np.percentile(track_ms, 90)) if track_ms else None,
+        "updates_relabelled": spotter.stats.relabelled,
+        "tracker": asdict(spotter.tracker.stats),
+    }

@@ -22,7 +22,7 @@ from tests.mission.link.fixtures import make_sighting, small_jpeg
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def test_priority_novel_first_then_metadata_before_images(tmp_path):
+def test_priority_metadata_then_thumbnails_then_bursts_novel_first_in_each(tmp_path):
     rng = np.random.default_rng(0)
     known = [make_sighting(rng, i, novel=False, burst=2) for i in range(3)]
     novel = [make_sighting(rng, 10 + i, novel=True, burst=2) for i in range(2)]
@@ -32,14 +32,13 @@ def test_priority_novel_first_then_metadata_before_images(tmp_path):
         order = [(r.sighting_id, r.part_index) for r in outbox.pending(limit=100)]
     assert len(order) == 5 * 4
     novel_ids = {s.sighting_id for s in novel}
-    # All novel parts come before any known part.
-    kinds = [sid in novel_ids for sid, _ in order]
-    assert kinds == sorted(kinds, reverse=True)
-    for group in (order[:8], order[8:]):
-        tiers = [min(part, 2) for _, part in group]
-        assert tiers == sorted(tiers), "metadata, then thumbnails, then burst within a priority class"
+    tiers = [min(part, 2) for _, part in order]
+    assert tiers == sorted(tiers), "every metadata, then every thumbnail, then the bursts"
+    for tier in (0, 1, 2):
+        kinds = [sid in novel_ids for (sid, part), t in zip(order, tiers, strict=True) if t == tier]
+        assert kinds == sorted(kinds, reverse=True), "novel first within a tier"
     # Oldest first within a tier.
-    assert [sid for sid, part in order if part == 0][:2] == [novel[0].sighting_id, novel[1].sighting_id]
+    assert [sid for sid, part in order if part == 0] == [s.sighting_id for s in novel + known]
 
 
 def test_put_is_idempotent_and_persistent(tmp_path):

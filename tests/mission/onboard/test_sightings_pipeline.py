@@ -33,7 +33,8 @@ def test_one_individual_per_organism_its_updates_and_every_nth_frame(tmp_path):
     assert outbox.sighting_count() == 2 + pipeline.stats.updates_queued  # the outbox counts every record
     duck = individuals[0]
     assert duck.revision >= 1  # its latest state has its updates applied
-    assert duck.observations == 60 and pipeline.confirmed_t_ns[duck.sighting_id] < 30 * 100_000_000
+    queued_t_ns = {r.link_id: t for t, r in pipeline.queued}
+    assert duck.observations == 60 and queued_t_ns[duck.sighting_id] < 30 * 100_000_000
     assert pipeline.stats.frames_seen == pipeline.stats.frames_detected == 72
     outbox.close()
 
