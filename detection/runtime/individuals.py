@@ -62,6 +62,8 @@ class TrackerConfig(BaseModel):
         reattach_max_gate_px, reattach_max_radius_m: an individual out of view is looked for again only
             within this gate, and only when placed within this radius.
         max_individuals: individuals kept for re-identification.
+        refit_all_below_views, refit_every_n_views: a track is re-triangulated on every view while it has
+            fewer views than this, then on every n-th (a final refit happens when it leaves the view).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -83,6 +85,8 @@ class TrackerConfig(BaseModel):
     reattach_max_gate_px: float = Field(60.0, gt=0.0)
     reattach_max_radius_m: float = Field(3.0, gt=0.0)
     max_individuals: int = Field(2000, ge=1)
+    refit_all_below_views: int = Field(20, ge=0)
+    refit_every_n_views: int = Field(4, ge=1)
 
 
 @dataclass(slots=True)
@@ -326,7 +330,9 @@ class IndividualTracker:
             self.individuals.append(ind)
             seen.append(ind)
         for ind in seen:
-            ind.refit(c.correlation_time_s, c.independent_depths)
+            # A placed individual with many views moves little per view: refit it on every few views only.
+            if ind.hits <= c.refit_all_below_views or ind.hits % c.refit_every_n_views == 0:
+                ind.refit(c.correlation_time_s, c.independent_depths)
         left = []
         seen_ids = {id(ind) for ind in seen}
         for ind in list(self.individuals):
@@ -335,6 +341,7 @@ class IndividualTracker:
             ind.missed += 1
             if ind.missed == c.max_missed_frames + 1:
                 left.append(ind)
+                ind.refit(c.correlation_time_s, c.independent_depths)  # with every view, for its last record
                 if not ind.confirmed:
                     self.individuals.remove(ind)
                     if ind.hits >= c.min_hits and ind.estimate is None:

@@ -68,6 +68,9 @@ class SpotterConfig(BaseModel):
         pixel_sigma_px: bearing noise of a specimen's centre (px), plus 5 % of its box (half a box when the
             box is cut by the image edge).
         disparity_sigma_px: smallest disparity 1-sigma (px); max_disparity_px: the strip's search range.
+        depth_every_n_frames: stereo depth is matched on every n-th frame only: a track's depths are worth
+            one independent depth together (:class:`~detection.runtime.individuals.TrackerConfig`), so a
+            few per track do, and the strip matching is a third of the tracking's cost.
         heading_sigma_rad: heading error of the pose estimate, shared by the views of an individual.
         update_interval_s, update_move_fraction: an update goes at most this often while the individual
             is in view, and only when it moved by this fraction of its last sent 95 % radius (or the radius
@@ -87,6 +90,7 @@ class SpotterConfig(BaseModel):
     disparity_sigma_px: float = Field(0.25, gt=0.0)
     max_disparity_px: int = Field(64, ge=16)
     heading_sigma_rad: float = Field(0.01, ge=0.0)
+    depth_every_n_frames: int = Field(4, ge=1)
     update_interval_s: float = Field(2.0, ge=0.0)
     update_move_fraction: float = Field(0.25, gt=0.0)
     drone_id: str = "drone"
@@ -104,7 +108,7 @@ class SpotterStats:
     sightings: int = 0
     updates: int = 0
     relabelled: int = 0  # updates sent because a catalogue change changed an individual's label
-    track_ms: list[float] = field(default_factory=list)  # per frame: everything but the detector (wall ms)
+    track_ms: list[float] = field(default_factory=list, repr=False)  # per frame: everything but the detector (wall ms)
 
 
 @dataclass(slots=True)
@@ -212,7 +216,9 @@ class Spotter:
         )
         return depth, depth**2 / (camera.fx_px * self.rig.baseline_m) * sigma_d
 
-    def _ray(self, frame, nav: NavState, camera: CameraView, box_xyxy: np.ndarray) -> RayObservation:
+    def _ray(
+        self, frame, nav: NavState, camera: CameraView, box_xyxy: np.ndarray, with_depth: bool = True
+    ) -> RayObservation:
         """The world ray through the specimen's pixels in a box, with its stereo depth prior."""
         mask, corner = specimen_mask(frame.image_left, box_xyxy)
         u, v = specimen_centre_px(mask, corner)
@@ -224,7 +230,7 @@ class Spotter:
         sigma_px = self.config.pixel_sigma_px + (
             0.5 * size_px if touches_edge(box_xyxy, camera.width_px, camera.height_px) else 0.05 * size_px
         )
-        depth = self._depth(frame, camera, box_xyxy, mask)
+        depth = self._depth(frame, camera, box_xyxy, mask) if with_depth else None
         return RayObservation(
             camera.T_world_cam[:3, 3].copy(),
             bearing,
@@ -302,10 +308,11 @@ class Spotter:
         if not pose_ok:
             self.stats.frames_pose_lost += 1
         camera = self._camera(frame, nav)
+        with_depth = self.stats.frames % self.config.depth_every_n_frames == 0
         views = [
             View(
                 int(frame.t_ns), boxes[i], float(scores[i]), embeddings[i], logits[i],
-                self._ray(frame, nav, camera, boxes[i]) if pose_ok else None,
+                self._ray(frame, nav, camera, boxes[i], with_depth) if pose_ok else None,
             )
             for i in range(len(scores))
         ]  # fmt: skip
@@ -384,6 +391,8 @@ class Spotter:
         """The first record of a newly confirmed individual, or an update when enough has changed."""
         if ind.estimate is None:
             return []
+        if ind.sent_revision >= 0 and not final and not self._update_due(ind, t_ns):
+            return []
         state = self._state(ind)
         if ind.sent_revision < 0:
             record = self._sighting(ind, state)
@@ -425,6 +434,10 @@ class Spotter:
             "embedding": [round(float(x), 3) for x in ind.embedding],
         }
 
+    def _update_due(self, ind: Individual, t_ns: int) -> bool:
+        """True once ``update_interval_s`` has passed since the individual's last record."""
+        return ind.dirty and (t_ns - ind.sent["t_ns"]) * 1e-9 >= self.config.update_interval_s
+
     def _worth_updating(self, ind: Individual, state: dict, t_ns: int, final: bool) -> bool:
         sent = ind.sent
         moved = float(np.linalg.norm((state["position_world_m"] - sent["position_world_m"])[:2]))
@@ -436,7 +449,7 @@ class Spotter:
             or (ind.photos and ind.photos[0].quality > 1.25 * sent["photo_quality"])
         )
         # When it leaves the view, any change goes (the last-seen time and the view count are news too).
-        return final or (bool(changed) and (t_ns - sent["t_ns"]) * 1e-9 >= self.config.update_interval_s)
+        return final or (bool(changed) and self._update_due(ind, t_ns))
 
     def _sighting(self, ind: Individual, state: dict) -> Sighting | None:
         best = ind.photos[0] if ind.photos else None

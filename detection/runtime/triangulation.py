@@ -181,7 +181,7 @@ def triangulate(
 def _radius_table() -> tuple[np.ndarray, np.ndarray]:
     """95 % circle radius over the major-axis sigma, tabulated against the minor/major sigma ratio."""
     rng = np.random.default_rng(0)
-    samples = rng.standard_normal((200_000, 2))
+    samples = rng.standard_normal((40_000, 2))  # the quantiles to about 0.5 %
     ratios = np.linspace(0.0, 1.0, 41)
     radii = np.array([np.quantile(np.hypot(samples[:, 0], ratio * samples[:, 1]), 0.95) for ratio in ratios])
     return ratios, radii
