@@ -108,7 +108,8 @@ class SpotterStats:
     sightings: int = 0
     updates: int = 0
     relabelled: int = 0  # updates sent because a catalogue change changed an individual's label
-    track_ms: list[float] = field(default_factory=list, repr=False)  # per frame: everything but the detector (wall ms)
+    # Per frame: everything but the detector (wall ms).
+    track_ms: list[float] = field(default_factory=list, repr=False)
 
 
 @dataclass(slots=True)
