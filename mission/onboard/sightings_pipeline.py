@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import torch
 
 from detection.runtime.catalogue import Catalogue, SpeciesEntry
+from detection.runtime.catalogue_updates import OnboardCatalogue
 from detection.runtime.checkpoints import default_catalogue_path
 from detection.runtime.detector import SpeciesDetector
-from detection.runtime.novelty import NoveltyChecker
 from detection.runtime.sighting import Sighting, SightingMetadata, SightingUpdate, apply_update
 from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.calibration import StereoRig
@@ -42,6 +42,9 @@ def load_spotter(
 ) -> tuple[Spotter, list[SpeciesEntry]]:
     """The Spotter with the shipped detector and catalogue (or the given files).
 
+    The Spotter's catalogue is an :class:`OnboardCatalogue` (``spotter.catalogue``): hand it to the drone
+    link, and the species the station confirms reach the Spotter during the flight.
+
     ``torch_threads`` sets torch's (process-wide) intra-op thread count; None leaves it. One thread: in the
     flying process torch's second thread competes with the simulator's renderer and the estimator, and on a
     2-core machine that made each detector call 30 times slower (490 ms instead of 16 ms per 320 x 240
@@ -58,11 +61,12 @@ def load_spotter(
         torch.set_num_threads(torch_threads)
     detector = SpeciesDetector.load(weights)
     with Catalogue.open(catalogue_path or default_catalogue_path(), create=False) as catalogue:
-        checker = NoveltyChecker.from_catalogue(catalogue, detector.version)
-        entries = [e for e in catalogue.list_species() if e.species_id in set(checker.species_ids)]
-    if not checker.species_ids:
+        onboard = OnboardCatalogue.from_catalogue(catalogue, detector.version)
+        species_ids = set(onboard.checker.species_ids)
+        entries = [e for e in catalogue.list_species() if e.species_id in species_ids]
+    if not species_ids:
         raise ValueError(f"the catalogue has no embeddings for detector {detector.version}: rebuild it")
-    return Spotter(detector, checker, rig, home, config), entries
+    return Spotter(detector, onboard, rig, home, config), entries
 
 
 @dataclass

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from detection.runtime.catalogue import SpeciesEntry
+from detection.runtime.catalogue_updates import OnboardCatalogue
 from mission.link.drone_link import DroneLink
 from mission.link.outbox import Outbox
 from mission.link.packet import new_key
@@ -69,10 +70,19 @@ class EmbeddedStation:
         directory: the report directory (databases and the login file go there; earlier ones are removed).
         http: review page address ``HOST:PORT`` (port 0: a free one).
         catalogue: the species the drone's catalogue knows, offered to reviewers for assignment.
+        onboard_catalogue: the drone's catalogue (the Spotter's), kept in step with the station's over the
+            link; the station is asked for it before the flight (``sync_timeout_s``, wall) and its changes
+            reach the drone at every contact. None: the drone's catalogue is not updated.
+        sync_timeout_s: how long the drone waits for the station's catalogue before the flight.
     """
 
     def __init__(
-        self, directory: str | Path, http: str = "127.0.0.1:0", catalogue: list[SpeciesEntry] = ()
+        self,
+        directory: str | Path,
+        http: str = "127.0.0.1:0",
+        catalogue: list[SpeciesEntry] = (),
+        onboard_catalogue: OnboardCatalogue | None = None,
+        sync_timeout_s: float = 10.0,
     ) -> None:
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -91,7 +101,12 @@ class EmbeddedStation:
                 self.station.store.add_species(
                     entry.species_id, entry.scientific_name, entry.common_name, source="drone catalogue"
                 )
-            self.drone = DroneLink(self.directory / "outbox.db", key, self.station.link_address)
+            self.drone = DroneLink(
+                self.directory / "outbox.db", key, self.station.link_address, catalogue=onboard_catalogue
+            )
+            self.catalogue_in_step = onboard_catalogue is not None and self.drone.sync_catalogue(
+                sync_timeout_s
+            )
         except BaseException:
             self._shutdown(5.0)
             raise

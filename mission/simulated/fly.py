@@ -342,7 +342,7 @@ class _Onboard:
     def __init__(self, report_dir, rig, home, station_http: str, every_n: int) -> None:
         self.home, self.rig = home, rig
         spotter, self.catalogue = load_spotter(rig, home)
-        self.station = EmbeddedStation(report_dir, station_http, self.catalogue)
+        self.station = EmbeddedStation(report_dir, station_http, self.catalogue, spotter.catalogue)
         try:
             self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n)
         except BaseException:

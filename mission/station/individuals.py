@@ -13,9 +13,10 @@ Rules:
   embedding, last seen, observations, ``revision``); an older or repeated update changes nothing, an update
   that arrives before its sighting is applied when the sighting arrives. Updates never touch a reviewer's
   decision (status, scientific name): their label is the drone's guess.
-- A new individual is merged into a *pending* one of another drone (whose group holds nothing of the new
-  one's drone) when it lies within the gate of :func:`~mission.station.fusion.gate_m`, has the same label
-  (same species, or both novel) and, where both have embeddings under one ``model_version``, a cosine
+- A new individual is merged into one of another drone (whose group holds nothing of the new one's drone)
+  when it lies within the gate of :func:`~mission.station.fusion.gate_m`, has the same label (same
+  species, or both novel; for an individual a reviewer confirmed or assigned, the species the reviewer
+  gave it) and, where both have embeddings under one ``model_version``, a cosine
   similarity of at least 0.7. The nearest such (by distance over gate, then id) survives; the new row
   gets ``status='merged'`` and ``merged_into``. The survivor's shown position is the inverse-covariance
   fusion of its own latest state and every member's, recomputed whenever one of them changes.
@@ -163,12 +164,19 @@ def fuse_group(db: Database, survivor_id: str) -> None:
     )  # fmt: skip
 
 
+MERGEABLE = "('pending', 'confirmed_new', 'assigned')"  # statuses an individual may be merged into
+
+
 def _label_clause(novel: bool, species_id: str | None) -> tuple[str, tuple]:
     return ("novel=1", ()) if novel else ("novel=0 AND species_id=?", (species_id,))
 
 
 def merge_new(db: Database, sighting_id: str) -> str | None:
-    """Merge a just-stored individual into a pending one of another drone, if one matches; the survivor."""
+    """Merge a just-stored individual into one of another drone, if one matches; the survivor.
+
+    The other may be pending with the same label, or reviewed (confirmed new or assigned) as the species
+    the new one carries.
+    """
     new = db.dicts(
         "SELECT sighting_id, drone_id, lat_deg, lon_deg, uncertainty_m, species_id, novel, model_version, "
         "embedding FROM sightings WHERE sighting_id=? AND status='pending' AND merged_into IS NULL",
@@ -178,7 +186,7 @@ def merge_new(db: Database, sighting_id: str) -> str | None:
         return None
     new = new[0]
     widest = db.one(
-        "SELECT max(uncertainty_m) FROM sightings WHERE status='pending' AND merged_into IS NULL "
+        f"SELECT max(uncertainty_m) FROM sightings WHERE status IN {MERGEABLE} AND merged_into IS NULL "
         "AND drone_id<>?",
         (new["drone_id"],),
     )[0]
@@ -187,12 +195,18 @@ def merge_new(db: Database, sighting_id: str) -> str | None:
     # Prefilter on latitude: the gate is at most max(2 m, r_new + r_widest).
     reach_deg = max(fusion.GATE_MIN_M, new["uncertainty_m"] + widest) / METRES_PER_DEG_LAT
     label, label_args = _label_clause(bool(new["novel"]), new["species_id"])
+    # A pending candidate must carry the same label; a reviewed one the species the reviewer gave it (so
+    # a drone that learnt a confirmed species reports its individual into the confirmed one).
     candidates = db.dicts(
-        "SELECT sighting_id, lat_deg, lon_deg, uncertainty_m FROM sightings WHERE status='pending' "
-        f"AND merged_into IS NULL AND drone_id<>? AND sighting_id<>? AND {label} "
-        "AND lat_deg BETWEEN ? AND ? ORDER BY sighting_id",
-        (new["drone_id"], sighting_id, *label_args, new["lat_deg"] - reach_deg, new["lat_deg"] + reach_deg),
-    )
+        "SELECT sighting_id, lat_deg, lon_deg, uncertainty_m FROM sightings WHERE merged_into IS NULL "
+        f"AND drone_id<>? AND sighting_id<>? AND ((status='pending' AND {label}) OR (status IN "
+        "('confirmed_new', 'assigned') AND decided_species_id=?)) AND lat_deg BETWEEN ? AND ? "
+        "ORDER BY sighting_id",
+        (
+            new["drone_id"], sighting_id, *label_args, None if new["novel"] else new["species_id"],
+            new["lat_deg"] - reach_deg, new["lat_deg"] + reach_deg,
+        ),
+    )  # fmt: skip
     new_embedding = embedding_list(new["embedding"])
     best: tuple[float, str] | None = None
     for candidate in candidates:

@@ -93,13 +93,14 @@ def test_sightings_of_specimens_beside_the_path_reach_the_station(tmp_path):
     for row in stored.values():
         assert len(row["images"]) == len(row["metadata"]["image_sha256"])
 
-    # Each specimen has exactly one sighting with its species, within GEOREF_TOLERANCE_M of the truth.
+    # Each specimen is one individual with its species, within GEOREF_TOLERANCE_M of the truth (the
+    # station's row holds the individual's latest state: its first record with the updates applied).
     plane = LocalTangentPlane(home.lat_deg, home.lon_deg, home.alt_m)
     for species, xy in truth:
         errors = [
-            float(np.linalg.norm(plane.to_enu(m["lat_deg"], m["lon_deg"], m["alt_m"])[:2] - xy))
-            for m in (row["metadata"] for row in stored.values())
-            if not m["novel"] and m["species_id"] == species
+            float(np.linalg.norm(plane.to_enu(row["lat_deg"], row["lon_deg"], row["alt_m"])[:2] - xy))
+            for row in stored.values()
+            if not row["novel"] and row["species_id"] == species
         ]
         near = [e for e in errors if e < GEOREF_TOLERANCE_M]
         assert len(near) == 1, f"{species} at {xy}: sightings of it at {sorted(errors)} m"
