@@ -3,8 +3,9 @@
 Each direction is a :class:`SimChannel`: packets queue for the radio (``bandwidth_bps`` serialisation, a
 bounded queue with tail drop), then arrive after ``latency_s`` plus a random extra delay up to ``jitter_s``
 (which reorders them), unless lost (``loss``), sent during an outage, or corrupted (``corrupt``: one byte
-flipped, which the receiver must reject). :func:`run_link` drives a DroneSender and a StationReceiver as a
-discrete-event simulation, so minutes of link time take seconds.
+flipped, which the receiver must reject). :func:`run_link` drives a DroneSender and a StationReceiver
+(:func:`run_fleet` several drones and one receiver) as a discrete-event simulation, so minutes of link time
+take seconds.
 """
 
 from __future__ import annotations
@@ -134,30 +135,49 @@ def run_link(
 
     The station commits and acknowledges at most every ``station_tick_s`` (its group-commit interval).
     """
+    return run_fleet([(sender, uplink, downlink)], receiver, until_s, start_s, stop_when, station_tick_s)
+
+
+def run_fleet(
+    drones: list[tuple[DroneSender, SimChannel, SimChannel]],
+    receiver: StationReceiver,
+    until_s: float,
+    start_s: float = 0.0,
+    stop_when: Callable[[float], bool] | None = None,
+    station_tick_s: float = 0.02,
+) -> LinkRunResult:
+    """Run several drones (each a sender with its uplink and downlink) into one station receiver, until every
+    outbox is empty, ``stop_when(now)`` or ``until_s``; the station's packets go back to the drone they are
+    addressed to. The result's channel stats are the first drone's."""
     now = start_s
     next_station_s = start_s
     steps = 0
-    addr = ("drone", 0)
+    addresses = [("drone", k) for k in range(len(drones))]
+    by_address = dict(zip(addresses, drones, strict=True))
     while now <= until_s:
         steps += 1
-        for data in uplink.pop_due(now):
-            receiver.receive(data, addr, now)
+        for address, (_, uplink, _) in by_address.items():
+            for data in uplink.pop_due(now):
+                receiver.receive(data, address, now)
         if now >= next_station_s:
-            for data, _ in receiver.poll(now):
-                downlink.send(data, now)
+            for data, address in receiver.poll(now):
+                by_address[address][2].send(data, now)
             next_station_s = now + station_tick_s
-        for data in downlink.pop_due(now):
-            sender.receive(data, now)
-        for data in sender.poll(now):
-            uplink.send(data, now)
-        done = stop_when(now) if stop_when else sender.idle()
+        for sender, uplink, downlink in drones:
+            for data in downlink.pop_due(now):
+                sender.receive(data, now)
+            for data in sender.poll(now):
+                uplink.send(data, now)
+        done = stop_when(now) if stop_when else all(sender.idle() for sender, _, _ in drones)
         if done:
-            return LinkRunResult(now - start_s, True, uplink.stats, downlink.stats, steps)
-        candidates = [sender.next_wakeup_s(now), next_station_s]
-        for channel in (uplink, downlink):
-            arrival = channel.next_arrival_s()
-            if arrival is not None:
-                candidates.append(arrival)
+            return LinkRunResult(now - start_s, True, drones[0][1].stats, drones[0][2].stats, steps)
+        candidates = [next_station_s]
+        for sender, uplink, downlink in drones:
+            candidates.append(sender.next_wakeup_s(now))
+            for channel in (uplink, downlink):
+                arrival = channel.next_arrival_s()
+                if arrival is not None:
+                    candidates.append(arrival)
         # Advance to the next event (at least a microsecond, so timers that are due now cannot spin).
         now = max(now + 1e-6, min(candidates))
-    return LinkRunResult(now - start_s, False, uplink.stats, downlink.stats, steps)
+    return LinkRunResult(now - start_s, False, drones[0][1].stats, drones[0][2].stats, steps)
