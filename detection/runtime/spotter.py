@@ -72,6 +72,10 @@ class SpotterConfig(BaseModel):
             one independent depth together (:class:`~detection.runtime.individuals.TrackerConfig`), so a
             few per track do, and the strip matching is a third of the tracking's cost.
         heading_sigma_rad: heading error of the pose estimate, shared by the views of an individual.
+        body_sigma_fraction: 1-sigma of where on a specimen its pixels' centre lies, as a fraction of its
+            size (shared by its views too).
+        body_sigma_fraction: 1-sigma of where on a specimen its pixels' centre lies, as a fraction of its
+            size (shared by its views too).
         update_interval_s, update_move_fraction: an update goes at most this often while the individual
             is in view, and only when it moved by this fraction of its last sent 95 % radius (or the radius
             shrank by 30 %, the label changed, or a photo 25 % better came).
@@ -90,6 +94,8 @@ class SpotterConfig(BaseModel):
     disparity_sigma_px: float = Field(0.25, gt=0.0)
     max_disparity_px: int = Field(64, ge=16)
     heading_sigma_rad: float = Field(0.01, ge=0.0)
+    body_sigma_fraction: float = Field(0.2, ge=0.0)
+    body_sigma_fraction: float = Field(0.2, ge=0.0)
     depth_every_n_frames: int = Field(4, ge=1)
     update_interval_s: float = Field(2.0, ge=0.0)
     update_move_fraction: float = Field(0.25, gt=0.0)
@@ -260,17 +266,28 @@ class Spotter:
             return max(0.0, float(np.trace(nav.covariance[:2, :2])))
         return 0.0
 
-    def _shared_covariance(self, nav: NavState, ind: Individual) -> np.ndarray:
-        """The error all views of an individual share: the pose's position and heading errors (m^2)."""
+    def _shared_covariance(self, nav: NavState, camera: CameraView, ind: Individual) -> np.ndarray:
+        """The error all views of an individual share (m^2): the pose's position and heading errors, and
+        where on the specimen's body its pixels' centre lies (the side facing the camera, what the colour
+        mask keeps of it), a fraction ``body_sigma_fraction`` of its size."""
         covariance = np.zeros((3, 3))
         if nav.covariance is not None and np.all(np.isfinite(nav.covariance[:3, :3])):
             covariance += nav.covariance[:3, :3]
-        if ind.estimate is not None:
-            offset = ind.estimate.position_world_m - nav.T_world_body[:3, 3]
-            across = np.array(
-                [-offset[1], offset[0], 0.0]
-            )  # a heading error moves it across the line of sight
-            covariance += np.outer(across, across) * self.config.heading_sigma_rad**2
+        if ind.estimate is None:
+            return covariance
+        offset = ind.estimate.position_world_m - nav.T_world_body[:3, 3]
+        # A heading error moves the individual across the line of sight.
+        across = np.array([-offset[1], offset[0], 0.0])
+        covariance += np.outer(across, across) * self.config.heading_sigma_rad**2
+        sizes_m = [
+            max(v.box_xyxy[2] - v.box_xyxy[0], v.box_xyxy[3] - v.box_xyxy[1])
+            / camera.fx_px
+            * float(np.linalg.norm(ind.estimate.position_world_m - v.ray.centre_world_m))
+            for v in ind.views[-10:]
+            if v.ray is not None
+        ]
+        if sizes_m:
+            covariance += np.eye(3) * (self.config.body_sigma_fraction * float(np.median(sizes_m))) ** 2
         return covariance
 
     # --------------------------------------------------------------------------------------------- stream
@@ -324,7 +341,7 @@ class Spotter:
             photo = crop_photo(frame.image_left, view.box_xyxy, view.score, view.t_ns)
             if photo is not None and (self.config.burst_size or not ind.photos):
                 ind.add_photo(photo, self.config.burst_size)
-            ind.shared_covariance_m2 = self._shared_covariance(nav, ind)
+            ind.shared_covariance_m2 = self._shared_covariance(nav, camera, ind)
             if self.tracker.ready(ind):
                 ind = self.tracker.confirm(ind)
             if ind.confirmed:
