@@ -97,7 +97,7 @@ class SpotterConfig(BaseModel):
     body_sigma_fraction: float = Field(0.2, ge=0.0)
     body_sigma_fraction: float = Field(0.2, ge=0.0)
     depth_every_n_frames: int = Field(4, ge=1)
-    update_interval_s: float = Field(2.0, ge=0.0)
+    update_interval_s: float = Field(5.0, ge=0.0)
     update_move_fraction: float = Field(0.25, gt=0.0)
     drone_id: str = "drone"
 

@@ -46,6 +46,9 @@ class SenderConfig(BaseModel):
     max_rto_s: float = Field(default=8.0, gt=0)
     hello_interval_s: float = Field(default=1.0, gt=0)
     outage_after_s: float = Field(default=3.0, gt=0, description="silence after which only probes are sent")
+    fast_retransmit_after: int | None = Field(
+        default=None, ge=1, description="resend a chunk once one sent this many sends later is acknowledged"
+    )
     refill_interval_s: float = Field(
         default=0.5, gt=0, description="how often an idle sender rereads the outbox"
     )
@@ -65,7 +68,7 @@ class SenderConfig(BaseModel):
         # Few parts in hand and a quick reread: a new individual's first record waits behind little.
         return cls(
             mtu_bytes=mtu_bytes, rate_bps=rate_bps * 0.8, window_chunks=24, min_rto_s=0.5,
-            lookahead_parts=8, refill_interval_s=0.1,
+            lookahead_parts=8, refill_interval_s=0.1, fast_retransmit_after=3,
         )  # fmt: skip
 
 
@@ -76,6 +79,7 @@ class _Chunk:
     sent_at: float | None = None
     retries: int = 0
     acked: bool = False
+    sent_order: int = -1  # which send this was, counting every chunk sent
 
 
 @dataclass
@@ -118,6 +122,8 @@ class DroneSender:
         self._srtt: float | None = None
         self._rttvar = 0.0
         self._rto = self.config.initial_rto_s
+        self._sends = 0  # chunks sent so far (their ``sent_order``)
+        self._latest_acked_order = -1  # the latest-sent chunk the station has acknowledged
         self._next_send_s = 0.0
         self._next_hello_s = 0.0
         self._next_refill_s = 0.0
@@ -168,6 +174,13 @@ class DroneSender:
         if len(self._parts) < self.config.lookahead_parts:
             self._next_refill_s = now_s + self.config.refill_interval_s
 
+    def _overtaken(self, chunk: _Chunk) -> bool:
+        """True when the station acknowledged a chunk sent ``fast_retransmit_after`` sends after this one:
+        this one is lost (on a link that reorders less than that), resend it without waiting for its
+        timeout (fast retransmit, as TCP's SACK-based recovery)."""
+        after = self.config.fast_retransmit_after
+        return after is not None and self._latest_acked_order >= chunk.sent_order + after
+
     def _rto_for(self, chunk: _Chunk) -> float:
         return min(self.config.max_rto_s, self._rto * (2**chunk.retries))
 
@@ -210,7 +223,7 @@ class DroneSender:
                     if in_flight >= self.config.window_chunks or (outage and in_flight):
                         continue
                     in_flight += 1
-                elif now_s < chunk.sent_at + self._rto_for(chunk):
+                elif now_s < chunk.sent_at + self._rto_for(chunk) and not self._overtaken(chunk):
                     continue
                 else:
                     if outage:
@@ -222,6 +235,8 @@ class DroneSender:
                     self.stats["retransmitted"] += 1
                 out.append(self._encode_chunk(key, part, chunk))
                 chunk.sent_at = now_s
+                chunk.sent_order = self._sends
+                self._sends += 1
                 if self.config.rate_bps is not None:
                     start = max(now_s, self._next_send_s)
                     self._next_send_s = start + len(out[-1]) * 8 / self.config.rate_bps
@@ -251,7 +266,7 @@ class DroneSender:
                     if in_flight < self.config.window_chunks and not (outage and in_flight):
                         wake = min(wake, max(now_s, self._next_send_s))
                 else:
-                    due = chunk.sent_at + self._rto_for(chunk)
+                    due = chunk.sent_at if self._overtaken(chunk) else chunk.sent_at + self._rto_for(chunk)
                     if outage:
                         due = max(due, self._next_probe_s)
                     wake = min(wake, max(due, self._next_send_s))
@@ -321,6 +336,7 @@ class DroneSender:
             if chunk is None or chunk.acked:
                 continue
             chunk.acked = True
+            self._latest_acked_order = max(self._latest_acked_order, chunk.sent_order)
             if chunk.retries == 0 and chunk.sent_at is not None:
                 self._rtt_sample(now_s - chunk.sent_at)
         try:
