@@ -19,9 +19,9 @@ import json
 import math
 import uuid
 from datetime import UTC, datetime
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from mapping.errors import DetectionError
 
@@ -102,6 +102,16 @@ def check_image_digests(sha256: list[str], sizes: list[int]) -> None:
         raise ValueError("image_sizes must be positive")
 
 
+# Fields a sighting and its updates share, validated the same way.
+Scores = Annotated[dict[str, float], Field(max_length=32), AfterValidator(finite_scores)]
+Embedding = Annotated[
+    list[float], Field(max_length=MAX_EMBEDDING_DIM), AfterValidator(lambda v: finite_floats(v, "embedding"))
+]
+CovarianceEN = Annotated[
+    list[float] | None, Field(min_length=3, max_length=3), AfterValidator(valid_covariance)
+]
+
+
 class SightingMetadata(BaseModel):
     """Everything about a sighting but the image bytes; the JSON of link part 0.
 
@@ -143,14 +153,14 @@ class SightingMetadata(BaseModel):
     uncertainty_m: float = Field(ge=0.0, le=1.0e5)
     species_id: str | None = Field(default=None, max_length=128)
     novel: bool
-    scores: dict[str, float] = Field(default_factory=dict, max_length=32)
+    scores: Scores = Field(default_factory=dict)
     model_version: str = Field(max_length=128)
     image_sha256: list[str] = Field(min_length=1, max_length=1 + MAX_BURST_IMAGES)
     image_sizes: list[int] = Field(min_length=1, max_length=1 + MAX_BURST_IMAGES)
     first_seen_t_ns: int | None = Field(default=None, ge=0)
     last_seen_t_ns: int | None = Field(default=None, ge=0)
-    covariance_en_m2: list[float] | None = Field(default=None, min_length=3, max_length=3)
-    embedding: list[float] = Field(default_factory=list, max_length=MAX_EMBEDDING_DIM)
+    covariance_en_m2: CovarianceEN = None
+    embedding: Embedding = Field(default_factory=list)
     observations: int = Field(default=1, ge=1)
     revision: int = Field(default=0, ge=0)
 
@@ -158,16 +168,6 @@ class SightingMetadata(BaseModel):
     @classmethod
     def _canonical_uuid(cls, value: str) -> str:
         return canonical_uuid(value, "sighting_id")
-
-    @field_validator("embedding")
-    @classmethod
-    def _finite_embedding(cls, value: list[float]) -> list[float]:
-        return finite_floats(value, "embedding")
-
-    @field_validator("covariance_en_m2")
-    @classmethod
-    def _valid_covariance(cls, value: list[float] | None) -> list[float] | None:
-        return valid_covariance(value)
 
     @field_validator("time_utc")
     @classmethod
@@ -179,11 +179,6 @@ class SightingMetadata(BaseModel):
         if parsed.tzinfo is None:
             raise ValueError(f"time_utc {value!r} has no time zone (must be UTC)")
         return value
-
-    @field_validator("scores")
-    @classmethod
-    def _finite_scores(cls, value: dict[str, float]) -> dict[str, float]:
-        return finite_scores(value)
 
     @model_validator(mode="after")
     def _consistent(self) -> SightingMetadata:
@@ -347,11 +342,11 @@ class SightingUpdate(BaseModel):
     lon_deg: float = Field(ge=-180.0, le=180.0)
     alt_m: float = Field(ge=-1000.0, le=20000.0)
     uncertainty_m: float = Field(ge=0.0, le=1.0e5)
-    covariance_en_m2: list[float] | None = Field(default=None, min_length=3, max_length=3)
+    covariance_en_m2: CovarianceEN = None
     species_id: str | None = Field(default=None, max_length=128)
     novel: bool
-    scores: dict[str, float] = Field(default_factory=dict, max_length=32)
-    embedding: list[float] = Field(default_factory=list, max_length=MAX_EMBEDDING_DIM)
+    scores: Scores = Field(default_factory=dict)
+    embedding: Embedding = Field(default_factory=list)
     photo_sha256: str | None = None
     photo_size: int | None = Field(default=None, gt=0)
     photo_jpeg: bytes | None = Field(default=None, exclude=True)
@@ -360,21 +355,6 @@ class SightingUpdate(BaseModel):
     @classmethod
     def _canonical_uuid(cls, value: str, info) -> str:
         return canonical_uuid(value, info.field_name)
-
-    @field_validator("scores")
-    @classmethod
-    def _finite_scores(cls, value: dict[str, float]) -> dict[str, float]:
-        return finite_scores(value)
-
-    @field_validator("embedding")
-    @classmethod
-    def _finite_embedding(cls, value: list[float]) -> list[float]:
-        return finite_floats(value, "embedding")
-
-    @field_validator("covariance_en_m2")
-    @classmethod
-    def _valid_covariance(cls, value: list[float] | None) -> list[float] | None:
-        return valid_covariance(value)
 
     @model_validator(mode="after")
     def _consistent(self) -> SightingUpdate:
