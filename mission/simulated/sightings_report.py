@@ -62,7 +62,7 @@ class SightingsSummary:
     detector: dict = field(default_factory=dict)
     link: dict = field(default_factory=dict)
     items: list[SightingRow] = field(default_factory=list)
-    specimens: list[dict] = field(default_factory=list)  # truth: species_id, position_world_m, in_catalogue
+    specimens: list[dict] = field(default_factory=list)  # truth: species_id, position_world_m, height_m...
     individuals: dict = field(
         default_factory=dict
     )  # mission.simulated.individuals_report (report.json's own key)
@@ -143,6 +143,7 @@ def summarise_sightings(
                 "species_id": o.species_id,
                 "position_world_m": [float(v) for v in o.position_world_m],
                 "in_catalogue": known,
+                "height_m": float(o.height_m),
                 "nearest_sighting_m": min(d_any, default=None),
                 "nearest_correct_sighting_m": min(d_right, default=None),
             }
