@@ -40,19 +40,18 @@ from detection.runtime.catalogue_updates import OnboardCatalogue
 from detection.runtime.detector import SpeciesDetector
 from detection.runtime.individuals import CameraView, Individual, IndividualTracker, TrackerConfig, View
 from detection.runtime.novelty import CatalogueMatch, NoveltyChecker
-from detection.runtime.photos import crop_photo, thumbnail, touches_edge
+from detection.runtime.photos import crop_photo, touches_edge
 from detection.runtime.postprocess import Detections
 from detection.runtime.preprocess import check_image
-from detection.runtime.sighting import Sighting, SightingUpdate
+from detection.runtime.reporting import IndividualReports, Record
+from detection.runtime.sighting import Sighting
 from detection.runtime.specimen_pixels import specimen_centre_px, specimen_mask, stereo_depth_at_box
-from detection.runtime.triangulation import RayObservation, radius_95_m
+from detection.runtime.triangulation import RayObservation
 from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState, NavStatus
 
 logger = logging.getLogger(__name__)
-
-Record = Sighting | SightingUpdate
 
 
 class SpotterConfig(BaseModel):
@@ -126,11 +125,6 @@ class Fix:
     sigma_m: float
 
 
-def _short(value: float) -> float:
-    """``value`` to four significant digits: what the station needs of a score or a variance."""
-    return float(f"{float(value):.4g}")
-
-
 class Spotter:
     """Runs on the frame stream; see the module docstring.
 
@@ -161,6 +155,7 @@ class Spotter:
         self.config = config or SpotterConfig()
         self.stats = SpotterStats()
         self.tracker = IndividualTracker(self.config.tracker, self._same_label)
+        self.reports = IndividualReports(self.config, home, detector.version, self._match)
 
     def _snapshot(self) -> tuple[int, NoveltyChecker]:
         """The catalogue revision and its checker, read together (revision 0 for a fixed checker)."""
@@ -345,10 +340,10 @@ class Spotter:
             if self.tracker.ready(ind):
                 ind = self.tracker.confirm(ind)
             if ind.confirmed:
-                records += self._records(ind, t_ns, final=False)
+                records += self._report(ind, t_ns, final=False)
         for ind in left:
             if ind.confirmed:
-                records += self._records(ind, t_ns, final=True)
+                records += self._report(ind, t_ns, final=True)
         return records
 
     def flush(self) -> list[Record]:
@@ -359,7 +354,7 @@ class Spotter:
             if self.tracker.ready(ind):
                 ind = self.tracker.confirm(ind)
             if ind.confirmed:
-                records += self._records(ind, t_ns, final=True)
+                records += self._report(ind, t_ns, final=True)
         return records
 
     def _follow_catalogue(self, t_ns: int) -> list[Record]:
@@ -370,22 +365,10 @@ class Spotter:
         self._revision, self.checker = revision, checker
         records = []
         for ind in self.tracker.individuals:
-            if not ind.confirmed or ind.sent_revision < 0 or ind.estimate is None:
-                continue
-            state = self._state(ind)
-            if (state["novel"], state["species_id"]) == (ind.sent["novel"], ind.sent["species_id"]):
-                continue
-            logger.info(
-                "catalogue revision %d relabels individual %s: %s -> %s", revision, ind.individual_id[:8],
-                "novel" if ind.sent["novel"] else ind.sent["species_id"],
-                "novel" if state["novel"] else state["species_id"],
-            )  # fmt: skip
-            record = self._update(ind, state, t_ns)
+            record = self.reports.relabel(ind, t_ns, revision)
             if record is not None:
                 self.stats.updates += 1
                 self.stats.relabelled += 1
-                ind.sent_revision += 1
-                ind.sent = {**ind.sent, **state, "t_ns": t_ns}
                 records.append(record)
         return records
 
@@ -398,124 +381,18 @@ class Spotter:
             )
         )[0]
 
+    def _report(self, ind: Individual, t_ns: int, final: bool) -> list[Record]:
+        """The individual's first record or an update, if one is due (counted)."""
+        records = self.reports.records(ind, t_ns, final)
+        for record in records:
+            if isinstance(record, Sighting):
+                self.stats.sightings += 1
+            else:
+                self.stats.updates += 1
+        return records
+
     def _same_label(self, a: Individual, b: Individual) -> bool:
         """False only for two different catalogue species: a novelty score near its threshold flips between
         two tracks of one specimen, so novel and known may be one individual (appearance decides)."""
         ma, mb = self._match(a), self._match(b)
         return ma.novel or mb.novel or ma.species_id == mb.species_id
-
-    # -------------------------------------------------------------------------------------------- records
-    def _records(self, ind: Individual, t_ns: int, final: bool) -> list[Record]:
-        """The first record of a newly confirmed individual, or an update when enough has changed."""
-        if ind.estimate is None:
-            return []
-        if ind.sent_revision >= 0 and not final and not self._update_due(ind, t_ns):
-            return []
-        state = self._state(ind)
-        if ind.sent_revision < 0:
-            record = self._sighting(ind, state)
-            self.stats.sightings += int(record is not None)
-        else:
-            if not ind.dirty or not self._worth_updating(ind, state, t_ns, final):
-                return []
-            record = self._update(ind, state, t_ns)
-            self.stats.updates += int(record is not None)
-        if record is None:
-            return []
-        ind.sent_revision += 1
-        ind.sent = {**state, "t_ns": t_ns, "photo_quality": ind.photos[0].quality if ind.photos else 0.0}
-        ind.dirty = False
-        return [record]
-
-    def _state(self, ind: Individual) -> dict:
-        match = self._match(ind)
-        estimate = ind.estimate
-        lat, lon, alt = self.home.to_wgs84(estimate.position_world_m)
-        cov = estimate.covariance_en_m2
-        scores = {
-            "detector": float(np.mean([v.score for v in ind.views])),
-            "species_probability": match.probability,
-            "frames": float(ind.hits),
-        }
-        scores.update({f"novelty_{k}": float(np.clip(v, -1e6, 1e6)) for k, v in match.scores.items()})
-        return {
-            "position_world_m": estimate.position_world_m.copy(),
-            "lat_deg": lat,
-            "lon_deg": lon,
-            "alt_m": alt,
-            "uncertainty_m": min(radius_95_m(cov), 1e5),
-            "covariance_en_m2": [_short(cov[0, 0]), _short(cov[0, 1]), _short(cov[1, 1])],
-            "species_id": match.species_id,
-            "novel": match.novel,
-            "scores": {name: _short(value) for name, value in scores.items()},
-            # Three decimals move a cosine similarity by under 0.002 and halve the record on the radio.
-            "embedding": [round(float(x), 3) for x in ind.embedding],
-        }
-
-    def _update_due(self, ind: Individual, t_ns: int) -> bool:
-        """True once ``update_interval_s`` has passed since the individual's last record."""
-        return ind.dirty and (t_ns - ind.sent["t_ns"]) * 1e-9 >= self.config.update_interval_s
-
-    def _worth_updating(self, ind: Individual, state: dict, t_ns: int, final: bool) -> bool:
-        sent = ind.sent
-        moved = float(np.linalg.norm((state["position_world_m"] - sent["position_world_m"])[:2]))
-        changed = (
-            moved > self.config.update_move_fraction * max(sent["uncertainty_m"], 0.4)
-            or state["uncertainty_m"] < 0.7 * sent["uncertainty_m"]
-            or state["novel"] != sent["novel"]
-            or state["species_id"] != sent["species_id"]
-            or (ind.photos and ind.photos[0].quality > 1.25 * sent["photo_quality"])
-        )
-        # When it leaves the view, any change goes (the last-seen time and the view count are news too).
-        return final or (bool(changed) and self._update_due(ind, t_ns))
-
-    def _sighting(self, ind: Individual, state: dict) -> Sighting | None:
-        best = ind.photos[0] if ind.photos else None
-        if best is None:
-            return None
-        try:
-            return Sighting.create(
-                t_ns=best.t_ns,
-                lat_deg=state["lat_deg"],
-                lon_deg=state["lon_deg"],
-                alt_m=state["alt_m"],
-                uncertainty_m=state["uncertainty_m"],
-                novel=state["novel"],
-                species_id=state["species_id"],
-                thumbnail_jpeg=thumbnail(best.jpeg, self.config.thumbnail_px),
-                burst_jpeg=[p.jpeg for p in ind.photos[: self.config.burst_size]],
-                scores=state["scores"],
-                model_version=self.detector.version,
-                drone_id=self.config.drone_id,
-                sighting_id=ind.individual_id,
-                first_seen_t_ns=ind.first_seen_t_ns,
-                last_seen_t_ns=ind.last_seen_t_ns,
-                covariance_en_m2=state["covariance_en_m2"],
-                embedding=state["embedding"],
-                observations=ind.hits,
-            )
-        except ValueError as error:
-            logger.error("individual %s not reported: %s", ind.individual_id[:8], error)
-            return None
-
-    def _update(self, ind: Individual, state: dict, t_ns: int) -> SightingUpdate | None:
-        photo = None
-        if ind.photos and ind.photos[0].quality > 1.25 * ind.sent["photo_quality"]:
-            photo = ind.photos[0].jpeg
-        try:
-            return SightingUpdate.create(
-                photo_jpeg=photo,
-                sighting_id=ind.individual_id,
-                drone_id=self.config.drone_id,
-                revision=ind.sent_revision + 1,
-                t_ns=t_ns,
-                last_seen_t_ns=ind.last_seen_t_ns,
-                observations=ind.hits,
-                **{k: state[k] for k in (
-                    "lat_deg", "lon_deg", "alt_m", "uncertainty_m", "covariance_en_m2", "species_id", "novel",
-                    "scores", "embedding",
-                )},
-            )  # fmt: skip
-        except ValueError as error:
-            logger.error("update of individual %s not sent: %s", ind.individual_id[:8], error)
-            return None
