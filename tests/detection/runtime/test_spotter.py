@@ -8,6 +8,7 @@ import pytest
 
 from detection.runtime.catalogue_updates import OnboardCatalogue
 from detection.runtime.novelty import NoveltyChecker
+from detection.runtime.photos import crop_photo
 from detection.runtime.postprocess import Detections
 from detection.runtime.sighting import (
     Sighting,
@@ -230,3 +231,20 @@ def test_a_species_confirmed_at_the_station_relabels_a_reported_novel_individual
     assert not relabel.novel and relabel.species_id == "new:bluebird" and spotter.stats.relabelled == 1
     # Seen again after the change: known from the start, no further relabelling.
     assert fly(spotter, range(31, 32), lambda t: set()) == []
+
+
+def test_a_box_cut_by_the_image_edge_gives_a_looser_ray_and_a_worse_photo():
+    spotter = make_spotter()
+    state = nav(0)
+    camera = spotter._camera(frame(0, []), state)
+    image = frame(0, [((255, 0, 0), 160, 120), ((255, 0, 0), 3, 120)])
+    whole, cut = np.array([152.0, 112.0, 168.0, 128.0]), np.array([0.0, 112.0, 11.0, 128.0])
+    ray_whole = spotter._ray(image, state, camera, whole, with_depth=False)
+    ray_cut = spotter._ray(image, state, camera, cut, with_depth=False)
+    # Half a box of bearing noise at the edge (the specimen's centre may lie outside the image).
+    assert ray_cut.sigma_angle_rad * camera.fx_px >= 0.5 * 16 - 1e-9
+    assert ray_cut.sigma_angle_rad > 3 * ray_whole.sigma_angle_rad
+    assert (
+        crop_photo(image.image_left, cut, 0.9, 0).quality
+        < 0.5 * crop_photo(image.image_left, whole, 0.9, 0).quality
+    )
