@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup system system-test demo test lint bench clean
+.PHONY: setup system system-test demo test lint bench bench-yolo clean
 
 # Debian packages the Python wheels need at run time (open3d links libusb and OpenGL/X11 libraries).
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libgomp1 libx11-6
@@ -51,5 +51,30 @@ lint: setup
 bench: setup
 	$(PY) bench/sim_speed.py
 
+# The off-the-shelf YOLO peer (bench/yolo_peer.py): a dev-only venv of its own, never a runtime dependency
+# (Ultralytics is AGPL). torchvision installs here only beside this machine's torch 2.14.1 build; Sylvan's own
+# pin (torch==2.13.0) would take it down, so Sylvan goes in with --no-deps after its other requirements.
+VENV_YOLO := .venv-yolo
+PY_YOLO := $(VENV_YOLO)/bin/python
+YOLO_STAMP := $(VENV_YOLO)/.installed
+YOLO_WORK ?= /work/yolo-work
+YOLO_ARGS ?= --epochs 50 --cpu-minutes 150
+
+$(YOLO_STAMP): pyproject.toml
+	@command -v $(PYTHON) >/dev/null || { echo "$(PYTHON) not found: install Python 3.11"; exit 1; }
+	$(PYTHON) -m venv $(VENV_YOLO)
+	$(PY_YOLO) -m pip install -q --upgrade pip
+	$(PY_YOLO) -m pip install -q torch==2.14.1 torchvision==0.29.1
+	$(PY_YOLO) -c "import tomllib; deps = tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']; \
+	  print('\n'.join(d for d in deps if not d.replace(' ', '').startswith('torch')))" > $(VENV_YOLO)/sylvan-deps.txt
+	$(PY_YOLO) -m pip install -q -r $(VENV_YOLO)/sylvan-deps.txt ultralytics torch==2.14.1 torchvision==0.29.1
+	$(PY_YOLO) -m pip install -q --no-deps -e .
+	$(PY_YOLO) -c "import torch, torchvision, ultralytics; assert torch.__version__.startswith('2.14.1'), torch.__version__"
+	touch $(YOLO_STAMP)
+
+# Hours on a CPU: not part of `make test`. YOLO_ARGS=--score-only PATH scores a trained checkpoint.
+bench-yolo: $(YOLO_STAMP)
+	nice -n 19 $(PY_YOLO) bench/yolo_peer.py --work $(YOLO_WORK) $(YOLO_ARGS)
+
 clean:
-	rm -rf $(VENV) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(VENV_YOLO) $(OUT) .pytest_cache
