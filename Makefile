@@ -57,7 +57,7 @@ bench: setup
 VENV_YOLO := .venv-yolo
 PY_YOLO := $(VENV_YOLO)/bin/python
 YOLO_STAMP := $(VENV_YOLO)/.installed
-YOLO_WORK ?= /work/yolo-work
+YOLO_WORK ?= $(OUT)/yolo-work
 YOLO_ARGS ?= --epochs 50 --cpu-minutes 150
 
 $(YOLO_STAMP): pyproject.toml

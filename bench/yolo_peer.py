@@ -2,8 +2,8 @@
 
 Usage (in the dev-only ``.venv-yolo``; ``make bench-yolo`` builds it and runs this)::
 
-    .venv-yolo/bin/python bench/yolo_peer.py --work /work/yolo-work --epochs 50 --cpu-minutes 150
-    .venv-yolo/bin/python bench/yolo_peer.py --work /work/yolo-work --score-only RUN/weights/last.pt
+    .venv-yolo/bin/python bench/yolo_peer.py --work out/yolo-work --epochs 50 --cpu-minutes 150
+    .venv-yolo/bin/python bench/yolo_peer.py --work out/yolo-work --score-only RUN/weights/last.pt
 
 Steps, each skipped when its output is already in ``--work``:
 
@@ -434,7 +434,7 @@ def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(message)s")
     parser = argparse.ArgumentParser(description="YOLOv8n from scratch beside Sylvan's detector")
     parser.add_argument(
-        "--work", type=Path, default=Path("/work/yolo-work"), help="data and runs (outside the repo)"
+        "--work", type=Path, default=Path("out/yolo-work"), help="data and runs (out/ is ignored by git)"
     )
     parser.add_argument("--epochs", type=int, default=50)
     parser.add_argument("--cpu-minutes", type=float, default=150.0, help="CPU-time budget of the training")
