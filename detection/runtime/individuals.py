@@ -402,23 +402,12 @@ class IndividualTracker:
         )
 
     def _same_as(self, ind: Individual) -> Individual | None:
+        """The confirmed individual ``ind`` re-identifies (similar look, same label, within the gate or
+        ``merge_m``), the nearest in sigmas; None."""
         best, best_distance = None, math.inf
         for other in self.individuals:
             if other is ind or not other.confirmed or other.estimate is None or ind.estimate is None:
                 continue
-            if logger.isEnabledFor(logging.DEBUG):
-                d = float(np.hypot(*(other.estimate.position_world_m - ind.estimate.position_world_m)[:2]))
-                if d < 6:
-                    logger.debug(
-                        "merge? %s->%s d=%.2f sim=%.2f label=%s r95=%.2f/%.2f",
-                        ind.individual_id[:8],
-                        other.individual_id[:8],
-                        d,
-                        float(other.embedding @ ind.embedding),
-                        self.same_label(other, ind),
-                        ind.radius_95_m,
-                        other.radius_95_m,
-                    )
             if float(other.embedding @ ind.embedding) < self.config.reidentify_similarity:
                 continue
             if not self.same_label(other, ind):
