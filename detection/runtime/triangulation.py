@@ -13,8 +13,10 @@ that all views share (the estimate's own drift does not average out over the vie
 :func:`radius_95_m` turns the horizontal covariance into the radius of the circle that holds the truth with
 95 % probability.
 
-A closed form rather than gtsam's triangulation: the covariance and the depth prior come with the same 3x3
-solve, at a few microseconds a track (see BENCHMARKS.md, "Individuals").
+A closed form rather than gtsam's triangulation: ``gtsam.triangulatePoint3`` (DLT and Levenberg-Marquardt)
+takes 0.08 ms for 15 views against this module's 0.38 ms, but gives the point alone; the covariance (with the
+views' shared error), the stereo prior along the ray and the outlier rejection come here from the same 3x3
+solve, where gtsam would need a factor graph and its marginals per refit (BENCHMARKS.md, "Individuals").
 """
 
 from __future__ import annotations
