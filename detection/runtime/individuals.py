@@ -163,7 +163,7 @@ class Individual:
         return math.inf if self.estimate is None else radius_95_m(self.estimate.covariance_en_m2)
 
     def add(self, view: View, max_views: int) -> None:
-        """Adds a detection (the oldest ray beyond ``max_views`` is dropped, its appearance kept)."""
+        """Adds a detection (beyond ``max_views`` the views are thinned, their appearance kept)."""
         self.hits += 1
         self.missed = 0
         self.last_seen_t_ns = view.t_ns
@@ -224,8 +224,9 @@ class Individual:
         self.first_seen_t_ns = min(self.first_seen_t_ns, other.first_seen_t_ns)
         self.last_seen_t_ns = max(self.last_seen_t_ns, other.last_seen_t_ns)
         self.last_box_xyxy, self.missed = other.last_box_xyxy, min(self.missed, other.missed)
+        keep = max(len(self.photos), len(other.photos))  # what the Spotter keeps of one
         for photo in other.photos:
-            self.add_photo(photo, len(self.photos) + len(other.photos))
+            self.add_photo(photo, keep)
         self.dirty = True
 
 

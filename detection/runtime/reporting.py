@@ -71,29 +71,35 @@ class IndividualReports:
         )  # fmt: skip
         record = self._update(ind, state, t_ns)
         if record is not None:
-            ind.sent_revision += 1
-            ind.sent = {**ind.sent, **state, "t_ns": t_ns}
+            self._mark_sent(ind, state, t_ns)
         return record
 
     def records(self, ind: Individual, t_ns: int, final: bool) -> list[Record]:
         """The first record of a newly confirmed individual, or an update when enough has changed."""
         if ind.estimate is None:
             return []
+        # While it is in view an update is due once per ``update_interval_s``; when it leaves the view, any
+        # change goes (the last-seen time and the view count are news too).
         if ind.sent_revision >= 0 and not final and not self._update_due(ind, t_ns):
             return []
         state = self._state(ind)
         if ind.sent_revision < 0:
             record = self._sighting(ind, state)
         else:
-            if not ind.dirty or not self._worth_updating(ind, state, t_ns, final):
+            if not ind.dirty or not (final or self._changed(ind, state)):
                 return []
             record = self._update(ind, state, t_ns)
         if record is None:
             return []
+        self._mark_sent(ind, state, t_ns)
+        return [record]
+
+    @staticmethod
+    def _mark_sent(ind: Individual, state: dict, t_ns: int) -> None:
+        """Records what the station now has of ``ind``: the state, its time and its best photo."""
         ind.sent_revision += 1
         ind.sent = {**state, "t_ns": t_ns, "photo_quality": ind.photos[0].quality if ind.photos else 0.0}
         ind.dirty = False
-        return [record]
 
     def _state(self, ind: Individual) -> dict:
         match = self.match(ind)
@@ -124,7 +130,15 @@ class IndividualReports:
         """True once ``update_interval_s`` has passed since the individual's last record."""
         return ind.dirty and (t_ns - ind.sent["t_ns"]) * 1e-9 >= self.config.update_interval_s
 
-    def _worth_updating(self, ind: Individual, state: dict, t_ns: int, final: bool) -> bool:
+    @staticmethod
+    def _better_photo(ind: Individual) -> bytes | None:
+        """Its best photo when it is 25 % better than the best the station has, else None."""
+        if ind.photos and ind.photos[0].quality > 1.25 * ind.sent["photo_quality"]:
+            return ind.photos[0].jpeg
+        return None
+
+    def _changed(self, ind: Individual, state: dict) -> bool:
+        """True when the state differs enough from what was sent to be worth an update."""
         sent = ind.sent
         moved = float(np.linalg.norm((state["position_world_m"] - sent["position_world_m"])[:2]))
         changed = (
@@ -132,10 +146,9 @@ class IndividualReports:
             or state["uncertainty_m"] < 0.7 * sent["uncertainty_m"]
             or state["novel"] != sent["novel"]
             or state["species_id"] != sent["species_id"]
-            or (ind.photos and ind.photos[0].quality > 1.25 * sent["photo_quality"])
+            or self._better_photo(ind) is not None
         )
-        # When it leaves the view, any change goes (the last-seen time and the view count are news too).
-        return final or (bool(changed) and self._update_due(ind, t_ns))
+        return bool(changed)
 
     def _sighting(self, ind: Individual, state: dict) -> Sighting | None:
         best = ind.photos[0] if ind.photos else None
@@ -167,9 +180,7 @@ class IndividualReports:
             return None
 
     def _update(self, ind: Individual, state: dict, t_ns: int) -> SightingUpdate | None:
-        photo = None
-        if ind.photos and ind.photos[0].quality > 1.25 * ind.sent["photo_quality"]:
-            photo = ind.photos[0].jpeg
+        photo = self._better_photo(ind)
         try:
             return SightingUpdate.create(
                 photo_jpeg=photo,

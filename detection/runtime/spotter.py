@@ -219,7 +219,7 @@ class Spotter:
         return depth, depth**2 / (camera.fx_px * self.rig.baseline_m) * sigma_d
 
     def _ray(
-        self, frame, nav: NavState, camera: CameraView, box_xyxy: np.ndarray, with_depth: bool = True
+        self, frame, camera: CameraView, box_xyxy: np.ndarray, with_depth: bool = True
     ) -> RayObservation:
         """The world ray through the specimen's pixels in a box, with its stereo depth prior."""
         mask, corner = specimen_mask(frame.image_left, box_xyxy)
@@ -245,7 +245,7 @@ class Spotter:
     def georeference(self, frame, nav: NavState, box_xyxy: np.ndarray) -> Fix:
         """ENU position (m) and 1-sigma (m) of the thing in a box from this frame alone (stereo depth)."""
         camera = self._camera(frame, nav)
-        ray = self._ray(frame, nav, camera, box_xyxy)
+        ray = self._ray(frame, camera, box_xyxy)
         if ray.depth_m is None:
             return Fix(None, math.inf)
         sigma_lateral = ray.sigma_angle_rad * ray.depth_m
@@ -325,7 +325,7 @@ class Spotter:
         views = [
             View(
                 int(frame.t_ns), boxes[i], float(scores[i]), embeddings[i], logits[i],
-                self._ray(frame, nav, camera, boxes[i], with_depth) if pose_ok else None,
+                self._ray(frame, camera, boxes[i], with_depth) if pose_ok else None,
             )
             for i in range(len(scores))
         ]  # fmt: skip

@@ -99,7 +99,6 @@ class SightingsPipeline:
         self.spotter = spotter
         self.outbox = outbox
         self.every_n_frames = every_n_frames
-        self.sightings: list[Sighting] = []  # first records queued, in order
         self.latest: dict[str, SightingMetadata] = {}  # each queued individual's state with its updates
         self.queued: list[tuple[int, Sighting | SightingUpdate]] = []  # (mission t_ns, record), in order
         self.stats = PipelineStats()
@@ -147,7 +146,6 @@ class SightingsPipeline:
                 self.latest[record.sighting_id] = apply_update(self.latest[record.sighting_id], record)
                 self.stats.updates_queued += 1
                 continue
-            self.sightings.append(record)
             self.latest[record.sighting_id] = record.metadata
             self.stats.sightings_queued += 1
             kind = "possible new species" if record.novel else record.metadata.species_id

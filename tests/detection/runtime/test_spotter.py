@@ -239,8 +239,8 @@ def test_a_box_cut_by_the_image_edge_gives_a_looser_ray_and_a_worse_photo():
     camera = spotter._camera(frame(0, []), state)
     image = frame(0, [((255, 0, 0), 160, 120), ((255, 0, 0), 3, 120)])
     whole, cut = np.array([152.0, 112.0, 168.0, 128.0]), np.array([0.0, 112.0, 11.0, 128.0])
-    ray_whole = spotter._ray(image, state, camera, whole, with_depth=False)
-    ray_cut = spotter._ray(image, state, camera, cut, with_depth=False)
+    ray_whole = spotter._ray(image, camera, whole, with_depth=False)
+    ray_cut = spotter._ray(image, camera, cut, with_depth=False)
     # Half a box of bearing noise at the edge (the specimen's centre may lie outside the image).
     assert ray_cut.sigma_angle_rad * camera.fx_px >= 0.5 * 16 - 1e-9
     assert ray_cut.sigma_angle_rad > 3 * ray_whole.sigma_angle_rad
