@@ -11,6 +11,10 @@ a while (an outage) only one probe is sent per backoff interval. A part is marke
 only on the station's PART_DONE, which the station sends after its commit: a crash on either side at any
 moment means at worst a part is sent again, and the station deduplicates by sighting id.
 
+The parts in hand go in the outbox's priority order (a new individual's metadata before the bursts read
+earlier); on a link that reorders little (``fast_retransmit_after``, the radio settings), a chunk is resent as
+soon as one sent several sends after it is acknowledged, without waiting for its timeout.
+
 Given a catalogue sink (the onboard catalogue), the sender also keeps it in step with the station's: its
 HELLO and periodic CATALOGUE_STATUS packets say the applied revision, and the station's CATALOGUE packets are
 applied in revision order (:mod:`mission.link.catalogue_link`).
