@@ -8,6 +8,11 @@ Schema versions:
    merging); ``updates`` holds :class:`~detection.runtime.sighting.SightingUpdate` records; ``catalogue``
    gains a ``revision`` (the catalogue-sync counter) and ``removed``; ``catalogue_embeddings`` holds the
    reference embeddings per species and detector ``model_version``.
+3. Flights and decisions as a history: ``flights`` (one row per survey flight: its area, track and times);
+   ``sightings`` gains its ``flight_id``, the ``decision_id`` it stands on and a second reviewer's
+   validation; ``decisions`` gain the ``reason`` for a change, the decision they ``supersede`` and their
+   ``kind``; ``users`` a ``role``; ``catalogue`` a ``provisional`` flag and who edited it last;
+   ``catalogue_photos`` holds reference photos; ``login_failures`` the login throttle.
 
 A migration only adds (``ALTER TABLE ... ADD COLUMN``, new tables): rows already stored are kept as they are.
 The link's :func:`~mission.link.schema.check_schema` still refuses a newer database and leaves it untouched.
@@ -17,7 +22,7 @@ from __future__ import annotations
 
 import logging
 
-from mission.station.sql import V2_COLUMNS, Database
+from mission.station.sql import V2_COLUMNS, V3_COLUMNS, Database
 
 log = logging.getLogger(__name__)
 
@@ -40,13 +45,20 @@ def migrate(db: Database, target: int) -> None:
     if version == 1 and target >= 2:
         _migrate_1_to_2(db)
         version = 2
+    if version == 2 and target >= 3:
+        _migrate_2_to_3(db)
+        version = 3
     db.execute("UPDATE schema_version SET version=?", (version,))
 
 
-def _migrate_1_to_2(db: Database) -> None:
-    for table, columns in V2_COLUMNS.items():
+def _add_columns(db: Database, added: dict[str, list[tuple[str, str]]]) -> None:
+    for table, columns in added.items():
         for name, kind in columns:
             db.execute(f"ALTER TABLE {table} ADD COLUMN {name} {db.column_type(kind)}")
+
+
+def _migrate_1_to_2(db: Database) -> None:
+    _add_columns(db, V2_COLUMNS)
     # The species a version-1 station knew become catalogue revisions 1..N (oldest first), so a drone that
     # asks from revision 0 gets them all.
     rows = db.all("SELECT species_id FROM catalogue ORDER BY added_utc, species_id")
@@ -54,3 +66,17 @@ def _migrate_1_to_2(db: Database) -> None:
         db.execute("UPDATE catalogue SET revision=? WHERE species_id=?", (revision, species_id))
     db.execute("UPDATE sightings SET last_seen_t_ns=t_ns, first_seen_t_ns=t_ns")
     log.info("station database migrated from schema version 1 to 2 (%d catalogue species)", len(rows))
+
+
+def _migrate_2_to_3(db: Database) -> None:
+    _add_columns(db, V3_COLUMNS)
+    # An individual stands on its latest decision; each earlier one on it is superseded by the next.
+    db.execute(
+        "UPDATE sightings SET decision_id="
+        "(SELECT max(id) FROM decisions d WHERE d.sighting_id=sightings.sighting_id)"
+    )
+    db.execute(
+        "UPDATE decisions SET supersedes=(SELECT max(p.id) FROM decisions p "
+        "WHERE p.sighting_id=decisions.sighting_id AND p.id < decisions.id)"
+    )
+    log.info("station database migrated from schema version 2 to 3")

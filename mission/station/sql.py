@@ -29,7 +29,24 @@ V2_COLUMNS = {
     "catalogue": [("revision", "INTEGER NOT NULL DEFAULT 0"), ("removed", "INTEGER NOT NULL DEFAULT 0")],
 }  # fmt: skip
 
-# The schema once (version 2), with the types that differ between engines as {placeholders}.
+# Columns schema version 3 added to version 2's tables: flights, decisions as a history (the decision an
+# individual stands on, what each one replaced and why, a second reviewer's validation), reviewer roles,
+# provisional and edited catalogue names.
+V3_COLUMNS = {
+    "sightings": [
+        ("flight_id", "TEXT"), ("decision_id", "{bigint}"), ("validated_by", "TEXT"),
+        ("validated_utc", "TEXT"),
+    ],
+    "decisions": [
+        ("reason", "TEXT"), ("supersedes", "{bigint}"), ("kind", "TEXT NOT NULL DEFAULT 'decision'"),
+    ],
+    "users": [("role", "TEXT NOT NULL DEFAULT 'reviewer'")],
+    "catalogue": [
+        ("provisional", "INTEGER NOT NULL DEFAULT 0"), ("edited_by", "TEXT"), ("edited_utc", "TEXT"),
+    ],
+}  # fmt: skip
+
+# The schema once (version 3), with the types that differ between engines as {placeholders}.
 SCHEMA_TEMPLATE = """
 CREATE TABLE IF NOT EXISTS settings (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS sightings (
@@ -39,7 +56,7 @@ CREATE TABLE IF NOT EXISTS sightings (
     model_version TEXT NOT NULL, part_count INTEGER NOT NULL, received_utc TEXT NOT NULL,
     clock_skew_s {real} NOT NULL, clock_suspect INTEGER NOT NULL DEFAULT 0,
     status TEXT NOT NULL DEFAULT 'pending', scientific_name TEXT, decided_species_id TEXT,
-    reviewed_by TEXT, reviewed_utc TEXT{sightings_v2});
+    reviewed_by TEXT, reviewed_utc TEXT{sightings_v2}{sightings_v3});
 CREATE INDEX IF NOT EXISTS sightings_status ON sightings (status, novel DESC, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_merged ON sightings (merged_into);
 CREATE TABLE IF NOT EXISTS updates (
@@ -58,18 +75,27 @@ CREATE TABLE IF NOT EXISTS rejected_parts (
 CREATE TABLE IF NOT EXISTS decisions (
     id {serial_pk}, sighting_id TEXT NOT NULL, action TEXT NOT NULL,
     species_id TEXT, scientific_name TEXT, note TEXT NOT NULL, username TEXT NOT NULL,
-    decided_utc TEXT NOT NULL);
+    decided_utc TEXT NOT NULL{decisions_v3});
 CREATE TABLE IF NOT EXISTS catalogue (
     species_id TEXT PRIMARY KEY, scientific_name TEXT NOT NULL, vernacular_name TEXT,
-    source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL{catalogue_v2});
+    source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL{catalogue_v2}{catalogue_v3});
 CREATE TABLE IF NOT EXISTS catalogue_embeddings (
     id {serial_pk}, species_id TEXT NOT NULL, model_version TEXT NOT NULL, vector {blob} NOT NULL,
     source TEXT NOT NULL, added_utc TEXT NOT NULL);
 CREATE INDEX IF NOT EXISTS catalogue_embeddings_species ON catalogue_embeddings (species_id, model_version);
 CREATE TABLE IF NOT EXISTS users (
-    username TEXT PRIMARY KEY, password_hash TEXT NOT NULL, created_utc TEXT NOT NULL);
+    username TEXT PRIMARY KEY, password_hash TEXT NOT NULL, created_utc TEXT NOT NULL{users_v3});
 CREATE TABLE IF NOT EXISTS web_sessions (
     token_sha256 TEXT PRIMARY KEY, username TEXT NOT NULL, csrf TEXT NOT NULL, expires_utc TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS flights (
+    flight_id TEXT PRIMARY KEY, drone_id TEXT NOT NULL, revision INTEGER NOT NULL, metadata TEXT NOT NULL,
+    started_utc TEXT NOT NULL, ended_utc TEXT, received_utc TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS catalogue_photos (
+    id {serial_pk}, species_id TEXT NOT NULL, data {blob} NOT NULL, licence TEXT, added_by TEXT,
+    added_utc TEXT NOT NULL);
+CREATE INDEX IF NOT EXISTS catalogue_photos_species ON catalogue_photos (species_id);
+CREATE TABLE IF NOT EXISTS login_failures (
+    key TEXT PRIMARY KEY, failures INTEGER NOT NULL, locked_until_utc TEXT, last_failure_utc TEXT NOT NULL);
 """
 
 
@@ -135,8 +161,9 @@ class Database:
     def schema_statements(self) -> list[str]:
         """The CREATE statements of the current schema (each ``IF NOT EXISTS``)."""
         added = {
-            f"{table}_v2": "".join(f", {name} {self.column_type(kind)}" for name, kind in columns)
-            for table, columns in V2_COLUMNS.items()
+            f"{table}_v{version}": "".join(f", {name} {self.column_type(kind)}" for name, kind in columns)
+            for version, added_columns in ((2, V2_COLUMNS), (3, V3_COLUMNS))
+            for table, columns in added_columns.items()
         }
         text = SCHEMA_TEMPLATE.format(**self.types, **added)
         return [s.strip() for s in text.split(";") if s.strip()]

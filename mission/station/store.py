@@ -44,7 +44,7 @@ from mission.station.sql import Database, DatabaseUnavailableError
 
 log = logging.getLogger(__name__)
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 DEFAULT_MAX_PART_BYTES = 8 * 1024 * 1024
 __all__ = [
     "ACTIONS", "FUTURE_SKEW_LIMIT_S", "STATUS_BY_ACTION", "ReviewError", "StationStore", "StoreFullError",

@@ -225,11 +225,12 @@ def test_a_version_1_database_is_migrated_with_its_rows_intact(station_db):  # n
     old = [sighting(rng, "drone-1", 40.0 * i, 0.0, burst=0) for i in range(3)]
     _write_v1(station_db, old)
     with StationStore(station_db) as store:
-        assert store.conn.one("SELECT max(version) FROM schema_version")[0] == SCHEMA_VERSION == 2
+        assert store.conn.one("SELECT max(version) FROM schema_version")[0] == SCHEMA_VERSION == 3
         rows = {s["sighting_id"]: s for s in store.list_sightings(None)}
         assert set(rows) == {s.sighting_id for s in old}
         first = store.get_sighting(old[0].sighting_id)
         assert first["status"] == "assigned" and first["decisions"][0]["username"] == "ana"
+        assert first["decision_id"] == first["decisions"][0]["id"] and first["flight_id"] is None
         assert first["revision"] == 0 and first["merged_into"] is None and first["embedding"] == []
         assert store.get_image(old[1].sighting_id, 1) == old[1].thumbnail_jpeg
         assert store.catalogue_revision() == 1 and store.catalogue_changes(0, MODEL)[0].species_id == "sp-1"
