@@ -250,13 +250,40 @@ def photos(db: Database, sighting_id: str) -> list[dict]:
     Each is ``{"link_id", "part_index", "source": "sighting" | "update", "revision"}``; the bytes are
     :meth:`~mission.station.store.StationStore.get_image` of ``(link_id, part_index)``.
     """
-    own = db.all("SELECT part_index FROM images WHERE sighting_id=? ORDER BY part_index", (sighting_id,))
-    out = [{"link_id": sighting_id, "part_index": r[0], "source": "sighting", "revision": 0} for r in own]
-    from_updates = db.all(
-        "SELECT i.sighting_id, i.part_index, u.revision FROM images i JOIN updates u ON u.update_id = "
-        "i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id WHERE u.sighting_id=? "
-        "AND u.drone_id = s.drone_id ORDER BY u.revision, u.update_id, i.part_index",
-        (sighting_id,),
-    )
-    out += [{"link_id": r[0], "part_index": r[1], "source": "update", "revision": r[2]} for r in from_updates]
+    return photos_of(db, [sighting_id])[sighting_id]
+
+
+BATCH = 500  # ids per IN (...) list: well under either engine's limit on parameters
+
+
+def batches(ids: list[str]) -> list[list[str]]:
+    """``ids`` in slices of at most :data:`BATCH`."""
+    return [ids[i : i + BATCH] for i in range(0, len(ids), BATCH)]
+
+
+def photos_of(db: Database, sighting_ids: list[str]) -> dict[str, list[dict]]:
+    """:func:`photos` of many individuals in two queries per :data:`BATCH` (a page of the review grid)."""
+    out: dict[str, list[dict]] = {sighting_id: [] for sighting_id in sighting_ids}
+    for batch in batches(list(out)):
+        marks = ",".join("?" * len(batch))
+        own = db.all(
+            f"SELECT sighting_id, part_index FROM images WHERE sighting_id IN ({marks}) "
+            "ORDER BY sighting_id, part_index",
+            batch,
+        )
+        for link_id, part_index in own:
+            out[link_id].append(
+                {"link_id": link_id, "part_index": part_index, "source": "sighting", "revision": 0}
+            )
+        from_updates = db.all(
+            "SELECT u.sighting_id, i.sighting_id, i.part_index, u.revision FROM images i JOIN updates u ON "
+            "u.update_id = i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id "
+            f"WHERE u.sighting_id IN ({marks}) AND u.drone_id = s.drone_id "
+            "ORDER BY u.sighting_id, u.revision, u.update_id, i.part_index",
+            batch,
+        )
+        for sighting_id, link_id, part_index, revision in from_updates:
+            out[sighting_id].append(
+                {"link_id": link_id, "part_index": part_index, "source": "update", "revision": revision}
+            )
     return out

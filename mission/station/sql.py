@@ -59,6 +59,11 @@ CREATE TABLE IF NOT EXISTS sightings (
     reviewed_by TEXT, reviewed_utc TEXT{sightings_v2}{sightings_v3});
 CREATE INDEX IF NOT EXISTS sightings_status ON sightings (status, novel DESC, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_merged ON sightings (merged_into);
+CREATE INDEX IF NOT EXISTS sightings_time ON sightings (status, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_species ON sightings (species_id, status, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_decided_species ON sightings (decided_species_id, status, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_flight ON sightings (flight_id, status, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_drone ON sightings (drone_id, status, time_utc);
 CREATE TABLE IF NOT EXISTS updates (
     update_id TEXT PRIMARY KEY, sighting_id TEXT NOT NULL, drone_id TEXT NOT NULL, revision INTEGER NOT NULL,
     metadata TEXT NOT NULL, received_utc TEXT NOT NULL);
@@ -76,6 +81,7 @@ CREATE TABLE IF NOT EXISTS decisions (
     id {serial_pk}, sighting_id TEXT NOT NULL, action TEXT NOT NULL,
     species_id TEXT, scientific_name TEXT, note TEXT NOT NULL, username TEXT NOT NULL,
     decided_utc TEXT NOT NULL{decisions_v3});
+CREATE INDEX IF NOT EXISTS decisions_sighting ON decisions (sighting_id, id);
 CREATE TABLE IF NOT EXISTS catalogue (
     species_id TEXT PRIMARY KEY, scientific_name TEXT NOT NULL, vernacular_name TEXT,
     source TEXT NOT NULL, added_by TEXT, added_utc TEXT NOT NULL{catalogue_v2}{catalogue_v3});

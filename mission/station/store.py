@@ -35,11 +35,12 @@ from mission.link.catalogue_sync import CatalogueChange
 from mission.link.inbox import ChunkResult
 from mission.link.packet import STATUS_OK, DataChunk
 from mission.link.schema import LinkStoreFullError, check_schema
-from mission.station import catalogue_store, individuals, ingest, review
+from mission.station import catalogue_store, individuals, ingest, review, review_queries
 from mission.station.database import open_database
 from mission.station.ingest import FUTURE_SKEW_LIMIT_S, utc_now_iso
 from mission.station.migrations import migrate
 from mission.station.review import ACTIONS, STATUS_BY_ACTION, ReviewError
+from mission.station.review_queries import GridQuery
 from mission.station.sql import Database, DatabaseUnavailableError
 
 log = logging.getLogger(__name__)
@@ -237,19 +238,36 @@ class StationStore:
             args.append(status)
         query += " ORDER BY novel DESC, time_utc, sighting_id LIMIT ? OFFSET ?"
         with self.lock:
-            rows = self.db.dicts(query, (*args, int(limit), int(offset)))
-            return [self._row_dict(row) for row in rows]
+            return self._row_dicts(self.db.dicts(query, (*args, int(limit), int(offset))))
 
-    def _row_dict(self, out: dict) -> dict:
-        out["scores"] = json.loads(out["scores"])
-        out["novel"] = bool(out["novel"])
-        out["clock_suspect"] = bool(out["clock_suspect"])
-        out["metadata"] = json.loads(out["metadata"])
-        out["covariance_en_m2"] = json.loads(out["covariance_en_m2"]) if out["covariance_en_m2"] else None
-        out["embedding"] = individuals.embedding_list(out["embedding"])
-        out["photos"] = individuals.photos(self.db, out["sighting_id"])
-        out["images"] = [p["part_index"] for p in out["photos"] if p["source"] == "sighting"]
-        return out
+    def review_page(self, query: GridQuery) -> tuple[list[dict], int]:
+        """One page of the review grid and how many individuals match in all (see
+        :func:`mission.station.review_queries.grid_page`)."""
+        with self.lock:
+            return review_queries.grid_page(self.db, query)
+
+    def review_facets(self) -> dict[str, list[str]]:
+        """The drones, flights and species the review grid's filters offer."""
+        with self.lock:
+            return review_queries.facets(self.db)
+
+    def _row_dict(self, row: dict) -> dict:
+        """One ``sightings`` row as :meth:`list_sightings` gives it."""
+        return self._row_dicts([row])[0]
+
+    def _row_dicts(self, rows: list[dict]) -> list[dict]:
+        """``sightings`` rows as :meth:`list_sightings` gives them, their photos fetched in one batch."""
+        photos = individuals.photos_of(self.db, [row["sighting_id"] for row in rows])
+        for out in rows:
+            out["scores"] = json.loads(out["scores"])
+            out["novel"] = bool(out["novel"])
+            out["clock_suspect"] = bool(out["clock_suspect"])
+            out["metadata"] = json.loads(out["metadata"])
+            out["covariance_en_m2"] = json.loads(out["covariance_en_m2"]) if out["covariance_en_m2"] else None
+            out["embedding"] = individuals.embedding_list(out["embedding"])
+            out["photos"] = photos[out["sighting_id"]]
+            out["images"] = [p["part_index"] for p in out["photos"] if p["source"] == "sighting"]
+        return rows
 
     def get_sighting(self, sighting_id: str) -> dict | None:
         """One individual as :meth:`list_sightings` gives it, plus ``decisions``, ``members`` (the
@@ -259,16 +277,15 @@ class StationStore:
             rows = self.db.dicts("SELECT * FROM sightings WHERE sighting_id=?", (sighting_id,))
             if not rows:
                 return None
-            out = self._row_dict(rows[0])
+            out = self._row_dicts(rows)[0]
             out["decisions"] = self.db.dicts(
                 "SELECT * FROM decisions WHERE sighting_id=? ORDER BY id", (sighting_id,)
             )
-            out["members"] = [
-                self._row_dict(row)
-                for row in self.db.dicts(
+            out["members"] = self._row_dicts(
+                self.db.dicts(
                     "SELECT * FROM sightings WHERE merged_into=? ORDER BY sighting_id", (sighting_id,)
                 )
-            ]
+            )
         out["all_photos"] = out["photos"] + [p for m in out["members"] for p in m["photos"]]
         return out
 

@@ -1,45 +1,115 @@
-"""The review pages and their JSON API: the queue of individuals, one individual, decisions, photos."""
+"""The review pages and their JSON API: the grid of individuals, one individual, decisions, photos.
 
-# ruff: noqa: E501  (SVG strings read better unwrapped)
+The grid (``/``) is one page of individuals filtered, sorted and paged by the store in SQL
+(:mod:`mission.station.review_queries`); its bulk bar posts the selected individuals to ``/decisions``
+(assign each to the detector's guess, assign all to one species, confirm them as one new species, reject).
+The keyboard shortcuts, the zoom and the species search are ``static/*.js`` (the pages carry no inline
+script: the CSP allows only the station's own files).
+"""
+
 from __future__ import annotations
 
-import math
+import datetime as dt
+import json
+import urllib.parse
 import uuid
 
 from flask import Blueprint, Response, abort, g, jsonify, redirect, request
 
-from mapping.frames import LocalTangentPlane
+from mission.station import review, review_view
+from mission.station.review_map import flight_map
+from mission.station.review_queries import SORTS, GridQuery
 from mission.station.store import ACTIONS, ReviewError, StationStore
 from mission.station.web_pages import page
 
 STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
+PAGE_SIZES = (25, 50, 100, 200)
+MAX_PAGE = 1000
+# The decisions helper's conflict (an individual changed since the page showed it); absent until it lands.
+CONFLICT_ERRORS = tuple(e for e in (getattr(review, "DecisionConflictError", None),) if e is not None)
+BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject")
+SORT_LABELS = {
+    "novel": "possible new species first", "time": "oldest first", "newest": "newest first",
+    "confidence": "most confident first", "uncertainty": "least sure first", "species": "by species",
+}  # fmt: skip
 
 
-def positions_svg(
-    points: list[tuple[float, float, float]], highlight: int | None = None, size_px: int = 360
-) -> str:
-    """A local map (no tiles: none can be fetched here) of (lat_deg, lon_deg, uncertainty_m) in ENU metres."""
-    if not points:
-        return ""
-    lat0, lon0 = points[0][0], points[0][1]
-    plane = LocalTangentPlane(lat0, lon0, 0.0)
-    enu = [plane.to_enu(lat, lon, 0.0)[:2] for lat, lon, _ in points]
-    extent = max(
-        [10.0] + [abs(c) + u for (c_e, c_n), (_, _, u) in zip(enu, points, strict=True) for c in (c_e, c_n)]
-    )
-    scale = (size_px / 2 - 10) / extent
-    parts = [f'<svg id="map" width="{size_px}" height="{size_px}" viewBox="0 0 {size_px} {size_px}">']
-    for index, ((east, north), (_, _, unc)) in enumerate(zip(enu, points, strict=True)):
-        x, y = size_px / 2 + east * scale, size_px / 2 - north * scale
-        colour = "#c30" if index == highlight else "#264"
-        if math.isfinite(x) and math.isfinite(y):
-            parts.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="{max(unc * scale, 1):.1f}" fill="{colour}" '
-                         'fill-opacity="0.15" stroke="none"/>')  # fmt: skip
-            parts.append(f'<circle class="pt" cx="{x:.1f}" cy="{y:.1f}" r="3" fill="{colour}"/>')
-    bar_m = 10 ** math.floor(math.log10(extent))
-    parts.append(f'<line x1="10" y1="{size_px - 10}" x2="{10 + bar_m * scale:.1f}" y2="{size_px - 10}" '
-                 f'stroke="#000"/><text x="12" y="{size_px - 14}" font-size="11">{bar_m:g} m · N up</text></svg>')  # fmt: skip
-    return "".join(parts)
+def _bad(message: str):
+    abort(400, message)
+
+
+def grid_query(args) -> GridQuery:
+    """The grid's query from the request's arguments; a bad value aborts with 400 saying which."""
+
+    def number(name: str, default, kind=int, low=0, high=10**9):
+        raw = args.get(name, "")
+        if raw == "":
+            return default
+        try:
+            value = kind(raw)
+        except ValueError:
+            _bad(f"{name} must be a number")
+        return min(max(value, low), high)
+
+    def day(name: str) -> dt.date | None:
+        raw = args.get(name, "")
+        try:
+            return dt.date.fromisoformat(raw) if raw else None
+        except ValueError:
+            _bad(f"{name} must be a date YYYY-MM-DD")
+
+    status = args.get("status", "pending")
+    if status != "all" and status not in STATUSES:
+        _bad(f"status must be all or one of {', '.join(STATUSES)}")
+    novelty = args.get("novelty", "")
+    if novelty not in ("", "new", "known"):
+        _bad("novelty must be new or known")
+    sort = args.get("sort", "novel")
+    if sort not in SORTS:
+        _bad(f"sort must be one of {', '.join(SORTS)}")
+    return GridQuery(
+        status=None if status == "all" else status, species_id=args.get("species") or None,
+        novel={"": None, "new": True, "known": False}[novelty],
+        min_probability=number("min_probability", None, float, 0.0, 1.0),
+        flight_id=args.get("flight") or None, drone_id=args.get("drone") or None,
+        date_from=day("from"), date_to=day("to"), sort=sort,
+        limit=number("limit", 50, int, 1, MAX_PAGE), offset=number("offset", 0),
+    )  # fmt: skip
+
+
+def _flight(store: StationStore, flight_id: str | None) -> dict | None:
+    # The flights API arrives with the lead's flight ingestion; until then the maps draw only individuals.
+    if flight_id and hasattr(store, "get_flight"):
+        return store.get_flight(flight_id)
+    return None
+
+
+def _map_points(cards: list[dict]) -> list[dict]:
+    return [
+        {**c, "species_key": c.get("decided_species_id") or c["species_id"] or "",
+         "species_label": c["decided"] or c["guess"], "novel": c["novel"] and not c["decided"]}
+        for c in cards
+    ]  # fmt: skip
+
+
+def _catalogue_json(store: StationStore) -> str:
+    """The catalogue the species search filters (id, scientific and vernacular name), as JSON."""
+    return json.dumps(
+        [{"id": c["species_id"], "name": c["scientific_name"], "vernacular": c["vernacular_name"] or ""}
+         for c in store.catalogue()]
+    )  # fmt: skip
+
+
+def decide_many(
+    store: StationStore, ids: list[str], action: str, username: str, expected: dict[str, int | None], **fields
+) -> None:
+    """Record one decision on several individuals (the store's bulk decision, once it has one)."""
+    if hasattr(store, "decide_many"):
+        store.decide_many(ids, action, username, expected=expected, **fields)
+        return
+    fields.pop("reason", None)
+    for sighting_id in ids:
+        store.decide(sighting_id, action, username, **fields)
 
 
 def review_blueprint(store: StationStore) -> Blueprint:
@@ -73,28 +143,104 @@ def review_blueprint(store: StationStore) -> Blueprint:
 
     @bp.get("/")
     def queue():
-        sightings = store.list_sightings(
-            status_arg(), int_arg("limit", 200, 1000), int_arg("offset", 0, 10**9)
-        )
-        svg = positions_svg([(s["lat_deg"], s["lon_deg"], s["uncertainty_m"]) for s in sightings])
-        return page("queue.html", sightings=sightings, statuses=STATUSES, counts=store.counts(), svg=svg)
+        query = grid_query(request.args)
+        rows, total = store.review_page(query)
+        cards = [review_view.card(row) for row in rows]
+        flights = {c["flight_id"] for c in cards if c["flight_id"]}
+        flight = _flight(store, query.flight_id or (flights.pop() if len(flights) == 1 else None))
+        facets = store.review_facets()
+        names = {c["species_id"]: review_view.species_label(c["scientific_name"], c["vernacular_name"], None)
+                 for c in store.catalogue()}  # fmt: skip
+        args = {k: v for k, v in request.args.items() if v != ""}
+
+        def link(**changes) -> str:
+            return "/?" + urllib.parse.urlencode({**args, **{k: v for k, v in changes.items()}})
+
+        return page(
+            "queue.html", cards=cards, total=total, q=query, args=args, link=link, statuses=STATUSES,
+            counts=store.counts(), sorts=SORT_LABELS, page_sizes=PAGE_SIZES, facets=facets,
+            species_names=names, map=flight_map(_map_points(cards), flight), flight=flight,
+            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(store),
+        )  # fmt: skip
+
+    @bp.post("/decisions")
+    def decide_bulk():
+        form = request.form
+        ids = [i for i in form.getlist("id") if _is_uuid(i)]
+        action = form.get("action", "")
+        back = "/?" + urllib.parse.urlencode(urllib.parse.parse_qsl(form.get("back", "")))
+        if not ids:
+            return page("error.html", e="select at least one individual"), 400
+        if action not in BULK_ACTIONS:
+            return page("error.html", e=f"action must be one of {', '.join(BULK_ACTIONS)}"), 400
+        expected = {i: int(form[f"seen-{i}"]) if form.get(f"seen-{i}", "").isdigit() else None for i in ids}
+        fields = {"note": form.get("note", ""), "reason": form.get("reason") or None}
+        try:
+            if action == "assign_guess":
+                # Each to its own guess: one bulk decision per guessed species.
+                by_guess: dict[str, list[str]] = {}
+                for sighting_id in ids:
+                    guess = (store.get_sighting(sighting_id) or {}).get("species_id")
+                    if not guess:
+                        raise ReviewError(f"individual {sighting_id} has no species guess to assign it to")
+                    by_guess.setdefault(guess, []).append(sighting_id)
+                for guess, group in by_guess.items():
+                    decide_many(
+                        store, group, "assign", g.user, _only(expected, group), species_id=guess, **fields
+                    )
+            elif action == "confirm_new":
+                # One new species for all: the first confirms it, the others are assigned to it.
+                decide_many(store, ids[:1], "confirm_new", g.user, _only(expected, ids[:1]),
+                            scientific_name=form.get("scientific_name", ""), **fields)  # fmt: skip
+                new_species = (store.get_sighting(ids[0]) or {}).get("decided_species_id")
+                if ids[1:]:
+                    decide_many(store, ids[1:], "assign", g.user, _only(expected, ids[1:]),
+                                species_id=new_species, **fields)  # fmt: skip
+            else:
+                species_id = form.get("species_id") if action == "assign" else None
+                decide_many(store, ids, action, g.user, expected, species_id=species_id, **fields)
+        except CONFLICT_ERRORS as error:
+            return page("error.html", e=error, back=back), 409
+        except ReviewError as error:
+            return page("error.html", e=error, back=back), 400
+        return redirect(back, code=303)
 
     @bp.get("/sightings/<sighting_id>")
     def detail(sighting_id: str):
         s = sighting_or_404(sighting_id)
-        others = [o for o in store.list_sightings(None, 200) if o["sighting_id"] != sighting_id]
-        points = [(s["lat_deg"], s["lon_deg"], s["uncertainty_m"])]
-        points += [(o["lat_deg"], o["lon_deg"], o["uncertainty_m"]) for o in others]
-        return page("detail.html", s=s, catalogue=store.catalogue(), svg=positions_svg(points, highlight=0))
+        rows, _ = store.review_page(GridQuery(status=None, flight_id=s["flight_id"], limit=300))
+        neighbours = [review_view.card(row) for row in rows]
+        this = review_view.card({**s, **next((r for r in rows if r["sighting_id"] == sighting_id), {}),
+                                 "photos": s["all_photos"]})  # fmt: skip
+        if not any(c["sighting_id"] == sighting_id for c in neighbours):
+            neighbours.append(this)
+        shown = [
+            {**p, "box_style": review_view.box_style(p), "label": f"{p['source']} {p['part_index']}"}
+            for p in s["all_photos"]
+        ]
+        main = this["photo"] or (shown[0] if shown else None)
+        return page(
+            "detail.html", s=s, card=this, photos=shown, main=main,
+            main_box=review_view.box_style(main), scores=review_view.score_rows(s["scores"]),
+            catalogue_json=_catalogue_json(store), shown_time=review_view.shown_time,
+            map=flight_map(_map_points(neighbours), _flight(store, s["flight_id"]), current=sighting_id),
+        )  # fmt: skip
 
     def decide(sighting_id: str, form: dict) -> dict:
         sighting_or_404(sighting_id)
-        fields = {k: form.get(k) for k in ("action", "species_id", "scientific_name", "note")}
+        fields = {k: form.get(k) for k in ("action", "species_id", "scientific_name", "note", "reason")}
         if any(v is not None and not isinstance(v, str) for v in fields.values()):
             raise ReviewError("decision fields must be strings")
+        extra = {}
+        if hasattr(store, "decide_many"):  # the decisions helper's history: a change needs a reason
+            seen = str(form.get("expected_decision_id") or "")
+            extra = {
+                "reason": fields["reason"] or None,
+                "expected_decision_id": int(seen) if seen.isdigit() else None,
+            }
         return store.decide(
             sighting_id, fields["action"] or "", g.user, note=fields["note"] or "",
-            species_id=fields["species_id"], scientific_name=fields["scientific_name"],
+            species_id=fields["species_id"], scientific_name=fields["scientific_name"], **extra,
         )  # fmt: skip
 
     @bp.post("/sightings/<sighting_id>/decision")
@@ -105,8 +251,10 @@ def review_blueprint(store: StationStore) -> Blueprint:
             form.pop("species_id", None)
         try:
             decide(sighting_id, form)
+        except CONFLICT_ERRORS as error:
+            return page("error.html", e=error, back=f"/sightings/{sighting_id}"), 409
         except ReviewError as error:
-            return page("error.html", e=error), 400
+            return page("error.html", e=error, back=f"/sightings/{sighting_id}"), 400
         return redirect("/", code=303)
 
     @bp.get("/images/<sighting_id>/<int:part_index>")
@@ -133,6 +281,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
             return jsonify(error="body must be a JSON object"), 400
         try:
             return jsonify(decide(sighting_id, body))
+        except CONFLICT_ERRORS as error:
+            return jsonify(error=str(error)), 409
         except ReviewError as error:
             return jsonify(error=str(error)), 400
 
@@ -149,3 +299,15 @@ def review_blueprint(store: StationStore) -> Blueprint:
         return jsonify(list(ACTIONS))
 
     return bp
+
+
+def _is_uuid(text: str) -> bool:
+    try:
+        uuid.UUID(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _only(expected: dict[str, int | None], ids: list[str]) -> dict[str, int | None]:
+    return {i: expected[i] for i in ids}

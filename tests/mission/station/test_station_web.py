@@ -215,10 +215,10 @@ def test_review_in_headless_browser(tmp_path):
         driver.find_element(By.ID, "username").send_keys("ana")
         driver.find_element(By.ID, "password").send_keys(PASSWORD)
         _click_and_load(driver, driver.find_element(By.ID, "login"), base + "/")
-        rows = driver.find_elements(By.CSS_SELECTOR, "tr.sighting")
+        rows = driver.find_elements(By.CSS_SELECTOR, "article.sighting")
         assert sorted(r.get_attribute("data-id") for r in rows) == sorted(s.sighting_id for s in sightings)
         target = sightings[1].sighting_id
-        link = driver.find_element(By.CSS_SELECTOR, f'tr[data-id="{target}"] a.open')
+        link = driver.find_element(By.CSS_SELECTOR, f'article[data-id="{target}"] a.open')
         _click_and_load(driver, link, f"{base}/sightings/{target}")
         assert target in driver.find_element(By.ID, "title").text
         images = driver.find_elements(By.CSS_SELECTOR, "img.burst")
@@ -234,7 +234,7 @@ def test_review_in_headless_browser(tmp_path):
         assert station.store.get_sighting(target)["reviewed_by"] == "ana"
         # The queue the browser was sent back to holds the two still pending, not the decided one.
         pending = sorted(
-            r.get_attribute("data-id") for r in driver.find_elements(By.CSS_SELECTOR, "tr.sighting")
+            r.get_attribute("data-id") for r in driver.find_elements(By.CSS_SELECTOR, "article.sighting")
         )
         assert pending == sorted(s.sighting_id for s in sightings if s.sighting_id != target)
         # The export as the logged-in browser gets it (a CSV link downloads, so fetch it in the page).
