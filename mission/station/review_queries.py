@@ -74,10 +74,11 @@ class GridQuery:
 
 
 def _where(query: GridQuery, probability: str) -> tuple[str, list]:
-    clauses, args = ["s.merged_into IS NULL"], []
-    if query.status is not None:
-        clauses.append("s.status=?")
-        args.append(query.status)
+    # A merged individual has status 'merged' (and merged_into set): a status lets the index answer alone.
+    if query.status is None:
+        clauses, args = ["s.status<>'merged'"], []
+    else:
+        clauses, args = ["s.status=?"], [query.status]
     if query.species_id:
         clauses.append(f"{SPECIES_SQL}=?")
         args.append(query.species_id)
@@ -151,13 +152,13 @@ def member_counts(db: Database, sighting_ids: list[str]) -> dict[str, int]:
 
 
 def facets(db: Database) -> dict[str, list[str]]:
-    """The values the grid's filters offer: ``drones``, ``flights`` (ids, sorted) and ``species`` (ids of
-    species individuals stand as)."""
-    out = {}
-    for name, column in (("drones", "drone_id"), ("flights", "flight_id"), ("species", SPECIES_SQL)):
-        rows = db.all(
-            f"SELECT DISTINCT {column} FROM sightings s WHERE s.merged_into IS NULL AND {column} IS NOT NULL "
-            f"ORDER BY {column}"
-        )
-        out[name] = [r[0] for r in rows]
-    return out
+    """The drones and flights the grid's filters offer (ids, sorted; each read from its index alone)."""
+    return {
+        name: [
+            r[0]
+            for r in db.all(
+                f"SELECT DISTINCT {column} FROM sightings WHERE {column} IS NOT NULL ORDER BY {column}"
+            )
+        ]  # fmt: skip
+        for name, column in (("drones", "drone_id"), ("flights", "flight_id"))
+    }

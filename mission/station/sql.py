@@ -60,6 +60,8 @@ CREATE TABLE IF NOT EXISTS sightings (
 CREATE INDEX IF NOT EXISTS sightings_status ON sightings (status, novel DESC, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_merged ON sightings (merged_into);
 CREATE INDEX IF NOT EXISTS sightings_time ON sightings (status, time_utc);
+CREATE INDEX IF NOT EXISTS sightings_utc ON sightings (time_utc);
+CREATE INDEX IF NOT EXISTS sightings_novel_time ON sightings (novel DESC, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_species ON sightings (species_id, status, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_decided_species ON sightings (decided_species_id, status, time_utc);
 CREATE INDEX IF NOT EXISTS sightings_flight ON sightings (flight_id, status, time_utc);

@@ -92,11 +92,11 @@ def _map_points(cards: list[dict]) -> list[dict]:
     ]  # fmt: skip
 
 
-def _catalogue_json(store: StationStore) -> str:
+def _catalogue_json(catalogue: list[dict]) -> str:
     """The catalogue the species search filters (id, scientific and vernacular name), as JSON."""
     return json.dumps(
         [{"id": c["species_id"], "name": c["scientific_name"], "vernacular": c["vernacular_name"] or ""}
-         for c in store.catalogue()]
+         for c in catalogue]
     )  # fmt: skip
 
 
@@ -149,8 +149,11 @@ def review_blueprint(store: StationStore) -> Blueprint:
         flights = {c["flight_id"] for c in cards if c["flight_id"]}
         flight = _flight(store, query.flight_id or (flights.pop() if len(flights) == 1 else None))
         facets = store.review_facets()
-        names = {c["species_id"]: review_view.species_label(c["scientific_name"], c["vernacular_name"], None)
-                 for c in store.catalogue()}  # fmt: skip
+        catalogue = store.catalogue()
+        species = sorted(
+            ((c["species_id"], review_view.species_label(c["scientific_name"], c["vernacular_name"], None))
+             for c in catalogue), key=lambda item: item[1].lower(),
+        )  # fmt: skip
         args = {k: v for k, v in request.args.items() if v != ""}
 
         def link(**changes) -> str:
@@ -159,8 +162,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
         return page(
             "queue.html", cards=cards, total=total, q=query, args=args, link=link, statuses=STATUSES,
             counts=store.counts(), sorts=SORT_LABELS, page_sizes=PAGE_SIZES, facets=facets,
-            species_names=names, map=flight_map(_map_points(cards), flight), flight=flight,
-            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(store),
+            species=species, map=flight_map(_map_points(cards), flight), flight=flight,
+            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
         )  # fmt: skip
 
     @bp.post("/decisions")
@@ -222,7 +225,7 @@ def review_blueprint(store: StationStore) -> Blueprint:
         return page(
             "detail.html", s=s, card=this, photos=shown, main=main,
             main_box=review_view.box_style(main), scores=review_view.score_rows(s["scores"]),
-            catalogue_json=_catalogue_json(store), shown_time=review_view.shown_time,
+            catalogue_json=_catalogue_json(store.catalogue()), shown_time=review_view.shown_time,
             map=flight_map(_map_points(neighbours), _flight(store, s["flight_id"]), current=sighting_id),
         )  # fmt: skip
 

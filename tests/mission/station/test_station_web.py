@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from mission.station import auth
 from mission.station.store import StationStore
 from mission.station.web import create_app
 from tests.mission.link.fixtures import make_sighting
+from tests.mission.station._review_queue import fill_queue
 from tests.mission.station.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
 
 PASSWORD = "a long enough password"
@@ -246,3 +248,163 @@ def test_review_in_headless_browser(tmp_path):
     finally:
         driver.quit()
         station.stop()
+
+
+# -- the review grid ---------------------------------------------------------------------------------------
+@pytest.fixture()
+def queue_station(station_db):  # noqa: F811 - on SQLite and on PostgreSQL
+    store = StationStore(station_db)
+    auth.add_user(store, "ana", PASSWORD)
+    truth = fill_queue(store)
+    yield store, truth
+    store.close()
+
+
+def card_ids(page: str) -> list[str]:
+    return re.findall(r'<article class="sighting" data-id="([0-9a-f-]{36})"', page)
+
+
+def test_grid_shows_individuals_by_name_with_probability_in_words(queue_station):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    login(client)
+    page = client.get("/").get_data(as_text=True)
+    assert sorted(card_ids(page)) == sorted(truth), "one card per individual, merged reports on its page"
+    assert 'id="queue"' in page and "4 more reports merged" in page
+    names = re.findall(r'<div class="name">(.*?)</div>', page)
+    assert "Sciurus vulgaris (red squirrel)" in names and not any("sp-" in name for name in names)
+    assert page.count('<div class="name flag">Possible new species</div>') == 2
+    assert re.search(r"(very likely|likely|possible) \(\d+ %\)", page) and "unsure (45 %)" in page
+    assert not re.search(r"\d\d:\d\d:\d\d\.\d", page), "times without fractions of a second"
+    # Novel first (the default order), then by time.
+    assert [truth[i].novel for i in card_ids(page)][:2] == [True, True]
+    # The map: a point per individual, linked to it, and a legend of species names.
+    for sighting_id in truth:
+        assert f'id="pt-{sighting_id}"' in page and f'href="/sightings/{sighting_id}" class="pt-link"' in page
+    legend = re.search(r'<ul id="legend">(.*?)</ul>', page, re.S).group(1)
+    assert "Capra ibex (Alpine ibex)" in legend and "possible new species" in legend
+
+
+@pytest.mark.parametrize(
+    ("query", "expected"),
+    [
+        ("novelty=new", lambda t: t.novel),
+        ("novelty=known", lambda t: not t.novel),
+        ("species=sp-squirrel", lambda t: t.guess == "sp-squirrel"),
+        ("min_probability=0.7", lambda t: t.action != "reject"),
+        ("drone=drone-1", lambda t: True),
+        ("drone=drone-2", lambda t: False),  # drone 2's reports were merged into drone 1's
+        ("status=assigned", lambda t: False),
+        ("from=2026-09-21&to=2026-09-21", lambda t: True),
+        ("from=2026-09-22", lambda t: False),
+    ],
+)
+def test_grid_filters(queue_station, query, expected):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    login(client)
+    page = client.get(f"/?{query}").get_data(as_text=True)
+    assert sorted(card_ids(page)) == sorted(i for i, t in truth.items() if expected(t)), query
+
+
+def test_grid_sorts_and_pages(queue_station):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    login(client)
+    probability = {i: store.get_sighting(i)["scores"]["species_probability"] for i in truth}
+    ranked = card_ids(client.get("/?sort=confidence").get_data(as_text=True))
+    assert ranked == sorted(truth, key=lambda i: -probability[i])
+    assert card_ids(client.get("/?sort=uncertainty").get_data(as_text=True)) == ranked[::-1]
+    by_time = card_ids(client.get("/?sort=time").get_data(as_text=True))
+    assert card_ids(client.get("/?sort=newest").get_data(as_text=True)) == by_time[::-1]
+    pages = [client.get(f"/?sort=time&limit=4&offset={o}").get_data(as_text=True) for o in (0, 4, 8)]
+    assert [i for p in pages for i in card_ids(p)] == by_time
+    assert 'id="next"' in pages[0] and 'id="prev"' not in pages[0] and 'id="next"' not in pages[2]
+    assert '<span id="total">10</span>' in pages[1]
+    for bad in ("sort=nope", "limit=x", "from=yesterday", "status=gone", "novelty=maybe"):
+        assert client.get(f"/?{bad}").status_code == 400, bad
+
+
+def test_bulk_decisions(queue_station):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    csrf = login(client)
+    known = [i for i, t in truth.items() if t.action == "assign" and t.species_id == t.guess]
+    novel = [i for i, t in truth.items() if t.novel]
+    form = {"id": known, "action": "assign_guess", "back": "novelty=known"}
+    assert client.post("/decisions", data=form).status_code == 403, "CSRF token needed"
+    response = client.post("/decisions", data={**form, "csrf_token": csrf})
+    assert response.status_code == 303 and response.location.endswith("/?novelty=known")
+    for sighting_id in known:
+        decided = store.get_sighting(sighting_id)
+        assert (decided["status"], decided["decided_species_id"]) == ("assigned", truth[sighting_id].guess)
+    # Two reports of one new species: one catalogue species, both individuals on it.
+    form = {
+        "id": novel,
+        "action": "confirm_new",
+        "scientific_name": "Saxifraga sp. nov. A",
+        "csrf_token": csrf,
+    }
+    assert client.post("/decisions", data=form).status_code == 303
+    species = {store.get_sighting(i)["decided_species_id"] for i in novel}
+    assert (
+        len(species) == 1
+        and [c["scientific_name"] for c in store.catalogue()].count("Saxifraga sp. nov. A") == 1
+    )
+    rest = [i for i in truth if i not in known + novel]
+    wolf = {"id": rest, "action": "assign", "species_id": "sp-wolf", "csrf_token": csrf}
+    assert client.post("/decisions", data=wolf).status_code == 303
+    assert {store.get_sighting(i)["decided_species_id"] for i in rest} == {"sp-wolf"}
+    assert not store.list_sightings("pending")
+    bad = client.post(
+        "/decisions", data={"id": rest, "action": "assign", "species_id": "nope", "csrf_token": csrf}
+    )
+    assert bad.status_code == 400 and b"unknown" in bad.data
+    assert client.post("/decisions", data={"action": "reject", "csrf_token": csrf}).status_code == 400
+
+
+def test_individual_page_has_zoomable_photo_species_search_and_history(queue_station):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    csrf = login(client)
+    wolf = next(i for i, t in truth.items() if t.species_id == "sp-wolf")
+    page = client.get(f"/sightings/{wolf}").get_data(as_text=True)
+    assert 'id="viewer"' in page and 'id="photo"' in page and "/static/detail.js" in page
+    assert page.count('class="member"') == 4, "the merged reports one click away"
+    # The detector's guess preselected, the catalogue searchable by name.
+    assert 'id="species-search" class="species-search" value="Vulpes vulpes (red fox)"' in page
+    assert re.search(r'name="species_id" id="species"\s+value="sp-fox"', page)
+    assert "Canis lupus" in page and "grey wolf" in page
+    form = {"action": "assign", "species_id": "sp-wolf", "csrf_token": csrf, "note": "<i>howl</i>"}
+    client.post(f"/sightings/{wolf}/decision", data=form)
+    page = client.get(f"/sightings/{wolf}").get_data(as_text=True)
+    history = re.search(r'<ol id="decisions">(.*?)</ol>', page, re.S).group(1)
+    assert "ana" in history and "Canis lupus" in history and "&lt;i&gt;howl&lt;/i&gt;" in history
+
+
+def test_static_assets_are_the_stations_own():
+    root = Path(__file__).parents[3] / "mission" / "station"
+    text = "".join(p.read_text() for p in [*root.glob("templates/*.html"), *root.glob("static/*")])
+    # (an SVG's namespace is a name, not a fetch)
+    assert not re.search(r"https?://(?!www\.w3\.org/)", text), (
+        "no CDN or tile server: the station works offline"
+    )
+    assert "<script>" not in text and " on" + "click=" not in text, (
+        "no inline script (CSP default-src 'self')"
+    )
+
+
+def test_first_page_of_10000_individuals_in_300_ms(tmp_path):
+    from tests.mission.station._many_individuals import fill_many
+
+    with StationStore(tmp_path / "station.db") as store:
+        fill_many(store, 10_000)
+        auth.add_user(store, "ana", PASSWORD)
+        client = create_app(store).test_client()
+        login(client)
+        times = []
+        for _ in range(7):
+            start = time.perf_counter()
+            assert client.get("/").status_code == 200
+            times.append(time.perf_counter() - start)
+        assert float(np.median(times)) <= 0.3, times
