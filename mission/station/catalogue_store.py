@@ -11,6 +11,11 @@ drone's :meth:`detection.runtime.catalogue.Catalogue.prototypes` computes it. A 
 or ``assign`` adds the individual's embedding to the species (and removes it from a species an earlier
 decision gave it to), so the next drones know it.
 
+Admins manage the catalogue on the station (:mod:`mission.station.web_catalogue`): species added by hand,
+names given or corrected (a reviewer's confirmed new species is ``provisional`` until then; each edit
+records ``edited_by``/``edited_utc``), reference photos (JPEG, ``catalogue_photos``; the drones get none),
+and a search by name for the reviewers' species picker.
+
 A station starts from the shipped catalogue (:func:`seed_from_file`): names and the reference embeddings of
 every model version, as revisions 1..N, once (only while the station's catalogue is empty and unseeded).
 
@@ -22,6 +27,7 @@ opens it and offers them as methods (it is the link's
 from __future__ import annotations
 
 import logging
+import re
 import sqlite3
 from pathlib import Path
 
@@ -36,6 +42,7 @@ log = logging.getLogger(__name__)
 CATALOGUE_LOCK = "catalogue"
 SEEDED_SETTING = "catalogue_seeded_from"
 MAX_PROTOTYPE_DIMS = 255  # a CATALOGUE change carries at most 255 prototype values (catalogue_sync.py)
+MAX_NAME_CHARS = 200
 
 
 class CatalogueInputError(StationError, ValueError):
@@ -53,9 +60,11 @@ def _next_revision(db: Database) -> int:
 
 def add_species(
     db: Database, species_id: str, scientific_name: str, vernacular_name: str | None, source: str,
-    added_by: str | None, now: str,
+    added_by: str | None, now: str, provisional: bool = False,
 ) -> int:  # fmt: skip
     """Add a species, rename it, or bring it back after a removal; its revision (unchanged if nothing did).
+
+    ``provisional`` marks a name a taxonomist has still to give (a reviewer's confirmed new species).
 
     Raises:
         CatalogueInputError: an empty id or name.
@@ -63,21 +72,85 @@ def add_species(
     if not species_id.strip() or not scientific_name.strip():
         raise CatalogueInputError("species_id and scientific_name must not be empty")
     row = db.one(
-        "SELECT scientific_name, vernacular_name, removed, revision FROM catalogue WHERE species_id=?",
+        "SELECT scientific_name, vernacular_name, removed, revision, provisional FROM catalogue "
+        "WHERE species_id=?",
         (species_id,),
     )
-    if row is not None and (row[0], row[1] or "", row[2]) == (scientific_name, vernacular_name or "", 0):
+    if row is not None and (row[0], row[1] or "", row[2], row[4]) == (
+        scientific_name, vernacular_name or "", 0, int(provisional)
+    ):  # fmt: skip
         return int(row[3])
     revision = _next_revision(db)
     db.execute(
         "INSERT INTO catalogue (species_id, scientific_name, vernacular_name, source, added_by, added_utc, "
-        "revision, removed) VALUES (?,?,?,?,?,?,?,0) ON CONFLICT (species_id) DO UPDATE SET "
+        "revision, removed, provisional) VALUES (?,?,?,?,?,?,?,0,?) ON CONFLICT (species_id) DO UPDATE SET "
         "scientific_name=excluded.scientific_name, vernacular_name=excluded.vernacular_name, "
         "source=excluded.source, added_by=excluded.added_by, added_utc=excluded.added_utc, "
-        "revision=excluded.revision, removed=0",
-        (species_id, scientific_name, vernacular_name, source, added_by, now, revision),
+        "revision=excluded.revision, removed=0, provisional=excluded.provisional",
+        (species_id, scientific_name, vernacular_name, source, added_by, now, revision, int(provisional)),
     )
     return revision
+
+
+def species_named(db: Database, scientific_name: str, removed_too: bool = False) -> str | None:
+    """The id of the species called ``scientific_name`` (any case), or None."""
+    rows = db.all(
+        "SELECT species_id, scientific_name FROM catalogue WHERE lower(scientific_name)=lower(?)"
+        + ("" if removed_too else " AND removed=0"),
+        (scientific_name,),
+    )
+    # lower() folds ASCII only in SQLite: compare the candidates again, case-folded, here.
+    wanted = scientific_name.casefold()
+    return next((r[0] for r in rows if r[1].casefold() == wanted), None)
+
+
+def edit_species(
+    db: Database, species_id: str, scientific_name: str, vernacular_name: str | None, edited_by: str, now: str
+) -> int:
+    """Name a species (a taxonomist's, so no longer provisional); its revision, new when a name changed.
+
+    The individuals standing on the species take the new name (the decisions keep the one they gave).
+
+    Raises:
+        CatalogueInputError: an unknown species, an empty name, a name another species has.
+    """
+    scientific_name = " ".join(scientific_name.split())
+    vernacular_name = " ".join((vernacular_name or "").split()) or None
+    row = db.one(
+        "SELECT scientific_name, vernacular_name, revision, provisional FROM catalogue "
+        "WHERE species_id=? AND removed=0",
+        (species_id,),
+    )
+    if row is None:
+        raise CatalogueInputError(f"no catalogue species {species_id!r}")
+    check_name(scientific_name, vernacular_name)
+    other = species_named(db, scientific_name)
+    if other is not None and other != species_id:
+        raise CatalogueInputError(f"species {other!r} is called {scientific_name!r} already")
+    renamed = (row[0], row[1] or None) != (scientific_name, vernacular_name)
+    if not renamed and not row[3]:
+        return int(row[2])
+    # The drones keep names, not the provisional flag: only a new name is a change for them.
+    revision = _next_revision(db) if renamed else int(row[2])
+    db.execute(
+        "UPDATE catalogue SET scientific_name=?, vernacular_name=?, provisional=0, edited_by=?, "
+        "edited_utc=?, revision=? WHERE species_id=?",
+        (scientific_name, vernacular_name, edited_by, now, revision, species_id),
+    )
+    db.execute(
+        "UPDATE sightings SET scientific_name=? WHERE decided_species_id=? AND status IN "
+        "('confirmed_new', 'assigned')",
+        (scientific_name, species_id),
+    )
+    return revision
+
+
+def check_name(scientific_name: str, vernacular_name: str | None) -> None:
+    """Refuse an empty or over-long name (CatalogueInputError)."""
+    if not scientific_name or len(scientific_name) > MAX_NAME_CHARS:
+        raise CatalogueInputError(f"a scientific name has 1-{MAX_NAME_CHARS} characters")
+    if vernacular_name and len(vernacular_name) > MAX_NAME_CHARS:
+        raise CatalogueInputError(f"a vernacular name has at most {MAX_NAME_CHARS} characters")
 
 
 def remove_species(db: Database, species_id: str) -> int:
@@ -223,3 +296,136 @@ def _model_versions(path: Path) -> list[str]:
         return [r[0] for r in conn.execute("SELECT DISTINCT model_version FROM embeddings ORDER BY 1")]
     finally:
         conn.close()
+
+
+SPECIES_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.:-]{0,127}$")
+MAX_PHOTO_BYTES = 2 * 1024 * 1024
+SPECIES_FIELDS = (
+    "species_id, scientific_name, vernacular_name, source, added_by, added_utc, revision, provisional, "
+    "edited_by, edited_utc"
+)
+
+
+def create_species(
+    db: Database, species_id: str | None, scientific_name: str, vernacular_name: str | None, added_by: str,
+    now: str,
+) -> str:  # fmt: skip
+    """Add a new species by hand (an admin's); its id (``species_id`` or one made from the name).
+
+    Raises:
+        CatalogueInputError: a bad or taken id, an empty, over-long or taken name.
+    """
+    scientific_name = " ".join(scientific_name.split())
+    vernacular_name = " ".join((vernacular_name or "").split()) or None
+    check_name(scientific_name, vernacular_name)
+    if species_named(db, scientific_name) is not None:
+        raise CatalogueInputError(f"the catalogue has {scientific_name!r} already")
+    species_id = (species_id or "").strip()
+    if not species_id:
+        # Drones show and log the id: made readable from the name, unique with a counter.
+        stem = "station:" + (re.sub(r"[^a-z0-9]+", "-", scientific_name.lower()).strip("-")[:60] or "species")
+        species_id, number = stem, 1
+        while db.one("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)):
+            number += 1
+            species_id = f"{stem}-{number}"
+    elif not SPECIES_ID_RE.match(species_id):
+        raise CatalogueInputError(f"species id {species_id[:40]!r} must be 1-128 letters, digits or _.:-")
+    elif db.one("SELECT 1 FROM catalogue WHERE species_id=?", (species_id,)):
+        raise CatalogueInputError(f"species id {species_id!r} is taken")
+    add_species(db, species_id, scientific_name, vernacular_name, "station", added_by, now)
+    return species_id
+
+
+def species(db: Database, species_id: str) -> dict | None:
+    """One catalogue species (removed ones too, with ``removed``) and its reference photos' descriptions."""
+    rows = db.dicts(f"SELECT {SPECIES_FIELDS}, removed FROM catalogue WHERE species_id=?", (species_id,))
+    if not rows:
+        return None
+    out = rows[0]
+    out["provisional"], out["removed"] = bool(out["provisional"]), bool(out["removed"])
+    out["photos"] = db.dicts(
+        "SELECT id, licence, added_by, added_utc FROM catalogue_photos WHERE species_id=? ORDER BY id",
+        (species_id,),
+    )
+    return out
+
+
+def search_species(db: Database, query: str, limit: int) -> list[dict]:
+    """Catalogue species whose scientific or vernacular name or id holds ``query`` (case-insensitive), the
+    best matches first: a whole name, then a name's beginning, a word's beginning, anywhere; then by name.
+
+    An empty query lists the catalogue by scientific name. The matching is done here rather than in SQL:
+    Unicode case-folding is the same on both engines, and a station's catalogue is a few thousand species
+    at most.
+    """
+    rows = db.dicts(f"SELECT {SPECIES_FIELDS} FROM catalogue WHERE removed=0")
+    wanted = " ".join(query.split()).casefold()
+
+    def rank(row: dict) -> int | None:
+        best = None
+        for value in (row["scientific_name"], row["vernacular_name"] or "", row["species_id"]):
+            value = value.casefold()
+            if wanted not in value:
+                continue
+            if value == wanted:
+                score = 0
+            elif value.startswith(wanted):
+                score = 1
+            elif any(word.startswith(wanted) for word in re.split(r"[\s:_.-]+", value)):
+                score = 2
+            else:
+                score = 3
+            best = score if best is None else min(best, score)
+        return best
+
+    ranked = [(rank(row), row) for row in rows]
+    found = sorted(
+        ((r, row) for r, row in ranked if r is not None),
+        key=lambda item: (item[0], item[1]["scientific_name"].casefold(), item[1]["species_id"]),
+    )
+    out = [row for _, row in found[: max(int(limit), 0)]]
+    for row in out:
+        row["provisional"] = bool(row["provisional"])
+    return out
+
+
+def check_jpeg(data: bytes) -> None:
+    """Refuse what is not a JPEG photo within :data:`MAX_PHOTO_BYTES` (CatalogueInputError)."""
+    if not data:
+        raise CatalogueInputError("no photo was sent")
+    if len(data) > MAX_PHOTO_BYTES:
+        raise CatalogueInputError(f"a reference photo has at most {MAX_PHOTO_BYTES // 1024} KiB")
+    if data[:3] != b"\xff\xd8\xff":
+        raise CatalogueInputError("a reference photo must be a JPEG file")
+    import cv2  # OpenCV: only when a photo is uploaded
+
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if image is None or image.size == 0:
+        raise CatalogueInputError("the photo is not a readable JPEG")
+
+
+def add_photo(
+    db: Database, species_id: str, data: bytes, licence: str | None, added_by: str, now: str
+) -> int:
+    """Keep a reference photo (a checked JPEG) of a species; its id. The drones get no photos: no revision.
+
+    Raises:
+        CatalogueInputError: an unknown species, not a JPEG, too big, a licence over 200 characters.
+    """
+    if not db.one("SELECT 1 FROM catalogue WHERE species_id=? AND removed=0", (species_id,)):
+        raise CatalogueInputError(f"no catalogue species {species_id!r}")
+    check_jpeg(data)
+    licence = " ".join((licence or "").split()) or None
+    if licence and len(licence) > MAX_NAME_CHARS:
+        raise CatalogueInputError(f"a licence has at most {MAX_NAME_CHARS} characters")
+    db.execute(
+        "INSERT INTO catalogue_photos (species_id, data, licence, added_by, added_utc) VALUES (?,?,?,?,?)",
+        (species_id, data, licence, added_by, now),
+    )
+    return int(db.one("SELECT max(id) FROM catalogue_photos WHERE species_id=?", (species_id,))[0])
+
+
+def photo(db: Database, photo_id: int) -> bytes | None:
+    """A reference photo's bytes, or None."""
+    row = db.one("SELECT data FROM catalogue_photos WHERE id=?", (int(photo_id),))
+    return bytes(row[0]) if row else None

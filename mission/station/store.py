@@ -31,24 +31,24 @@ from pathlib import Path
 
 from detection.runtime.sighting import PART_METADATA
 from mapping.errors import StationError
-from mission.link.catalogue_sync import CatalogueChange
 from mission.link.inbox import ChunkResult
 from mission.link.packet import STATUS_OK, DataChunk
 from mission.link.schema import LinkStoreFullError, check_schema
-from mission.station import catalogue_store, individuals, ingest, review
+from mission.station import individuals, ingest
 from mission.station.database import open_database
 from mission.station.ingest import FUTURE_SKEW_LIMIT_S, utc_now_iso
 from mission.station.migrations import migrate
-from mission.station.review import ACTIONS, STATUS_BY_ACTION, ReviewError
+from mission.station.review import ACTIONS, STATUS_BY_ACTION, DecisionConflictError, ReviewError
 from mission.station.sql import Database, DatabaseUnavailableError
+from mission.station.store_review import CatalogueAndReview
 
 log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 3
 DEFAULT_MAX_PART_BYTES = 8 * 1024 * 1024
 __all__ = [
-    "ACTIONS", "FUTURE_SKEW_LIMIT_S", "STATUS_BY_ACTION", "ReviewError", "StationStore", "StoreFullError",
-    "StoreUnavailableError", "utc_now_iso",
+    "ACTIONS", "FUTURE_SKEW_LIMIT_S", "STATUS_BY_ACTION", "DecisionConflictError", "ReviewError",
+    "StationStore", "StoreFullError", "StoreUnavailableError", "utc_now_iso",
 ]  # fmt: skip
 
 
@@ -60,7 +60,7 @@ class StoreUnavailableError(StoreFullError):
     """The database server is unreachable: the batch was not stored and not acknowledged (sent again)."""
 
 
-class StationStore:
+class StationStore(CatalogueAndReview):
     """Thread-safe access to the station database (one connection behind a lock).
 
     Args:
@@ -302,103 +302,3 @@ class StationStore:
                         if data is not None:
                             out.append((sighting_id, photo["link_id"], photo["part_index"], data))
         return out
-
-    # -- catalogue and review ------------------------------------------------------------------------
-    def add_species(
-        self, species_id: str, scientific_name: str, vernacular_name: str | None = None,
-        source: str = "catalogue", added_by: str | None = None,
-    ) -> int:  # fmt: skip
-        """Add (or rename) a catalogue species; its catalogue revision (unchanged when nothing changed).
-
-        Raises:
-            ReviewError: an empty id or name.
-        """
-        try:
-            with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
-                return catalogue_store.add_species(
-                    db, species_id, scientific_name, vernacular_name, source, added_by, utc_now_iso()
-                )
-        except catalogue_store.CatalogueInputError as error:
-            raise ReviewError(str(error)) from None
-
-    def remove_species(self, species_id: str) -> int:
-        """Remove a catalogue species (drones drop it at their next sync); its revision.
-
-        Raises:
-            ReviewError: no such species.
-        """
-        try:
-            with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
-                return catalogue_store.remove_species(db, species_id)
-        except catalogue_store.CatalogueInputError as error:
-            raise ReviewError(str(error)) from None
-
-    def add_reference_embedding(
-        self, species_id: str, model_version: str, vector, source: str = "reference"
-    ) -> int | None:
-        """Add a reference embedding (a vector under ``model_version``) to a species; its new revision, or
-        None for an unusable vector. Raises ReviewError for an unknown species."""
-        with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
-            if not db.one("SELECT 1 FROM catalogue WHERE species_id=? AND removed=0", (species_id,)):
-                raise ReviewError(f"no catalogue species {species_id!r}")
-            return catalogue_store.add_embedding(db, species_id, model_version, vector, source, utc_now_iso())
-
-    def seed_catalogue(self, path: str | Path | None = None) -> int:
-        """Seed an empty station catalogue, once, from a catalogue file (default: the shipped one).
-
-        Returns:
-            The species added (0 when the catalogue had changes or was seeded before, or the file is
-            missing).
-        """
-        with self.lock:
-            if self.catalogue_revision() or self.setting(catalogue_store.SEEDED_SETTING) is not None:
-                return 0  # the usual restart: no need to look for the file
-        if path is None:
-            from detection.runtime.checkpoints import default_catalogue_path  # torch: first start only
-
-            path = default_catalogue_path()
-        with self.transaction([catalogue_store.CATALOGUE_LOCK]) as db:
-            return catalogue_store.seed_from_file(db, Path(path), utc_now_iso())
-
-    def catalogue(self) -> list[dict]:
-        """The species catalogue (what the next flight should know), sorted by id; removed ones left out."""
-        with self.lock:
-            return self.db.dicts(
-                "SELECT species_id, scientific_name, vernacular_name, source, added_by, added_utc, revision "
-                "FROM catalogue WHERE removed=0 ORDER BY species_id"
-            )
-
-    def catalogue_revision(self) -> int:
-        """The latest catalogue revision (0 for an empty catalogue)."""
-        with self.lock:
-            return catalogue_store.catalogue_revision(self.db)
-
-    def catalogue_changes(
-        self, since_revision: int, model_version: str, limit: int = 64
-    ) -> list[CatalogueChange]:
-        """Changes with ``revision > since_revision``, oldest first, at most ``limit``: the latest change of
-        each species, with its unit float32 prototype for ``model_version`` (None without embeddings)."""
-        with self.lock:
-            return catalogue_store.catalogue_changes(self.db, since_revision, model_version, limit)
-
-    def decide(
-        self, sighting_id: str, action: str, username: str, note: str = "",
-        species_id: str | None = None, scientific_name: str | None = None,
-    ) -> dict:  # fmt: skip
-        """Record a reviewer's decision and update the individual and the catalogue (see
-        :mod:`mission.station.review`).
-
-        Args:
-            action: 'confirm_new' (needs ``scientific_name``, e.g. a provisional name; adds a catalogue
-                species, id ``species_id`` or generated), 'assign' (needs an existing catalogue
-                ``species_id``) or 'reject'.
-            username: who decided (stored with the decision).
-
-        Returns:
-            The updated sighting. Raises ReviewError for invalid input (or a merged individual).
-        """
-        # Two reviewers deciding at once (or two stations on one PostgreSQL) serialise on the sighting, the
-        # catalogue (a species id is taken once, revisions are numbered once) and the merging.
-        with self.transaction(review.lock_keys(sighting_id)) as db:
-            review.decide(db, sighting_id, action, username, note, species_id, scientific_name, utc_now_iso())
-        return self.get_sighting(sighting_id) or {}

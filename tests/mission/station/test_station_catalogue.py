@@ -74,7 +74,8 @@ def test_revisions_and_changes_follow_the_reviewers(station_db):  # noqa: F811
             expected / np.linalg.norm(expected), abs=1e-6
         )
         # The reviewer changes their mind: the individual's embedding leaves the species.
-        store.decide(known.sighting_id, "reject", "ana")
+        assigned = store.get_sighting(known.sighting_id)["decision_id"]
+        store.decide(known.sighting_id, "reject", "ana", expected_decision_id=assigned, reason="a look-alike")
         [change] = store.catalogue_changes(4, MODEL)
         assert change.species_id == "sp-1" and change.prototype == pytest.approx(
             np.array(unit(1, 0)), abs=1e-6
@@ -84,7 +85,10 @@ def test_revisions_and_changes_follow_the_reviewers(station_db):  # noqa: F811
         assert removed.removed and removed.prototype is None and removed.species_id == "new-a"
         assert "new-a" not in {c["species_id"] for c in store.catalogue()}
         with pytest.raises(ValueError, match="unknown"):
-            store.decide(known.sighting_id, "assign", "ana", species_id="new-a")
+            store.decide(
+                known.sighting_id, "assign", "ana", species_id="new-a",
+                expected_decision_id=store.get_sighting(known.sighting_id)["decision_id"], reason="a second look",
+            )  # fmt: skip
 
 
 def test_merged_individuals_teach_the_species_too(tmp_path):
