@@ -19,6 +19,7 @@ from flask import Flask, Response, g, jsonify, redirect, render_template, reques
 
 from mission.station import auth
 from mission.station.store import StationStore
+from mission.station.web_catalogue import catalogue_blueprint
 from mission.station.web_exports import exports_blueprint
 from mission.station.web_review import review_blueprint
 
@@ -98,4 +99,5 @@ def create_app(store: StationStore) -> Flask:
 
     app.register_blueprint(review_blueprint(store))
     app.register_blueprint(exports_blueprint(store))
+    app.register_blueprint(catalogue_blueprint(store))
     return app

@@ -9,7 +9,7 @@ import uuid
 from flask import Blueprint, Response, abort, g, jsonify, redirect, request
 
 from mapping.frames import LocalTangentPlane
-from mission.station.store import ACTIONS, ReviewError, StationStore
+from mission.station.store import ACTIONS, DecisionConflictError, ReviewError, StationStore
 from mission.station.web_pages import page
 
 STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
@@ -89,12 +89,18 @@ def review_blueprint(store: StationStore) -> Blueprint:
 
     def decide(sighting_id: str, form: dict) -> dict:
         sighting_or_404(sighting_id)
-        fields = {k: form.get(k) for k in ("action", "species_id", "scientific_name", "note")}
+        fields = {k: form.get(k) for k in ("action", "species_id", "scientific_name", "note", "reason")}
         if any(v is not None and not isinstance(v, str) for v in fields.values()):
             raise ReviewError("decision fields must be strings")
+        # The decision the reviewer saw: absent or empty for an undecided individual, so a stale page
+        # cannot overwrite a decision it never showed.
+        expected = form.get("expected_decision_id")
+        if isinstance(expected, bool) or not isinstance(expected, str | int | None):
+            raise ReviewError("expected_decision_id must be a decision id or empty")
         return store.decide(
             sighting_id, fields["action"] or "", g.user, note=fields["note"] or "",
             species_id=fields["species_id"], scientific_name=fields["scientific_name"],
+            expected_decision_id=expected, reason=fields["reason"],
         )  # fmt: skip
 
     @bp.post("/sightings/<sighting_id>/decision")
@@ -105,6 +111,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
             form.pop("species_id", None)
         try:
             decide(sighting_id, form)
+        except DecisionConflictError as error:
+            return page("error.html", e=error), 409
         except ReviewError as error:
             return page("error.html", e=error), 400
         return redirect("/", code=303)
@@ -133,6 +141,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
             return jsonify(error="body must be a JSON object"), 400
         try:
             return jsonify(decide(sighting_id, body))
+        except DecisionConflictError as error:
+            return jsonify(error=str(error), current_decision=error.current), 409
         except ReviewError as error:
             return jsonify(error=str(error)), 400
 

@@ -85,9 +85,10 @@ def test_revisions_and_changes_follow_the_reviewers(station_db):  # noqa: F811
         assert removed.removed and removed.prototype is None and removed.species_id == "new-a"
         assert "new-a" not in {c["species_id"] for c in store.catalogue()}
         with pytest.raises(ValueError, match="unknown"):
+            rejected = store.get_sighting(known.sighting_id)["decision_id"]
             store.decide(
-                known.sighting_id, "assign", "ana", species_id="new-a",
-                expected_decision_id=store.get_sighting(known.sighting_id)["decision_id"], reason="a second look",
+                known.sighting_id, "assign", "ana", species_id="new-a", expected_decision_id=rejected,
+                reason="a second look",
             )  # fmt: skip
 
 
