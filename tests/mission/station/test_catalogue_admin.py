@@ -100,8 +100,8 @@ def test_a_reviewer_reads_the_catalogue_but_only_an_admin_edits_it(station):
     spruce = admin.post("/api/species", json={"scientific_name": "Picea abies", "species_id": "sp-2"},
                         headers={"X-CSRF-Token": csrf})  # fmt: skip
     assert spruce.status_code == 201 and spruce.json["species_id"] == "sp-2"
-    renamed = admin.post("/catalogue/sp-1", data={"scientific_name": "Gentiana punctata",
-                                                  "vernacular_name": "spotted gentian", "csrf_token": csrf})  # fmt: skip
+    names = {"scientific_name": "Gentiana punctata", "vernacular_name": "spotted gentian", "csrf_token": csrf}
+    renamed = admin.post("/catalogue/sp-1", data=names)
     assert renamed.status_code == 303
     [change] = store.catalogue_changes(revision + 2, MODEL)
     assert (change.species_id, change.scientific_name, change.vernacular_name) == (
@@ -125,8 +125,8 @@ def test_reference_photos_are_checked_jpegs_within_the_cap(station):
     assert 64 * 1024 < len(big) < MAX_PHOTO_BYTES, "over the app's 64 KiB cap, within the photo cap"
 
     def upload(data: bytes, licence: str = "CC-BY-4.0"):
-        return admin.post("/catalogue/sp-1/photos", content_type="multipart/form-data",
-                          data={"photo": (io.BytesIO(data), "photo.jpg"), "licence": licence, "csrf_token": csrf})  # fmt: skip
+        form = {"photo": (io.BytesIO(data), "photo.jpg"), "licence": licence, "csrf_token": csrf}
+        return admin.post("/catalogue/sp-1/photos", content_type="multipart/form-data", data=form)
 
     assert upload(big).status_code == 303
     assert upload(small_jpeg(rng), "").status_code == 303
@@ -184,8 +184,9 @@ def test_a_name_with_quotes_and_commas_round_trips_everywhere(station):
     send(store, novel)
     admin = create_app(store).test_client()
     csrf = login(admin, "root")
-    assert admin.post("/catalogue", data={"scientific_name": AWKWARD, "vernacular_name": 'a "sedge", wet',
-                                          "species_id": "carex", "csrf_token": csrf}).status_code == 303  # fmt: skip
+    form = {"scientific_name": AWKWARD, "vernacular_name": 'a "sedge", wet', "species_id": "carex",
+            "csrf_token": csrf}  # fmt: skip
+    assert admin.post("/catalogue", data=form).status_code == 303
     assert store.species("carex")["scientific_name"] == AWKWARD
     page = admin.get("/catalogue/carex").get_data(as_text=True)
     assert "<b>&</b>" not in page and str(escape(AWKWARD)) in page, "escaped on the page"
