@@ -4,6 +4,8 @@ the detector's own guess assignable; on SQLite and on PostgreSQL, through the st
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
 import pytest
 
@@ -242,3 +244,30 @@ def test_the_web_app_shows_a_conflict_and_asks_for_a_reason(station_db):  # noqa
         assert client.post(f"/sightings/{sid}/decision", data=fresh).status_code == 303
         final = store.get_sighting(sid)
         assert final["status"] == "assigned" and len(final["decisions"]) == 3
+
+
+def test_two_reviewers_at_once_one_wins_the_other_sees_its_decision(station_db):  # noqa: F811
+    """Two stations on one database (two connections), the same individual, both having seen it undecided."""
+    store, (sid,) = _store_with(station_db, 1)
+    other = StationStore(station_db)
+    barrier, outcomes = threading.Barrier(2), {}
+
+    def decide(name: str, on: StationStore, action: str) -> None:
+        barrier.wait(5.0)
+        try:
+            outcomes[name] = on.decide(sid, action, name, species_id="sp-1")["decision_id"]
+        except DecisionConflictError as error:
+            outcomes[name] = error.current
+
+    with store, other:
+        threads = [threading.Thread(target=decide, args=("ana", store, "assign")),
+                   threading.Thread(target=decide, args=("bo", other, "reject"))]  # fmt: skip
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(30.0)
+        winner = store.get_sighting(sid)
+        assert len(winner["decisions"]) == 1
+        loser = "bo" if winner["reviewed_by"] == "ana" else "ana"
+        assert outcomes[winner["reviewed_by"]] == winner["decision_id"]
+        assert outcomes[loser]["id"] == winner["decision_id"] and outcomes[loser]["username"] != loser
