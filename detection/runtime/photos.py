@@ -22,11 +22,13 @@ EDGE_PENALTY = 0.3
 
 @dataclass(slots=True)
 class Photo:
-    """A crop of an individual: quality (higher is better), mission time (ns), JPEG bytes."""
+    """A crop of an individual: quality (higher is better), mission time (ns), JPEG bytes, and the detector's
+    box in the crop as ``[x0, y0, x1, y1]`` fractions of its width and height (what a reviewer sees drawn)."""
 
     quality: float
     t_ns: int
     jpeg: bytes
+    box: tuple[float, float, float, float] = (0.0, 0.0, 1.0, 1.0)
 
 
 def touches_edge(box_xyxy: np.ndarray, width_px: int, height_px: int) -> bool:
@@ -57,7 +59,12 @@ def crop_photo(image_rgb: np.ndarray, box_xyxy: np.ndarray, score: float, t_ns: 
         * (EDGE_PENALTY if touches_edge(box_xyxy, w, h) else 1.0)
     )
     ok, jpg = cv2.imencode(".jpg", crop_bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    return Photo(quality, int(t_ns), jpg.tobytes()) if ok else None
+    crop_w, crop_h = cx1 - cx0, cy1 - cy0
+    box = tuple(
+        round(min(max(v, 0.0), 1.0), 3)
+        for v in ((x0 - cx0) / crop_w, (y0 - cy0) / crop_h, (x1 - cx0) / crop_w, (y1 - cy0) / crop_h)
+    )
+    return Photo(quality, int(t_ns), jpg.tobytes(), box) if ok else None
 
 
 def thumbnail(jpeg: bytes, size_px: int) -> bytes:

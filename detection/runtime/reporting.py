@@ -19,7 +19,7 @@ import numpy as np
 
 from detection.runtime.individuals import Individual
 from detection.runtime.novelty import CatalogueMatch
-from detection.runtime.photos import thumbnail
+from detection.runtime.photos import Photo, thumbnail
 from detection.runtime.sighting import Sighting, SightingUpdate
 from detection.runtime.triangulation import radius_95_m
 from mapping.frames import LocalTangentPlane
@@ -131,10 +131,10 @@ class IndividualReports:
         return ind.dirty and (t_ns - ind.sent["t_ns"]) * 1e-9 >= self.config.update_interval_s
 
     @staticmethod
-    def _better_photo(ind: Individual) -> bytes | None:
+    def _better_photo(ind: Individual) -> Photo | None:
         """Its best photo when it is 25 % better than the best the station has, else None."""
         if ind.photos and ind.photos[0].quality > 1.25 * ind.sent["photo_quality"]:
-            return ind.photos[0].jpeg
+            return ind.photos[0]
         return None
 
     def _changed(self, ind: Individual, state: dict) -> bool:
@@ -165,6 +165,9 @@ class IndividualReports:
                 species_id=state["species_id"],
                 thumbnail_jpeg=thumbnail(best.jpeg, self.config.thumbnail_px),
                 burst_jpeg=[p.jpeg for p in ind.photos[: self.config.burst_size]],
+                # The thumbnail is the best photo shrunk: the same box.
+                image_boxes=[list(best.box)] + [list(p.box) for p in ind.photos[: self.config.burst_size]],
+                flight_id=self.config.flight_id,
                 scores=state["scores"],
                 model_version=self.model_version,
                 drone_id=self.config.drone_id,
@@ -183,7 +186,8 @@ class IndividualReports:
         photo = self._better_photo(ind)
         try:
             return SightingUpdate.create(
-                photo_jpeg=photo,
+                photo_jpeg=photo.jpeg if photo else None,
+                photo_box=list(photo.box) if photo else None,
                 sighting_id=ind.individual_id,
                 drone_id=self.config.drone_id,
                 revision=ind.sent_revision + 1,

@@ -8,8 +8,9 @@ highest revision it has and never makes a second individual of an update.
 A sighting has metadata (small, sent first) and images: one thumbnail and a burst of the best crops, all
 JPEG. On the link a record travels as *parts*: part 0 is its metadata as JSON (it carries the SHA-256 of every
 image, so the station can check the images end to end), then the images (a sighting: part 1 the thumbnail,
-parts 2.. the burst; an update: part 1 its new photo, if any). :func:`parse_record` tells the two apart by
-the JSON's ``record`` field.
+parts 2.. the burst; an update: part 1 its new photo, if any). A :class:`FlightRecord` (the flight that saw
+them: its area and track) travels the same way, as part 0 alone. :func:`parse_record` tells them apart by the
+JSON's ``record`` field.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import json
 import math
 import uuid
 from datetime import UTC, datetime
-from typing import Annotated, Literal
+from typing import Annotated, ClassVar, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -28,6 +29,8 @@ from mapping.errors import DetectionError
 JPEG_MAGIC = b"\xff\xd8\xff"
 MAX_BURST_IMAGES = 30
 MAX_EMBEDDING_DIM = 256
+MAX_AREA_POINTS = 500
+MAX_TRACK_POINTS = 2000
 PART_METADATA = 0
 PART_THUMBNAIL = 1
 
@@ -54,6 +57,17 @@ def canonical_uuid(value: str, name: str) -> str:
         raise ValueError(f"{name} {value!r} is not a UUID") from error
     if canonical != value:
         raise ValueError(f"{name} {value!r} is not in canonical lowercase form")
+    return value
+
+
+def iso_utc(value: str, name: str) -> str:
+    """``value`` if it is an ISO 8601 time with a time zone; else ValueError naming ``name``."""
+    try:
+        parsed = datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError as error:
+        raise ValueError(f"{name} {value!r} is not ISO 8601") from error
+    if parsed.tzinfo is None:
+        raise ValueError(f"{name} {value!r} has no time zone (must be UTC)")
     return value
 
 
@@ -112,6 +126,20 @@ CovarianceEN = Annotated[
 ]
 
 
+def valid_box(value: list[float]) -> list[float]:
+    """A box ``[x0, y0, x1, y1]`` in fractions of a photo (0..1, x0 <= x1, y0 <= y1); else ValueError."""
+    x0, y0, x1, y1 = finite_floats(value, "box")
+    if not (0.0 <= x0 <= x1 <= 1.0 and 0.0 <= y0 <= y1 <= 1.0):
+        raise ValueError(f"box {value} is not [x0, y0, x1, y1] within 0..1")
+    return value
+
+
+PhotoBox = Annotated[list[float], Field(min_length=4, max_length=4), AfterValidator(valid_box)]
+LatLon = Annotated[
+    list[float], Field(min_length=2, max_length=2), AfterValidator(lambda v: finite_floats(v, "point"))
+]
+
+
 class SightingMetadata(BaseModel):
     """Everything about a sighting but the image bytes; the JSON of link part 0.
 
@@ -138,6 +166,9 @@ class SightingMetadata(BaseModel):
         observations: detections in the track.
         revision: 0 in the record the drone sends first; a state with updates applied carries the latest
             update's revision (:func:`apply_update`).
+        image_boxes: the detector's box in each image (part order), ``[x0, y0, x1, y1]`` fractions of the
+            image; empty when not known.
+        flight_id: the UUID of the flight that saw it (its :class:`FlightRecord`), or None.
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -163,27 +194,30 @@ class SightingMetadata(BaseModel):
     embedding: Embedding = Field(default_factory=list)
     observations: int = Field(default=1, ge=1)
     revision: int = Field(default=0, ge=0)
+    image_boxes: list[PhotoBox] = Field(default_factory=list, max_length=1 + MAX_BURST_IMAGES)
+    flight_id: str | None = None
 
     @field_validator("sighting_id")
     @classmethod
     def _canonical_uuid(cls, value: str) -> str:
         return canonical_uuid(value, "sighting_id")
 
+    @field_validator("flight_id")
+    @classmethod
+    def _flight_uuid(cls, value: str | None) -> str | None:
+        return None if value is None else canonical_uuid(value, "flight_id")
+
     @field_validator("time_utc")
     @classmethod
     def _iso_time(cls, value: str) -> str:
-        try:
-            parsed = datetime.fromisoformat(value.replace("Z", "+00:00"))
-        except ValueError as error:
-            raise ValueError(f"time_utc {value!r} is not ISO 8601") from error
-        if parsed.tzinfo is None:
-            raise ValueError(f"time_utc {value!r} has no time zone (must be UTC)")
-        return value
+        return iso_utc(value, "time_utc")
 
     @model_validator(mode="after")
     def _consistent(self) -> SightingMetadata:
         check_image_digests(self.image_sha256, self.image_sizes)
         check_label_and_position(self)
+        if self.image_boxes and len(self.image_boxes) != len(self.image_sha256):
+            raise ValueError("image_boxes and image_sha256 differ in length")
         if (
             self.first_seen_t_ns is not None
             and self.last_seen_t_ns is not None
@@ -325,6 +359,7 @@ class SightingUpdate(BaseModel):
         lat_deg, lon_deg, alt_m, uncertainty_m, covariance_en_m2: the refined position, as in a sighting.
         species_id, novel, scores, embedding: the label as of this update.
         photo_sha256, photo_size: SHA-256 (hex) and length of the new photo (part 1), or None without one.
+        photo_box: the detector's box in the new photo (as a sighting's ``image_boxes``), or None.
         photo_jpeg: the new photo's bytes (not in the JSON).
     """
 
@@ -349,6 +384,7 @@ class SightingUpdate(BaseModel):
     embedding: Embedding = Field(default_factory=list)
     photo_sha256: str | None = None
     photo_size: int | None = Field(default=None, gt=0)
+    photo_box: PhotoBox | None = None
     photo_jpeg: bytes | None = Field(default=None, exclude=True)
 
     @field_validator("update_id", "sighting_id")
@@ -403,6 +439,62 @@ class SightingUpdate(BaseModel):
         return cls(update_id=update_id or str(uuid.uuid4()), photo_jpeg=photo_jpeg, **fields)
 
 
+class FlightRecord(BaseModel):
+    """A survey flight as the station shows it: its area, its estimated track and its times.
+
+    The drone sends one at take-off (revision 0: the area), then again as the flight goes and at its end,
+    each a new revision under its own ``record_id`` with the whole track so far; the station keeps the
+    highest revision of each ``flight_id``. The individuals it saw name it by ``flight_id``.
+
+    Attributes:
+        record_id: UUID of this revision (its idempotency key on the link).
+        flight_id: UUID of the flight.
+        drone_id: which vehicle flew it.
+        revision: 0, 1, ... in the order the drone made them.
+        started_utc, ended_utc: UTC ISO 8601 times of take-off and of landing (None while flying).
+        area_latlon_deg: the survey area's polygon, WGS84 ``[lat, lon]`` (degrees).
+        track_latlon_deg: the estimated track, WGS84 ``[lat, lon]`` (degrees), decimated.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    record: Literal["flight"] = "flight"
+    record_id: str
+    flight_id: str
+    drone_id: str = Field(default="drone", min_length=1, max_length=64)
+    revision: int = Field(ge=0, le=1_000_000)
+    started_utc: str = Field(max_length=40)
+    ended_utc: str | None = Field(default=None, max_length=40)
+    area_latlon_deg: list[LatLon] = Field(default_factory=list, max_length=MAX_AREA_POINTS)
+    track_latlon_deg: list[LatLon] = Field(default_factory=list, max_length=MAX_TRACK_POINTS)
+
+    @field_validator("record_id", "flight_id")
+    @classmethod
+    def _canonical_uuid(cls, value: str, info) -> str:
+        return canonical_uuid(value, info.field_name)
+
+    @field_validator("started_utc", "ended_utc")
+    @classmethod
+    def _iso_time(cls, value: str | None) -> str | None:
+        return None if value is None else iso_utc(value, "flight time")
+
+    @property
+    def link_id(self) -> str:
+        """The id this revision travels under on the link."""
+        return self.record_id
+
+    # What the outbox asks of a record: a flight is no possible new species and has no images.
+    novel: ClassVar[bool] = False
+    images: ClassVar[tuple[bytes, ...]] = ()
+
+    def to_json_bytes(self) -> bytes:
+        return json.dumps(self.model_dump(), separators=(",", ":"), sort_keys=True).encode()
+
+    def parts(self) -> list[bytes]:
+        """The link parts: [the record's JSON]."""
+        return [self.to_json_bytes()]
+
+
 def apply_update(metadata: SightingMetadata, update: SightingUpdate) -> SightingMetadata:
     """The individual's state with ``update`` applied, or ``metadata`` when the update is not newer.
 
@@ -424,8 +516,9 @@ def apply_update(metadata: SightingMetadata, update: SightingUpdate) -> Sighting
     return SightingMetadata.model_validate({**metadata.model_dump(), **fields})
 
 
-def parse_record(data: bytes) -> SightingMetadata | SightingUpdate:
-    """Parse and validate a record's part 0: a sighting's metadata or an update (by its ``record`` field).
+def parse_record(data: bytes) -> SightingMetadata | SightingUpdate | FlightRecord:
+    """Parse and validate a record's part 0: a sighting's metadata, an update or a flight (by its ``record``
+    field).
 
     Raises:
         SightingError: not UTF-8 JSON, not an object, an unknown record kind, or a bad field (named).
@@ -438,7 +531,9 @@ def parse_record(data: bytes) -> SightingMetadata | SightingUpdate:
         raise SightingError("sighting metadata is not a JSON object")
     kind = raw.get("record", "sighting")
     model = (
-        {"sighting": SightingMetadata, "update": SightingUpdate}.get(kind) if isinstance(kind, str) else None
+        {"sighting": SightingMetadata, "update": SightingUpdate, "flight": FlightRecord}.get(kind)
+        if isinstance(kind, str)
+        else None
     )
     if model is None:
         raise SightingError(f"sighting metadata invalid: unknown record kind {str(kind)[:40]!r}")

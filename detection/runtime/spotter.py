@@ -73,12 +73,11 @@ class SpotterConfig(BaseModel):
         heading_sigma_rad: heading error of the pose estimate, shared by the views of an individual.
         body_sigma_fraction: 1-sigma of where on a specimen its pixels' centre lies, as a fraction of its
             size (shared by its views too).
-        body_sigma_fraction: 1-sigma of where on a specimen its pixels' centre lies, as a fraction of its
-            size (shared by its views too).
         update_interval_s, update_move_fraction: an update goes at most this often while the individual
             is in view, and only when it moved by this fraction of its last sent 95 % radius (or the radius
             shrank by 30 %, the label changed, or a photo 25 % better came).
-        drone_id: the vehicle's name in its records.
+        drone_id: the vehicle's name in its records; flight_id: the flight's UUID in its first records
+            (None: not named).
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -99,6 +98,7 @@ class SpotterConfig(BaseModel):
     update_interval_s: float = Field(5.0, ge=0.0)
     update_move_fraction: float = Field(0.25, gt=0.0)
     drone_id: str = "drone"
+    flight_id: str | None = None
 
 
 @dataclass(slots=True)

@@ -21,7 +21,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from detection.runtime.sighting import Sighting, SightingUpdate
+from detection.runtime.sighting import FlightRecord, Sighting, SightingUpdate
 from mission.link.schema import LinkStoreError, LinkStoreFullError, check_schema, is_disk_full
 
 log = logging.getLogger(__name__)
@@ -128,11 +128,13 @@ class Outbox:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def put(self, sighting: Sighting | SightingUpdate) -> bool:
-        """Queue a sighting or an update of one (all its parts, atomically), under its ``link_id``.
+    def put(self, sighting: Sighting | SightingUpdate | FlightRecord) -> bool:
+        """Queue a sighting, an update of one or a flight record (all its parts, atomically), under its
+        ``link_id``.
 
-        An update's JSON goes after every queued sighting's metadata and thumbnail, and its photo with the
-        bursts, so a new individual's first record overtakes the updates of older ones.
+        An update's JSON (and a flight record) goes after every queued sighting's metadata and thumbnail,
+        and an update's photo with the bursts, so a new individual's first record overtakes the updates of
+        older ones.
 
         Returns:
             True if queued, False if a record with this id was already queued (idempotent).
@@ -149,7 +151,7 @@ class Outbox:
                 )
         parts = sighting.parts()
         novel = int(sighting.novel)
-        tiers = _UPDATE_TIERS if isinstance(sighting, SightingUpdate) else _TIER
+        tiers = _TIER if isinstance(sighting, Sighting) else _UPDATE_TIERS
         with self._lock:
             if self.max_pages is not None:
                 used = self._conn.execute("PRAGMA page_count").fetchone()[0]

@@ -5,9 +5,10 @@ stereo frame whose estimate is usable; every ``every_n_frames``-th frame goes to
 :class:`detection.runtime.spotter.Spotter`, and each record it emits (an individual's first record when its
 track is confirmed, an update when its position, photo or label improved) is put in the persistent
 :class:`mission.link.outbox.Outbox`, from which the link sends it. :meth:`SightingsPipeline.finish` ends the
-open tracks at the end of the mission. The time spent in the hook is counted (wall and CPU), so the report can
-say what detection costs per frame. The pipeline keeps each individual's latest state (its first record with
-its updates applied) for the flight's report.
+open tracks at the end of the mission. With a :class:`~mission.onboard.flight_track.FlightTrack` it also
+queues the flight's own record (its area and estimated track) for the station's map. The time spent in the
+hook is counted (wall and CPU), so the report can say what detection costs per frame. The pipeline keeps each
+individual's latest state (its first record with its updates applied) for the flight's report.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from mapping.calibration import StereoRig
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState, StereoFrame
 from mission.link.outbox import Outbox, OutboxError
+from mission.onboard.flight_track import FlightTrack
 
 logger = logging.getLogger(__name__)
 
@@ -79,6 +81,8 @@ class PipelineStats:
     updates_queued: int = 0
     sightings_not_queued: int = 0
     updates_not_queued: int = 0
+    flight_records_queued: int = 0
+    flight_records_not_queued: int = 0
     wall_s: float = 0.0
     cpu_s: float = 0.0  # process CPU while the hook ran (torch's worker threads included)
 
@@ -91,21 +95,38 @@ class SightingsPipeline:
         outbox: where records are queued for the link.
         every_n_frames: run the Spotter on every n-th usable frame (1: all); its track gates and
             ``max_missed_frames`` count the frames it is given.
+        flight: the flight's track, given every usable frame's estimate; its record is queued at once
+            (the area), every ``flight_record_every_s`` of mission time and at :meth:`finish`.
     """
 
-    def __init__(self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1) -> None:
+    def __init__(
+        self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, flight: FlightTrack | None = None,
+        flight_record_every_s: float = 60.0,
+    ) -> None:  # fmt: skip
         if every_n_frames < 1:
             raise ValueError(f"every_n_frames must be >= 1, got {every_n_frames}")
         self.spotter = spotter
         self.outbox = outbox
+        self.flight = flight
+        self.flight_record_every_s = flight_record_every_s
+        self._flight_record_t_ns: int | None = None
         self.every_n_frames = every_n_frames
         self.latest: dict[str, SightingMetadata] = {}  # each queued individual's state with its updates
         self.queued: list[tuple[int, Sighting | SightingUpdate]] = []  # (mission t_ns, record), in order
         self.stats = PipelineStats()
         self._now_t_ns = 0
+        if flight is not None:
+            self._queue_flight(ended=False)
 
     def __call__(self, frame: StereoFrame, state: NavState) -> None:
         self.stats.frames_seen += 1
+        if self.flight is not None:
+            self.flight.add(state)
+            if self._flight_record_t_ns is None:
+                self._flight_record_t_ns = int(frame.t_ns)
+            elif (frame.t_ns - self._flight_record_t_ns) * 1e-9 >= self.flight_record_every_s:
+                self._flight_record_t_ns = int(frame.t_ns)
+                self._queue_flight(ended=False)
         if (self.stats.frames_seen - 1) % self.every_n_frames:
             return
         wall, cpu = time.perf_counter(), time.process_time()
@@ -119,7 +140,18 @@ class SightingsPipeline:
         """Ends every open track and queues its last records (end of the mission); returns the individuals'
         latest states, in the order they were first queued."""
         self._queue(self.spotter.flush())
+        if self.flight is not None:
+            self._queue_flight(ended=True)
         return list(self.latest.values())
+
+    def _queue_flight(self, ended: bool) -> None:
+        """Queues the flight's next record; a failure is logged and counted (the flight goes on)."""
+        try:
+            self.outbox.put(self.flight.record(ended))
+            self.stats.flight_records_queued += 1
+        except (OutboxError, ValueError) as error:
+            logger.error("flight record not queued: %s", error)
+            self.stats.flight_records_not_queued += 1
 
     def _queue(self, records: list[Sighting | SightingUpdate]) -> None:
         for record in records:

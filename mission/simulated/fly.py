@@ -35,12 +35,14 @@ from pathlib import Path
 
 import numpy as np
 
+from detection.runtime.spotter import SpotterConfig
 from mapping.cli_args import parse_address
 from mapping.estimator import Estimator, EstimatorConfig
 from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.messages import NavState, StereoFrame
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
+from mission.onboard.flight_track import FlightTrack
 from mission.onboard.mission_config import MissionConfig, check_mission, load_mission
 from mission.onboard.runner import (
     DetectorHook,
@@ -256,7 +258,9 @@ def fly_mission(
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
         vehicle = SimVehicle(sim, link_loss_s) if isinstance(sim, Simulator) else sim.link
-        onboard = _Onboard(report_dir, rig, home, station_http, detect_every_n_frames) if station else None
+        onboard = (
+            _Onboard(report_dir, rig, home, polygon, station_http, detect_every_n_frames) if station else None
+        )
         try:
             runner = MissionRunner(
                 vehicle,
@@ -339,12 +343,13 @@ def _fly(runner: MissionRunner, sim, num_waypoints: int, progress: bool):
 class _Onboard:
     """The detector hook and the embedded station of one flight."""
 
-    def __init__(self, report_dir, rig, home, station_http: str, every_n: int) -> None:
+    def __init__(self, report_dir, rig, home, area_enu_m, station_http: str, every_n: int) -> None:
         self.home, self.rig = home, rig
-        spotter, self.catalogue = load_spotter(rig, home)
+        flight = FlightTrack(home, area_enu_m, SpotterConfig().drone_id)
+        spotter, self.catalogue = load_spotter(rig, home, SpotterConfig(flight_id=flight.flight_id))
         self.station = EmbeddedStation(report_dir, station_http, self.catalogue, spotter.catalogue)
         try:
-            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n)
+            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n, flight)
         except BaseException:
             self.station.close()
             raise

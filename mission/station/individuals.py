@@ -65,7 +65,8 @@ def insert_sighting(
         "INSERT INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, lon_deg, alt_m, "
         "uncertainty_m, species_id, novel, scores, model_version, part_count, received_utc, clock_skew_s, "
         "clock_suspect, revision, first_seen_t_ns, last_seen_t_ns, observations, covariance_en_m2, "
-        "embedding) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) ON CONFLICT DO NOTHING",
+        "embedding, flight_id) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "ON CONFLICT DO NOTHING",
         (
             meta.sighting_id, meta.drone_id, data.decode(), meta.t_ns, meta.time_utc, meta.lat_deg,
             meta.lon_deg, meta.alt_m, meta.uncertainty_m, meta.species_id, int(meta.novel),
@@ -73,7 +74,7 @@ def insert_sighting(
             0, meta.first_seen_t_ns if meta.first_seen_t_ns is not None else meta.t_ns,
             meta.last_seen_t_ns if meta.last_seen_t_ns is not None else meta.t_ns, meta.observations,
             json.dumps(meta.covariance_en_m2) if meta.covariance_en_m2 else None,
-            embedding_blob(meta.embedding),
+            embedding_blob(meta.embedding), meta.flight_id,
         ),
     )  # fmt: skip
     if cursor.rowcount == 0:
@@ -247,16 +248,34 @@ def _same_appearance(db: Database, survivor_id: str, new: dict, new_embedding: l
 def photos(db: Database, sighting_id: str) -> list[dict]:
     """An individual's photos: its own images (part order), then its updates' (revision order).
 
-    Each is ``{"link_id", "part_index", "source": "sighting" | "update", "revision"}``; the bytes are
-    :meth:`~mission.station.store.StationStore.get_image` of ``(link_id, part_index)``.
+    Each is ``{"link_id", "part_index", "source": "sighting" | "update", "revision", "box"}``, ``box`` the
+    detector's box in the photo (``[x0, y0, x1, y1]`` fractions of it) or None when its record gave none;
+    the bytes are :meth:`~mission.station.store.StationStore.get_image` of ``(link_id, part_index)``.
     """
-    own = db.all("SELECT part_index FROM images WHERE sighting_id=? ORDER BY part_index", (sighting_id,))
-    out = [{"link_id": sighting_id, "part_index": r[0], "source": "sighting", "revision": 0} for r in own]
-    from_updates = db.all(
-        "SELECT i.sighting_id, i.part_index, u.revision FROM images i JOIN updates u ON u.update_id = "
-        "i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id WHERE u.sighting_id=? "
-        "AND u.drone_id = s.drone_id ORDER BY u.revision, u.update_id, i.part_index",
+    own = db.all(
+        "SELECT i.part_index, s.metadata FROM images i JOIN sightings s ON s.sighting_id = i.sighting_id "
+        "WHERE i.sighting_id=? ORDER BY i.part_index",
         (sighting_id,),
     )
-    out += [{"link_id": r[0], "part_index": r[1], "source": "update", "revision": r[2]} for r in from_updates]
+    boxes = json.loads(own[0][1]).get("image_boxes", []) if own else []
+    out = [
+        {
+            "link_id": sighting_id, "part_index": r[0], "source": "sighting", "revision": 0,
+            "box": boxes[r[0] - 1] if r[0] - 1 < len(boxes) else None,
+        }
+        for r in own
+    ]  # fmt: skip
+    from_updates = db.all(
+        "SELECT i.sighting_id, i.part_index, u.revision, u.metadata FROM images i JOIN updates u "
+        "ON u.update_id = i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id "
+        "WHERE u.sighting_id=? AND u.drone_id = s.drone_id ORDER BY u.revision, u.update_id, i.part_index",
+        (sighting_id,),
+    )
+    out += [
+        {
+            "link_id": r[0], "part_index": r[1], "source": "update", "revision": r[2],
+            "box": json.loads(r[3]).get("photo_box"),
+        }
+        for r in from_updates
+    ]  # fmt: skip
     return out

@@ -1,9 +1,10 @@
 """Receiving parts: chunks assembled into whole parts, each part validated, then stored (or rejected).
 
-A part is keyed by (link id, part index): a sighting's id or an update's. Part 0 is a record
-(:func:`detection.runtime.sighting.parse_record`: a sighting's metadata or an update), handed to
-:mod:`mission.station.individuals`; parts 1.. are JPEG images that must match the SHA-256 their record
-declares (checked when they arrive after it, or when it arrives after them). A part that fails is recorded
+A part is keyed by (link id, part index): a sighting's id, an update's or a flight record's. Part 0 is a
+record (:func:`detection.runtime.sighting.parse_record`: a sighting's metadata or an update, handed to
+:mod:`mission.station.individuals`, or a flight, handed to :mod:`mission.station.flights`); parts 1.. are
+JPEG images that must match the SHA-256 their record declares (checked when they arrive after it, or when it
+arrives after them). A part that fails is recorded
 in ``rejected_parts``. Every function runs inside the store's ingest transaction.
 """
 
@@ -14,9 +15,17 @@ import json
 import logging
 from datetime import UTC, datetime
 
-from detection.runtime.sighting import PART_METADATA, SightingError, SightingUpdate, is_jpeg, parse_record
+from detection.runtime.sighting import (
+    PART_METADATA,
+    FlightRecord,
+    SightingError,
+    SightingMetadata,
+    SightingUpdate,
+    is_jpeg,
+    parse_record,
+)
 from mission.link.packet import STATUS_OK, STATUS_REJECTED, DataChunk
-from mission.station import individuals
+from mission.station import flights, individuals
 from mission.station.sql import Database
 
 log = logging.getLogger(__name__)
@@ -39,9 +48,10 @@ def part_status(db: Database, key: tuple[str, int]) -> int | None:
     if key[1] == PART_METADATA:
         stored = (
             "(SELECT count(*) FROM sightings WHERE sighting_id=?) + "
-            "(SELECT count(*) FROM updates WHERE update_id=?)"
+            "(SELECT count(*) FROM updates WHERE update_id=?) + "
+            "(SELECT count(*) FROM flights WHERE record_id=?)"
         )
-        stored_args = (key[0], key[0])
+        stored_args = (key[0], key[0], key[0])
     else:
         stored, stored_args = "SELECT count(*) FROM images WHERE sighting_id=? AND part_index=?", key
     rejected, found = db.one(
@@ -105,8 +115,11 @@ def complete_part(db: Database, key: tuple[str, int], data: bytes) -> int:
             record = parse_record(data)
         except SightingError as error:
             return reject(db, key, str(error)[:500])
-        if (record.link_id if isinstance(record, SightingUpdate) else record.sighting_id) != link_id:
+        if (record.sighting_id if isinstance(record, SightingMetadata) else record.link_id) != link_id:
             return reject(db, key, f"{record.record} id differs from the packet's")
+        if isinstance(record, FlightRecord):
+            refused = flights.store_flight(db, record, data, now)
+            return STATUS_OK if refused is None else reject(db, key, refused)
         # Individuals are applied and merged one transaction at a time (see individuals.py).
         db.lock_keys([individuals.MERGE_LOCK])
         if isinstance(record, SightingUpdate):

@@ -1,5 +1,5 @@
-"""The station's database (SQLite, WAL): individuals and their updates, partial transfers, review
-decisions, the fleet's catalogue.
+"""The station's database (SQLite, WAL): individuals and their updates, the flights that saw them, partial
+transfers, review decisions, the fleet's catalogue.
 
 Ingest is idempotent by (link id, part index): a part is stored once however often it arrives. A link id is
 a sighting's id (an individual's first record) or an update's own id (a
@@ -35,7 +35,7 @@ from mission.link.catalogue_sync import CatalogueChange
 from mission.link.inbox import ChunkResult
 from mission.link.packet import STATUS_OK, DataChunk
 from mission.link.schema import LinkStoreFullError, check_schema
-from mission.station import catalogue_store, individuals, ingest, review
+from mission.station import catalogue_store, flights, individuals, ingest, review
 from mission.station.database import open_database
 from mission.station.ingest import FUTURE_SKEW_LIMIT_S, utc_now_iso
 from mission.station.migrations import migrate
@@ -271,6 +271,16 @@ class StationStore:
             ]
         out["all_photos"] = out["photos"] + [p for m in out["members"] for p in m["photos"]]
         return out
+
+    def flights(self) -> list[dict]:
+        """Every survey flight, latest take-off first (see :func:`mission.station.flights.flight_dict`)."""
+        with self.lock:
+            return flights.list_flights(self.db)
+
+    def get_flight(self, flight_id: str) -> dict | None:
+        """One flight (as :meth:`flights`), or None."""
+        with self.lock:
+            return flights.get_flight(self.db, flight_id)
 
     def get_image(self, link_id: str, part_index: int) -> bytes | None:
         """The bytes of a photo: part ``part_index`` of a sighting or of an update (``link_id``)."""

@@ -248,3 +248,15 @@ def test_a_box_cut_by_the_image_edge_gives_a_looser_ray_and_a_worse_photo():
         crop_photo(image.image_left, cut, 0.9, 0).quality
         < 0.5 * crop_photo(image.image_left, whole, 0.9, 0).quality
     )
+
+
+def test_each_photo_carries_the_detector_box_within_its_crop():
+    image = frame(0, [((255, 0, 0), 160, 120), ((255, 0, 0), 3, 120)])
+    whole, cut = np.array([152.0, 112.0, 168.0, 128.0]), np.array([0.0, 112.0, 11.0, 128.0])
+    # A quarter box of margin on each side: the box is the middle two thirds of the crop.
+    assert np.allclose(
+        crop_photo(image.image_left, whole, 0.9, 0).box, [1 / 6, 1 / 6, 5 / 6, 5 / 6], atol=0.04
+    )
+    # Cut by the image edge: no margin on the left.
+    x0, _, x1, _ = crop_photo(image.image_left, cut, 0.9, 0).box
+    assert x0 == 0.0 and 0.75 < x1 < 0.85

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import FlightRecord, Sighting, parse_record
 from mission.link.outbox import Outbox
+from mission.onboard.flight_track import FlightTrack
 from mission.onboard.sightings_pipeline import SightingsPipeline
 from mission.simulated.sightings_report import markdown_lines, summarise_sightings
 from sim.world import WorldObject
@@ -45,6 +46,25 @@ def test_one_individual_per_organism_its_updates_and_every_nth_frame(tmp_path):
     assert every_third.stats.frames_detected == 30 and every_third.stats.frames_seen == 90
     assert every_third.stats.sightings_queued == 1
     outbox.close()
+
+
+def test_the_flight_record_goes_at_take_off_as_it_flies_and_at_the_end(tmp_path):
+    area = np.array([[0.0, -5.0], [20.0, -5.0], [20.0, 10.0], [0.0, 10.0]])
+    flight = FlightTrack(HOME, area, "drone", spacing_m=0.5)
+    with Outbox(tmp_path / "outbox.db") as outbox:
+        pipeline = SightingsPipeline(make_spotter(), outbox, flight=flight, flight_record_every_s=3.0)
+        _fly(pipeline, range(72), lambda t: set())  # 7.1 s at 1 m/s north
+        pipeline.finish()
+        refs = [ref for ref in outbox.pending(limit=100) if ref.part_index == 0]
+        records = [parse_record(outbox.read_part(ref.sighting_id, 0)) for ref in refs]
+    flights = sorted((r for r in records if isinstance(r, FlightRecord)), key=lambda r: r.revision)
+    # Take-off, 3 s, 6 s, the end: the last with the whole track (0.5 m apart over 7.1 m) and its end time.
+    assert [r.revision for r in flights] == [0, 1, 2, 3] and pipeline.stats.flight_records_queued == 4
+    assert flights[0].track_latlon_deg == [] and flights[0].area_latlon_deg == flights[-1].area_latlon_deg
+    assert flights[-1].ended_utc is not None and all(r.ended_utc is None for r in flights[:-1])
+    assert 14 <= len(flights[-1].track_latlon_deg) <= 15 and {r.flight_id for r in flights} == {
+        flight.flight_id
+    }
 
 
 def test_bad_settings_are_refused(tmp_path):
