@@ -114,7 +114,7 @@ def decide(
     if not sighting_ids:
         raise ReviewError("no sighting to decide on")
     note, reason = (note or "")[:MAX_TEXT_CHARS], (reason or "").strip()[:MAX_TEXT_CHARS]
-    rows = {}
+    guesses = []  # the detector's species of each, to name it when it is not in the catalogue
     for sighting_id in sighting_ids:
         row = db.one(
             "SELECT status, merged_into, species_id FROM sightings WHERE sighting_id=?", (sighting_id,)
@@ -123,7 +123,7 @@ def decide(
             raise ReviewError(f"no sighting {sighting_id!r}")
         if row[0] == "merged":
             raise ReviewError(f"sighting {sighting_id} was merged into {row[1]}: decide on that one")
-        rows[sighting_id] = row
+        guesses.append(row[2])
     current = {s: current_decision(db, s) for s in sighting_ids}
     conflicts = {
         s: current[s] for s in sighting_ids if (current[s] or {}).get("id") != _as_id(expected.get(s))
@@ -146,7 +146,7 @@ def decide(
             "SELECT scientific_name FROM catalogue WHERE species_id=? AND removed=0", (species_id or "",)
         )
         if found is None:
-            raise ReviewError(_unknown_species(species_id, [rows[s][2] for s in sighting_ids]))
+            raise ReviewError(_unknown_species(species_id, guesses))
         name = found[0]
     else:
         species_id, name = None, None
