@@ -65,7 +65,8 @@ def insert_sighting(
         "INSERT INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, lon_deg, alt_m, "
         "uncertainty_m, species_id, novel, scores, model_version, part_count, received_utc, clock_skew_s, "
         "clock_suspect, revision, first_seen_t_ns, last_seen_t_ns, observations, covariance_en_m2, "
-        "embedding) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) ON CONFLICT DO NOTHING",
+        "embedding, flight_id) VALUES (?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?,?) "
+        "ON CONFLICT DO NOTHING",
         (
             meta.sighting_id, meta.drone_id, data.decode(), meta.t_ns, meta.time_utc, meta.lat_deg,
             meta.lon_deg, meta.alt_m, meta.uncertainty_m, meta.species_id, int(meta.novel),
@@ -73,7 +74,7 @@ def insert_sighting(
             0, meta.first_seen_t_ns if meta.first_seen_t_ns is not None else meta.t_ns,
             meta.last_seen_t_ns if meta.last_seen_t_ns is not None else meta.t_ns, meta.observations,
             json.dumps(meta.covariance_en_m2) if meta.covariance_en_m2 else None,
-            embedding_blob(meta.embedding),
+            embedding_blob(meta.embedding), meta.flight_id,
         ),
     )  # fmt: skip
     if cursor.rowcount == 0:
@@ -247,8 +248,9 @@ def _same_appearance(db: Database, survivor_id: str, new: dict, new_embedding: l
 def photos(db: Database, sighting_id: str) -> list[dict]:
     """An individual's photos: its own images (part order), then its updates' (revision order).
 
-    Each is ``{"link_id", "part_index", "source": "sighting" | "update", "revision"}``; the bytes are
-    :meth:`~mission.station.store.StationStore.get_image` of ``(link_id, part_index)``.
+    Each is ``{"link_id", "part_index", "source": "sighting" | "update", "revision", "box"}``, ``box`` the
+    detector's box in the photo (``[x0, y0, x1, y1]`` fractions of it) or None when its record gave none;
+    the bytes are :meth:`~mission.station.store.StationStore.get_image` of ``(link_id, part_index)``.
     """
     return photos_of(db, [sighting_id])[sighting_id]
 
@@ -262,7 +264,7 @@ def batches(ids: list[str]) -> list[list[str]]:
 
 
 def photos_of(db: Database, sighting_ids: list[str]) -> dict[str, list[dict]]:
-    """:func:`photos` of many individuals in two queries per :data:`BATCH` (a page of the review grid)."""
+    """:func:`photos` of many individuals in three queries per :data:`BATCH` (a page of the review grid)."""
     out: dict[str, list[dict]] = {sighting_id: [] for sighting_id in sighting_ids}
     for batch in batches(list(out)):
         marks = ",".join("?" * len(batch))
@@ -271,19 +273,32 @@ def photos_of(db: Database, sighting_ids: list[str]) -> dict[str, list[dict]]:
             "ORDER BY sighting_id, part_index",
             batch,
         )
-        for link_id, part_index in own:
-            out[link_id].append(
-                {"link_id": link_id, "part_index": part_index, "source": "sighting", "revision": 0}
+        with_images = sorted({r[0] for r in own})
+        boxes = {}
+        if with_images:
+            records = db.all(
+                f"SELECT sighting_id, metadata FROM sightings WHERE sighting_id IN "
+                f"({','.join('?' * len(with_images))})",
+                with_images,
             )
+            boxes = {r[0]: json.loads(r[1]).get("image_boxes", []) for r in records}
+        for link_id, part_index in own:
+            found = boxes.get(link_id, [])
+            out[link_id].append({
+                "link_id": link_id, "part_index": part_index, "source": "sighting", "revision": 0,
+                "box": found[part_index - 1] if 0 < part_index <= len(found) else None,
+            })  # fmt: skip
         from_updates = db.all(
-            "SELECT u.sighting_id, i.sighting_id, i.part_index, u.revision FROM images i JOIN updates u ON "
-            "u.update_id = i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id "
+            "SELECT u.sighting_id, i.sighting_id, i.part_index, u.revision, u.metadata FROM images i "
+            "JOIN updates u ON u.update_id = i.sighting_id JOIN sightings s ON s.sighting_id = u.sighting_id "
             f"WHERE u.sighting_id IN ({marks}) AND u.drone_id = s.drone_id "
             "ORDER BY u.sighting_id, u.revision, u.update_id, i.part_index",
             batch,
         )
-        for sighting_id, link_id, part_index, revision in from_updates:
-            out[sighting_id].append(
-                {"link_id": link_id, "part_index": part_index, "source": "update", "revision": revision}
-            )
+        for sighting_id, link_id, part_index, revision, metadata in from_updates:
+            out[sighting_id].append({
+                "link_id": link_id, "part_index": part_index, "source": "update", "revision": revision,
+                "box": json.loads(metadata).get("photo_box"),
+            })  # fmt: skip
+    return out
     return out

@@ -151,6 +151,16 @@ def member_counts(db: Database, sighting_ids: list[str]) -> dict[str, int]:
     return out
 
 
+def species_guesses(db: Database, sighting_ids: list[str]) -> dict[str, str | None]:
+    """The detector's species guess of each individual (those not stored left out)."""
+    out: dict[str, str | None] = {}
+    for batch in individuals.batches(list(dict.fromkeys(sighting_ids))):
+        marks = ",".join("?" * len(batch))
+        rows = db.all(f"SELECT sighting_id, species_id FROM sightings WHERE sighting_id IN ({marks})", batch)
+        out.update({r[0]: r[1] for r in rows})
+    return out
+
+
 def facets(db: Database) -> dict[str, list[str]]:
     """The drones and flights the grid's filters offer (ids, sorted; each read from its index alone)."""
     return {

@@ -16,17 +16,15 @@ import uuid
 
 from flask import Blueprint, Response, abort, g, jsonify, redirect, request
 
-from mission.station import review, review_view
+from mission.station import review_view
 from mission.station.review_map import flight_map
 from mission.station.review_queries import SORTS, GridQuery
-from mission.station.store import ACTIONS, ReviewError, StationStore
+from mission.station.store import ACTIONS, DecisionConflictError, ReviewError, StationStore
 from mission.station.web_pages import page
 
 STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
 PAGE_SIZES = (25, 50, 100, 200)
 MAX_PAGE = 1000
-# The decisions helper's conflict (an individual changed since the page showed it); absent until it lands.
-CONFLICT_ERRORS = tuple(e for e in (getattr(review, "DecisionConflictError", None),) if e is not None)
 BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject")
 SORT_LABELS = {
     "novel": "possible new species first", "time": "oldest first", "newest": "newest first",
@@ -77,13 +75,6 @@ def grid_query(args) -> GridQuery:
     )  # fmt: skip
 
 
-def _flight(store: StationStore, flight_id: str | None) -> dict | None:
-    # The flights API arrives with the lead's flight ingestion; until then the maps draw only individuals.
-    if flight_id and hasattr(store, "get_flight"):
-        return store.get_flight(flight_id)
-    return None
-
-
 def _map_points(cards: list[dict]) -> list[dict]:
     return [
         {**c, "species_key": c.get("decided_species_id") or c["species_id"] or "",
@@ -98,18 +89,6 @@ def _catalogue_json(catalogue: list[dict]) -> str:
         [{"id": c["species_id"], "name": c["scientific_name"], "vernacular": c["vernacular_name"] or ""}
          for c in catalogue]
     )  # fmt: skip
-
-
-def decide_many(
-    store: StationStore, ids: list[str], action: str, username: str, expected: dict[str, int | None], **fields
-) -> None:
-    """Record one decision on several individuals (the store's bulk decision, once it has one)."""
-    if hasattr(store, "decide_many"):
-        store.decide_many(ids, action, username, expected=expected, **fields)
-        return
-    fields.pop("reason", None)
-    for sighting_id in ids:
-        store.decide(sighting_id, action, username, **fields)
 
 
 def review_blueprint(store: StationStore) -> Blueprint:
@@ -146,9 +125,17 @@ def review_blueprint(store: StationStore) -> Blueprint:
         query = grid_query(request.args)
         rows, total = store.review_page(query)
         cards = [review_view.card(row) for row in rows]
-        flights = {c["flight_id"] for c in cards if c["flight_id"]}
-        flight = _flight(store, query.flight_id or (flights.pop() if len(flights) == 1 else None))
+        # The base layer: the flight filtered on, or the one flight every card on the page is of.
+        flight_ids = {c["flight_id"] for c in cards if c["flight_id"]}
+        flight_id = query.flight_id or (next(iter(flight_ids)) if len(flight_ids) == 1 else None)
+        flight = store.get_flight(flight_id) if flight_id else None
         facets = store.review_facets()
+        flights = {f["flight_id"]: f for f in store.flights()}
+        flight_options = [
+            (fid, f"{flights[fid]['drone_id']} · {review_view.shown_time(flights[fid]['started_utc'])}"
+             if fid in flights else fid)
+            for fid in facets["flights"]
+        ]  # fmt: skip
         catalogue = store.catalogue()
         species = sorted(
             ((c["species_id"], review_view.species_label(c["scientific_name"], c["vernacular_name"], None))
@@ -162,8 +149,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
         return page(
             "queue.html", cards=cards, total=total, q=query, args=args, link=link, statuses=STATUSES,
             counts=store.counts(), sorts=SORT_LABELS, page_sizes=PAGE_SIZES, facets=facets,
-            species=species, map=flight_map(_map_points(cards), flight), flight=flight,
-            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
+            species=species, flight_options=flight_options, map=flight_map(_map_points(cards), flight),
+            flight=flight, back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
         )  # fmt: skip
 
     @bp.post("/decisions")
@@ -176,33 +163,25 @@ def review_blueprint(store: StationStore) -> Blueprint:
             return page("error.html", e="select at least one individual"), 400
         if action not in BULK_ACTIONS:
             return page("error.html", e=f"action must be one of {', '.join(BULK_ACTIONS)}"), 400
-        expected = {i: int(form[f"seen-{i}"]) if form.get(f"seen-{i}", "").isdigit() else None for i in ids}
+        # The decision each card showed (empty: undecided), so a stale page overwrites nothing.
+        expected = {i: form.get(f"seen-{i}") or None for i in ids}
         fields = {"note": form.get("note", ""), "reason": form.get("reason") or None}
         try:
             if action == "assign_guess":
-                # Each to its own guess: one bulk decision per guessed species.
+                # Each to its own guess: one bulk decision per guessed species, all in one transaction each.
                 by_guess: dict[str, list[str]] = {}
-                for sighting_id in ids:
-                    guess = (store.get_sighting(sighting_id) or {}).get("species_id")
+                for sighting_id, guess in store.species_guesses(ids).items():
                     if not guess:
                         raise ReviewError(f"individual {sighting_id} has no species guess to assign it to")
                     by_guess.setdefault(guess, []).append(sighting_id)
                 for guess, group in by_guess.items():
-                    decide_many(
-                        store, group, "assign", g.user, _only(expected, group), species_id=guess, **fields
-                    )
-            elif action == "confirm_new":
-                # One new species for all: the first confirms it, the others are assigned to it.
-                decide_many(store, ids[:1], "confirm_new", g.user, _only(expected, ids[:1]),
-                            scientific_name=form.get("scientific_name", ""), **fields)  # fmt: skip
-                new_species = (store.get_sighting(ids[0]) or {}).get("decided_species_id")
-                if ids[1:]:
-                    decide_many(store, ids[1:], "assign", g.user, _only(expected, ids[1:]),
-                                species_id=new_species, **fields)  # fmt: skip
+                    store.decide_many(group, "assign", g.user, species_id=guess, expected=expected, **fields)
             else:
-                species_id = form.get("species_id") if action == "assign" else None
-                decide_many(store, ids, action, g.user, expected, species_id=species_id, **fields)
-        except CONFLICT_ERRORS as error:
+                store.decide_many(
+                    ids, action, g.user, species_id=form.get("species_id") if action == "assign" else None,
+                    scientific_name=form.get("scientific_name") or None, expected=expected, **fields,
+                )  # fmt: skip
+        except DecisionConflictError as error:
             return page("error.html", e=error, back=back), 409
         except ReviewError as error:
             return page("error.html", e=error, back=back), 400
@@ -222,11 +201,12 @@ def review_blueprint(store: StationStore) -> Blueprint:
             for p in s["all_photos"]
         ]
         main = this["photo"] or (shown[0] if shown else None)
+        flight = store.get_flight(s["flight_id"]) if s["flight_id"] else None
         return page(
             "detail.html", s=s, card=this, photos=shown, main=main,
             main_box=review_view.box_style(main), scores=review_view.score_rows(s["scores"]),
             catalogue_json=_catalogue_json(store.catalogue()), shown_time=review_view.shown_time,
-            map=flight_map(_map_points(neighbours), _flight(store, s["flight_id"]), current=sighting_id),
+            map=flight_map(_map_points(neighbours), flight, current=sighting_id),
         )  # fmt: skip
 
     def decide(sighting_id: str, form: dict) -> dict:
@@ -234,16 +214,15 @@ def review_blueprint(store: StationStore) -> Blueprint:
         fields = {k: form.get(k) for k in ("action", "species_id", "scientific_name", "note", "reason")}
         if any(v is not None and not isinstance(v, str) for v in fields.values()):
             raise ReviewError("decision fields must be strings")
-        extra = {}
-        if hasattr(store, "decide_many"):  # the decisions helper's history: a change needs a reason
-            seen = str(form.get("expected_decision_id") or "")
-            extra = {
-                "reason": fields["reason"] or None,
-                "expected_decision_id": int(seen) if seen.isdigit() else None,
-            }
+        # The decision the reviewer saw: absent or empty for an undecided individual, so a stale page
+        # cannot overwrite a decision it never showed.
+        expected = form.get("expected_decision_id")
+        if isinstance(expected, bool) or not isinstance(expected, str | int | None):
+            raise ReviewError("expected_decision_id must be a decision id or empty")
         return store.decide(
             sighting_id, fields["action"] or "", g.user, note=fields["note"] or "",
-            species_id=fields["species_id"], scientific_name=fields["scientific_name"], **extra,
+            species_id=fields["species_id"], scientific_name=fields["scientific_name"],
+            expected_decision_id=expected, reason=fields["reason"],
         )  # fmt: skip
 
     @bp.post("/sightings/<sighting_id>/decision")
@@ -254,7 +233,7 @@ def review_blueprint(store: StationStore) -> Blueprint:
             form.pop("species_id", None)
         try:
             decide(sighting_id, form)
-        except CONFLICT_ERRORS as error:
+        except DecisionConflictError as error:
             return page("error.html", e=error, back=f"/sightings/{sighting_id}"), 409
         except ReviewError as error:
             return page("error.html", e=error, back=f"/sightings/{sighting_id}"), 400
@@ -284,8 +263,8 @@ def review_blueprint(store: StationStore) -> Blueprint:
             return jsonify(error="body must be a JSON object"), 400
         try:
             return jsonify(decide(sighting_id, body))
-        except CONFLICT_ERRORS as error:
-            return jsonify(error=str(error)), 409
+        except DecisionConflictError as error:
+            return jsonify(error=str(error), current_decision=error.current), 409
         except ReviewError as error:
             return jsonify(error=str(error)), 400
 
@@ -310,7 +289,3 @@ def _is_uuid(text: str) -> bool:
     except ValueError:
         return False
     return True
-
-
-def _only(expected: dict[str, int | None], ids: list[str]) -> dict[str, int | None]:
-    return {i: expected[i] for i in ids}

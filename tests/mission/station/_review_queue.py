@@ -12,10 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from detection.runtime.sighting import Sighting
+from mapping.messages import NavState
 from mission.link.packet import DataChunk
+from mission.onboard.flight_track import FlightTrack
 from mission.station.store import StationStore
 from tests.mission.link.fixtures import small_jpeg
-from tests.mission.station._records import MODEL, ORIGIN, at, unit
+from tests.mission.station._records import MODEL, ORIGIN, PLANE, at, chunks, unit
 
 CATALOGUE = (
     ("sp-squirrel", "Sciurus vulgaris", "red squirrel"), ("sp-fox", "Vulpes vulpes", "red fox"),
@@ -24,6 +26,8 @@ CATALOGUE = (
     ("sp-gentian", "Gentiana lutea", "great yellow gentian"), ("sp-ibex", "Capra ibex", "Alpine ibex"),
 )  # fmt: skip
 DRONES = 5
+AREA_ENU_M = np.array([[-20.0, -20.0], [180.0, -20.0], [180.0, 60.0], [-20.0, 60.0]])
+BOX = [0.3, 0.25, 0.7, 0.8]  # where the detector saw the animal in every photo
 
 
 @dataclass(frozen=True)
@@ -53,7 +57,8 @@ ANIMALS = (
 
 
 def fill_queue(store: StationStore, seed: int = 17) -> dict[str, Truth]:
-    """Ingest the 50 sightings into ``store`` (its catalogue seeded with :data:`CATALOGUE`).
+    """Ingest the 50 sightings into ``store`` (its catalogue seeded with :data:`CATALOGUE`), and each
+    drone's flight: the survey area and a lawnmower track over it.
 
     Returns:
         The truth by individual (the id of each animal's surviving record).
@@ -63,6 +68,13 @@ def fill_queue(store: StationStore, seed: int = 17) -> dict[str, Truth]:
         store.add_species(species_id, name, vernacular)
     truth: dict[str, Truth] = {}
     for drone in range(DRONES):
+        track = FlightTrack(PLANE, AREA_ENU_M, f"drone-{drone + 1}")
+        for north_m in range(-20, 61, 20):
+            for east_m in range(-20, 181, 10) if north_m % 40 == 0 else range(180, -21, -10):
+                pose = np.eye(4)
+                pose[:3, 3] = (east_m, north_m + drone, 20.0)
+                track.add(NavState(t_ns=0, T_world_body=pose, velocity_world_mps=np.zeros(3)))
+        flight = track.record(ended=True)
         records = []
         for index, animal in enumerate(ANIMALS):
             lat, lon = at(40.0 * (index % 5) + rng.normal(0, 0.5), 40.0 * (index // 5) + rng.normal(0, 0.5))
@@ -74,9 +86,11 @@ def fill_queue(store: StationStore, seed: int = 17) -> dict[str, Truth]:
                 drone_id=f"drone-{drone + 1}", thumbnail_jpeg=small_jpeg(rng, 48),
                 burst_jpeg=[small_jpeg(rng, 64)], embedding=unit(1.0, index + 1.0, 0.1 * drone),
                 utc_ns=1_790_000_000_000_000_000 + (index * 60 + drone) * 1_000_000_000,
+                flight_id=track.flight_id, image_boxes=[BOX, BOX],
             ))  # fmt: skip
         store.add_chunks(
-            [DataChunk(r.sighting_id, i, len(p), 0, p) for r in records for i, p in enumerate(r.parts())]
+            chunks(flight)
+            + [DataChunk(r.sighting_id, i, len(p), 0, p) for r in records for i, p in enumerate(r.parts())]
         )
         if drone == 0:
             truth = {r.sighting_id: animal for r, animal in zip(records, ANIMALS, strict=True)}

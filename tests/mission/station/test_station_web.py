@@ -283,6 +283,10 @@ def test_grid_shows_individuals_by_name_with_probability_in_words(queue_station)
         assert f'id="pt-{sighting_id}"' in page and f'href="/sightings/{sighting_id}" class="pt-link"' in page
     legend = re.search(r'<ul id="legend">(.*?)</ul>', page, re.S).group(1)
     assert "Capra ibex (Alpine ibex)" in legend and "possible new species" in legend
+    # Every card is of drone 1's flight (the survivors): its survey area and track are the base layer.
+    assert '<polygon class="area" points="' in page and '<polyline class="track" points="' in page
+    assert "flight track" in legend and "survey area" in legend
+    assert page.count('class="box" style="left:30.00%;top:25.00%;width:40.00%;height:55.00%"') == 10
 
 
 @pytest.mark.parametrize(
@@ -356,10 +360,16 @@ def test_bulk_decisions(queue_station):
     assert client.post("/decisions", data=wolf).status_code == 303
     assert {store.get_sighting(i)["decided_species_id"] for i in rest} == {"sp-wolf"}
     assert not store.list_sightings("pending")
-    bad = client.post(
-        "/decisions", data={"id": rest, "action": "assign", "species_id": "nope", "csrf_token": csrf}
-    )
+    # A stale page (it showed them undecided) overwrites nothing: 409, saying what the decision is now.
+    stale = client.post("/decisions", data={"id": rest, "action": "reject", "csrf_token": csrf})
+    assert stale.status_code == 409 and b"changed since you saw it" in stale.data
+    assert {store.get_sighting(i)["status"] for i in rest} == {"assigned"}
+    seen = {f"seen-{i}": store.get_sighting(i)["decision_id"] for i in rest}
+    change = {"id": rest, "reason": "a second look", "csrf_token": csrf, **seen}
+    bad = client.post("/decisions", data={**change, "action": "assign", "species_id": "nope"})
     assert bad.status_code == 400 and b"unknown" in bad.data
+    assert client.post("/decisions", data={**change, "action": "reject"}).status_code == 303
+    assert {store.get_sighting(i)["status"] for i in rest} == {"rejected"}
     assert client.post("/decisions", data={"action": "reject", "csrf_token": csrf}).status_code == 400
 
 
@@ -371,6 +381,8 @@ def test_individual_page_has_zoomable_photo_species_search_and_history(queue_sta
     page = client.get(f"/sightings/{wolf}").get_data(as_text=True)
     assert 'id="viewer"' in page and 'id="photo"' in page and "/static/detail.js" in page
     assert page.count('class="member"') == 4, "the merged reports one click away"
+    assert 'id="photo-box" class="box" style="left:30.00%;top:25.00%;width:40.00%;height:55.00%"' in page
+    assert f'class="pt current" id="pt-{wolf}"' in page and '<polyline class="track"' in page
     # The detector's guess preselected, the catalogue searchable by name.
     assert 'id="species-search" class="species-search" value="Vulpes vulpes (red fox)"' in page
     assert re.search(r'name="species_id" id="species"\s+value="sp-fox"', page)
