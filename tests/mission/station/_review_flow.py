@@ -119,7 +119,12 @@ def clear_queue(browser: CountingBrowser, username: str, password: str, plans: d
             and (novel or plan_of[sid].species_id != guess[sid])
         ]  # fmt: skip
         if first.action == "confirm_new":
-            # The cursor starts on the first card: n, the name, Enter.
+            # The cursor starts on the first card: n, the name, Enter; others of the species clicked first.
+            group = [card for sid, _, card in cards if plan_of[sid] == first]
+            if len(group) > 1:
+                for card in group:
+                    browser.actions += 1
+                    card.find_element("css selector", ".name").click()
             browser.key("n")
             browser.type("#bulk-name", first.scientific_name)
             browser.key("\ue007")  # Enter
@@ -131,13 +136,21 @@ def clear_queue(browser: CountingBrowser, username: str, password: str, plans: d
             browser.key("r")
         elif renamed:
             plan = plan_of[renamed[0]]
-            browser.click(f'article[data-id="{renamed[0]}"] a.open')
-            browser.loaded(body)
-            body = browser.find("body")
-            browser.click("#species-search")
-            browser.type("#species-search", plan.search or plan.species_id)
-            browser.click(f'#species-suggestions [data-species-id="{plan.species_id}"]')
-            browser.click("#submit-decision")
+            group = [sid for sid in renamed if plan_of[sid].species_id == plan.species_id]
+            if len(group) == 1:
+                # One individual: its own page, the guess preselected, the right name searched.
+                browser.click(f'article[data-id="{group[0]}"] a.open')
+                browser.loaded(body)
+                body = browser.find("body")
+                picker = "species"
+            else:
+                for sighting_id in group:
+                    browser.click(f'article[data-id="{sighting_id}"] .name')
+                picker = "bulk-species"
+            browser.click(f"#{picker}-search")
+            browser.type(f"#{picker}-search", plan.search or plan.species_id)
+            browser.click(f'#{picker}-suggestions [data-species-id="{plan.species_id}"]')
+            browser.click("#submit-decision" if picker == "species" else "#bulk-assign")
         else:
             browser.key("A")
             browser.key("a")

@@ -42,3 +42,51 @@ def test_queue_of_50_sightings_cleared_in_20_actions(tmp_path):
     finally:
         driver.quit()
         station.stop()
+
+
+def test_map_both_ways_zoom_and_help_in_the_browser(tmp_path):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.actions.wheel_input import ScrollOrigin
+    from selenium.webdriver.common.by import By
+
+    driver = _browser_or_skip()
+    station = Station(tmp_path / "station.db", http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
+    try:
+        auth.add_user(station.store, "ana", PASSWORD)
+        truth = fill_queue(station.store)
+        driver.set_page_load_timeout(30)
+        driver.set_window_size(1400, 1000)
+        browser = CountingBrowser(driver, "http://{}:{}".format(*station.http_address))
+        driver.get(browser.base + "/")
+        browser.type("#username", "ana")
+        browser.type("#password", PASSWORD)
+        body = browser.find("body")
+        browser.click("#login")
+        browser.loaded(body)
+        # The grid's cursor (and a hovered card) highlights its point on the map.
+        first, second = (c.get_attribute("data-id") for c in browser.all("#queue article.sighting")[:2])
+        assert "hot" in browser.find(f"#pt-{first}").get_attribute("class")
+        browser.key("j")
+        assert "hot" in browser.find(f"#pt-{second}").get_attribute("class")
+        assert "hot" not in browser.find(f"#pt-{first}").get_attribute("class")
+        browser.key("?")
+        assert browser.find("#help").is_displayed()
+        # A point opens its individual.
+        target = next(i for i, t in truth.items() if t.species_id == "sp-wolf")
+        body = browser.find("body")
+        browser.click(f"#pt-{target}")
+        browser.loaded(body)
+        assert driver.current_url.endswith(f"/sightings/{target}")
+        # The photo zooms under the wheel and resets on 0, its box zooming with it.
+        viewer = browser.find("#viewer")
+        box_width = "return document.getElementById('photo-box').getBoundingClientRect().width"
+        box_before = driver.execute_script(box_width)
+        ActionChains(driver).scroll_from_origin(ScrollOrigin.from_element(viewer), 0, -200).perform()
+        scale = float(viewer.get_attribute("data-scale"))
+        assert scale > 1 and driver.execute_script(box_width) > 1.1 * box_before
+        browser.key("0")
+        assert float(viewer.get_attribute("data-scale")) == 1
+        assert driver.find_elements(By.CSS_SELECTOR, "#map .pt.current")
+    finally:
+        driver.quit()
+        station.stop()
