@@ -56,6 +56,7 @@ class GridQuery:
         min_probability: lowest species probability (0..1).
         flight_id, drone_id: one flight, one drone.
         date_from, date_to: first and last UTC day (inclusive).
+        sighting_id: one individual (its own card).
         sort: a key of :data:`SORTS`.
         limit, offset: the page.
     """
@@ -68,6 +69,7 @@ class GridQuery:
     drone_id: str | None = None
     date_from: dt.date | None = None
     date_to: dt.date | None = None
+    sighting_id: str | None = None
     sort: str = "novel"
     limit: int = 50
     offset: int = 0
@@ -88,7 +90,7 @@ def _where(query: GridQuery, probability: str) -> tuple[str, list]:
     if query.min_probability is not None:
         clauses.append(f"{probability}>=?")
         args.append(float(query.min_probability))
-    for column in ("flight_id", "drone_id"):
+    for column in ("flight_id", "drone_id", "sighting_id"):
         if getattr(query, column):
             clauses.append(f"s.{column}=?")
             args.append(getattr(query, column))

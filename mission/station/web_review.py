@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 import urllib.parse
 import uuid
 
@@ -32,10 +33,6 @@ SORT_LABELS = {
 }  # fmt: skip
 
 
-def _bad(message: str):
-    abort(400, message)
-
-
 def grid_query(args) -> GridQuery:
     """The grid's query from the request's arguments; a bad value aborts with 400 saying which."""
 
@@ -46,7 +43,9 @@ def grid_query(args) -> GridQuery:
         try:
             value = kind(raw)
         except ValueError:
-            _bad(f"{name} must be a number")
+            value = math.nan
+        if not math.isfinite(value):
+            abort(400, f"{name} must be a number")
         return min(max(value, low), high)
 
     def day(name: str) -> dt.date | None:
@@ -54,17 +53,17 @@ def grid_query(args) -> GridQuery:
         try:
             return dt.date.fromisoformat(raw) if raw else None
         except ValueError:
-            _bad(f"{name} must be a date YYYY-MM-DD")
+            abort(400, f"{name} must be a date YYYY-MM-DD")
 
     status = args.get("status", "pending")
     if status != "all" and status not in STATUSES:
-        _bad(f"status must be all or one of {', '.join(STATUSES)}")
+        abort(400, f"status must be all or one of {', '.join(STATUSES)}")
     novelty = args.get("novelty", "")
     if novelty not in ("", "new", "known"):
-        _bad("novelty must be new or known")
+        abort(400, "novelty must be new or known")
     sort = args.get("sort", "novel")
     if sort not in SORTS:
-        _bad(f"sort must be one of {', '.join(SORTS)}")
+        abort(400, f"sort must be one of {', '.join(SORTS)}")
     return GridQuery(
         status=None if status == "all" else status, species_id=args.get("species") or None,
         novel={"": None, "new": True, "known": False}[novelty],
@@ -150,7 +149,7 @@ def review_blueprint(store: StationStore) -> Blueprint:
             "queue.html", cards=cards, total=total, q=query, args=args, link=link, statuses=STATUSES,
             counts=store.counts(), sorts=SORT_LABELS, page_sizes=PAGE_SIZES, facets=facets,
             species=species, flight_options=flight_options, map=flight_map(_map_points(cards), flight),
-            flight=flight, back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
+            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
         )  # fmt: skip
 
     @bp.post("/decisions")
@@ -190,10 +189,15 @@ def review_blueprint(store: StationStore) -> Blueprint:
     @bp.get("/sightings/<sighting_id>")
     def detail(sighting_id: str):
         s = sighting_or_404(sighting_id)
-        rows, _ = store.review_page(GridQuery(status=None, flight_id=s["flight_id"], limit=300))
-        neighbours = [review_view.card(row) for row in rows]
-        this = review_view.card({**s, **next((r for r in rows if r["sighting_id"] == sighting_id), {}),
-                                 "photos": s["all_photos"]})  # fmt: skip
+        (row,), _ = store.review_page(GridQuery(status=s["status"], sighting_id=sighting_id))
+        this = review_view.card({**row, "photos": s["all_photos"]})
+        # The map: its flight's individuals, or (no flight known) its drone's of that day.
+        if s["flight_id"]:
+            around = GridQuery(status=None, flight_id=s["flight_id"], limit=300)
+        else:
+            day = dt.date.fromisoformat(s["time_utc"][:10])
+            around = GridQuery(status=None, drone_id=s["drone_id"], date_from=day, date_to=day, limit=300)
+        neighbours = [review_view.card(r) for r in store.review_page(around)[0]]
         if not any(c["sighting_id"] == sighting_id for c in neighbours):
             neighbours.append(this)
         shown = [
