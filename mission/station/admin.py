@@ -6,7 +6,8 @@ from pathlib import Path
 
 from mission.link.keys import write_key_file
 from mission.station import auth
-from mission.station.exports import build_csv, build_dwca
+from mission.station.exports import ExportSettings, build_export
+from mission.station.exports.settings import SETTING_PREFIX
 from mission.station.link_key import station_key
 from mission.station.store import StationStore
 
@@ -24,10 +25,26 @@ def run_key(db: str | Path, out: Path) -> Path:
     return write_key_file(key, out)
 
 
-def run_export(db: str | Path, dwca: Path | None = None, csv_path: Path | None = None) -> None:
-    """Write the Darwin Core Archive and/or the CSV."""
+def run_export(db: str | Path, export_format: str, out: Path, **settings: str | None) -> Path:
+    """Write one export (``dwca``, ``camtrap-dp`` or ``csv``) to ``out``.
+
+    Args:
+        settings: :class:`~mission.station.exports.ExportSettings` fields (``public_url``, ``licence``,
+            ``contact_name``...); those not None are validated, then stored in the station's settings, so
+            later exports and the web download use them too.
+
+    Returns:
+        ``out``.
+
+    Raises:
+        ExportError: an invalid setting or format (nothing stored, nothing written).
+        NothingToExportError: nothing to publish in an archive.
+    """
     with StationStore(db) as store:
-        if dwca:
-            dwca.write_bytes(build_dwca(store))
-        if csv_path:
-            csv_path.write_text(build_csv(store))
+        chosen = ExportSettings.from_store(store, **settings)
+        for name, value in settings.items():
+            if value is not None:
+                store.set_setting(SETTING_PREFIX + name, getattr(chosen, name))
+        data = build_export(store, export_format, chosen)
+    out.write_bytes(data)
+    return out

@@ -4,7 +4,8 @@
     sylvan station --db postgresql://sylvan@dbhost/station ...   (PostgreSQL, for a fleet of drones)
     sylvan station adduser --db station.db --username ana        (password asked, or --password-stdin)
     sylvan station key --db station.db --out link.key             (the key drones need)
-    sylvan station export --db station.db --dwca out.zip --csv out.csv
+    sylvan station export --db station.db --format dwca --out dwca.zip --public-url https://station.example.org/
+    sylvan station export --db station.db --format camtrap-dp|csv --out FILE   (settings kept from before)
 
 ``--db`` is a SQLite file (the default store) or a ``postgresql://user[:password]@host[:port]/dbname`` DSN
 (the database must exist; tables are created on first use; prefer ``~/.pgpass`` or ``PGPASSWORD`` to a
@@ -27,6 +28,8 @@ from pathlib import Path
 
 from mission.link.transports import LINK_ADDRESS
 from mission.station.admin import run_adduser, run_export, run_key
+from mission.station.exports import FORMATS
+from mission.station.exports.settings import DEFAULT_LICENCE, LICENCES
 from mission.station.service import HTTP_EXAMPLE, run_station
 from mission.station.store import StoreFullError
 
@@ -47,7 +50,10 @@ def _cmd(args: argparse.Namespace) -> int:
     elif action == "key":
         log.info("link key written to %s", run_key(args.db, args.out))
     elif action == "export":
-        run_export(args.db, args.dwca, args.csv)
+        settings = {name: getattr(args, name) for name in EXPORT_OPTIONS}
+        log.info(
+            "%s export written to %s", args.format, run_export(args.db, args.format, args.out, **settings)
+        )
     else:
         if args.db is None:
             raise ValueError("--db is required")
@@ -55,6 +61,16 @@ def _cmd(args: argparse.Namespace) -> int:
     return 0
 
 
+EXPORT_OPTIONS = {
+    "public_url": "the station's public base URL (media identifiers: URL + media/<id>/<part>.jpg)",
+    "licence": f"licence of data and images: {', '.join(LICENCES)} or its URL (default {DEFAULT_LICENCE})",
+    "contact_name": "the contact person's name",
+    "contact_email": "the contact person's e-mail address",
+    "organisation": "the publishing organisation",
+    "rights_holder": "who holds the rights to records and images (default: the organisation)",
+    "language": "ISO 639 code of the metadata's language (default en)",
+    "title": "the dataset's title",
+}
 DB_HELP = "station database: a SQLite file, or postgresql://user@host[:port]/dbname"
 
 
@@ -77,10 +93,16 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     key = actions.add_parser("key", help="write the link key for the drones")
     key.add_argument("--db", **db_kw)
     key.add_argument("--out", type=Path, required=True)
-    export = actions.add_parser("export", help="write the Darwin Core Archive and/or CSV")
+    export = actions.add_parser(
+        "export", help="write a Darwin Core Archive, a Camtrap DP package or an occurrence CSV",
+        description="Options other than --db, --format and --out are stored in the station: later exports "
+        "and the web downloads use them too.",
+    )  # fmt: skip
     export.add_argument("--db", **db_kw)
-    export.add_argument("--dwca", type=Path)
-    export.add_argument("--csv", type=Path)
+    export.add_argument("--format", required=True, choices=FORMATS)
+    export.add_argument("--out", type=Path, required=True, help="file to write (a zip, or the CSV)")
+    for name, help_text in EXPORT_OPTIONS.items():
+        export.add_argument("--" + name.replace("_", "-"), default=None, help=help_text)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,107 +1,417 @@
-"""Darwin Core Archive and CSV exports: structure (meta.xml), terms, basisOfRecord, media, exclusions."""
+"""Exports read back by the real libraries: the Darwin Core Archive by python-dwca-reader, the Camtrap DP
+package validated by frictionless (offline, against the Camtrap DP 1.0 constraints), the CSV by ``csv``;
+formula injection neutralised in every one; bad input (nothing to publish, quotes and commas in a name, a
+photo never stored, bad settings)."""
 
 from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 import zipfile
-from xml.etree import ElementTree
 
 import numpy as np
+import pytest
+from dwca.read import DwCAReader
 
-from mission.link.packet import DataChunk
-from mission.station.exports import build_csv, build_dwca
+from mission.station import auth
+from mission.station.admin import run_export
+from mission.station.cli import main as station_main
+from mission.station.exports import (
+    ExportError,
+    ExportSettings,
+    NothingToExportError,
+    build_camtrap_dp,
+    build_csv,
+    build_dwca,
+)
+from mission.station.exports.records import FORMULA_TRIGGERS
 from mission.station.store import StationStore
-from tests.mission.link.fixtures import make_sighting
+from mission.station.web import create_app
+from tests.mission.station._records import send, sighting, unit
+from tests.mission.station.camtrap_offline import validate_package
+from tests.mission.station.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
+from tests.mission.station.test_station_web import PASSWORD, login
 
-NS = {"t": "http://rs.tdwg.org/dwc/text/"}
 DWC = "http://rs.tdwg.org/dwc/terms/"
+DC = "http://purl.org/dc/terms/"
+QUOTED_NAME = 'Gentiana "lutea", L.'
+FORMULA = '=HYPERLINK("http://x","y")'
+SETTINGS = ExportSettings(
+    public_url="https://station.example.org",
+    contact_name="Ana Sousa",
+    contact_email="ana@example.org",
+    organisation='Alpine Survey, "North"',
+    title="Drone survey, Val Bavona 2026",
+)
 
 
-def _store(tmp_path):
-    store = StationStore(tmp_path / "station.db")
-    store.add_species("sp-1", "Gentiana lutea")
-    rng = np.random.default_rng(7)
-    sightings = [make_sighting(rng, i, novel=(i == 0), burst=2) for i in range(4)]
-    sightings[1] = make_sighting(rng, 1, novel=False, burst=2)
-    store.add_chunks(
-        [DataChunk(s.sighting_id, i, len(p), 0, p) for s in sightings for i, p in enumerate(s.parts())]
+def _survey(store: StationStore, drone_id: str = "drone-1", note: str = 'seen twice, "clearly"') -> dict:
+    """Six individuals: assigned, confirmed new, machine-named, unnamed novel, rejected, and one of another
+    drone merged into the assigned one; a flight record holds the first three."""
+    store.add_species("sp-1", QUOTED_NAME)
+    store.add_species("sp-2", "Rupicapra rupicapra", "chamois")
+    rng = np.random.default_rng(3)
+    s = {
+        "assigned": sighting(rng, drone_id, 0, 0, radius_m=3.2, burst=2, embedding=unit(1, 0)),
+        "new": sighting(rng, drone_id, 40, 10, species_id=None, embedding=unit(0, 1)),
+        "machine": sighting(rng, drone_id, -30, 20, radius_m=2.0, species_id="sp-2"),
+        "novel": sighting(rng, drone_id, 400, -300, species_id=None),
+        "rejected": sighting(rng, drone_id, 10, 60),
+        "merged": sighting(rng, "drone-2", 0.5, 0, radius_m=3.0, embedding=unit(1, 0.05)),
+    }
+    send(store, *s.values())
+    with store.transaction() as db:
+        db.execute(
+            "INSERT INTO flights (flight_id, drone_id, revision, metadata, started_utc, ended_utc, "
+            "received_utc) VALUES (?,?,?,?,?,?,?)",
+            (
+                "flight-7",
+                drone_id,
+                1,
+                json.dumps(
+                    {
+                        "area_latlon_deg": [
+                            [46.4995, 7.899],
+                            [46.4995, 7.901],
+                            [46.5005, 7.901],
+                            [46.5005, 7.899],
+                        ]
+                    }
+                ),
+                "2026-06-01T08:00:00Z",
+                None,
+                "2026-06-01T09:00:00Z",
+            ),
+        )
+        for key in ("assigned", "new", "machine"):
+            db.execute("UPDATE sightings SET flight_id='flight-7' WHERE sighting_id=?", (s[key].sighting_id,))
+    assert store.get_sighting(s["merged"].sighting_id)["merged_into"] == s["assigned"].sighting_id
+    store.decide(s["assigned"].sighting_id, "assign", "ana", note, species_id="sp-1")
+    store.decide(s["new"].sighting_id, "confirm_new", "bo", "", scientific_name="Saxifraga sp. nov. B")
+    store.decide(s["rejected"].sighting_id, "reject", "ana", "a rock")
+    return s
+
+
+def _dwca(tmp_path, data: bytes):
+    path = tmp_path / "dwca.zip"
+    path.write_bytes(data)
+    return DwCAReader(str(path))
+
+
+def test_dwca_opens_in_dwca_reader_with_names_media_and_eml(station_db, tmp_path):  # noqa: F811
+    with StationStore(station_db) as store:
+        s = _survey(store)
+        data = build_dwca(store, SETTINGS)
+        radius = {k: store.get_sighting(s[k].sighting_id)["uncertainty_m"] for k in ("assigned", "machine")}
+        images = {
+            sid: [store.get_image(sid, i) for i in (1, 2, 3)]
+            for sid in (s["assigned"].sighting_id, s["merged"].sighting_id)
+        }
+    archive = zipfile.ZipFile(io.BytesIO(data))
+    with _dwca(tmp_path, data) as dwca:
+        rows = {row.id: row for row in dwca.rows}
+        ids = {f"urn:uuid:{s[k].sighting_id}" for k in ("assigned", "new", "machine")}
+        assert set(rows) == ids, "rejected, merged and the unnamed novel one are not published"
+        assigned = rows[f"urn:uuid:{s['assigned'].sighting_id}"].data
+        assert assigned[DWC + "scientificName"] == QUOTED_NAME, (
+            "the catalogue's name, quotes and comma intact"
+        )
+        assert (assigned[DWC + "basisOfRecord"], assigned[DWC + "identifiedBy"]) == (
+            "HumanObservation",
+            "ana",
+        )
+        assert assigned[DWC + "occurrenceRemarks"] == 'seen twice, "clearly"'
+        assert assigned[DWC + "taxonRank"] == "" and assigned[DWC + "kingdom"] == "", "not guessed"
+        # The stored 95 % radius (fused with the merged individual's) is a fraction of a metre over 2 m:
+        # Darwin Core's maximum radius is it rounded up.
+        assert 2.0 < radius["assigned"] < 3.0 and assigned[DWC + "coordinateUncertaintyInMeters"] == "3"
+        assert (
+            assigned[DC + "license"] == SETTINGS.licence_url
+            and assigned[DC + "rightsHolder"] == SETTINGS.holder
+        )
+        new = rows[f"urn:uuid:{s['new'].sighting_id}"].data
+        assert (
+            new[DWC + "scientificName"] == "Saxifraga sp. nov. B"
+            and "provisional" in new[DWC + "taxonRemarks"]
+        )
+        machine = rows[f"urn:uuid:{s['machine'].sighting_id}"].data
+        assert (machine[DWC + "basisOfRecord"], machine[DWC + "scientificName"]) == (
+            "MachineObservation",
+            "Rupicapra rupicapra",
+        )
+        assert machine[DWC + "vernacularName"] == "chamois"
+        assert machine[DWC + "identificationVerificationStatus"] == "unverified"
+        assert float(machine[DWC + "decimalLatitude"]) == pytest.approx(
+            s["machine"].metadata.lat_deg, abs=1e-7
+        )
+        assert radius["machine"] == 2.0 and machine[DWC + "coordinateUncertaintyInMeters"] == "2"
+        media = rows[f"urn:uuid:{s['assigned'].sighting_id}"].extensions
+        assert len(media) == 3 + 2, "its own photos and those of the drone-2 individual merged into it"
+        for extension in media:
+            identifier = extension.data[DC + "identifier"]
+            assert identifier.startswith("https://station.example.org/media/") and identifier.endswith(".jpg")
+            link_id, part = identifier.removeprefix("https://station.example.org/media/")[:-4].split("/")
+            assert archive.read(f"media/{link_id}_{part}.jpg") == images[link_id][int(part) - 1]
+            assert extension.data[DC + "license"] == SETTINGS.licence_url
+            assert extension.data[DC + "rightsHolder"] == 'Alpine Survey, "North"'
+            assert extension.data[DC + "format"] == "image/jpeg"
+        assert len(rows[f"urn:uuid:{s['machine'].sighting_id}"].extensions) == 2, "thumbnail and burst frame"
+        eml = dwca.metadata
+        dataset = eml.find("dataset")
+        assert dataset.findtext("title") == SETTINGS.title and dataset.findtext("language") == "en"
+        assert dataset.findtext("contact/electronicMailAddress") == "ana@example.org"
+        assert dataset.findtext("contact/individualName/surName") == "Sousa"
+        assert dataset.find("intellectualRights/para/ulink").get("url") == SETTINGS.licence_url
+        box = dataset.find("coverage/geographicCoverage/boundingCoordinates")
+        lats = [float(r.data[DWC + "decimalLatitude"]) for r in rows.values()]
+        lons = [float(r.data[DWC + "decimalLongitude"]) for r in rows.values()]
+        assert float(box.findtext("southBoundingCoordinate")) == pytest.approx(min(lats))
+        assert float(box.findtext("northBoundingCoordinate")) == pytest.approx(max(lats))
+        assert float(box.findtext("westBoundingCoordinate")) == pytest.approx(min(lons))
+        assert float(box.findtext("eastBoundingCoordinate")) == pytest.approx(max(lons))
+        dates = sorted(r.data[DWC + "eventDate"][:10] for r in rows.values())
+        assert dataset.findtext("coverage/temporalCoverage/rangeOfDates/beginDate/calendarDate") == dates[0]
+        assert dataset.findtext("coverage/temporalCoverage/rangeOfDates/endDate/calendarDate") == dates[-1]
+        assert "95 %" in dataset.findtext("methods/methodStep/description/para")
+
+
+def test_occurrence_ids_are_stable_and_the_dataset_keeps_its_id(tmp_path):
+    with StationStore(tmp_path / "s.db") as store:
+        _survey(store)
+        first, second = build_dwca(store, SETTINGS), build_dwca(store, SETTINGS)
+    with _dwca(tmp_path, first) as a:
+        ids_a, package_a = [r.id for r in a.rows], a.metadata.get("packageId")
+    with _dwca(tmp_path, second) as b:
+        assert [r.id for r in b.rows] == ids_a and b.metadata.get("packageId") == package_a
+
+
+def test_camtrap_dp_validates_with_frictionless(tmp_path):
+    with StationStore(tmp_path / "s.db") as store:
+        s = _survey(store)
+        data = build_camtrap_dp(store, SETTINGS)
+    report = validate_package(data, tmp_path / "package")
+    assert report.valid, report.flatten(["rowNumber", "fieldName", "type", "note"])
+    assert report.stats["errors"] == 0 and report.stats["tasks"] == 3
+    descriptor = json.loads((tmp_path / "package" / "datapackage.json").read_text())
+    assert (
+        descriptor["profile"]
+        == "https://raw.githubusercontent.com/tdwg/camtrap-dp/1.0/camtrap-dp-profile.json"
     )
-    return store, sightings
+    assert {t["scientificName"] for t in descriptor["taxonomic"]} == {
+        QUOTED_NAME,
+        "Saxifraga sp. nov. B",
+        "Rupicapra rupicapra",
+    }
+    assert [c["email"] for c in descriptor["contributors"] if c["role"] == "contact"] == ["ana@example.org"]
+    assert {lic["scope"] for lic in descriptor["licenses"]} == {"data", "media"}
 
+    def table(name: str) -> list[dict]:
+        return list(csv.DictReader(io.StringIO((tmp_path / "package" / f"{name}.csv").read_text())))
 
-def _read_table(archive: zipfile.ZipFile, element) -> list[dict[str, str]]:
-    """Read a DwC-A data file the way a consumer does: through meta.xml's field indices and terms."""
-    location = element.find("t:files/t:location", NS).text
-    lines = archive.read(location).decode().rstrip("\n").split("\n")
-    header = lines[0].split("\t")
-    fields = {int(f.get("index")): f.get("term") for f in element.findall("t:field", NS)}
-    rows = []
-    for line in lines[1:]:
-        values = line.split("\t")
-        assert len(values) == len(header)
-        row = {fields[i].rsplit("/", 1)[-1]: v for i, v in enumerate(values) if i in fields}
-        id_element = element.find("t:id", NS)
-        if id_element is None:
-            id_element = element.find("t:coreid", NS)
-        row["_id"] = values[int(id_element.get("index"))]
-        rows.append(row)
-    for index, term in fields.items():
-        assert header[index] == term.rsplit("/", 1)[-1], "meta.xml index matches the header column"
-    return rows
-
-
-def test_dwca_structure_and_review_states(tmp_path):
-    store, sightings = _store(tmp_path)
-    store.decide(
-        sightings[0].sighting_id, "confirm_new", "ana", "new!", scientific_name="Gentiana sp. nov. A"
+    deployments = {d["deploymentID"]: d for d in table("deployments")}
+    day = next(k for k in deployments if k != "flight-7")
+    assert set(deployments) == {"flight-7", day} and day.startswith("drone-1-"), "the flight, and a drone-day"
+    flight = deployments["flight-7"]
+    assert (float(flight["latitude"]), float(flight["longitude"])) == pytest.approx((46.5, 7.9), abs=1e-6)
+    half_diagonal_m = math.hypot(0.0005 * 111_000, 0.001 * 111_000 * math.cos(math.radians(46.5)))
+    assert int(flight["coordinateUncertainty"]) == pytest.approx(half_diagonal_m, rel=0.02)
+    assert flight["deploymentStart"] == "2026-06-01T08:00:00Z"
+    observations = {o["observationID"]: o for o in table("observations")}
+    assert set(observations) == {s[k].sighting_id for k in ("assigned", "new", "machine", "novel")}
+    assigned = observations[s["assigned"].sighting_id]
+    assert (assigned["scientificName"], assigned["classificationMethod"], assigned["classifiedBy"]) == (
+        QUOTED_NAME,
+        "human",
+        "ana",
     )
-    store.decide(sightings[2].sighting_id, "reject", "ana", "blurred")
-    archive = zipfile.ZipFile(io.BytesIO(build_dwca(store)))
-    assert {"meta.xml", "eml.xml", "occurrence.txt", "multimedia.txt"} <= set(archive.namelist())
-    meta = ElementTree.fromstring(archive.read("meta.xml"))
-    core = meta.find("t:core", NS)
-    assert core.get("rowType") == DWC + "Occurrence"
-    extension = meta.find("t:extension", NS)
-    assert extension.get("rowType") == "http://rs.gbif.org/terms/1.0/Multimedia"
-    ElementTree.fromstring(archive.read("eml.xml"))
-    occurrences = {row["occurrenceID"]: row for row in _read_table(archive, core)}
-    expected_ids = {f"urn:uuid:{s.sighting_id}" for i, s in enumerate(sightings) if i != 2}
-    assert set(occurrences) == expected_ids, "rejected sighting left out"
-    confirmed = occurrences[f"urn:uuid:{sightings[0].sighting_id}"]
-    assert confirmed["basisOfRecord"] == "HumanObservation"
-    assert confirmed["scientificName"] == "Gentiana sp. nov. A" and confirmed["identifiedBy"] == "ana"
-    machine = occurrences[f"urn:uuid:{sightings[3].sighting_id}"]
-    assert machine["basisOfRecord"] == "MachineObservation"
-    s3 = sightings[3].metadata
-    assert float(machine["decimalLatitude"]) == round(s3.lat_deg, 7)
-    assert float(machine["decimalLongitude"]) == round(s3.lon_deg, 7)
-    assert abs(float(machine["coordinateUncertaintyInMeters"]) - s3.uncertainty_m) < 0.01
-    assert machine["eventDate"] == s3.time_utc
-    media = _read_table(archive, extension)
-    assert len(media) == 3 * 3
-    by_sighting = {s.sighting_id: s for s in sightings}
+    assert (assigned["deploymentID"], assigned["observationLevel"], assigned["count"]) == (
+        "flight-7",
+        "event",
+        "1",
+    )
+    novel = observations[s["novel"].sighting_id]
+    assert (novel["observationType"], novel["scientificName"], novel["deploymentID"]) == (
+        "unclassified",
+        "",
+        day,
+    )
+    media = table("media")
+    own = [m for m in media if m["mediaComments"].endswith(s["assigned"].sighting_id)]
+    assert len(own) == 5 and all(m["deploymentID"] == "flight-7" for m in own)
     for row in media:
-        assert row["_id"] in occurrences and row["format"] == "image/jpeg" and row["type"] == "StillImage"
-        sid, part = row["identifier"].removeprefix("media/").removesuffix(".jpg").rsplit("_", 1)
-        assert archive.read(row["identifier"]) == by_sighting[sid].images[int(part) - 1]
+        assert (tmp_path / "package" / row["filePath"]).is_file()
 
 
-def test_csv_matches_dwca(tmp_path):
-    store, sightings = _store(tmp_path)
-    store.decide(sightings[1].sighting_id, "assign", "bo", "ok", species_id="sp-1")
-    rows = list(csv.DictReader(io.StringIO(build_csv(store))))
-    assert len(rows) == 4
-    assigned = next(r for r in rows if r["occurrenceID"].endswith(sightings[1].sighting_id))
-    assert (assigned["basisOfRecord"], assigned["scientificName"], assigned["taxonID"]) == (
-        "HumanObservation", "Gentiana lutea", "sp-1",
-    )  # fmt: skip
-    novel = next(r for r in rows if r["occurrenceID"].endswith(sightings[0].sighting_id))
-    assert novel["scientificName"] == "" and "new species" in novel["identificationRemarks"]
+def test_camtrap_validation_is_not_vacuous(tmp_path):
+    """The same check refuses a package that breaks the Camtrap DP tables."""
+    with StationStore(tmp_path / "s.db") as store:
+        _survey(store)
+        data = build_camtrap_dp(store, SETTINGS)
+    broken = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(data)) as source, zipfile.ZipFile(broken, "w") as target:
+        for name in source.namelist():
+            content = source.read(name)
+            if name == "observations.csv":
+                content = content.replace(b",event,animal,", b",event,plant,", 1)
+            target.writestr(name, content)
+    report = validate_package(broken.getvalue(), tmp_path / "broken")
+    assert not report.valid
+    assert {e[0] for e in report.flatten(["type"])} == {"constraint-error"}
 
 
-def test_empty_store_exports_valid_archive(tmp_path):
-    store = StationStore(tmp_path / "s.db")
-    archive = zipfile.ZipFile(io.BytesIO(build_dwca(store)))
-    assert archive.read("occurrence.txt").decode().count("\n") == 1
-    assert build_csv(store).count("\n") == 1
+def _cells(data: bytes, kind: str) -> list[tuple[str, str]]:
+    """Every (column, cell) of an export's text tables."""
+    out = []
+    if kind == "csv":
+        tables = [data.decode()]
+    else:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        tables = [archive.read(n).decode() for n in archive.namelist() if n.endswith((".csv", ".txt"))]
+    for text in tables:
+        delimiter = "\t" if "\t" in text.split("\n", 1)[0] else ","
+        reader = csv.DictReader(
+            io.StringIO(text),
+            delimiter=delimiter,
+            quoting=csv.QUOTE_MINIMAL if delimiter == "," else csv.QUOTE_NONE,
+        )
+        out += [(column, value) for row in reader for column, value in row.items()]
+    return out
+
+
+@pytest.mark.parametrize("kind", ["csv", "dwca", "camtrap-dp"])
+def test_formula_injection_neutralised_in_every_export(tmp_path, kind):
+    with StationStore(tmp_path / "s.db") as store:
+        _survey(store, drone_id=FORMULA, note="@SUM(A1:A9)")
+        store.add_species("sp-3", "+Evil name")
+        store.conn.execute("UPDATE sightings SET reviewed_by='-2+3' WHERE reviewed_by='bo'")
+        store.conn.execute(
+            "UPDATE sightings SET species_id='sp-3' WHERE novel=0 AND status='pending'"
+        )  # the machine-named individual now carries the formula-like catalogue name
+        settings = ExportSettings(title="=1+1", organisation="@org")
+        build = {
+            "csv": lambda: build_csv(store, settings).encode(),
+            "dwca": lambda: build_dwca(store, settings),
+            "camtrap-dp": lambda: build_camtrap_dp(store, settings),
+        }[kind]
+        cells = _cells(build(), kind)
+    numeric = ("decimalLatitude", "decimalLongitude", "latitude", "longitude")
+    for column, value in cells:
+        if value.startswith(FORMULA_TRIGGERS):
+            assert column in numeric and float(value) < 0, (column, value)
+    values = {value for _, value in cells}
+    assert "'" + FORMULA in values or any(v.startswith("'" + FORMULA) for v in values), (
+        "drone id kept, defused"
+    )
+    assert {"'@SUM(A1:A9)", "'+Evil name", "'-2+3"} <= values | {v.split("; ")[-1] for v in values}
+
+
+def test_nothing_to_publish(tmp_path, caplog):
+    db = tmp_path / "s.db"
+    with StationStore(db) as store:
+        with pytest.raises(NothingToExportError):
+            build_dwca(store, SETTINGS)
+        with pytest.raises(NothingToExportError):
+            build_camtrap_dp(store, SETTINGS)
+        assert build_csv(store, SETTINGS).count("\n") == 1, "a header-only CSV"
+        rng = np.random.default_rng(1)
+        novel, rejected = sighting(rng, species_id=None), sighting(rng, east_m=50)
+        send(store, novel, rejected)
+        store.decide(rejected.sighting_id, "reject", "ana")
+        with pytest.raises(NothingToExportError, match="nothing to publish"):
+            build_dwca(store, SETTINGS)  # no reviewed individual and no named one
+        report = validate_package(build_camtrap_dp(store, SETTINGS), tmp_path / "package")
+        assert report.valid, report.flatten(["type", "note"])
+        assert len(build_csv(store, SETTINGS).splitlines()) == 2
+    out = tmp_path / "none.zip"
+    assert station_main(["station", "export", "--db", str(db), "--format", "dwca", "--out", str(out)]) == 2
+    assert not out.exists() and "nothing to publish" in caplog.text
+
+
+def test_photo_never_stored_is_left_out(tmp_path):
+    with StationStore(tmp_path / "s.db") as store:
+        store.add_species("sp-1", QUOTED_NAME)
+        rng = np.random.default_rng(2)
+        whole, partial = sighting(rng, burst=2), sighting(rng, east_m=30, burst=2)
+        send(store, whole)
+        send(store, partial, parts=[0, 2])  # its thumbnail (part 1) and last frame never arrived
+        data = build_dwca(store, SETTINGS)
+        package = build_camtrap_dp(store, SETTINGS)
+    with _dwca(tmp_path, data) as dwca:
+        media = {
+            row.id: [e.data[DC + "identifier"].rsplit("/", 1)[-1] for e in row.extensions]
+            for row in dwca.rows
+        }
+    assert (
+        media[f"urn:uuid:{partial.sighting_id}"] == ["2.jpg"]
+        and len(media[f"urn:uuid:{whole.sighting_id}"]) == 3
+    )
+    assert validate_package(package, tmp_path / "package").valid
+
+
+def test_export_cli_stores_settings_and_the_web_download_uses_them(tmp_path):
+    db = tmp_path / "s.db"
+    with StationStore(db) as store:
+        s = _survey(store)
+        auth.add_user(store, "ana", PASSWORD)
+    out = tmp_path / "camtrap.zip"
+    argv = [
+        "station",
+        "export",
+        "--db",
+        str(db),
+        "--format",
+        "camtrap-dp",
+        "--out",
+        str(out),
+        "--public-url",
+        "https://station.example.org",
+        "--contact-email",
+        "ana@example.org",
+        "--licence",
+        "CC0-1.0",
+    ]
+    assert station_main(argv) == 0
+    assert validate_package(out.read_bytes(), tmp_path / "package").valid
+    run_export(db, "csv", tmp_path / "o.csv")
+    assert "CC0" in json.loads((tmp_path / "package" / "datapackage.json").read_text())["licenses"][0]["name"]
+    with StationStore(db) as store:
+        assert store.setting("export.public_url") == "https://station.example.org/"
+        client = create_app(store).test_client()
+        login(client)
+        response = client.get("/export/dwca.zip")
+        assert response.status_code == 200
+        with _dwca(tmp_path, response.data) as dwca:
+            row = next(r for r in dwca.rows if r.id.endswith(s["assigned"].sighting_id))
+            url = row.extensions[0].data[DC + "identifier"]
+            assert row.data[DC + "license"] == "http://creativecommons.org/publicdomain/zero/1.0/legalcode"
+        assert url.startswith("https://station.example.org/media/")
+        link_id, name = url.rsplit("/", 2)[-2:]
+        photo = client.get(url.removeprefix("https://station.example.org"))
+        assert photo.status_code == 200 and photo.data == store.get_image(
+            link_id, int(name.removesuffix(".jpg"))
+        )
+        assert client.get("/export/camtrap-dp.zip").status_code == 200
+        assert client.get("/media/no-such-id/1.jpg").status_code == 404
+        client.delete_cookie("sylvan_session")
+        assert client.get(url.removeprefix("https://station.example.org")).status_code in (302, 303, 401)
+
+
+def test_bad_settings_are_refused(tmp_path):
+    db = tmp_path / "s.db"
+    with StationStore(db) as store:
+        _survey(store)
+    for option, value in (
+        ("--licence", "GPL-3.0"),
+        ("--public-url", "ftp://x"),
+        ("--contact-email", "ana"),
+        ("--language", "English"),
+    ):
+        out = tmp_path / "x.zip"
+        argv = ["station", "export", "--db", str(db), "--format", "dwca", "--out", str(out), option, value]
+        assert station_main(argv) == 2 and not out.exists()
+    with StationStore(db) as store:
+        assert store.setting("export.licence") is None, "nothing stored from a refused export"
+    with pytest.raises(ExportError, match="unknown export format"):
+        run_export(db, "xlsx", tmp_path / "x")
