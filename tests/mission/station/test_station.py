@@ -217,7 +217,8 @@ def test_adduser_key_and_cli_parsing(tmp_path, station_db):  # noqa: F811
                                                                      "udp:127.0.0.1:8", None)  # fmt: skip
     dsn = "postgresql://sylvan@db.example:5433/station"
     assert parser.parse_args(["station", "--db", dsn]).db == dsn, "a DSN is kept as typed"
-    assert parser.parse_args(["station", "export", "--db", dsn, "--format", "csv", "--out", "o.csv"]).db == dsn
+    export = ["station", "export", "--db", dsn, "--format", "csv", "--out", "o.csv"]
+    assert parser.parse_args(export).db == dsn
     args = parser.parse_args(["station", "adduser", "--db", "x.db", "--username", "ana"])
     assert args.station_action == "adduser" and args.username == "ana"
 
