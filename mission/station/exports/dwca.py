@@ -271,7 +271,8 @@ def build_dwca(store, settings: ExportSettings | None = None) -> bytes:
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
         for photo, data in image_bytes(store, [p for ind in inds for p in ind.photos]):
-            archive.writestr(photo.archive_path, data)
+            # JPEG is compressed already: deflating it again costs time and saves nothing.
+            archive.writestr(photo.archive_path, data, compress_type=zipfile.ZIP_STORED)
             ind = by_photo[(photo.link_id, photo.part_index)]
             media_rows.append(
                 [
