@@ -46,7 +46,8 @@ def fill(store: StationStore, count: int, seed: int = 0) -> None:
         sightings.append(
             Sighting.create(
                 t_ns=i * 1_000_000_000, lat_deg=46.5 + float(rng.normal(0, 1e-3)),
-                lon_deg=7.9 + float(rng.normal(0, 1e-3)), alt_m=1200.0, uncertainty_m=float(rng.uniform(1, 5)),
+                lon_deg=7.9 + float(rng.normal(0, 1e-3)), alt_m=1200.0,
+                uncertainty_m=float(rng.uniform(1, 5)),
                 novel=i % 7 == 0, species_id=None if i % 7 == 0 else f"sp-{i % 4}",
                 scores={"detector": 0.9, "species_probability": 0.8}, model_version="bench-0",
                 drone_id="drone-1", thumbnail_jpeg=_jpeg(rng), burst_jpeg=[_jpeg(rng), _jpeg(rng)],
