@@ -27,7 +27,7 @@ from importlib import resources
 
 from mission.station.exports.deployments import Deployment, build_deployments
 from mission.station.exports.dwca import NothingToExportError
-from mission.station.exports.records import Individual, collect, image_bytes, neutralise, parse_utc, utc_text
+from mission.station.exports.records import Individual, collect, image_bytes, neutralise, utc_text
 from mission.station.exports.settings import ExportSettings, dataset_id
 from mission.station.store import utc_now_iso
 
@@ -104,7 +104,7 @@ def _observation_row(ind: Individual, deployment_id: str) -> dict:
         "individualID": ind.sighting_id,
         "classificationMethod": "human" if ind.reviewed else "machine",
         "classifiedBy": ind.identified_by,
-        "classificationTimestamp": utc_text(parse_utc(ind.identified_utc)) if ind.identified_utc else "",
+        "classificationTimestamp": ind.identified_utc,
         "classificationProbability": "" if ind.probability is None else f"{ind.probability:.3f}",
         "observationComments": neutralise(comments),
     }

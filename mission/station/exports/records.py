@@ -91,7 +91,8 @@ class Individual:
         provisional: the name is a provisional one for a species new to science.
         time, event_start, event_end: when the record was made and the track's first and last detection.
         lat_deg, lon_deg: WGS84 position (degrees); ``uncertainty_m`` its 95 % horizontal radius (m).
-        identified_by, identified_utc: the reviewer and when, or the detector's model version and ''.
+        identified_by, identified_utc: the reviewer and when (``YYYY-MM-DDThh:mm:ssZ``), or the detector's
+            model version and ''.
         probability: the detector's species probability (0-1) for a machine identification, else None.
         note: the reviewer's note on the decision the individual stands on ('' without one).
         photos: its photos, then those of the individuals merged into it.
@@ -159,17 +160,18 @@ def _photos(db, rows: dict[str, dict]) -> dict[str, list[Photo]]:
     """Every stored photo by the individual it is published with, ordered as the review page shows them
     (own parts, then updates by revision; then each merged member's, by id)."""
     updates = {}
-    for update_id, sighting_id, drone_id, revision, metadata in db.all(
-        "SELECT u.update_id, u.sighting_id, u.drone_id, u.revision, u.metadata FROM updates u "
+    # As individuals.photos: only the updates of the drone that reported the individual count as its own.
+    for update_id, sighting_id, revision, metadata in db.all(
+        "SELECT u.update_id, u.sighting_id, u.revision, u.metadata FROM updates u "
         "JOIN sightings s ON s.sighting_id = u.sighting_id WHERE u.drone_id = s.drone_id"
     ):
-        updates[update_id] = (sighting_id, drone_id, revision, json.loads(metadata).get("t_ns"))
+        updates[update_id] = (sighting_id, revision, json.loads(metadata).get("t_ns"))
     keyed: dict[str, list[tuple]] = {}
     for link_id, part_index in db.all("SELECT sighting_id, part_index FROM images"):
         if link_id in rows:
             own, revision, taken_ns = link_id, 0, rows[link_id]["t_ns"]
         elif link_id in updates:
-            own, _, revision, taken_ns = updates[link_id]
+            own, revision, taken_ns = updates[link_id]
         else:
             continue  # an update of an individual not stored (yet), or of another drone's
         member = rows.get(own)
@@ -275,7 +277,7 @@ def _individual(
         lon_deg=float(row["lon_deg"]),
         uncertainty_m=float(row["uncertainty_m"]),
         identified_by=neutralise(row["reviewed_by"] if reviewed else row["model_version"]),
-        identified_utc=(row["reviewed_utc"] or "") if reviewed else "",
+        identified_utc=utc_text(parse_utc(row["reviewed_utc"])) if reviewed and row["reviewed_utc"] else "",
         validated_by=neutralise(row["validated_by"]),
         probability=None if reviewed or not name else _probability(scores),
         note=neutralise(notes.get(row["sighting_id"], "")),
