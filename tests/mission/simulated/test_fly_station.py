@@ -9,21 +9,25 @@ import socket
 
 import numpy as np
 import pytest
+from dwca.read import DwCAReader
 
 from mapping.frames import LocalTangentPlane
 from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import run
 from mission.simulated.fly_cli import add_subcommand
+from mission.station.exports import build_camtrap_dp, build_dwca
 from mission.station.service import Station
 from mission.station.store import StationStore
 from sim.world import World
 from tests.mission.onboard.test_runner import small_forest
 from tests.mission.station._review_page import PagePoller, ReviewClient, read_login
+from tests.mission.station.camtrap_offline import validate_package
 
 # Sightings of these specimens landed 0.1-1.8 m from the specimen's base centre over 7 flights (the point
 # measured is on the side facing the camera; the flight is not bit-for-bit repeatable). False detections in
 # this world lie 3 m or more from any specimen.
 GEOREF_TOLERANCE_M = 2.5
+DWC = "http://rs.tdwg.org/dwc/terms/"
 
 
 def specimens_beside_the_path():
@@ -121,6 +125,19 @@ def test_sightings_of_specimens_beside_the_path_reach_the_station(tmp_path):
         assert set(client.queue_ids()) == set(ids)
     finally:
         station.stop()
+
+    # The flight's exports read back with the real libraries (issue 17): the Camtrap DP package validates
+    # with frictionless (offline, against the Camtrap DP 1.0 constraints), and python-dwca-reader finds one
+    # occurrence per named individual, each with its photos.
+    with StationStore(tmp_path / "station.db") as store:
+        package, archive = build_camtrap_dp(store), build_dwca(store)
+    report = validate_package(package, tmp_path / "camtrap-dp")
+    assert report.valid, report.flatten(["rowNumber", "fieldName", "type", "note"])
+    (tmp_path / "dwca.zip").write_bytes(archive)
+    with DwCAReader(str(tmp_path / "dwca.zip")) as dwca:
+        rows = {row.id.removeprefix("urn:uuid:"): row for row in dwca.rows}
+        assert set(rows) == {sid for sid, row in stored.items() if not row["novel"]}
+        assert all(row.extensions and row.data[DWC + "scientificName"] for row in rows.values())
 
 
 def test_no_station_and_station_http_options():
