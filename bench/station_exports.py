@@ -12,16 +12,16 @@ full store and for a tenth of it.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
+import uuid
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from detection.runtime.sighting import Sighting
+from detection.runtime.sighting import FlightRecord, Sighting
 from mission.link.packet import DataChunk
 from mission.station.exports import ExportSettings, build_camtrap_dp, build_csv, build_dwca
 from mission.station.store import StationStore
@@ -58,15 +58,20 @@ def fill(store: StationStore, count: int, seed: int = 0) -> None:
         store.add_chunks(
             [DataChunk(s.sighting_id, j, len(p), 0, p) for s in batch for j, p in enumerate(s.parts())]
         )
-    with store.transaction() as db:
-        db.execute(
-            "INSERT INTO flights (flight_id, drone_id, revision, metadata, started_utc, ended_utc, "
-            "received_utc) VALUES (?,?,?,?,?,?,?)",
-            ("flight-1", "drone-1", 1, json.dumps({"area_latlon_deg": [[46.49, 7.89], [46.49, 7.91],
-             [46.51, 7.91], [46.51, 7.89]]}), "2026-01-01T00:00:00Z", None, "2026-01-01T01:00:00Z"),
-        )  # fmt: skip
+    flight = FlightRecord(
+        record_id=str(uuid.uuid4()),
+        flight_id=str(uuid.uuid4()),
+        drone_id="drone-1",
+        revision=0,
+        started_utc="2026-01-01T00:00:00Z",
+        area_latlon_deg=[[46.49, 7.89], [46.49, 7.91], [46.51, 7.91], [46.51, 7.89]],
+    )
+    store.add_chunks([DataChunk(flight.link_id, 0, len(flight.parts()[0]), 0, flight.parts()[0])])
+    with store.transaction() as db:  # a quarter of the individuals name the flight, as a drone's records do
         for s in sightings[: count // 4]:
-            db.execute("UPDATE sightings SET flight_id='flight-1' WHERE sighting_id=?", (s.sighting_id,))
+            db.execute(
+                "UPDATE sightings SET flight_id=? WHERE sighting_id=?", (flight.flight_id, s.sighting_id)
+            )
     for i, s in enumerate(sightings):
         if i % 10 == 1:
             store.decide(s.sighting_id, "reject", "ana", "not an organism")

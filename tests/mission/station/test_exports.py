@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 from dwca.read import DwCAReader
 
+from mapping.messages import NavState
+from mission.onboard.flight_track import FlightTrack
 from mission.station import auth
 from mission.station.admin import run_export
 from mission.station.cli import main as station_main
@@ -29,7 +31,8 @@ from mission.station.exports import (
 from mission.station.exports.records import FORMULA_TRIGGERS
 from mission.station.store import StationStore
 from mission.station.web import create_app
-from tests.mission.station._records import send, sighting, unit
+from tests.mission.link.fixtures import small_jpeg
+from tests.mission.station._records import PLANE, send, sighting, unit, update
 from tests.mission.station.camtrap_offline import validate_package
 from tests.mission.station.test_station_postgres import station_db  # noqa: F401 - fixture: SQLite and PostgreSQL
 from tests.mission.station.test_station_web import PASSWORD, login
@@ -38,6 +41,7 @@ DWC = "http://rs.tdwg.org/dwc/terms/"
 DC = "http://purl.org/dc/terms/"
 QUOTED_NAME = 'Gentiana "lutea", L.'
 FORMULA = '=HYPERLINK("http://x","y")'
+AREA_ENU_M = np.array([[0.0, 0.0], [40.0, 0.0], [40.0, 20.0], [0.0, 20.0]])
 SETTINGS = ExportSettings(
     public_url="https://station.example.org",
     contact_name="Ana Sousa",
@@ -49,7 +53,7 @@ SETTINGS = ExportSettings(
 
 def _survey(store: StationStore, drone_id: str = "drone-1", note: str = 'seen twice, "clearly"') -> dict:
     """Six individuals: assigned, confirmed new, machine-named, unnamed novel, rejected, and one of another
-    drone merged into the assigned one; a flight record holds the first three."""
+    drone merged into the assigned one; a flight record (``s["flight"]``) holds the first three."""
     store.add_species("sp-1", QUOTED_NAME)
     store.add_species("sp-2", "Rupicapra rupicapra", "chamois")
     rng = np.random.default_rng(3)
@@ -62,31 +66,16 @@ def _survey(store: StationStore, drone_id: str = "drone-1", note: str = 'seen tw
         "merged": sighting(rng, "drone-2", 0.5, 0, radius_m=3.0, embedding=unit(1, 0.05)),
     }
     send(store, *s.values())
-    with store.transaction() as db:
-        db.execute(
-            "INSERT INTO flights (flight_id, drone_id, revision, metadata, started_utc, ended_utc, "
-            "received_utc) VALUES (?,?,?,?,?,?,?)",
-            (
-                "flight-7",
-                drone_id,
-                1,
-                json.dumps(
-                    {
-                        "area_latlon_deg": [
-                            [46.4995, 7.899],
-                            [46.4995, 7.901],
-                            [46.5005, 7.901],
-                            [46.5005, 7.899],
-                        ]
-                    }
-                ),
-                "2026-06-01T08:00:00Z",
-                None,
-                "2026-06-01T09:00:00Z",
-            ),
-        )
+    track = FlightTrack(PLANE, AREA_ENU_M, drone_id)
+    track.add(NavState(t_ns=0, T_world_body=np.eye(4), velocity_world_mps=np.zeros(3)))
+    flight = track.record(ended=True)
+    send(store, flight)
+    with store.transaction() as db:  # the individuals name their flight, as a drone's records do
         for key in ("assigned", "new", "machine"):
-            db.execute("UPDATE sightings SET flight_id='flight-7' WHERE sighting_id=?", (s[key].sighting_id,))
+            db.execute(
+                "UPDATE sightings SET flight_id=? WHERE sighting_id=?", (flight.flight_id, s[key].sighting_id)
+            )
+    s["flight"] = flight
     assert store.get_sighting(s["merged"].sighting_id)["merged_into"] == s["assigned"].sighting_id
     store.decide(s["assigned"].sighting_id, "assign", "ana", note, species_id="sp-1")
     store.decide(s["new"].sighting_id, "confirm_new", "bo", "", scientific_name="Saxifraga sp. nov. B")
@@ -210,14 +199,16 @@ def test_camtrap_dp_validates_with_frictionless(tmp_path):
     def table(name: str) -> list[dict]:
         return list(csv.DictReader(io.StringIO((tmp_path / "package" / f"{name}.csv").read_text())))
 
+    flight_id = s["flight"].flight_id
     deployments = {d["deploymentID"]: d for d in table("deployments")}
-    day = next(k for k in deployments if k != "flight-7")
-    assert set(deployments) == {"flight-7", day} and day.startswith("drone-1-"), "the flight, and a drone-day"
-    flight = deployments["flight-7"]
-    assert (float(flight["latitude"]), float(flight["longitude"])) == pytest.approx((46.5, 7.9), abs=1e-6)
-    half_diagonal_m = math.hypot(0.0005 * 111_000, 0.001 * 111_000 * math.cos(math.radians(46.5)))
-    assert int(flight["coordinateUncertainty"]) == pytest.approx(half_diagonal_m, rel=0.02)
-    assert flight["deploymentStart"] == "2026-06-01T08:00:00Z"
+    day = next(k for k in deployments if k != flight_id)
+    assert set(deployments) == {flight_id, day} and day.startswith("drone-1-"), "the flight, and a drone-day"
+    flight = deployments[flight_id]
+    # At the survey area's centroid, with a radius holding its corners (the 40 x 20 m area's half diagonal).
+    centre = PLANE.to_wgs84(np.array([20.0, 10.0, 0.0]))[:2]
+    assert (float(flight["latitude"]), float(flight["longitude"])) == pytest.approx(tuple(centre), abs=1e-7)
+    assert int(flight["coordinateUncertainty"]) == math.ceil(math.hypot(20.0, 10.0))
+    assert flight["deploymentStart"] <= min(o["eventStart"] for o in table("observations"))
     observations = {o["observationID"]: o for o in table("observations")}
     assert set(observations) == {s[k].sighting_id for k in ("assigned", "new", "machine", "novel")}
     assigned = observations[s["assigned"].sighting_id]
@@ -227,7 +218,7 @@ def test_camtrap_dp_validates_with_frictionless(tmp_path):
         "ana",
     )
     assert (assigned["deploymentID"], assigned["observationLevel"], assigned["count"]) == (
-        "flight-7",
+        flight_id,
         "event",
         "1",
     )
@@ -239,7 +230,7 @@ def test_camtrap_dp_validates_with_frictionless(tmp_path):
     )
     media = table("media")
     own = [m for m in media if m["mediaComments"].endswith(s["assigned"].sighting_id)]
-    assert len(own) == 5 and all(m["deploymentID"] == "flight-7" for m in own)
+    assert len(own) == 5 and all(m["deploymentID"] == flight_id for m in own)
     for row in media:
         assert (tmp_path / "package" / row["filePath"]).is_file()
 
@@ -334,7 +325,7 @@ def test_photo_never_stored_is_left_out(tmp_path):
         store.add_species("sp-1", QUOTED_NAME)
         rng = np.random.default_rng(2)
         whole, partial = sighting(rng, burst=2), sighting(rng, east_m=30, burst=2)
-        send(store, whole)
+        send(store, whole, update(whole, 1, photo=small_jpeg(rng)))
         send(store, partial, parts=[0, 2])  # its thumbnail (part 1) and last frame never arrived
         data = build_dwca(store, SETTINGS)
         package = build_camtrap_dp(store, SETTINGS)
@@ -343,10 +334,8 @@ def test_photo_never_stored_is_left_out(tmp_path):
             row.id: [e.data[DC + "identifier"].rsplit("/", 1)[-1] for e in row.extensions]
             for row in dwca.rows
         }
-    assert (
-        media[f"urn:uuid:{partial.sighting_id}"] == ["2.jpg"]
-        and len(media[f"urn:uuid:{whole.sighting_id}"]) == 3
-    )
+    assert media[f"urn:uuid:{partial.sighting_id}"] == ["2.jpg"]
+    assert len(media[f"urn:uuid:{whole.sighting_id}"]) == 3 + 1, "its own three photos and its update's"
     assert validate_package(package, tmp_path / "package").valid
 
 
