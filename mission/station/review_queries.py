@@ -163,14 +163,14 @@ def species_guesses(db: Database, sighting_ids: list[str]) -> dict[str, str | No
     return out
 
 
-def facets(db: Database) -> dict[str, list[str]]:
-    """The drones and flights the grid's filters offer (ids, sorted; each read from its index alone)."""
-    return {
-        name: [
-            r[0]
-            for r in db.all(
-                f"SELECT DISTINCT {column} FROM sightings WHERE {column} IS NOT NULL ORDER BY {column}"
-            )
-        ]  # fmt: skip
-        for name, column in (("drones", "drone_id"), ("flights", "flight_id"))
-    }
+def facets(db: Database) -> dict[str, list]:
+    """What the grid's filters offer: ``drones`` (ids, sorted) and ``flights`` (``(flight_id, drone_id,
+    started_utc)``, latest first; a flight whose record has not arrived has only its id). The ids come from
+    the sightings' indexes; a flight's record, with its track, is not read."""
+    drones = [r[0] for r in db.all("SELECT DISTINCT drone_id FROM sightings ORDER BY drone_id")]
+    flown = [r[0] for r in db.all("SELECT DISTINCT flight_id FROM sightings WHERE flight_id IS NOT NULL")]
+    known = {r[0]: tuple(r) for r in db.all("SELECT flight_id, drone_id, started_utc FROM flights")}
+    flights = sorted(
+        (known.get(f, (f, None, None)) for f in flown), key=lambda f: (f[2] or "", f[0]), reverse=True
+    )
+    return {"drones": drones, "flights": flights}

@@ -246,8 +246,9 @@ class StationStore(CatalogueAndReview):
         with self.lock:
             return review_queries.grid_page(self.db, query)
 
-    def review_facets(self) -> dict[str, list[str]]:
-        """The drones, flights and species the review grid's filters offer."""
+    def review_facets(self) -> dict[str, list]:
+        """The drones and flights the review grid's filters offer (see
+        :func:`mission.station.review_queries.facets`)."""
         with self.lock:
             return review_queries.facets(self.db)
 

@@ -129,12 +129,10 @@ def review_blueprint(store: StationStore) -> Blueprint:
         flight_id = query.flight_id or (next(iter(flight_ids)) if len(flight_ids) == 1 else None)
         flight = store.get_flight(flight_id) if flight_id else None
         facets = store.review_facets()
-        flights = {f["flight_id"]: f for f in store.flights()}
         flight_options = [
-            (fid, f"{flights[fid]['drone_id']} · {review_view.shown_time(flights[fid]['started_utc'])}"
-             if fid in flights else fid)
-            for fid in facets["flights"]
-        ]  # fmt: skip
+            (fid, f"{drone} · {review_view.shown_time(started)}" if drone else fid)
+            for fid, drone, started in facets["flights"]
+        ]
         catalogue = store.catalogue()
         species = sorted(
             ((c["species_id"], review_view.species_label(c["scientific_name"], c["vernacular_name"], None))

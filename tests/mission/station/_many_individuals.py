@@ -1,9 +1,10 @@
 """A station store filled with many individuals at once, for the review grid's speed (test and bench).
 
 The rows go straight into the tables in one transaction (ingesting 10,000 sightings through the link
-would take minutes and measure the ingest, not the pages): individuals of 5 drones over 20 flights and 30
-days, 40 catalogue species and one in seven possible new species, a tenth merged into another, a fifth
-refined by an update with a better photo, a third already decided.
+would take minutes and measure the ingest, not the pages): individuals of 5 drones over 20 flights (each
+with its survey area and a 400-point track) and 30 days, 40 catalogue species and one in seven possible
+new species, a tenth merged into another, a fifth refined by an update with a better photo, a third
+already decided.
 """
 
 from __future__ import annotations
@@ -71,8 +72,26 @@ def fill_many(store: StationStore, count: int, seed: int = 0) -> None:
             update_id = str(uuid.UUID(bytes=rng.bytes(16), version=4))
             updates.append((update_id, sighting_id, drone, 1, "{}", now))
             images.append((update_id, 1, photo, digest, now))
+    flights = []
+    for f in range(FLIGHTS):
+        # A 400 m x 300 m survey area flown in lawnmower lines, 400 track points (what a drone keeps).
+        lat0, lon0 = 46.5 + 0.004 * (f % 5), 7.9 + 0.005 * (f // 5)
+        area = [[lat0, lon0], [lat0, lon0 + 0.005], [lat0 + 0.0027, lon0 + 0.005], [lat0 + 0.0027, lon0]]
+        track = [[lat0 + 0.0027 * (i // 20) / 20, lon0 + 0.005 * (i % 20) / 20] for i in range(400)]
+        started = (START + dt.timedelta(days=1.5 * f)).isoformat().replace("+00:00", "Z")
+        meta = json.dumps({"area_latlon_deg": area, "track_latlon_deg": track})
+        flights.append(
+            (f"flight-{f:02d}", str(uuid.uuid4()), f"drone-{f % DRONES + 1}", 3, meta, started, None, now)
+        )
     with store.transaction() as db:
         cursor = db.conn.cursor()
+        cursor.executemany(
+            db.sql(
+                "INSERT INTO flights (flight_id, record_id, drone_id, revision, metadata, started_utc, "
+                "ended_utc, received_utc) VALUES (?,?,?,?,?,?,?,?)"
+            ),
+            flights,
+        )
         cursor.executemany(
             db.sql(
                 "INSERT INTO sightings (sighting_id, drone_id, metadata, t_ns, time_utc, lat_deg, lon_deg, "
