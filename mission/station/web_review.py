@@ -26,6 +26,7 @@ from mission.station.web_pages import page
 STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
 PAGE_SIZES = (25, 50, 100, 200)
 MAX_PAGE = 1000
+EMBEDDED_CATALOGUE_MAX = 2000  # species (about 150 kB of JSON)
 BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject")
 SORT_LABELS = {
     "novel": "possible new species first", "time": "oldest first", "newest": "newest first",
@@ -82,8 +83,11 @@ def _map_points(cards: list[dict]) -> list[dict]:
     ]  # fmt: skip
 
 
-def _catalogue_json(catalogue: list[dict]) -> str:
-    """The catalogue the species search filters (id, scientific and vernacular name), as JSON."""
+def _catalogue_json(catalogue: list[dict]) -> str | None:
+    """The catalogue the species search filters in the page (id, scientific and vernacular name), as JSON;
+    None for a catalogue too large to send with every page (the search then asks ``/api/species``)."""
+    if len(catalogue) > EMBEDDED_CATALOGUE_MAX:
+        return None
     return json.dumps(
         [{"id": c["species_id"], "name": c["scientific_name"], "vernacular": c["vernacular_name"] or ""}
          for c in catalogue]

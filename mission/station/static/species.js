@@ -1,6 +1,7 @@
 // Species picked from the catalogue by name: each .picker's search box suggests the catalogue species whose
 // scientific or vernacular name (or id) holds what was typed, and fills the hidden species_id with the choice.
-// The catalogue comes with the page (data-catalogue), so the search answers at once and offline.
+// A catalogue of a usual size comes with the page (data-catalogue), so the search answers at once; a larger
+// one is searched on the station as one types (data-search, the catalogue's /api/species?q=).
 (function () {
   'use strict';
 
@@ -9,7 +10,8 @@
   }
 
   function setUp(picker) {
-    const catalogue = JSON.parse(picker.dataset.catalogue || '[]');
+    const catalogue = picker.dataset.catalogue ? JSON.parse(picker.dataset.catalogue) : null;
+    let asked = 0;
     const search = picker.querySelector('.species-search');
     const hidden = picker.querySelector('input[type=hidden]');
     const list = picker.querySelector('.suggestions');
@@ -25,8 +27,24 @@
 
     function render() {
       const typed = search.value.trim().toLowerCase();
-      shown = catalogue.filter((s) => !typed || label(s).toLowerCase().includes(typed)
-        || s.id.toLowerCase().includes(typed)).slice(0, 30);
+      if (catalogue) {
+        show(catalogue.filter((s) => !typed || label(s).toLowerCase().includes(typed)
+          || s.id.toLowerCase().includes(typed)).slice(0, 30));
+        return;
+      }
+      const ask = ++asked;
+      fetch(picker.dataset.search + '?limit=30&q=' + encodeURIComponent(typed))
+        .then((response) => response.json())
+        .then((found) => {
+          if (ask !== asked) return; // an answer to what was typed before
+          show(found.map((s) => ({
+            id: s.species_id, name: s.scientific_name, vernacular: s.vernacular_name || '',
+          })));
+        });
+    }
+
+    function show(found) {
+      shown = found;
       list.replaceChildren(...shown.map((species, index) => {
         const item = document.createElement('span');
         item.setAttribute('role', 'option');
@@ -51,7 +69,7 @@
       if (event.key === 'ArrowDown' || event.key === 'ArrowUp') {
         event.preventDefault();
         active = (active + (event.key === 'ArrowDown' ? 1 : shown.length - 1)) % shown.length;
-        render();
+        show(shown);
       } else if (event.key === 'Enter' && shown[Math.max(active, 0)]) {
         event.preventDefault(); // a choice, not the form's submission
         choose(shown[Math.max(active, 0)]);

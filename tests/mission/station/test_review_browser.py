@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mission.station import auth
+from mission.station import auth, web_review
 from mission.station.service import Station
 from tests.mission.station._review_flow import CountingBrowser, clear_queue, plans_from_truth
 from tests.mission.station._review_queue import CATALOGUE, fill_queue
@@ -44,10 +44,11 @@ def test_queue_of_50_sightings_cleared_in_20_actions(tmp_path):
         station.stop()
 
 
-def test_map_both_ways_zoom_and_help_in_the_browser(tmp_path):
+def test_map_both_ways_zoom_search_and_help_in_the_browser(tmp_path, monkeypatch):
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.actions.wheel_input import ScrollOrigin
     from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
 
     driver = _browser_or_skip()
     station = Station(tmp_path / "station.db", http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
@@ -86,6 +87,16 @@ def test_map_both_ways_zoom_and_help_in_the_browser(tmp_path):
         assert scale > 1 and driver.execute_script(box_width) > 1.1 * box_before
         browser.key("0")
         assert float(viewer.get_attribute("data-scale")) == 1
+        # A catalogue too large to send with the page is searched on the station as one types.
+        monkeypatch.setattr(web_review, "EMBEDDED_CATALOGUE_MAX", 0)
+        driver.refresh()
+        assert browser.find(".picker").get_attribute("data-search") == "/api/species"
+        browser.click("#species-search")
+        browser.type("#species-search", "grey wo")
+        suggestion = '#species-suggestions [data-species-id="sp-wolf"]'
+        WebDriverWait(driver, 10).until(lambda d: d.find_elements(By.CSS_SELECTOR, suggestion))
+        browser.click(suggestion)
+        assert browser.find("#species").get_attribute("value") == "sp-wolf"
         assert driver.find_elements(By.CSS_SELECTOR, "#map .pt.current")
     finally:
         driver.quit()
