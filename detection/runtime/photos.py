@@ -61,7 +61,7 @@ def crop_photo(image_rgb: np.ndarray, box_xyxy: np.ndarray, score: float, t_ns: 
     ok, jpg = cv2.imencode(".jpg", crop_bgr, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     crop_w, crop_h = cx1 - cx0, cy1 - cy0
     box = tuple(
-        round(min(max(v, 0.0), 1.0), 3)
+        round(min(max(float(v), 0.0), 1.0), 3)
         for v in ((x0 - cx0) / crop_w, (y0 - cy0) / crop_h, (x1 - cx0) / crop_w, (y1 - cy0) / crop_h)
     )
     return Photo(quality, int(t_ns), jpg.tobytes(), box) if ok else None
