@@ -74,7 +74,7 @@ def loopback_ingest(n: int, workdir: Path) -> tuple[float, float]:
             outbox.put(make_sighting(rng, i))
     station = Station(workdir / f"station-{tag}.db", http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
     key_file = workdir / f"key-{tag}"
-    key_file.write_text(station.store.setting("link_key"))
+    key_file.write_text(station.link_key.hex())
     try:
         cmd = [sys.executable, "-m", "mission.link.cli", "link-send", "--outbox", str(outbox_path),
                "--key-file", str(key_file), "--to", f"udp:127.0.0.1:{station.link_address[1]}",

@@ -11,16 +11,18 @@ from mission.station.link_key import station_key
 from mission.station.store import StationStore
 
 
-def run_adduser(db: str | Path, username: str, password: str) -> None:
-    """Add a reviewer account (raises ValueError for a bad or existing name or a short password)."""
+def run_adduser(db: str | Path, username: str, password: str, role: str = auth.REVIEWER) -> None:
+    """Add an account with ``role`` ('reviewer' or 'admin'); raises AccountError (a ValueError) for a bad or
+    existing name, a bad role or a short password."""
     with StationStore(db) as store:
-        auth.add_user(store, username, password)
+        auth.add_user(store, username, password, role)
 
 
-def run_key(db: str | Path, out: Path) -> Path:
-    """Write the station's link key (hex) to ``out`` (mode 0600) for provisioning drones."""
+def run_key(db: str | Path, out: Path, secret_file: Path | None = None) -> Path:
+    """Write the station's link key (hex) to ``out`` (mode 0600) for provisioning drones; the key is opened
+    with the station secret (``secret_file``; default: :func:`~mission.station.link_key.secret_path`)."""
     with StationStore(db) as store:
-        key = station_key(store)
+        key = station_key(store, secret_file=secret_file)
     return write_key_file(key, out)
 
 

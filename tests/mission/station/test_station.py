@@ -64,7 +64,7 @@ def test_udp_end_to_end_in_process(tmp_path, station_db):  # noqa: F811
     sightings = _fill(tmp_path / "outbox.db", 50, seed=1)
     station = Station(station_db, http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
     try:
-        key = bytes.fromhex(station.store.setting("link_key"))
+        key = station.link_key
         outbox = Outbox(tmp_path / "outbox.db")
         transport = UdpTransport()
         done = run_drone_link(DroneSender(outbox, key), transport, station.link_address,

@@ -12,6 +12,7 @@ from mission.link.keys import write_key_file
 from mission.link.packet import new_key
 from mission.link.schema import LinkStoreFullError
 from mission.station.admin import run_key
+from mission.station.link_key import SEALED_SETTING
 from mission.station.service import Station
 from mission.station.sql import DatabaseUnavailableError
 from mission.station.store import ReviewError, StationStore, StoreFullError, StoreUnavailableError
@@ -57,7 +58,7 @@ def test_key_and_key_file_together_or_a_short_key_are_refused(tmp_path):
         Station(tmp_path / "b.db", http="127.0.0.1:0", link="udp:127.0.0.1:0", key=b"short")
     store = StationStore(tmp_path / "b.db")
     try:
-        assert store.setting("link_key") is None, "a refused key is not kept"
+        assert store.setting(SEALED_SETTING) is None, "a refused key is not kept"
     finally:
         store.close()
 

@@ -109,7 +109,7 @@ def test_fleet_of_three_drones_into_one_postgres_station(tmp_path, pg_cluster_fi
         _outbox(path, sightings)
     station = Station(dsn, http="127.0.0.1:0", link="udp:127.0.0.1:0").start()
     try:
-        key = bytes.fromhex(station.store.setting("link_key"))
+        key = station.link_key
         assert _send_all([station] * 3, outboxes, key) == [True] * 3
         assert len(station.receiver._peers) == 3, "three drone sessions"
     finally:
@@ -146,7 +146,7 @@ def test_three_stations_on_one_database_share_key_and_deduplicate(tmp_path, pg_c
         thread.join(30)
     assert not errors, errors
     try:
-        keys = {s.store.setting("link_key") for s in stations}
+        keys = {s.link_key for s in stations}
         assert len(keys) == 1, "one link key for the fleet"
         for station in stations:
             station.start()
@@ -157,7 +157,7 @@ def test_three_stations_on_one_database_share_key_and_deduplicate(tmp_path, pg_c
         _outbox(outboxes[0], shared)
         _outbox(outboxes[1], shared)  # the same sightings, through a second station, at the same time
         _outbox(outboxes[2], own)
-        assert _send_all(stations, outboxes, bytes.fromhex(keys.pop())) == [True] * 3
+        assert _send_all(stations, outboxes, keys.pop()) == [True] * 3
         assert_exactly_once(stations[0].store, shared + own)
     finally:
         for station in stations:

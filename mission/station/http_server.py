@@ -1,0 +1,207 @@
+"""The station's production HTTP servers, and the rule for where the review page may listen.
+
+Plain HTTP is served by waitress (a pure-Python production WSGI server; threads, no development-server
+debugger). Waitress has no TLS of its own (its maintainers leave TLS to a reverse proxy), so a station
+given a certificate (``--tls-cert``/``--tls-key``) is served by cheroot, the CherryPy project's WSGI server,
+with the standard library's ``ssl`` (TLS 1.2 at least).
+
+Where it may listen: on a loopback address always. Beyond loopback only with TLS, or with
+``behind_proxy`` (a reverse proxy on the same host terminates TLS, e.g. nginx with ``proxy_pass
+http://127.0.0.1:8080; proxy_set_header Host $host; proxy_set_header X-Forwarded-For $remote_addr;
+proxy_set_header X-Forwarded-Proto $scheme;``). Behind a proxy, waitress takes the client address and the
+scheme from ``X-Forwarded-For``/``X-Forwarded-Proto`` only when the connection comes from 127.0.0.1, and
+drops those headers from anyone else; without ``behind_proxy`` it always drops them. A station bound
+beyond loopback logs a warning whatever protects it.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import logging
+import ssl
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol
+
+import waitress
+from cheroot import wsgi as cheroot_wsgi
+from cheroot.ssl.builtin import BuiltinSSLAdapter
+
+from mapping.errors import StationError
+
+log = logging.getLogger(__name__)
+
+TRUSTED_PROXY = "127.0.0.1"
+
+
+class ExposureError(StationError, ValueError):
+    """The review page may not be served as asked: beyond loopback without TLS or a proxy, or with unusable
+    TLS files."""
+
+
+@dataclass(frozen=True)
+class HttpOptions:
+    """How the review page is exposed.
+
+    Attributes:
+        tls_cert: PEM certificate (chain) file: serve HTTPS. Needs ``tls_key``.
+        tls_key: PEM private key file of ``tls_cert``.
+        behind_proxy: a reverse proxy on this host terminates TLS and forwards from 127.0.0.1.
+        allowed_hosts: extra names the ``Host`` header may carry (the bound host, ``localhost`` and
+            ``127.0.0.1`` always may); any other host is answered 400.
+        threads: worker threads of the server.
+    """
+
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    behind_proxy: bool = False
+    allowed_hosts: tuple[str, ...] = ()
+    threads: int = 4
+
+    @property
+    def tls(self) -> bool:
+        return self.tls_cert is not None
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and loopback IP addresses; False for any other name or address."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(host: str, port: int, options: HttpOptions) -> None:
+    """Refuse to listen beyond loopback without TLS or a proxy; warn whenever it listens beyond loopback.
+
+    Raises:
+        ExposureError: ``host`` is not loopback and neither TLS nor ``behind_proxy`` is configured, or only
+            one of ``tls_cert``/``tls_key`` is given.
+    """
+    if (options.tls_cert is None) != (options.tls_key is None):
+        raise ExposureError("--tls-cert and --tls-key go together")
+    if is_loopback(host):
+        return
+    if not (options.tls or options.behind_proxy):
+        raise ExposureError(
+            f"--http {host}:{port} is reachable beyond this machine: give --tls-cert and --tls-key, or run "
+            "behind a TLS reverse proxy on this host with --behind-proxy (or bind 127.0.0.1)"
+        )
+    how = "HTTPS" if options.tls else "a reverse proxy (--behind-proxy)"
+    log.warning("the review page listens beyond loopback on %s:%d, protected by %s", host, port, how)
+
+
+class HttpServer(Protocol):
+    """A WSGI server bound at construction: ``address`` is the (host, port) bound."""
+
+    address: tuple[str, int]
+
+    def serve_forever(self) -> None:
+        """Serve until :meth:`shutdown`, in the calling thread (returns at once after a shutdown)."""
+
+    def shutdown(self, timeout_s: float) -> None:
+        """Stop serving (from any thread, served or not) and close the sockets; waits at most ``timeout_s``
+        for requests in progress."""
+
+
+class _Lifecycle:
+    """Serve once, shut down once, in either order and from two threads."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._serving = False
+        self._closed = False
+
+    def begin_serving(self) -> bool:
+        with self._lock:
+            self._serving = not self._closed
+            return self._serving
+
+    def close(self) -> bool:
+        """Marks the server closed; True if it was serving."""
+        with self._lock:
+            self._closed = True
+            return self._serving
+
+
+class WaitressServer:
+    """Plain HTTP by waitress (see the module doc for the proxy headers)."""
+
+    def __init__(self, app: Callable, host: str, port: int, options: HttpOptions) -> None:
+        proxy = (
+            {
+                "trusted_proxy": TRUSTED_PROXY,
+                "trusted_proxy_headers": {"x-forwarded-for", "x-forwarded-proto"},
+            }
+            if options.behind_proxy
+            else {}
+        )
+        self._server = waitress.create_server(
+            app, host=host, port=port, threads=options.threads, ident="sylvan", **proxy
+        )
+        self.address = (self._server.effective_host, int(self._server.effective_port))
+        self._state = _Lifecycle()
+
+    def serve_forever(self) -> None:
+        if self._state.begin_serving():
+            self._server.run()
+
+    def _close_all(self) -> None:
+        # The listening socket, the trigger and every open connection: the loop ends with no channel left.
+        for channel in list(self._server._map.values()):
+            channel.close()
+
+    def shutdown(self, timeout_s: float) -> None:
+        # The channels belong to the loop's thread: the trigger has the loop close them itself; a loop that
+        # never ran leaves them to this thread.
+        if self._state.close():
+            self._server.trigger.pull_trigger(self._close_all)
+        else:
+            self._close_all()
+        self._server.task_dispatcher.shutdown(timeout=timeout_s)
+
+
+class TlsServer:
+    """HTTPS by cheroot with the standard library's ``ssl``; certificate errors surface at construction."""
+
+    def __init__(self, app: Callable, host: str, port: int, options: HttpOptions) -> None:
+        adapter = BuiltinSSLAdapter(str(options.tls_cert), str(options.tls_key))
+        adapter.context.minimum_version = ssl.TLSVersion.TLSv1_2
+        self._server = cheroot_wsgi.Server(
+            (host, port), app, numthreads=options.threads, server_name="sylvan"
+        )
+        self._server.ssl_adapter = adapter
+        self._server.prepare()  # binds and starts the worker threads
+        self.address = tuple(self._server.bind_addr[:2])
+        self._state = _Lifecycle()
+
+    def serve_forever(self) -> None:
+        if self._state.begin_serving():
+            self._server.serve()
+
+    def shutdown(self, timeout_s: float) -> None:
+        self._state.close()
+        self._server.shutdown_timeout = timeout_s
+        self._server.stop()
+
+
+def make_server(app: Callable, host: str, port: int, options: HttpOptions) -> WaitressServer | TlsServer:
+    """The server for ``options``, bound (port 0: a free one).
+
+    Raises:
+        ExposureError: the exposure is refused (:func:`check_exposure`), or a TLS file cannot be used.
+        OSError: the address cannot be bound.
+    """
+    check_exposure(host, port, options)
+    if not options.tls:
+        return WaitressServer(app, host, port, options)
+    try:
+        return TlsServer(app, host, port, options)
+    except (ssl.SSLError, FileNotFoundError, IsADirectoryError) as error:
+        raise ExposureError(
+            f"--tls-cert {options.tls_cert} / --tls-key {options.tls_key}: {error}"
+        ) from error
