@@ -169,7 +169,12 @@ class TlsServer:
     """HTTPS by cheroot with the standard library's ``ssl``; certificate errors surface at construction."""
 
     def __init__(self, app: Callable, host: str, port: int, options: HttpOptions) -> None:
-        adapter = BuiltinSSLAdapter(str(options.tls_cert), str(options.tls_key))
+        try:
+            adapter = BuiltinSSLAdapter(str(options.tls_cert), str(options.tls_key))
+        except (ssl.SSLError, OSError) as error:
+            raise ExposureError(
+                f"--tls-cert {options.tls_cert} / --tls-key {options.tls_key}: {error}"
+            ) from error
         adapter.context.minimum_version = ssl.TLSVersion.TLSv1_2
         self._server = cheroot_wsgi.Server(
             (host, port), app, numthreads=options.threads, server_name="sylvan"
@@ -194,14 +199,12 @@ def make_server(app: Callable, host: str, port: int, options: HttpOptions) -> Wa
 
     Raises:
         ExposureError: the exposure is refused (:func:`check_exposure`), or a TLS file cannot be used.
-        OSError: the address cannot be bound.
+        OSError: the address cannot be bound (the message names ``--http``).
     """
     check_exposure(host, port, options)
-    if not options.tls:
-        return WaitressServer(app, host, port, options)
+    server = TlsServer if options.tls else WaitressServer
     try:
-        return TlsServer(app, host, port, options)
-    except (ssl.SSLError, FileNotFoundError, IsADirectoryError) as error:
-        raise ExposureError(
-            f"--tls-cert {options.tls_cert} / --tls-key {options.tls_key}: {error}"
-        ) from error
+        return server(app, host, port, options)
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise OSError(error.errno, f"--http {host}:{port}: cannot listen there ({reason})") from error

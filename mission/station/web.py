@@ -79,7 +79,7 @@ def create_app(
 
     def rate_breached(limit: RequestLimit) -> Response:
         log.warning("login rate %s exceeded from %s", limit.limit, request.remote_addr)
-        return too_many(max(1, math.ceil(limit.reset_at - time.time())))
+        return too_many(max(1, math.ceil(limit.window.reset_time - time.time())))
 
     limiter = Limiter(
         get_remote_address, app=app, storage_uri="memory://", headers_enabled=False, on_breach=rate_breached
