@@ -13,7 +13,8 @@ after repeated failures (in the database, so across restarts and processes). Eit
 ``Retry-After`` (seconds). The signed-in user's name is ``g.user``, its role ``g.role``.
 
 The pages themselves are blueprints: review (:mod:`mission.station.web_review`), exports
-(:mod:`mission.station.web_exports`) and the admin page (:mod:`mission.station.web_admin`).
+(:mod:`mission.station.web_exports`), the catalogue (:mod:`mission.station.web_catalogue`) and the admin
+page (:mod:`mission.station.web_admin`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from mission.station import auth
 from mission.station.store import StationStore
 from mission.station.throttle import LoginThrottle
 from mission.station.web_admin import admin_blueprint
+from mission.station.web_catalogue import catalogue_blueprint
 from mission.station.web_exports import exports_blueprint
 from mission.station.web_review import review_blueprint
 
@@ -169,4 +171,5 @@ def create_app(
     app.register_blueprint(review_blueprint(store))
     app.register_blueprint(exports_blueprint(store))
     app.register_blueprint(admin_blueprint(store, throttle, link_stats))
+    app.register_blueprint(catalogue_blueprint(store))
     return app
