@@ -194,7 +194,7 @@ class TlsServer:
         self._server.stop()
 
 
-def make_server(app: Callable, host: str, port: int, options: HttpOptions) -> WaitressServer | TlsServer:
+def make_server(app: Callable, host: str, port: int, options: HttpOptions) -> HttpServer:
     """The server for ``options``, bound (port 0: a free one).
 
     Raises:
