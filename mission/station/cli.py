@@ -64,7 +64,7 @@ def _cmd(args: argparse.Namespace) -> int:
             raise ValueError("--db is required")
         options = HttpOptions(
             tls_cert=args.tls_cert, tls_key=args.tls_key, behind_proxy=args.behind_proxy,
-            allowed_hosts=tuple(args.allowed_host),
+            trusted_proxy=args.trusted_proxy, allowed_hosts=tuple(args.allowed_host),
         )  # fmt: skip
         run_station(
             args.db, args.http, args.link, args.key_file, catalogue_file=args.catalogue,
@@ -92,8 +92,10 @@ def add_subcommand(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--tls-key", type=Path, default=None, help="the PEM private key of --tls-cert")
     p.add_argument("--behind-proxy", action="store_true",
-                   help="a TLS reverse proxy on this host forwards to --http (X-Forwarded-* trusted from "
-                        "127.0.0.1 only)")  # fmt: skip
+                   help="a TLS reverse proxy forwards to --http (its X-Forwarded-* trusted from "
+                        "--trusted-proxy only)")  # fmt: skip
+    p.add_argument("--trusted-proxy", default="127.0.0.1", metavar="IP",
+                   help="the reverse proxy's address (default 127.0.0.1: on this host)")  # fmt: skip
     p.add_argument("--allowed-host", action="append", default=[], metavar="NAME",
                    help="a host name the review page may be reached by (repeatable)")  # fmt: skip
     p.set_defaults(func=_cmd)

@@ -6,12 +6,14 @@ given a certificate (``--tls-cert``/``--tls-key``) is served by cheroot, the Che
 with the standard library's ``ssl`` (TLS 1.2 at least).
 
 Where it may listen: on a loopback address always. Beyond loopback only with TLS, or with
-``behind_proxy`` (a reverse proxy on the same host terminates TLS, e.g. nginx with ``proxy_pass
+``behind_proxy``: a reverse proxy terminates TLS, e.g. nginx on the same host with ``proxy_pass
 http://127.0.0.1:8080; proxy_set_header Host $host; proxy_set_header X-Forwarded-For $remote_addr;
-proxy_set_header X-Forwarded-Proto $scheme;``). Behind a proxy, waitress takes the client address and the
-scheme from ``X-Forwarded-For``/``X-Forwarded-Proto`` only when the connection comes from 127.0.0.1, and
-drops those headers from anyone else; without ``behind_proxy`` it always drops them. A station bound
-beyond loopback logs a warning whatever protects it.
+proxy_set_header X-Forwarded-Proto $scheme;`` (then the station can stay on loopback, and the public name
+goes in ``allowed_hosts``). Behind a proxy, waitress takes the client address and the scheme from
+``X-Forwarded-For``/``X-Forwarded-Proto`` only when the connection comes from ``trusted_proxy`` (127.0.0.1
+unless the proxy runs elsewhere), and drops those headers from anyone else; without ``behind_proxy`` it
+always drops them, so no client can forge the address the login throttle counts. A station bound beyond
+loopback logs a warning whatever protects it.
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ class HttpOptions:
     Attributes:
         tls_cert: PEM certificate (chain) file: serve HTTPS. Needs ``tls_key``.
         tls_key: PEM private key file of ``tls_cert``.
-        behind_proxy: a reverse proxy on this host terminates TLS and forwards from 127.0.0.1.
+        behind_proxy: a reverse proxy terminates TLS and forwards from ``trusted_proxy``.
+        trusted_proxy: the proxy's IP address, the one peer whose ``X-Forwarded-*`` headers are believed.
         allowed_hosts: extra names the ``Host`` header may carry (the bound host, ``localhost`` and
             ``127.0.0.1`` always may); any other host is answered 400.
         threads: worker threads of the server.
@@ -57,6 +60,7 @@ class HttpOptions:
     tls_cert: Path | None = None
     tls_key: Path | None = None
     behind_proxy: bool = False
+    trusted_proxy: str = TRUSTED_PROXY
     allowed_hosts: tuple[str, ...] = ()
     threads: int = 4
 
@@ -79,11 +83,15 @@ def check_exposure(host: str, port: int, options: HttpOptions) -> None:
     """Refuse to listen beyond loopback without TLS or a proxy; warn whenever it listens beyond loopback.
 
     Raises:
-        ExposureError: ``host`` is not loopback and neither TLS nor ``behind_proxy`` is configured, or only
-            one of ``tls_cert``/``tls_key`` is given.
+        ExposureError: ``host`` is not loopback and neither TLS nor ``behind_proxy`` is configured, only
+            one of ``tls_cert``/``tls_key`` is given, or ``trusted_proxy`` is not an IP address.
     """
     if (options.tls_cert is None) != (options.tls_key is None):
         raise ExposureError("--tls-cert and --tls-key go together")
+    try:
+        ipaddress.ip_address(options.trusted_proxy)
+    except ValueError:
+        raise ExposureError(f"--trusted-proxy {options.trusted_proxy!r} is not an IP address") from None
     if is_loopback(host):
         return
     if not (options.tls or options.behind_proxy):
@@ -134,7 +142,7 @@ class WaitressServer:
     def __init__(self, app: Callable, host: str, port: int, options: HttpOptions) -> None:
         proxy = (
             {
-                "trusted_proxy": TRUSTED_PROXY,
+                "trusted_proxy": options.trusted_proxy,
                 "trusted_proxy_headers": {"x-forwarded-for", "x-forwarded-proto"},
             }
             if options.behind_proxy

@@ -122,8 +122,8 @@ class LoginThrottle:
             for key in keys:
                 db.execute("DELETE FROM login_failures WHERE key=?", (key,))
 
-    def entries(self) -> list[dict]:
-        """Every counter: ``key``, ``failures``, ``last_failure_utc``, ``locked_until_utc`` and
+    def entries(self, limit: int = 200) -> list[dict]:
+        """At most ``limit`` counters: ``key``, ``failures``, ``last_failure_utc``, ``locked_until_utc`` and
         ``retry_after_s`` (0 when not locked now); locked ones first, then by key."""
         now = self.clock()
         with self.store.lock:
@@ -133,4 +133,4 @@ class LoginThrottle:
         for row in rows:
             until = _time(row["locked_until_utc"])
             row["retry_after_s"] = max(0, math.ceil((until - now).total_seconds())) if until else 0
-        return sorted(rows, key=lambda r: (r["retry_after_s"] == 0, r["key"]))
+        return sorted(rows, key=lambda r: (r["retry_after_s"] == 0, r["key"]))[:limit]

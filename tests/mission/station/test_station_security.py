@@ -341,6 +341,9 @@ def test_beyond_loopback_only_with_tls_or_a_proxy(tmp_path, caplog):
     with pytest.raises(ExposureError, match="tls"):
         missing = HttpOptions(tls_cert=tmp_path / "none.pem", tls_key=tmp_path / "none.key")
         Station(tmp_path / "a.db", http="127.0.0.1:0", http_options=missing)
+    with pytest.raises(ExposureError, match="not an IP"):
+        Station(tmp_path / "a.db", http="127.0.0.1:0",
+                http_options=HttpOptions(behind_proxy=True, trusted_proxy="proxy.example"))  # fmt: skip
     caplog.set_level("WARNING")
     station = Station(tmp_path / "b.db", http="0.0.0.0:0", link="udp:0.0.0.0:0",
                       http_options=HttpOptions(behind_proxy=True)).start()  # fmt: skip
@@ -431,6 +434,17 @@ def test_waitress_station_proxy_headers_link_counters_and_a_prompt_stop(tmp_path
         assert {name: n for name, n in shown.items() if n} == dict(proxied.receiver.stats)
     finally:
         proxied.stop()
+    # A proxy elsewhere is trusted only from its own address: this host's forwarded headers are dropped.
+    elsewhere = HttpOptions(behind_proxy=True, trusted_proxy="192.0.2.80")
+    remote = Station(tmp_path / "remote.db", "127.0.0.1:0", "udp:127.0.0.1:0", http_options=elsewhere).start()
+    try:
+        assert _http_login(remote.http_address, "nobody", "wrong password", forwarded)[0] == 401
+        assert {row["key"] for row in LoginThrottle(remote.store).entries()} == {
+            "user:nobody",
+            "addr:127.0.0.1",
+        }
+    finally:
+        remote.stop()
 
 
 def test_database_and_secret_files_are_private(tmp_path, monkeypatch):
