@@ -30,6 +30,7 @@ from typing import Protocol
 import waitress
 from cheroot import wsgi as cheroot_wsgi
 from cheroot.ssl.builtin import BuiltinSSLAdapter
+from waitress import wasyncore
 
 from mapping.errors import StationError
 
@@ -112,8 +113,8 @@ class HttpServer(Protocol):
         """Serve until :meth:`shutdown`, in the calling thread (returns at once after a shutdown)."""
 
     def shutdown(self, timeout_s: float) -> None:
-        """Stop serving (from any thread, served or not) and close the sockets; waits at most ``timeout_s``
-        for requests in progress."""
+        """Stop serving, from any thread, served or not (idempotent): :meth:`serve_forever` returns, having
+        given requests in progress at most ``timeout_s`` and closed the sockets."""
 
 
 class _Lifecycle:
@@ -125,19 +126,24 @@ class _Lifecycle:
         self._closed = False
 
     def begin_serving(self) -> bool:
+        """True if the server may serve now (it was not shut down first)."""
         with self._lock:
             self._serving = not self._closed
             return self._serving
 
-    def close(self) -> bool:
-        """Marks the server closed; True if it was serving."""
+    def close(self) -> str:
+        """Marks the server shut down: ``"serving"`` or ``"idle"`` (it never served) the first time, then
+        ``"closed"``."""
         with self._lock:
+            was = "closed" if self._closed else "serving" if self._serving else "idle"
             self._closed = True
-            return self._serving
+            return was
 
 
 class WaitressServer:
     """Plain HTTP by waitress (see the module doc for the proxy headers)."""
+
+    POLL_S = 0.2  # how soon the loop sees a shutdown
 
     def __init__(self, app: Callable, host: str, port: int, options: HttpOptions) -> None:
         proxy = (
@@ -153,24 +159,37 @@ class WaitressServer:
         )
         self.address = (self._server.effective_host, int(self._server.effective_port))
         self._state = _Lifecycle()
+        self._stopping = threading.Event()
+        self._drain_s = 0.0
 
     def serve_forever(self) -> None:
-        if self._state.begin_serving():
-            self._server.run()
+        if not self._state.begin_serving():
+            return
+        # waitress's own run() loops until its channels are gone; this loop also ends on a shutdown, and
+        # then closes the channels in the thread that owns them (the trigger included, which no other
+        # thread writes to once the shutdown is set).
+        try:
+            while not self._stopping.is_set():
+                wasyncore.loop(self.POLL_S, self._server.adj.asyncore_use_poll, self._server._map, count=1)
+        finally:
+            self._server.task_dispatcher.shutdown(timeout=self._drain_s)
+            self._close_all()
 
     def _close_all(self) -> None:
-        # The listening socket, the trigger and every open connection: the loop ends with no channel left.
         for channel in list(self._server._map.values()):
             channel.close()
 
     def shutdown(self, timeout_s: float) -> None:
-        # The channels belong to the loop's thread: the trigger has the loop close them itself; a loop that
-        # never ran leaves them to this thread.
-        if self._state.close():
-            self._server.trigger.pull_trigger(self._close_all)
-        else:
+        """Stops the loop (its thread drains the workers for up to ``timeout_s``, then closes the sockets;
+        join it), or closes the sockets of a server that never served."""
+        self._drain_s = timeout_s
+        state = self._state.close()
+        if state == "serving":
+            self._server.pull_trigger()  # wakes the loop now; the stop below is seen within POLL_S
+            self._stopping.set()
+        elif state == "idle":
             self._close_all()
-        self._server.task_dispatcher.shutdown(timeout=timeout_s)
+            self._server.task_dispatcher.shutdown(timeout=0)
 
 
 class TlsServer:
