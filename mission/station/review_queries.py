@@ -56,6 +56,7 @@ class GridQuery:
         min_probability: lowest species probability (0..1).
         flight_id, drone_id: one flight, one drone.
         date_from, date_to: first and last UTC day (inclusive).
+        sighting_id: one individual (its own card).
         sort: a key of :data:`SORTS`.
         limit, offset: the page.
     """
@@ -68,6 +69,7 @@ class GridQuery:
     drone_id: str | None = None
     date_from: dt.date | None = None
     date_to: dt.date | None = None
+    sighting_id: str | None = None
     sort: str = "novel"
     limit: int = 50
     offset: int = 0
@@ -88,7 +90,7 @@ def _where(query: GridQuery, probability: str) -> tuple[str, list]:
     if query.min_probability is not None:
         clauses.append(f"{probability}>=?")
         args.append(float(query.min_probability))
-    for column in ("flight_id", "drone_id"):
+    for column in ("flight_id", "drone_id", "sighting_id"):
         if getattr(query, column):
             clauses.append(f"s.{column}=?")
             args.append(getattr(query, column))
@@ -161,14 +163,14 @@ def species_guesses(db: Database, sighting_ids: list[str]) -> dict[str, str | No
     return out
 
 
-def facets(db: Database) -> dict[str, list[str]]:
-    """The drones and flights the grid's filters offer (ids, sorted; each read from its index alone)."""
-    return {
-        name: [
-            r[0]
-            for r in db.all(
-                f"SELECT DISTINCT {column} FROM sightings WHERE {column} IS NOT NULL ORDER BY {column}"
-            )
-        ]  # fmt: skip
-        for name, column in (("drones", "drone_id"), ("flights", "flight_id"))
-    }
+def facets(db: Database) -> dict[str, list]:
+    """What the grid's filters offer: ``drones`` (ids, sorted) and ``flights`` (``(flight_id, drone_id,
+    started_utc)``, latest first; a flight whose record has not arrived has only its id). The ids come from
+    the sightings' indexes; a flight's record, with its track, is not read."""
+    drones = [r[0] for r in db.all("SELECT DISTINCT drone_id FROM sightings ORDER BY drone_id")]
+    flown = [r[0] for r in db.all("SELECT DISTINCT flight_id FROM sightings WHERE flight_id IS NOT NULL")]
+    known = {r[0]: tuple(r) for r in db.all("SELECT flight_id, drone_id, started_utc FROM flights")}
+    flights = sorted(
+        (known.get(f, (f, None, None)) for f in flown), key=lambda f: (f[2] or "", f[0]), reverse=True
+    )
+    return {"drones": drones, "flights": flights}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import math
 import urllib.parse
 import uuid
 
@@ -25,15 +26,12 @@ from mission.station.web_pages import page
 STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
 PAGE_SIZES = (25, 50, 100, 200)
 MAX_PAGE = 1000
+EMBEDDED_CATALOGUE_MAX = 2000  # species (about 150 kB of JSON)
 BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject")
 SORT_LABELS = {
     "novel": "possible new species first", "time": "oldest first", "newest": "newest first",
     "confidence": "most confident first", "uncertainty": "least sure first", "species": "by species",
 }  # fmt: skip
-
-
-def _bad(message: str):
-    abort(400, message)
 
 
 def grid_query(args) -> GridQuery:
@@ -46,7 +44,9 @@ def grid_query(args) -> GridQuery:
         try:
             value = kind(raw)
         except ValueError:
-            _bad(f"{name} must be a number")
+            value = math.nan
+        if not math.isfinite(value):
+            abort(400, f"{name} must be a number")
         return min(max(value, low), high)
 
     def day(name: str) -> dt.date | None:
@@ -54,17 +54,17 @@ def grid_query(args) -> GridQuery:
         try:
             return dt.date.fromisoformat(raw) if raw else None
         except ValueError:
-            _bad(f"{name} must be a date YYYY-MM-DD")
+            abort(400, f"{name} must be a date YYYY-MM-DD")
 
     status = args.get("status", "pending")
     if status != "all" and status not in STATUSES:
-        _bad(f"status must be all or one of {', '.join(STATUSES)}")
+        abort(400, f"status must be all or one of {', '.join(STATUSES)}")
     novelty = args.get("novelty", "")
     if novelty not in ("", "new", "known"):
-        _bad("novelty must be new or known")
+        abort(400, "novelty must be new or known")
     sort = args.get("sort", "novel")
     if sort not in SORTS:
-        _bad(f"sort must be one of {', '.join(SORTS)}")
+        abort(400, f"sort must be one of {', '.join(SORTS)}")
     return GridQuery(
         status=None if status == "all" else status, species_id=args.get("species") or None,
         novel={"": None, "new": True, "known": False}[novelty],
@@ -83,8 +83,11 @@ def _map_points(cards: list[dict]) -> list[dict]:
     ]  # fmt: skip
 
 
-def _catalogue_json(catalogue: list[dict]) -> str:
-    """The catalogue the species search filters (id, scientific and vernacular name), as JSON."""
+def _catalogue_json(catalogue: list[dict]) -> str | None:
+    """The catalogue the species search filters in the page (id, scientific and vernacular name), as JSON;
+    None for a catalogue too large to send with every page (the search then asks ``/api/species``)."""
+    if len(catalogue) > EMBEDDED_CATALOGUE_MAX:
+        return None
     return json.dumps(
         [{"id": c["species_id"], "name": c["scientific_name"], "vernacular": c["vernacular_name"] or ""}
          for c in catalogue]
@@ -130,12 +133,10 @@ def review_blueprint(store: StationStore) -> Blueprint:
         flight_id = query.flight_id or (next(iter(flight_ids)) if len(flight_ids) == 1 else None)
         flight = store.get_flight(flight_id) if flight_id else None
         facets = store.review_facets()
-        flights = {f["flight_id"]: f for f in store.flights()}
         flight_options = [
-            (fid, f"{flights[fid]['drone_id']} · {review_view.shown_time(flights[fid]['started_utc'])}"
-             if fid in flights else fid)
-            for fid in facets["flights"]
-        ]  # fmt: skip
+            (fid, f"{drone} · {review_view.shown_time(started)}" if drone else fid)
+            for fid, drone, started in facets["flights"]
+        ]
         catalogue = store.catalogue()
         species = sorted(
             ((c["species_id"], review_view.species_label(c["scientific_name"], c["vernacular_name"], None))
@@ -150,7 +151,7 @@ def review_blueprint(store: StationStore) -> Blueprint:
             "queue.html", cards=cards, total=total, q=query, args=args, link=link, statuses=STATUSES,
             counts=store.counts(), sorts=SORT_LABELS, page_sizes=PAGE_SIZES, facets=facets,
             species=species, flight_options=flight_options, map=flight_map(_map_points(cards), flight),
-            flight=flight, back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
+            back=urllib.parse.urlencode(args), catalogue_json=_catalogue_json(catalogue),
         )  # fmt: skip
 
     @bp.post("/decisions")
@@ -190,10 +191,15 @@ def review_blueprint(store: StationStore) -> Blueprint:
     @bp.get("/sightings/<sighting_id>")
     def detail(sighting_id: str):
         s = sighting_or_404(sighting_id)
-        rows, _ = store.review_page(GridQuery(status=None, flight_id=s["flight_id"], limit=300))
-        neighbours = [review_view.card(row) for row in rows]
-        this = review_view.card({**s, **next((r for r in rows if r["sighting_id"] == sighting_id), {}),
-                                 "photos": s["all_photos"]})  # fmt: skip
+        (row,), _ = store.review_page(GridQuery(status=s["status"], sighting_id=sighting_id))
+        this = review_view.card({**row, "photos": s["all_photos"]})
+        # The map: its flight's individuals, or (no flight known) its drone's of that day.
+        if s["flight_id"]:
+            around = GridQuery(status=None, flight_id=s["flight_id"], limit=300)
+        else:
+            day = dt.date.fromisoformat(s["time_utc"][:10])
+            around = GridQuery(status=None, drone_id=s["drone_id"], date_from=day, date_to=day, limit=300)
+        neighbours = [review_view.card(r) for r in store.review_page(around)[0]]
         if not any(c["sighting_id"] == sighting_id for c in neighbours):
             neighbours.append(this)
         shown = [
