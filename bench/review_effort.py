@@ -111,6 +111,7 @@ def main() -> None:
     )
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    logging.getLogger("waitress.queue").setLevel(logging.ERROR)  # the browser's parallel requests queue
     db = None if args.synthetic else args.db
     result = run(db, args.report or args.db.parent / "report.json", args.near_m)
     print(f"{db or 'synthetic queue'}: {result['individuals']} individuals cleared in {result['actions']} "
