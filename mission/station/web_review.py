@@ -2,7 +2,8 @@
 
 The grid (``/``) is one page of individuals filtered, sorted and paged by the store in SQL
 (:mod:`mission.station.review_queries`); its bulk bar posts the selected individuals to ``/decisions``
-(assign each to the detector's guess, assign all to one species, confirm them as one new species, reject).
+(assign each to the detector's guess, assign all to one species, confirm them as one new species, reject,
+or validate another reviewer's decisions).
 The keyboard shortcuts, the zoom and the species search are ``static/*.js`` (the pages carry no inline
 script: the CSP allows only the station's own files).
 """
@@ -27,7 +28,7 @@ STATUSES = ("pending", "confirmed_new", "assigned", "rejected", "merged")
 PAGE_SIZES = (25, 50, 100, 200)
 MAX_PAGE = 1000
 EMBEDDED_CATALOGUE_MAX = 2000  # species (about 150 kB of JSON)
-BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject")
+BULK_ACTIONS = ("assign_guess", "assign", "confirm_new", "reject", "validate")
 SORT_LABELS = {
     "novel": "possible new species first", "time": "oldest first", "newest": "newest first",
     "confidence": "most confident first", "uncertainty": "least sure first", "species": "by species",

@@ -91,6 +91,7 @@
       },
       a: () => decide('bulk-assign-guess'),
       r: () => decide('bulk-reject'),
+      v: () => { if (document.getElementById('bulk-validate')) decide('bulk-validate'); },
       n: () => { if (selectionOrCursor()) document.getElementById('bulk-name').focus(); },
       o: () => { if (cursor >= 0) cards[cursor].querySelector('a.open').click(); },
       Enter: () => { if (cursor >= 0) cards[cursor].querySelector('a.open').click(); },

@@ -39,10 +39,10 @@ def station(station_db):  # noqa: F811 - every test using it runs on SQLite and 
     store.close()
 
 
-def login(client) -> str:
+def login(client, username: str = "ana") -> str:
     page = client.get("/login").get_data(as_text=True)
     token = re.search(r'name="csrf_token" value="([^"]+)"', page).group(1)
-    response = client.post("/login", data={"username": "ana", "password": PASSWORD, "csrf_token": token})
+    response = client.post("/login", data={"username": username, "password": PASSWORD, "csrf_token": token})
     assert response.status_code == 303
     home = client.get("/").get_data(as_text=True)
     return re.search(r'name="csrf_token" value="([^"]+)"', home).group(1)
@@ -370,6 +370,17 @@ def test_bulk_decisions(queue_station):
     assert bad.status_code == 400 and b"unknown" in bad.data
     assert client.post("/decisions", data={**change, "action": "reject"}).status_code == 303
     assert {store.get_sighting(i)["status"] for i in rest} == {"rejected"}
+    # A second reviewer validates ana's decisions from the grid.
+    auth.add_user(store, "ben", PASSWORD)
+    other = create_app(store).test_client()
+    other_csrf = login(other, "ben")
+    page = other.get("/?status=assigned").get_data(as_text=True)
+    assert 'id="bulk-validate"' in page
+    seen = {f"seen-{i}": store.get_sighting(i)["decision_id"] for i in known}
+    form = {"id": known, "action": "validate", "csrf_token": other_csrf, "back": "status=assigned", **seen}
+    assert other.post("/decisions", data=form).status_code == 303
+    assert {store.get_sighting(i)["validated_by"] for i in known} == {"ben"}
+    assert other.get("/?status=assigned").get_data(as_text=True).count("validated by ben") == len(known)
     assert client.post("/decisions", data={"action": "reject", "csrf_token": csrf}).status_code == 400
 
 
