@@ -1,6 +1,7 @@
 """The station's web app (Flask) behind a login: the app, its login wall, its throttle and its headers.
 
-Every route but ``/login`` needs a valid session cookie: pages redirect to the login, ``/api/``, ``/images/``
+Every route but ``/login`` and the static files (style sheet, scripts, icon: no data) needs a valid session
+cookie: pages redirect to the login, ``/api/``, ``/images/``
 and ``/export/`` answer 401. Every POST must carry the session's CSRF token (form field ``csrf_token`` or
 header ``X-CSRF-Token``); the login form uses a double-submit cookie. Cookies are HttpOnly and
 SameSite=Strict, and Secure when the request came over HTTPS (TLS, or a trusted proxy's
@@ -92,7 +93,8 @@ def create_app(
 
     @app.before_request
     def require_login():
-        if request.path == "/login":
+        # The login page's own style sheet and icon are the station's static files, which hold no data.
+        if request.path == "/login" or request.endpoint == "static":
             return None
         found = auth.lookup_session(store, request.cookies.get(SESSION_COOKIE))
         if found is None:

@@ -431,3 +431,13 @@ def test_first_page_of_10000_individuals_in_300_ms(tmp_path):
             assert client.get("/").status_code == 200
             times.append(time.perf_counter() - start)
         assert float(np.median(times)) <= 0.3, times
+
+
+def test_the_login_page_is_styled_without_a_session(station):
+    store, _ = station
+    client = create_app(store).test_client()
+    page = client.get("/login").get_data(as_text=True)
+    sheet = re.search(r'<link rel="stylesheet" href="([^"]+)"', page).group(1)
+    response = client.get(sheet)
+    assert response.status_code == 200 and b"{" in response.data  # the station's CSS, no session needed
+    assert client.get("/api/sightings").status_code == 401  # the data still is not
