@@ -27,7 +27,7 @@ from importlib import resources
 
 from mission.station.exports.deployments import Deployment, build_deployments
 from mission.station.exports.dwca import NothingToExportError
-from mission.station.exports.records import Individual, collect, image_bytes, neutralise, utc_text
+from mission.station.exports.records import Individual, archive_photos, collect, neutralise, utc_text
 from mission.station.exports.settings import ExportSettings, dataset_id
 from mission.station.store import utc_now_iso
 
@@ -217,14 +217,10 @@ def build_camtrap_dp(store, settings: ExportSettings | None = None) -> bytes:
         raise NothingToExportError(
             "nothing to publish: no flight and no individual neither rejected nor merged"
         )
-    by_photo = {(p.link_id, p.part_index): ind for ind in inds for p in ind.photos}
     media = []
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for photo, data in image_bytes(store, [p for ind in inds for p in ind.photos]):
-            # JPEG is compressed already: deflating it again costs time and saves nothing.
-            archive.writestr(photo.archive_path, data, compress_type=zipfile.ZIP_STORED)
-            ind = by_photo[(photo.link_id, photo.part_index)]
+        for photo, ind in archive_photos(archive, store, inds):
             media.append(
                 {
                     "mediaID": photo.media_id,

@@ -25,7 +25,14 @@ import io
 import zipfile
 from xml.etree import ElementTree as ET
 
-from mission.station.exports.records import Individual, collect, image_bytes, neutralise, radius_m, utc_text
+from mission.station.exports.records import (
+    Individual,
+    archive_photos,
+    collect,
+    neutralise,
+    radius_m,
+    utc_text,
+)
 from mission.station.exports.settings import ExportError, ExportSettings, dataset_id
 from mission.station.store import utc_now_iso
 
@@ -266,14 +273,10 @@ def build_dwca(store, settings: ExportSettings | None = None) -> bytes:
         )
     now = utc_now_iso()
     rows = [occurrence_row(ind, settings) for ind in inds]
-    by_photo = {(p.link_id, p.part_index): ind for ind in inds for p in ind.photos}
     media_rows = []
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
-        for photo, data in image_bytes(store, [p for ind in inds for p in ind.photos]):
-            # JPEG is compressed already: deflating it again costs time and saves nothing.
-            archive.writestr(photo.archive_path, data, compress_type=zipfile.ZIP_STORED)
-            ind = by_photo[(photo.link_id, photo.part_index)]
+        for photo, ind in archive_photos(archive, store, inds):
             media_rows.append(
                 [
                     ind.occurrence_id,

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import math
+import zipfile
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 
@@ -213,7 +214,7 @@ def _probability(scores: dict) -> float | None:
 def collect(store) -> list[Individual]:
     """The individuals to publish, in time order (then id), each with its photos.
 
-    Six queries whatever the number of individuals; the photos' bytes are read by :func:`image_bytes`.
+    Six queries whatever the number of individuals; the photos' bytes are written by :func:`archive_photos`.
     """
     with store.lock:
         db = store.conn
@@ -285,17 +286,20 @@ def _individual(
     )
 
 
-def image_bytes(store, photos: list[Photo]):
-    """Yield ``(photo, bytes)`` for each of ``photos`` still stored, in one pass over the images table.
+def archive_photos(archive, store, inds: list[Individual]):
+    """Write the photos of ``inds`` still stored into the zip ``archive`` (one pass over the images table);
+    yield ``(photo, its individual)`` for each one written.
 
     A photo deleted since :func:`collect` (or never whole) is skipped: callers list only what they wrote.
     """
-    wanted = {(p.link_id, p.part_index): p for p in photos}
+    wanted = {(p.link_id, p.part_index): (p, ind) for ind in inds for p in ind.photos}
     if not wanted:
         return
     with store.lock:
         cursor = store.conn.execute("SELECT sighting_id, part_index, data FROM images")
         for link_id, part_index, data in cursor:
-            photo = wanted.get((link_id, part_index))
-            if photo is not None and data:
-                yield photo, bytes(data)
+            found = wanted.get((link_id, part_index))
+            if found is not None and data:
+                # JPEG is compressed already: deflating it again costs time and saves nothing.
+                archive.writestr(found[0].archive_path, bytes(data), compress_type=zipfile.ZIP_STORED)
+                yield found
