@@ -2,14 +2,15 @@
 :class:`CatalogueClient`, which the receiver and the sender drive (sans-IO, any clock).
 
 The drone says its applied revision and detector (``CATALOGUE_STATUS``, and in its HELLO): ``ack_delay_s``
-after the last catalogue packet of a burst, and otherwise every ``behind_interval_s`` while it is behind (or
-does not know the station's revision yet) and every ``interval_s`` once in step, which is also its contact
-when it has no sightings to send. The station answers a status with the changes after that revision, at most
-``burst_packets`` packets at a time, or with an empty "in step" message; a drone already in step gets new
-changes at its next contact (any packet). Nothing is acknowledged per packet: the drone's revision is the
-acknowledgement. A message that arrives after a lost one is held by the drone and named in its status, so the
-station sends only what is missing: at once when the status shows the drone saw the burst's last message,
-else ``retry_s`` after the burst, at the drone's next contact. A lost packet only costs a resend, so the
+after the last catalogue packet of a burst (a message whole or still missing fragments), and otherwise every
+``behind_interval_s`` while it is behind (or does not know the station's revision yet) and every
+``interval_s`` once in step, which is also its contact when it has no sightings to send. The station answers
+a status with the changes after that revision, at most ``burst_packets`` packets at a time, or with an empty
+"in step" message; a drone already in step gets new changes at its next contact (any packet). Nothing is
+acknowledged per packet: the drone's revision is the acknowledgement. A message that arrives after a lost one
+is held by the drone and named in its status, so the station sends only what is missing: at once when the
+status shows the drone saw the burst's last message, else ``retry_s`` after the burst (unprompted, a few
+times after each status, then at the drone's next contact). A lost packet only costs a resend, so the
 exchange converges over any loss below one.
 """
 
@@ -26,6 +27,7 @@ from mission.link.packet import OVERHEAD_BYTES
 log = logging.getLogger(__name__)
 
 ANSWER_MIN_INTERVAL_S = 0.25
+MAX_UNPROMPTED_RESENDS = 2  # per status heard: a drone gone out of range is not sent to for long
 MAX_PARTIAL_MESSAGES = 4
 MAX_HELD_MESSAGES = 64
 
@@ -41,6 +43,7 @@ class CataloguePeer:
     sent_s: float = -math.inf
     burst_last_id: int = -1
     answered_s: float = -math.inf
+    unprompted: int = 0
 
 
 class CatalogueServer:
@@ -86,7 +89,22 @@ class CatalogueServer:
         if status.revision >= peer.status.revision:  # a reordered older status changes nothing
             peer.status = status
         peer.answer = peer.touched = True
+        peer.unprompted = 0
         return peer
+
+    def resend_due(self, peer: CataloguePeer, now_s: float) -> bool:
+        """True when a burst has gone unconfirmed for ``retry_s`` and may be sent again before the drone's
+        next contact (at most ``MAX_UNPROMPTED_RESENDS`` times after each status): a lost message then costs
+        ``retry_s``, not the drone's status interval. Marks the peer to be polled."""
+        due = (
+            peer.status.revision < peer.sent_through
+            and now_s - peer.sent_s >= self.retry_s
+            and peer.unprompted < MAX_UNPROMPTED_RESENDS
+        )
+        if due:
+            peer.unprompted += 1
+            peer.touched = True
+        return due
 
     def _source_head(self, now_s: float, fresh: bool) -> int:
         if fresh or self._head is None or now_s - self._head[1] > self.head_cache_s:
@@ -258,6 +276,10 @@ class CatalogueClient:
         data = self._join(fragment)
         if data is not None:
             self._receive_message(cs.decode_message(data), now_s)
+        else:
+            # A message with fragments still missing: say so after the burst (the station resends what the
+            # status shows lost) rather than at the next routine contact.
+            self._ack_s = now_s + self.ack_delay_s
         self._last_message = fragment.message_id
         return True
 

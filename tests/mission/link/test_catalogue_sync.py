@@ -72,6 +72,27 @@ def test_a_change_with_a_32_float_prototype_fits_a_radio_packet():
     np.testing.assert_allclose(got.prototype, change.prototype, atol=1e-3)
 
 
+def test_an_unconfirmed_burst_is_resent_unprompted_a_few_times_then_at_the_next_contact():
+    rng = np.random.default_rng(2)
+    source = ListSource()
+    server = CatalogueServer(source, mtu_bytes=255, retry_s=1.5)
+    peer = server.on_status(None, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 0, MODEL))
+    assert len(server.poll_peer(peer, 0.0)) == 1  # "in step at 0"
+    source.add("new:bluebird", unit(rng))
+    peer.touched = True  # the drone's next packet (a sighting's chunk, say)
+    assert len(server.poll_peer(peer, 1.0)) == 1  # the change goes; suppose it is lost
+    # Nothing from the drone: resent retry_s later, twice, then it waits for the drone's next status.
+    sent = [t for t in np.arange(1.0, 20.0, 0.1) if server.resend_due(peer, t) and server.poll_peer(peer, t)]
+    assert np.allclose(sent, [2.5, 4.0])
+    # A status that shows the drone still lacks it: answered, and the unprompted resends start again.
+    server.on_status(peer, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 0, MODEL, 1))
+    assert server.poll_peer(peer, 20.0) and server.resend_due(peer, 21.5)
+    # Once the drone says it has the change, nothing more goes.
+    server.on_status(peer, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 1, MODEL, 3))
+    server.poll_peer(peer, 22.0)
+    assert not server.resend_due(peer, 30.0)
+
+
 def test_a_change_larger_than_a_tunnel_packet_is_fragmented_and_joined():
     """A MAVLink TUNNEL packet (128 bytes) cannot hold a prototype: the message travels in fragments."""
     from mission.link.catalogue_link import CatalogueClient
@@ -248,7 +269,7 @@ def test_tampered_replayed_and_garbage_catalogue_packets_are_dropped_and_counted
     # Forged statuses from a drone without the key are not answered.
     forger = pk.PacketCodec(bytes(32))
     receiver.receive(forger.encode(pk.CATALOGUE_STATUS, receiver.codec.session, b"\x01"), ("x", 1), 60.0)
-    assert receiver.stats["bad_auth"] == 1 and not receiver.poll(60.0)
+    assert receiver.stats["bad_auth"] == 1 and all(addr != ("x", 1) for _, addr in receiver.poll(60.0))
     outbox.close()
 
 
