@@ -1,6 +1,6 @@
 """Review effort (issue 17): the actions a reviewer needs to clear a station's review queue in a real browser.
 
-Copies the station database (default: the ``make demo`` flight's, ``/work/demo-out/station.db``), serves it
+Copies the station database (default: the ``make demo`` flight's, ``out/demo/station.db``), serves it
 on loopback and clears the queue with headless Chromium through selenium the way the browser test does
 (:mod:`tests.mission.station._review_flow`: new species first with ``n``, false detections with ``r``, the
 rest with shift-A and ``a``), counting every click, key press and typed text, the login's included.
@@ -12,7 +12,7 @@ report every possible new species is confirmed and every match assigned to the d
 ``--synthetic`` clears the browser test's queue instead (50 sightings of 10 animals from 5 drones,
 :mod:`tests.mission.station._review_queue`), against its truth.
 
-    .venv/bin/python bench/review_effort.py [--db /work/demo-out/station.db] [--report PATH] [--near-m 5]
+    .venv/bin/python bench/review_effort.py [--db out/demo/station.db] [--report PATH] [--near-m 5]
     .venv/bin/python bench/review_effort.py --synthetic
 """
 
@@ -101,7 +101,7 @@ def _expected(plan: Plan) -> tuple:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--db", type=Path, default=Path("/work/demo-out/station.db"))
+    parser.add_argument("--db", type=Path, default=Path("out/demo/station.db"))
     parser.add_argument("--report", type=Path, help="the flight's report.json (default: beside the database)")
     parser.add_argument(
         "--near-m", type=float, default=5.0, help="farther from every specimen: a false detection"
