@@ -6,12 +6,12 @@ after the last catalogue packet of a burst (a message whole or still missing fra
 ``behind_interval_s`` while it is behind (or does not know the station's revision yet) and every
 ``interval_s`` once in step, which is also its contact when it has no sightings to send. The station answers
 a status with the changes after that revision, at most ``burst_packets`` packets at a time, or with an empty
-"in step" message; a drone already in step gets new changes at its next contact (any packet). Nothing is
-acknowledged per packet: the drone's revision is the acknowledgement. A message that arrives after a lost one
-is held by the drone and named in its status, so the station sends only what is missing: at once when the
-status shows the drone saw the burst's last message, else ``retry_s`` after the burst (unprompted, a few
-times after each status, then at the drone's next contact). A lost packet only costs a resend, so the
-exchange converges over any loss below one.
+"in step" message; a drone in step gets a new change pushed at once. Nothing is acknowledged per packet: the
+drone's revision is the acknowledgement. A message that arrives after a lost one is held by the drone and
+named in its status, so the station sends only what is missing: at once when the status shows the drone saw
+the burst's last message, else ``retry_s`` after the burst (unprompted, a few times after each status heard,
+then at the drone's next contact). A lost packet only costs a resend, so the exchange converges over any
+loss below one.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from mission.link.packet import OVERHEAD_BYTES
 log = logging.getLogger(__name__)
 
 ANSWER_MIN_INTERVAL_S = 0.25
-MAX_UNPROMPTED_RESENDS = 2  # per status heard: a drone gone out of range is not sent to for long
+MAX_UNPROMPTED_RESENDS = 3  # per status heard: a drone gone out of range is not sent to for long
 MAX_PARTIAL_MESSAGES = 4
 MAX_HELD_MESSAGES = 64
 
@@ -92,19 +92,21 @@ class CatalogueServer:
         peer.unprompted = 0
         return peer
 
-    def resend_due(self, peer: CataloguePeer, now_s: float) -> bool:
-        """True when a burst has gone unconfirmed for ``retry_s`` and may be sent again before the drone's
-        next contact (at most ``MAX_UNPROMPTED_RESENDS`` times after each status): a lost message then costs
-        ``retry_s``, not the drone's status interval. Marks the peer to be polled."""
-        due = (
-            peer.status.revision < peer.sent_through
-            and now_s - peer.sent_s >= self.retry_s
-            and peer.unprompted < MAX_UNPROMPTED_RESENDS
-        )
-        if due:
+    def push_due(self, peer: CataloguePeer, now_s: float) -> bool:
+        """True when the drone lacks changes and nothing went to it for ``retry_s``: a change is then pushed
+        (and a lost burst resent) before the drone's next contact, at most ``MAX_UNPROMPTED_RESENDS`` times
+        after each status heard, so a loss costs ``retry_s`` rather than the drone's status interval. Marks
+        the peer to be polled."""
+        if peer.unprompted >= MAX_UNPROMPTED_RESENDS or now_s - peer.sent_s < self.retry_s:
+            return False
+        try:
+            behind = peer.status.revision < self._source_head(now_s, fresh=False)
+        except Exception:  # noqa: BLE001 - the store's trouble must not stop the link thread
+            return False
+        if behind:
             peer.unprompted += 1
             peer.touched = True
-        return due
+        return behind
 
     def _source_head(self, now_s: float, fresh: bool) -> int:
         if fresh or self._head is None or now_s - self._head[1] > self.head_cache_s:

@@ -165,7 +165,7 @@ class StationReceiver:
         per_packet = pk.acks_per_packet(self.mtu_bytes)
         for session, peer in self._peers.items():
             if self.catalogue is not None and peer.catalogue is not None and (
-                peer.catalogue.touched or self.catalogue.resend_due(peer.catalogue, now_s)
+                peer.catalogue.touched or self.catalogue.push_due(peer.catalogue, now_s)
             ):
                 for payload in self.catalogue.poll_peer(peer.catalogue, now_s):
                     out.append((self.codec.encode(pk.CATALOGUE, session, payload), peer.addr))

@@ -72,25 +72,26 @@ def test_a_change_with_a_32_float_prototype_fits_a_radio_packet():
     np.testing.assert_allclose(got.prototype, change.prototype, atol=1e-3)
 
 
-def test_an_unconfirmed_burst_is_resent_unprompted_a_few_times_then_at_the_next_contact():
+def test_a_new_change_is_pushed_at_once_and_resent_unprompted_a_few_times():
     rng = np.random.default_rng(2)
     source = ListSource()
     server = CatalogueServer(source, mtu_bytes=255, retry_s=1.5)
     peer = server.on_status(None, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 0, MODEL))
     assert len(server.poll_peer(peer, 0.0)) == 1  # "in step at 0"
+    assert not server.push_due(peer, 5.0)  # in step: nothing to push
     source.add("new:bluebird", unit(rng))
-    peer.touched = True  # the drone's next packet (a sighting's chunk, say)
-    assert len(server.poll_peer(peer, 1.0)) == 1  # the change goes; suppose it is lost
-    # Nothing from the drone: resent retry_s later, twice, then it waits for the drone's next status.
-    sent = [t for t in np.arange(1.0, 20.0, 0.1) if server.resend_due(peer, t) and server.poll_peer(peer, t)]
-    assert np.allclose(sent, [2.5, 4.0])
+    # Nothing from the drone: the change goes at once, then (lost, say) every retry_s, three times in all
+    # after the last status heard; then it waits for the drone's next status.
+    ticks = np.round(np.arange(6.0, 30.0, 0.1), 1)
+    sent = [t for t in ticks if server.push_due(peer, t) and server.poll_peer(peer, t)]
+    assert np.allclose(sent, [6.0, 7.5, 9.0])
     # A status that shows the drone still lacks it: answered, and the unprompted resends start again.
     server.on_status(peer, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 0, MODEL, 1))
-    assert server.poll_peer(peer, 20.0) and server.resend_due(peer, 21.5)
+    assert server.poll_peer(peer, 30.0) and server.push_due(peer, 31.5)
     # Once the drone says it has the change, nothing more goes.
     server.on_status(peer, cs.CatalogueStatus(cs.CATALOGUE_SCHEMA_VERSION, 1, MODEL, 3))
-    server.poll_peer(peer, 22.0)
-    assert not server.resend_due(peer, 30.0)
+    server.poll_peer(peer, 32.0)
+    assert not server.push_due(peer, 40.0)
 
 
 def test_a_change_larger_than_a_tunnel_packet_is_fragmented_and_joined():
