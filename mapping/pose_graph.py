@@ -1,10 +1,11 @@
 """The loop-closure back end: a gtsam pose graph over keyframe poses, optimised incrementally with iSAM2.
 
 Keyframe poses are ``T_world_body`` (world ENU, body FLU, metres). Odometry and loop constraints are relative
-poses ``T_from_to`` (frame of keyframe ``to`` in the frame of keyframe ``from``) with 6x6 covariances in gtsam's
-Pose3 tangent order: rotation first (rad², about the body axes of ``to``), then translation (m²). Loops carry
-a robust kernel so that a wrong loop that passed verification is down-weighted rather than bending the map;
-:meth:`PoseGraph.loop_checks` says which loops the kernel refused, so the caller can log them.
+poses ``T_from_to`` (frame of keyframe ``to`` in the frame of keyframe ``from``) with 6x6 covariances in
+gtsam's Pose3 tangent order: rotation first (rad², about the body axes of ``to``), then translation (m²).
+Loops carry a robust kernel so that a wrong loop that passed verification is down-weighted rather than
+bending the map; :meth:`PoseGraph.loop_checks` says which loops the kernel refused, so the caller can log
+them.
 
 A failed update (a gtsam exception, an indeterminant system) is logged, its factors are dropped and the
 previous estimate is kept: the corrected poses never jump because of a bad batch.
@@ -25,9 +26,9 @@ log = logging.getLogger(__name__)
 
 Kernel = Literal["cauchy", "huber", "geman_mcclure", "none"]
 
-#: A loop whose whitened residual exceeds 10 sigma (chi2 100) is called refused. Not the chi2(6) 99.9 % bound
-#: (22.5): a redescending kernel leaves true loops a little beyond it (seen up to ~25 on the simulated survey),
-#: while wrong loops sit at chi2 1e4-1e6, so 100 separates them with margin on both sides.
+#: A loop whose whitened residual exceeds 10 sigma (chi2 100) is called refused. Not the chi2(6) 99.9 %
+#: bound (22.5): a redescending kernel leaves true loops a little beyond it (up to ~25 on the simulated
+#: survey), while wrong loops sit at chi2 1e4-1e6, so 100 separates them with margin on both sides.
 LOOP_CHI2_THRESHOLD = 100.0
 
 
@@ -49,9 +50,7 @@ def make_kernel(kernel: Kernel, k: float) -> gtsam.noiseModel.mEstimator.Base | 
     return factories[kernel].Create(k)
 
 
-def robust_noise(
-    base: gtsam.noiseModel.Base, kernel: Kernel, k: float
-) -> gtsam.noiseModel.Base:
+def robust_noise(base: gtsam.noiseModel.Base, kernel: Kernel, k: float) -> gtsam.noiseModel.Base:
     """``base`` wrapped in the robust kernel (or ``base`` itself for ``"none"``)."""
     estimator = make_kernel(kernel, k)
     return base if estimator is None else gtsam.noiseModel.Robust.Create(estimator, base)
@@ -207,7 +206,9 @@ class PoseGraph:
         measured = check_transform(T_from_to, "T_from_to")
         base = gtsam.noiseModel.Gaussian.Covariance(check_covariance(covariance, 6, "covariance"))
         self._pending_graph.add(
-            gtsam.BetweenFactorPose3(key_from, key_to, measured, robust_noise(base, self.kernel, self.kernel_k))
+            gtsam.BetweenFactorPose3(
+                key_from, key_to, measured, robust_noise(base, self.kernel, self.kernel_k)
+            )
         )
         plain = gtsam.BetweenFactorPose3(key_from, key_to, measured, base)
         self._pending_loops.append(_Loop(key_from, key_to, plain, make_kernel(self.kernel, self.kernel_k)))
@@ -283,7 +284,7 @@ class PoseGraph:
         return {key: self._estimate.atPose3(key).matrix() for key in self._estimate.keys()}
 
     def loop_checks(self, chi2_threshold: float = LOOP_CHI2_THRESHOLD) -> list[LoopCheck]:
-        """How each accepted loop fits the current estimate; ``refused`` where its chi2 exceeds the threshold."""
+        """How each accepted loop fits the current estimate; ``refused`` where chi2 exceeds the threshold."""
         checks = []
         for index, loop in enumerate(self._loops):
             chi2 = 2.0 * loop.plain.error(self._estimate)

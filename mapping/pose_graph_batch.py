@@ -81,18 +81,26 @@ def _is_forward_step(factor) -> bool:
     return int(key_b) == int(key_a) + 1
 
 
-def anchored(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, is_3d: bool) -> gtsam.NonlinearFactorGraph:
+def anchored(
+    graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, is_3d: bool
+) -> gtsam.NonlinearFactorGraph:
     """``graph`` with a tight prior on its first pose at the initial guess: the gauge g2o files leave open."""
     out = gtsam.NonlinearFactorGraph(graph)
     first = min(initial.keys())
     if is_3d:
-        out.add(gtsam.PriorFactorPose3(first, initial.atPose3(first), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+        out.add(
+            gtsam.PriorFactorPose3(first, initial.atPose3(first), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6))
+        )
     else:
-        out.add(gtsam.PriorFactorPose2(first, initial.atPose2(first), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6)))
+        out.add(
+            gtsam.PriorFactorPose2(first, initial.atPose2(first), gtsam.noiseModel.Isotropic.Sigma(3, 1e-6))
+        )
     return out
 
 
-def optimize_lm(graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100) -> BatchResult:
+def optimize_lm(
+    graph: gtsam.NonlinearFactorGraph, initial: gtsam.Values, max_iterations: int = 100
+) -> BatchResult:
     """Levenberg-Marquardt to convergence (gtsam defaults) from ``initial``."""
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(max_iterations)
@@ -150,14 +158,18 @@ def _has_pose3(values: gtsam.Values) -> bool:
     return True
 
 
-def robustify_loops(graph: gtsam.NonlinearFactorGraph, kernel: Kernel, k: float) -> gtsam.NonlinearFactorGraph:
+def robustify_loops(
+    graph: gtsam.NonlinearFactorGraph, kernel: Kernel, k: float
+) -> gtsam.NonlinearFactorGraph:
     """A copy of ``graph`` whose loop factors (non-consecutive keys) carry the robust kernel."""
     out = gtsam.NonlinearFactorGraph()
     for index in range(graph.size()):
         factor = graph.at(index)
         if hasattr(factor, "measured") and len(factor.keys()) == 2 and not is_odometry(factor):
             key_a, key_b = factor.keys()
-            factor = type(factor)(key_a, key_b, factor.measured(), robust_noise(factor.noiseModel(), kernel, k))
+            factor = type(factor)(
+                key_a, key_b, factor.measured(), robust_noise(factor.noiseModel(), kernel, k)
+            )
         out.add(factor)
     return out
 
@@ -181,8 +193,9 @@ def add_wrong_loops(
         key_a, key_b = (int(k) for k in rng.choice(keys, size=2, replace=False))
         noise = loops[int(rng.integers(len(loops)))].noiseModel()
         if is_3d:
-            measured = gtsam.Pose3(gtsam.Rot3.Expmap(rng.uniform(-np.pi, np.pi, 3) / np.sqrt(3)),
-                                   rng.uniform(-10, 10, 3))
+            measured = gtsam.Pose3(
+                gtsam.Rot3.Expmap(rng.uniform(-np.pi, np.pi, 3) / np.sqrt(3)), rng.uniform(-10, 10, 3)
+            )
             out.add(gtsam.BetweenFactorPose3(key_a, key_b, measured, noise))
         else:
             measured = gtsam.Pose2(*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi))
@@ -247,7 +260,9 @@ def simulate_survey(
     sigma_rot, sigma_t = 1e-3, 0.02
     odometry_cov = np.diag([sigma_rot**2] * 3 + [sigma_t**2] * 3)
     loop_cov = np.diag([0.005**2] * 3 + [0.05**2] * 3)
-    odometry = [(k, k + 1, _noisy_between(truth[k], truth[k + 1], odometry_cov, rng)) for k in range(n_keyframes - 1)]
+    odometry = [
+        (k, k + 1, _noisy_between(truth[k], truth[k + 1], odometry_cov, rng)) for k in range(n_keyframes - 1)
+    ]
     loops = []
     for key in range(half, n_keyframes, loop_every):
         match = key - half
@@ -309,7 +324,7 @@ def truth_values(survey: SimulatedSurvey) -> gtsam.Values:
 
 
 def aligned_position_rmse(values: gtsam.Values, reference: gtsam.Values) -> float:
-    """RMS position difference (m) after the rigid (Umeyama, no scale) fit of ``values`` onto ``reference``."""
+    """RMS position difference (m) after the rigid (Umeyama, no scale) fit of ``values`` on ``reference``."""
     source, target = positions(values), positions(reference)
     if source.shape[1] == 2:
         source, target = (np.column_stack([p, np.zeros(len(p))]) for p in (source, target))

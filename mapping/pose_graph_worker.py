@@ -75,34 +75,58 @@ class PoseGraphWorker:
 
     # ---- submitting (caller's thread) ---------------------------------------------------------------
 
-    def submit_first(self, key: int, T_world_body: np.ndarray, covariance: np.ndarray, timeout_s: float = 1.0):
+    def submit_first(
+        self, key: int, T_world_body: np.ndarray, covariance: np.ndarray, timeout_s: float = 1.0
+    ):
         """Queue the first keyframe with its prior (see :meth:`PoseGraph.add_first`)."""
         if self._known_keys:
             raise PoseGraphInputError("the graph has a first keyframe already", origin="submit_first()")
-        args = (key, check_transform(T_world_body, "T_world_body").matrix(), check_covariance(covariance, 6, "covariance"))
+        args = (
+            key,
+            check_transform(T_world_body, "T_world_body").matrix(),
+            check_covariance(covariance, 6, "covariance"),
+        )
         self._put(("first", args), timeout_s)
         self._known_keys.add(key)
 
     def submit_odometry(
-        self, key_from: int, key_to: int, T_from_to: np.ndarray, covariance: np.ndarray, timeout_s: float = 1.0
+        self,
+        key_from: int,
+        key_to: int,
+        T_from_to: np.ndarray,
+        covariance: np.ndarray,
+        timeout_s: float = 1.0,
     ) -> None:
         """Queue a new keyframe with its odometry (see :meth:`PoseGraph.add_odometry`)."""
         self._require(key_from, "submit_odometry()")
         if key_to in self._known_keys:
             raise PoseGraphInputError(f"keyframe {key_to} was submitted already", origin="submit_odometry()")
-        args = (key_from, key_to, check_transform(T_from_to, "T_from_to").matrix(),
-                check_covariance(covariance, 6, "covariance"))
+        args = (
+            key_from,
+            key_to,
+            check_transform(T_from_to, "T_from_to").matrix(),
+            check_covariance(covariance, 6, "covariance"),
+        )
         self._put(("odometry", args), timeout_s)
         self._known_keys.add(key_to)
 
     def submit_loop(
-        self, key_from: int, key_to: int, T_from_to: np.ndarray, covariance: np.ndarray, timeout_s: float = 1.0
+        self,
+        key_from: int,
+        key_to: int,
+        T_from_to: np.ndarray,
+        covariance: np.ndarray,
+        timeout_s: float = 1.0,
     ) -> None:
         """Queue a verified loop between submitted keyframes (see :meth:`PoseGraph.add_loop`)."""
         self._require(key_from, "submit_loop()")
         self._require(key_to, "submit_loop()")
-        args = (key_from, key_to, check_transform(T_from_to, "T_from_to").matrix(),
-                check_covariance(covariance, 6, "covariance"))
+        args = (
+            key_from,
+            key_to,
+            check_transform(T_from_to, "T_from_to").matrix(),
+            check_covariance(covariance, 6, "covariance"),
+        )
         self._put(("loop", args), timeout_s)
 
     def submit_gps(
@@ -133,7 +157,8 @@ class PoseGraphWorker:
                 left = deadline - time.monotonic()
                 if left <= 0 or not self._thread.is_alive():
                     raise PoseGraphTimeoutError(
-                        f"no pose-graph revision {revision} within {timeout_s} s", origin="wait_for_revision()"
+                        f"no pose-graph revision {revision} within {timeout_s} s",
+                        origin="wait_for_revision()",
                     )
                 self._published.wait(left)
             return self._snapshot
@@ -147,7 +172,9 @@ class PoseGraphWorker:
                 raise PoseGraphTimeoutError("pose-graph queue full at stop()", origin="stop()") from None
             self._thread.join(timeout_s)
             if self._thread.is_alive():
-                raise PoseGraphTimeoutError(f"pose-graph worker still running after {timeout_s} s", origin="stop()")
+                raise PoseGraphTimeoutError(
+                    f"pose-graph worker still running after {timeout_s} s", origin="stop()"
+                )
 
     # ---- worker thread ------------------------------------------------------------------------------
 

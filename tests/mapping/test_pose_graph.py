@@ -198,7 +198,9 @@ def test_failed_update_keeps_the_previous_estimate(monkeypatch):
 
 def test_worker_publishes_corrected_poses_off_the_callers_thread():
     seen: list[tuple[int, str]] = []
-    worker = PoseGraphWorker(PoseGraph(kernel="none"), lambda s: seen.append((s.revision, threading.current_thread().name)))
+    worker = PoseGraphWorker(
+        PoseGraph(kernel="none"), lambda s: seen.append((s.revision, threading.current_thread().name))
+    )
     try:
         worker.submit_first(0, np.eye(4), np.eye(6) * 1e-10)
         for key in range(1, 40):  # a square of 10 m sides with a yaw bias: the loop closes it
