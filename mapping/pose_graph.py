@@ -81,6 +81,17 @@ def check_covariance(covariance: np.ndarray, dim: int, name: str) -> np.ndarray:
     return covariance
 
 
+def check_gps(position_world_m: np.ndarray, sigma_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A GPS position (3 finite values, m) and its sigmas (one or three, finite, > 0, m) as two 3-vectors."""
+    position = np.asarray(position_world_m, dtype=float)
+    if position.shape != (3,) or not np.all(np.isfinite(position)):
+        raise PoseGraphInputError("position_world_m must be 3 finite values", origin="gps")
+    sigmas = np.asarray(sigma_m, dtype=float)
+    if sigmas.shape not in ((), (3,)) or not np.all(np.isfinite(sigmas)) or np.any(sigmas <= 0):
+        raise PoseGraphInputError("sigma_m must be one or three finite positive values", origin="gps")
+    return position, np.broadcast_to(sigmas, (3,)).copy()
+
+
 @dataclass(frozen=True)
 class LoopCheck:
     """How a loop constraint fits the current estimate.
@@ -223,12 +234,7 @@ class PoseGraph:
             sigma_m: standard deviation, metres: one for all axes or (east, north, up).
         """
         self._require_key(key, "add_gps()")
-        position = np.asarray(position_world_m, dtype=float)
-        sigmas = np.broadcast_to(np.asarray(sigma_m, dtype=float), (3,)).copy()
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
-            raise PoseGraphInputError("position_world_m must be 3 finite values", origin="add_gps()")
-        if not np.all(np.isfinite(sigmas)) or np.any(sigmas <= 0):
-            raise PoseGraphInputError("sigma_m must be finite and positive", origin="add_gps()")
+        position, sigmas = check_gps(position_world_m, sigma_m)
         self._pending_graph.add(gtsam.GPSFactor(key, position, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
 
     # ---- optimising -----------------------------------------------------------------------------------

@@ -17,7 +17,7 @@ import numpy as np
 
 from mapping.errors import DataError
 from mapping.evaluation import umeyama_alignment
-from mapping.pose_graph import Kernel, robust_noise
+from mapping.pose_graph import Kernel, PoseGraph, robust_noise
 
 
 @dataclass
@@ -278,7 +278,7 @@ def _noisy_between(T_world_a: np.ndarray, T_world_b: np.ndarray, covariance: np.
 
 
 def fly_survey(
-    pose_graph, survey: SimulatedSurvey, wrong_fraction: float = 0.0, seed: int = 0
+    pose_graph: PoseGraph, survey: SimulatedSurvey, wrong_fraction: float = 0.0, seed: int = 0
 ) -> list[tuple[int, int]]:
     """Feed ``survey`` to ``pose_graph`` keyframe by keyframe, updating after each keyframe and each loop.
 

@@ -18,7 +18,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapping.errors import EstimationError
-from mapping.pose_graph import LoopCheck, PoseGraph, PoseGraphInputError, check_covariance, check_transform
+from mapping.pose_graph import (
+    LoopCheck,
+    PoseGraph,
+    PoseGraphInputError,
+    check_covariance,
+    check_gps,
+    check_transform,
+)
 
 log = logging.getLogger(__name__)
 
@@ -134,13 +141,7 @@ class PoseGraphWorker:
     ) -> None:
         """Queue a GPS position prior on a submitted keyframe (see :meth:`PoseGraph.add_gps`)."""
         self._require(key, "submit_gps()")
-        position = np.asarray(position_world_m, dtype=float)
-        sigmas = np.asarray(sigma_m, dtype=float)
-        if position.shape != (3,) or not np.all(np.isfinite(position)):
-            raise PoseGraphInputError("position_world_m must be 3 finite values", origin="submit_gps()")
-        if not np.all(np.isfinite(sigmas)) or np.any(sigmas <= 0):
-            raise PoseGraphInputError("sigma_m must be finite and positive", origin="submit_gps()")
-        self._put(("gps", (key, position, sigmas)), timeout_s)
+        self._put(("gps", (key, *check_gps(position_world_m, sigma_m))), timeout_s)
 
     # ---- reading (any thread) -----------------------------------------------------------------------
 
@@ -218,12 +219,16 @@ class PoseGraphWorker:
         }
         try:
             adders[kind](*args)
-        except PoseGraphInputError as error:  # e.g. a keyframe dropped with a failed batch
+        except (PoseGraphInputError, RuntimeError) as error:  # e.g. a keyframe dropped with a failed batch
             log.warning("pose-graph %s refused: %s", kind, error)
 
     def _optimise(self) -> None:
-        if not self._graph.update():
-            self._failed += 1
+        try:
+            ok = self._graph.update()
+        except Exception:  # PoseGraph.update handles gtsam's errors; anything else must not end the thread
+            log.exception("pose-graph update crashed; previous estimate kept")
+            ok = False
+        self._failed += 0 if ok else 1
         snapshot = PoseGraphSnapshot(
             revision=self._snapshot.revision + 1,
             poses_world_body=self._graph.poses_world_body(),

@@ -150,6 +150,8 @@ def test_non_finite_or_invalid_measurements_are_refused(transform, covariance):
         graph.add_loop(0, 0, transform, covariance)
     with pytest.raises(PoseGraphInputError):
         graph.add_gps(0, np.array([0.0, np.nan, 0.0]), 1.0)
+    with pytest.raises(PoseGraphInputError):
+        graph.add_gps(0, np.zeros(3), [1.0, 0.0])
     assert graph.keys == {0}
 
 
@@ -234,3 +236,18 @@ def test_worker_waits_have_deadlines():
             worker.wait_for_revision(1, timeout_s=0.05)
     finally:
         worker.stop(timeout_s=2.0)
+
+
+def test_worker_full_queue_and_stuck_stop_raise_at_their_deadlines():
+    release = threading.Event()
+    worker = PoseGraphWorker(on_update=lambda _snapshot: release.wait(5.0), queue_size=1)
+    worker.submit_first(0, np.eye(4), ODOMETRY_COV)
+    worker.wait_for_revision(1, timeout_s=5.0)  # the worker now sits in the callback
+    worker.submit_odometry(0, 1, _step(), ODOMETRY_COV)  # fills the queue
+    with pytest.raises(PoseGraphTimeoutError):
+        worker.submit_odometry(1, 2, _step(), ODOMETRY_COV, timeout_s=0.05)
+    with pytest.raises(PoseGraphTimeoutError):
+        worker.stop(timeout_s=0.05)
+    release.set()
+    worker.stop(timeout_s=5.0)
+    assert len(worker.latest().poses_world_body) == 2
