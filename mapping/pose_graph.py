@@ -287,7 +287,8 @@ class PoseGraph:
 
     def poses_world_body(self) -> dict[int, np.ndarray]:
         """The optimised ``T_world_body`` (4x4, world ENU, metres) of each keyframe updated so far."""
-        return {key: self._estimate.atPose3(key).matrix() for key in self._estimate.keys()}
+        keys, poses = _pose_array(self._estimate)
+        return dict(zip(keys, poses, strict=True))
 
     def loop_checks(self, chi2_threshold: float = LOOP_CHI2_THRESHOLD) -> list[LoopCheck]:
         """How each accepted loop fits the current estimate; ``refused`` where chi2 exceeds the threshold."""
@@ -327,5 +328,16 @@ class PoseGraph:
             self._isam.update(self._graph, self._estimate)
 
 
+def _pose_array(values: gtsam.Values) -> tuple[list[int], np.ndarray]:
+    """Keys (ascending) and their poses as an N x 4 x 4 array, read in one C++ call: a Python loop over
+    ``atPose3`` cost ~8 ms at 1,000 keyframes, most of an update."""
+    rows = gtsam.utilities.extractPose3(values)  # per pose: R row-major (9), then t (3)
+    poses = np.zeros((len(rows), 4, 4))
+    poses[:, :3, :3] = rows[:, :9].reshape(-1, 3, 3)
+    poses[:, :3, 3] = rows[:, 9:]
+    poses[:, 3, 3] = 1.0
+    return [int(k) for k in values.keys()], poses
+
+
 def _values_finite(values: gtsam.Values) -> bool:
-    return all(np.all(np.isfinite(values.atPose3(key).matrix())) for key in values.keys())
+    return bool(np.all(np.isfinite(gtsam.utilities.extractPose3(values))))
