@@ -9,7 +9,6 @@ only a hint: accept a loop after :func:`mapping.loop_verification.verify_loop`.
 
 from __future__ import annotations
 
-from array import array
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +51,69 @@ def bag_of_words(vocabulary: Vocabulary, descriptors: np.ndarray) -> BagOfWords:
     return BagOfWords(words[keep], weights[keep] / total)
 
 
+class _InvertedLists:
+    """Per word, the (keyframe slot, weight) entries: a compact sorted-by-word store plus a recent tail.
+
+    Lookups gather whole lists of the compact store with one vectorised index (no per-word Python loop);
+    appends go to the tail, folded into the compact store every ``fold_every`` keyframes in linear time
+    (each word's new entries land after its old ones, so no global sort is needed).
+    """
+
+    def __init__(self, num_words: int, fold_every: int = 64) -> None:
+        self._num_words = num_words
+        self._fold_every = fold_every
+        self._offsets = np.zeros(num_words + 1, dtype=np.int64)
+        self._slots = np.zeros(0, dtype=np.int32)
+        self._weights = np.zeros(0)
+        self._tail_words: list[np.ndarray] = []
+        self._tail_slots: list[np.ndarray] = []
+        self._tail_weights: list[np.ndarray] = []
+
+    def append(self, slot: int, bow: BagOfWords) -> None:
+        self._tail_words.append(bow.words)
+        self._tail_slots.append(np.full(len(bow.words), slot, dtype=np.int32))
+        self._tail_weights.append(bow.weights)
+        if len(self._tail_words) >= self._fold_every:
+            self._fold()
+
+    def lookup(self, bow: BagOfWords) -> tuple[np.ndarray, np.ndarray]:
+        """Every (keyframe slot, min(query weight, keyframe weight)) of the words the query holds."""
+        start, end = self._offsets[bow.words], self._offsets[bow.words + 1]
+        lengths = end - start
+        total = int(lengths.sum())
+        # Positions start_i .. end_i - 1 of every query word, laid end to end.
+        positions = np.arange(total) + np.repeat(start - (np.cumsum(lengths) - lengths), lengths)
+        query_weight = np.repeat(bow.weights, lengths)
+        slots, weights = [self._slots[positions]], [np.minimum(self._weights[positions], query_weight)]
+        if self._tail_words:
+            dense = np.zeros(self._num_words)
+            dense[bow.words] = bow.weights
+            tail_words = np.concatenate(self._tail_words)
+            shared = dense[tail_words]
+            hit = shared > 0.0
+            slots.append(np.concatenate(self._tail_slots)[hit])
+            weights.append(np.minimum(np.concatenate(self._tail_weights)[hit], shared[hit]))
+        return np.concatenate(slots), np.concatenate(weights)
+
+    def _fold(self) -> None:
+        words = np.concatenate(self._tail_words)
+        order = np.argsort(words, kind="stable")
+        words = words[order]
+        old_counts = np.diff(self._offsets)
+        new_counts = np.bincount(words, minlength=self._num_words)
+        offsets = np.concatenate([[0], np.cumsum(old_counts + new_counts)])
+        slots = np.empty(offsets[-1], dtype=np.int32)
+        weights = np.empty(offsets[-1])
+        old_position = np.arange(len(self._slots)) + np.repeat(offsets[:-1] - self._offsets[:-1], old_counts)
+        slots[old_position], weights[old_position] = self._slots, self._weights
+        tail_start = np.concatenate([[0], np.cumsum(new_counts)])[:-1]
+        new_position = offsets[words] + old_counts[words] + np.arange(len(words)) - tail_start[words]
+        slots[new_position] = np.concatenate(self._tail_slots)[order]
+        weights[new_position] = np.concatenate(self._tail_weights)[order]
+        self._offsets, self._slots, self._weights = offsets, slots, weights
+        self._tail_words, self._tail_slots, self._tail_weights = [], [], []
+
+
 class KeyframeIndex:
     """Inverted index of keyframes' bag-of-words vectors.
 
@@ -61,10 +123,7 @@ class KeyframeIndex:
 
     def __init__(self, vocabulary: Vocabulary | None = None) -> None:
         self.vocabulary = vocabulary if vocabulary is not None else Vocabulary.load()
-        num_words = len(self.vocabulary.idf)
-        # array('i'/'d') grows in amortised O(1) and numpy views it without a copy at query time.
-        self._postings_slot = [array("i") for _ in range(num_words)]
-        self._postings_weight = [array("d") for _ in range(num_words)]
+        self._lists = _InvertedLists(len(self.vocabulary.idf))
         self._keyframe_ids: list[int] = []
         self._slot_of: dict[int, int] = {}
 
@@ -96,9 +155,7 @@ class KeyframeIndex:
         slot = len(self._keyframe_ids)
         self._keyframe_ids.append(int(keyframe_id))
         self._slot_of[int(keyframe_id)] = slot
-        for word, weight in zip(bow.words.tolist(), bow.weights.tolist(), strict=True):
-            self._postings_slot[word].append(slot)
-            self._postings_weight[word].append(weight)
+        self._lists.append(slot, bow)
 
     def query(
         self, descriptors: np.ndarray, exclude_recent: int = 0, top_k: int = 5, min_score: float = 0.0
@@ -124,7 +181,7 @@ class KeyframeIndex:
         eligible = len(self._keyframe_ids) - max(exclude_recent, 0)
         if eligible <= 0 or len(bow.words) == 0 or top_k <= 0:
             return []
-        slots, weights = self._postings(bow)
+        slots, weights = self._lists.lookup(bow)
         if len(slots) == 0:
             return []
         scores = np.bincount(slots, weights=weights, minlength=len(self._keyframe_ids))[:eligible]
@@ -138,20 +195,5 @@ class KeyframeIndex:
     def score(self, descriptors: np.ndarray, keyframe_id: int) -> float:
         """The similarity of an image to one indexed keyframe (e.g. the previous one, to normalise by)."""
         bow = bag_of_words(self.vocabulary, descriptors)
-        slots, weights = self._postings(bow)
+        slots, weights = self._lists.lookup(bow)
         return float(weights[slots == self._slot_of[keyframe_id]].sum())
-
-    def _postings(self, bow: BagOfWords) -> tuple[np.ndarray, np.ndarray]:
-        """Every (keyframe slot, min(query weight, keyframe weight)) pair of the words the query holds."""
-        slot_lists, weight_lists, query_weights = [], [], []
-        for word, query_weight in zip(bow.words.tolist(), bow.weights.tolist(), strict=True):
-            slots = self._postings_slot[word]
-            if len(slots):
-                slot_lists.append(np.frombuffer(slots, dtype=np.int32))
-                weight_lists.append(np.frombuffer(self._postings_weight[word]))
-                query_weights.append(query_weight)
-        if not slot_lists:
-            return np.zeros(0, dtype=np.int32), np.zeros(0)
-        lengths = [len(slots) for slots in slot_lists]
-        weights = np.minimum(np.concatenate(weight_lists), np.repeat(query_weights, lengths))
-        return np.concatenate(slot_lists), weights

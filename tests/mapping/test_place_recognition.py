@@ -89,6 +89,26 @@ def test_index_excludes_recent_keyframes_and_refuses_repeated_ids(vocabulary):
         index.add(102, images[0])
 
 
+def test_index_scores_equal_a_dense_scan_across_folds(vocabulary):
+    rng = np.random.default_rng(6)
+    prototypes = [rng.integers(0, 256, (300, 32), dtype=np.uint8) for _ in range(7)]
+    index = KeyframeIndex(vocabulary)
+    dense = np.zeros((150, len(vocabulary.idf)))
+    for keyframe_id in range(150):  # the index folds its recent lists at 64 and 128 keyframes
+        bow = index.add(keyframe_id, jittered(prototypes[keyframe_id % 7], rng, 0.02))
+        dense[keyframe_id, bow.words] = bow.weights
+    query = jittered(prototypes[3], rng, 0.02)
+    q = np.zeros(len(vocabulary.idf))
+    bow = bag_of_words(vocabulary, query)
+    q[bow.words] = bow.weights
+    expected = np.minimum(dense, q).sum(axis=1)
+    candidates = index.query(query, exclude_recent=10, top_k=20)
+    order = np.argsort(-expected[:140], kind="stable")[:20]
+    assert [c.keyframe_id for c in candidates] == order.tolist()
+    np.testing.assert_allclose([c.score for c in candidates], expected[order], rtol=1e-9)
+    assert all(c.keyframe_id % 7 == 3 for c in candidates[:10])
+
+
 @pytest.mark.data
 def test_query_with_2000_keyframes_is_fast(vocabulary, kitti):
     rng = np.random.default_rng(2)
