@@ -16,6 +16,7 @@ import numpy as np
 
 from mapping.frames import invert_transform, make_transform, so3_exp, so3_log
 from mapping.place_features import PlaceFeatures
+from mapping.vocabulary import ORB_SCALE_FACTOR
 
 log = logging.getLogger(__name__)
 
@@ -29,11 +30,17 @@ class VerificationConfig:
     Attributes:
         max_hamming: largest descriptor distance of a match, bits.
         ratio: Lowe's ratio between a match and the second best.
-        ransac_threshold_px: RANSAC inlier reprojection error, pixels.
+        ransac_threshold_px: RANSAC's inlier reprojection error, pixels.
+        pixel_sigma_px: standard deviation of an ORB feature's position at octave 0, pixels (times 1.2 per
+            octave).
+        disparity_sigma_px: standard deviation of a stereo disparity, pixels (with ``pixel_sigma_px``, the
+            noise model of the refinement).
+        inlier_sigmas: a refined match is an inlier within this Mahalanobis reprojection error.
         ransac_iterations: RANSAC iterations.
         min_inliers: inliers after refinement at least.
         min_inlier_ratio: inliers / descriptor matches at least.
-        max_rms_px: RMS reprojection error of the inliers after refinement at most, pixels.
+        max_rms_sigma: RMS whitened reprojection error of the inliers per axis at most (1 when the noise
+            model holds).
         min_spread_px: standard deviation of the inliers' query pixels along u and along v at least, pixels
             (a cluster on one tree trunk is not a place).
         max_translation_m: distance between the two cameras at most, metres.
@@ -43,10 +50,13 @@ class VerificationConfig:
     max_hamming: int = 50
     ratio: float = 0.8
     ransac_threshold_px: float = 2.0
+    pixel_sigma_px: float = 0.5
+    disparity_sigma_px: float = 0.5
+    inlier_sigmas: float = 2.5
     ransac_iterations: int = 300
     min_inliers: int = 30
     min_inlier_ratio: float = 0.3
-    max_rms_px: float = 1.2
+    max_rms_sigma: float = 1.2
     min_spread_px: float = 20.0
     max_translation_m: float = 10.0
     max_rotation_deg: float = 60.0
@@ -63,11 +73,13 @@ class LoopVerification:
             optical frames), metres; None when refused before a pose was found.
         covariance: 6x6 covariance of ``T_candidate_query`` in gtsam's Pose3 tangent order (rotation rad,
             translation m), a right perturbation in the query camera frame: ready for a gtsam
-            ``BetweenFactorPose3``; from the inliers' reprojection residuals only (the candidate's depth
-            errors are not modelled, so treat it as optimistic). None when no pose was found.
+            ``BetweenFactorPose3``; Gauss-Newton on the inliers' octave-weighted reprojection residuals,
+            scaled by their spread (the candidate's depth errors are not modelled: treat it as optimistic).
+            None when no pose was found.
         num_matches: descriptor matches to candidate points with depth.
         num_inliers: inliers after refinement.
-        rms_px: RMS reprojection error of the inliers, pixels (NaN without a pose).
+        rms_sigma: RMS whitened reprojection error of the inliers per axis, in standard deviations of the
+            noise model (NaN without a pose).
     """
 
     accepted: bool
@@ -76,7 +88,7 @@ class LoopVerification:
     covariance: np.ndarray | None = None
     num_matches: int = 0
     num_inliers: int = 0
-    rms_px: float = float("nan")
+    rms_sigma: float = float("nan")
 
 
 def _check_input(
@@ -90,13 +102,15 @@ def _check_input(
         d = np.asarray(features.descriptors)
         if d.dtype != np.uint8 or d.ndim != 2 or d.shape[1] != 32:
             return f"{name} descriptors are not (N, 32) uint8"
-        if len(d) != len(features.keypoints_px) or len(d) != len(features.points_cam_m):
-            return f"{name} keypoints, descriptors and points differ in length"
+        arrays = (features.keypoints_px, features.octaves, features.points_cam_m, features.disparity_px)
+        lengths = {len(d), *(len(a) for a in arrays)}
+        if len(lengths) > 1:
+            return f"{name} keypoints, descriptors, octaves, points and disparities differ in length"
         if len(d) < min_points:
             return f"{name} has {len(d)} features (< {min_points})"
     if not np.isfinite(query.keypoints_px).all():
         return "query keypoints are not finite"
-    depth_count = int((candidate.has_depth & (candidate.points_cam_m[:, 2] > 0)).sum())
+    depth_count = int(candidate.has_depth.sum())
     if depth_count < min_points:
         return f"candidate has {depth_count} points with stereo depth (< {min_points})"
     return None
@@ -106,7 +120,7 @@ def _match(
     query: PlaceFeatures, candidate: PlaceFeatures, config: VerificationConfig
 ) -> tuple[np.ndarray, np.ndarray]:
     """(query indices, candidate indices) of unique descriptor matches to candidate points with depth."""
-    with_depth = np.flatnonzero(candidate.has_depth & (candidate.points_cam_m[:, 2] > 0))
+    with_depth = np.flatnonzero(candidate.has_depth)
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
     pairs = matcher.knnMatch(np.ascontiguousarray(query.descriptors), candidate.descriptors[with_depth], k=2)
     best: dict[int, tuple[int, float]] = {}
@@ -124,41 +138,137 @@ def _match(
     return query_index, candidate_index
 
 
-def _residuals(
-    T_query_candidate: np.ndarray, points_m: np.ndarray, pixels: np.ndarray, K: np.ndarray
+@dataclass(frozen=True, slots=True)
+class _Correspondences:
+    """Candidate stereo points matched to query pixels, with their noise.
+
+    Attributes:
+        points_m: (M, 3) candidate points in the candidate camera frame, metres.
+        point_covariance: (M, 3, 3) their covariance from the stereo triangulation, m^2.
+        pixels: (M, 2) the query pixels they match.
+        pixel_sigma: (M,) the query pixels' standard deviation (their ORB octave's scale), pixels.
+    """
+
+    points_m: np.ndarray
+    point_covariance: np.ndarray
+    pixels: np.ndarray
+    pixel_sigma: np.ndarray
+
+    def subset(self, keep: np.ndarray) -> _Correspondences:
+        return _Correspondences(
+            self.points_m[keep], self.point_covariance[keep], self.pixels[keep], self.pixel_sigma[keep]
+        )
+
+
+def _stereo_point_covariance(
+    points_m: np.ndarray,
+    disparity_px: np.ndarray,
+    K: np.ndarray,
+    pixel_sigma: np.ndarray,
+    disparity_sigma: float,
 ) -> np.ndarray:
-    """(N, 2) reprojection residuals, pixels, of candidate-frame points seen by the query camera."""
-    p = points_m @ T_query_candidate[:3, :3].T + T_query_candidate[:3, 3]
+    """(M, 3, 3) covariance of rectified-stereo points from their pixel and disparity noise.
+
+    ``z = fx B / d``, ``x = (u - cx) z / fx``, ``y = (v - cy) z / fy``: d/du = (z / fx, 0, 0),
+    d/dv = (0, z / fy, 0), d/dd = -P / d. Depth noise dominates far points' effect on a loop's translation.
+    """
+    z = points_m[:, 2]
+    d_u = np.zeros_like(points_m)
+    d_u[:, 0] = z / K[0, 0]
+    d_v = np.zeros_like(points_m)
+    d_v[:, 1] = z / K[1, 1]
+    d_d = -points_m / disparity_px[:, None]
+    outer = lambda a: a[:, :, None] * a[:, None, :]  # noqa: E731
+    return pixel_sigma[:, None, None] ** 2 * (outer(d_u) + outer(d_v)) + disparity_sigma**2 * outer(d_d)
+
+
+def _in_query(T_candidate_query: np.ndarray, points_m: np.ndarray) -> np.ndarray:
+    T_query_candidate = invert_transform(T_candidate_query)
+    return points_m @ T_query_candidate[:3, :3].T + T_query_candidate[:3, 3]
+
+
+def _whitening(T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray) -> np.ndarray:
+    """(M, 2, 2) matrices W with ``W^T W`` the inverse of each residual's pixel covariance at this pose.
+
+    The covariance is the query pixel's own plus the candidate point's projected through the query camera:
+    a point 40 m away weighs what its depth is worth, not what its pixel is.
+    """
+    R_query_candidate = T_candidate_query[:3, :3].T
+    p = _in_query(T_candidate_query, c.points_m)
+    z = np.where(p[:, 2] > 1e-6, p[:, 2], np.inf)
+    J = np.zeros((len(p), 2, 3))
+    J[:, 0, 0] = K[0, 0] / z
+    J[:, 0, 2] = -K[0, 0] * p[:, 0] / z**2
+    J[:, 1, 1] = K[1, 1] / z
+    J[:, 1, 2] = -K[1, 1] * p[:, 1] / z**2
+    JR = J @ R_query_candidate
+    covariance = JR @ c.point_covariance @ JR.transpose(0, 2, 1) + c.pixel_sigma[:, None, None] ** 2 * np.eye(
+        2
+    )
+    return np.linalg.inv(np.linalg.cholesky(covariance))
+
+
+def _residuals(
+    T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray, W: np.ndarray
+) -> np.ndarray:
+    """(M, 2) whitened reprojection residuals of the candidate points in the query image (unit variance)."""
+    p = _in_query(T_candidate_query, c.points_m)
     with np.errstate(divide="ignore", invalid="ignore"):
         projected = np.stack([p[:, 0] / p[:, 2], p[:, 1] / p[:, 2], np.ones(len(p))], axis=1) @ K.T
-    residual = projected[:, :2] - pixels
+    residual = np.einsum("mij,mj->mi", W, projected[:, :2] - c.pixels)
     residual[p[:, 2] <= 0.0] = np.inf
     return residual
 
 
-def _covariance(
-    T_candidate_query: np.ndarray, points_m: np.ndarray, pixels: np.ndarray, K: np.ndarray
-) -> np.ndarray:
-    """Gauss-Newton covariance ``s^2 (J^T J)^-1`` of a right perturbation [rotation, translation]."""
-    base = _residuals(invert_transform(T_candidate_query), points_m, pixels, K).ravel()
+def _retract(T_candidate_query: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    """``T * Exp(xi)`` to first order, ``xi`` = [rotation rad, translation m] in the query camera frame."""
+    return T_candidate_query @ make_transform(so3_exp(xi[:3]), xi[3:])
+
+
+def _linearise(T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray, W: np.ndarray):
+    """(residuals (2M,), Jacobian (2M, 6)) of the whitened residuals in the right perturbation."""
+    base = _residuals(T_candidate_query, c, K, W).ravel()
     jacobian = np.empty((len(base), 6))
     for axis in range(6):
         xi = np.zeros(6)
         xi[axis] = _JACOBIAN_STEP
-        perturbed = T_candidate_query @ make_transform(so3_exp(xi[:3]), xi[3:])
-        shifted = _residuals(invert_transform(perturbed), points_m, pixels, K).ravel()
+        shifted = _residuals(_retract(T_candidate_query, xi), c, K, W).ravel()
         jacobian[:, axis] = (shifted - base) / _JACOBIAN_STEP
-    sigma2 = float(base @ base) / max(len(base) - 6, 1)
-    return sigma2 * np.linalg.inv(jacobian.T @ jacobian)
+    return base, jacobian
+
+
+def _refine(T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray, iterations: int = 10):
+    """Gauss-Newton on the whitened reprojection error (the noise model OpenCV's LM refinement lacks)."""
+    W = _whitening(T_candidate_query, c, K)
+    for _ in range(iterations):
+        residual, jacobian = _linearise(T_candidate_query, c, K, W)
+        step = np.linalg.lstsq(jacobian, -residual, rcond=None)[0]
+        T_candidate_query = _retract(T_candidate_query, step)
+        if np.linalg.norm(step) < 1e-9:
+            break
+    return T_candidate_query
+
+
+def _covariance(T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray) -> np.ndarray:
+    """Gauss-Newton covariance ``(J^T J)^-1`` of the right perturbation [rotation, translation], scaled up
+    by the residuals' spread where it exceeds the noise model."""
+    residual, jacobian = _linearise(T_candidate_query, c, K, _whitening(T_candidate_query, c, K))
+    scale2 = max(float(residual @ residual) / max(len(residual) - 6, 1), 1.0)
+    return scale2 * np.linalg.inv(jacobian.T @ jacobian)
+
+
+def _whitened_error(T_candidate_query: np.ndarray, c: _Correspondences, K: np.ndarray) -> np.ndarray:
+    """(M,) Mahalanobis reprojection error of each correspondence at this pose."""
+    return np.linalg.norm(_residuals(T_candidate_query, c, K, _whitening(T_candidate_query, c, K)), axis=1)
 
 
 def _solve_pnp(
-    points_m: np.ndarray, pixels: np.ndarray, K: np.ndarray, config: VerificationConfig
+    c: _Correspondences, K: np.ndarray, config: VerificationConfig
 ) -> tuple[np.ndarray, np.ndarray] | str:
-    """(T_query_candidate after LM refinement on the RANSAC inliers, inlier mask), or a refusal reason."""
+    """(T_candidate_query refined on the inliers, inlier mask), or a refusal reason."""
     try:
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-            points_m, pixels, K, None,
+            c.points_m, c.pixels, K, None,
             iterationsCount=config.ransac_iterations, reprojectionError=config.ransac_threshold_px,
             confidence=0.999, flags=cv2.SOLVEPNP_AP3P,
         )  # fmt: skip
@@ -166,11 +276,16 @@ def _solve_pnp(
         return f"PnP failed: {error.err}"
     if not ok or inliers is None or len(inliers) < config.min_inliers:
         return f"PnP RANSAC found {0 if inliers is None else len(inliers)} inliers (< {config.min_inliers})"
-    inliers = inliers.ravel()
-    rvec, tvec = cv2.solvePnPRefineLM(points_m[inliers], pixels[inliers], K, None, rvec, tvec)
-    T_query_candidate = make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
-    error = np.linalg.norm(_residuals(T_query_candidate, points_m, pixels, K), axis=1)
-    return T_query_candidate, error <= config.ransac_threshold_px
+    T_candidate_query = invert_transform(make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel()))
+    inlier = np.zeros(len(c.pixels), dtype=bool)
+    inlier[inliers.ravel()] = True
+    # Twice: the weighted fit admits coarse-octave and far matches RANSAC's fixed pixel threshold left out.
+    for _ in range(2):
+        T_candidate_query = _refine(T_candidate_query, c.subset(inlier), K)
+        inlier = _whitened_error(T_candidate_query, c, K) <= config.inlier_sigmas
+        if inlier.sum() < 6:
+            return f"{inlier.sum()} inliers after refinement (< {config.min_inliers})"
+    return T_candidate_query, inlier
 
 
 def _refuse(reason: str, **fields) -> LoopVerification:
@@ -203,22 +318,34 @@ def verify_loop(
     num_matches = len(query_index)
     if num_matches < config.min_inliers:
         return _refuse(f"{num_matches} descriptor matches (< {config.min_inliers})", num_matches=num_matches)
-    points = np.ascontiguousarray(candidate.points_cam_m[candidate_index])
-    pixels = np.ascontiguousarray(query.keypoints_px[query_index])
-    solved = _solve_pnp(points, pixels, K, config)
+    query_sigma = config.pixel_sigma_px * ORB_SCALE_FACTOR ** query.octaves[query_index].astype(np.float64)
+    candidate_sigma = config.pixel_sigma_px * ORB_SCALE_FACTOR ** candidate.octaves[candidate_index]
+    points = np.ascontiguousarray(candidate.points_cam_m[candidate_index], dtype=np.float64)
+    c = _Correspondences(
+        points,
+        _stereo_point_covariance(
+            points, candidate.disparity_px[candidate_index], K, candidate_sigma, config.disparity_sigma_px
+        ),
+        np.ascontiguousarray(query.keypoints_px[query_index], dtype=np.float64),
+        query_sigma,
+    )
+    solved = _solve_pnp(c, K, config)
     if isinstance(solved, str):
         return _refuse(solved, num_matches=num_matches)
-    T_query_candidate, inliers = solved
-    T_candidate_query = invert_transform(T_query_candidate)
-    residual = _residuals(T_query_candidate, points[inliers], pixels[inliers], K)
+    T_candidate_query, inliers = solved
+    errors = _whitened_error(T_candidate_query, c.subset(inliers), K)
+    try:
+        covariance = _covariance(T_candidate_query, c.subset(inliers), K)
+    except np.linalg.LinAlgError:
+        return _refuse("degenerate geometry: the pose is not observable", num_matches=num_matches)
     fields = dict(
         T_candidate_query=T_candidate_query,
-        covariance=_covariance(T_candidate_query, points[inliers], pixels[inliers], K),
+        covariance=covariance,
         num_matches=num_matches,
         num_inliers=int(inliers.sum()),
-        rms_px=float(np.sqrt(np.mean(residual**2))) if inliers.any() else float("nan"),
+        rms_sigma=float(np.sqrt(np.mean(errors**2 / 2.0))),
     )
-    reason = _check_solution(T_candidate_query, pixels[inliers], num_matches, fields["rms_px"], config)
+    reason = _check_solution(T_candidate_query, c.pixels[inliers], num_matches, fields["rms_sigma"], config)
     if reason is not None:
         return _refuse(reason, **fields)
     return LoopVerification(True, "accepted", **fields)
@@ -228,7 +355,7 @@ def _check_solution(
     T_candidate_query: np.ndarray,
     inlier_px: np.ndarray,
     num_matches: int,
-    rms_px: float,
+    rms_sigma: float,
     config: VerificationConfig,
 ) -> str | None:
     """The reason a refined pose is not trusted as a loop, or None."""
@@ -237,8 +364,8 @@ def _check_solution(
         return f"{num_inliers} inliers after refinement (< {config.min_inliers})"
     if num_inliers < config.min_inlier_ratio * num_matches:
         return f"inlier ratio {num_inliers / num_matches:.2f} (< {config.min_inlier_ratio})"
-    if not rms_px <= config.max_rms_px:
-        return f"inlier reprojection RMS {rms_px:.2f} px (> {config.max_rms_px})"
+    if not rms_sigma <= config.max_rms_sigma:
+        return f"inlier reprojection RMS {rms_sigma:.2f} sigma (> {config.max_rms_sigma})"
     spread = inlier_px.std(axis=0).min()
     if spread < config.min_spread_px:
         return f"inliers spread {spread:.1f} px (< {config.min_spread_px})"

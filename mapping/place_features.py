@@ -24,25 +24,33 @@ class PlaceFeatures:
     Attributes:
         keypoints_px: (N, 2) float64 pixel positions in the rectified cam0 image.
         descriptors: (N, 32) uint8 ORB descriptors.
+        octaves: (N,) int ORB pyramid level of each feature: its position is good to ~1.2**octave pixels.
         points_cam_m: (N, 3) float64 positions in the rectified cam0 optical frame (x right, y down,
             z forward), metres; NaN rows where there is no stereo depth.
+        disparity_px: (N,) float64 stereo disparity the points come from, pixels; NaN without depth.
     """
 
     keypoints_px: np.ndarray
     descriptors: np.ndarray
+    octaves: np.ndarray
     points_cam_m: np.ndarray
+    disparity_px: np.ndarray
 
     @property
     def has_depth(self) -> np.ndarray:
-        """(N,) bool: the feature has a finite 3-D point."""
-        return np.isfinite(self.points_cam_m).all(axis=1)
+        """(N,) bool: the feature has a finite 3-D point in front of the camera and a positive disparity."""
+        with np.errstate(invalid="ignore"):
+            in_front = np.isfinite(self.points_cam_m).all(axis=1) & (self.points_cam_m[:, 2] > 0.0)
+            return in_front & (self.disparity_px > 0.0)
 
 
-def _detect(orb: cv2.ORB, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _detect(orb: cv2.ORB, grey: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(pixels (N, 2), descriptors (N, 32), octaves (N,)) of an image's ORB features."""
     keypoints, descriptors = orb.detectAndCompute(grey, None)
     if descriptors is None:
-        return np.zeros((0, 2)), np.zeros((0, 32), dtype=np.uint8)
-    return np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2), descriptors
+        return np.zeros((0, 2)), np.zeros((0, 32), dtype=np.uint8), np.zeros(0, dtype=np.int64)
+    pixels = np.array([k.pt for k in keypoints], dtype=np.float64).reshape(-1, 2)
+    return pixels, descriptors, np.array([k.octave for k in keypoints], dtype=np.int64)
 
 
 def _stereo_disparity(
@@ -98,8 +106,8 @@ def extract_place_features(
     """
     grey_left, grey_right = to_grey(image_left), to_grey(image_right)
     orb = make_orb(num_features)
-    left_px, left_descriptors = _detect(orb, grey_left)
-    right_px, right_descriptors = _detect(orb, grey_right)
+    left_px, left_descriptors, octaves = _detect(orb, grey_left)
+    right_px, right_descriptors, _ = _detect(orb, grey_right)
     disparity = _stereo_disparity(
         left_px,
         left_descriptors,
@@ -110,6 +118,7 @@ def extract_place_features(
         max_hamming,
     )
     points = np.full((len(left_px), 3), np.nan)
+    stereo_px = np.full(len(left_px), np.nan)
     matched = np.flatnonzero(np.isfinite(disparity))
     if len(matched):
         # ORB positions are quantised by their pyramid octave: KLT on the row, seeded by the descriptor
@@ -122,4 +131,5 @@ def extract_place_features(
         refined, ncc = refine_disparity_ncc(grey_left, grey_right, seed_px, klt)
         good &= (ncc >= min_ncc) & (np.abs(refined - klt) <= 1.0) & (refined >= min_disparity_px)
         points[matched[good]] = triangulate_rectified(left_px[matched[good]], refined[good], K, baseline_m)
-    return PlaceFeatures(left_px, left_descriptors, points)
+        stereo_px[matched[good]] = refined[good]
+    return PlaceFeatures(left_px, left_descriptors, octaves, points, stereo_px)

@@ -25,6 +25,7 @@ from mapping.paths import shared_data_dir
 log = logging.getLogger(__name__)
 
 DESCRIPTOR_BYTES = 32
+ORB_SCALE_FACTOR = 1.2
 DEFAULT_VOCABULARY_PATH = Path(__file__).resolve().parent / "data" / "orb_vocabulary.npz"
 _TRAINING_FOLDERS = ("euroc-v101-micro", "opencv-stereo-calib", "middlebury-aloe", "species-images")
 _INVALID_DISTANCE = 1 << 16
@@ -42,7 +43,7 @@ def check_descriptors(descriptors: np.ndarray) -> np.ndarray:
 
 def make_orb(num_features: int = 1000) -> cv2.ORB:
     """The ORB extractor every vocabulary and index user shares (same scale pyramid as ORB-SLAM)."""
-    return cv2.ORB_create(nfeatures=num_features, scaleFactor=1.2, nlevels=8, fastThreshold=20)
+    return cv2.ORB_create(nfeatures=num_features, scaleFactor=ORB_SCALE_FACTOR, nlevels=8, fastThreshold=20)
 
 
 @dataclass(slots=True)

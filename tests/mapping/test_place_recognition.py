@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -202,23 +203,26 @@ def test_wrong_places_are_refused(kitti, euroc):
 # ------------------------------------------------------------------------------------------------ bad input
 def _features(n: int, rng: np.random.Generator) -> PlaceFeatures:
     points = np.column_stack([rng.uniform(-2, 2, (n, 2)), rng.uniform(2, 10, n)])
-    return PlaceFeatures(rng.uniform(0, 500, (n, 2)), rng.integers(0, 256, (n, 32), dtype=np.uint8), points)
+    pixels = rng.uniform(0, 500, (n, 2))
+    descriptors = rng.integers(0, 256, (n, 32), dtype=np.uint8)
+    return PlaceFeatures(pixels, descriptors, np.zeros(n, dtype=int), points, 400.0 * 0.1 / points[:, 2])
+
+
+def _cut(f: PlaceFeatures, n: int) -> PlaceFeatures:
+    return PlaceFeatures(
+        f.keypoints_px[:n], f.descriptors[:n], f.octaves[:n], f.points_cam_m[:n], f.disparity_px[:n]
+    )
 
 
 @pytest.mark.parametrize(
     "spoil, reason",
     [
-        (lambda f: PlaceFeatures(f.keypoints_px[:0], f.descriptors[:0], f.points_cam_m[:0]), "0 features"),
-        (
-            lambda f: PlaceFeatures(f.keypoints_px[:10], f.descriptors[:10], f.points_cam_m[:10]),
-            "10 features",
-        ),
-        (lambda f: PlaceFeatures(f.keypoints_px, f.descriptors.astype(float), f.points_cam_m), "uint8"),
-        (lambda f: PlaceFeatures(f.keypoints_px[:-1], f.descriptors, f.points_cam_m), "length"),
-        (
-            lambda f: PlaceFeatures(np.full_like(f.keypoints_px, np.nan), f.descriptors, f.points_cam_m),
-            "finite",
-        ),
+        (lambda f: _cut(f, 0), "0 features"),
+        (lambda f: _cut(f, 10), "10 features"),
+        (lambda f: replace(f, descriptors=f.descriptors.astype(float)), "uint8"),
+        (lambda f: replace(f, keypoints_px=f.keypoints_px[:-1]), "length"),
+        (lambda f: replace(f, octaves=f.octaves[:-1]), "length"),
+        (lambda f: replace(f, keypoints_px=np.full_like(f.keypoints_px, np.nan)), "finite"),
     ],
 )
 def test_bad_query_is_refused_with_a_reason(spoil, reason):
@@ -231,9 +235,12 @@ def test_bad_query_is_refused_with_a_reason(spoil, reason):
 def test_candidate_without_depth_or_bad_camera_is_refused():
     rng = np.random.default_rng(5)
     query, candidate = _features(200, rng), _features(200, rng)
-    no_depth = PlaceFeatures(candidate.keypoints_px, candidate.descriptors, np.full((200, 3), np.nan))
+    no_depth = replace(candidate, points_cam_m=np.full((200, 3), np.nan))
     K = np.diag([400.0, 400.0, 1.0])
     assert "stereo depth" in verify_loop(query, no_depth, K).reason
+    no_disparity = replace(candidate, disparity_px=np.full(200, np.nan))
+    assert "stereo depth" in verify_loop(query, no_disparity, K).reason
+    assert "length" in verify_loop(query, replace(candidate, disparity_px=np.ones(3)), K).reason
     assert "camera matrix" in verify_loop(query, candidate, np.full((3, 3), np.nan)).reason
     # Unrelated random features: matched by chance at most, never a pose.
     assert not verify_loop(query, candidate, K, VerificationConfig()).accepted
