@@ -12,8 +12,9 @@ with 5 % of their bits flipped; then, on real frames no vocabulary image came fr
   a keyframe within 0.3 m and 20 deg of the query's camera is near;
 - wrong places: KITTI queries against the EuRoC keyframes and the reverse (every acceptance is false).
 
-Top-1 candidate, then :func:`verify_loop`. An accepted loop is right when its relative pose is within 0.3 m
-and 2 deg of the ground truth; precision = right / accepted, recall = right / queries with a near keyframe.
+The best ``--verify-top`` candidates (1 by default) through :func:`verify_loop`, best first. An accepted
+loop is right when its relative pose is within 0.3 m and 2 deg of the ground truth; precision = right /
+accepted, recall = right / queries with a near keyframe.
 """
 
 from __future__ import annotations
@@ -72,8 +73,10 @@ def evaluate(
     queries: PlaceSequence,
     query_ids: list[int],
     is_near,
+    verify_top: int,
 ) -> None:
-    """Top-1 + verification over the queries; prints precision, recall, counts and pose errors.
+    """Top candidates verified in score order (the first accepted is the loop) for each query; prints
+    precision, recall, counts and pose errors.
 
     ``is_near(k, q)`` says keyframe k shows query q's place (None for another dataset: no ground truth, every
     acceptance is false). An accepted loop is right when its pose is within 0.3 m and 2 deg of the truth.
@@ -84,12 +87,15 @@ def evaluate(
     accepted, answerable, bow_near, errors, reasons = 0, 0, 0, [], {}
     for q in query_ids:
         answerable += is_near is not None and any(is_near(k, q) for k in keyframe_ids)
-        best = index.query(queries.features[q].descriptors, top_k=1)
-        if not best:
+        candidates = index.query(queries.features[q].descriptors, top_k=verify_top)
+        if not candidates:
             continue
-        k = best[0].keyframe_id
-        bow_near += is_near is not None and is_near(k, q)
-        result = verify_loop(queries.features[q], keyframes.features[k], queries.K)
+        bow_near += is_near is not None and is_near(candidates[0].keyframe_id, q)
+        for candidate in candidates:
+            k = candidate.keyframe_id
+            result = verify_loop(queries.features[q], keyframes.features[k], queries.K)
+            if result.accepted:
+                break
         if not result.accepted:
             reason = re.sub(r"[\d.]+", "N", result.reason.split(" (")[0])
             reasons[reason] = reasons.get(reason, 0) + 1
@@ -118,17 +124,17 @@ def evaluate(
         )
 
 
-def far_behind(sequence: PlaceSequence, gap: int) -> None:
+def far_behind(sequence: PlaceSequence, gap: int, verify_top: int) -> None:
     """Each frame against an index of the frames at least ``gap`` behind it; prints the false acceptances."""
     index = KeyframeIndex()
     accepted, queries = 0, 0
     for q in range(gap, len(sequence.features)):
         index.add(q - gap, sequence.features[q - gap].descriptors)
-        best = index.query(sequence.features[q].descriptors, top_k=1)
         queries += 1
-        if best:
-            k = best[0].keyframe_id
-            accepted += verify_loop(sequence.features[q], sequence.features[k], sequence.K).accepted
+        accepted += any(
+            verify_loop(sequence.features[q], sequence.features[c.keyframe_id], sequence.K).accepted
+            for c in index.query(sequence.features[q].descriptors, top_k=verify_top)
+        )
     print(
         f"KITTI seq1 along the road ({gap} frames behind and more): {accepted} of {queries} accepted (false)"
     )
@@ -140,6 +146,7 @@ def main() -> None:
     )
     parser.add_argument("--queries", type=int, default=200, help="timed queries per index size")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--verify-top", type=int, default=1, help="candidates verified per query, best first")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     vocabulary = Vocabulary.load()
@@ -165,6 +172,7 @@ def main() -> None:
         kitti,
         [q for q in range(n_kitti) if q % 4],
         lambda k, q: np.linalg.norm(_relative(kitti, k, q)[:3, 3]) < 3.0,
+        args.verify_top,
     )
 
     def near(k: int, q: int) -> bool:
@@ -178,12 +186,13 @@ def main() -> None:
         euroc,
         list(range(n_euroc // 2, n_euroc)),
         near,
+        args.verify_top,
     )
-    far_behind(kitti, 20)
+    far_behind(kitti, 20, args.verify_top)
     evaluate("wrong places (KITTI queries, EuRoC keyframes)", euroc, list(range(0, n_euroc, 3)), kitti,
-             list(range(n_kitti)), None)  # fmt: skip
+             list(range(n_kitti)), None, args.verify_top)  # fmt: skip
     evaluate("wrong places (EuRoC queries, KITTI keyframes)", kitti, list(range(n_kitti)), euroc,
-             list(range(0, n_euroc, 2)), None)  # fmt: skip
+             list(range(0, n_euroc, 2)), None, args.verify_top)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -169,8 +169,8 @@ def test_verified_pose_agrees_with_ground_truth_on_euroc_revisits(euroc):
                 assert np.all(np.linalg.eigvalsh(result.covariance) > 0.0)
     errors = np.array(errors)
     assert accepted >= 0.8 * tried
-    assert errors[:, 0].max() < 0.1 and errors[:, 1].max() < 2.0
-    assert np.median(errors[:, 0]) < 0.01
+    assert errors[:, 0].max() < 0.03 and errors[:, 1].max() < 0.5
+    assert np.median(errors[:, 0]) < 0.005
 
 
 @pytest.mark.data
@@ -183,9 +183,9 @@ def test_verified_pose_agrees_with_ground_truth_on_kitti_neighbours(kitti):
         # The covariance is in the query camera's tangent space; its translation sigma is centimetres.
         assert 1e-4 < np.sqrt(np.diag(result.covariance)[3:]).max() < 0.2
     errors = np.array(errors)
-    # 2.4 m apart with most points 10-50 m away: stereo depth noise dominates (see the bench).
-    assert np.median(errors[:, 0]) < 0.1 and errors[:, 0].max() < 0.25
-    assert errors[:, 1].max() < 1.0
+    # 2.4 m apart with most points 10-50 m away: stereo depth noise dominates (1.2 m apart in the bench).
+    assert np.median(errors[:, 0]) < 0.06 and errors[:, 0].max() < 0.15
+    assert errors[:, 1].max() < 0.5
 
 
 @pytest.mark.data
