@@ -73,9 +73,9 @@ class LoopVerification:
             optical frames), metres; None when refused before a pose was found.
         covariance: 6x6 covariance of ``T_candidate_query`` in gtsam's Pose3 tangent order (rotation rad,
             translation m), a right perturbation in the query camera frame: ready for a gtsam
-            ``BetweenFactorPose3``; Gauss-Newton on the inliers' octave-weighted reprojection residuals,
-            scaled by their spread (the candidate's depth errors are not modelled: treat it as optimistic).
-            None when no pose was found.
+            ``BetweenFactorPose3``; Gauss-Newton on the inliers' reprojection residuals whitened by each
+            match's noise (ORB octave, the candidate point's stereo depth), scaled up when the residuals
+            spread wider than that model. None when no pose was found.
         num_matches: descriptor matches to candidate points with depth.
         num_inliers: inliers after refinement.
         rms_sigma: RMS whitened reprojection error of the inliers per axis, in standard deviations of the
@@ -102,10 +102,14 @@ def _check_input(
         d = np.asarray(features.descriptors)
         if d.dtype != np.uint8 or d.ndim != 2 or d.shape[1] != 32:
             return f"{name} descriptors are not (N, 32) uint8"
-        arrays = (features.keypoints_px, features.octaves, features.points_cam_m, features.disparity_px)
-        lengths = {len(d), *(len(a) for a in arrays)}
-        if len(lengths) > 1:
-            return f"{name} keypoints, descriptors, octaves, points and disparities differ in length"
+        shapes = [
+            (np.shape(features.keypoints_px), (len(d), 2)),
+            (np.shape(features.octaves), (len(d),)),
+            (np.shape(features.points_cam_m), (len(d), 3)),
+            (np.shape(features.disparity_px), (len(d),)),
+        ]
+        if any(shape != expected for shape, expected in shapes):
+            return f"{name} keypoints, octaves, points or disparities do not match the descriptors' length"
         if len(d) < min_points:
             return f"{name} has {len(d)} features (< {min_points})"
     if not np.isfinite(query.keypoints_px).all():
@@ -284,7 +288,7 @@ def _solve_pnp(
         T_candidate_query = _refine(T_candidate_query, c.subset(inlier), K)
         inlier = _whitened_error(T_candidate_query, c, K) <= config.inlier_sigmas
         if inlier.sum() < 6:
-            return f"{inlier.sum()} inliers after refinement (< {config.min_inliers})"
+            return f"{inlier.sum()} inliers after refinement (< 6 for a pose)"
     return T_candidate_query, inlier
 
 
@@ -302,9 +306,10 @@ def verify_loop(
     """Verifies that a query image sees the candidate keyframe's place, and measures their relative pose.
 
     Args:
-        query: the query image's features (only keypoints and descriptors are used).
+        query: the query image's features (its keypoints, octaves and descriptors are used).
         candidate: the candidate keyframe's features with stereo points (rectified cam0 frame).
-        K: 3x3 camera matrix of the rectified cam0 both were taken with, pixels.
+        K: 3x3 camera matrix of the query's rectified cam0, pixels (the candidate's points are projected
+            with it; the same rig's in practice).
         config: thresholds.
 
     Returns:
