@@ -289,26 +289,27 @@ def test_grid_shows_individuals_by_name_with_probability_in_words(queue_station)
     assert page.count('class="box" style="left:30.00%;top:25.00%;width:40.00%;height:55.00%"') == 10
 
 
-@pytest.mark.parametrize(
-    ("query", "expected"),
-    [
-        ("novelty=new", lambda t: t.novel),
-        ("novelty=known", lambda t: not t.novel),
-        ("species=sp-squirrel", lambda t: t.guess == "sp-squirrel"),
-        ("min_probability=0.7", lambda t: t.action != "reject"),
-        ("drone=drone-1", lambda t: True),
-        ("drone=drone-2", lambda t: False),  # drone 2's reports were merged into drone 1's
-        ("status=assigned", lambda t: False),
-        ("from=2026-09-21&to=2026-09-21", lambda t: True),
-        ("from=2026-09-22", lambda t: False),
-    ],
-)
-def test_grid_filters(queue_station, query, expected):
+# One queue per engine for every filter: the queue is read only, and building it is most of the time.
+GRID_FILTERS = [
+    ("novelty=new", lambda t: t.novel),
+    ("novelty=known", lambda t: not t.novel),
+    ("species=sp-squirrel", lambda t: t.guess == "sp-squirrel"),
+    ("min_probability=0.7", lambda t: t.action != "reject"),
+    ("drone=drone-1", lambda t: True),
+    ("drone=drone-2", lambda t: False),  # drone 2's reports were merged into drone 1's
+    ("status=assigned", lambda t: False),
+    ("from=2026-09-21&to=2026-09-21", lambda t: True),
+    ("from=2026-09-22", lambda t: False),
+]
+
+
+def test_grid_filters(queue_station):
     store, truth = queue_station
     client = create_app(store).test_client()
     login(client)
-    page = client.get(f"/?{query}").get_data(as_text=True)
-    assert sorted(card_ids(page)) == sorted(i for i, t in truth.items() if expected(t)), query
+    for query, expected in GRID_FILTERS:
+        page = client.get(f"/?{query}").get_data(as_text=True)
+        assert sorted(card_ids(page)) == sorted(i for i, t in truth.items() if expected(t)), query
 
 
 def test_grid_sorts_and_pages(queue_station):
