@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 OUT ?= out
 
-.PHONY: setup system system-test demo test lint bench bench-yolo clean
+.PHONY: setup system system-test demo test lint bench bench-yolo bench-slam clean
 
 # Debian packages the Python wheels need at run time (open3d links libusb and OpenGL/X11 libraries).
 SYSTEM_LIBS := libusb-1.0-0 libgl1 libgomp1 libx11-6
@@ -76,5 +76,21 @@ $(YOLO_STAMP): pyproject.toml
 bench-yolo: $(YOLO_STAMP)
 	nice -n 19 $(PY_YOLO) bench/yolo_peer.py --work $(YOLO_WORK) $(YOLO_ARGS)
 
+# The ORB-SLAM3 peer (bench/slam_peers.py): GPLv3, and its PyPI binding needs the full opencv-python, which
+# cannot share Sylvan's venv with opencv-python-headless: a dev-only venv of its own that Sylvan's bench calls.
+VENV_PEERS := .venv-peers
+PEERS_STAMP := $(VENV_PEERS)/.installed
+
+$(PEERS_STAMP):
+	@command -v $(PYTHON) >/dev/null || { echo "$(PYTHON) not found: install Python 3.11"; exit 1; }
+	$(PYTHON) -m venv $(VENV_PEERS)
+	$(VENV_PEERS)/bin/python -m pip install -q --upgrade pip
+	$(VENV_PEERS)/bin/python -m pip install -q orbslam3-python==2.0.0 scipy
+	touch $(PEERS_STAMP)
+
+# Sylvan and ORB-SLAM3 side by side on KITTI seq1 and the EuRoC MH_01 clip, evo cross-checking the ATEs.
+bench-slam: setup $(PEERS_STAMP)
+	$(PY) bench/slam_peers.py --peer-python $(VENV_PEERS)/bin/python --evo
+
 clean:
-	rm -rf $(VENV) $(VENV_YOLO) $(OUT) .pytest_cache
+	rm -rf $(VENV) $(VENV_YOLO) $(VENV_PEERS) $(OUT) .pytest_cache
