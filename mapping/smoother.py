@@ -13,7 +13,9 @@ Nodes are made at every VO keyframe (the front end's later results are relative 
 Initialisation from a static start: the mean specific force of the last ``static_window_s`` of IMU gives
 roll and pitch (gravity along world -z) and the gravity-aligned part of the accelerometer bias; the mean rate
 gives the gyro bias; yaw is ``initial_yaw_rad`` (the odometry world's heading is otherwise unobservable). A
-non-static start is accepted with looser velocity and bias priors and counted (``moving_starts``).
+non-static start is accepted with looser velocity and bias priors and counted (``moving_starts``); its VO
+factors are plain Gaussian for ``moving_start_plain_vo_s`` (the Huber kernel needs a trustworthy IMU
+prediction to tell VO outliers by).
 
 Between nodes the output is the IMU prediction from the latest node (pose replaced by the node's pose times
 the VO motion when VO is good). Status: ``ok`` with good VO; ``degraded`` while VO is missing or poor (IMU
@@ -61,6 +63,10 @@ class SmootherConfig(BaseModel):
         prior_gyro_bias_sigma_radps, prior_accel_bias_sigma_mps2: first-bias prior.
         vo_min_rotation_sigma_rad, vo_min_translation_sigma_m: floors on the VO covariance.
         vo_huber_k: Huber threshold on the VO factor's whitened error.
+        moving_start_plain_vo_s: after a moving start, VO factors are plain Gaussian (no Huber) for this
+            long: the kernel judges VO by the IMU's prediction, and the velocity, tilt and biases that
+            prediction rests on are still guesses (on EuRoC MH_01, swung by hand at the start, the kernel
+            discarded good VO there and the ATE was 24 mm instead of 6.6 mm).
         max_imu_only_s: without usable VO for longer, the status is lost.
         compute_covariance: query marginal covariances after each node (costs about a millisecond).
         qr_factorization: iSAM2 with QR instead of Cholesky (slower, robust to poor conditioning).
@@ -83,6 +89,7 @@ class SmootherConfig(BaseModel):
     vo_min_rotation_sigma_rad: float = Field(5e-4, gt=0.0)
     vo_min_translation_sigma_m: float = Field(2e-3, gt=0.0)
     vo_huber_k: float = Field(2.0, gt=0.0)
+    moving_start_plain_vo_s: float = Field(2.0, ge=0.0)
     max_imu_only_s: float = Field(3.0, gt=0.0)
     compute_covariance: bool = True
     qr_factorization: bool = True
@@ -149,6 +156,7 @@ class VisualInertialSmoother:
         self._last_good_vo_ns: int | None = None
         self._rejected_at_node = 0
         self._last_vo_ok = False
+        self._plain_vo_until_ns = 0
         self.last_update_s = 0.0
 
     def _make_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
@@ -202,6 +210,7 @@ class VisualInertialSmoother:
             bias = make_bias(gyro.mean(axis=0), up * (np.linalg.norm(f) - GRAVITY_MPS2))
             if moving:
                 self.counters.moving_starts += 1
+                self._plain_vo_until_ns = t_ns + int(cfg.moving_start_plain_vo_s * 1e9)
                 logger.warning("start is not static: initialising with loose velocity and bias priors")
         velocity_sigma = cfg.prior_velocity_sigma_mps * (10.0 if moving else 1.0)
         pose_sigmas = np.array([cfg.prior_tilt_sigma_rad] * 2 + [cfg.prior_yaw_sigma_rad])
@@ -263,10 +272,10 @@ class VisualInertialSmoother:
             np.linalg.cholesky(cov_body)
         except np.linalg.LinAlgError:
             cov_body = np.diag(np.maximum(np.diag(cov_body), floors))
-        noise = gtsam.noiseModel.Robust.Create(
-            gtsam.noiseModel.mEstimator.Huber.Create(cfg.vo_huber_k),
-            gtsam.noiseModel.Gaussian.Covariance(cov_body),
-        )
+        noise = gtsam.noiseModel.Gaussian.Covariance(cov_body)
+        if result.t_ns >= self._plain_vo_until_ns:
+            huber = gtsam.noiseModel.mEstimator.Huber.Create(cfg.vo_huber_k)
+            noise = gtsam.noiseModel.Robust.Create(huber, noise)
         return gtsam.BetweenFactorPose3(X(source), X(node_index), motion, noise)
 
     # --------------------------------------------------------------------------------------------- VO
