@@ -60,6 +60,11 @@ def canonical_uuid(value: str, name: str) -> str:
     return value
 
 
+def compact_json(record: BaseModel) -> bytes:
+    """A record's fields as compact UTF-8 JSON with sorted keys (what travels as part 0)."""
+    return json.dumps(record.model_dump(), separators=(",", ":"), sort_keys=True).encode()
+
+
 def iso_utc(value: str, name: str) -> str:
     """``value`` if it is an ISO 8601 time with a time zone; else ValueError naming ``name``."""
     try:
@@ -233,7 +238,7 @@ class SightingMetadata(BaseModel):
 
     def to_json_bytes(self) -> bytes:
         """Compact UTF-8 JSON, the payload of part 0."""
-        return json.dumps(self.model_dump(), separators=(",", ":"), sort_keys=True).encode()
+        return compact_json(self)
 
     @classmethod
     def from_json_bytes(cls, data: bytes) -> SightingMetadata:
@@ -423,7 +428,7 @@ class SightingUpdate(BaseModel):
 
     def to_json_bytes(self) -> bytes:
         """Compact UTF-8 JSON, the payload of part 0 (without the photo's bytes)."""
-        return json.dumps(self.model_dump(), separators=(",", ":"), sort_keys=True).encode()
+        return compact_json(self)
 
     def parts(self) -> list[bytes]:
         """The link parts: [update JSON, photo?]."""
@@ -488,7 +493,8 @@ class FlightRecord(BaseModel):
     images: ClassVar[tuple[bytes, ...]] = ()
 
     def to_json_bytes(self) -> bytes:
-        return json.dumps(self.model_dump(), separators=(",", ":"), sort_keys=True).encode()
+        """Compact UTF-8 JSON, the payload of part 0."""
+        return compact_json(self)
 
     def parts(self) -> list[bytes]:
         """The link parts: [the record's JSON]."""

@@ -28,7 +28,6 @@ log = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
 DEFAULT_MAX_IMAGE_BYTES = 4 * 1024 * 1024
-# Part tiers: metadata before the thumbnail before the burst.
 # Tiers: a sighting's metadata (0), its thumbnail (1), an update (2), images of bursts and updates (3).
 _TIER = {0: 0, 1: 1}
 _UPDATE_TIERS = {0: 2, 1: 3}

@@ -9,18 +9,14 @@ long flight keeps its whole shape at a coarser spacing).
 
 from __future__ import annotations
 
+import time
 import uuid
-from datetime import UTC, datetime
 
 import numpy as np
 
-from detection.runtime.sighting import MAX_TRACK_POINTS, FlightRecord
+from detection.runtime.sighting import MAX_TRACK_POINTS, FlightRecord, utc_iso_from_ns
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState
-
-
-def _utc_now_iso() -> str:
-    return datetime.now(tz=UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
 
 
 class FlightTrack:
@@ -44,7 +40,7 @@ class FlightTrack:
         self.drone_id = drone_id
         self.spacing_m = spacing_m
         self.max_points = max_points
-        self.started_utc = _utc_now_iso()
+        self.started_utc = utc_iso_from_ns(time.time_ns())
         self.area_latlon_deg = [self._latlon(east, north) for east, north in np.asarray(area_enu_m)[:, :2]]
         self._track_enu_m: list[np.ndarray] = []
         self._revision = -1
@@ -74,7 +70,7 @@ class FlightTrack:
             drone_id=self.drone_id,
             revision=self._revision,
             started_utc=self.started_utc,
-            ended_utc=_utc_now_iso() if ended else None,
+            ended_utc=utc_iso_from_ns(time.time_ns()) if ended else None,
             area_latlon_deg=self.area_latlon_deg,
             track_latlon_deg=[self._latlon(east, north) for east, north in self._track_enu_m],
         )

@@ -30,6 +30,7 @@ The command's arguments are parsed in :mod:`mission.simulated.fly_cli`.
 from __future__ import annotations
 
 import logging
+import uuid
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -345,8 +346,9 @@ class _Onboard:
 
     def __init__(self, report_dir, rig, home, area_enu_m, station_http: str, every_n: int) -> None:
         self.home, self.rig = home, rig
-        flight = FlightTrack(home, area_enu_m, SpotterConfig().drone_id)
-        spotter, self.catalogue = load_spotter(rig, home, SpotterConfig(flight_id=flight.flight_id))
+        config = SpotterConfig(flight_id=str(uuid.uuid4()))  # its individuals name the flight that saw them
+        flight = FlightTrack(home, area_enu_m, config.drone_id, config.flight_id)
+        spotter, self.catalogue = load_spotter(rig, home, config)
         self.station = EmbeddedStation(report_dir, station_http, self.catalogue, spotter.catalogue)
         try:
             self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n, flight)
