@@ -252,11 +252,6 @@ class StationStore(CatalogueAndReview):
         with self.lock:
             return review_queries.facets(self.db)
 
-    def species_guesses(self, sighting_ids: list[str]) -> dict[str, str | None]:
-        """The detector's species guess (``species_id``) of each of the individuals stored."""
-        with self.lock:
-            return review_queries.species_guesses(self.db, sighting_ids)
-
     def _row_dict(self, row: dict) -> dict:
         """One ``sightings`` row as :meth:`list_sightings` gives it."""
         return self._row_dicts([row])[0]

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from mission.link.catalogue_sync import CatalogueChange
-from mission.station import catalogue_store, review
+from mission.station import catalogue_store, review, review_queries
 from mission.station.catalogue_store import CatalogueInputError
 from mission.station.ingest import utc_now_iso
 from mission.station.review import ReviewError
@@ -205,16 +205,16 @@ class CatalogueAndReview:
                 ``current`` is the decision now); nothing was written.
             ReviewError: invalid input (or a merged individual).
         """
-        self.decide_many(
+        (decided,) = self.decide_many(
             [sighting_id], action, username, note, species_id, scientific_name,
             {sighting_id: expected_decision_id}, reason,
         )  # fmt: skip
-        return self.get_sighting(sighting_id) or {}
+        return decided
 
     def decide_many(
         self, sighting_ids: Sequence[str], action: str, username: str, note: str = "",
         species_id: str | None = None, scientific_name: str | None = None,
-        expected: Mapping[str, int | None] | None = None, reason: str | None = None,
+        expected: Mapping[str, int | None] | None = None, reason: str | None = None, fetch: bool = True,
     ) -> list[dict]:  # fmt: skip
         """One decision on several individuals in one transaction: all are decided, or none.
 
@@ -222,7 +222,8 @@ class CatalogueAndReview:
         the reviewer saw (missing: undecided); ``reason`` is needed when any of them has a decision.
 
         Returns:
-            The updated sightings, in the order given.
+            The updated sightings, in the order given (none with ``fetch=False``: a page that redirects
+            after a bulk decision reads them again anyway).
 
         Raises:
             DecisionConflictError: its ``conflicts`` list every individual whose decision is not the one
@@ -237,4 +238,28 @@ class CatalogueAndReview:
                 db, sighting_ids, action, username, note, species_id, scientific_name, expected or {}, reason,
                 utc_now_iso(),
             )  # fmt: skip
-        return [self.get_sighting(s) or {} for s in sighting_ids]
+        return [self.get_sighting(s) or {} for s in sighting_ids] if fetch else []
+
+    def assign_to_guesses(
+        self, sighting_ids: Sequence[str], username: str, note: str = "",
+        expected: Mapping[str, int | None] | None = None, reason: str | None = None,
+    ) -> None:  # fmt: skip
+        """Assigns each individual to its own detector guess, in one transaction: all are decided, or none.
+
+        Raises:
+            DecisionConflictError, ReviewError: as :meth:`decide_many` (an unknown individual, one without a
+                guess, a guess not in the catalogue); nothing was written.
+        """
+        sighting_ids = list(dict.fromkeys(sighting_ids))
+        with self.transaction(review.lock_keys(sighting_ids)) as db:
+            guesses = review_queries.species_guesses(db, sighting_ids)
+            by_guess: dict[str, list[str]] = {}
+            for sighting_id in sighting_ids:
+                if sighting_id not in guesses:
+                    raise ReviewError(f"no sighting {sighting_id!r}")
+                if not guesses[sighting_id]:
+                    raise ReviewError(f"individual {sighting_id} has no species guess to assign it to")
+                by_guess.setdefault(guesses[sighting_id], []).append(sighting_id)
+            now = utc_now_iso()
+            for guess, group in by_guess.items():
+                review.decide(db, group, "assign", username, note, guess, None, expected or {}, reason, now)

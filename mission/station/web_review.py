@@ -170,18 +170,12 @@ def review_blueprint(store: StationStore) -> Blueprint:
         fields = {"note": form.get("note", ""), "reason": form.get("reason") or None}
         try:
             if action == "assign_guess":
-                # Each to its own guess: one bulk decision per guessed species, all in one transaction each.
-                by_guess: dict[str, list[str]] = {}
-                for sighting_id, guess in store.species_guesses(ids).items():
-                    if not guess:
-                        raise ReviewError(f"individual {sighting_id} has no species guess to assign it to")
-                    by_guess.setdefault(guess, []).append(sighting_id)
-                for guess, group in by_guess.items():
-                    store.decide_many(group, "assign", g.user, species_id=guess, expected=expected, **fields)
+                store.assign_to_guesses(ids, g.user, expected=expected, **fields)
             else:
                 store.decide_many(
                     ids, action, g.user, species_id=form.get("species_id") if action == "assign" else None,
-                    scientific_name=form.get("scientific_name") or None, expected=expected, **fields,
+                    scientific_name=form.get("scientific_name") or None, expected=expected, fetch=False,
+                    **fields,
                 )  # fmt: skip
         except DecisionConflictError as error:
             return page("error.html", e=error, back=back), 409

@@ -330,6 +330,20 @@ def test_grid_sorts_and_pages(queue_station):
         assert client.get(f"/?{bad}").status_code == 400, bad
 
 
+def test_assigning_each_to_its_guess_is_all_or_nothing(queue_station):
+    store, truth = queue_station
+    client = create_app(store).test_client()
+    csrf = login(client)
+    known = [i for i, t in truth.items() if t.action == "assign" and t.species_id == t.guess]
+    assert len({truth[i].guess for i in known}) >= 2, "the queue has two guessed species"
+    # Another reviewer decides the last one first: the page that showed it undecided is stale.
+    last = max(known, key=lambda i: truth[i].guess)
+    store.decide(last, "reject", "bo")
+    form = {"id": known, "action": "assign_guess", "csrf_token": csrf}
+    assert client.post("/decisions", data=form).status_code == 409
+    assert {store.get_sighting(i)["status"] for i in known if i != last} == {"pending"}, "nothing saved"
+
+
 def test_bulk_decisions(queue_station):
     store, truth = queue_station
     client = create_app(store).test_client()
