@@ -301,4 +301,3 @@ def photos_of(db: Database, sighting_ids: list[str]) -> dict[str, list[dict]]:
                 "box": json.loads(metadata).get("photo_box"),
             })  # fmt: skip
     return out
-    return out

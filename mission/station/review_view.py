@@ -25,12 +25,6 @@ def probability_words(probability: float | None) -> str:
     return "unsure"
 
 
-def probability_of(scores: dict[str, float]) -> float | None:
-    """The species probability a sighting's scores carry (the catalogue check's, else the detector's)."""
-    value = scores.get("species_probability", scores.get("detector"))
-    return None if value is None else float(value)
-
-
 def shown_time(time_utc: str | None) -> str:
     """An ISO 8601 UTC time as ``YYYY-MM-DD HH:MM:SS UTC`` (no fraction of a second)."""
     if not time_utc:

@@ -99,7 +99,6 @@ CREATE TABLE IF NOT EXISTS flights (
     flight_id TEXT PRIMARY KEY, record_id TEXT NOT NULL, drone_id TEXT NOT NULL, revision INTEGER NOT NULL,
     metadata TEXT NOT NULL, started_utc TEXT NOT NULL, ended_utc TEXT, received_utc TEXT NOT NULL);
 CREATE INDEX IF NOT EXISTS flights_record ON flights (record_id);
-CREATE INDEX IF NOT EXISTS sightings_flight ON sightings (flight_id);
 CREATE TABLE IF NOT EXISTS catalogue_photos (
     id {serial_pk}, species_id TEXT NOT NULL, data {blob} NOT NULL, licence TEXT, added_by TEXT,
     added_utc TEXT NOT NULL);

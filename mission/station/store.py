@@ -252,10 +252,6 @@ class StationStore(CatalogueAndReview):
         with self.lock:
             return review_queries.facets(self.db)
 
-    def _row_dict(self, row: dict) -> dict:
-        """One ``sightings`` row as :meth:`list_sightings` gives it."""
-        return self._row_dicts([row])[0]
-
     def _row_dicts(self, rows: list[dict]) -> list[dict]:
         """``sightings`` rows as :meth:`list_sightings` gives them, their photos fetched in one batch."""
         photos = individuals.photos_of(self.db, [row["sighting_id"] for row in rows])

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 from flask import Blueprint, Response, abort, g, jsonify, redirect, request, url_for
 
+from mission.station import auth
 from mission.station.catalogue_store import MAX_PHOTO_BYTES
 from mission.station.review import ReviewError
 from mission.station.store import StationStore
 from mission.station.web_pages import page
 
-ADMIN = "admin"
 SEARCH_LIMIT = 20
 # The multipart form around the photo: its other fields and boundaries.
 PHOTO_FORM_BYTES = MAX_PHOTO_BYTES + 64 * 1024
@@ -35,18 +35,6 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
         # The app caps bodies at 64 KiB and its login wall reads the form (for the CSRF token) before any
         # blueprint hook runs: the photo route's own cap must be set before that, so its hook goes first.
         state.app.before_request_funcs.setdefault(None, []).insert(0, upload_limit)
-
-    def role() -> str:
-        found = g.get("role")
-        if found is None:
-            with store.lock:
-                row = store.db.one("SELECT role FROM users WHERE username=?", (g.user,))
-            found = row[0] if row else ""
-        return found
-
-    def admin_only() -> None:
-        if role() != ADMIN:
-            abort(403, "only an admin edits the catalogue")
 
     def species_or_404(species_id: str) -> dict:
         found = store.species(species_id) if len(species_id) <= 128 else None
@@ -70,11 +58,11 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
     def listing():
         query = request.args.get("q", "")[:200]
         found = store.search_species(query, limit_arg() if "limit" in request.args else 1000)
-        return page("catalogue.html", species=found, q=query, is_admin=role() == ADMIN)
+        return page("catalogue.html", species=found, q=query, is_admin=g.role == auth.ADMIN)
 
     @bp.post("/catalogue")
+    @auth.require_admin
     def add():
-        admin_only()
         try:
             added = store.create_species(
                 text(request.form, "scientific_name") or "", text(request.form, "vernacular_name"), g.user,
@@ -86,11 +74,11 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
 
     @bp.get("/catalogue/<species_id>")
     def species(species_id: str):
-        return page("catalogue_species.html", c=species_or_404(species_id), is_admin=role() == ADMIN)
+        return page("catalogue_species.html", c=species_or_404(species_id), is_admin=g.role == auth.ADMIN)
 
     @bp.post("/catalogue/<species_id>")
+    @auth.require_admin
     def edit(species_id: str):
-        admin_only()
         species_or_404(species_id)
         try:
             form = request.form
@@ -102,8 +90,8 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
         return redirect(url_for("catalogue.species", species_id=species_id), code=303)
 
     @bp.post("/catalogue/<species_id>/photos")
+    @auth.require_admin
     def add_photo(species_id: str):
-        admin_only()
         species_or_404(species_id)
         upload = request.files.get("photo")
         try:
@@ -137,9 +125,8 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
         return body
 
     @bp.post("/api/species")
+    @auth.require_admin
     def api_add():
-        if role() != ADMIN:
-            return jsonify(error="only an admin edits the catalogue"), 403
         try:
             body = json_body()
             added = store.create_species(
@@ -151,9 +138,8 @@ def catalogue_blueprint(store: StationStore) -> Blueprint:
         return jsonify(added), 201
 
     @bp.post("/api/species/<species_id>")
+    @auth.require_admin
     def api_edit(species_id: str):
-        if role() != ADMIN:
-            return jsonify(error="only an admin edits the catalogue"), 403
         species_or_404(species_id)
         try:
             body = json_body()
