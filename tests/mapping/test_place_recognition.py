@@ -58,6 +58,7 @@ def test_trained_vocabulary_groups_noisy_copies_and_round_trips(tmp_path):
     # Copies of one prototype (a few flipped bits) fall in one word, different prototypes mostly do not.
     majority = [np.bincount(words[:, p].ravel()).max() / 80 for p in range(30)]
     assert np.median(majority) >= 0.9
+    assert len({np.bincount(words[:, p].ravel()).argmax() for p in range(30)}) >= 20
     trained.save(tmp_path / "v.npz")
     loaded = Vocabulary.load(tmp_path / "v.npz")
     np.testing.assert_array_equal(loaded.words(images[0]), trained.words(images[0]))

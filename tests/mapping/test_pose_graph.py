@@ -148,11 +148,15 @@ def test_non_finite_or_invalid_measurements_are_refused(transform, covariance):
         graph.add_odometry(0, 1, transform, covariance)
     with pytest.raises(ValueError):  # also the builtin a caller expects
         graph.add_loop(0, 0, transform, covariance)
+    # A loop between two keyframes the graph holds is refused for its measurement too.
+    graph.add_odometry(0, 1, _step(), ODOMETRY_COV)
+    with pytest.raises(PoseGraphInputError):
+        graph.add_loop(0, 1, transform, covariance)
     with pytest.raises(PoseGraphInputError):
         graph.add_gps(0, np.array([0.0, np.nan, 0.0]), 1.0)
     with pytest.raises(PoseGraphInputError):
         graph.add_gps(0, np.zeros(3), [1.0, 0.0])
-    assert graph.keys == {0}
+    assert graph.keys == {0, 1}
 
 
 def test_loop_to_an_unknown_keyframe_is_refused():

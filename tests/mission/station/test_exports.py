@@ -364,6 +364,10 @@ def test_export_cli_stores_settings_and_the_web_download_uses_them(tmp_path):
     assert station_main(argv) == 0
     assert validate_package(out.read_bytes(), tmp_path / "package").valid
     run_export(db, "csv", tmp_path / "o.csv")
+    with open(tmp_path / "o.csv", newline="") as f:  # the stored licence, though this export named none
+        assert {r["license"] for r in csv.DictReader(f)} == {
+            "http://creativecommons.org/publicdomain/zero/1.0/legalcode"
+        }
     assert "CC0" in json.loads((tmp_path / "package" / "datapackage.json").read_text())["licenses"][0]["name"]
     with StationStore(db) as store:
         assert store.setting("export.public_url") == "https://station.example.org/"
@@ -381,7 +385,11 @@ def test_export_cli_stores_settings_and_the_web_download_uses_them(tmp_path):
         assert photo.status_code == 200 and photo.data == store.get_image(
             link_id, int(name.removesuffix(".jpg"))
         )
-        assert client.get("/export/camtrap-dp.zip").status_code == 200
+        camtrap = client.get("/export/camtrap-dp.zip")
+        assert camtrap.status_code == 200
+        assert validate_package(camtrap.data, tmp_path / "web-package").valid
+        package = json.loads((tmp_path / "web-package" / "datapackage.json").read_text())
+        assert "CC0" in package["licenses"][0]["name"]
         assert client.get("/media/no-such-id/1.jpg").status_code == 404
         client.delete_cookie("sylvan_session")
         assert client.get(url.removeprefix("https://station.example.org")).status_code in (302, 303, 401)

@@ -455,4 +455,6 @@ def test_the_login_page_is_styled_without_a_session(station):
     sheet = re.search(r'<link rel="stylesheet" href="([^"]+)"', page).group(1)
     response = client.get(sheet)
     assert response.status_code == 200 and b"{" in response.data  # the station's CSS, no session needed
+    css = Path(__file__).parents[3] / "mission" / "station" / "static" / "station.css"
+    assert response.mimetype == "text/css" and response.data == css.read_bytes()
     assert client.get("/api/sightings").status_code == 401  # the data still is not
