@@ -73,6 +73,7 @@ class PoseGraphWorker:
         self._on_update = on_update
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._known_keys: set[int] = set(self._graph.keys)  # keys submitted so far, for refusing loops early
+        self._batch_keys: set[int] = set()  # new keyframes of the update being made (worker thread)
         self._lock = threading.Lock()
         self._published = threading.Condition(self._lock)
         self._snapshot = PoseGraphSnapshot(revision=0)
@@ -86,15 +87,8 @@ class PoseGraphWorker:
         self, key: int, T_world_body: np.ndarray, covariance: np.ndarray, timeout_s: float = 1.0
     ):
         """Queue the first keyframe with its prior (see :meth:`PoseGraph.add_first`)."""
-        if self._known_keys:
-            raise PoseGraphInputError("the graph has a first keyframe already", origin="submit_first()")
-        args = (
-            key,
-            check_transform(T_world_body, "T_world_body").matrix(),
-            check_covariance(covariance, 6, "covariance"),
-        )
-        self._put(("first", args), timeout_s)
-        self._known_keys.add(key)
+        args = (key, *_measurement(T_world_body, covariance, "T_world_body"))
+        self._submit("first", args, timeout_s, "submit_first()", new_key=key)
 
     def submit_odometry(
         self,
@@ -105,17 +99,8 @@ class PoseGraphWorker:
         timeout_s: float = 1.0,
     ) -> None:
         """Queue a new keyframe with its odometry (see :meth:`PoseGraph.add_odometry`)."""
-        self._require(key_from, "submit_odometry()")
-        if key_to in self._known_keys:
-            raise PoseGraphInputError(f"keyframe {key_to} was submitted already", origin="submit_odometry()")
-        args = (
-            key_from,
-            key_to,
-            check_transform(T_from_to, "T_from_to").matrix(),
-            check_covariance(covariance, 6, "covariance"),
-        )
-        self._put(("odometry", args), timeout_s)
-        self._known_keys.add(key_to)
+        args = (key_from, key_to, *_measurement(T_from_to, covariance, "T_from_to"))
+        self._submit("odometry", args, timeout_s, "submit_odometry()", needs=(key_from,), new_key=key_to)
 
     def submit_loop(
         self,
@@ -126,22 +111,38 @@ class PoseGraphWorker:
         timeout_s: float = 1.0,
     ) -> None:
         """Queue a verified loop between submitted keyframes (see :meth:`PoseGraph.add_loop`)."""
-        self._require(key_from, "submit_loop()")
-        self._require(key_to, "submit_loop()")
-        args = (
-            key_from,
-            key_to,
-            check_transform(T_from_to, "T_from_to").matrix(),
-            check_covariance(covariance, 6, "covariance"),
-        )
-        self._put(("loop", args), timeout_s)
+        args = (key_from, key_to, *_measurement(T_from_to, covariance, "T_from_to"))
+        self._submit("loop", args, timeout_s, "submit_loop()", needs=(key_from, key_to))
 
     def submit_gps(
         self, key: int, position_world_m: np.ndarray, sigma_m: float | np.ndarray, timeout_s: float = 1.0
     ) -> None:
         """Queue a GPS position prior on a submitted keyframe (see :meth:`PoseGraph.add_gps`)."""
-        self._require(key, "submit_gps()")
-        self._put(("gps", (key, *check_gps(position_world_m, sigma_m))), timeout_s)
+        args = (key, *check_gps(position_world_m, sigma_m))
+        self._submit("gps", args, timeout_s, "submit_gps()", needs=(key,))
+
+    def _submit(
+        self, kind: str, args: tuple, timeout_s: float, origin: str, needs: tuple[int, ...] = (),
+        new_key: int | None = None,
+    ) -> None:  # fmt: skip
+        """Refuse an item naming a keyframe not submitted (or a keyframe again), then queue it. A new key is
+        known from before it is queued, so a failed update that drops it can forget it again."""
+        with self._lock:
+            for key in needs:
+                if key not in self._known_keys:
+                    raise PoseGraphInputError(f"unknown keyframe {key}", origin=origin)
+            if new_key is not None:
+                if kind == "first" and self._known_keys:
+                    raise PoseGraphInputError("the graph has a first keyframe already", origin=origin)
+                if new_key in self._known_keys:
+                    raise PoseGraphInputError(f"keyframe {new_key} was submitted already", origin=origin)
+                self._known_keys.add(new_key)
+        try:
+            self._put((kind, args), timeout_s)
+        except BaseException:
+            with self._lock:
+                self._known_keys.discard(new_key)
+            raise
 
     # ---- reading (any thread) -----------------------------------------------------------------------
 
@@ -178,10 +179,6 @@ class PoseGraphWorker:
                 )
 
     # ---- worker thread ------------------------------------------------------------------------------
-
-    def _require(self, key: int, origin: str) -> None:
-        if key not in self._known_keys:
-            raise PoseGraphInputError(f"unknown keyframe {key}", origin=origin)
 
     def _put(self, item, timeout_s: float) -> None:
         if not self._thread.is_alive():
@@ -221,6 +218,8 @@ class PoseGraphWorker:
             adders[kind](*args)
         except (PoseGraphInputError, RuntimeError) as error:  # e.g. a keyframe dropped with a failed batch
             log.warning("pose-graph %s refused: %s", kind, error)
+        if kind in ("first", "odometry"):
+            self._batch_keys.add(args[0] if kind == "first" else args[1])
 
     def _optimise(self) -> None:
         try:
@@ -229,6 +228,9 @@ class PoseGraphWorker:
             log.exception("pose-graph update crashed; previous estimate kept")
             ok = False
         self._failed += 0 if ok else 1
+        # A failed update drops its batch's keyframes: forget them, so they can be submitted again (and
+        # what names them is refused on the caller's thread, not lost on this one).
+        dropped, self._batch_keys = self._batch_keys - self._graph.keys, set()
         snapshot = PoseGraphSnapshot(
             revision=self._snapshot.revision + 1,
             poses_world_body=self._graph.poses_world_body(),
@@ -236,6 +238,7 @@ class PoseGraphWorker:
             failed_updates=self._failed,
         )
         with self._published:
+            self._known_keys -= dropped
             self._snapshot = snapshot
             self._published.notify_all()
         if self._on_update is not None:
@@ -243,3 +246,8 @@ class PoseGraphWorker:
                 self._on_update(snapshot)
             except Exception:  # a subscriber's bug must not stop loop closure
                 log.exception("pose-graph on_update callback failed")
+
+
+def _measurement(T: np.ndarray, covariance: np.ndarray, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A transform and its 6x6 covariance, checked on the caller's thread (a bad one raises there)."""
+    return check_transform(T, name).matrix(), check_covariance(covariance, 6, "covariance")

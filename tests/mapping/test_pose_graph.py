@@ -233,6 +233,36 @@ def test_worker_publishes_corrected_poses_off_the_callers_thread():
         worker.submit_gps(0, np.zeros(3), 1.0)
 
 
+def test_worker_forgets_the_keyframes_a_failed_update_dropped(monkeypatch):
+    graph = PoseGraph(kernel="none")
+    real_update = graph.update
+    failing = iter([True])  # the first update fails, the rest are real
+
+    def update_once_failing() -> bool:
+        if next(failing, False):
+            graph._drop_pending()  # what a failed update does: its batch's keyframes are dropped
+            graph._rebuild()
+            return False
+        return real_update()
+
+    monkeypatch.setattr(graph, "update", update_once_failing)
+    worker = PoseGraphWorker(graph)
+    try:
+        worker.submit_first(0, np.eye(4), ODOMETRY_COV)
+        assert worker.wait_for_revision(1, timeout_s=5.0).failed_updates == 1
+        # Keyframe 0 went with the failed batch: naming it is refused here, and the graph starts again.
+        with pytest.raises(PoseGraphInputError):
+            worker.submit_odometry(0, 1, _step(), ODOMETRY_COV)
+        worker.submit_first(0, np.eye(4), ODOMETRY_COV)
+        worker.submit_odometry(0, 1, _step(), ODOMETRY_COV)
+        snapshot = worker.wait_for_revision(2, timeout_s=5.0)
+        while len(snapshot.poses_world_body) < 2:
+            snapshot = worker.wait_for_revision(snapshot.revision + 1, timeout_s=5.0)
+        assert snapshot.poses_world_body[1][0, 3] == pytest.approx(1.0)
+    finally:
+        worker.stop(timeout_s=5.0)
+
+
 def test_worker_waits_have_deadlines():
     worker = PoseGraphWorker()
     try:
