@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from flask import Blueprint, Response, jsonify
 
+from mission.link.packet import MAX_PART_INDEX
 from mission.station.exports import (
     ExportError,
     ExportSettings,
@@ -20,8 +21,6 @@ from mission.station.exports import (
     build_dwca,
 )
 from mission.station.store import StationStore
-
-MAX_PART_INDEX = 64
 
 
 def exports_blueprint(store: StationStore) -> Blueprint:
@@ -53,7 +52,7 @@ def exports_blueprint(store: StationStore) -> Blueprint:
 
     @bp.get("/media/<link_id>/<int:part_index>.jpg")
     def media(link_id: str, part_index: int):
-        data = store.get_image(link_id, part_index) if part_index < MAX_PART_INDEX else None
+        data = store.get_image(link_id, part_index) if part_index <= MAX_PART_INDEX else None
         if data is None:
             return jsonify(error="no such photo"), 404
         return Response(data, mimetype="image/jpeg")

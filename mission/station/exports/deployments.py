@@ -11,7 +11,6 @@ placed and timed from those individuals alone.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from datetime import datetime
@@ -75,16 +74,10 @@ def build_deployments(store, inds: list[Individual]) -> tuple[list[Deployment], 
     """The deployments and each individual's deployment id (by sighting id).
 
     Args:
-        store: the station's store (its ``flights`` table is read once).
+        store: the station's store (its flights are read once).
         inds: the published individuals (:func:`~mission.station.exports.records.collect`).
     """
-    with store.lock:
-        flights = {
-            r["flight_id"]: r
-            for r in store.conn.dicts(
-                "SELECT flight_id, drone_id, metadata, started_utc, ended_utc FROM flights"
-            )
-        }
+    flights = {f["flight_id"]: f for f in store.flights()}
     of: dict[str, str] = {}
     groups: dict[str, list[Individual]] = {}
     for ind in inds:
@@ -94,9 +87,8 @@ def build_deployments(store, inds: list[Individual]) -> tuple[list[Deployment], 
     out = []
     for flight_id, row in flights.items():
         seen = groups.pop(flight_id, [])
-        metadata = json.loads(row["metadata"] or "{}")
-        area = [tuple(map(float, p[:2])) for p in metadata.get("area_latlon_deg") or []]
-        track = [tuple(map(float, p[:2])) for p in metadata.get("track_latlon_deg") or []]
+        area = [tuple(map(float, p[:2])) for p in row["area_latlon_deg"]]
+        track = [tuple(map(float, p[:2])) for p in row["track_latlon_deg"]]
         points = area or track or [(i.lat_deg, i.lon_deg) for i in seen]
         if not points:
             continue  # a flight record with neither area, track nor individuals has no place

@@ -135,19 +135,10 @@ def _catalogue(db) -> dict[str, dict]:
 
 
 def _notes(db) -> dict[str, str]:
-    """The note of the decision each individual stands on (its ``decision_id``, else its latest)."""
-    current = {
-        r[0]: r[1]
-        for r in db.all("SELECT sighting_id, decision_id FROM sightings WHERE decision_id IS NOT NULL")
-    }
-    notes: dict[str, str] = {}
-    for decision_id, sighting_id, note, kind in db.all(
-        "SELECT id, sighting_id, note, kind FROM decisions ORDER BY id"
-    ):
-        wanted = current.get(sighting_id)
-        if (wanted is None and kind == "decision") or wanted == decision_id:
-            notes[sighting_id] = note or ""
-    return notes
+    """The note of the decision each individual stands on (its ``decision_id``: every decision sets it, and
+    the migration to schema 3 set it for older ones)."""
+    rows = db.all("SELECT s.sighting_id, d.note FROM sightings s JOIN decisions d ON d.id = s.decision_id")
+    return {sighting_id: note or "" for sighting_id, note in rows}
 
 
 def _shift(moment: datetime, from_ns: int | None, to_ns: int | None) -> datetime:
