@@ -28,7 +28,7 @@ from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 
 from mapping.errors import StationError
-from mission.link.keys import read_key_file
+from mission.link.keys import read_key_file, write_key_file
 from mission.link.packet import load_key, new_key
 from mission.station.store import StationStore
 
@@ -71,9 +71,9 @@ def station_secret(secret_file: str | Path | None = None) -> bytes:
     if not path.exists():
         path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
         fd, aside = tempfile.mkstemp(dir=path.parent, prefix=".station-secret-")  # mode 0600
+        os.close(fd)
         try:
-            with os.fdopen(fd, "w") as handle:
-                handle.write(secrets.token_bytes(SECRET_BYTES).hex() + "\n")
+            write_key_file(secrets.token_bytes(SECRET_BYTES), aside)  # a key file, as the drones' is
             os.link(aside, path)
             log.info("station secret created in %s (the link key in the database is sealed with it)", path)
         except FileExistsError:
@@ -83,7 +83,7 @@ def station_secret(secret_file: str | Path | None = None) -> bytes:
     if path.stat().st_mode & 0o077:
         raise StationSecretError(f"station secret {path} can be read by others: chmod 600 {path}")
     try:
-        secret = bytes.fromhex(path.read_text().strip())
+        secret = read_key_file(path)
     except ValueError:
         secret = b""
     if len(secret) != SECRET_BYTES:
