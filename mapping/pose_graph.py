@@ -21,6 +21,7 @@ import gtsam
 import numpy as np
 
 from mapping.errors import EstimationError
+from mapping.frames import is_rigid_transform
 
 log = logging.getLogger(__name__)
 
@@ -61,8 +62,7 @@ def check_transform(T: np.ndarray, name: str) -> gtsam.Pose3:
     T = np.asarray(T, dtype=float)
     if T.shape != (4, 4) or not np.all(np.isfinite(T)):
         raise PoseGraphInputError(f"{name} must be a finite 4x4 transform", origin=name)
-    R = T[:3, :3]
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0 or np.any(T[3] != [0, 0, 0, 1]):
+    if not is_rigid_transform(T):
         raise PoseGraphInputError(f"{name} is not a rigid transform (rotation not orthonormal)", origin=name)
     return gtsam.Pose3(T)
 

@@ -206,10 +206,10 @@ def add_wrong_loops(
 
 def positions(values: gtsam.Values) -> np.ndarray:
     """Positions (N x 2 or N x 3, metres) of the poses in ``values``, in key order."""
-    keys = sorted(int(k) for k in values.keys())
+    # One C++ call each, in ascending key order: per pose R (9) then t (3), or x, y, theta.
     if _has_pose3(values):
-        return np.array([values.atPose3(k).translation() for k in keys])
-    return np.array([values.atPose2(k).translation() for k in keys])
+        return gtsam.utilities.extractPose3(values)[:, 9:]
+    return gtsam.utilities.extractPose2(values)[:, :2]
 
 
 def position_rmse(values: gtsam.Values, reference: gtsam.Values) -> float:
