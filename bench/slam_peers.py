@@ -96,21 +96,18 @@ def frame_list(path: Path, dataset) -> list[dict]:
                 return [r for r in csv.reader(f) if r and not r[0].startswith("#")]
 
         right = {int(r[0]): r[1] for r in rows("cam1")}
-        imu = (
-            [[int(r[0]) * 1e-9, *map(float, r[1:7])] for r in rows("imu0")]
-            if (mav0 / "imu0").is_dir()
-            else []
-        )
-        frames, previous = [], -np.inf
+        imu_t_ns, gyro, accel = dataset.imu_arrays()  # the samples after the previous frame up to this one
+        rows_imu = np.column_stack([imu_t_ns * 1e-9, gyro, accel]).tolist()
+        frames, start = [], 0
         for t_ns, name in ((int(r[0]), r[1]) for r in rows("cam0")):
             if t_ns in right:
-                t_s = t_ns * 1e-9
-                frames.append({"t_s": t_s, "left": str(mav0 / "cam0" / "data" / name),
+                end = int(np.searchsorted(imu_t_ns, t_ns, side="right"))
+                frames.append({"t_s": t_ns * 1e-9, "left": str(mav0 / "cam0" / "data" / name),
                                "right": str(mav0 / "cam1" / "data" / right[t_ns]),
-                               "imu": [s for s in imu if previous < s[0] <= t_s]})  # fmt: skip
-                previous = t_s
+                               "imu": rows_imu[start:end]})  # fmt: skip
+                start = end
         return frames
-    times = [s.t_ns for s in dataset.ground_truth()]  # KITTI: one pose per frame, the replay's times
+    times = dataset.frame_times_ns  # KITTI: the replay's times
     return [
         {"t_s": t * 1e-9, "left": str(path / "image_l" / f"{i:06d}.png"),
          "right": str(path / "image_r" / f"{i:06d}.png"), "imu": []}
