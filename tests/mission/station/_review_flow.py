@@ -60,11 +60,20 @@ class CountingBrowser:
 
     def loaded(self, before) -> None:
         """Wait until the page ``before`` (an element of it) has been replaced by a loaded one."""
-        from selenium.webdriver.support import expected_conditions
+        from selenium.common.exceptions import StaleElementReferenceException, WebDriverException
         from selenium.webdriver.support.ui import WebDriverWait
 
-        wait = WebDriverWait(self.driver, self.timeout_s)
-        wait.until(expected_conditions.staleness_of(before))
+        def replaced(_driver) -> bool:
+            try:
+                before.is_enabled()
+            except StaleElementReferenceException:
+                return True
+            return False
+
+        # Mid-navigation chromedriver may answer any call with another error ("unhandled inspector error"):
+        # the old page is on its way out, so that means "not yet" and the wait asks again.
+        wait = WebDriverWait(self.driver, self.timeout_s, ignored_exceptions=(WebDriverException,))
+        wait.until(replaced)
         wait.until(lambda d: d.execute_script("return document.readyState") == "complete")
 
 

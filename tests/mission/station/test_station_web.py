@@ -190,10 +190,12 @@ def _click_and_load(driver, element, url: str, timeout_s: float = 10.0) -> None:
     A click returns as soon as the event is sent, so reading the page straight after it can read the
     old page (or none): CI once found no rows right after the login click.
     """
+    from selenium.common.exceptions import WebDriverException
     from selenium.webdriver.support.ui import WebDriverWait
 
     element.click()
-    WebDriverWait(driver, timeout_s).until(
+    # Mid-navigation chromedriver may answer the script with an error ("unhandled inspector error"): not yet.
+    WebDriverWait(driver, timeout_s, ignored_exceptions=(WebDriverException,)).until(
         lambda d: d.current_url == url and d.execute_script("return document.readyState") == "complete"
     )
 
