@@ -24,15 +24,19 @@ from __future__ import annotations
 
 import logging
 from collections import Counter
+from dataclasses import replace
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial.transform import Rotation
 
 from mapping.calibration import StereoRig
+from mapping.calibration_io import rectify_rig
 from mapping.frames import LocalTangentPlane, make_transform
 from mapping.gps_fusion import GpsEkf, GpsFusionConfig, rotation_z
 from mapping.imu_preintegration import ImuNoise
+from mapping.keyframe_map import KeyframeMap, KeyframeMapError
+from mapping.loop_closure import LoopClosureConfig
 from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
 from mapping.smoother import SmootherConfig, VisualInertialSmoother
 
@@ -48,6 +52,7 @@ class EstimatorConfig(BaseModel):
         use_gps: fuse GPS fixes (False: VIO only).
         initial_yaw_enu_rad: heading of the body at the start, counter-clockwise from east (e.g. a compass).
         initial_yaw_sigma_rad: its uncertainty, used by the GPS EKF's yaw-offset prior.
+        loop_closure: loop closure and relocalisation settings.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -57,6 +62,7 @@ class EstimatorConfig(BaseModel):
     use_gps: bool = True
     initial_yaw_enu_rad: float = 0.0
     initial_yaw_sigma_rad: float = Field(0.1, gt=0.0)
+    loop_closure: LoopClosureConfig = Field(default_factory=LoopClosureConfig)
 
 
 class Estimator:
@@ -69,6 +75,12 @@ class Estimator:
         config: settings; defaults when None.
         front_end: anything with ``process(StereoFrame) -> VoResult``; default
             :class:`mapping.odometry.StereoOdometry` on ``rig``.
+        prior_map: a loaded keyframe map of the area (e.g. a previous flight's ``--save-map``): its
+            keyframes join :attr:`keyframe_map` as fixed ones; a verified match of a live keyframe against
+            one of them is a relocalisation (it sets :attr:`T_map_odom`).
+
+    Raises:
+        KeyframeMapError: ``prior_map`` was made with another camera (rectified K, baseline, cam0 pose).
     """
 
     def __init__(
@@ -78,6 +90,7 @@ class Estimator:
         home: LocalTangentPlane | None = None,
         config: EstimatorConfig | None = None,
         front_end=None,
+        prior_map: KeyframeMap | None = None,
     ) -> None:
         self.config = config or EstimatorConfig()
         cfg = self.config
@@ -104,6 +117,42 @@ class Estimator:
         self._gyro: list[tuple[int, np.ndarray]] = []
         self._R_body_cam0 = front_end.rig.cam0.T_body_cam[:3, :3] if self._gyro_prior_wanted else None
         self._prior_from_ns: int | None = None
+        self._keyframe_map = self._make_keyframe_map(rig, prior_map)
+        self._T_map_odom = np.eye(4)
+        self._relocalised = False
+
+    def _make_keyframe_map(self, rig: StereoRig, prior_map: KeyframeMap | None) -> KeyframeMap:
+        """The live map (the front end's rectified cam0), holding ``prior_map``'s keyframes as fixed."""
+        rectified = getattr(self.front_end, "rig", None) or rectify_rig(rig).rig
+        T_body_cam0, K, baseline_m = rectified.cam0.T_body_cam, rectified.cam0.K, rectified.baseline_m
+        if prior_map is None:
+            from mapping.vocabulary import Vocabulary  # the shipped words, read only when a map is made
+
+            return KeyframeMap(Vocabulary.load(), T_body_cam0, K, baseline_m)
+        reason = prior_map.compatibility_error(T_body_cam0, K, baseline_m)
+        if reason is not None:
+            raise KeyframeMapError(f"the prior map does not fit this rig: {reason}", origin="prior_map")
+        live = KeyframeMap(prior_map.vocabulary, T_body_cam0, K, baseline_m)
+        for keyframe in prior_map:
+            live.add(replace(keyframe, fixed=True))
+        return live
+
+    @property
+    def keyframe_map(self) -> KeyframeMap:
+        """The live keyframe map, the prior map's keyframes included, poses in the map frame (what
+        ``--save-map`` saves)."""
+        return self._keyframe_map
+
+    @property
+    def T_map_odom(self) -> np.ndarray:
+        """4x4 pose of the odometry world in the map frame: identity until a loop closure or a
+        relocalisation corrects it. A pose planned in the map frame goes to odom by its inverse."""
+        return self._T_map_odom.copy()
+
+    @property
+    def relocalised(self) -> bool:
+        """A live keyframe was verified against a prior map's keyframe (the map frame is the prior's)."""
+        return self._relocalised
 
     @property
     def odometry_state(self) -> NavState | None:
