@@ -115,6 +115,19 @@ class VoConfig(BaseModel):
 
 
 @dataclass
+class StereoObservations:
+    """What one keyframe saw, for a back end that keeps its own landmarks (rectified cam0 image, pixels).
+
+    Attributes:
+        landmark_ids: (M,) int64 ids of the landmarks the keyframe kept and created (stable across results).
+        observations_px: (M, 3) ``[u_left, u_right, v]``; ``u_right`` is NaN where no right match was kept.
+    """
+
+    landmark_ids: np.ndarray
+    observations_px: np.ndarray
+
+
+@dataclass
 class VoResult:
     """The front end's answer for one stereo frame.
 
@@ -129,6 +142,8 @@ class VoResult:
         num_tracked: points tracked from the previous frame.
         median_parallax_px: median image displacement of the inliers since the keyframe, pixels.
         keyframe_t_ns: time of the keyframe the motion is relative to.
+        keyframe_observations: on a keyframe result, the landmarks that keyframe holds (ids and rectified
+            stereo pixels); None on other results.
     """
 
     t_ns: int
@@ -140,6 +155,7 @@ class VoResult:
     num_tracked: int
     median_parallax_px: float
     keyframe_t_ns: int
+    keyframe_observations: StereoObservations | None = None
 
 
 @dataclass
@@ -272,6 +288,11 @@ class StereoOdometry:
 
     def _finish(self, result: VoResult) -> VoResult:
         self.counts[result.status] += 1
+        keyframe = self._keyframe
+        if result.is_keyframe and keyframe is not None and keyframe.t_ns == result.t_ns:
+            result.keyframe_observations = StereoObservations(
+                keyframe.landmark_ids.copy(), keyframe.observations_px.copy()
+            )
         return result
 
     def _chain_prior(self, R_prior: np.ndarray | None) -> None:
