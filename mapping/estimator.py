@@ -99,8 +99,10 @@ class Estimator:
 
             front_end = StereoOdometry(rig)
         self.front_end = front_end
+        # VO motions are of the front end's (rectified) cam0: the smoother moves them to the body with
+        # that camera's extrinsics, not the raw cam0's (0.6 deg apart on EuRoC).
         self.smoother = VisualInertialSmoother(
-            rig, imu_noise, cfg.smoother, initial_yaw_rad=cfg.initial_yaw_enu_rad
+            getattr(front_end, "rig", rig), imu_noise, cfg.smoother, initial_yaw_rad=cfg.initial_yaw_enu_rad
         )
         gps_config = cfg.gps.model_copy(update={"initial_yaw_sigma_rad": cfg.initial_yaw_sigma_rad})
         self.gps = GpsEkf(gps_config, home)
