@@ -51,6 +51,7 @@ class ImuNoise:
         """The figures under their EuRoC key names (and ``rate_hz``)."""
         return asdict(self)
 
+
 #: EuRoC MAV (ADIS16448) figures, the simulator's defaults too.
 EUROC_IMU_NOISE = ImuNoise(
     gyroscope_noise_density=1.6968e-04,
@@ -66,6 +67,7 @@ def make_combined_params(
     gravity_mps2: float = GRAVITY_MPS2,
     noise_inflation: float = 1.0,
     integration_sigma: float = 1e-4,
+    gravity_world_mps2: np.ndarray | None = None,
 ) -> gtsam.PreintegrationCombinedParams:
     """Builds gtsam combined-preintegration params for a z-up world.
 
@@ -74,13 +76,22 @@ def make_combined_params(
         gravity_mps2: magnitude of gravity, m/s^2; the world vector is ``[0, 0, -gravity_mps2]``.
         noise_inflation: factor on every density (datasheet figures are optimistic for a vibrating airframe).
         integration_sigma: velocity-integration uncertainty added by gtsam, m/s/sqrt(Hz)-like.
+        gravity_world_mps2: the gravity vector in the world when it is not ``-z`` (an aligned world whose
+            axes were fixed before gravity was known; zeros for gravity-free deltas); overrides
+            ``gravity_mps2``.
 
     Returns:
         The params object, shared by every preintegrator and factor built from it.
     """
     if not (gravity_mps2 > 0.0 and noise_inflation > 0.0):
         raise ValueError("gravity_mps2 and noise_inflation must be positive")
-    params = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity_mps2)
+    if gravity_world_mps2 is None:
+        params = gtsam.PreintegrationCombinedParams.MakeSharedU(gravity_mps2)
+    else:
+        gravity = np.asarray(gravity_world_mps2, dtype=float).reshape(3)
+        if not np.all(np.isfinite(gravity)):
+            raise ValueError(f"gravity_world_mps2 must be finite, got {gravity}")
+        params = gtsam.PreintegrationCombinedParams(gravity)
     k2 = noise_inflation**2
     eye = np.eye(3)
     params.setGyroscopeCovariance(k2 * noise.gyroscope_noise_density**2 * eye)

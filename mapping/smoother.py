@@ -12,10 +12,19 @@ Nodes are made at every VO keyframe (the front end's later results are relative 
 
 Initialisation from a static start: the mean specific force of the last ``static_window_s`` of IMU gives
 roll and pitch (gravity along world -z) and the gravity-aligned part of the accelerometer bias; the mean rate
-gives the gyro bias; yaw is ``initial_yaw_rad`` (the odometry world's heading is otherwise unobservable). A
-non-static start is accepted with looser velocity and bias priors and counted (``moving_starts``); its VO
-factors are plain Gaussian for ``moving_start_plain_vo_s`` (the Huber kernel needs a trustworthy IMU
-prediction to tell VO outliers by).
+gives the gyro bias; yaw is ``initial_yaw_rad`` (the odometry world's heading is otherwise unobservable).
+
+From a moving start (``align_moving_start``) the output is VO alone (:mod:`mapping.vision_start`, status
+degraded) until the visual-inertial alignment (:mod:`mapping.vi_alignment`) of the first
+``alignment.window_s`` is accepted: gyro bias, gravity, velocity and accelerometer bias from VO and the IMU.
+The graph then starts at that window's first keyframe from the aligned state and the window is replayed
+through it, so the estimate does not jump. The world stays the one the VO output was given in (axes from
+the first gravity guess, which a swinging start gets wrong by a few degrees): the aligned gravity vector is
+set in the preintegration params, so ``-z`` of that world is then only close to down. A refused alignment
+(wrong extrinsic, time offset, non-metric VO) keeps the estimate vision-only, with the reason in
+:attr:`VisualInertialSmoother.vision_only_reason` and the log. Without ``align_moving_start`` a moving start
+is accepted at once with looser velocity and bias priors and plain Gaussian VO factors for
+``moving_start_plain_vo_s`` (the Huber kernel needs a trustworthy IMU prediction to tell VO outliers by).
 
 Between nodes the output is the IMU prediction from the latest node (pose replaced by the node's pose times
 the VO motion when VO is good). Status: ``ok`` with good VO; ``degraded`` while VO is missing or poor (IMU
@@ -45,6 +54,8 @@ from mapping.imu_preintegration import (
     make_combined_params,
 )
 from mapping.messages import ImuSample, NavState, NavStatus
+from mapping.vi_alignment import AlignmentConfig, AlignmentResult
+from mapping.vision_start import VisionOnlyStart
 
 logger = logging.getLogger(__name__)
 
@@ -68,6 +79,14 @@ class SmootherConfig(BaseModel):
             prediction rests on are still guesses (on EuRoC MH_01, swung by hand at the start, the kernel
             discarded good VO there and the ATE was 24 mm instead of 6.6 mm).
         max_imu_only_s: without usable VO for longer, the status is lost.
+        align_moving_start: from a moving start, output VO alone until the visual-inertial alignment
+            (:mod:`mapping.vi_alignment`) of its first ``alignment.window_s`` succeeds, then start the graph
+            from it; False: start at once on the loose priors above.
+        alignment: the alignment's settings and acceptance checks.
+        alignment_retry_s: a refused alignment is tried again this much later on the latest window ...
+        alignment_max_attempts: ... this many times in all; then the estimate stays vision-only.
+        aligned_velocity_sigma_mps, aligned_gyro_bias_sigma_radps, aligned_accel_bias_sigma_mps2: priors on
+            the aligned first state.
         compute_covariance: query marginal covariances after each node (costs about a millisecond).
         qr_factorization: iSAM2 with QR instead of Cholesky (slower, robust to poor conditioning).
     """
@@ -91,6 +110,13 @@ class SmootherConfig(BaseModel):
     vo_huber_k: float = Field(2.0, gt=0.0)
     moving_start_plain_vo_s: float = Field(2.0, ge=0.0)
     max_imu_only_s: float = Field(3.0, gt=0.0)
+    align_moving_start: bool = True
+    alignment: AlignmentConfig = Field(default_factory=AlignmentConfig)
+    alignment_retry_s: float = Field(0.5, gt=0.0)
+    alignment_max_attempts: int = Field(6, ge=1)
+    aligned_velocity_sigma_mps: float = Field(0.05, gt=0.0)
+    aligned_gyro_bias_sigma_radps: float = Field(2e-3, gt=0.0)
+    aligned_accel_bias_sigma_mps2: float = Field(0.1, gt=0.0)
     compute_covariance: bool = True
     qr_factorization: bool = True
 
@@ -105,6 +131,9 @@ class SmootherCounters:
     vo_out_of_order: int = 0
     moving_starts: int = 0
     optimiser_failures: int = 0
+    alignments: int = 0  # accepted visual-inertial alignments
+    alignment_refusals: int = 0
+    vision_only_frames: int = 0  # results answered by VO alone (waiting for, or refused by, the alignment)
 
 
 def _status_name(status) -> str:
@@ -158,6 +187,11 @@ class VisualInertialSmoother:
         self._last_vo_ok = False
         self._plain_vo_until_ns = 0
         self.last_update_s = 0.0
+        self._imu_noise = imu_noise
+        self._pending_imu: deque[ImuSample] = deque()  # samples before the graph starts (alignment, replay)
+        self._vision_start: VisionOnlyStart | None = None
+        self.alignment: AlignmentResult | None = None  # the latest alignment tried
+        self.vision_only_reason = ""  # why the estimate is VO alone, when it is
 
     def _make_smoother(self) -> gtsam.IncrementalFixedLagSmoother:
         params = gtsam.ISAM2Params()
@@ -180,9 +214,35 @@ class VisualInertialSmoother:
             self._static.append(sample)
             while self._static and (sample.t_ns - self._static[0].t_ns) * 1e-9 > self.config.static_window_s:
                 self._static.popleft()
+            self._pending_imu.append(sample)
+            keep_s = self.config.alignment.window_s + self.config.alignment_retry_s + 1.0
+            while (sample.t_ns - self._pending_imu[0].t_ns) * 1e-9 > keep_s:
+                self._pending_imu.popleft()
         return accepted
 
     # -------------------------------------------------------------------------------------- initialise
+    def _start_is_moving(self) -> bool:
+        """The IMU window before the first frame is not a rest (turning, or the accelerometer varies)."""
+        gyro = np.array([s.angular_velocity_body_radps for s in self._static])
+        accel = np.array([s.specific_force_body_mps2 for s in self._static])
+        return bool(
+            np.linalg.norm(gyro.mean(axis=0)) > self.config.static_max_gyro_radps
+            or np.max(accel.std(axis=0)) > self.config.static_max_accel_std_mps2
+        )
+
+    def _static_guess(self) -> tuple[gtsam.Pose3, np.ndarray, gtsam.imuBias.ConstantBias]:
+        """(pose, velocity, bias) of a body at rest, from the mean of the static window."""
+        gyro = np.array([s.angular_velocity_body_radps for s in self._static])
+        accel = np.array([s.specific_force_body_mps2 for s in self._static])
+        f = accel.mean(axis=0)
+        up = f / np.linalg.norm(f)
+        pitch = float(np.arctan2(-up[0], np.hypot(up[1], up[2])))
+        roll = float(np.arctan2(up[1], up[2]))
+        pose = gtsam.Pose3(gtsam.Rot3.Ypr(self.initial_yaw_rad, pitch, roll), np.zeros(3))
+        # Only the part of the accelerometer bias along gravity is observable at rest.
+        bias = make_bias(gyro.mean(axis=0), up * (np.linalg.norm(f) - GRAVITY_MPS2))
+        return pose, np.zeros(3), bias
+
     def initialise(self, t_ns: int, state: NavState | None = None) -> None:
         """Starts the graph at ``t_ns``: from ``state`` when given, else from the static IMU window."""
         cfg = self.config
@@ -194,30 +254,24 @@ class VisualInertialSmoother:
         else:
             if not self._static:
                 raise RuntimeError("no IMU sample before the first frame: cannot initialise")
-            gyro = np.array([s.angular_velocity_body_radps for s in self._static])
-            accel = np.array([s.specific_force_body_mps2 for s in self._static])
-            f = accel.mean(axis=0)
-            moving = bool(
-                np.linalg.norm(gyro.mean(axis=0)) > cfg.static_max_gyro_radps
-                or np.max(accel.std(axis=0)) > cfg.static_max_accel_std_mps2
-            )
-            up = f / np.linalg.norm(f)
-            pitch = float(np.arctan2(-up[0], np.hypot(up[1], up[2])))
-            roll = float(np.arctan2(up[1], up[2]))
-            pose = gtsam.Pose3(gtsam.Rot3.Ypr(self.initial_yaw_rad, pitch, roll), np.zeros(3))
-            velocity = np.zeros(3)
-            # Only the part of the accelerometer bias along gravity is observable at rest.
-            bias = make_bias(gyro.mean(axis=0), up * (np.linalg.norm(f) - GRAVITY_MPS2))
+            moving = self._start_is_moving()
+            pose, velocity, bias = self._static_guess()
             if moving:
                 self.counters.moving_starts += 1
                 self._plain_vo_until_ns = t_ns + int(cfg.moving_start_plain_vo_s * 1e9)
                 logger.warning("start is not static: initialising with loose velocity and bias priors")
+        self._start_graph(t_ns, pose, velocity, bias, moving)
+
+    def _start_graph(self, t_ns: int, pose: gtsam.Pose3, velocity, bias, moving: bool = False, sigmas=None):
+        """The first node's priors and update; ``sigmas`` = (velocity, gyro bias, accel bias) overrides."""
+        cfg = self.config
         velocity_sigma = cfg.prior_velocity_sigma_mps * (10.0 if moving else 1.0)
         pose_sigmas = np.array([cfg.prior_tilt_sigma_rad] * 2 + [cfg.prior_yaw_sigma_rad])
         pose_sigmas = np.concatenate([pose_sigmas, np.full(3, cfg.prior_position_sigma_m)])
-        bias_sigmas = np.concatenate(
-            [np.full(3, cfg.prior_accel_bias_sigma_mps2), np.full(3, cfg.prior_gyro_bias_sigma_radps)]
-        )
+        gyro_sigma, accel_sigma = cfg.prior_gyro_bias_sigma_radps, cfg.prior_accel_bias_sigma_mps2
+        if sigmas is not None:
+            velocity_sigma, gyro_sigma, accel_sigma = sigmas
+        bias_sigmas = np.concatenate([np.full(3, accel_sigma), np.full(3, gyro_sigma)])
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.PriorFactorPose3(X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(pose_sigmas)))
         graph.add(
@@ -233,6 +287,80 @@ class VisualInertialSmoother:
         self._update(graph, values, t_ns)
         self._last_good_vo_ns = t_ns
         self._static.clear()
+        self._pending_imu.clear()
+
+    # ------------------------------------------------------------------------------ aligned start
+    def _vision_only(self, result) -> NavState:
+        """VO alone (a moving start): the state from VO; the graph starts once an alignment is accepted."""
+        start = self._vision_start
+        state = start.add(result)
+        self.counters.vision_only_frames += 1
+        alignment = start.try_align(int(result.t_ns), self._pending_imu)
+        if alignment is None:
+            return state
+        self.alignment = alignment
+        self.vision_only_reason = start.reason
+        if not alignment.accepted:
+            self.counters.alignment_refusals = start.refusals
+            return state
+        self._start_aligned(alignment)
+        self.counters.vision_only_frames -= 1
+        return self.nav_state(int(result.t_ns))
+
+    def _start_aligned(self, alignment: AlignmentResult) -> None:
+        """Starts the graph at the window's first keyframe from the alignment, then replays the window."""
+        cfg = self.config
+        start = self._vision_start
+        results = [r for r in start.results if r.t_ns >= alignment.t_ns[0]]
+        first = next((k for k, r in enumerate(results) if r.is_keyframe), None)
+        poses = dict(start.poses)
+        if first is None or results[first].t_ns not in poses:
+            return
+        results = results[first:]
+        t0 = int(results[0].t_ns)
+        index = int(np.argmin(np.abs(alignment.t_ns - t0)))
+        velocity = alignment.velocities_world_mps[index]
+        self.counters.alignments += 1
+        self.vision_only_reason = ""
+        logger.info(
+            "visual-inertial alignment over %.2f s: gravity %s m/s^2 (%.2f deg from the first guess), "
+            "gyro bias %s rad/s, accel bias %s m/s^2, VO scale %.3f, time offset %+.1f ms, "
+            "extrinsic check %.2f deg",
+            (alignment.t_ns[-1] - alignment.t_ns[0]) * 1e-9, np.round(alignment.gravity_world_mps2, 3),
+            np.degrees(np.arccos(np.clip(-alignment.gravity_world_mps2[2] / GRAVITY_MPS2, -1.0, 1.0))),
+            np.round(alignment.gyro_bias_radps, 4), np.round(alignment.accel_bias_mps2, 3), alignment.scale,
+            1e3 * alignment.time_offset_s, np.degrees(alignment.extrinsic_error_rad),
+        )  # fmt: skip
+        # The world stays the one the vision-only output was given in; gravity is the aligned vector in it.
+        self.params = make_combined_params(
+            self._imu_noise, noise_inflation=cfg.imu_noise_inflation,
+            gravity_world_mps2=alignment.gravity_world_mps2,
+        )  # fmt: skip
+        counters = self.preintegrator.counters
+        samples = list(self._pending_imu)
+        self.preintegrator = ImuPreintegrator(self.params)
+        for sample in samples:
+            if sample.t_ns <= t0:
+                self.preintegrator.add(sample)
+        later = [s for s in samples if s.t_ns > t0]
+        self._vision_start = None
+        self._start_graph(
+            t0, gtsam.Pose3(poses[t0]), velocity, alignment.bias(),
+            sigmas=(cfg.aligned_velocity_sigma_mps, cfg.aligned_gyro_bias_sigma_radps,
+                    cfg.aligned_accel_bias_sigma_mps2),
+        )  # fmt: skip
+        self._node_of_keyframe[t0] = 0
+        self._last_vo_ok = True
+        # Replay the window through the graph in time order (its outputs were given already, by VO).
+        index = 0
+        for result in results[1:]:
+            while index < len(later) and later[index].t_ns <= result.t_ns:
+                self.preintegrator.add(later[index])
+                index += 1
+            self.add_vo(result)
+        for sample in later[index:]:
+            self.preintegrator.add(sample)
+        self.preintegrator.counters = counters
 
     # ----------------------------------------------------------------------------------------- smoother
     def _update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, t_ns: int) -> None:
@@ -286,8 +414,20 @@ class VisualInertialSmoother:
         """
         t_ns = int(result.t_ns)
         if not self.initialised:
+            if self._vision_start is not None:
+                return self._vision_only(result)
             if not self._static:
                 return None
+            if self.config.align_moving_start and self._start_is_moving():
+                self.counters.moving_starts += 1
+                self.vision_only_reason = "moving start: VO alone until the visual-inertial alignment"
+                logger.warning("start is not static: %s", self.vision_only_reason)
+                pose, _, _ = self._static_guess()
+                self._vision_start = VisionOnlyStart(
+                    pose.matrix(), self.rig.cam0.T_body_cam, self._imu_noise, self.config.alignment,
+                    self.config.alignment_retry_s, self.config.alignment_max_attempts,
+                )  # fmt: skip
+                return self._vision_only(result)
             self.initialise(t_ns)
             if result.is_keyframe:
                 self._node_of_keyframe[t_ns] = 0

@@ -101,4 +101,4 @@ def test_vio_on_the_real_mh01_clip_that_starts_in_motion_keeps_its_vo(shared_dat
     truth = open_dataset(folder, ground_truth_tum=folder / "groundtruth_tum.txt").ground_truth()
     result = evaluate(read_tum(tmp_path / "vio.txt").to_nav_states(), truth)
     assert result.matched == summary.frames == 150
-    assert result.ate_se3.translation_m.rmse < 0.010
+    assert result.ate_se3.translation_m.rmse < 0.005
