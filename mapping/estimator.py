@@ -32,13 +32,13 @@ from scipy.spatial.transform import Rotation
 
 from mapping.calibration import StereoRig
 from mapping.calibration_io import rectify_rig
-from mapping.frames import LocalTangentPlane, make_transform
+from mapping.frames import LocalTangentPlane, invert_transform, make_transform, so3_exp, so3_log
 from mapping.gps_fusion import GpsEkf, GpsFusionConfig, rotation_z
 from mapping.imu_preintegration import ImuNoise
 from mapping.keyframe_map import KeyframeMap, KeyframeMapError
-from mapping.loop_closure import LoopClosureConfig
+from mapping.loop_closure import LoopCloser, LoopClosureConfig
 from mapping.messages import GpsFix, ImuSample, Message, NavState, NavStatus, StereoFrame
-from mapping.smoother import SmootherConfig, VisualInertialSmoother
+from mapping.smoother import SmootherConfig, VisualInertialSmoother, body_motion_from_cam0
 
 logger = logging.getLogger(__name__)
 
@@ -120,8 +120,31 @@ class Estimator:
         self._R_body_cam0 = front_end.rig.cam0.T_body_cam[:3, :3] if self._gyro_prior_wanted else None
         self._prior_from_ns: int | None = None
         self._keyframe_map = self._make_keyframe_map(rig, prior_map)
-        self._T_map_odom = np.eye(4)
-        self._relocalised = False
+        self._T_map_odom = np.eye(4)  # the correction applied to the output (rate-limited towards the loops')
+        self._output_T: np.ndarray | None = None
+        self._loops: LoopCloser | None = None
+        if cfg.loop_closure.enabled:
+            self._loops = self._make_loop_closer()
+        self._next_keyframe_id = 1 + max((k.keyframe_id for k in self._keyframe_map), default=-1)
+        self._odometry_covariance_sum = np.zeros((6, 6))
+        self._vo_lost_since_keyframe = False
+        self._path_m = 0.0
+        self._path_from: np.ndarray | None = None
+
+    def _make_loop_closer(self) -> LoopCloser:
+        rectification = getattr(self.front_end, "rectification", None)
+        rectify = None
+        if rectification is not None and getattr(rectification, "maps", None) is not None:
+            from mapping.features import to_grey
+
+            def rectify(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                return rectification.rectify(to_grey(left), to_grey(right))
+
+        # With GPS the EKF defines the map frame and bounds the drift: keyframes are stored at the fused
+        # pose and no loops are searched (see the module docstring).
+        return LoopCloser(
+            self._keyframe_map, self.config.loop_closure, rectify, use_pose_graph=not self.config.use_gps
+        )
 
     def _make_keyframe_map(self, rig: StereoRig, prior_map: KeyframeMap | None) -> KeyframeMap:
         """The live map (the front end's rectified cam0), holding ``prior_map``'s keyframes as fixed."""
@@ -142,19 +165,40 @@ class Estimator:
     @property
     def keyframe_map(self) -> KeyframeMap:
         """The live keyframe map, the prior map's keyframes included, poses in the map frame (what
-        ``--save-map`` saves)."""
+        ``--save-map`` saves). Waits (up to 5 s) for the keyframes handed to loop closure to be in it."""
+        if self._loops is not None and not self._loops.flush(5.0):
+            logger.warning(
+                "loop closure still busy after 5 s: the keyframe map may lack its newest keyframes"
+            )
         return self._keyframe_map
 
     @property
     def T_map_odom(self) -> np.ndarray:
-        """4x4 pose of the odometry world in the map frame: identity until a loop closure or a
-        relocalisation corrects it. A pose planned in the map frame goes to odom by its inverse."""
-        return self._T_map_odom.copy()
+        """4x4 pose of the odometry world in the map frame (the fused output's frame) at the latest frame.
+
+        Without GPS: identity until a loop closure or a relocalisation corrects it (the correction reaches
+        the output at a bounded rate, see :class:`LoopClosureConfig`). With GPS in use: what the EKF's
+        position and heading make of the odometry (REP 105's map -> odom). A pose planned in the map frame
+        goes to odom by its inverse.
+        """
+        if self._output_T is None or self._vio is None:
+            return self._T_map_odom.copy()
+        return self._output_T @ invert_transform(self._vio.T_world_body)
 
     @property
     def relocalised(self) -> bool:
         """A live keyframe was verified against a prior map's keyframe (the map frame is the prior's)."""
-        return self._relocalised
+        return self._loops is not None and self._loops.relocalised
+
+    @property
+    def loop_closer(self) -> LoopCloser | None:
+        """The loop closer (None when ``loop_closure.enabled`` is False)."""
+        return self._loops
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Ends loop closure's worker threads (they are daemons: an estimator never closed leaks nothing)."""
+        if self._loops is not None:
+            self._loops.stop(timeout_s)
 
     @property
     def odometry_state(self) -> NavState | None:
@@ -207,10 +251,48 @@ class Estimator:
             vio = self.smoother.add_vo(vo)
         if vio is None:
             return None
-        self._vio = vio
+        previous, self._vio = self._vio, vio
+        if self._loops is not None:
+            self._loop_closure(frame, vo, vio, previous)
         if self.gps.initialised:
             self._predict_gps(vio.t_ns)
-        return self._output(vio)
+        output = self._output(vio)
+        self._output_T = output.T_world_body
+        return output
+
+    def _loop_closure(self, frame: StereoFrame, vo, vio: NavState, previous: NavState | None) -> None:
+        """Hands VO keyframes to the loop closer; moves the applied correction towards its target."""
+        if self._path_from is not None:
+            self._path_m += float(np.linalg.norm(vio.position_world_m - self._path_from))
+        self._path_from = vio.position_world_m.copy()
+        if vo is None or getattr(vo.status, "name", "") != "OK":
+            self._vo_lost_since_keyframe = True
+        elif vo.is_keyframe:
+            lc = self.config.loop_closure
+            _, covariance = body_motion_from_cam0(
+                self._loops.map.T_body_cam0, vo.T_prev_curr_cam0, vo.covariance_6x6
+            )
+            if self._vo_lost_since_keyframe:
+                covariance = covariance + np.diag([lc.lost_sigma_rad**2] * 3 + [lc.lost_sigma_m**2] * 3)
+            self._vo_lost_since_keyframe = False
+            if np.isfinite(covariance).all():
+                self._odometry_covariance_sum += covariance
+            if vio.status is NavStatus.OK:
+                map_pose = None
+                if self.config.use_gps:
+                    map_pose = self._output(vio).T_world_body
+                self._loops.add_keyframe(
+                    self._next_keyframe_id, vio.t_ns, frame.image_left, frame.image_right, vio.T_world_body,
+                    self._odometry_covariance_sum, self._path_m, map_pose,
+                )  # fmt: skip
+                self._next_keyframe_id += 1
+        if not self.config.use_gps:
+            dt_s = 0.0 if previous is None else max(0.0, (vio.t_ns - previous.t_ns) * 1e-9)
+            self._T_map_odom = _step_towards(
+                self._T_map_odom, self._loops.T_map_odom, vio.position_world_m,
+                self.config.loop_closure.max_correction_speed_mps * dt_s,
+                self.config.loop_closure.max_correction_rate_radps * dt_s,
+            )  # fmt: skip
 
     def _gyro_prior(self, t_ns: int) -> np.ndarray | None:
         """Rotation of cam0 from the previous frame to ``t_ns`` from the gyro (None when not covered)."""
@@ -269,6 +351,8 @@ class Estimator:
 
     # ---------------------------------------------------------------------------------------- output
     def _output(self, vio: NavState) -> NavState:
+        if not self.config.use_gps and self._loops is not None:
+            vio = _corrected(vio, self._T_map_odom)
         yaw = self.gps.yaw_offset_rad
         Rz = rotation_z(yaw)
         R = Rz @ vio.T_world_body[:3, :3]
@@ -339,4 +423,47 @@ class Estimator:
             vo_unusable=self.smoother.counters.vo_unusable,
             smoother_failures=self.smoother.counters.optimiser_failures,
         )
+        if self._loops is not None:
+            counts.update({f"loop_closure_{k}": v for k, v in self._loops.counters().items()})
         return counts
+
+
+def _corrected(vio: NavState, T_map_odom: np.ndarray) -> NavState:
+    """The odometry state moved into the map frame by ``T_map_odom``."""
+    if np.allclose(T_map_odom, np.eye(4)):
+        return vio
+    R = T_map_odom[:3, :3]
+    J = np.eye(9)
+    J[0:3, 0:3] = R
+    J[6:9, 6:9] = R
+    return replace(
+        vio,
+        T_world_body=T_map_odom @ vio.T_world_body,
+        velocity_world_mps=R @ vio.velocity_world_mps,
+        covariance=None if vio.covariance is None else J @ vio.covariance @ J.T,
+    )
+
+
+def _step_towards(
+    T_current: np.ndarray,
+    T_target: np.ndarray,
+    position_odom_m: np.ndarray,
+    max_step_m: float,
+    max_step_rad: float,
+) -> np.ndarray:
+    """``T_current`` moved towards ``T_target`` so that the vehicle's corrected position moves at most
+    ``max_step_m`` and its heading turns at most ``max_step_rad`` (the output never jumps on a loop)."""
+    R_delta = T_target[:3, :3] @ T_current[:3, :3].T
+    angle_rad = float(np.linalg.norm(so3_log(R_delta)))
+    p_current = T_current[:3, :3] @ position_odom_m + T_current[:3, 3]
+    p_target = T_target[:3, :3] @ position_odom_m + T_target[:3, 3]
+    distance_m = float(np.linalg.norm(p_target - p_current))
+    if distance_m <= max_step_m and angle_rad <= max_step_rad:
+        return T_target.copy()
+    fraction = min(
+        max_step_m / distance_m if distance_m > 0.0 else 1.0,
+        max_step_rad / angle_rad if angle_rad > 0.0 else 1.0,
+    )
+    R = so3_exp(fraction * so3_log(R_delta)) @ T_current[:3, :3]
+    p = p_current + fraction * (p_target - p_current)
+    return make_transform(R, p - R @ position_odom_m)

@@ -45,10 +45,15 @@ class MapKeyframe:
 
 
 def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
+    """A copy of a rigid transform, its rotation re-orthonormalised (poses chained or read from text files
+    drift from SO(3) by ~1e-6)."""
     T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all() or not is_rigid_transform(T):
+    if T.shape != (4, 4) or not np.isfinite(T).all() or not is_rigid_transform(T, atol=1e-4):
         raise KeyframeMapError(f"{name} must be a finite 4x4 rigid transform")
-    return T.copy()
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    T = T.copy()
+    T[:3, :3] = U @ Vt
+    return T
 
 
 class KeyframeMap:
