@@ -140,11 +140,7 @@ class Estimator:
             def rectify(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 return rectification.rectify(to_grey(left), to_grey(right))
 
-        # With GPS the EKF defines the map frame and bounds the drift: keyframes are stored at the fused
-        # pose and no loops are searched (see the module docstring).
-        return LoopCloser(
-            self._keyframe_map, self.config.loop_closure, rectify, use_pose_graph=not self.config.use_gps
-        )
+        return LoopCloser(self._keyframe_map, self.config.loop_closure, rectify)
 
     def _make_keyframe_map(self, rig: StereoRig, prior_map: KeyframeMap | None) -> KeyframeMap:
         """The live map (the front end's rectified cam0), holding ``prior_map``'s keyframes as fixed."""
@@ -278,15 +274,15 @@ class Estimator:
             if np.isfinite(covariance).all():
                 self._odometry_covariance_sum += covariance
             if vio.status is NavStatus.OK:
-                map_pose = None
-                if self.config.use_gps:
-                    map_pose = self._output(vio).T_world_body
+                # With GPS in use the EKF defines the map frame and bounds the drift: keyframes are stored at
+                # the fused pose, no loops are searched.
+                map_pose = self._output(vio).T_world_body if self._gps_used else None
                 self._loops.add_keyframe(
                     self._next_keyframe_id, vio.t_ns, frame.image_left, frame.image_right, vio.T_world_body,
                     self._odometry_covariance_sum, self._path_m, map_pose,
                 )  # fmt: skip
                 self._next_keyframe_id += 1
-        if not self.config.use_gps:
+        if not self._gps_used:
             dt_s = 0.0 if previous is None else max(0.0, (vio.t_ns - previous.t_ns) * 1e-9)
             self._T_map_odom = _step_towards(
                 self._T_map_odom, self._loops.T_map_odom, vio.position_world_m,
@@ -351,7 +347,7 @@ class Estimator:
 
     # ---------------------------------------------------------------------------------------- output
     def _output(self, vio: NavState) -> NavState:
-        if not self.config.use_gps and self._loops is not None:
+        if not self._gps_used and self._loops is not None:
             vio = _corrected(vio, self._T_map_odom)
         yaw = self.gps.yaw_offset_rad
         Rz = rotation_z(yaw)

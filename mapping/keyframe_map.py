@@ -56,6 +56,22 @@ def _check_pose(T: np.ndarray, name: str) -> np.ndarray:
     return T
 
 
+def _check_poses(T: np.ndarray, name: str) -> np.ndarray:
+    """:func:`_check_pose` of a stack (N, 4, 4) at once (a re-anchoring moves every keyframe)."""
+    if T.ndim != 3 or T.shape[1:] != (4, 4) or not np.isfinite(T).all():
+        raise KeyframeMapError(f"{name}: every pose must be a finite 4x4 transform")
+    R = T[:, :3, :3]
+    orthonormal = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2)) <= 1e-4
+    right_handed = np.abs(np.linalg.det(R) - 1.0) <= 1e-4
+    last_row = np.abs(T[:, 3] - [0.0, 0.0, 0.0, 1.0]).max(axis=1) <= 1e-4
+    if not (orthonormal & right_handed & last_row).all():
+        raise KeyframeMapError(f"{name}: every pose must be a rigid transform")
+    U, _, Vt = np.linalg.svd(R)
+    out = T.copy()
+    out[:, :3, :3] = U @ Vt
+    return out
+
+
 class KeyframeMap:
     """Keyframes in insertion order, with a bag-of-words index over their descriptors.
 
@@ -147,12 +163,11 @@ class KeyframeMap:
         Raises:
             KeyframeMapError: an unknown id or a pose that is not a rigid transform (nothing is moved then).
         """
-        updates = {}
-        for keyframe_id, T in T_map_body_by_id.items():
-            keyframe = self.get(keyframe_id)
-            if not keyframe.fixed:
-                updates[keyframe_id] = _check_pose(T, f"keyframe {keyframe_id}'s new T_map_body")
-        for keyframe_id, T in updates.items():
+        ids = [keyframe_id for keyframe_id in T_map_body_by_id if not self.get(keyframe_id).fixed]
+        if not ids:
+            return
+        poses = _check_poses(np.array([T_map_body_by_id[k] for k in ids], dtype=np.float64), "new T_map_body")
+        for keyframe_id, T in zip(ids, poses, strict=True):
             self._keyframes[keyframe_id] = replace(self._keyframes[keyframe_id], T_map_body=T)
 
     def compatibility_error(

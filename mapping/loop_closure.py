@@ -61,7 +61,7 @@ class LoopClosureConfig(BaseModel):
     threaded: bool = Field(True, description="features, queries and verification on a worker thread")
     num_features: int = Field(1000, ge=50, description="ORB features per keyframe image")
     max_candidates: int = Field(3, ge=1, description="candidates verified per keyframe")
-    exclude_recent_s: float = Field(20.0, ge=0.0, description="keyframes this recent are not loop candidates")
+    exclude_recent_s: float = Field(10.0, ge=0.0, description="keyframes this recent are not loop candidates")
     min_score: float = Field(0.0, ge=0.0, le=1.0, description="bag-of-words score a candidate needs")
     drift_floor_m: float = Field(1.0, gt=0.0, description="gate: a loop may move the estimate this far ...")
     drift_fraction: float = Field(0.1, ge=0.0, description="... plus this fraction of the path since")
@@ -152,8 +152,6 @@ class LoopCloser:
         keyframe_map: the live map (the prior map's keyframes in it as fixed); written only by this object.
         config: settings.
         rectify: ``(left, right) -> (left, right)`` rectification of the raw pair (None: already rectified).
-        use_pose_graph: False when GPS defines the map frame: keyframes are stored at the caller's map pose,
-            no loops are searched.
     """
 
     def __init__(
@@ -161,7 +159,6 @@ class LoopCloser:
         keyframe_map: KeyframeMap,
         config: LoopClosureConfig,
         rectify: Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None = None,
-        use_pose_graph: bool = True,
     ) -> None:
         from mapping.pose_graph import PoseGraph  # gtsam only when loop closure is used
         from mapping.pose_graph_worker import PoseGraphWorker
@@ -169,7 +166,6 @@ class LoopCloser:
         self.config = config
         self.map = keyframe_map
         self._rectify = rectify
-        self._use_pose_graph = use_pose_graph
         self._verification = VerificationConfig()
         self._lock = threading.Lock()
         self._counts: Counter = Counter()
@@ -185,9 +181,7 @@ class LoopCloser:
         self._live_ids: list[int] = []
         self._pending: deque[_Match] = deque()
         self._outliers: set[int] = set()
-        self._graph = (
-            PoseGraphWorker(PoseGraph(loop_iterations=2), queue_size=256) if use_pose_graph else None
-        )
+        self._graph = PoseGraphWorker(PoseGraph(loop_iterations=2), queue_size=256)
         self._jobs: queue.Queue = queue.Queue(maxsize=config.queue_size)
         self._busy = 0
         self._idle = threading.Condition(self._lock)
@@ -219,7 +213,8 @@ class LoopCloser:
             odometry_covariance: 6x6 [rotation, translation] covariance of the odometry summed from the
                 start (the difference of two keyframes' sums is the covariance between them).
             path_m: odometry path length from the start, metres.
-            T_map_body: the map pose to store instead of a pose-graph one (GPS in use), or None.
+            T_map_body: the map pose to store as is (GPS in use: the EKF's), or None: the keyframe joins the
+                pose graph and the loop search.
         """
         job = _Job(
             keyframe_id, t_ns, image_left, image_right, np.array(T_odom_body, float),
@@ -275,11 +270,10 @@ class LoopCloser:
             except queue.Full:
                 log.warning("loop closure queue full at stop()")
             self._thread.join(timeout_s)
-        if self._graph is not None:
-            try:
-                self._graph.stop(timeout_s)
-            except EstimationError as error:
-                log.warning("pose graph did not stop: %s", error)
+        try:
+            self._graph.stop(timeout_s)
+        except EstimationError as error:
+            log.warning("pose graph did not stop: %s", error)
 
     # ---- the worker -------------------------------------------------------------------------------------
 
@@ -312,7 +306,7 @@ class LoopCloser:
             left, right, self.map.K_rectified, self.map.baseline_m, num_features=self.config.num_features
         )
         self._counts["keyframes"] += 1
-        if not self._use_pose_graph or self.failure is not None:
+        if job.T_map_body is not None or self.failure is not None:
             T_map_body = job.T_map_body if job.T_map_body is not None else self._T_map_odom @ job.T_odom_body
             self.map.add(MapKeyframe(job.keyframe_id, job.t_ns, T_map_body, features))
             return
@@ -447,9 +441,12 @@ class LoopCloser:
         return len(ids) - ids.index(match.query_id) > self.config.support_window
 
     def _agree(self, a: _Match, b: _Match) -> bool:
-        """Two matches from different query keyframes predict the same motion between those keyframes as the
-        odometry does (the candidates' relative pose from the map), independent of the current correction."""
-        if a.query_id == b.query_id or a.fixed != b.fixed:
+        """Two matches from different query keyframes to different candidates predict the same motion between
+        the query keyframes as the odometry does (through the candidates' relative pose in the map),
+        whatever the current correction."""
+        # Two views of one candidate agree with each other whatever the candidate's pose: the support must
+        # come from another candidate keyframe (it checks the map's layout, not only the query's motion).
+        if a.query_id == b.query_id or a.candidate_id == b.candidate_id or a.fixed != b.fixed:
             return False
         c = self.config
         T_ca_cb = invert_transform(self._map_pose(a.candidate_id)) @ self._map_pose(b.candidate_id)

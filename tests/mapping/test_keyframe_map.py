@@ -32,7 +32,9 @@ def test_map_keeps_order_and_finds_a_revisit_of_each_keyframe(kitti, vocabulary)
     keyframe_map = _map(kitti, vocabulary)
     assert len(keyframe_map) == len(kitti.features)
     assert [k.keyframe_id for k in keyframe_map] == list(range(10, 10 + len(kitti.features)))
-    np.testing.assert_allclose(keyframe_map.get(12).T_map_body, kitti.T_world_cam[2])
+    np.testing.assert_allclose(
+        keyframe_map.get(12).T_map_body, kitti.T_world_cam[2], atol=1e-6
+    )  # orthonormalised
     # The same image's features find their own keyframe first; excluded ids never come back.
     for i in (0, 5, len(kitti.features) - 1):
         found = keyframe_map.candidates(kitti.features[i], max_results=3)
@@ -48,7 +50,7 @@ def test_re_anchor_moves_free_keyframes_only_and_refuses_bad_poses(kitti, vocabu
     np.testing.assert_allclose(
         keyframe_map.get(10).T_map_body[:3, 3], kitti.T_world_cam[0][:3, 3] + [1, 2, 3]
     )
-    np.testing.assert_allclose(keyframe_map.get(11).T_map_body, kitti.T_world_cam[1])
+    np.testing.assert_allclose(keyframe_map.get(11).T_map_body, kitti.T_world_cam[1], atol=1e-6)
     # Candidates are unchanged by re-anchoring (the index is not rebuilt).
     assert keyframe_map.candidates(kitti.features[0], 1)[0].keyframe_id == 10
     with pytest.raises(KeyframeMapError):
@@ -66,7 +68,7 @@ def test_re_anchor_moves_free_keyframes_only_and_refuses_bad_poses(kitti, vocabu
         keyframe_map.get(5)
     fixed = _map(kitti, vocabulary, fixed=True)
     fixed.re_anchor({10: shift})
-    np.testing.assert_allclose(fixed.get(10).T_map_body, kitti.T_world_cam[0])
+    np.testing.assert_allclose(fixed.get(10).T_map_body, kitti.T_world_cam[0], atol=1e-6)
 
 
 def test_estimator_takes_a_prior_map_as_fixed_keyframes_and_refuses_another_rig(

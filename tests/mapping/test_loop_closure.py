@@ -139,3 +139,84 @@ def test_a_single_unconfirmed_match_is_not_accepted(kitti):
         np.testing.assert_allclose(closer.T_map_odom, np.eye(4), atol=1e-9)
     finally:
         closer.stop()
+
+
+def _prior_map(rig, frames, T_world_body, indices, poses=None) -> KeyframeMap:
+    from mapping.keyframe_map import MapKeyframe
+    from mapping.place_features import extract_place_features
+
+    prior = KeyframeMap(Vocabulary.load(), rig.cam0.T_body_cam, rig.cam0.K, rig.baseline_m)
+    for n, i in enumerate(indices):
+        features = extract_place_features(
+            frames[i].image_left, frames[i].image_right, rig.cam0.K, rig.baseline_m
+        )
+        T = T_world_body[i] if poses is None else poses[n]
+        prior.add(MapKeyframe(1000 + n, n, T, features, fixed=True))
+    return prior
+
+
+def _live_closer(rig, prior: KeyframeMap) -> LoopCloser:
+    live = KeyframeMap(prior.vocabulary, prior.T_body_cam0, prior.K_rectified, prior.baseline_m)
+    for keyframe in prior:
+        live.add(keyframe)
+    return LoopCloser(live, LoopClosureConfig(enabled=True, threaded=False))
+
+
+def test_relocalisation_against_a_prior_map_puts_the_odometry_in_the_map_frame(kitti):
+    rig, frames, T_world_body = kitti
+    prior = _prior_map(rig, frames, T_world_body, range(0, 30, 2))
+    closer = _live_closer(rig, prior)
+    try:
+        # A new flight: its odometry starts at its own origin (the truth moved by 25 m and 20 degrees).
+        offset = _drift(20.0, [25.0, -5.0, 0.0])
+        _drive(closer, frames, T_world_body, list(range(1, 30, 2)), offset, 0, 0)
+        assert closer.relocalised
+        after_m, after_deg = _pose_error(T_world_body[29], closer.T_map_odom @ offset @ T_world_body[29])
+        assert after_m < 0.3 and after_deg < 0.5, (after_m, after_deg)
+        assert all(k.fixed for k in closer.map if k.keyframe_id >= 1000)
+        np.testing.assert_allclose(closer.map.get(1000).T_map_body, T_world_body[0], atol=1e-6)
+    finally:
+        closer.stop()
+
+
+def test_relocalisation_in_the_wrong_place_is_refused(kitti, caplog):
+    rig, frames, T_world_body = kitti
+    # The prior map's places look like the drive but sit elsewhere, each one at another's pose (a forest
+    # repeats itself): every match verifies, no two agree on where the vehicle is.
+    indices = list(range(0, 30, 2))
+    rng = np.random.default_rng(4)
+    shuffled = T_world_body[indices][rng.permutation(len(indices))]
+    shuffled[:, :3, :3] = [so3_exp(rng.uniform(-1, 1, 3)) @ R for R in shuffled[:, :3, :3]]
+    closer = _live_closer(rig, _prior_map(rig, frames, T_world_body, indices, poses=shuffled))
+    try:
+        with caplog.at_level(logging.INFO, logger="mapping.loop_closure"):
+            _drive(closer, frames, T_world_body, list(range(1, 30, 2)), np.eye(4), 0, 0)
+        assert not closer.relocalised
+        np.testing.assert_allclose(closer.T_map_odom, np.eye(4), atol=1e-9)
+        assert "no second match agreed" in caplog.text
+    finally:
+        closer.stop()
+
+
+def test_a_stopped_pose_graph_degrades_to_vio_with_a_logged_reason(kitti, caplog):
+    rig, frames, T_world_body = kitti
+    closer = _closer(rig)
+    try:
+        _drive(closer, frames, T_world_body, list(range(0, 20, 2)), np.eye(4), 0, 0)
+        closer._graph.stop()  # the worker ends (as after a crash): its next call raises
+        with caplog.at_level(logging.WARNING, logger="mapping.loop_closure"):
+            _drive(
+                closer,
+                frames,
+                T_world_body,
+                list(range(1, 20, 2)),
+                _drift(1.0, [1.0, 0, 0]),
+                SECOND_PASS_NS,
+                10,
+            )
+        assert closer.failure is not None and "pose graph" in closer.failure
+        assert "flying on VIO" in caplog.text
+        np.testing.assert_allclose(closer.T_map_odom, np.eye(4), atol=1e-9)  # the last correction holds
+        assert len(closer.map) == 20  # keyframes are still kept (the map is saved after the flight)
+    finally:
+        closer.stop()
