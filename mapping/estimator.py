@@ -10,6 +10,15 @@ the GPS EKF (:class:`mapping.gps_fusion.GpsEkf`) is predicted on the smoother's 
 corrected on GPS, and estimates the odometry world's heading offset. Before the first valid GPS fix, and
 without GPS, the output is the odometry pose rotated by that heading, placed at ``home`` (the start).
 
+Loop closure (``config.loop_closure.enabled``, :mod:`mapping.loop_closure`): each VO keyframe goes to a
+:class:`~mapping.loop_closure.LoopCloser` (its own thread) with the odometry pose; verified loops bend a gtsam
+pose graph, and relocalisations against a ``prior_map`` fix the map frame to the prior's. While no GPS fix is
+in use the output is ``T_map_odom x odometry`` (then the heading as above), ``T_map_odom`` moving towards the
+loop closer's correction at a bounded rate (``max_correction_speed_mps``, ``max_correction_rate_radps``) so
+the output never jumps when a loop lands. With GPS in use the EKF bounds the drift and defines the map frame:
+keyframes are stored at the fused pose and no loops are searched (the map is still built for ``--save-map``).
+:attr:`Estimator.odometry_state` is never corrected: the occupancy grid and the planner live in it.
+
 Bad input is absorbed, counted in :meth:`Estimator.counters` and visible in the status and the covariance:
 IMU samples non-finite / duplicated / out of order (rejected by the preintegrator), frames out of order
 (dropped), frames before any IMU sample (skipped), frames the front end cannot track (VO LOST: IMU

@@ -17,8 +17,10 @@ Frames: the waypoints, the state machine, the setpoints and the report are in wo
 estimate); the obstacle map, the planner and the terrain height work in the estimator's odometry frame
 (:attr:`mapping.estimator.Estimator.odometry_state`, VIO without GPS), which never jumps on a GPS
 correction, so the map stays consistent with itself and with the vehicle's position in it (ROS REP 105's
-"odom" and "map"). Each goal is carried into the odometry frame when it is set; the planner's direction is
-turned back into world ENU.
+"odom" and "map"). Each goal is carried into the odometry frame when it is set, and again when a loop
+closure or a relocalisation has moved world ENU against odom by more than ``goal_reanchor_m`` (the estimator
+moves that correction at a bounded rate, so the vehicle does not jump); the planner's direction is turned
+back into world ENU.
 
 Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the mapper's elevation map of the
 ground seen so far, or where it has none, the ground plane its ground segmenter last fitted (read
@@ -71,6 +73,9 @@ class RunnerConfig:
     max_ground_tilt_deg: float = 25.0  # ground planes tilted more than this are not used
     ground_lookahead_m: float = 6.0  # the farthest ahead the plane is read (speed / kp_altitude ahead)
     max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
+    # A loop closure or relocalisation moves world ENU against odom (the estimator's T_map_odom, at a bounded
+    # rate): once the goal set in odom is this far from where the goal now lies, it is carried again.
+    goal_reanchor_m: float = 1.0
 
 
 @dataclass
@@ -87,6 +92,7 @@ class FlightLog:
     unreachable: list[tuple[int, str]] = field(default_factory=list)
     ground_estimate: list[tuple[float, float]] = field(default_factory=list)  # (t_s, terrain z believed)
     map_updates: int = 0
+    goals_reanchored: int = 0  # goals carried into odom again after world ENU moved against it
 
 
 class _Local:
@@ -171,6 +177,8 @@ class MissionRunner:
         self.odometry: NavState | None = None  # the same instant in the odometry frame (map, planner)
         self._ready_since: float | None = None
         self._goal: np.ndarray | None = None
+        self._goal_odom: np.ndarray | None = None  # the goal as carried into odom when last set
+        self._last_carried: np.ndarray | None = None  # ... and as carried at the previous cycle
         self._goal_status = "active"
         self._hold_xy: np.ndarray | None = None
         self._ground_z = 0.0
@@ -297,9 +305,24 @@ class MissionRunner:
         target_height = self.mission.altitude_agl_m
         if command.action is Action.NAVIGATE:
             goal = command.goal_xy
+            carried = local.from_world(goal)
             if self._goal is None or not np.allclose(goal, self._goal):
                 self._goal = goal.copy()
-                self.planner.set_goal(local.from_world(goal), local.xy)
+                self._goal_odom = carried
+                self.planner.set_goal(carried, local.xy)
+            else:
+                # The map frame moved against odom (a loop closed): the same goal, re-anchored every
+                # goal_reanchor_m while the correction moves, and once more where it settles, so the planner
+                # does not replan on every correction step.
+                moved = float(np.linalg.norm(carried - self._goal_odom))
+                settled = (
+                    self._last_carried is not None and np.linalg.norm(carried - self._last_carried) < 1e-3
+                )
+                if moved > c.goal_reanchor_m or (settled and moved > 0.05):
+                    self._goal_odom = carried
+                    self.planner.set_goal(carried, local.xy)
+                    self.log.goals_reanchored += 1
+            self._last_carried = carried
             plan = self.planner.step(local.xy)
             self._goal_status = plan.status.value
             if plan.status is PlanStatus.UNREACHABLE:

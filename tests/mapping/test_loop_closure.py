@@ -220,3 +220,45 @@ def test_a_stopped_pose_graph_degrades_to_vio_with_a_logged_reason(kitti, caplog
         assert len(closer.map) == 20  # keyframes are still kept (the map is saved after the flight)
     finally:
         closer.stop()
+
+
+def test_estimator_output_moves_at_a_bounded_rate_when_loops_land_on_euroc(shared_data):
+    """The EuRoC MH_01 clip (the MAV swung round its start, views revisited within seconds), VIO with loop
+    closure: loops land, the output moves towards them no faster than the configured bound, and it ends no
+    worse than VIO alone (the odometry of the same run, which loops never touch)."""
+    from mapping.datasets import EurocDataset
+    from mapping.estimator import Estimator, EstimatorConfig
+    from mapping.evaluation import absolute_trajectory_error
+    from mapping.messages import StereoFrame
+
+    data = shared_data / "euroc-mh01-7s"
+    dataset = EurocDataset(data, data / "groundtruth_tum.txt")
+    loops = LoopClosureConfig(enabled=True, threaded=False, exclude_recent_s=1.5, max_candidates=2)
+    estimator = Estimator(dataset.rig, dataset.imu_noise, None, EstimatorConfig(loop_closure=loops))
+    last_frame_ns = dataset.frame_times_ns[110]
+    states, odometry = [], []
+    try:
+        for message in dataset.messages():
+            if message.t_ns > last_frame_ns:
+                break
+            state = estimator.process(message)
+            if state is not None and isinstance(message, StereoFrame):
+                states.append(state)
+                odometry.append(estimator.odometry_state)
+        counts = estimator.counters()
+        assert counts.get("loop_closure_loops_accepted", 0) >= 5, counts
+        assert not np.allclose(estimator.T_map_odom, np.eye(4))
+        output = np.array([s.position_world_m for s in states])
+        vio = np.array([s.position_world_m for s in odometry])
+        dt_s = np.diff([s.t_ns for s in states]) * 1e-9
+        extra_step_m = np.linalg.norm(np.diff(output - vio, axis=0), axis=1)
+        # The correction's own displacement, frame to frame (the heading part moves the body point as well).
+        assert (extra_step_m <= loops.max_correction_speed_mps * dt_s + 1e-6).all(), extra_step_m.max()
+        truth = dataset.ground_truth()
+        truth_ns = np.array([t.t_ns for t in truth])
+        reference = [truth[int(np.abs(truth_ns - s.t_ns).argmin())] for s in states]
+        ate_loops = absolute_trajectory_error(states, reference).translation_m.rmse
+        ate_vio = absolute_trajectory_error(odometry, reference).translation_m.rmse
+        assert ate_loops <= 1.05 * ate_vio, (ate_loops, ate_vio)
+    finally:
+        estimator.close()

@@ -246,3 +246,39 @@ def test_the_map_and_planner_work_in_the_odometry_frame_and_goals_are_carried_in
     # The waypoint is reached in world ENU, by the fused estimate.
     fused = np.array([s.position_world_m[:2] for s in log.estimated])
     assert np.min(np.linalg.norm(fused - [12.0, 0.0], axis=1)) < 0.7
+
+
+class LoopCorrected:
+    """Odometry = the vehicle; the fused (map-frame) estimate moves 3 m south of it between t = 4 and 10 s,
+    at 0.5 m/s, as the estimator moves a loop closure's correction (T_map_odom) onto its output."""
+
+    def __init__(self, vehicle) -> None:
+        self.vehicle = vehicle
+        self.odometry_state = None
+
+    def shift(self, t_s: float) -> np.ndarray:
+        return np.array([0.0, -0.5 * float(np.clip(t_s - 4.0, 0.0, 6.0)), 0.0])
+
+    def process(self, message):
+        yaw = self.vehicle.yaw
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:3, 3] = self.vehicle.position
+        self.odometry_state = NavState(message.t_ns, T.copy(), self.vehicle.velocity)
+        T[:3, 3] += self.shift(message.t_ns * 1e-9)
+        return NavState(message.t_ns, T, self.vehicle.velocity)
+
+
+def test_a_loop_closure_moving_the_map_frame_re_anchors_the_goal_a_few_times():
+    vehicle = KinematicVehicle()
+    runner = _runner(vehicle, LoopCorrected(vehicle), waypoints=((3.0, 8.0),))  # clear of the wall
+    log = runner.run()
+    assert runner.machine.phase is Phase.DONE and runner.machine.results[0].status == "reached"
+    # Reached in the map frame (the fused estimate), which moved 3 m against odom on the way; the goal was
+    # carried again a few times (every 1 m of correction), not on every cycle.
+    fused = np.array([s.position_world_m[:2] for s in log.estimated])
+    assert np.min(np.linalg.norm(fused - [3.0, 8.0], axis=1)) < 0.7
+    assert 1 <= log.goals_reanchored <= 6
+    # The vehicle never jumped: its speed stayed within the follower's limit.
+    speeds = np.array([np.linalg.norm(np.asarray(s.velocity_world_mps)[:2]) for s in log.odometry])
+    assert speeds.max() < 5.0
