@@ -17,7 +17,8 @@ Figures:
   of the online output (every frame, corrected at a bounded rate once loops land).
 * False loops: accepted loops whose verified relative pose disagrees with the ground truth by more than
   0.5 m or 3 degrees. The sweep flies ``--worlds`` worlds (seeds 101...) over the closed route scaled
-  down (``--sweep-scale``, 0.4: ~70 m); the matches the gates refused that ground truth calls wrong are counted too.
+  down (``--sweep-scale``, 0.4: ~70 m); the matches the gates refused that ground truth calls wrong are
+  counted too.
 
     .venv/bin/python bench/loop_closure_sim.py [--seed 7] [--worlds 20] [--sweep-length-m 120] [--skip-main]
 """
@@ -111,6 +112,13 @@ def loop_truth(rec: Recording, run: Run) -> dict:
         if event.accepted:
             counts["accepted"] += 1
             counts["false_accepted"] += int(wrong)
+            if wrong:
+                print(
+                    f"    FALSE loop {event.query_id} -> {event.candidate_id} (t {t_query * 1e-9:.1f} -> "
+                    f"{t_candidate * 1e-9:.1f} s): off the truth by {error_m:.2f} m / {error_deg:.2f} deg; "
+                    f"true distance {np.linalg.norm(truth[:3, 3]):.2f} m",
+                    flush=True,
+                )
             worst = counts["worst_accepted"]
             counts["worst_accepted"] = (max(worst[0], error_m), max(worst[1], error_deg))
         else:
@@ -145,11 +153,25 @@ def online_ate(rec: Recording, run: Run) -> tuple[float, float]:
     return float(ate.translation_m.rmse), float(extra.max())
 
 
-def fly(seed: int, length_m: float, static_s: float, scale: float = 1.0) -> tuple[Recording, dict]:
+def fly(
+    seed: int, length_m: float, static_s: float, scale: float = 1.0, cache: Path | None = None
+) -> tuple[Recording, dict]:
     """The closed route flown by ``fly_survey``; returns the recording and the grey pairs of its VO keyframes
     by time. ``fly_survey`` builds its front end from ``mapping.odometry.StereoOdometry``: the keeping proxy
-    stands in for it during the flight."""
+    stands in for it during the flight. With ``cache`` the flight is kept there (pickled) and read back
+    when asked again with the same arguments (rendering is most of the time)."""
+    import pickle
+
     import mapping.odometry as odometry
+
+    path = (
+        None
+        if cache is None
+        else cache / f"seed{seed}_scale{scale}_len{length_m:.0f}_static{static_s:.0f}.pkl"
+    )
+    if path is not None and path.exists():
+        with path.open("rb") as file:
+            return pickle.load(file)
 
     out: dict = {}
     original = odometry.StereoOdometry
@@ -159,6 +181,10 @@ def fly(seed: int, length_m: float, static_s: float, scale: float = 1.0) -> tupl
         rec = fly_survey(seed=seed, length_m=length_m, static_s=static_s, corners_xy=corners)
     finally:
         odometry.StereoOdometry = original
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("wb") as file:
+            pickle.dump((rec, out["pairs"]), file)
     return rec, out["pairs"]
 
 
@@ -200,6 +226,7 @@ def main() -> None:
     parser.add_argument("--sweep-length-m", type=float, default=400.0)
     parser.add_argument("--sweep-static-s", type=float, default=STATIC_S)
     parser.add_argument("--skip-main", action="store_true")
+    parser.add_argument("--cache", type=Path, default=None, help="keep / reuse the flights (pickles) here")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     cv2.setNumThreads(1)
@@ -210,7 +237,7 @@ def main() -> None:
     )
     if not args.skip_main:
         tic = time.perf_counter()
-        rec, pairs = fly(args.seed, args.length_m, STATIC_S, args.scale)
+        rec, pairs = fly(args.seed, args.length_m, STATIC_S, args.scale, args.cache)
         length = float(path_length_m([rec.truth[t] for t in rec.frame_times_ns if t >= STATIC_S * 1e9]))
         print(
             f"main survey, seed {args.seed}: {length:.0f} m, {len(rec.frame_times_ns)} frames, "
@@ -248,7 +275,7 @@ def main() -> None:
     for seed in range(args.first_world_seed, args.first_world_seed + args.worlds):
         tic = time.perf_counter()
         try:
-            rec, pairs = fly(seed, args.sweep_length_m, args.sweep_static_s, args.sweep_scale)
+            rec, pairs = fly(seed, args.sweep_length_m, args.sweep_static_s, args.sweep_scale, args.cache)
         except RuntimeError as error:
             print(f"  world {seed}: not flown ({error})", flush=True)
             continue

@@ -139,6 +139,7 @@ class Estimator:
         self._vo_lost_since_keyframe = False
         self._path_m = 0.0
         self._path_from: np.ndarray | None = None
+        self._last_loop_keyframe_T: np.ndarray | None = None
 
     def _make_loop_closer(self) -> LoopCloser:
         rectification = getattr(self.front_end, "rectification", None)
@@ -265,6 +266,18 @@ class Estimator:
         self._output_T = output.T_world_body
         return output
 
+    def _far_from_last_keyframe(self, T_odom_body: np.ndarray) -> bool:
+        """The body moved ``keyframe_spacing_m`` or turned ``keyframe_angle_deg`` since the last keyframe
+        handed to loop closure (VO makes a keyframe of nearly every frame at survey speed: each costs ~35 ms
+        of features, and neighbours 0.5 m apart add little to place recognition)."""
+        last = self._last_loop_keyframe_T
+        if last is None:
+            return True
+        lc = self.config.loop_closure
+        E = invert_transform(last) @ T_odom_body
+        turned_deg = float(np.degrees(np.linalg.norm(so3_log(E[:3, :3]))))
+        return float(np.linalg.norm(E[:3, 3])) >= lc.keyframe_spacing_m or turned_deg >= lc.keyframe_angle_deg
+
     def _loop_closure(self, frame: StereoFrame, vo, vio: NavState, previous: NavState | None) -> None:
         """Hands VO keyframes to the loop closer; moves the applied correction towards its target."""
         if self._path_from is not None:
@@ -282,7 +295,8 @@ class Estimator:
             self._vo_lost_since_keyframe = False
             if np.isfinite(covariance).all():
                 self._odometry_covariance_sum += covariance
-            if vio.status is NavStatus.OK:
+            if vio.status is NavStatus.OK and self._far_from_last_keyframe(vio.T_world_body):
+                self._last_loop_keyframe_T = vio.T_world_body
                 # With GPS in use the EKF defines the map frame and bounds the drift: keyframes are stored at
                 # the fused pose, no loops are searched.
                 map_pose = self._output(vio).T_world_body if self._gps_used else None

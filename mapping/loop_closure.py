@@ -59,6 +59,8 @@ class LoopClosureConfig(BaseModel):
 
     enabled: bool = Field(False, description="look for loops at VO keyframes and relocalise on a prior map")
     threaded: bool = Field(True, description="features, queries and verification on a worker thread")
+    keyframe_spacing_m: float = Field(1.0, ge=0.0, description="a VO keyframe joins after this much motion")
+    keyframe_angle_deg: float = Field(15.0, ge=0.0, description="... or this much turn since the last one")
     num_features: int = Field(1000, ge=50, description="ORB features per keyframe image")
     max_candidates: int = Field(3, ge=1, description="candidates verified per keyframe")
     exclude_recent_s: float = Field(10.0, ge=0.0, description="keyframes this recent are not loop candidates")
@@ -67,6 +69,10 @@ class LoopClosureConfig(BaseModel):
     drift_fraction: float = Field(0.1, ge=0.0, description="... plus this fraction of the path since")
     drift_floor_deg: float = Field(5.0, gt=0.0, description="gate on the rotation: floor, degrees ...")
     drift_deg_per_m: float = Field(0.1, ge=0.0, description="... plus this per metre of path since")
+    max_loop_sigma_m: float = Field(
+        0.3, gt=0.0, description="a verified pose this uncertain (largest translation sigma) is refused ..."
+    )
+    max_loop_sigma_deg: float = Field(2.0, gt=0.0, description="... and this uncertain in rotation")
     support_window: int = Field(8, ge=1, description="query keyframes a loop waits for its confirmation")
     agree_floor_m: float = Field(0.3, gt=0.0, description="two loops agree within this ...")
     agree_fraction: float = Field(0.05, ge=0.0, description="... plus this fraction of the paths between")
@@ -109,6 +115,17 @@ class _Match:
     T_candidate_query: np.ndarray  # body frames
     covariance: np.ndarray
     fixed: bool  # the candidate is a prior map's keyframe: a relocalisation
+    num_inliers: int = 0
+
+    @property
+    def sigma_m(self) -> float:
+        """The largest standard deviation of the relative translation, metres."""
+        return float(np.sqrt(np.linalg.eigvalsh(self.covariance[3:, 3:]).max()))
+
+    @property
+    def sigma_deg(self) -> float:
+        """The largest standard deviation of the relative rotation, degrees."""
+        return float(np.degrees(np.sqrt(np.linalg.eigvalsh(self.covariance[:3, :3]).max())))
 
 
 @dataclass(frozen=True)
@@ -121,6 +138,8 @@ class LoopEvent:
         accepted: submitted to the pose graph (or used to relocalise).
         reason: why not, or "accepted".
         relocalisation: the candidate is a prior map's keyframe.
+        num_inliers: the verification's inliers.
+        sigma_m, sigma_deg: the largest standard deviations of its translation and rotation (as submitted).
     """
 
     query_id: int
@@ -129,6 +148,9 @@ class LoopEvent:
     accepted: bool
     reason: str
     relocalisation: bool
+    num_inliers: int = 0
+    sigma_m: float = float("nan")
+    sigma_deg: float = float("nan")
 
 
 def _pose_difference(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
@@ -362,7 +384,11 @@ class LoopCloser:
                 continue
             T, covariance = _body_loop(self.map.T_body_cam0, verified.T_candidate_query, verified.covariance)
             covariance = covariance * c.loop_sigma_scale**2
-            matches.append(_Match(job.keyframe_id, keyframe.keyframe_id, T, covariance, keyframe.fixed))
+            matches.append(
+                _Match(
+                    job.keyframe_id, keyframe.keyframe_id, T, covariance, keyframe.fixed, verified.num_inliers
+                )
+            )
         return matches
 
     def _graph_pose(self, keyframe_id: int) -> np.ndarray:
@@ -381,8 +407,16 @@ class LoopCloser:
     def _record(self, match: _Match, accepted: bool, reason: str) -> None:
         self.events.append(
             LoopEvent(
-                match.query_id, match.candidate_id, match.T_candidate_query, accepted, reason, match.fixed
-            )
+                match.query_id,
+                match.candidate_id,
+                match.T_candidate_query,
+                accepted,
+                reason,
+                match.fixed,
+                match.num_inliers,
+                match.sigma_m,
+                match.sigma_deg,
+            )  # fmt: skip
         )
         kind = "relocalisations" if match.fixed else "loops"
         self._counts[f"{kind}_{'accepted' if accepted else 'refused'}"] += 1
@@ -394,6 +428,15 @@ class LoopCloser:
 
     def _gate(self, job: _Job, match: _Match) -> None:
         c = self.config
+        if match.sigma_m > c.max_loop_sigma_m or match.sigma_deg > c.max_loop_sigma_deg:
+            # Far stereo points give a loop pose good to a metre: too vague to correct a drift of that size,
+            # and a precise-looking wrong pose is what bends a map.
+            self._record(
+                match, False,
+                f"too uncertain: sigma {match.sigma_m:.2f} m / {match.sigma_deg:.1f} deg "
+                f"(> {c.max_loop_sigma_m} m / {c.max_loop_sigma_deg} deg)",
+            )  # fmt: skip
+            return
         if match.fixed and self._relocalised:
             # Relocalised once: the map frame is the prior's; later matches are not needed to hold it.
             self._record(match, False, "relocalised already")

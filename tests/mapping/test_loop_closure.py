@@ -233,7 +233,9 @@ def test_estimator_output_moves_at_a_bounded_rate_when_loops_land_on_euroc(share
 
     data = shared_data / "euroc-mh01-7s"
     dataset = EurocDataset(data, data / "groundtruth_tum.txt")
-    loops = LoopClosureConfig(enabled=True, threaded=False, exclude_recent_s=1.5, max_candidates=2)
+    loops = LoopClosureConfig(
+        enabled=True, threaded=False, exclude_recent_s=1.5, max_candidates=2, keyframe_spacing_m=0.0
+    )
     estimator = Estimator(dataset.rig, dataset.imu_noise, None, EstimatorConfig(loop_closure=loops))
     last_frame_ns = dataset.frame_times_ns[110]
     states, odometry = [], []
