@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
+from scipy import sparse
 
 logger = logging.getLogger(__name__)
 
@@ -342,3 +343,277 @@ def refine_pose_motion_only(
         covariance = np.full((6, 6), np.nan)
     # Left perturbation of T_cw by eta is the right perturbation of T_wc by -eta: same covariance.
     return MotionOnlySolution(np.linalg.inv(T_cw), 0.5 * (covariance + covariance.T), error)
+
+
+@dataclass
+class WindowSolution:
+    """The refined poses and landmarks of a keyframe window.
+
+    Attributes:
+        T_world_cam0: (P, 4, 4) every view's pose (held ones as given).
+        landmarks_world_m: (L, 3) refined landmarks.
+        covariance: (6 F, 6 F) joint marginal covariance of the F free poses in view order, [rotation rad,
+            translation m] per pose, right perturbation (gtsam Pose3 tangent), given the held views; zeros
+            when not asked for, NaN when singular.
+        error_px: (M,) final reprojection error of each observation (norm of its pixel residual).
+        error_before, error_after: the robust cost before and after (gtsam's graph error).
+        iterations: LM iterations run.
+    """
+
+    T_world_cam0: np.ndarray
+    landmarks_world_m: np.ndarray
+    covariance: np.ndarray
+    error_px: np.ndarray
+    error_before: float
+    error_after: float
+    iterations: int
+
+
+class WindowStereoBA:
+    """Sliding-window stereo bundle adjustment: several free poses and their landmarks, jointly.
+
+    The graph is the one of :class:`LocalStereoBA` (stereo and left-only reprojection residuals with a
+    Huber-robust isotropic pixel noise, gtsam's ``GenericStereoFactor3D`` / ``GenericProjectionFactorCal3_S2``
+    costs), with any number of views, each held (the gauge: at least one) or free. Each LM step eliminates
+    the landmarks' 3x3 blocks into the free poses' ``6 F x 6 F`` reduced camera system (Schur complement,
+    the way g2o / Ceres solve BA), solves it densely and back-substitutes; the per-observation blocks are
+    vectorised in numpy and summed by sparse indicator products (scipy), so a window of ~5 keyframes and
+    ~1,500 landmarks costs a few milliseconds per iteration. ``tests/mapping/test_stereo_ba.py`` checks the
+    solution and the covariance against gtsam's LM and Marginals on the same graph.
+
+    Args:
+        K: 3x3 intrinsics of the rectified pair.
+        baseline_m: stereo baseline, metres.
+        pixel_sigma_px: standard deviation of one pixel coordinate.
+        huber_px: Huber threshold, pixels.
+        max_iterations: LM iteration cap.
+    """
+
+    def __init__(
+        self,
+        K: np.ndarray,
+        baseline_m: float,
+        pixel_sigma_px: float,
+        huber_px: float,
+        max_iterations: int = 8,
+    ) -> None:
+        K = np.asarray(K, dtype=float)
+        self._fx, self._fy, self._cx, self._cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        self._baseline_m = float(baseline_m)
+        self._sigma_px = float(pixel_sigma_px)
+        self._huber_k = huber_px / pixel_sigma_px
+        self._max_iterations = max_iterations
+        self._relative_tolerance, self._absolute_tolerance = 1e-4, 1e-6
+
+    def solve(
+        self,
+        T_world_cam0: np.ndarray,
+        free: np.ndarray,
+        landmarks_world_m: np.ndarray,
+        view_index: np.ndarray,
+        landmark_index: np.ndarray,
+        observations_px: np.ndarray,
+        covariance: bool = True,
+    ) -> WindowSolution:
+        """Refines the free poses and every landmark.
+
+        Args:
+            T_world_cam0: (P, 4, 4) initial poses of the views.
+            free: (P,) bool, the views to refine; the others are held (at least one must be).
+            landmarks_world_m: (L, 3) initial landmarks.
+            view_index, landmark_index: (M,) int, the view and the landmark of each observation (a view sees
+                a landmark at most once).
+            observations_px: (M, 3) ``[u_left, u_right (NaN: none), v]``.
+            covariance: also compute the free poses' joint marginal covariance.
+
+        Returns:
+            The solution; where no step can be solved (a degenerate system) the initial values, logged.
+
+        Raises:
+            ValueError: on inconsistent shapes, an index out of range, or no held view.
+        """
+        poses = np.array(T_world_cam0, dtype=float).reshape(-1, 4, 4)
+        free = np.asarray(free, dtype=bool).reshape(-1)
+        points = np.array(landmarks_world_m, dtype=float).reshape(-1, 3)
+        views = np.asarray(view_index, dtype=np.int64).reshape(-1)
+        rows = np.asarray(landmark_index, dtype=np.int64).reshape(-1)
+        observations = np.asarray(observations_px, dtype=float).reshape(-1, 3)
+        num_views, num_points, m = poses.shape[0], points.shape[0], views.size
+        if free.size != num_views or rows.size != m or observations.shape[0] != m:
+            raise ValueError("free, landmark_index and observations_px must match the views and observations")
+        if free.all():
+            raise ValueError("at least one view must be held (the gauge)")
+        if m and (views.min() < 0 or views.max() >= num_views or rows.min() < 0 or rows.max() >= num_points):
+            raise ValueError("an observation's view or landmark index is out of range")
+        structure = _WindowStructure(free, views, rows, num_points)
+        state = self._linearise(poses, points, views, rows, observations, structure)
+        error_before, lam, iterations = state.cost, _LAMBDA_INITIAL, 0
+        free_views = np.flatnonzero(free)
+        try:
+            while iterations < self._max_iterations:
+                iterations += 1
+                accepted = False
+                while lam <= _LAMBDA_MAX:
+                    dx, dl = self._step(state, structure, lam)
+                    poses_new = poses.copy()
+                    for k, view in enumerate(free_views):
+                        poses_new[view] = poses[view] @ gtsam.Pose3.Expmap(dx[k]).matrix()
+                    points_new = points + dl
+                    trial = self._linearise(poses_new, points_new, views, rows, observations, structure)
+                    if trial.cost <= state.cost:
+                        accepted = True
+                        break
+                    lam *= _LAMBDA_FACTOR
+                if not accepted:
+                    break
+                decrease = state.cost - trial.cost
+                converged = decrease <= max(self._absolute_tolerance, self._relative_tolerance * state.cost)
+                poses, points, state, lam = poses_new, points_new, trial, max(lam / _LAMBDA_FACTOR, 1e-12)
+                if converged:
+                    break
+        except np.linalg.LinAlgError as error:  # an indeterminate system (a free view without constraints)
+            logger.warning("window BA failed (%s); keeping the initial estimate", error)
+            poses0 = np.array(T_world_cam0, dtype=float).reshape(-1, 4, 4)
+            points0 = np.array(landmarks_world_m, dtype=float).reshape(-1, 3)
+            size = 6 * free_views.size
+            return WindowSolution(
+                poses0, points0, np.zeros((size, size)), np.full(m, np.inf), np.nan, np.nan, 0
+            )
+        cov = self._covariance(state, structure) if covariance else np.zeros((6 * free_views.size,) * 2)
+        return WindowSolution(
+            poses, points, cov, state.error_px, float(error_before), float(state.cost), iterations
+        )
+
+    def _linearise(self, poses, points, views, rows, observations, structure) -> _WindowLinearisation:
+        """Robust cost and the weighted normal-equation blocks at one estimate (residual rows
+        ``[u_left, u_right, v]``, the ``u_right`` row zero for a left-only observation; a point behind its
+        camera gets gtsam's cheirality error, ``2 fx`` per coordinate, and no Jacobian)."""
+        fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
+        R, t = poses[views, :3, :3], poses[views, :3, 3]
+        p = np.einsum("mji,mj->mi", R, points[rows] - t)  # camera frame
+        stereo = np.isfinite(observations[:, 1])
+        front = p[:, 2] > 0.0
+        x, y, z = p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)
+        residual = np.stack([fx * x / z + cx, fx * (x - baseline) / z + cx, fy * y / z + cy], axis=1)
+        residual -= np.where(np.isnan(observations), 0.0, observations)
+        residual[~front] = 2.0 * fx
+        residual[~stereo, 1] = 0.0
+        error_px = np.linalg.norm(residual, axis=1)
+        error = error_px / self._sigma_px
+        k = self._huber_k
+        cost = float(np.sum(np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k * k)))
+        J = np.zeros((p.shape[0], 3, 3))  # d(pixels) / d(p_cam)
+        J[:, 0, 0] = J[:, 1, 0] = fx / z
+        J[:, 0, 2] = -fx * x / z**2
+        J[:, 1, 2] = -fx * (x - baseline) / z**2
+        J[:, 2, 1] = fy / z
+        J[:, 2, 2] = -fy * y / z**2
+        J[~stereo, 1, :] = 0.0
+        weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
+        B = J @ R.transpose(0, 2, 1)  # d(residual) / d(point) = J R^T
+        wB = B * weight[:, None, None]
+        H_ll = (structure.sum_landmarks @ (wB.transpose(0, 2, 1) @ B).reshape(-1, 9)).reshape(-1, 3, 3)
+        g_l = structure.sum_landmarks @ np.einsum("mki,mk->mi", wB, residual)
+        # Observations of free views: d(p_cam)/d(xi) = [p_cam]x | -I (rotation, translation).
+        f = structure.free_obs
+        pf = p[f]
+        skew = np.zeros((pf.shape[0], 3, 3))
+        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -pf[:, 2], pf[:, 1], -pf[:, 0]
+        skew -= skew.transpose(0, 2, 1)
+        Jf = J[f]
+        A = np.concatenate([Jf @ skew, -Jf], axis=2)  # (Mf, 3, 6)
+        wA = A * weight[f, None, None]
+        wAt = wA.transpose(0, 2, 1)
+        H_pp = (structure.sum_poses @ (wAt @ A).reshape(-1, 36)).reshape(-1, 6, 6)
+        g_p = structure.sum_poses @ np.einsum("mik,mk->mi", wAt, residual[f])
+        return _WindowLinearisation(cost, H_pp, wAt @ B[f], H_ll, g_p, g_l, error_px)
+
+    def _reduced_system(self, state, structure, lam: float, prior_scale: np.ndarray | None = None):
+        """(S (6F, 6F), H_ll^-1 (L, 3, 3), Y = H_pl H_ll^-1 (Mf, 6, 3)) of the damped system."""
+        F = structure.num_free
+        damping = lam * np.eye(3) if prior_scale is None else prior_scale[:, None, None] * np.eye(3)
+        H_ll_inv = np.linalg.inv(state.H_ll + damping)
+        Y = state.H_pl @ H_ll_inv[structure.free_rows]  # (Mf, 6, 3)
+        first, second = structure.pairs
+        products = Y[first] @ state.H_pl[second].transpose(0, 2, 1)  # (pairs, 6, 6)
+        blocks = (structure.sum_pairs @ products.reshape(-1, 36)).reshape(F, F, 6, 6)
+        H_pp = state.H_pp + (lam * np.eye(6) if prior_scale is None else 0.0)
+        S = -blocks.transpose(0, 2, 1, 3).reshape(6 * F, 6 * F)
+        for k in range(F):
+            S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += H_pp[k]
+        return S, H_ll_inv, Y
+
+    def _step(self, state, structure, lam: float) -> tuple[np.ndarray, np.ndarray]:
+        """The damped Gauss-Newton step: (free pose tangents (F, 6), landmark increments (L, 3))."""
+        S, H_ll_inv, Y = self._reduced_system(state, structure, lam)
+        g_l_free = state.g_l[structure.free_rows]
+        rhs = -state.g_p + structure.sum_poses @ np.einsum("mij,mj->mi", Y, g_l_free)
+        dx = np.linalg.solve(S, rhs.reshape(-1)).reshape(-1, 6)
+        coupling = structure.sum_landmarks_free @ np.einsum(
+            "mji,mj->mi", state.H_pl, dx[structure.free_view_of_obs]
+        )
+        dl = -np.einsum("nij,nj->ni", H_ll_inv, state.g_l + coupling)
+        return dx, dl
+
+    def _covariance(self, state, structure) -> np.ndarray:
+        """Joint marginal covariance of the free poses: the inverse of the reduced camera system at the
+        solution. A landmark direction no view constrains (one left-only view: its depth) carries no pose
+        information; a weak prior (1e-12 of the block's scale) keeps its block invertible."""
+        scale = 1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12
+        S, _, _ = self._reduced_system(state, structure, 0.0, prior_scale=scale)
+        try:
+            cov = np.linalg.inv(0.5 * (S + S.T))
+        except np.linalg.LinAlgError:
+            return np.full(S.shape, np.nan)
+        return 0.5 * (cov + cov.T)
+
+
+@dataclass
+class _WindowLinearisation:
+    cost: float
+    H_pp: np.ndarray  # (F, 6, 6) free pose blocks
+    H_pl: np.ndarray  # (Mf, 6, 3) free pose x landmark, per observation of a free view
+    H_ll: np.ndarray  # (L, 3, 3)
+    g_p: np.ndarray  # (F, 6)
+    g_l: np.ndarray  # (L, 3)
+    error_px: np.ndarray  # (M,)
+
+
+class _WindowStructure:
+    """Which observation touches which free pose and landmark (constant over the LM iterations): sparse
+    indicator matrices that sum per-observation blocks, and the pairs of free-view observations that share a
+    landmark (the off-diagonal blocks of the reduced camera system)."""
+
+    def __init__(self, free: np.ndarray, views: np.ndarray, rows: np.ndarray, num_points: int) -> None:
+        free_views = np.flatnonzero(free)
+        self.num_free = free_views.size
+        slot = np.full(free.size, -1, np.int64)
+        slot[free_views] = np.arange(free_views.size)
+        m = views.size
+        self.free_obs = np.flatnonzero(free[views])
+        self.free_view_of_obs = slot[views[self.free_obs]]
+        self.free_rows = rows[self.free_obs]
+        mf = self.free_obs.size
+        self.sum_landmarks = _indicator(rows, num_points, m)
+        self.sum_landmarks_free = _indicator(self.free_rows, num_points, mf)
+        self.sum_poses = _indicator(self.free_view_of_obs, self.num_free, mf)
+        # Every ordered pair (a, b) of free-view observations of one landmark, a and b indexing free_obs.
+        order = np.argsort(self.free_rows, kind="stable")
+        sorted_rows = self.free_rows[order]
+        _, start, counts = np.unique(sorted_rows, return_index=True, return_counts=True)
+        group_size = np.repeat(counts, counts)
+        group_start = np.repeat(start, counts)
+        first = np.repeat(np.arange(mf), group_size)
+        offset = np.arange(first.size) - np.repeat(np.cumsum(group_size) - group_size, group_size)
+        second = np.repeat(group_start, group_size) + offset
+        first, second = order[first], order[second]
+        self.pairs = (first, second)
+        key = self.free_view_of_obs[first] * self.num_free + self.free_view_of_obs[second]
+        self.sum_pairs = _indicator(key, self.num_free * self.num_free, first.size)
+
+
+def _indicator(target: np.ndarray, rows: int, columns: int) -> sparse.csr_matrix:
+    """The (rows, columns) 0/1 matrix that sums column j into row ``target[j]``."""
+    return sparse.csr_matrix(
+        (np.ones(columns), (np.asarray(target, dtype=np.int64), np.arange(columns))), shape=(rows, columns)
+    )

@@ -165,3 +165,106 @@ def test_motion_only_refine_matches_truth_and_gtsam_covariance():
         values.insert(L(j), points[j])
     expected = gtsam.Marginals(graph, values).marginalCovariance(X(0))
     np.testing.assert_allclose(clean.covariance_6x6, expected, rtol=1e-3, atol=1e-12)
+
+
+def window_scene(seed: int, views: int = 5, n: int = 240):
+    """Landmarks each seen by a run of 2-4 consecutive views (as tracks in a keyframe window)."""
+    rng = np.random.default_rng(seed)
+    points = np.c_[rng.uniform(-8, 8, n), rng.uniform(-3, 3, n), rng.uniform(8, 40, n)]
+    poses = np.array(
+        [
+            make_transform(rotation_from_rpy(0.0, 0.01 * k, 0.003 * k), [0.05 * k, 0.0, 1.0 * k])
+            for k in range(views)
+        ]
+    )
+    first = rng.integers(0, views - 1, n)
+    length = rng.integers(2, 5, n)
+    view_index, landmark_index, obs = [], [], []
+    for j in range(n):
+        for k in range(first[j], min(views, first[j] + length[j])):
+            view_index.append(k)
+            landmark_index.append(j)
+            obs.append(observe(poses[k], points[j : j + 1], rng, 0.3)[0])
+    return rng, points, poses, np.array(view_index), np.array(landmark_index), np.array(obs)
+
+
+def test_window_ba_solution_and_covariance_are_gtsams():
+    # The joint window (first view held, four free) through gtsam with the same Huber noise, the held view by
+    # a tight prior, LM then Marginals: the numpy Schur LM reaches the same optimum, cost and joint marginal.
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    from mapping.stereo_ba import WindowStereoBA
+
+    sigma = 0.3
+    rng, points, poses, views, rows, obs = window_scene(seed=7)
+    obs[:12] += 3.0  # beyond the Huber threshold
+    obs[40:90, 1] = np.nan  # left only
+    # Landmarks from their first view's pair (depth noise), free poses perturbed.
+    initial = points + rng.normal(0.0, 0.2, points.shape)
+    start = poses.copy()
+    for k in range(1, poses.shape[0]):
+        start[k] = poses[k] @ make_transform(rotation_from_rpy(0.004, -0.003, 0.002), [0.04, -0.02, 0.05])
+    free = np.arange(poses.shape[0]) > 0
+    ba = WindowStereoBA(K, BASELINE_M, sigma, huber_px=1.0, max_iterations=30)
+    solution = ba.solve(start, free, initial, views, rows, obs)
+
+    graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+    calibration = gtsam.Cal3_S2Stereo(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2], BASELINE_M)
+    mono_calibration = gtsam.Cal3_S2(K[0, 0], K[1, 1], 0.0, K[0, 2], K[1, 2])
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.0 / sigma)
+    stereo_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, sigma))
+    mono_noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(2, sigma))
+    for k, T in enumerate(start):
+        values.insert(X(k), gtsam.Pose3(T))
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(start[0]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    for k, j, (ul, ur, v) in zip(views.tolist(), rows.tolist(), obs.tolist(), strict=True):
+        if np.isnan(ur):
+            pixel = np.array([ul, v])
+            graph.add(gtsam.GenericProjectionFactorCal3_S2(pixel, mono_noise, X(k), L(j), mono_calibration))
+        else:
+            graph.add(
+                gtsam.GenericStereoFactor3D(
+                    gtsam.StereoPoint2(ul, ur, v), stereo_noise, X(k), L(j), calibration
+                )
+            )
+    for j, point in enumerate(initial):
+        values.insert(L(j), point)
+    assert solution.error_before == pytest.approx(graph.error(values), rel=1e-9)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(30)
+    params.setRelativeErrorTol(1e-4)
+    params.setAbsoluteErrorTol(1e-6)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    for k in range(poses.shape[0]):
+        np.testing.assert_allclose(solution.T_world_cam0[k], result.atPose3(X(k)).matrix(), atol=1e-5)
+    expected_points = np.array([result.atPoint3(L(j)) for j in range(points.shape[0])])
+    np.testing.assert_allclose(solution.landmarks_world_m, expected_points, atol=2e-3)
+    assert solution.error_after == pytest.approx(graph.error(result), rel=1e-4)
+    # Against the truth: the free poses land within centimetres (they started 5-7 cm off).
+    for k in range(1, poses.shape[0]):
+        assert np.linalg.norm(solution.T_world_cam0[k][:3, 3] - poses[k][:3, 3]) < 0.03
+    keys = gtsam.KeyVector([X(k) for k in range(1, poses.shape[0])])
+    expected = gtsam.Marginals(graph, result).jointMarginalCovariance(keys).fullMatrix()
+    sigmas = np.sqrt(np.diag(expected))
+    scale = np.outer(sigmas, sigmas)
+    np.testing.assert_allclose(solution.covariance / scale, expected / scale, atol=2e-3)
+
+
+def test_window_ba_refuses_bad_input_and_survives_an_unconstrained_view():
+    from mapping.stereo_ba import WindowStereoBA
+
+    _, points, poses, views, rows, obs = window_scene(seed=8, views=3)
+    ba = WindowStereoBA(K, BASELINE_M, 0.3, huber_px=1.0)
+    with pytest.raises(ValueError, match="held"):
+        ba.solve(poses, np.ones(3, bool), points, views, rows, obs)
+    with pytest.raises(ValueError, match="range"):
+        ba.solve(poses, np.array([False, True, True]), points, views, rows + points.shape[0], obs)
+    # A free view that sees nothing: the damping keeps the step defined; that view stays where it was, the
+    # others stay within centimetres of the truth, and nothing raises.
+    extra = np.concatenate([poses, poses[-1:] @ make_transform(np.eye(3), [0.3, 0.0, 0.0])])
+    solution = ba.solve(extra, np.array([False, True, True, True]), points, views, rows, obs)
+    np.testing.assert_allclose(solution.T_world_cam0[3], extra[3])
+    assert np.all(np.isfinite(solution.T_world_cam0))
+    for k in (1, 2):
+        assert np.linalg.norm(solution.T_world_cam0[k][:3, 3] - poses[k][:3, 3]) < 0.03
