@@ -22,6 +22,7 @@ from collections import Counter, deque
 from dataclasses import dataclass
 
 import cv2
+import gtsam
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.spatial import cKDTree
@@ -39,7 +40,13 @@ from mapping.features import (
 )
 from mapping.frames import invert_transform, make_transform
 from mapping.messages import StereoFrame
-from mapping.stereo_ba import KeyframeObservations, LocalStereoBA, refine_pose_motion_only
+from mapping.stereo_ba import (
+    BaSolution,
+    KeyframeObservations,
+    LocalStereoBA,
+    WindowStereoBA,
+    refine_pose_motion_only,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -110,8 +117,18 @@ class VoConfig(BaseModel):
         False, description="local BA (with right matching) on every frame, not only on keyframes"
     )
     motion_only_iterations: int = Field(4, ge=1, le=20, description="Gauss-Newton steps between keyframes")
-    ba_window_keyframes: int = Field(2, ge=1, le=20, description="keyframes held in the local stereo BA")
+    ba_window_keyframes: int = Field(4, ge=1, le=20, description="keyframes in the local stereo BA window")
     ba_iterations: int = Field(3, ge=1, le=50, description="Levenberg-Marquardt iteration cap of the BA")
+    window_outlier_px: float = Field(
+        4.0, gt=0.0, description="a keyframe observation the window BA leaves this far off is dropped"
+    )
+    anchor_tracks: bool = Field(
+        True, description="at a keyframe, re-find tracked landmarks from their first keyframe in the window"
+    )
+    anchor_max_px: float = Field(2.0, gt=0.0, description="... kept only this close to the chained track")
+    ba_joint: bool = Field(
+        True, description="a keyframe's BA also frees the window's keyframe poses (all but the oldest)"
+    )
 
 
 @dataclass
@@ -161,9 +178,28 @@ class VoResult:
 @dataclass
 class _Keyframe:
     t_ns: int
-    T_world_cam0: np.ndarray
+    T_world_cam0: np.ndarray  # the current estimate (the window BA moves it)
     landmark_ids: np.ndarray  # (M,) ids of the landmarks it saw
     observations_px: np.ndarray  # (M, 3) [u_left, u_right (NaN: none), v]
+    T_world_cam0_reported: np.ndarray  # the pose reported when it was made: later motions start from it
+    image: np.ndarray | None = None  # rectified left image (re-anchoring tracks to their first view)
+
+
+@dataclass
+class _WindowUpdate:
+    """What a window BA changes, applied once its frame is accepted."""
+
+    poses: np.ndarray  # (K, 4, 4) new estimates of the window's keyframes, oldest first
+    landmark_ids: np.ndarray  # (L,) the landmarks it refined
+    landmarks_world_m: np.ndarray  # (L, 3)
+    keep: list[np.ndarray]  # per keyframe, (M_k,) bool: its observations that stay
+
+    def apply(self, window: deque, landmarks: dict[int, np.ndarray]) -> None:
+        for keyframe, T, keep in zip(window, self.poses, self.keep, strict=True):
+            keyframe.T_world_cam0 = T
+            keyframe.landmark_ids = keyframe.landmark_ids[keep]
+            keyframe.observations_px = keyframe.observations_px[keep]
+        landmarks.update(zip(self.landmark_ids.tolist(), self.landmarks_world_m, strict=True))
 
 
 def _scaled_motion(T: np.ndarray, ratio: float) -> np.ndarray:
@@ -200,6 +236,9 @@ class StereoOdometry:
                 budget = min(budget, max(c.min_features, c.features_per_megapixel * area_px * 1e-6))
             self._cell_px = max(8, round(float(np.sqrt(area_px * c.per_cell / budget))))
         self._ba = LocalStereoBA(self._K, self._baseline_m, c.pixel_sigma_px, c.huber_px, c.ba_iterations)
+        self._window_ba = WindowStereoBA(
+            self._K, self._baseline_m, c.pixel_sigma_px, c.huber_px, c.ba_iterations
+        )
         self._T_world_cam0 = np.eye(4)
         self._window: deque[_Keyframe] = deque(maxlen=c.ba_window_keyframes)
         self._landmarks: dict[int, np.ndarray] = {}  # id -> world point, for the landmarks the window saw
@@ -240,6 +279,7 @@ class StereoOdometry:
         correction = T_world_cam0 @ invert_transform(self._T_world_cam0)
         for keyframe in self._window:
             keyframe.T_world_cam0 = correction @ keyframe.T_world_cam0
+            keyframe.T_world_cam0_reported = correction @ keyframe.T_world_cam0_reported
         for landmark_id, point in self._landmarks.items():
             self._landmarks[landmark_id] = correction[:3, :3] @ point + correction[:3, 3]
         self._T_world_cam0 = T_world_cam0.copy()
@@ -285,6 +325,11 @@ class StereoOdometry:
             logger.warning("frame %d: OpenCV failed (%s); frame skipped", frame.t_ns, error)
             result = self._unusable(frame.t_ns)
         return result
+
+    def _reported_motion(self, T_world_curr: np.ndarray) -> np.ndarray:
+        """Motion from the pose reported for the current keyframe to ``T_world_curr``: chained over the
+        results it gives :attr:`T_world_cam0`, whatever the window BA did to the keyframe since."""
+        return invert_transform(self._keyframe.T_world_cam0_reported) @ T_world_curr
 
     def _finish(self, result: VoResult) -> VoResult:
         self.counts[result.status] += 1
@@ -338,6 +383,7 @@ class StereoOdometry:
         T_kf_curr = self._T_kf_prev @ self._predict(t_ns)
         if self._keyframe is not None:
             self._T_world_cam0 = self._keyframe.T_world_cam0 @ T_kf_curr
+            T_kf_curr = self._reported_motion(self._T_world_cam0)
         return self._finish(
             VoResult(t_ns, T_kf_curr, LOST_COVARIANCE.copy(), False, VoStatus.LOST, 0, 0, 0.0, keyframe_t_ns)
         )
@@ -393,6 +439,8 @@ class StereoOdometry:
         )
         pixels = tracked_px[index]
         ids = self._track_ids[index]
+        if make_keyframe and c.anchor_tracks:
+            pixels = self._anchor_tracks(left, ids, pixels)
         if make_keyframe or c.ba_every_frame:
             refined = self._stereo_refine(
                 left, right, T_world_pnp, ids, points_world[index], pixels, make_keyframe
@@ -411,15 +459,17 @@ class StereoOdometry:
         if num_inliers < c.min_inliers:
             return self._lose(t_ns, T_kf_pred, num_tracked, left, right, "few_inliers")
         status = VoStatus.OK if num_inliers >= c.few_inliers else VoStatus.FEW_FEATURES
+        # The keyframe may have moved in the window BA: the velocity is from the previous frame's pose
+        # relative to the keyframe's new estimate; the reported motion starts from the pose reported for it.
         T_kf_curr = invert_transform(keyframe.T_world_cam0) @ T_world_curr
         self._velocity = (invert_transform(self._T_kf_prev) @ T_kf_curr, t_ns - self._prev_t_ns)
         self._T_world_cam0 = T_world_curr
         result = VoResult(
-            t_ns, T_kf_curr, self._covariance(covariance), make_keyframe, status, num_inliers, num_tracked,
-            parallax, keyframe.t_ns,
+            t_ns, self._reported_motion(T_world_curr), self._covariance(covariance), make_keyframe, status,
+            num_inliers, num_tracked, parallax, keyframe.t_ns,
         )  # fmt: skip
         if make_keyframe:
-            self._new_keyframe(t_ns, ids[inlier], current_obs[inlier], new_px, new_disparity)
+            self._new_keyframe(t_ns, ids[inlier], current_obs[inlier], new_px, new_disparity, left)
         else:
             self._track_ids = ids[inlier]
             self._track_px = pixels[inlier]
@@ -427,6 +477,38 @@ class StereoOdometry:
             self._T_kf_prev = T_kf_curr
         self._tracked_from(t_ns, left)
         return self._finish(result)
+
+    def _anchor_tracks(self, left: np.ndarray, ids: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """The tracked pixels of a new keyframe, re-found from each landmark's first view in the window.
+
+        A KLT track chained frame to frame drifts by a fraction of a pixel per frame; the keyframes' views of
+        one landmark then disagree, and a BA over several keyframes fits the drift. Tracking each landmark
+        again from the oldest keyframe image in the window that saw it (seeded by the chained position, one
+        pyramid level: a short search) ties every view to one appearance. Where that fails or lands more
+        than ``anchor_max_px`` from the chained position (appearance changed too much), the chain is kept.
+        """
+        c = self.config
+        pixels = pixels.copy()
+        remaining = np.ones(ids.size, bool)
+        for keyframe in list(self._window)[:-1]:  # the last keyframe: the chain from it is short already
+            if keyframe.image is None or not remaining.any():
+                continue
+            order = np.argsort(keyframe.landmark_ids)
+            sorted_ids = keyframe.landmark_ids[order]
+            position = np.clip(np.searchsorted(sorted_ids, ids), 0, max(sorted_ids.size - 1, 0))
+            seen = remaining & (sorted_ids.size > 0) & (sorted_ids[position] == ids)
+            if not seen.any():
+                continue
+            index = np.flatnonzero(seen)
+            anchor_px = keyframe.observations_px[order[position[index]]][:, [0, 2]].astype(np.float32)
+            found, good = track_klt(
+                keyframe.image, left, anchor_px, c.klt_window_px, 1, c.fb_max_px,
+                predicted_px=pixels[index], backward_check=False,
+            )  # fmt: skip
+            good &= np.linalg.norm(found - pixels[index], axis=1) < c.anchor_max_px
+            pixels[index[good]] = found[good]
+            remaining[index] = False
+        return pixels
 
     def _stereo_refine(self, left, right, T_world_pnp, ids, points_world, pixels, make_keyframe):
         """Right matches (of the tracked points, and of new corners on a keyframe, in one call), then the
@@ -448,7 +530,13 @@ class StereoOdometry:
         observations[~stereo_good, 1] = np.nan
         n = pixels.shape[0]
         current_obs = observations[:n]
-        solution = self._refine(T_world_pnp, ids, current_obs, covariance=make_keyframe or c.ba_every_frame)
+        window_update = None
+        if make_keyframe and c.ba_joint:
+            solution, window_update = self._refine_window(T_world_pnp, ids, current_obs)
+        else:
+            solution = self._refine(
+                T_world_pnp, ids, current_obs, covariance=make_keyframe or c.ba_every_frame
+            )
         # Inliers of the refined pose in the current left image.
         refined = solution.landmarks_world_m
         T_curr_world = invert_transform(solution.T_world_cam0)
@@ -458,6 +546,8 @@ class StereoOdometry:
         error = np.linalg.norm(projected - pixels, axis=1)
         inlier = (points_curr[:, 2] > 0.1) & (error < c.inlier_px)
         if int(inlier.sum()) >= c.min_inliers:
+            if window_update is not None:
+                window_update.apply(self._window, self._landmarks)
             for landmark_id, point, ok in zip(ids.tolist(), refined, inlier.tolist(), strict=True):
                 if ok:
                     self._landmarks[landmark_id] = point
@@ -494,6 +584,7 @@ class StereoOdometry:
         )  # fmt: skip
         keyframe_t_ns = self._keyframe.t_ns
         self._T_world_cam0 = self._keyframe.T_world_cam0 @ T_kf_pred
+        T_kf_pred = self._reported_motion(self._T_world_cam0)
         self._velocity = None
         self._window.clear()
         self._landmarks.clear()
@@ -513,7 +604,7 @@ class StereoOdometry:
         guess = np.full(new_px.shape[0], self._K[0, 0] * self._baseline_m / 10.0, np.float32)
         disparity, good = self._match(left, right, new_px, guess)
         no_ids, no_obs = np.zeros(0, np.int64), np.zeros((0, 3))
-        return self._new_keyframe(t_ns, no_ids, no_obs, new_px[good], disparity[good])
+        return self._new_keyframe(t_ns, no_ids, no_obs, new_px[good], disparity[good], left)
 
     def _new_keyframe(
         self,
@@ -522,6 +613,7 @@ class StereoOdometry:
         kept_obs: np.ndarray,
         new_px: np.ndarray,
         new_disparity: np.ndarray,
+        image: np.ndarray,
     ) -> int:
         """Makes the current frame (at :attr:`T_world_cam0`) the keyframe: kept landmarks plus new ones."""
         points_cam = triangulate_rectified(new_px, new_disparity, self._K, self._baseline_m)
@@ -533,7 +625,7 @@ class StereoOdometry:
         new_obs = np.stack([new_px[:, 0], new_px[:, 0] - new_disparity, new_px[:, 1]], axis=1).astype(float)
         ids = np.concatenate([kept_ids, new_ids])
         observations = np.concatenate([kept_obs, new_obs.reshape(-1, 3)])
-        self._window.append(_Keyframe(t_ns, T.copy(), ids, observations))
+        self._window.append(_Keyframe(t_ns, T.copy(), ids, observations, T.copy(), image))
         seen = set()
         for keyframe in self._window:
             seen.update(keyframe.landmark_ids.tolist())
@@ -621,6 +713,53 @@ class StereoOdometry:
             keyframes.append(KeyframeObservations(keyframe.T_world_cam0, local, observed))
         landmarks = np.array([self._landmarks[i] for i in landmark_ids.tolist()]).reshape(-1, 3)
         return self._ba.solve(T_world_initial, landmarks, current_obs, keyframes, covariance=covariance)
+
+    def _refine_window(self, T_world_initial: np.ndarray, landmark_ids: np.ndarray, current_obs: np.ndarray):
+        """Joint stereo BA of the keyframe window and the current frame (about to become a keyframe).
+
+        The oldest keyframe is held (the gauge); the other keyframes, the current pose and every landmark seen
+        in at least two of these views are refined together. Returns (solution of the current frame, as
+        :meth:`_refine` gives it, with the covariance of the motion from the last keyframe, the update of the
+        window to apply once the frame is accepted).
+        """
+        window = list(self._window)
+        num_views = len(window) + 1
+        ids_per_view = [keyframe.landmark_ids for keyframe in window] + [landmark_ids]
+        obs_per_view = [keyframe.observations_px for keyframe in window] + [current_obs]
+        all_ids = np.concatenate(ids_per_view)
+        views = np.repeat(np.arange(num_views), [ids.size for ids in ids_per_view])
+        observations = np.concatenate(obs_per_view)
+        unique_ids, rows, counts = np.unique(all_ids, return_inverse=True, return_counts=True)
+        # A landmark seen once constrains no pose: left out (it keeps its value).
+        used = counts[rows] >= 2
+        kept_ids = unique_ids[counts >= 2]
+        remap = np.cumsum(counts >= 2) - 1
+        points = np.array([self._landmarks[i] for i in kept_ids.tolist()]).reshape(-1, 3)
+        poses = np.array([keyframe.T_world_cam0 for keyframe in window] + [T_world_initial])
+        free = np.arange(num_views) > 0
+        solution = self._window_ba.solve(
+            poses, free, points, views[used], remap[rows[used]], observations[used], covariance=True
+        )
+        T_world_curr = solution.T_world_cam0[-1]
+        # Covariance of the motion from the last keyframe: T_kf^-1 T_curr with T = T_est Exp(xi) on both.
+        cov = solution.covariance
+        if num_views == 2:  # the last keyframe is the held one
+            covariance = cov[-6:, -6:]
+        else:
+            T_kf_curr = invert_transform(solution.T_world_cam0[-2]) @ T_world_curr
+            jacobian = np.hstack([-gtsam.Pose3(invert_transform(T_kf_curr)).AdjointMap(), np.eye(6)])
+            covariance = jacobian @ cov[-12:, -12:] @ jacobian.T
+        position = np.searchsorted(kept_ids, landmark_ids)
+        landmarks = solution.landmarks_world_m[position]
+        current = BaSolution(T_world_curr, landmarks, covariance, solution.error_before, solution.error_after,
+                             solution.iterations)  # fmt: skip
+        # Observations the solution leaves far off (a wrong match) are dropped from the keyframes' records.
+        error_px = np.full(views.size, 0.0)
+        error_px[used] = solution.error_px
+        outlier = error_px > self.config.window_outlier_px
+        keep = [~outlier[views == k] for k in range(len(window))]
+        update = _WindowUpdate(solution.T_world_cam0[:-1], kept_ids, solution.landmarks_world_m, keep)
+        return current, update
 
     def _covariance(self, covariance: np.ndarray) -> np.ndarray:
         """The BA's marginal covariance, or no information when it is not positive definite."""

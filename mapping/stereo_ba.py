@@ -490,7 +490,8 @@ class WindowStereoBA:
         camera gets gtsam's cheirality error, ``2 fx`` per coordinate, and no Jacobian)."""
         fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
         R, t = poses[views, :3, :3], poses[views, :3, 3]
-        p = np.einsum("mji,mj->mi", R, points[rows] - t)  # camera frame
+        Rt = R.transpose(0, 2, 1)
+        p = (Rt @ (points[rows] - t)[:, :, None])[:, :, 0]  # camera frame
         stereo = np.isfinite(observations[:, 1])
         front = p[:, 2] > 0.0
         x, y, z = p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)
@@ -510,10 +511,10 @@ class WindowStereoBA:
         J[:, 2, 2] = -fy * y / z**2
         J[~stereo, 1, :] = 0.0
         weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
-        B = J @ R.transpose(0, 2, 1)  # d(residual) / d(point) = J R^T
-        wB = B * weight[:, None, None]
-        H_ll = (structure.sum_landmarks @ (wB.transpose(0, 2, 1) @ B).reshape(-1, 9)).reshape(-1, 3, 3)
-        g_l = structure.sum_landmarks @ np.einsum("mki,mk->mi", wB, residual)
+        B = J @ Rt  # d(residual) / d(point) = J R^T
+        wBt = (B * weight[:, None, None]).transpose(0, 2, 1)
+        H_ll = (structure.sum_landmarks @ (wBt @ B).reshape(-1, 9)).reshape(-1, 3, 3)
+        g_l = structure.sum_landmarks @ (wBt @ residual[:, :, None])[:, :, 0]
         # Observations of free views: d(p_cam)/d(xi) = [p_cam]x | -I (rotation, translation).
         f = structure.free_obs
         pf = p[f]
@@ -525,14 +526,14 @@ class WindowStereoBA:
         wA = A * weight[f, None, None]
         wAt = wA.transpose(0, 2, 1)
         H_pp = (structure.sum_poses @ (wAt @ A).reshape(-1, 36)).reshape(-1, 6, 6)
-        g_p = structure.sum_poses @ np.einsum("mik,mk->mi", wAt, residual[f])
+        g_p = structure.sum_poses @ (wAt @ residual[f][:, :, None])[:, :, 0]
         return _WindowLinearisation(cost, H_pp, wAt @ B[f], H_ll, g_p, g_l, error_px)
 
     def _reduced_system(self, state, structure, lam: float, prior_scale: np.ndarray | None = None):
         """(S (6F, 6F), H_ll^-1 (L, 3, 3), Y = H_pl H_ll^-1 (Mf, 6, 3)) of the damped system."""
         F = structure.num_free
         damping = lam * np.eye(3) if prior_scale is None else prior_scale[:, None, None] * np.eye(3)
-        H_ll_inv = np.linalg.inv(state.H_ll + damping)
+        H_ll_inv = _inverse_3x3(state.H_ll + damping)
         Y = state.H_pl @ H_ll_inv[structure.free_rows]  # (Mf, 6, 3)
         first, second = structure.pairs
         products = Y[first] @ state.H_pl[second].transpose(0, 2, 1)  # (pairs, 6, 6)
@@ -547,12 +548,13 @@ class WindowStereoBA:
         """The damped Gauss-Newton step: (free pose tangents (F, 6), landmark increments (L, 3))."""
         S, H_ll_inv, Y = self._reduced_system(state, structure, lam)
         g_l_free = state.g_l[structure.free_rows]
-        rhs = -state.g_p + structure.sum_poses @ np.einsum("mij,mj->mi", Y, g_l_free)
+        rhs = -state.g_p + structure.sum_poses @ (Y @ g_l_free[:, :, None])[:, :, 0]
         dx = np.linalg.solve(S, rhs.reshape(-1)).reshape(-1, 6)
-        coupling = structure.sum_landmarks_free @ np.einsum(
-            "mji,mj->mi", state.H_pl, dx[structure.free_view_of_obs]
+        coupling = (
+            structure.sum_landmarks_free
+            @ (state.H_pl.transpose(0, 2, 1) @ dx[structure.free_view_of_obs][:, :, None])[:, :, 0]
         )
-        dl = -np.einsum("nij,nj->ni", H_ll_inv, state.g_l + coupling)
+        dl = -(H_ll_inv @ (state.g_l + coupling)[:, :, None])[:, :, 0]
         return dx, dl
 
     def _covariance(self, state, structure) -> np.ndarray:
@@ -613,7 +615,30 @@ class _WindowStructure:
 
 
 def _indicator(target: np.ndarray, rows: int, columns: int) -> sparse.csr_matrix:
-    """The (rows, columns) 0/1 matrix that sums column j into row ``target[j]``."""
+    """The (rows, columns) 0/1 matrix that sums column j into row ``target[j]`` (built as CSR directly)."""
+    target = np.asarray(target, dtype=np.int64)
+    indptr = np.zeros(rows + 1, np.int64)
+    np.cumsum(np.bincount(target, minlength=rows), out=indptr[1:])
     return sparse.csr_matrix(
-        (np.ones(columns), (np.asarray(target, dtype=np.int64), np.arange(columns))), shape=(rows, columns)
+        (np.ones(columns), np.argsort(target, kind="stable"), indptr), shape=(rows, columns)
     )
+
+
+def _inverse_3x3(A: np.ndarray) -> np.ndarray:
+    """Inverses of a stack (N, 3, 3) by the adjugate (numpy's batched inverse costs ~1 us a matrix).
+
+    Raises:
+        np.linalg.LinAlgError: when a matrix is singular.
+    """
+    a, b, c = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2]
+    d, e, f = A[:, 1, 0], A[:, 1, 1], A[:, 1, 2]
+    g, h, i = A[:, 2, 0], A[:, 2, 1], A[:, 2, 2]
+    co = np.empty_like(A)
+    co[:, 0, 0], co[:, 0, 1], co[:, 0, 2] = e * i - f * h, c * h - b * i, b * f - c * e
+    co[:, 1, 0], co[:, 1, 1], co[:, 1, 2] = f * g - d * i, a * i - c * g, c * d - a * f
+    co[:, 2, 0], co[:, 2, 1], co[:, 2, 2] = d * h - e * g, b * g - a * h, a * e - b * d
+    det = a * co[:, 0, 0] + b * co[:, 1, 0] + c * co[:, 2, 0]
+    scale = np.abs(A).reshape(-1, 9).max(axis=1) ** 3
+    if not np.all(np.abs(det) > 1e-14 * scale):
+        raise np.linalg.LinAlgError("singular 3x3 block")
+    return co / det[:, None, None]
