@@ -639,19 +639,22 @@ class StereoOdometry:
 
     def _match(self, left, right, points_px, guess_px) -> tuple[np.ndarray, np.ndarray]:
         """Right matches: (disparity, good). Points beyond ``max_depth_baselines`` are dropped, unless fewer
-        than ``far_points_below`` nearer ones match: then the pair is matched again with the
-        ``far_depth_baselines`` limit. A low flight among trees with a short baseline sees most of its
-        texture farther than 60 x 0.12 m = 7.2 m, and without the far points too few remain to track a turn
-        (their depth is poor, but they hold the rotation, and the BA weighs them by their pixels)."""
+        than ``far_points_below`` nearer ones match: then the ``far_depth_baselines`` limit holds. A low
+        flight among trees with a short baseline sees most of its texture farther than 60 x 0.12 m = 7.2 m,
+        and without the far points too few remain to track a turn (their depth is poor, but they hold the
+        rotation, and the BA weighs them by their pixels). The pair is matched once, to the far limit, and
+        the near selection taken from it (the same as matching to the near limit)."""
         c = self.config
         near_disparity = max(c.min_disparity_px, self._K[0, 0] / c.max_depth_baselines)
-        disparity, good = self._match_within(left, right, points_px, guess_px, near_disparity)
-        far_disparity = max(c.min_disparity_px, self._K[0, 0] / c.far_depth_baselines)
-        if int(good.sum()) < c.far_points_below and far_disparity < near_disparity:
-            disparity, good = self._match_within(left, right, points_px, guess_px, far_disparity)
-        return disparity, good
+        far_disparity = min(near_disparity, max(c.min_disparity_px, self._K[0, 0] / c.far_depth_baselines))
+        disparity, good, searched = self._match_within(left, right, points_px, guess_px, far_disparity)
+        near = good & (disparity >= near_disparity) & (searched >= near_disparity)
+        if int(near.sum()) < c.far_points_below:
+            return disparity, good
+        return disparity, near
 
-    def _match_within(self, left, right, points_px, guess_px, min_disparity) -> tuple[np.ndarray, np.ndarray]:
+    def _match_within(self, left, right, points_px, guess_px, min_disparity):
+        """(disparity, good, KLT's disparity before the NCC refinement) within [min_disparity, max]."""
         c = self.config
         max_disparity = min(0.5 * self.rig.cam0.width_px, self._K[0, 0] * self._baseline_m / 0.5)
         disparity, good = match_stereo(
@@ -659,8 +662,9 @@ class StereoOdometry:
             c.stereo_max_row_error_px, c.fb_max_px, min_disparity, max_disparity,
             backward_check=c.stereo_backward_check,
         )  # fmt: skip
+        searched = disparity.copy()
         if c.stereo_ncc_half_window_px == 0 or not good.any():
-            return disparity, good
+            return disparity, good, searched
         # KLT's disparities are biased short on real pairs; a row NCC fit removes it (see the function).
         index = np.flatnonzero(good)
         refined, score = refine_disparity_ncc(
@@ -671,7 +675,7 @@ class StereoOdometry:
         keep &= (refined >= min_disparity) & (refined <= max_disparity)
         disparity[index] = refined
         good[index[~keep]] = False
-        return disparity, good
+        return disparity, good, searched
 
     # ----------------------------------------------------------------------------------- estimation
     def _pnp(self, points_world: np.ndarray, pixels: np.ndarray, T_world_pred: np.ndarray | None):
