@@ -503,59 +503,67 @@ class WindowStereoBA:
         error = error_px / self._sigma_px
         k = self._huber_k
         cost = float(np.sum(np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k * k)))
-        J = np.zeros((p.shape[0], 3, 3))  # d(pixels) / d(p_cam)
-        J[:, 0, 0] = J[:, 1, 0] = fx / z
-        J[:, 0, 2] = -fx * x / z**2
-        J[:, 1, 2] = -fx * (x - baseline) / z**2
-        J[:, 2, 1] = fy / z
-        J[:, 2, 2] = -fy * y / z**2
-        J[~stereo, 1, :] = 0.0
         weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
-        B = J @ Rt  # d(residual) / d(point) = J R^T
-        wBt = (B * weight[:, None, None]).transpose(0, 2, 1)
-        H_ll = (structure.sum_landmarks @ (wBt @ B).reshape(-1, 9)).reshape(-1, 3, 3)
-        g_l = structure.sum_landmarks @ (wBt @ residual[:, :, None])[:, :, 0]
-        # Observations of free views: d(p_cam)/d(xi) = [p_cam]x | -I (rotation, translation).
+        # J = d(pixels)/d(p_cam) has rows j0 = (a, 0, c0), j1 = s (a, 0, c1), j2 = (0, e, c2); the blocks are
+        # built from Q = J^T W J and u = J^T W r, element by element (cheaper than stacked 3x3 products):
+        # landmark R Q R^T, R u; pose D^T Q D, D^T u with D = d(p_cam)/d(xi) = [[p]x | -I].
+        s = stereo.astype(float)
+        a, e = fx / z, fy / z
+        c0, c1, c2 = -fx * x / z**2, -fx * (x - baseline) / z**2, -fy * y / z**2
+        Q = np.zeros((p.shape[0], 3, 3))
+        Q[:, 0, 0] = weight * a * a * (1.0 + s)
+        Q[:, 0, 2] = Q[:, 2, 0] = weight * a * (c0 + s * c1)
+        Q[:, 1, 1] = weight * e * e
+        Q[:, 1, 2] = Q[:, 2, 1] = weight * e * c2
+        Q[:, 2, 2] = weight * (c0 * c0 + s * c1 * c1 + c2 * c2)
+        r0, r1, r2 = residual[:, 0], residual[:, 1], residual[:, 2]
+        u = np.stack(
+            [weight * a * (r0 + s * r1), weight * e * r2, weight * (c0 * r0 + s * c1 * r1 + c2 * r2)], 1
+        )
+        RQ = R @ Q
+        H_ll = (structure.sum_landmarks @ (RQ @ Rt).reshape(-1, 9)).reshape(-1, 3, 3)
+        g_l = structure.sum_landmarks @ (R @ u[:, :, None])[:, :, 0]
+        # Observations of free views (rotation, translation tangent).
         f = structure.free_obs
-        pf = p[f]
-        skew = np.zeros((pf.shape[0], 3, 3))
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -pf[:, 2], pf[:, 1], -pf[:, 0]
-        skew -= skew.transpose(0, 2, 1)
-        Jf = J[f]
-        A = np.concatenate([Jf @ skew, -Jf], axis=2)  # (Mf, 3, 6)
-        wA = A * weight[f, None, None]
-        wAt = wA.transpose(0, 2, 1)
-        H_pp = (structure.sum_poses @ (wAt @ A).reshape(-1, 36)).reshape(-1, 6, 6)
-        g_p = structure.sum_poses @ (wAt @ residual[f][:, :, None])[:, :, 0]
-        return _WindowLinearisation(cost, H_pp, wAt @ B[f], H_ll, g_p, g_l, error_px)
+        pf, Qf, uf = p[f], Q[f], u[f]
+        P = np.zeros((pf.shape[0], 3, 3))  # [p]x
+        P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -pf[:, 2], pf[:, 1], -pf[:, 0]
+        P -= P.transpose(0, 2, 1)
+        PQ = P @ Qf
+        H_pp_obs = np.empty((pf.shape[0], 6, 6))
+        H_pp_obs[:, :3, :3] = -(PQ @ P)
+        H_pp_obs[:, :3, 3:] = PQ
+        H_pp_obs[:, 3:, :3] = PQ.transpose(0, 2, 1)
+        H_pp_obs[:, 3:, 3:] = Qf
+        H_pp = (structure.sum_poses @ H_pp_obs.reshape(-1, 36)).reshape(-1, 6, 6)
+        g_p = structure.sum_poses @ np.concatenate([np.cross(uf, pf), -uf], axis=1)
+        C = RQ[f].transpose(0, 2, 1)  # Q R^T
+        H_pl = np.zeros((structure.num_free, 6, points.shape[0], 3))
+        H_pl[structure.free_view_of_obs, :, structure.free_rows, :] = np.concatenate([-(P @ C), -C], axis=1)
+        return _WindowLinearisation(cost, H_pp, H_pl, H_ll, g_p, g_l, error_px)
 
     def _reduced_system(self, state, structure, lam: float, prior_scale: np.ndarray | None = None):
-        """(S (6F, 6F), H_ll^-1 (L, 3, 3), Y = H_pl H_ll^-1 (Mf, 6, 3)) of the damped system."""
-        F = structure.num_free
+        """(S (6F, 6F), H_ll^-1 (L, 3, 3), W = H_pl H_ll^-1 (6F, 3L)) of the damped system, with H_pl held
+        dense (6F, 3L): the landmark elimination is then one batched 3x3 product and one small GEMM."""
+        F, L = structure.num_free, state.H_ll.shape[0]
         damping = lam * np.eye(3) if prior_scale is None else prior_scale[:, None, None] * np.eye(3)
         H_ll_inv = _inverse_3x3(state.H_ll + damping)
-        Y = state.H_pl @ H_ll_inv[structure.free_rows]  # (Mf, 6, 3)
-        first, second = structure.pairs
-        products = Y[first] @ state.H_pl[second].transpose(0, 2, 1)  # (pairs, 6, 6)
-        blocks = (structure.sum_pairs @ products.reshape(-1, 36)).reshape(F, F, 6, 6)
+        W = (state.H_pl.reshape(F * 6, L, 1, 3) @ H_ll_inv[None]).reshape(F * 6, L * 3)
+        S = -(W @ state.H_pl.reshape(F * 6, L * 3).T)
         H_pp = state.H_pp + (lam * np.eye(6) if prior_scale is None else 0.0)
-        S = -blocks.transpose(0, 2, 1, 3).reshape(6 * F, 6 * F)
         for k in range(F):
             S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += H_pp[k]
-        return S, H_ll_inv, Y
+        return S, H_ll_inv, W
 
     def _step(self, state, structure, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """The damped Gauss-Newton step: (free pose tangents (F, 6), landmark increments (L, 3))."""
-        S, H_ll_inv, Y = self._reduced_system(state, structure, lam)
-        g_l_free = state.g_l[structure.free_rows]
-        rhs = -state.g_p + structure.sum_poses @ (Y @ g_l_free[:, :, None])[:, :, 0]
-        dx = np.linalg.solve(S, rhs.reshape(-1)).reshape(-1, 6)
-        coupling = (
-            structure.sum_landmarks_free
-            @ (state.H_pl.transpose(0, 2, 1) @ dx[structure.free_view_of_obs][:, :, None])[:, :, 0]
-        )
+        S, H_ll_inv, W = self._reduced_system(state, structure, lam)
+        L = state.H_ll.shape[0]
+        rhs = -state.g_p.reshape(-1) + W @ state.g_l.reshape(-1)
+        dx = np.linalg.solve(S, rhs)
+        coupling = (dx @ state.H_pl.reshape(-1, L * 3)).reshape(L, 3)
         dl = -(H_ll_inv @ (state.g_l + coupling)[:, :, None])[:, :, 0]
-        return dx, dl
+        return dx.reshape(-1, 6), dl
 
     def _covariance(self, state, structure) -> np.ndarray:
         """Joint marginal covariance of the free poses: the inverse of the reduced camera system at the
@@ -574,7 +582,7 @@ class WindowStereoBA:
 class _WindowLinearisation:
     cost: float
     H_pp: np.ndarray  # (F, 6, 6) free pose blocks
-    H_pl: np.ndarray  # (Mf, 6, 3) free pose x landmark, per observation of a free view
+    H_pl: np.ndarray  # (F, 6, L, 3) free pose x landmark, dense (zero where a view does not see one)
     H_ll: np.ndarray  # (L, 3, 3)
     g_p: np.ndarray  # (F, 6)
     g_l: np.ndarray  # (L, 3)
@@ -582,9 +590,8 @@ class _WindowLinearisation:
 
 
 class _WindowStructure:
-    """Which observation touches which free pose and landmark (constant over the LM iterations): sparse
-    indicator matrices that sum per-observation blocks, and the pairs of free-view observations that share a
-    landmark (the off-diagonal blocks of the reduced camera system)."""
+    """Which observation touches which free pose and landmark (constant over the LM iterations), and the
+    sparse indicator matrices that sum per-observation blocks."""
 
     def __init__(self, free: np.ndarray, views: np.ndarray, rows: np.ndarray, num_points: int) -> None:
         free_views = np.flatnonzero(free)
@@ -597,21 +604,7 @@ class _WindowStructure:
         self.free_rows = rows[self.free_obs]
         mf = self.free_obs.size
         self.sum_landmarks = _indicator(rows, num_points, m)
-        self.sum_landmarks_free = _indicator(self.free_rows, num_points, mf)
         self.sum_poses = _indicator(self.free_view_of_obs, self.num_free, mf)
-        # Every ordered pair (a, b) of free-view observations of one landmark, a and b indexing free_obs.
-        order = np.argsort(self.free_rows, kind="stable")
-        sorted_rows = self.free_rows[order]
-        _, start, counts = np.unique(sorted_rows, return_index=True, return_counts=True)
-        group_size = np.repeat(counts, counts)
-        group_start = np.repeat(start, counts)
-        first = np.repeat(np.arange(mf), group_size)
-        offset = np.arange(first.size) - np.repeat(np.cumsum(group_size) - group_size, group_size)
-        second = np.repeat(group_start, group_size) + offset
-        first, second = order[first], order[second]
-        self.pairs = (first, second)
-        key = self.free_view_of_obs[first] * self.num_free + self.free_view_of_obs[second]
-        self.sum_pairs = _indicator(key, self.num_free * self.num_free, first.size)
 
 
 def _indicator(target: np.ndarray, rows: int, columns: int) -> sparse.csr_matrix:
