@@ -56,7 +56,7 @@ def detect_features(
     if not keypoints:
         return np.zeros((0, 2), np.float32)
     points = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32)
-    response = np.array([kp.response for kp in keypoints], np.float32)
+    response = np.fromiter((kp.response for kp in keypoints), np.float32, len(keypoints))
     inside = (
         (points[:, 0] >= border_px) & (points[:, 0] < width - border_px)
         & (points[:, 1] >= border_px) & (points[:, 1] < height - border_px)
@@ -71,9 +71,8 @@ def detect_features(
         e = np.clip(existing_px, 0, [width - 1, height - 1]).astype(np.int64)
         used = np.bincount((e[:, 1] // cell_px) * cols + e[:, 0] // cell_px, minlength=budget.size)
         budget = budget - used[: budget.size]
-    # Strongest first; rank of each corner within its cell by a stable sort on the cell index.
-    order = np.argsort(-response, kind="stable")
-    order = order[np.argsort(cell[order], kind="stable")]
+    # By cell, strongest first within a cell (ties in detection order); then the rank within the cell.
+    order = np.lexsort((-response, cell))
     sorted_cells = cell[order]
     first = np.searchsorted(sorted_cells, sorted_cells, side="left")
     rank = np.arange(sorted_cells.size) - first

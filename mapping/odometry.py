@@ -126,6 +126,7 @@ class VoConfig(BaseModel):
         True, description="at a keyframe, re-find tracked landmarks from their first keyframe in the window"
     )
     anchor_max_px: float = Field(2.0, gt=0.0, description="... kept only this close to the chained track")
+    anchor_window_px: int = Field(15, ge=5, description="KLT window of that re-finding")
     ba_joint: bool = Field(
         True, description="a keyframe's BA also frees the window's keyframe poses (all but the oldest)"
     )
@@ -502,7 +503,7 @@ class StereoOdometry:
             index = np.flatnonzero(seen)
             anchor_px = keyframe.observations_px[order[position[index]]][:, [0, 2]].astype(np.float32)
             found, good = track_klt(
-                keyframe.image, left, anchor_px, c.klt_window_px, 1, c.fb_max_px,
+                keyframe.image, left, anchor_px, c.anchor_window_px, 1, c.fb_max_px,
                 predicted_px=pixels[index], backward_check=False,
             )  # fmt: skip
             good &= np.linalg.norm(found - pixels[index], axis=1) < c.anchor_max_px

@@ -536,7 +536,8 @@ class WindowStereoBA:
         H_pp_obs[:, 3:, :3] = PQ.transpose(0, 2, 1)
         H_pp_obs[:, 3:, 3:] = Qf
         H_pp = (structure.sum_poses @ H_pp_obs.reshape(-1, 36)).reshape(-1, 6, 6)
-        g_p = structure.sum_poses @ np.concatenate([np.cross(uf, pf), -uf], axis=1)
+        u_cross_p = (P @ uf[:, :, None])[:, :, 0]  # p x u = -(u x p)
+        g_p = structure.sum_poses @ np.concatenate([-u_cross_p, -uf], axis=1)
         C = RQ[f].transpose(0, 2, 1)  # Q R^T
         H_pl = np.zeros((structure.num_free, 6, points.shape[0], 3))
         H_pl[structure.free_view_of_obs, :, structure.free_rows, :] = np.concatenate([-(P @ C), -C], axis=1)
