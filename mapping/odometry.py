@@ -127,6 +127,10 @@ class VoConfig(BaseModel):
     )
     anchor_max_px: float = Field(2.0, gt=0.0, description="... kept only this close to the chained track")
     anchor_window_px: int = Field(15, ge=5, description="KLT window of that re-finding")
+    window_max_correction_m: float = Field(
+        0.3, gt=0.0, description="a window BA moving a keyframe further than this is refused (logged)"
+    )
+    window_max_correction_deg: float = Field(3.0, gt=0.0, description="... or turning one more than this")
     ba_joint: bool = Field(
         True, description="a keyframe's BA also frees the window's keyframe poses (all but the oldest)"
     )
@@ -203,6 +207,16 @@ class _WindowUpdate:
         landmarks.update(zip(self.landmark_ids.tolist(), self.landmarks_world_m, strict=True))
 
 
+def _largest_correction(before: np.ndarray, after: np.ndarray) -> tuple[float, float]:
+    """The largest change between two stacks (K, 4, 4) of poses: (translation m, rotation deg)."""
+    if before.shape[0] == 0:
+        return 0.0, 0.0
+    moved_m = float(np.max(np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=1)))
+    R_delta = before[:, :3, :3].transpose(0, 2, 1) @ after[:, :3, :3]
+    cos = np.clip((np.trace(R_delta, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return moved_m, float(np.degrees(np.max(np.arccos(cos))))
+
+
 def _scaled_motion(T: np.ndarray, ratio: float) -> np.ndarray:
     """The motion ``T`` with rotation vector and translation scaled by ``ratio`` (constant velocity)."""
     rotvec = cv2.Rodrigues(np.ascontiguousarray(T[:3, :3]))[0] * ratio
@@ -253,6 +267,7 @@ class StereoOdometry:
         self._velocity: tuple[np.ndarray, int] | None = None  # (T_prev_curr, dt_ns) of the last good step
         self.counts = {status: 0 for status in VoStatus}
         self.recoveries = 0  # frames tracked by the wide-search retry after a failed pose
+        self.window_refusals = 0  # keyframes whose window BA was refused (a keyframe would move too far)
         self.loss_reasons: Counter = Counter()  # why frames were LOST: "few_tracks", "pnp", "few_inliers"
         self.prior_frames = 0  # frames tracked with a rotation prior
         # Rotation of cam0 from the last tracked frame to now, chained from the priors of the frames since
@@ -534,7 +549,7 @@ class StereoOdometry:
         window_update = None
         if make_keyframe and c.ba_joint:
             solution, window_update = self._refine_window(T_world_pnp, ids, current_obs)
-        else:
+        if window_update is None:
             solution = self._refine(
                 T_world_pnp, ids, current_obs, covariance=make_keyframe or c.ba_every_frame
             )
@@ -725,7 +740,7 @@ class StereoOdometry:
         The oldest keyframe is held (the gauge); the other keyframes, the current pose and every landmark seen
         in at least two of these views are refined together. Returns (solution of the current frame, as
         :meth:`_refine` gives it, with the covariance of the motion from the last keyframe, the update of the
-        window to apply once the frame is accepted).
+        window to apply once the frame is accepted); (None, None) when the solution is refused.
         """
         window = list(self._window)
         num_views = len(window) + 1
@@ -745,6 +760,17 @@ class StereoOdometry:
         solution = self._window_ba.solve(
             poses, free, points, views[used], remap[rows[used]], observations[used], covariance=True
         )
+        # A keyframe the solution moves far (wrong matches winning, a degenerate window) would move the
+        # map under the next frames: refused, and the current pose refined alone against the held window.
+        c = self.config
+        moved_m, turned_deg = _largest_correction(poses[1:-1], solution.T_world_cam0[1:-1])
+        if moved_m > c.window_max_correction_m or turned_deg > c.window_max_correction_deg:
+            self.window_refusals += 1
+            logger.warning(
+                "window BA refused: it would move a keyframe by %.3f m / %.2f deg (limits %.3f m / %.2f deg)",
+                moved_m, turned_deg, c.window_max_correction_m, c.window_max_correction_deg,
+            )  # fmt: skip
+            return None, None
         T_world_curr = solution.T_world_cam0[-1]
         # Covariance of the motion from the last keyframe: T_kf^-1 T_curr with T = T_est Exp(xi) on both.
         cov = solution.covariance

@@ -10,7 +10,7 @@ from mapping.datasets import open_dataset
 from mapping.evaluation import absolute_trajectory_error, end_point_drift_percent, path_length_m
 from mapping.frames import invert_transform, so3_log
 from mapping.messages import StereoFrame
-from mapping.odometry import StereoOdometry, VoResult, VoStatus
+from mapping.odometry import StereoOdometry, VoConfig, VoResult, VoStatus
 
 
 @pytest.fixture(scope="module")
@@ -350,3 +350,91 @@ def test_far_points_are_kept_when_near_ones_are_scarce():
     assert scarce.num_inliers >= 100
     strict = StereoOdometry(rig, VoConfig(far_points_below=0)).process(frame)
     assert strict.num_inliers < 15
+
+
+def vo_ate_m(dataset, frames, config: VoConfig) -> float:
+    """ATE (SE3 alignment of body positions, rmse) of VO over ``frames``, as ``sylvan replay`` scores it."""
+    from mapping.evaluation import evaluate
+    from mapping.messages import NavState
+
+    odometry = StereoOdometry(dataset.rig, config)
+    odometry.set_initial_pose(odometry.rig.cam0.T_body_cam)  # world = the first body pose, as the replay
+    T_cam0_body = invert_transform(odometry.rig.cam0.T_body_cam)
+    states = []
+    for frame in frames:
+        odometry.process(frame)
+        T_world_body = odometry.T_world_cam0 @ T_cam0_body
+        states.append(NavState(t_ns=frame.t_ns, T_world_body=T_world_body, velocity_world_mps=np.zeros(3)))
+    return evaluate(states, dataset.ground_truth()).ate_se3.translation_m.rmse
+
+
+@pytest.mark.data
+def test_joint_window_ba_beats_held_keyframes_on_real_data(kitti, shared_data):
+    # The joint window (4 keyframes, the oldest held, tracks re-found from their first keyframe) against the
+    # front end that held every keyframe and refined only the current pose (``VoConfig(ba_joint=False,
+    # anchor_tracks=False, ba_window_keyframes=2)``; by the same function: KITTI 49.8 mm, EuRoC 4.08 mm; the
+    # bounds are below them). On KITTI's 51 frames one
+    # run's ATE moves by several millimetres with any change of rounding, so the mean over three starting
+    # frames is bounded (measured 34-36 mm); the EuRoC MH_01 clip from its start (measured 3.47 mm).
+    dataset, frames = kitti
+    joint = np.mean([vo_ate_m(dataset, frames[start:], VoConfig()) for start in (0, 2, 4)])
+    assert joint < 0.042, f"KITTI ATE {joint:.4f} m, mean of three starts"
+    source = shared_data / "euroc-mh01-7s"
+    euroc = open_dataset(source, ground_truth_tum=source / "groundtruth_tum.txt")
+    joint = vo_ate_m(euroc, list(euroc.stereo_frames()), VoConfig())
+    assert joint < 0.0040, f"EuRoC ATE {joint:.5f} m"
+
+
+@pytest.mark.data
+def test_window_ba_moves_past_keyframes_and_reports_a_consistent_chain(kitti):
+    dataset, frames = kitti
+    odometry = StereoOdometry(dataset.rig)
+    reported = {}
+    for frame in frames[:12]:
+        result = odometry.process(frame)
+        assert result.status is VoStatus.OK
+        reported[frame.t_ns] = odometry.T_world_cam0
+    # The keyframes in the window were moved by later BAs (and the next frames tracked against the moved
+    # poses), while each keeps the pose reported for it, from which the later motions are chained.
+    window = list(odometry._window)
+    assert len(window) == odometry.config.ba_window_keyframes
+    moved = [np.linalg.norm(k.T_world_cam0[:3, 3] - reported[k.t_ns][:3, 3]) for k in window[:-1]]
+    assert max(moved) > 1e-4 and max(moved) < 0.05
+    for keyframe in window:
+        np.testing.assert_allclose(keyframe.T_world_cam0_reported, reported[keyframe.t_ns])
+
+
+@pytest.mark.data
+def test_refused_window_ba_falls_back_to_the_held_window(kitti, caplog):
+    # Limits no correction can meet: every window BA is refused (logged), and the current pose is refined
+    # against the held window instead; tracking goes on as before.
+    dataset, frames = kitti
+    strict = VoConfig(window_max_correction_m=1e-9)
+    odometry = StereoOdometry(dataset.rig, strict)
+    reference = np.array(dataset.poses_T_world_cam0())
+    with caplog.at_level("WARNING", logger="mapping.odometry"):
+        results = [odometry.process(frame) for frame in frames[:10]]
+    assert all(r.status is VoStatus.OK for r in results)
+    assert odometry.window_refusals >= 7 and "window BA refused" in caplog.text
+    assert np.linalg.norm(odometry.T_world_cam0[:3, 3] - reference[9, :3, 3]) < 0.3
+
+
+@pytest.mark.data
+def test_a_corrupt_right_image_on_a_keyframe_makes_no_jump(kitti):
+    # One pair with its right image shifted by 6 px (a rig glitch: every disparity wrong by 6 px) at a
+    # keyframe: the stereo checks and the robust window BA keep it from moving the trajectory.
+    dataset, frames = kitti
+    reference = np.array(dataset.poses_T_world_cam0())
+
+    def errors_m(glitch: bool) -> np.ndarray:
+        odometry = StereoOdometry(dataset.rig)
+        errors = []
+        for i, frame in enumerate(frames[:14]):
+            if glitch and i == 6:
+                frame = StereoFrame(frame.t_ns, frame.image_left, np.roll(frame.image_right, 6, axis=1))
+            assert odometry.process(frame).status is not VoStatus.LOST
+            errors.append(np.linalg.norm(odometry.T_world_cam0[:3, 3] - reference[i, :3, 3]))
+        return np.array(errors)
+
+    clean, glitched = errors_m(False), errors_m(True)
+    assert np.max(np.abs(glitched - clean)) < 0.1, f"{glitched.round(3)} vs {clean.round(3)}"
