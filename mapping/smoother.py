@@ -68,7 +68,13 @@ class SmootherConfig(BaseModel):
         max_node_interval_s: longest time between two nodes.
         static_window_s: IMU span averaged for the static initialisation.
         static_max_gyro_radps, static_max_accel_std_mps2: beyond these the start is not static.
-        imu_noise_inflation: factor on the IMU noise densities.
+        imu_noise_inflation: factor on the IMU noise densities and random walks of the rig file. Those are
+            a resting sensor's (EuRoC's ADIS16448 datasheet figures); on a moving airframe the IMU factors
+            also carry what the model leaves out (sample timing, scale and axis misalignment, vibration).
+            VIO systems run EuRoC with larger figures (OKVIS ~4-7x, VINS-Mono ~20-40x the datasheet's).
+            On the real MH_01 clip: 1x 4.4 mm ATE, 2x 3.8, 4x 3.3, 6x 3.05, 8x 3.04 (VO alone 4.1): taken
+            at the start of the plateau. Over-trusted, the IMU's prediction makes the VO Huber kernel
+            discard good VO.
         prior_tilt_sigma_rad, prior_yaw_sigma_rad, prior_position_sigma_m: first-pose prior.
         prior_velocity_sigma_mps: first-velocity prior (static start; x10 for a moving start).
         prior_gyro_bias_sigma_radps, prior_accel_bias_sigma_mps2: first-bias prior.
@@ -98,7 +104,7 @@ class SmootherConfig(BaseModel):
     static_window_s: float = Field(0.5, gt=0.0)
     static_max_gyro_radps: float = Field(0.05, gt=0.0)
     static_max_accel_std_mps2: float = Field(0.3, gt=0.0)
-    imu_noise_inflation: float = Field(2.0, gt=0.0)
+    imu_noise_inflation: float = Field(6.0, gt=0.0)
     prior_tilt_sigma_rad: float = Field(0.02, gt=0.0)
     prior_yaw_sigma_rad: float = Field(1e-3, gt=0.0)
     prior_position_sigma_m: float = Field(1e-3, gt=0.0)

@@ -89,16 +89,18 @@ def test_replay_with_imu_needs_imu_data(shared_data):
         replay.run(shared_data / "kitti-seq1", "/dev/null", use_imu=True, progress=False)
 
 
-def test_vio_on_the_real_mh01_clip_that_starts_in_motion_keeps_its_vo(shared_data, tmp_path):
+def test_vio_on_the_real_mh01_clip_that_starts_in_motion_beats_vo_alone(shared_data, tmp_path):
     """EuRoC MH_01 is swung by hand from its first frame: no static period to take gravity and biases from.
 
-    The Huber kernel on VO judges VO by the IMU's prediction; from a moving start that prediction rests on
-    guesses, and with the kernel from the start the estimate followed the IMU through the swing (24 mm ATE,
-    VO alone 4.1 mm). VO is taken whole until the state has settled.
+    The estimate is VO alone until the visual-inertial alignment of the first 1.5 s is accepted, then the
+    IMU helps: the issue's figure is VIO ATE <= 0.8 x VO's on the same frames.
     """
     folder = shared_data / "euroc-mh01-7s"
     summary = replay.run(folder, tmp_path / "vio.txt", use_imu=True, progress=False)
+    replay.run(folder, tmp_path / "vo.txt", use_imu=False, progress=False)
     truth = open_dataset(folder, ground_truth_tum=folder / "groundtruth_tum.txt").ground_truth()
     result = evaluate(read_tum(tmp_path / "vio.txt").to_nav_states(), truth)
+    vo = evaluate(read_tum(tmp_path / "vo.txt").to_nav_states(), truth)
     assert result.matched == summary.frames == 150
-    assert result.ate_se3.translation_m.rmse < 0.005
+    assert result.ate_se3.translation_m.rmse < 0.0035  # 3.05 mm measured; ORB-SLAM3 stereo-inertial 3.3
+    assert result.ate_se3.translation_m.rmse <= 0.8 * vo.ate_se3.translation_m.rmse

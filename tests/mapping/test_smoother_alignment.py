@@ -57,7 +57,7 @@ def test_moving_start_aligns_then_fuses_without_a_jump(mh01):
     assert all(s.status is NavStatus.DEGRADED for s in states[:25])
     assert sum(s.status is NavStatus.OK for s in states) >= 100
     result = evaluate(states, truth)
-    assert result.matched == 150 and result.ate_se3.translation_m.rmse < 0.0045
+    assert result.matched == 150 and result.ate_se3.translation_m.rmse < 0.0035
     assert _largest_jump_m(states, truth) < 0.003
     # The world is the one the vision-only output was given in; gravity is expressed in it.
     assert np.linalg.norm(smoother.params.n_gravity) == pytest.approx(9.81, abs=1e-6)
