@@ -237,6 +237,8 @@ def save_map(
                     archive.writestr(name, data)
             stream.flush()
             os.fsync(stream.fileno())
+        # mkstemp makes the file private; a map is a flight's ordinary output (a replaced one keeps its mode).
+        os.chmod(temporary, path.stat().st_mode & 0o777 if path.exists() else 0o644)
         os.replace(temporary, path)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
@@ -468,5 +470,5 @@ def load_map_or_none(
     try:
         return load_map(path, rig=rig, home=home, vocabulary=vocabulary), None
     except MapFileError as error:
-        logger.warning("survey map refused, flying without it: %s", error)
+        logger.warning("survey map refused, going on without it: %s", error)
         return None, f"{type(error).__name__}: {error}"

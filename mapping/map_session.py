@@ -40,12 +40,15 @@ class MapSessionConfig:
     Attributes:
         keyframe_spacing_m: a new map keyframe after this much motion of the body, metres.
         keyframe_angle_deg: or after this much rotation, degrees.
+        searching_spacing_m: the spacing at most while a prior map is loaded and not yet relocalised against
+            (more queries, a sooner relocalisation).
         num_features: ORB features per keyframe.
         relocalisation: settings of the relocaliser (with a prior map).
     """
 
     keyframe_spacing_m: float = 1.0
     keyframe_angle_deg: float = 15.0
+    searching_spacing_m: float = 0.5
     num_features: int = 1000
     relocalisation: RelocalisationConfig = field(default_factory=RelocalisationConfig)
 
@@ -117,7 +120,11 @@ class MapSession:
         delta = invert_transform(self._last_pose) @ T_odom_body
         moved_m = float(np.linalg.norm(delta[:3, 3]))
         turned_deg = float(np.degrees(np.linalg.norm(so3_log(delta[:3, :3]))))
-        return moved_m >= self.config.keyframe_spacing_m or turned_deg >= self.config.keyframe_angle_deg
+        searching = self.relocaliser is not None and not self.relocaliser.relocalised
+        spacing_m = self.config.keyframe_spacing_m
+        if searching:
+            spacing_m = min(spacing_m, self.config.searching_spacing_m)
+        return moved_m >= spacing_m or turned_deg >= self.config.keyframe_angle_deg
 
     def observe(self, t_ns: int, image_left: np.ndarray, image_right: np.ndarray, T_odom_body: np.ndarray):
         """Takes one rectified frame and its body pose; makes a keyframe (and a query) when it is due.

@@ -10,8 +10,8 @@ one verified match is not trusted:
   the last ``window`` queries: a wrong place of a self-similar forest would have to fool the verification
   twice, from two viewpoints, onto two map keyframes that agree on one wrong alignment;
 - once relocalised, a hypothesis is taken only where it agrees with the current ``T_map_odom`` within
-  ``gate_m`` plus ``gate_per_m`` of the distance flown since the last accepted one (the drift the odometry
-  may have gathered), else it is refused with its reason: the estimate never jumps by more than that.
+  ``gate_m`` plus ``gate_per_m`` of the straight-line distance from the last accepted one (the drift the
+  odometry may have gathered), else it is refused with its reason: the estimate never jumps by more than that.
 
 Both frames are gravity-aligned when the odometry is visual-inertial (``gravity_aligned``): a hypothesis is
 then reduced to x, y, z and yaw, the four degrees of freedom a VIO frame leaves free.
@@ -38,7 +38,8 @@ class RelocalisationConfig:
     """Settings of :class:`Relocaliser`; the defaults lean to refusing.
 
     Attributes:
-        candidates: bag-of-words candidates verified per query at most, best first.
+        candidates: bag-of-words candidates verified per query at most, best first, once relocalised.
+        candidates_searching: the same before the first relocalisation (the whole map is a candidate then).
         min_score: candidates scoring below are not verified.
         consensus: agreeing hypotheses (distinct live and map keyframes) the first relocalisation needs.
         window: queries whose hypotheses count toward the consensus.
@@ -52,6 +53,7 @@ class RelocalisationConfig:
     """
 
     candidates: int = 3
+    candidates_searching: int = 6
     min_score: float = 0.0
     consensus: int = 2
     window: int = 8
@@ -106,10 +108,16 @@ def _difference(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     )
 
 
-def _yaw_only(T: np.ndarray) -> np.ndarray:
-    yaw = np.arctan2(T[1, 0], T[0, 0])
+def _yaw_only(T_map_odom: np.ndarray, p_odom_m: np.ndarray, p_map_m: np.ndarray) -> np.ndarray:
+    """``T_map_odom`` reduced to a rotation about z, still taking the body at ``p_odom_m`` to ``p_map_m``.
+
+    Keeping the translation as it was would move the body by the dropped tilt times its distance from the
+    odometry origin (1 deg at 30 m: 0.5 m).
+    """
+    yaw = np.arctan2(T_map_odom[1, 0], T_map_odom[0, 0])
     c, s = np.cos(yaw), np.sin(yaw)
-    return make_transform(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), T[:3, 3])
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return make_transform(R, p_map_m - R @ p_odom_m)
 
 
 class Relocaliser:
@@ -143,16 +151,18 @@ class Relocaliser:
         """Every verified match of a live keyframe to the prior map, as :class:`Hypothesis` (best first)."""
         cfg = self.config
         found = []
-        for candidate in self.prior_map.candidates(features, cfg.candidates, min_score=cfg.min_score):
+        count = cfg.candidates if self.relocalised else cfg.candidates_searching
+        for candidate in self.prior_map.candidates(features, count, min_score=cfg.min_score):
             keyframe = self.prior_map.get(candidate.keyframe_id)
             check = verify_loop(features, keyframe.features, self.prior_map.K_rectified, cfg.verification)
             self.counters["verified" if check.accepted else "verification_refused"] += 1
             if not check.accepted:
                 continue
-            T_map_body = keyframe.T_map_body @ self.prior_map.T_body_cam0 @ check.T_candidate_query
-            T_map_odom = T_map_body @ self._T_cam0_body @ invert_transform(T_odom_body)
+            T_map_cam0 = keyframe.T_map_body @ self.prior_map.T_body_cam0 @ check.T_candidate_query
+            T_map_body = T_map_cam0 @ self._T_cam0_body
+            T_map_odom = T_map_body @ invert_transform(T_odom_body)
             if cfg.gravity_aligned:
-                T_map_odom = _yaw_only(T_map_odom)
+                T_map_odom = _yaw_only(T_map_odom, T_odom_body[:3, 3], T_map_body[:3, 3])
             found.append(Hypothesis(t_ns, query_id, keyframe.keyframe_id, T_map_odom, check.num_inliers))
         return found
 

@@ -105,6 +105,7 @@ def test_the_header_documents_the_map(saved, euroc):
     # Written atomically: no temporary file is left beside it; saving again replaces it.
     save_map(path, euroc[0], home=None, heading="enu")
     assert [p.name for p in path.parent.iterdir()] == ["area.map"]
+    assert path.stat().st_mode & 0o777 == 0o644  # not the temporary file's private mode
     assert read_map_header(path)["area"] is None and read_map_header(path)["frame"]["heading"] == "enu"
 
 
@@ -226,7 +227,7 @@ def test_the_flight_goes_on_without_a_refused_map(saved, tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="mapping.map_file"):
         keyframe_map, reason = load_map_or_none(path, rig=rig, home=HOME)
     assert keyframe_map is None and reason.startswith("CorruptMapError")
-    assert "flying without it" in caplog.text
+    assert "going on without it" in caplog.text
     keyframe_map, reason = load_map_or_none(tmp_path / "missing.map", rig=rig, home=HOME)
     assert keyframe_map is None and "no such map file" in reason
     with pytest.raises(MapFileError):
