@@ -1,26 +1,33 @@
 """KITTI seq1 VO drift through the replay path: ``sylvan replay kitti-seq1 --output x.txt`` + evaluation.
 
 Prints end-point drift (% of distance), path length ratio, ATE (SE3-aligned and first-pose-aligned), RPE,
-and the front end's median time per frame with OpenCV on one thread: wall (through the replay) and CPU
-(``time.process_time`` of :meth:`StereoOdometry.process` alone; a shared machine inflates the wall time).
+and the front end's median time per frame on one core (OpenCV and OpenBLAS on one thread): wall (through the
+replay) and CPU (``time.process_time`` of :meth:`StereoOdometry.process` alone; a shared machine inflates
+both). With ``--profile``, a cProfile of one pass (CPU time, so time spent descheduled on a loaded machine is
+not charged to whatever ran last), by own time.
 """
 
 from __future__ import annotations
 
-import argparse
-import tempfile
-import time
-from pathlib import Path
+import os
 
-import cv2
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core: numpy's BLAS too (before numpy loads)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from mapping.datasets import open_dataset, read_tum
-from mapping.evaluation import evaluate, path_length_m
-from mapping.frames import invert_transform
-from mapping.odometry import StereoOdometry
-from mapping.paths import shared_data_dir
-from mapping.replay import run
+import argparse  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mapping.datasets import open_dataset, read_tum  # noqa: E402
+from mapping.evaluation import evaluate, path_length_m  # noqa: E402
+from mapping.frames import invert_transform  # noqa: E402
+from mapping.odometry import StereoOdometry  # noqa: E402
+from mapping.paths import shared_data_dir  # noqa: E402
+from mapping.replay import run  # noqa: E402
 
 
 def end_point_error_parts(estimate: np.ndarray, reference: np.ndarray) -> tuple[float, float, float]:
@@ -41,6 +48,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--dataset", type=Path, default=shared_data_dir() / "kitti-seq1")
     parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--profile", action="store_true", help="also print a cProfile of one pass (CPU time)")
     args = parser.parse_args()
     cv2.setNumThreads(1)
     timings = []
@@ -83,9 +91,20 @@ def main() -> None:
     )
     print(
         f"front end: {np.median(timings):.1f} ms/frame (median of {args.runs} runs' medians: "
-        f"{', '.join(f'{t:.1f}' for t in timings)}), one OpenCV thread; target <= 25 ms"
+        f"{', '.join(f'{t:.1f}' for t in timings)}), one core; target <= 20 ms"
     )
     print(f"front end CPU: {np.median(cpu_ms):.1f} ms/frame median (p90 {np.percentile(cpu_ms, 90):.1f})")
+    if args.profile:
+        import cProfile
+        import pstats
+
+        odometry = StereoOdometry(dataset.rig)
+        profiler = cProfile.Profile(time.process_time)
+        profiler.enable()
+        for frame in frames:
+            odometry.process(frame)
+        profiler.disable()
+        pstats.Stats(profiler).sort_stats("tottime").print_stats(25)
 
 
 if __name__ == "__main__":

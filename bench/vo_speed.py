@@ -3,24 +3,29 @@
 Frames: the central 640x370 crop of KITTI seq1 padded to 480 rows (real texture, real driving motion: every
 frame is a keyframe); with ``--sim``, simulated flights (hover, then a velocity command: the take-off pitch)
 at 6 m and, low among the trees, at 3 m above the take-off point, at 640x480 and 320x240, each with its VO
-status counts and ATE (first-pose aligned) against ground truth. OpenCV runs on one thread; CPU time is
-``time.process_time`` (the machine may be shared: wall medians are then inflated).
+status counts and ATE (first-pose aligned) against ground truth. OpenCV and OpenBLAS run on one thread; CPU
+time is ``time.process_time`` (the machine may be shared: wall medians are then inflated).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
+import os
 
-import cv2
-import numpy as np
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core: numpy's BLAS too (before numpy loads)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-from mapping.calibration import PinholeCamera, StereoRig
-from mapping.datasets import open_dataset
-from mapping.messages import StereoFrame
-from mapping.odometry import StereoOdometry, VoConfig
-from mapping.paths import shared_data_dir
+import argparse  # noqa: E402
+import json  # noqa: E402
+import time  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mapping.calibration import PinholeCamera, StereoRig  # noqa: E402
+from mapping.datasets import open_dataset  # noqa: E402
+from mapping.messages import StereoFrame  # noqa: E402
+from mapping.odometry import StereoOdometry, VoConfig  # noqa: E402
+from mapping.paths import shared_data_dir  # noqa: E402
 
 
 def simulated_frames(

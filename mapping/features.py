@@ -56,7 +56,7 @@ def detect_features(
     if not keypoints:
         return np.zeros((0, 2), np.float32)
     points = cv2.KeyPoint_convert(keypoints).reshape(-1, 2).astype(np.float32)
-    response = np.fromiter((kp.response for kp in keypoints), np.float32, len(keypoints))
+    response = np.array([kp.response for kp in keypoints], np.float32)
     inside = (
         (points[:, 0] >= border_px) & (points[:, 0] < width - border_px)
         & (points[:, 1] >= border_px) & (points[:, 1] < height - border_px)
