@@ -253,7 +253,7 @@ class LoopCloser:
         except queue.Full:
             with self._lock:
                 self._busy -= 1
-            self._counts["keyframes_dropped"] += 1
+            self._count("keyframes_dropped")
             log.warning("loop closure behind: keyframe %d dropped", keyframe_id)
             return False
         return True
@@ -270,8 +270,13 @@ class LoopCloser:
             return self._relocalised
 
     def counters(self) -> dict[str, int]:
+        """Keyframes, candidates, loops and relocalisations accepted and refused, failures, by name."""
         with self._lock:
             return dict(self._counts)
+
+    def _count(self, name: str, n: int = 1, replace: bool = False) -> None:
+        with self._lock:  # the worker counts while the estimator's thread may read
+            self._counts[name] = n if replace else self._counts[name] + n
 
     def flush(self, timeout_s: float = 5.0) -> bool:
         """Waits until the handed keyframes are processed; False past ``timeout_s``."""
@@ -318,7 +323,7 @@ class LoopCloser:
         if self.failure is None:
             log.warning("loop closure off, flying on VIO (last correction kept): %s", reason)
             self.failure = reason
-            self._counts["failures"] += 1
+            self._count("failures")
 
     def _process(self, job: _Job) -> None:
         left, right = job.image_left, job.image_right
@@ -327,7 +332,7 @@ class LoopCloser:
         features = extract_place_features(
             left, right, self.map.K_rectified, self.map.baseline_m, num_features=self.config.num_features
         )
-        self._counts["keyframes"] += 1
+        self._count("keyframes")
         if job.T_map_body is not None or self.failure is not None:
             T_map_body = job.T_map_body if job.T_map_body is not None else self._T_map_odom @ job.T_odom_body
             self.map.add(MapKeyframe(job.keyframe_id, job.t_ns, T_map_body, features))
@@ -378,9 +383,9 @@ class LoopCloser:
         for candidate in found:
             keyframe = self.map.get(candidate.keyframe_id)
             verified = verify_loop(features, keyframe.features, self.map.K_rectified, self._verification)
-            self._counts["candidates_verified"] += 1
+            self._count("candidates_verified")
             if not verified.accepted:
-                self._counts["candidates_refused"] += 1
+                self._count("candidates_refused")
                 continue
             T, covariance = _body_loop(self.map.T_body_cam0, verified.T_candidate_query, verified.covariance)
             covariance = covariance * c.loop_sigma_scale**2
@@ -419,7 +424,7 @@ class LoopCloser:
             )  # fmt: skip
         )
         kind = "relocalisations" if match.fixed else "loops"
-        self._counts[f"{kind}_{'accepted' if accepted else 'refused'}"] += 1
+        self._count(f"{kind}_{'accepted' if accepted else 'refused'}")
         if not accepted:
             log.info(
                 "%s %d -> %d refused: %s",
@@ -540,7 +545,7 @@ class LoopCloser:
             check = snapshot.loop_checks[index]
             log.info("loop %d -> %d down-weighted by the pose graph", check.key_to, check.key_from)
         self._outliers = outliers
-        self._counts["loops_down_weighted"] = len(outliers)
+        self._count("loops_down_weighted", len(outliers), replace=True)
         poses = {k: T for k, T in snapshot.poses_world_body.items() if k in self._odom}
         if not poses:
             return

@@ -7,6 +7,7 @@ metres and degrees), which the verified loops must remove: the corrected poses l
 from __future__ import annotations
 
 import logging
+import time
 
 import numpy as np
 import pytest
@@ -264,3 +265,26 @@ def test_estimator_output_moves_at_a_bounded_rate_when_loops_land_on_euroc(share
         assert ate_loops <= 1.05 * ate_vio, (ate_loops, ate_vio)
     finally:
         estimator.close()
+
+
+def test_threaded_loop_closure_returns_at_once_and_corrects_once_flushed(kitti):
+    rig, frames, T_world_body = kitti
+    floors = dict(odometry_sigma_fraction=0.005, odometry_sigma_floor_rad=2e-4, odometry_sigma_rad_per_m=0.0)
+    keyframe_map = KeyframeMap(Vocabulary.load(), rig.cam0.T_body_cam, rig.cam0.K, rig.baseline_m)
+    closer = LoopCloser(keyframe_map, LoopClosureConfig(enabled=True, threaded=True, queue_size=64, **floors))
+    try:
+        even, odd = list(range(0, len(frames), 2)), list(range(1, len(frames), 2))
+        drift = _drift(3.0, [2.0, -1.0, 0.5])
+        tic = time.perf_counter()
+        _drive(closer, frames, T_world_body, even, np.eye(4), 0, 0)
+        _drive(closer, frames, T_world_body, odd, drift, SECOND_PASS_NS, len(even))
+        handed_s = time.perf_counter() - tic
+        assert closer.flush(timeout_s=60.0)
+        # Handing 51 keyframes over took a fraction of their processing (features, queries, verification).
+        assert handed_s < 1.0, handed_s
+        assert closer.counters().get("keyframes_dropped", 0) == 0
+        assert closer.counters().get("loops_accepted", 0) >= 10
+        after_m, _ = _pose_error(T_world_body[odd[-1]], closer.T_map_odom @ drift @ T_world_body[odd[-1]])
+        assert after_m < 0.5, after_m
+    finally:
+        closer.stop()
