@@ -16,11 +16,12 @@ Figures:
   keyframe map (re-anchored poses), SE3-aligned and first-pose aligned, plus the end-point error; and the ATE
   of the online output (every frame, corrected at a bounded rate once loops land).
 * False loops: accepted loops whose verified relative pose disagrees with the ground truth by more than
-  0.5 m or 3 degrees. The sweep flies ``--worlds`` worlds (seeds 101...) over the closed route scaled
-  down (``--sweep-scale``, 0.4: ~70 m); the matches the gates refused that ground truth calls wrong are
-  counted too.
+  0.5 m or 3 degrees. The sweep flies ``--worlds`` worlds (seeds 101..., a flight stopped by a collision
+  is left out and the next seed flown) over the closed route scaled down (``--sweep-scale``, 0.4: ~70 m);
+  the matches the gates refused that ground truth calls wrong are counted too.
 
-    .venv/bin/python bench/loop_closure_sim.py [--seed 7] [--worlds 20] [--sweep-length-m 120] [--skip-main]
+    .venv/bin/python bench/loop_closure_sim.py [--seed 7] [--scale 1] [--worlds 20] [--sweep-scale 0.4]
+        [--sweep-static-s 10] [--skip-main] [--cache DIR]
 """
 
 from __future__ import annotations
@@ -271,13 +272,24 @@ def main() -> None:
             f"{vio.wall_s:.0f} s VIO, {closed.wall_s:.0f} s with loop closure",
             flush=True,
         )
-    total = dict(worlds=0, accepted=0, false_accepted=0, refused=0, wrong_refused=0, ratios=[])
-    for seed in range(args.first_world_seed, args.first_world_seed + args.worlds):
+    total = dict(worlds=0, incomplete=0, accepted=0, false_accepted=0, refused=0, wrong_refused=0, ratios=[])
+    # Worlds whose flight ends in a collision are left out and the next seed is flown, up to 10 more.
+    for seed in range(args.first_world_seed, args.first_world_seed + args.worlds + 10):
+        if total["worlds"] >= args.worlds:
+            break
         tic = time.perf_counter()
         try:
             rec, pairs = fly(seed, args.sweep_length_m, args.sweep_static_s, args.sweep_scale, args.cache)
         except RuntimeError as error:
             print(f"  world {seed}: not flown ({error})", flush=True)
+            continue
+        if not rec.completed:
+            # A collision ends the flight before the return home: no loop to close, nothing to count.
+            print(
+                f"  world {seed}: flight not completed (collisions {len(rec.collisions)}); left out",
+                flush=True,
+            )
+            total["incomplete"] += 1
             continue
         vio = replay(rec, pairs, loop_closure=False)
         closed = replay(rec, pairs, loop_closure=True)
@@ -297,7 +309,9 @@ def main() -> None:
         )
     if total["worlds"]:
         print(
-            f"sweep: {total['worlds']} worlds, {total['accepted']} loops accepted, "
+            f"sweep: {total['worlds']} worlds flown to the end ({total['incomplete']} stopped by a "
+            f"collision), "
+            f"{total['accepted']} loops accepted, "
             f"**{total['false_accepted']} false**; gates refused {total['refused']} verified matches "
             f"({total['wrong_refused']} wrong by ground truth); first-pose ATE ratio median "
             f"{np.median(total['ratios']):.2f}"
