@@ -70,7 +70,7 @@ class LoopClosureConfig(BaseModel):
     drift_floor_deg: float = Field(5.0, gt=0.0, description="gate on the rotation: floor, degrees ...")
     drift_deg_per_m: float = Field(0.1, ge=0.0, description="... plus this per metre of path since")
     max_loop_sigma_m: float = Field(
-        0.3, gt=0.0, description="a verified pose this uncertain (largest translation sigma) is refused ..."
+        0.15, gt=0.0, description="a verified pose this uncertain (largest translation sigma) is refused ..."
     )
     max_loop_sigma_deg: float = Field(2.0, gt=0.0, description="... and this uncertain in rotation")
     support_window: int = Field(8, ge=1, description="query keyframes a loop waits for its confirmation")
@@ -78,9 +78,9 @@ class LoopClosureConfig(BaseModel):
     agree_fraction: float = Field(0.05, ge=0.0, description="... plus this fraction of the paths between")
     agree_deg: float = Field(3.0, gt=0.0, description="two loops agree within this rotation, degrees")
     odometry_sigma_floor_m: float = Field(0.02, gt=0.0, description="odometry sigma floor per keyframe")
-    odometry_sigma_fraction: float = Field(0.05, ge=0.0, description="... plus this fraction of the step")
+    odometry_sigma_fraction: float = Field(0.01, ge=0.0, description="... plus this fraction of the step")
     odometry_sigma_floor_rad: float = Field(0.002, gt=0.0, description="odometry rotation sigma floor ...")
-    odometry_sigma_rad_per_m: float = Field(0.002, ge=0.0, description="... plus this per metre of step")
+    odometry_sigma_rad_per_m: float = Field(0.0005, ge=0.0, description="... plus this per metre of step")
     lost_sigma_m: float = Field(1.0, gt=0.0, description="added odometry sigma across a VO loss, metres")
     lost_sigma_rad: float = Field(0.05, gt=0.0, description="added odometry sigma across a VO loss, rad")
     max_correction_speed_mps: float = Field(
