@@ -1,12 +1,18 @@
 """Stereo visual odometry front end: keyframe-to-frame motion of cam0 from a rectified stereo pair.
 
-Per frame: KLT tracking of the landmarks (forward-backward checked, seeded by a constant-velocity
-prediction), RANSAC PnP of their world positions against the current left image, left-right KLT matching on
-the rectified row, then a local stereo bundle adjustment (:mod:`mapping.stereo_ba`): the current pose
-and the tracked landmarks, refined from their left and right observations in the last few keyframes and in
-the current frame. A new keyframe is taken when the tracks thin out or the parallax grows; it keeps the
-tracked landmarks and adds new FAST corners (spread over a grid) triangulated from the current pair
-(``z = f B / d``).
+Per frame: KLT tracking of the landmarks (seeded by a constant-velocity or gyro prediction), RANSAC PnP of
+their world positions against the current left image, then a motion-only refinement of the pose against the
+landmarks. A new keyframe is taken when the tracks thin out or the parallax grows; there the tracks are
+re-found from each landmark's first keyframe in the window (a frame-to-frame KLT chain drifts), matched
+left-right on the rectified row (KLT, then a row NCC fit), new FAST corners (spread over a grid) added and
+triangulated from the pair (``z = f B / d``), and the local map is adjusted: a sliding-window stereo BA
+(:class:`mapping.stereo_ba.WindowStereoBA`) over the last ``ba_window_keyframes`` keyframes (the oldest
+held: the gauge), the new keyframe and every landmark two of them saw, jointly. The window is bounded by
+dropping its oldest keyframe (held fixed, not marginalised). The moved keyframes and landmarks are what the
+next frames track against; each keyframe keeps the pose reported for it, from which later motions are
+reported, so the reported motions chain over the reported poses (:attr:`VoResult.T_prev_curr_cam0`).
+A window BA that would move a keyframe implausibly far is refused (logged) and the new pose is refined
+alone against the held window.
 
 Frames: every pose is of cam0's *rectified* optical frame (x right, y down, z forward). For a rig that is
 already rectified (KITTI, the simulator) that is cam0 itself; for a raw rig (EuRoC) the rectified cam0 differs
@@ -155,9 +161,12 @@ class VoResult:
 
     Attributes:
         t_ns: frame time, ns.
-        T_prev_curr_cam0: 4x4 motion of (rectified) cam0 from the keyframe ``keyframe_t_ns`` to this frame.
+        T_prev_curr_cam0: 4x4 motion of (rectified) cam0 from the keyframe ``keyframe_t_ns`` to this frame:
+            from the pose reported for that keyframe (its result's pose), which a later window BA may have
+            moved; so ``reported keyframe pose @ T_prev_curr_cam0`` is this frame's reported pose.
         covariance_6x6: covariance of that motion's [rotation rad, translation m] (gtsam Pose3 tangent,
-            right perturbation ``T = T_est * Exp(xi)``).
+            right perturbation ``T = T_est * Exp(xi)``); on a keyframe, of the motion between the window BA's
+            estimates of both frames, from their joint marginal.
         is_keyframe: this frame became the new keyframe (later results are relative to it).
         status: quality of the estimate.
         num_inliers: PnP inliers after refinement.

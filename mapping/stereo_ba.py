@@ -1,20 +1,26 @@
-"""Local stereo bundle adjustment: the current cam0 pose and the landmarks it sees, refined jointly.
+"""Stereo bundle adjustment of the front end's local map: one free pose, or a window of keyframes.
 
-The landmarks' observations in the last few keyframes (left and right image of the rectified pair) and in the
-current frame are stereo reprojection residuals ``[u_left, u_right, v]`` (left-only ``[u_left, v]`` where a
-point has no right match), each with a Huber-robust isotropic pixel noise: the residuals, Jacobians, robust
-cost and pose tangent of gtsam's ``GenericStereoFactor3D`` / ``GenericProjectionFactorCal3_S2`` with
-``Pose3`` (rotation, translation; right perturbation ``T Exp(xi)``). The keyframe poses are held (they
-were already reported to the fusion); the current pose and every landmark are free, and Levenberg-Marquardt
-(gtsam's schedule: lambda from 1e-5, x10 on a rejected step, /10 on an accepted one, relative and absolute
-error tolerances) solves for them. Refining the landmarks from several views removes most of the depth noise
-and the depth bias (``E[fB/d] > fB/E[d]``) of single-pair triangulation that otherwise drives VO scale drift.
+Observations are stereo reprojection residuals ``[u_left, u_right, v]`` of the rectified pair (left-only
+``[u_left, v]`` where a point has no right match), each with a Huber-robust isotropic pixel noise: the
+residuals, Jacobians, robust cost and pose tangent of gtsam's ``GenericStereoFactor3D`` /
+``GenericProjectionFactorCal3_S2`` with ``Pose3`` (rotation, translation; right perturbation ``T Exp(xi)``).
+Levenberg-Marquardt on gtsam's schedule (lambda from 1e-5, x10 on a rejected step, /10 on an accepted one,
+relative and absolute error tolerances). Refining the landmarks from several views removes most of the depth
+noise and the depth bias (``E[fB/d] > fB/E[d]``) of single-pair triangulation that otherwise drives VO scale
+drift.
 
-Departure from "use gtsam": with the keyframes held, the problem has one free pose, so every step is the 6x6
-Schur complement of the landmarks' 3x3 blocks, solved here vectorised in numpy. The same graph through gtsam's
-optimiser cost ~1 ms per iteration in generic elimination for ~100 landmarks (3.4 of the front end's ~16 ms
-per 640x480 keyframe); this takes ~0.3 ms. ``tests/mapping/test_stereo_ba.py`` checks the solution and the
-covariance against gtsam's LM and Marginals on the same graph.
+- :class:`LocalStereoBA`: the current pose and the landmarks, the keyframes held; each step is the 6x6
+  Schur complement of the landmarks' 3x3 blocks.
+- :class:`WindowStereoBA`: several free poses (the window's keyframes but the held gauge, and the current
+  frame) and their landmarks jointly; each step eliminates the landmarks into the free poses' reduced camera
+  system (as g2o / Ceres solve BA).
+- :func:`refine_pose_motion_only`: the pose alone against held landmarks (frames between keyframes).
+
+Departure from "use gtsam": these are solved vectorised in numpy. The same graph through gtsam's optimiser
+cost ~1 ms per iteration in generic elimination for ~100 landmarks and one pose (3.4 of the front end's ~16 ms
+per 640x480 keyframe); a window of 5 views and ~350 landmarks (~1,100 observations) takes ~2 ms per
+iteration here. ``tests/mapping/test_stereo_ba.py`` checks both solvers' solutions and covariances against
+gtsam's LM and Marginals on the same graphs.
 
 Frames: poses are ``T_world_cam0`` of the rectified cam0 (optical: x right, y down, z forward); landmarks are
 world points, metres; observations are ``[u_left, u_right, v]`` pixels (``u_right`` NaN: left only).
@@ -376,10 +382,11 @@ class WindowStereoBA:
     Huber-robust isotropic pixel noise, gtsam's ``GenericStereoFactor3D`` / ``GenericProjectionFactorCal3_S2``
     costs), with any number of views, each held (the gauge: at least one) or free. Each LM step eliminates
     the landmarks' 3x3 blocks into the free poses' ``6 F x 6 F`` reduced camera system (Schur complement,
-    the way g2o / Ceres solve BA), solves it densely and back-substitutes; the per-observation blocks are
-    vectorised in numpy and summed by sparse indicator products (scipy), so a window of ~5 keyframes and
-    ~1,500 landmarks costs a few milliseconds per iteration. ``tests/mapping/test_stereo_ba.py`` checks the
-    solution and the covariance against gtsam's LM and Marginals on the same graph.
+    the way g2o / Ceres solve BA), solves it densely and back-substitutes. The per-observation blocks are
+    vectorised in numpy and summed by sparse indicator products (scipy); the pose-landmark blocks are held
+    dense (6 F x 3 L), so the elimination is one batched 3x3 product and one small GEMM.
+    ``tests/mapping/test_stereo_ba.py`` checks the solution and the covariance against gtsam's LM and
+    Marginals on the same graph.
 
     Args:
         K: 3x3 intrinsics of the rectified pair.
