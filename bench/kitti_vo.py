@@ -4,7 +4,10 @@ Prints end-point drift (% of distance), path length ratio, ATE (SE3-aligned and 
 and the front end's median time per frame on one core (OpenCV and OpenBLAS on one thread): wall (through the
 replay) and CPU (``time.process_time`` of :meth:`StereoOdometry.process` alone; a shared machine inflates
 both). With ``--profile``, a cProfile of one pass (CPU time, so time spent descheduled on a loaded machine is
-not charged to whatever ran last), by own time.
+not charged to whatever ran last), by own time. With ``--local-map``, the local map's effect instead: VO ATE
+on KITTI seq1 and the EuRoC MH_01 clip, each from three starting frames (one run's ATE on 51 frames moves by
+millimetres with any change of rounding), with the default front end and with every keyframe held (the
+current pose refined alone), with the window held, and without the re-found tracks.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import numpy as np  # noqa: E402
 from mapping.datasets import open_dataset, read_tum  # noqa: E402
 from mapping.evaluation import evaluate, path_length_m  # noqa: E402
 from mapping.frames import invert_transform  # noqa: E402
-from mapping.odometry import StereoOdometry  # noqa: E402
+from mapping.odometry import StereoOdometry, VoConfig  # noqa: E402
 from mapping.paths import shared_data_dir  # noqa: E402
 from mapping.replay import run  # noqa: E402
 
@@ -44,13 +47,57 @@ def end_point_error_parts(estimate: np.ndarray, reference: np.ndarray) -> tuple[
     return along, float(rest[0]), float(rest[1])
 
 
+LOCAL_MAP_VARIANTS = {
+    "default (joint window of 4 keyframes, re-found tracks)": VoConfig(),
+    "each keyframe held, current pose alone (window 2)": VoConfig(
+        ba_joint=False, anchor_tracks=False, ba_window_keyframes=2
+    ),
+    "window of 4 held, current pose alone, re-found tracks": VoConfig(ba_joint=False),
+    "joint window of 4, chained tracks (not re-found)": VoConfig(anchor_tracks=False),
+}
+
+
+def local_map_ablation(starts: tuple[int, ...] = (0, 2, 4)) -> None:
+    """Prints VO ATE (SE3 alignment of body positions, rmse, as ``sylvan replay`` scores it) per variant."""
+    from mapping.evaluation import evaluate
+    from mapping.messages import NavState
+
+    data = shared_data_dir()
+    clip = data / "euroc-mh01-7s"
+    sets = {
+        "KITTI seq1": open_dataset(data / "kitti-seq1"),
+        "EuRoC MH_01 clip": open_dataset(clip, ground_truth_tum=clip / "groundtruth_tum.txt"),
+    }
+    for name, dataset in sets.items():
+        frames, truth = list(dataset.stereo_frames()), dataset.ground_truth()
+        for label, config in LOCAL_MAP_VARIANTS.items():
+            ates_mm = []
+            for start in starts:
+                odometry = StereoOdometry(dataset.rig, config)
+                T_body_cam0 = odometry.rig.cam0.T_body_cam
+                odometry.set_initial_pose(T_body_cam0)  # world = the first body pose, as the replay
+                states = []
+                for frame in frames[start:]:
+                    odometry.process(frame)
+                    T_world_body = odometry.T_world_cam0 @ invert_transform(T_body_cam0)
+                    states.append(NavState(t_ns=frame.t_ns, T_world_body=T_world_body,
+                                           velocity_world_mps=np.zeros(3)))  # fmt: skip
+                ates_mm.append(1000.0 * evaluate(states, truth).ate_se3.translation_m.rmse)
+            each = ", ".join(f"{a:.2f}" for a in ates_mm)
+            print(f"{name}, {label}: ATE mean {np.mean(ates_mm):.2f} mm (starts {starts}: {each})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--dataset", type=Path, default=shared_data_dir() / "kitti-seq1")
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--profile", action="store_true", help="also print a cProfile of one pass (CPU time)")
+    parser.add_argument("--local-map", action="store_true", help="only the local map's ATE ablation")
     args = parser.parse_args()
     cv2.setNumThreads(1)
+    if args.local_map:
+        local_map_ablation()
+        return
     timings = []
     with tempfile.TemporaryDirectory() as folder:
         output = Path(folder) / "kitti_vo.txt"
