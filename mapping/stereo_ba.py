@@ -383,8 +383,8 @@ class WindowStereoBA:
     costs), with any number of views, each held (the gauge: at least one) or free. Each LM step eliminates
     the landmarks' 3x3 blocks into the free poses' ``6 F x 6 F`` reduced camera system (Schur complement,
     the way g2o / Ceres solve BA), solves it densely and back-substitutes. The per-observation blocks are
-    vectorised in numpy and summed by sparse indicator products (scipy); the pose-landmark blocks are held
-    dense (6 F x 3 L), so the elimination is one batched 3x3 product and one small GEMM.
+    vectorised in numpy and summed per landmark and per pose by sparse indicator products; the pose-landmark
+    blocks are held dense (6 F x 3 L), so the elimination is one batched 3x3 product and one small GEMM.
     ``tests/mapping/test_stereo_ba.py`` checks the solution and the covariance against gtsam's LM and
     Marginals on the same graph.
 
@@ -546,30 +546,30 @@ class WindowStereoBA:
         u_cross_p = (P @ uf[:, :, None])[:, :, 0]  # p x u = -(u x p)
         g_p = structure.sum_poses @ np.concatenate([-u_cross_p, -uf], axis=1)
         C = RQ[f].transpose(0, 2, 1)  # Q R^T
-        H_pl = np.zeros((structure.num_free, 6, points.shape[0], 3))
-        H_pl[structure.free_view_of_obs, :, structure.free_rows, :] = np.concatenate([-(P @ C), -C], axis=1)
+        H_pl = np.zeros((structure.num_free, points.shape[0], 6, 3))
+        H_pl[structure.free_view_of_obs, structure.free_rows] = np.concatenate([-(P @ C), -C], axis=1)
         return _WindowLinearisation(cost, H_pp, H_pl, H_ll, g_p, g_l, error_px)
 
     def _reduced_system(self, state, structure, lam: float, prior_scale: np.ndarray | None = None):
-        """(S (6F, 6F), H_ll^-1 (L, 3, 3), W = H_pl H_ll^-1 (6F, 3L)) of the damped system, with H_pl held
-        dense (6F, 3L): the landmark elimination is then one batched 3x3 product and one small GEMM."""
+        """(S (6F, 6F), H_ll^-1 (L, 3, 3), W = H_pl H_ll^-1 (6F, 3L), H_pl (6F, 3L)) of the damped system,
+        with H_pl held dense: the landmark elimination is one batched product and one small GEMM."""
         F, L = structure.num_free, state.H_ll.shape[0]
         damping = lam * np.eye(3) if prior_scale is None else prior_scale[:, None, None] * np.eye(3)
         H_ll_inv = _inverse_3x3(state.H_ll + damping)
-        W = (state.H_pl.reshape(F * 6, L, 1, 3) @ H_ll_inv[None]).reshape(F * 6, L * 3)
-        S = -(W @ state.H_pl.reshape(F * 6, L * 3).T)
+        W = (state.H_pl @ H_ll_inv[None]).transpose(0, 2, 1, 3).reshape(F * 6, L * 3)
+        H_pl = state.H_pl.transpose(0, 2, 1, 3).reshape(F * 6, L * 3)
+        S = -(W @ H_pl.T)
         H_pp = state.H_pp + (lam * np.eye(6) if prior_scale is None else 0.0)
         for k in range(F):
             S[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] += H_pp[k]
-        return S, H_ll_inv, W
+        return S, H_ll_inv, W, H_pl
 
     def _step(self, state, structure, lam: float) -> tuple[np.ndarray, np.ndarray]:
         """The damped Gauss-Newton step: (free pose tangents (F, 6), landmark increments (L, 3))."""
-        S, H_ll_inv, W = self._reduced_system(state, structure, lam)
-        L = state.H_ll.shape[0]
+        S, H_ll_inv, W, H_pl = self._reduced_system(state, structure, lam)
         rhs = -state.g_p.reshape(-1) + W @ state.g_l.reshape(-1)
         dx = np.linalg.solve(S, rhs)
-        coupling = (dx @ state.H_pl.reshape(-1, L * 3)).reshape(L, 3)
+        coupling = (dx @ H_pl).reshape(-1, 3)
         dl = -(H_ll_inv @ (state.g_l + coupling)[:, :, None])[:, :, 0]
         return dx.reshape(-1, 6), dl
 
@@ -578,7 +578,7 @@ class WindowStereoBA:
         solution. A landmark direction no view constrains (one left-only view: its depth) carries no pose
         information; a weak prior (1e-12 of the block's scale) keeps its block invertible."""
         scale = 1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12
-        S, _, _ = self._reduced_system(state, structure, 0.0, prior_scale=scale)
+        S = self._reduced_system(state, structure, 0.0, prior_scale=scale)[0]
         try:
             cov = np.linalg.inv(0.5 * (S + S.T))
         except np.linalg.LinAlgError:
@@ -590,7 +590,7 @@ class WindowStereoBA:
 class _WindowLinearisation:
     cost: float
     H_pp: np.ndarray  # (F, 6, 6) free pose blocks
-    H_pl: np.ndarray  # (F, 6, L, 3) free pose x landmark, dense (zero where a view does not see one)
+    H_pl: np.ndarray  # (F, L, 6, 3) free pose x landmark, dense (zero where a view does not see one)
     H_ll: np.ndarray  # (L, 3, 3)
     g_p: np.ndarray  # (F, 6)
     g_l: np.ndarray  # (L, 3)
@@ -599,20 +599,18 @@ class _WindowLinearisation:
 
 class _WindowStructure:
     """Which observation touches which free pose and landmark (constant over the LM iterations), and the
-    sparse indicator matrices that sum per-observation blocks."""
+    sparse indicator matrices that sum per-observation blocks into landmarks and free poses."""
 
     def __init__(self, free: np.ndarray, views: np.ndarray, rows: np.ndarray, num_points: int) -> None:
         free_views = np.flatnonzero(free)
         self.num_free = free_views.size
         slot = np.full(free.size, -1, np.int64)
         slot[free_views] = np.arange(free_views.size)
-        m = views.size
         self.free_obs = np.flatnonzero(free[views])
         self.free_view_of_obs = slot[views[self.free_obs]]
         self.free_rows = rows[self.free_obs]
-        mf = self.free_obs.size
-        self.sum_landmarks = _indicator(rows, num_points, m)
-        self.sum_poses = _indicator(self.free_view_of_obs, self.num_free, mf)
+        self.sum_landmarks = _indicator(rows, num_points, views.size)
+        self.sum_poses = _indicator(self.free_view_of_obs, self.num_free, self.free_obs.size)
 
 
 def _indicator(target: np.ndarray, rows: int, columns: int) -> sparse.csr_matrix:
