@@ -51,6 +51,8 @@ class AlignmentConfig(BaseModel):
         window_s: VO span the alignment waits for.
         min_interval_s: poses closer than this to the previous one used are skipped (short intervals carry
             more VO noise than motion).
+        max_interval_s: a longer gap between two poses (a frame rate that dropped, frames lost) makes the
+            window unusable: the alignment waits for one without it.
         min_rotation_rad: the window must turn at least this much in total (gyro bias and the extrinsic
             check are not observable without rotation).
         max_time_offset_s, time_offset_step_s: grid of camera-IMU offsets searched.
@@ -69,6 +71,7 @@ class AlignmentConfig(BaseModel):
 
     window_s: float = Field(1.5, gt=0.0)
     min_interval_s: float = Field(0.09, ge=0.0)
+    max_interval_s: float = Field(0.3, gt=0.0)
     min_rotation_rad: float = Field(0.2, ge=0.0)
     max_time_offset_s: float = Field(0.03, ge=0.0)
     time_offset_step_s: float = Field(0.0025, gt=0.0)
@@ -348,6 +351,33 @@ def refine_gravity(
     return velocities, GRAVITY_MPS2 * direction, accel_bias, position_rms
 
 
+def estimate_gyro_bias(
+    t_ns: np.ndarray,
+    T_world_body: np.ndarray,
+    imu_t_ns: np.ndarray,
+    gyro_radps: np.ndarray,
+    accel_mps2: np.ndarray,
+    noise: ImuNoise,
+    min_interval_s: float = 0.09,
+) -> np.ndarray | None:
+    """The gyro bias alone from VO rotations (step 1 without the offset search); None without 3 intervals.
+
+    Cheap enough to run while a moving start waits for the full alignment, so that the gyro the front end
+    is seeded with is not off by the bias meanwhile.
+    """
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    covered = (t_ns >= imu_t_ns[0]) & (t_ns <= imu_t_ns[-1]) if len(imu_t_ns) else np.zeros(len(t_ns), bool)
+    t_ns, T_world_body = t_ns[covered], np.asarray(T_world_body)[covered]
+    if len(t_ns) < 2:
+        return None
+    keep = select_poses(t_ns, min_interval_s)
+    if len(keep) < 4:
+        return None
+    params = make_combined_params(noise, gravity_world_mps2=np.zeros(3))
+    pims = preintegrate_intervals(params, t_ns[keep], imu_t_ns, gyro_radps, accel_mps2)
+    return solve_gyro_bias(pims, T_world_body[keep][:, :3, :3], iterations=2)[0]
+
+
 # --------------------------------------------------------------------------------------------- entry
 def align_visual_inertial(
     t_ns: np.ndarray,
@@ -389,6 +419,10 @@ def align_visual_inertial(
         empty.reason = (
             f"{len(t_ns)} poses covered by the IMU (at least 4, {cfg.min_interval_s} s apart, are needed)"
         )
+        return empty
+    gaps_s = np.diff(t_ns) * 1e-9
+    if gaps_s.max() > cfg.max_interval_s:
+        empty.reason = f"a {gaps_s.max():.2f} s gap between frames in the window (frames dropped)"
         return empty
     R = T_world_body[:, :3, :3]
     total_rotation = sum(

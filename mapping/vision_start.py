@@ -23,7 +23,7 @@ import numpy as np
 from mapping.frames import invert_transform
 from mapping.imu_preintegration import ImuNoise
 from mapping.messages import ImuSample, NavState, NavStatus
-from mapping.vi_alignment import AlignmentConfig, AlignmentResult, align_visual_inertial
+from mapping.vi_alignment import AlignmentConfig, AlignmentResult, align_visual_inertial, estimate_gyro_bias
 
 logger = logging.getLogger(__name__)
 
@@ -65,6 +65,7 @@ class VisionOnlyStart:
         self.refusals = 0
         self.reason = "moving start: VO alone until the visual-inertial alignment"
         self._next_attempt_ns: int | None = None
+        self.gyro_bias_radps = np.zeros(3)  # from the rotations alone, once the window allows it
         self.T_body_cam0 = np.asarray(T_body_cam0, dtype=float)
         self._T_cam0_body = invert_transform(self.T_body_cam0)
         self._T_world_body0 = np.asarray(T_world_body0, dtype=float)
@@ -119,6 +120,7 @@ class VisionOnlyStart:
             T_world_body=T_world_body,
             velocity_world_mps=velocity,
             covariance=np.diag(_VISION_ONLY_SIGMAS**2),
+            gyro_bias_radps=self.gyro_bias_radps,
             status=NavStatus.DEGRADED,
         )
         self._last = state
@@ -137,14 +139,33 @@ class VisionOnlyStart:
     def gave_up(self) -> bool:
         return self.refusals >= self.max_attempts
 
+    def update_gyro_bias(self, imu_samples: Iterable[ImuSample]) -> None:
+        """Re-estimates the gyro bias from the window's rotations (a seed for the front end's gyro)."""
+        t_ns, T_world_body = self.pose_arrays()
+        samples = list(imu_samples)
+        if len(samples) < 2 or len(t_ns) < 4:
+            return
+        bias = estimate_gyro_bias(
+            t_ns, T_world_body, np.array([s.t_ns for s in samples], dtype=np.int64),
+            np.array([s.angular_velocity_body_radps for s in samples]),
+            np.array([s.specific_force_body_mps2 for s in samples]), self.imu_noise,
+            self.config.min_interval_s,
+        )  # fmt: skip
+        if bias is not None and np.linalg.norm(bias) <= self.config.max_gyro_bias_radps:
+            self.gyro_bias_radps = bias
+            if self._last is not None:
+                self._last.gyro_bias_radps = bias
+
     def try_align(self, now_ns: int, imu_samples: Iterable[ImuSample]) -> AlignmentResult | None:
         """Aligns the latest ``config.window_s`` of poses when due; None when not (yet, or any more)."""
         due = self._next_attempt_ns is None or now_ns >= self._next_attempt_ns
         if self.gave_up or not due or self.span_s < self.config.window_s - 1e-3:
             return None
-        self._next_attempt_ns = now_ns + int(self.retry_s * 1e9)
         t_ns, T_world_body = self.pose_arrays()
         first = int(np.searchsorted(t_ns, t_ns[-1] - int(self.config.window_s * 1e9)))
+        if (t_ns[-1] - t_ns[first]) * 1e-9 < 0.9 * self.config.window_s:  # frames missing in the window
+            return None
+        self._next_attempt_ns = now_ns + int(self.retry_s * 1e9)
         samples = list(imu_samples)
         imu_t = np.array([s.t_ns for s in samples], dtype=np.int64)
         gyro = np.array([s.angular_velocity_body_radps for s in samples]).reshape(-1, 3)

@@ -16,7 +16,7 @@ import pytest
 from mapping.datasets import open_dataset
 from mapping.estimator import Estimator, EstimatorConfig
 from mapping.evaluation import evaluate
-from mapping.messages import NavStatus
+from mapping.messages import NavStatus, StereoFrame
 from mapping.smoother import SmootherConfig
 
 pytestmark = pytest.mark.data
@@ -30,14 +30,15 @@ def _run(dataset, rig, **smoother):
 
 
 def _largest_jump_m(states, truth) -> float:
-    """Largest frame-to-frame step of the estimate beyond the true step, metres."""
+    """Largest frame-to-frame step of the estimate beyond the true step, metres (consecutive frames only)."""
     truth_t = np.array([s.t_ns for s in truth])
     true_positions = np.array(
         [truth[int(np.argmin(np.abs(truth_t - s.t_ns)))].position_world_m for s in states]
     )
     steps = np.linalg.norm(np.diff([s.position_world_m for s in states], axis=0), axis=1)
     true_steps = np.linalg.norm(np.diff(true_positions, axis=0), axis=1)
-    return float(np.max(steps - true_steps))
+    consecutive = np.diff([s.t_ns for s in states]) < 75_000_000  # 20 Hz frames, not across dropped ones
+    return float(np.max((steps - true_steps)[consecutive]))
 
 
 @pytest.fixture(scope="module")
@@ -55,6 +56,9 @@ def test_moving_start_aligns_then_fuses_without_a_jump(mh01):
     # VO alone for the alignment window (~1.5 s at 20 Hz), fused after.
     assert 25 <= smoother.counters.vision_only_frames <= 40
     assert all(s.status is NavStatus.DEGRADED for s in states[:25])
+    # Meanwhile the gyro bias comes from the rotations alone (it seeds the front end's gyro prior).
+    np.testing.assert_allclose(states[20].gyro_bias_radps, alignment.gyro_bias_radps, atol=3e-3)
+    assert abs(states[20].gyro_bias_radps[2]) > 0.07
     assert sum(s.status is NavStatus.OK for s in states) >= 100
     result = evaluate(states, truth)
     assert result.matched == 150 and result.ate_se3.translation_m.rmse < 0.0035
@@ -81,3 +85,22 @@ def test_wrong_camera_imu_rotation_is_refused_and_stays_vision_only(mh01, caplog
     truth = mh01.ground_truth()
     assert evaluate(states, truth).ate_se3.translation_m.rmse < 0.006
     assert _largest_jump_m(states, truth) < 0.003
+
+
+def test_frames_dropped_in_the_window_make_the_alignment_wait(mh01, caplog):
+    """A frame rate that drops (0.6 s of frames lost in the first window): no alignment across the gap."""
+    dropped = set(mh01.frame_times_ns[10:22])
+    config = EstimatorConfig(use_gps=False)
+    estimator = Estimator(mh01.rig, mh01.imu_noise, config=config)
+    with caplog.at_level(logging.INFO, logger="mapping.vision_start"):
+        messages = (m for m in mh01.messages() if not (isinstance(m, StereoFrame) and m.t_ns in dropped))
+        states = [s for s in (estimator.process(m) for m in messages) if s is not None]
+    smoother = estimator.smoother
+    assert any("gap between frames" in record.message for record in caplog.records)
+    assert smoother.counters.alignments == 1 and smoother.counters.alignment_refusals == 0
+    assert smoother.alignment.t_ns[0] > max(dropped)  # from a whole window after the gap
+    truth = mh01.ground_truth()
+    assert len(states) == 150 - len(dropped)
+    assert evaluate(states, truth).ate_se3.translation_m.rmse < 0.006  # 5.1 mm (VO alone 5.6 mm)
+    # The graph replays its window, so where the fused estimate takes over it may correct VO's by a few mm.
+    assert _largest_jump_m(states, truth) < 0.005
