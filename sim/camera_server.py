@@ -37,6 +37,7 @@ from mapping.camera_wire import (
     parse_tcp_url,
 )
 from mapping.messages import StereoFrame
+from sim.listen_warning import warn_if_exposed
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +75,7 @@ class CameraStreamServer:
     def __init__(self, config: CameraStreamConfig, rig: StereoRig, scenario_json: dict | None = None) -> None:
         self.config = config
         host, port = parse_tcp_url(config.listen)
+        warn_if_exposed(host, "the camera stream")
         self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         try:
             self._listener.bind((host, port))

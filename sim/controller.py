@@ -109,11 +109,18 @@ class PositionSetpoint:
         position_world_m: target in world ENU, m.
         yaw_rad: heading target (ENU, CCW from east), rad; None keeps the current heading target.
         velocity_world_mps: optional velocity feed-forward in world ENU, m/s.
+        max_speed_xy_mps, max_speed_up_mps, max_speed_down_mps: optional speed limits tighter than the
+            controller's (an autopilot's waypoint speeds, e.g. ArduCopter's WPNAV_SPEED), m/s.
+        accel_mps2: optional deceleration the approach plans with instead of ``position_accel_mps2``, m/s^2.
     """
 
     position_world_m: np.ndarray
     yaw_rad: float | None = None
     velocity_world_mps: np.ndarray | None = None
+    max_speed_xy_mps: float | None = None
+    max_speed_up_mps: float | None = None
+    max_speed_down_mps: float | None = None
+    accel_mps2: float | None = None
 
 
 @dataclass
@@ -240,15 +247,21 @@ class GuidedController:
     def _position_to_velocity(self, state: QuadrotorState, setpoint: PositionSetpoint) -> np.ndarray:
         cfg = self.config
         error = np.asarray(setpoint.position_world_m, dtype=float) - state.position_world_m
+        accel = cfg.position_accel_mps2 if setpoint.accel_mps2 is None else setpoint.accel_mps2
         velocity = np.zeros(3)
         dist_xy = np.hypot(error[0], error[1])
         if dist_xy > 1e-9:
-            velocity[:2] = (
-                error[:2] / dist_xy * sqrt_controller(dist_xy, cfg.kp_pos_xy, cfg.position_accel_mps2)
-            )
-        velocity[2] = sqrt_controller(error[2], cfg.kp_pos_z, cfg.position_accel_mps2)
+            velocity[:2] = error[:2] / dist_xy * sqrt_controller(dist_xy, cfg.kp_pos_xy, accel)
+        velocity[2] = sqrt_controller(error[2], cfg.kp_pos_z, accel)
         if setpoint.velocity_world_mps is not None:
             velocity += np.asarray(setpoint.velocity_world_mps, dtype=float)
+        speed_xy = np.hypot(velocity[0], velocity[1])
+        if setpoint.max_speed_xy_mps is not None and speed_xy > setpoint.max_speed_xy_mps:
+            velocity[:2] *= setpoint.max_speed_xy_mps / speed_xy
+        if setpoint.max_speed_up_mps is not None:
+            velocity[2] = min(velocity[2], setpoint.max_speed_up_mps)
+        if setpoint.max_speed_down_mps is not None:
+            velocity[2] = max(velocity[2], -setpoint.max_speed_down_mps)
         return self._limit_velocity(velocity)
 
     def _drag_accel_world(self, state: QuadrotorState) -> np.ndarray:

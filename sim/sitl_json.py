@@ -45,6 +45,7 @@ from mapping.frames import (
     rpy_from_rotation,
 )
 from mapping.messages import ImuSample
+from sim.listen_warning import warn_if_exposed
 from sim.scenario import Scenario, load_scenario
 from sim.simulator import Simulator
 
@@ -263,6 +264,7 @@ class JsonBackend:
             _, host, port = parse_address(listen, ("udp",), "127.0.0.1:9002", default_scheme="udp")
         except ConfigError as error:
             raise SitlJsonError(str(error)) from None
+        warn_if_exposed(host, "the ArduPilot JSON backend")
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind((host, port))

@@ -19,6 +19,15 @@ class AutopilotConfig(BaseModel):
         land_speed_high_mps: descent speed above ``land_alt_low_m``, m/s [LAND_SPEED_HIGH].
         land_alt_low_m: height above ground where the final descent begins, m [LAND_ALT_LOW].
         wp_radius_m: waypoint acceptance radius (AUTO, RTL), m [WPNAV_RADIUS].
+        wp_speed_mps: horizontal speed to waypoints and GUIDED position targets, m/s [WPNAV_SPEED].
+        wp_speed_up_mps, wp_speed_down_mps: climb and descent speed to waypoints, m/s [WPNAV_SPEED_UP/DN].
+        wp_accel_mps2: horizontal acceleration and braking to waypoints, m/s^2 [WPNAV_ACCEL].
+        wp_yaw_behavior: 0 keep the heading, 1 face the next waypoint, 2 as 1 but not in RTL, 3 face along
+            the ground course [WP_YAW_BEHAVIOR].
+        rtl_speed_mps: RTL return speed; 0 = ``wp_speed_mps``, m/s [RTL_SPEED].
+        arming_check: pre-arm checks bitmask; 0 skips them all (ArduCopter's 1 = all) [ARMING_CHECK].
+        throttle_failsafe: RC-loss failsafe action code; the simulated transmitter never loses its link, so
+            only the value is kept [FS_THR_ENABLE].
         loiter_speed_mps: LOITER speed at full stick, m/s [LOIT_SPEED].
         guided_velocity_timeout_s: a GUIDED velocity target older than this (wall) brakes the vehicle, s.
         disarm_delay_s: landed and idle this long (sim time) -> disarm; 0 disables, s [DISARM_DELAY].
@@ -30,6 +39,16 @@ class AutopilotConfig(BaseModel):
         throttle_deadzone_pwm: ALT_HOLD/LOITER throttle deadzone around 1500, PWM [THR_DZ].
         fence_enabled: enable the cylinder geofence [FENCE_ENABLE].
         fence_radius_m, fence_alt_max_m: fence radius around home and ceiling above home, m.
+        fence_type: bitmask of the fences enforced: 1 ceiling, 2 circle (4 polygon: none stored) [FENCE_TYPE].
+        fence_action: 0 report only, 1 RTL (or LAND), 2 LAND, 3 RTL, 4 BRAKE, 5 LAND [FENCE_ACTION].
+        battery_capacity_mah: capacity of the simulated battery, mAh [BATT_CAPACITY].
+        battery_low_volt, battery_critical_volt: voltage failsafe thresholds (0 disables), V
+            [BATT_LOW_VOLT, BATT_CRT_VOLT].
+        battery_low_mah, battery_critical_mah: remaining-capacity thresholds (0 disables), mAh
+            [BATT_LOW_MAH, BATT_CRT_MAH].
+        battery_low_action, battery_critical_action: 0 warn only, 1 LAND, 2 RTL, 3 RTL, 4 LAND, 5 disarm
+            [BATT_FS_LOW_ACT, BATT_FS_CRT_ACT].
+        battery_low_timer_s: the voltage must stay below a threshold this long (sim time), s [BATT_LOW_TIMER].
         signing_key_hex: 32-byte MAVLink 2 signing key as 64 hex digits; unsigned messages are then refused.
         telemetry_rates_hz: stream name -> rate in simulated Hz.
         sensor_streams: send every IMU sample (HIGHRES_IMU) and every GPS fix (GPS_RAW_INT) as the simulator
@@ -46,6 +65,14 @@ class AutopilotConfig(BaseModel):
     land_speed_high_mps: float = Field(1.5, gt=0.0)
     land_alt_low_m: float = Field(10.0, ge=0.0)
     wp_radius_m: float = Field(2.0, gt=0.0)
+    wp_speed_mps: float = Field(5.0, gt=0.0)
+    wp_speed_up_mps: float = Field(2.5, gt=0.0)
+    wp_speed_down_mps: float = Field(1.5, gt=0.0)
+    wp_accel_mps2: float = Field(2.5, gt=0.0)
+    wp_yaw_behavior: int = Field(2, ge=0, le=3)
+    rtl_speed_mps: float = Field(0.0, ge=0.0)
+    arming_check: int = Field(1, ge=0)
+    throttle_failsafe: int = Field(1, ge=0, le=7)
     loiter_speed_mps: float = Field(5.0, gt=0.0)
     guided_velocity_timeout_s: float = Field(3.0, gt=0.0)
     disarm_delay_s: float = Field(10.0, ge=0.0)
@@ -58,6 +85,16 @@ class AutopilotConfig(BaseModel):
     fence_enabled: bool = False
     fence_radius_m: float = Field(300.0, gt=0.0)
     fence_alt_max_m: float = Field(100.0, gt=0.0)
+    fence_type: int = Field(7, ge=0, le=15)
+    fence_action: int = Field(1, ge=0, le=5)
+    battery_capacity_mah: float = Field(3300.0, gt=0.0)
+    battery_low_volt: float = Field(10.5, ge=0.0)
+    battery_critical_volt: float = Field(0.0, ge=0.0)
+    battery_low_mah: float = Field(0.0, ge=0.0)
+    battery_critical_mah: float = Field(0.0, ge=0.0)
+    battery_low_action: int = Field(0, ge=0, le=5)
+    battery_critical_action: int = Field(0, ge=0, le=5)
+    battery_low_timer_s: float = Field(10.0, ge=0.0)
     signing_key_hex: str | None = Field(None, pattern="^[0-9a-fA-F]{64}$")
     telemetry_rates_hz: dict[str, float] = Field(
         default_factory=lambda: {

@@ -16,6 +16,7 @@ from pymavlink import mavutil  # noqa: E402
 from mapping.cli_args import parse_address  # noqa: E402
 from mapping.errors import ConfigError, SimulationError  # noqa: E402
 from sim.autopilot.config import AutopilotConfig  # noqa: E402
+from sim.listen_warning import warn_if_exposed  # noqa: E402
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # someone imported pymavlink before us without MAVLINK20
     os.environ["MAVLINK20"] = "1"
@@ -63,6 +64,8 @@ def open_vehicle_link(listen: str, config: AutopilotConfig):
     """Opens the vehicle's end of the link with mavutil; errors name the URL."""
     device = mavutil_listen_url(listen)
     scheme, host, port = device.split(":")
+    if scheme != "udpout":  # udpout sends to the ground station; it listens on nothing
+        warn_if_exposed(host, f"the simulated vehicle ({listen})")
     if scheme == "udpin":
         _check_udp_port_free(host, int(port), listen)
     try:

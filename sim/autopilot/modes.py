@@ -25,9 +25,10 @@ Behaviour (the subset of ArduCopter 4.x that Sylvan needs; parameter names in br
   ``rc_override_timeout_s`` of wall time after the last message [RC_OVERRIDE_TIME]. Without an override the
   simulated transmitter rests with sticks centred and the throttle at ``rc_rest_throttle_pwm`` (1500 = hold)
   in ALT_HOLD/LOITER and at 1000 (motors idle) in STABILIZE.
-* GCS failsafe [FS_GCS_ENABLE, FS_GCS_TIMEOUT]: armed, a ground station was heard, and no GCS heartbeat for
-  ``gcs_failsafe_timeout_s`` of wall time -> RTL (or LAND); on the ground it disarms instead.
-* Geofence (optional) [FENCE_RADIUS, FENCE_ALT_MAX]: breach -> RTL.
+* Failsafes (GCS heartbeat loss, geofence, battery): :mod:`sim.autopilot.failsafes`. Waypoint speeds and
+  the heading on the way (WPNAV_*, WP_YAW_BEHAVIOR): :mod:`sim.autopilot.navigation`, used by AUTO, RTL,
+  DO_REPOSITION and GUIDED position targets.
+* ARMING_CHECK 0 skips the ``PreArm:`` checks; the ``Arm:`` checks (mode, throttle) always run.
 
 Link timeouts (GCS heartbeat, RC override, velocity targets) are wall-clock: a ground station sends in wall
 time even when the simulation runs faster. Vehicle timers (auto disarm, telemetry) are simulated time.
@@ -43,7 +44,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapping.messages import VelocitySetpoint
+from sim.autopilot.battery import Battery, BatteryLevel
 from sim.autopilot.config import AutopilotConfig
+from sim.autopilot.failsafes import check_failsafes, fence_breach
+from sim.autopilot.navigation import SpeedOverride, waypoint_setpoint
 from sim.controller import PositionSetpoint, StickInput, StickMode
 from sim.simulator import Simulator
 
@@ -88,6 +92,7 @@ class GuidedTarget:
     yaw_rad: float | None = None
     yaw_rate_radps: float = 0.0
     received_wall_s: float = 0.0
+    auto_yaw: bool = False  # no heading given: WP_YAW_BEHAVIOR decides (DO_REPOSITION, GUIDED items)
 
 
 class CopterLogic:
@@ -110,6 +115,10 @@ class CopterLogic:
         self.injected_prearm_failures: list[str] = []
         self.gps_ok = True
         self.failsafe_active = False
+        self.fence_breached: str | None = None
+        self.battery = Battery(config.battery_capacity_mah)
+        self.battery_level_acted = BatteryLevel.OK
+        self.speed_override = SpeedOverride()
         self.last_gcs_heartbeat_wall_s: float | None = None
         self._rc: dict[int, tuple[int, float]] = {}  # channel -> (pwm, wall time of last message)
         self._guided = GuidedTarget()
@@ -162,14 +171,7 @@ class CopterLogic:
         return bool(self.sim.landed or self.sim.crashed)
 
     def _outside_fence(self) -> str | None:
-        if not self.config.fence_enabled:
-            return None
-        offset = self.sim.state.position_world_m - self.home_world_m
-        if np.hypot(offset[0], offset[1]) > self.config.fence_radius_m:
-            return "radius"
-        if offset[2] > self.config.fence_alt_max_m:
-            return "altitude"
-        return None
+        return fence_breach(self)
 
     # --------------------------------------------------------------------------------- commands
     def set_mode(self, mode: int) -> tuple[bool, str]:
@@ -193,6 +195,7 @@ class CopterLogic:
         self._takeoff_alt_m = None
         self._rtl_phase = "climb"
         self._land_xy = position[:2].copy()
+        self.speed_override = SpeedOverride()
         if mode is CopterMode.AUTO:
             self.mission.start()
         log.info("mode %s", mode.name)
@@ -204,6 +207,10 @@ class CopterLogic:
             reasons.append("PreArm: Need 3D Fix")
         if self._outside_fence():
             reasons.append("PreArm: Vehicle outside fence")
+        if self.battery.level is not BatteryLevel.OK:
+            reasons.append("PreArm: Battery failsafe")
+        if self.config.arming_check == 0:  # ARMING_CHECK 0: no pre-arm checks, the arming checks still run
+            reasons = []
         if self.mode not in ARMABLE_MODES:
             reasons.append("Arm: Mode not armable")
         throttle = self.rc_value(3, overrides)
@@ -262,12 +269,50 @@ class CopterLogic:
         self._guided = GuidedTarget(position_world_m=target, received_wall_s=self.clock())
         return True, ""
 
-    def guided_position(self, position_world_m: np.ndarray, yaw_rad: float | None) -> bool:
-        """A GUIDED position target (world ENU, m); ignored outside GUIDED or on the ground."""
+    def guided_position(
+        self,
+        position_world_m: np.ndarray,
+        yaw_rad: float | None,
+        auto_yaw: bool = False,
+        velocity_world_mps: np.ndarray | None = None,
+    ) -> bool:
+        """A GUIDED position target (world ENU, m); ignored outside GUIDED or on the ground.
+
+        Args:
+            yaw_rad: heading to hold (ENU, rad); None keeps the heading, or with ``auto_yaw`` lets
+                WP_YAW_BEHAVIOR turn the vehicle toward the target (DO_REPOSITION, GUIDED mission items).
+            velocity_world_mps: velocity feed-forward (SET_POSITION_TARGET with position and velocity).
+        """
         if self.mode is not CopterMode.GUIDED or (self.landed and self._takeoff_alt_m is None):
             return False
-        self._guided = GuidedTarget(np.asarray(position_world_m, float), None, yaw_rad, 0.0, self.clock())
+        self._guided = GuidedTarget(
+            np.asarray(position_world_m, float), velocity_world_mps, yaw_rad, 0.0, self.clock(), auto_yaw
+        )
         return True
+
+    def guided_target_world_m(self) -> np.ndarray:
+        """The GUIDED position target now (world ENU, m); the vehicle's position when it has none."""
+        target = self._guided.position_world_m
+        return (self.sim.state.position_world_m if target is None else target).copy()
+
+    def change_speed(self, speed_type: int, speed_mps: float) -> tuple[bool, str]:
+        """DO_CHANGE_SPEED: 0/1 horizontal (air/ground speed), 2 climb, 3 descent; -1 or -2 = the parameter's.
+
+        Returns:
+            (accepted, reason). Kept until the next mode change, as ArduCopter does.
+        """
+        if speed_type not in (0, 1, 2, 3) or not np.isfinite(speed_mps):
+            return False, f"Change speed: type {speed_type} unsupported"
+        value = None if speed_mps in (-1.0, -2.0) else float(speed_mps)
+        if value is not None and value <= 0.0:
+            return False, f"Change speed: {speed_mps:g} m/s refused"
+        if speed_type in (0, 1):
+            self.speed_override.xy_mps = value
+        elif speed_type == 2:
+            self.speed_override.up_mps = value
+        else:
+            self.speed_override.down_mps = value
+        return True, ""
 
     def guided_velocity(
         self, velocity_world_mps: np.ndarray, yaw_rad: float | None, yaw_rate_radps: float
@@ -296,31 +341,9 @@ class CopterLogic:
         self._auto_disarm(setpoint)
 
     def _check_failsafes(self) -> None:
-        if self.sim.crashed and self.armed:
-            self.armed = False
-            self.say(Severity.CRITICAL, "Crash: Disarming")
-            return
-        if not self.armed:
-            return
-        heard = self.last_gcs_heartbeat_wall_s
-        if (
-            self.config.gcs_failsafe_action != "none"
-            and heard is not None
-            and not self.failsafe_active
-            and self.clock() - heard > self.config.gcs_failsafe_timeout_s
-        ):
-            self.failsafe_active = True
-            self.say(Severity.CRITICAL, "GCS Failsafe")
-            if self.landed:
-                self.disarm("GCS Failsafe: Disarming")
-            elif self.config.gcs_failsafe_action == "land":
-                self._enter(CopterMode.LAND)
-            elif self.mode not in (CopterMode.RTL, CopterMode.LAND):
-                self._enter(CopterMode.RTL)
-        breach = self._outside_fence()
-        if breach and self.mode not in (CopterMode.RTL, CopterMode.LAND) and not self.landed:
-            self.say(Severity.CRITICAL, f"Fence Breached: {breach}")
-            self._enter(CopterMode.RTL)
+        hover = self.sim.quadrotor.hover_thrust_n
+        self.battery.update(self.sim.state.thrust_n / hover, self.armed, self.sim.dt_s)
+        check_failsafes(self)
 
     def _auto_disarm(self, setpoint) -> None:
         if not self.armed:
@@ -364,7 +387,7 @@ class CopterLogic:
         g = self._guided
         if self.landed and self._takeoff_alt_m is None:
             return IDLE
-        if g.velocity_world_mps is not None:
+        if g.velocity_world_mps is not None and g.position_world_m is None:
             if self.clock() - g.received_wall_s > self.config.guided_velocity_timeout_s:
                 self._guided = GuidedTarget(
                     self.sim.state.position_world_m.copy(), received_wall_s=self.clock()
@@ -373,7 +396,12 @@ class CopterLogic:
             return VelocitySetpoint(g.velocity_world_mps.copy(), g.yaw_rate_radps, g.yaw_rad)
         if self._takeoff_alt_m is not None and self.height_above_home_m >= 0.95 * self._takeoff_alt_m:
             self._takeoff_alt_m = None  # take-off complete: position targets from now on
-        return PositionSetpoint(g.position_world_m.copy(), g.yaw_rad)
+        if g.auto_yaw:
+            return waypoint_setpoint(self, g.position_world_m)
+        setpoint = waypoint_setpoint(self, g.position_world_m, g.yaw_rad)
+        setpoint.yaw_rad = g.yaw_rad  # an explicit target's heading (or none): no auto yaw
+        setpoint.velocity_world_mps = g.velocity_world_mps
+        return setpoint
 
     def _stabilize_throttle(self, pwm: float) -> float:
         """ArduCopter throttle curve (mid stick = hover) re-expressed as the sim's linear throttle PWM."""
@@ -456,5 +484,5 @@ class CopterLogic:
             if close and np.linalg.norm(self.sim.state.velocity_world_mps) < 0.5:
                 self._rtl_phase = "land"
                 self.say(Severity.INFO, "RTL: landing")
-            return PositionSetpoint(target)
+            return waypoint_setpoint(self, target, rtl=True, speed_xy_mps=self.config.rtl_speed_mps or None)
         return self._land(home[:2])

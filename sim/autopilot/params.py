@@ -1,99 +1,131 @@
-"""A small ArduCopter parameter table for the simulated autopilot (PARAM_REQUEST_LIST / _READ / PARAM_SET).
+"""The simulated ArduCopter's parameter protocol: PARAM_REQUEST_LIST / _READ / PARAM_SET, and persistence.
 
-Ground stations download parameters on connect; the table answers with the ArduPilot names of the
-:class:`sim.autopilot.config.AutopilotConfig` fields (in ArduPilot's units) and applies PARAM_SET to them.
-Unknown names in PARAM_SET are stored and echoed, so a ground station's own settings round-trip.
+The table is :mod:`sim.autopilot.param_table`: ArduCopter's names, units and ranges over the fields of an
+:class:`sim.autopilot.config.AutopilotConfig`, which PARAM_SET changes in place (so every behaviour reads
+the new value on its next period). A value outside the parameter's range, NaN or an unknown name is
+refused with a STATUSTEXT that says why (with the range), and the old value is sent back in PARAM_VALUE
+(ArduPilot itself ignores such a PARAM_SET silently; a pilot deserves the reason).
+
+With ``path`` the parameters are persisted per vehicle: read at start, written (atomically) on every
+accepted PARAM_SET, as ArduPilot keeps them in its EEPROM.
 """
 
 from __future__ import annotations
 
+import json
 import logging
+import math
+import os
+from pathlib import Path
+
+from mapping.errors import ConfigError
+from sim.autopilot.param_table import BY_NAME, SPECS, ParamSpec
 
 log = logging.getLogger(__name__)
 
-MAV_PARAM_TYPE_REAL32 = 9
-# ArduPilot name -> (AutopilotConfig field, scale from the field's unit to ArduPilot's).
-MAPPED = {
-    "SYSID_THISMAV": ("system_id", 1.0),
-    "RTL_ALT": ("rtl_alt_m", 100.0),
-    "LAND_SPEED": ("land_speed_mps", 100.0),
-    "LAND_SPEED_HIGH": ("land_speed_high_mps", 100.0),
-    "LAND_ALT_LOW": ("land_alt_low_m", 100.0),
-    "WPNAV_RADIUS": ("wp_radius_m", 100.0),
-    "LOIT_SPEED": ("loiter_speed_mps", 100.0),
-    "DISARM_DELAY": ("disarm_delay_s", 1.0),
-    "FS_GCS_TIMEOUT": ("gcs_failsafe_timeout_s", 1.0),
-    "RC_OVERRIDE_TIME": ("rc_override_timeout_s", 1.0),
-    "THR_DZ": ("throttle_deadzone_pwm", 1.0),
-    "FENCE_RADIUS": ("fence_radius_m", 1.0),
-    "FENCE_ALT_MAX": ("fence_alt_max_m", 1.0),
-}
-FS_GCS_ACTIONS = {0: "none", 1: "rtl", 5: "land"}
+NAMES = tuple(sorted(BY_NAME))
+NO_INDEX = 65535
+SEVERITY_WARNING = 4
 
 
 class ParameterTable:
-    """Parameters backed by an :class:`AutopilotConfig` (changed in place by PARAM_SET)."""
+    """Parameters backed by an :class:`AutopilotConfig` (changed in place by PARAM_SET).
 
-    def __init__(self, config) -> None:
+    Args:
+        config: the vehicle's behaviour.
+        path: JSON file of {name: value} to load at start and to save accepted changes to (None: none).
+
+    Raises:
+        ConfigError: ``path`` exists but is not a JSON object of numbers.
+    """
+
+    def __init__(self, config, path: str | Path | None = None) -> None:
         self.config = config
-        self.extra: dict[str, float] = {}
+        self.path = None if path is None else Path(path)
+        self.say = None  # callable(severity, text) for refusals, set by the autopilot
+        if self.path is not None and self.path.is_file():
+            self._load()
+
+    def _load(self) -> None:
+        try:
+            stored = json.loads(self.path.read_text())
+            if not isinstance(stored, dict):
+                raise ValueError("not a JSON object")
+        except (OSError, ValueError) as error:
+            raise ConfigError(f"parameter file {self.path}: {error}") from None
+        for name, value in stored.items():
+            reason = self._apply(name, value)
+            if reason:
+                log.warning("parameter file %s: %s", self.path, reason)
+
+    def _save(self) -> None:
+        if self.path is None:
+            return
+        temporary = self.path.with_suffix(self.path.suffix + ".tmp")
+        temporary.write_text(json.dumps(self.values(), indent=1, sort_keys=True))
+        os.replace(temporary, self.path)
 
     def values(self) -> dict[str, float]:
-        table = {name: float(getattr(self.config, field)) * scale for name, (field, scale) in MAPPED.items()}
-        inverse = {action: code for code, action in FS_GCS_ACTIONS.items()}
-        table["FS_GCS_ENABLE"] = float(inverse[self.config.gcs_failsafe_action])
-        table["FENCE_ENABLE"] = float(self.config.fence_enabled)
-        table.update(self.extra)
-        return table
+        """Every parameter's value in ArduPilot's units."""
+        return {spec.name: spec.to_param(getattr(self.config, spec.field)) for spec in SPECS}
 
-    def set(self, name: str, value: float) -> bool:
-        """Sets one parameter; returns False when the value is refused (the old value stays)."""
-        try:
-            if name in MAPPED:
-                field, scale = MAPPED[name]
-                current = getattr(self.config, field)
-                new = type(current)(value / scale) if isinstance(current, int) else value / scale
-                self.config.__class__.model_validate({**self.config.model_dump(), field: new})
-                setattr(self.config, field, new)
-            elif name == "FS_GCS_ENABLE":
-                self.config.gcs_failsafe_action = FS_GCS_ACTIONS[round(value)]
-            elif name == "FENCE_ENABLE":
-                self.config.fence_enabled = bool(round(value))
-            else:
-                self.extra[name] = float(value)
-        except (KeyError, ValueError) as error:
-            log.warning("PARAM_SET %s=%s refused: %s", name, value, error)
-            return False
-        return True
+    def _apply(self, name: str, value) -> str:
+        """Applies one value; returns "" or why it was refused (the old value stays)."""
+        spec: ParamSpec | None = BY_NAME.get(name)
+        if spec is None:
+            return f"{name}: no such parameter"
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            return f"{name}: {value} is not a number"
+        if not spec.minimum <= value <= spec.maximum:
+            return f"{name} {value:g} out of range {spec.minimum:g} to {spec.maximum:g} {spec.units}".rstrip()
+        current = getattr(self.config, spec.field)
+        new = spec.to_field(float(value), current)
+        try:  # the config's own validation (e.g. LAND_SPEED <= 1 m/s) has the last word
+            self.config.__class__.model_validate({**self.config.model_dump(), spec.field: new})
+        except ValueError as error:
+            return f"{name} {value:g} refused: {str(error).splitlines()[-1].strip()}"
+        setattr(self.config, spec.field, new)
+        return ""
+
+    def set(self, name: str, value: float) -> str:
+        """Sets one parameter (and persists it); returns "" when accepted, else the reason it was refused."""
+        reason = self._apply(name, value)
+        if reason:
+            log.warning("PARAM_SET refused: %s", reason)
+        else:
+            self._save()
+        return reason
 
     def handle(self, msg, send) -> None:
         """Answers PARAM_REQUEST_LIST, PARAM_REQUEST_READ and PARAM_SET with PARAM_VALUE."""
-        table = self.values()
-        names = sorted(table)
         kind = msg.get_type()
 
         def value_message(name: str) -> None:
+            spec = BY_NAME[name]
             send(
                 "PARAM_VALUE",
                 param_id=name.encode()[:16],
-                param_value=float(self.values()[name]),
-                param_type=MAV_PARAM_TYPE_REAL32,
-                param_count=len(names),
-                param_index=names.index(name) if name in names else 65535,
+                param_value=spec.to_param(getattr(self.config, spec.field)),
+                param_type=spec.param_type,
+                param_count=len(NAMES),
+                param_index=NAMES.index(name),
             )
 
         if kind == "PARAM_REQUEST_LIST":
-            for name in names:
+            for name in NAMES:
                 value_message(name)
         elif kind == "PARAM_REQUEST_READ":
-            name = (
-                msg.param_id
-                if msg.param_index < 0
-                else (names[msg.param_index] if msg.param_index < len(names) else "")
-            )
-            if name in table:
+            if msg.param_index >= 0:
+                name = NAMES[msg.param_index] if msg.param_index < len(NAMES) else ""
+            else:
+                name = msg.param_id
+            if name in BY_NAME:
                 value_message(name)
+            elif self.say is not None:
+                self.say(SEVERITY_WARNING, f"Param {name or msg.param_index}: no such parameter")
         elif kind == "PARAM_SET":
-            self.set(msg.param_id, msg.param_value)
-            names = sorted(self.values())
-            value_message(msg.param_id) if msg.param_id in self.values() else None
+            reason = self.set(msg.param_id, msg.param_value)
+            if reason and self.say is not None:
+                self.say(SEVERITY_WARNING, reason)
+            if msg.param_id in BY_NAME:
+                value_message(msg.param_id)  # the new value, or the old one when refused

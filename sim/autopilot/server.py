@@ -32,23 +32,25 @@ import math
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
 from mapping.camera_wire import CameraStreamError, truth_record
 from mapping.frames import (
-    frd_to_flu,
     make_transform,
     ned_to_enu,
     rotation_from_quat_wxyz,
     transform_ned_frd_to_enu_flu,
-    yaw_ned_to_enu,
 )
 from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame
+from sim.autopilot import targets
+from sim.autopilot.commands import handle_command
 from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.connection import AutopilotError, mavlink, open_vehicle_link
+from sim.autopilot.ftp import ftp_refusal
 from sim.autopilot.mission import MissionStore
-from sim.autopilot.modes import ARMING_FORCE_MAGIC, CopterLogic, CopterMode, Severity
+from sim.autopilot.modes import CopterLogic, Severity
 from sim.autopilot.params import ParameterTable
 from sim.autopilot.telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
 from sim.camera_server import CameraStreamConfig, CameraStreamServer
@@ -61,6 +63,18 @@ MAX_STEPS_PER_POLL = 20
 MAX_LAG_S = 0.5
 HEARTBEAT_WALL_PERIOD_S = 1.0  # while lockstep holds the simulation
 UINT16_MAX = 65535
+# REQUEST_MESSAGE ids answered from the telemetry streams (the stream that sends each).
+REQUESTABLE = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: "heartbeat",
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: "sys_status",
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: "sys_status",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "attitude",
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "position",
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: "position",
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: "gps",
+    mavlink.MAVLINK_MSG_ID_RC_CHANNELS: "rc",
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "extended",
+}
 
 
 class SimAutopilot(TelemetryMixin):
@@ -73,6 +87,7 @@ class SimAutopilot(TelemetryMixin):
         speedup: simulated seconds per wall second (``math.inf``: free-running).
         render_stereo: render the stereo camera (slow; not needed for MAVLink).
         camera: serve the rendered stereo camera to a companion (implies ``render_stereo``).
+        params_path: JSON file that keeps this vehicle's parameters across sessions (None: not kept).
 
     Raises:
         AutopilotError: bad URL, port in use (MAVLink or camera), or ``speedup`` not positive.
@@ -86,10 +101,12 @@ class SimAutopilot(TelemetryMixin):
         speedup: float = 1.0,
         render_stereo: bool = False,
         camera: CameraStreamConfig | None = None,
+        params_path: str | Path | None = None,
     ) -> None:
         if not speedup > 0.0:
             raise AutopilotError(f"speedup must be positive, got {speedup}")
-        self.config = config or AutopilotConfig()
+        self.config = (config or AutopilotConfig()).model_copy()  # PARAM_SET changes it in place
+        self.params = ParameterTable(self.config, params_path)  # before the link: a bad file fails first
         self.listen = listen
         self.speedup = float(speedup)
         self.conn = open_vehicle_link(listen, self.config)
@@ -107,7 +124,7 @@ class SimAutopilot(TelemetryMixin):
         self.logic = CopterLogic(self.sim, self.config)
         self.mission = MissionStore(self.sim.tangent_plane, self._send)
         self.logic.mission = self.mission
-        self.params = ParameterTable(self.config)
+        self.params.say = self.logic.say
         self.counters: Counter[str] = Counter()
         self.odometry: NavState | None = None
         self.last_imu: ImuSample | None = None
@@ -235,6 +252,7 @@ class SimAutopilot(TelemetryMixin):
     def _ack(self, command: int, result: int, text: str = "") -> None:
         if text:
             self.logic.say(Severity.WARNING, text)
+        self._flush_events()  # the reason before the ACK: a ground station prints it with the result
         self._send(
             "COMMAND_ACK",
             command=command,
@@ -289,11 +307,11 @@ class SimAutopilot(TelemetryMixin):
 
     def _on_command_long(self, msg) -> None:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
-        self._command(msg.command, params)
+        handle_command(self, msg.command, params)
 
     def _on_command_int(self, msg) -> None:
         params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
-        self._command(msg.command, params)
+        handle_command(self, msg.command, params, frame=msg.frame)
 
     def _on_set_mode(self, msg) -> None:
         ok, reason = self.logic.set_mode(msg.custom_mode)
@@ -303,112 +321,36 @@ class SimAutopilot(TelemetryMixin):
             reason,
         )
 
-    def _command(self, command: int, p: list[float]) -> None:
-        logic = self.logic
-        accepted, failed = mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_FAILED
-        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            force = round(p[1]) == ARMING_FORCE_MAGIC
-            if round(p[0]) == 1:
-                ok, _ = logic.arm(force=force)  # the reasons go out as STATUSTEXT
-                self._flush_events()
-                self._ack(command, accepted if ok else failed)
-            else:
-                ok, reason = logic.disarm(force=force)
-                self._ack(command, accepted if ok else failed, reason)
-        elif command == mavlink.MAV_CMD_DO_SET_MODE:
-            if not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                self._ack(
-                    command, mavlink.MAV_RESULT_UNSUPPORTED, "Only custom (ArduCopter) modes are supported"
-                )
-                return
-            try:
-                CopterMode(round(p[1]))
-            except ValueError:
-                self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED, f"Flight mode {round(p[1])} not supported")
-                return
-            ok, reason = logic.set_mode(round(p[1]))
-            self._ack(command, accepted if ok else failed, reason)
-        elif command == mavlink.MAV_CMD_NAV_TAKEOFF:
-            ok, reason = logic.takeoff(float(p[6]))
-            self._ack(command, accepted if ok else failed, reason)
-        elif command in (
-            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-            mavlink.MAV_CMD_NAV_LAND,
-            mavlink.MAV_CMD_MISSION_START,
-        ):
-            mode = {
-                mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: CopterMode.RTL,
-                mavlink.MAV_CMD_NAV_LAND: CopterMode.LAND,
-                mavlink.MAV_CMD_MISSION_START: CopterMode.AUTO,
-            }[command]
-            ok, reason = logic.set_mode(mode)
-            self._ack(command, accepted if ok else failed, reason)
-        elif command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            self._ack(command, accepted)  # rates are fixed by AutopilotConfig.telemetry_rates_hz
-        elif command in (mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
-            wanted = (
-                round(p[0])
-                if command == mavlink.MAV_CMD_REQUEST_MESSAGE
-                else mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
-            )
-            if wanted == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-                self._ack(command, accepted)
-                self._send_home()
-            elif wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-                self._ack(command, accepted)
-                self._send_version()
-            else:
-                self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED)
-        else:
-            self._ack(command, mavlink.MAV_RESULT_UNSUPPORTED)
-
     def _on_set_position_target_local_ned(self, msg) -> None:
-        self.counters["position_targets"] += 1
-        mask, frame = msg.type_mask, msg.coordinate_frame
-        s = self.sim.state
-        use_position = mask & 0b111 != 0b111
-        use_velocity = mask & 0b111000 != 0b111000
-        yaw = None if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else yaw_ned_to_enu(msg.yaw)
-        yaw_rate = 0.0 if mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE else -msg.yaw_rate
-        position, velocity = ned_to_enu([msg.x, msg.y, msg.z]), ned_to_enu([msg.vx, msg.vy, msg.vz])
-        if frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED):
-            # Body-heading frames: x forward, y right (in NED terms), rotated by the current heading.
-            heading = s.yaw_rad
-            c, sn = math.cos(heading), math.sin(heading)
-            R = np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
-            position = R @ frd_to_flu([msg.x, msg.y, msg.z])
-            velocity = R @ frd_to_flu([msg.vx, msg.vy, msg.vz])
-        elif frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_OFFSET_NED):
-            self.counters["unsupported_frame"] += 1
-            return
-        if frame in (
-            mavlink.MAV_FRAME_LOCAL_OFFSET_NED,
-            mavlink.MAV_FRAME_BODY_NED,
-            mavlink.MAV_FRAME_BODY_OFFSET_NED,
-        ):
-            position = position + s.position_world_m
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
-            self.counters["non_finite_target"] += 1
-            return
-        if use_position:
-            self.logic.guided_position(position, yaw)
-        elif use_velocity:
-            self.logic.guided_velocity(velocity, yaw, yaw_rate)
+        targets.on_local_ned(self, msg)
 
     def _on_set_position_target_global_int(self, msg) -> None:
-        if msg.type_mask & 0b111 == 0b111:
-            return
-        plane = self.sim.tangent_plane
-        xy = plane.to_enu(msg.lat_int * 1e-7, msg.lon_int * 1e-7, plane.alt_m)[:2]
-        if msg.coordinate_frame in (
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-        ):
-            z = self.logic.home_world_m[2] + msg.alt
+        targets.on_global_int(self, msg)
+
+    def _on_file_transfer_protocol(self, msg) -> None:
+        reply = ftp_refusal(msg.payload)
+        if reply is not None:
+            self._send(
+                "FILE_TRANSFER_PROTOCOL",
+                target_network=0,
+                target_system=self._gcs[0],
+                target_component=self._gcs[1],
+                payload=reply,
+            )
+
+    def send_message_by_id(self, message_id: int) -> bool:
+        """Sends one message on request (REQUEST_MESSAGE); False when this vehicle has no such message."""
+        if message_id == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            self._send_home()
+        elif message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self._send_version()
+        elif message_id == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            self.mission.send_current(self.logic)
+        elif message_id in REQUESTABLE:
+            self._telemetry(REQUESTABLE[message_id])
         else:
-            z = float(plane.to_enu(plane.lat_deg, plane.lon_deg, msg.alt)[2])
-        yaw = None if msg.type_mask & mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE else yaw_ned_to_enu(msg.yaw)
-        self.logic.guided_position(np.array([xy[0], xy[1], z]), yaw)
+            return False
+        return True
 
     def _on_rc_channels_override(self, msg) -> None:
         # MAVLink semantics: ch1-8: 0 = release, UINT16_MAX = ignore; ch9-18: 0 or UINT16_MAX = ignore,

@@ -53,24 +53,7 @@ class TelemetryMixin:
                 mavlink_version=3,
             )
         elif name == "sys_status":
-            sensors = 0b1111 | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-            health = sensors if logic.gps_ok else sensors & ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-            self._send(
-                "SYS_STATUS",
-                onboard_control_sensors_present=sensors,
-                onboard_control_sensors_enabled=sensors,
-                onboard_control_sensors_health=health,
-                load=100,
-                voltage_battery=12600,
-                current_battery=-1,
-                battery_remaining=-1,
-                drop_rate_comm=0,
-                errors_comm=self.counters["bad_data"] & 0xFFFF,
-                errors_count1=0,
-                errors_count2=0,
-                errors_count3=0,
-                errors_count4=0,
-            )
+            self._send_sys_status()
         elif name == "attitude":
             roll, pitch, yaw = rpy_from_rotation(rotation_enu_flu_to_ned_frd(s.R_world_body))
             rates = flu_to_frd(s.angular_velocity_body_radps)
@@ -147,7 +130,60 @@ class TelemetryMixin:
                 landed_state = mavlink.MAV_LANDED_STATE_IN_AIR
             self._send("EXTENDED_SYS_STATE", vtol_state=0, landed_state=landed_state)
             self._send_home()
-            self._send("MISSION_CURRENT", seq=self.mission.current_seq)
+            self.mission.send_current(logic)
+
+    def _send_sys_status(self) -> None:
+        """SYS_STATUS with ArduCopter's sensor flags (fence, pre-arm) and the battery; then BATTERY_STATUS.
+
+        The geofence bit is present always, enabled with FENCE_ENABLE and healthy while not breached (a
+        ground station reads "fence breach" from enabled and not healthy); the pre-arm bit is healthy when
+        the vehicle would arm now.
+        """
+        logic, battery = self.logic, self.logic.battery
+        sensors = 0b1111 | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+        present = sensors | mavlink.MAV_SYS_STATUS_GEOFENCE | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        present |= mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        enabled = present if logic.config.fence_enabled else present & ~mavlink.MAV_SYS_STATUS_GEOFENCE
+        health = present
+        if not logic.gps_ok:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
+        if logic.fence_breached is not None:
+            health &= ~mavlink.MAV_SYS_STATUS_GEOFENCE
+        if logic.prearm_failures():
+            health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if battery.level:
+            health &= ~mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+        remaining = round(100 * battery.remaining_fraction)
+        self._send(
+            "SYS_STATUS",
+            onboard_control_sensors_present=present,
+            onboard_control_sensors_enabled=enabled,
+            onboard_control_sensors_health=health,
+            load=100,
+            voltage_battery=round(battery.voltage_v * 1000),
+            current_battery=round(battery.current_a * 100),
+            battery_remaining=remaining,
+            drop_rate_comm=0,
+            errors_comm=self.counters["bad_data"] & 0xFFFF,
+            errors_count1=0,
+            errors_count2=0,
+            errors_count3=0,
+            errors_count4=0,
+        )
+        cell_mv = round(battery.voltage_v * 1000 / 3)
+        self._send(
+            "BATTERY_STATUS",
+            id=0,
+            battery_function=mavlink.MAV_BATTERY_FUNCTION_ALL,
+            type=mavlink.MAV_BATTERY_TYPE_LIPO,
+            temperature=32767,
+            voltages=[cell_mv] * 3 + [65535] * 7,
+            current_battery=round(battery.current_a * 100),
+            current_consumed=round(battery.consumed_mah),
+            energy_consumed=-1,
+            battery_remaining=remaining,
+            charge_state=mavlink.MAV_BATTERY_CHARGE_STATE_OK + int(battery.level),
+        )
 
     def _send_imu(self, sample) -> None:
         """HIGHRES_IMU of one simulated IMU sample (body FRD, SI units, ``time_usec`` in simulated time)."""
