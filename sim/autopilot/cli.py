@@ -34,6 +34,7 @@ def run(
     camera: CameraStreamConfig | None = None,
     camera_width_px: int | None = None,
     summary_path: str | Path | None = None,
+    params_path: str | Path | None = None,
 ) -> dict:
     """Serves the world's vehicle as a MAVLink vehicle until interrupted (Ctrl-C, SIGTERM) or ``duration_s``.
 
@@ -41,6 +42,7 @@ def run(
         camera: also serve the stereo camera (and stream every IMU sample and GPS fix on MAVLink).
         camera_width_px: render width (aspect kept); None keeps the scenario's.
         summary_path: where to write the returned summary as JSON at exit.
+        params_path: JSON file that keeps the vehicle's parameters (read at start, written on PARAM_SET).
 
     Returns:
         counters of the session (messages received / sent, bad data, camera frames, ...) and the final
@@ -54,7 +56,9 @@ def run(
         scenario = scenario.model_copy(update={"camera": camera_config})
     if camera is not None:
         config = (config or AutopilotConfig()).model_copy(update={"sensor_streams": True})
-    with SimAutopilot(scenario, listen, config=config, speedup=speedup, camera=camera) as autopilot:
+    with SimAutopilot(
+        scenario, listen, config=config, speedup=speedup, camera=camera, params_path=params_path
+    ) as autopilot:
         log.info(
             "simulated ArduCopter (sysid %d) on %s, speedup %s", autopilot.config.system_id, listen, speedup
         )
@@ -102,6 +106,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         camera=camera,
         camera_width_px=args.camera_width,
         summary_path=args.summary,
+        params_path=args.params,
     )
     return 0
 
@@ -138,6 +143,9 @@ def add_subcommand(subparsers) -> None:
         "--frames-ahead", type=int, default=0, help="lockstep: unacknowledged frames allowed (default 0)"
     )
     serve.add_argument("--summary", type=Path, default=None, help="write the session summary JSON here")
+    serve.add_argument(
+        "--params", type=Path, default=None, help="JSON file keeping this vehicle's parameters across sessions"
+    )
     serve.set_defaults(func=_cmd_serve)
     backend = commands.add_parser("sitl-json", help="ArduPilot SITL physics backend (--model JSON)")
     backend.add_argument(

@@ -348,19 +348,19 @@ class MissionStore:
             return logic._rtl()
         if c in (items_.NAV_DELAY, items_.CONDITION_DELAY):
             if self._elapsed_s(logic) >= item.param1:
-                return self._advance(logic, reached=c == items_.NAV_DELAY)
+                return self._advance(logic, reached=True)
             return waypoint_setpoint(logic, self._hold_target(logic), yaw_rad=self._yaw_override_rad)
         if c == items_.DO_CHANGE_SPEED:
             ok, reason = logic.change_speed(round(item.param1), item.param2)
             if not ok:
                 logic.say(Severity.WARNING, f"Mission: item {self.current_seq}: {reason}")
-            return self._advance(logic, reached=False)
+            return self._advance(logic, reached=True)  # ArduCopter reports DO items done as reached too
         if c == items_.CONDITION_YAW:
             heading_deg = (
-                item.param1 if not item.param4 else math.degrees(-logic.sim.state.yaw_rad) + item.param1
+                item.param1 if not item.param4 else 90.0 - math.degrees(logic.sim.state.yaw_rad) + item.param1
             )
             self._yaw_override_rad = math.radians(90.0 - heading_deg)  # compass (CW from north) -> ENU
-            return self._advance(logic, reached=False)
+            return self._advance(logic, reached=True)
         if c == items_.DO_JUMP:
             done = self._jumps_done.get(self.current_seq, 0)
             if (item.param2 < 0 or done < item.param2) and 1 <= round(item.param1) < len(self.items):

@@ -52,6 +52,7 @@ from sim.autopilot.ftp import ftp_refusal
 from sim.autopilot.mission import MissionStore
 from sim.autopilot.modes import CopterLogic, Severity
 from sim.autopilot.params import ParameterTable
+from sim.autopilot.transcript import Transcript
 from sim.autopilot.telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
 from sim.camera_server import CameraStreamConfig, CameraStreamServer
 from sim.scenario import Scenario
@@ -126,6 +127,7 @@ class SimAutopilot(TelemetryMixin):
         self.logic.mission = self.mission
         self.params.say = self.logic.say
         self.counters: Counter[str] = Counter()
+        self.transcript = Transcript()
         self.odometry: NavState | None = None
         self.last_imu: ImuSample | None = None
         self.last_gps: GpsFix | None = None
@@ -243,6 +245,7 @@ class SimAutopilot(TelemetryMixin):
     def _send(self, name: str, **fields) -> None:
         getattr(self.conn.mav, name.lower() + "_send")(**fields)
         self.counters["sent"] += 1
+        self.transcript.sent(name, fields)
 
     def _flush_events(self) -> None:
         while self.logic.events:
@@ -290,6 +293,7 @@ class SimAutopilot(TelemetryMixin):
             self.counters["other_system"] += 1
             return
         source = (msg.get_srcSystem(), msg.get_srcComponent())
+        self.transcript.received(msg, source)
         if kind == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS:
                 self._gcs = source
