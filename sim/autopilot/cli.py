@@ -144,7 +144,10 @@ def add_subcommand(subparsers) -> None:
     )
     serve.add_argument("--summary", type=Path, default=None, help="write the session summary JSON here")
     serve.add_argument(
-        "--params", type=Path, default=None, help="JSON file keeping this vehicle's parameters across sessions"
+        "--params",
+        type=Path,
+        default=None,
+        help="JSON file keeping this vehicle's parameters across sessions",
     )
     serve.set_defaults(func=_cmd_serve)
     backend = commands.add_parser("sitl-json", help="ArduPilot SITL physics backend (--model JSON)")

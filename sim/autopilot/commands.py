@@ -99,7 +99,9 @@ def _run(ap, command: int, p: list[float], frame: int | None) -> tuple[int, str]
     if command == mavlink.MAV_CMD_CONDITION_YAW:
         if logic.mode is not CopterMode.GUIDED or not math.isfinite(p[0]):
             return FAILED, "Condition yaw: GUIDED only"
-        heading_deg = p[0] if not p[3] else math.degrees(math.pi / 2 - logic.sim.state.yaw_rad) + (p[2] or 1) * p[0]
+        heading_deg = (
+            p[0] if not p[3] else math.degrees(math.pi / 2 - logic.sim.state.yaw_rad) + (p[2] or 1) * p[0]
+        )
         target = logic.guided_target_world_m()
         logic.guided_position(target, math.radians(90.0 - heading_deg))  # compass (CW from north) -> ENU
         return ACCEPTED, ""

@@ -52,8 +52,8 @@ from sim.autopilot.ftp import ftp_refusal
 from sim.autopilot.mission import MissionStore
 from sim.autopilot.modes import CopterLogic, Severity
 from sim.autopilot.params import ParameterTable
-from sim.autopilot.transcript import Transcript
 from sim.autopilot.telemetry import GPS_FIX_MAX_AGE_NS, TelemetryMixin
+from sim.autopilot.transcript import Transcript
 from sim.camera_server import CameraStreamConfig, CameraStreamServer
 from sim.scenario import Scenario
 from sim.simulator import Simulator

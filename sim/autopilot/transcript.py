@@ -53,13 +53,19 @@ def describe(kind: str, fields: dict) -> dict:
             "current": fields["current"],
         }
     if kind == "MISSION_ACK":
-        return {"result": _enum_name("MAV_MISSION_RESULT", fields["type"]), "mission_type": fields["mission_type"]}
+        return {
+            "result": _enum_name("MAV_MISSION_RESULT", fields["type"]),
+            "mission_type": fields["mission_type"],
+        }
     if kind in ("PARAM_SET", "PARAM_VALUE"):
         name = fields["param_id"]
         name = name.decode(errors="replace") if isinstance(name, bytes) else name
         return {"name": name.rstrip("\0"), "value": fields["param_value"]}
     if kind.startswith("SET_POSITION_TARGET"):
-        return {"type_mask": fields["type_mask"], "frame": _enum_name("MAV_FRAME", fields["coordinate_frame"])}
+        return {
+            "type_mask": fields["type_mask"],
+            "frame": _enum_name("MAV_FRAME", fields["coordinate_frame"]),
+        }
     if kind == "SET_MODE":
         return {"custom_mode": fields["custom_mode"]}
     return {k: v for k, v in fields.items() if isinstance(v, (int, float))}
@@ -91,7 +97,9 @@ class Transcript:
         if kind not in ANSWERS:
             return
         if kind == "PARAM_VALUE":
-            name = fields["param_id"].decode() if isinstance(fields["param_id"], bytes) else fields["param_id"]
+            name = (
+                fields["param_id"].decode() if isinstance(fields["param_id"], bytes) else fields["param_id"]
+            )
             if name not in self._param_set_pending:
                 return  # a download, not the answer to a PARAM_SET
             self._param_set_pending.discard(name)

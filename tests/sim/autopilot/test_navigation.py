@@ -33,7 +33,7 @@ def _vehicle(scenario, **config) -> SimAutopilot:
 
 
 def run_s(ap: SimAutopilot, seconds: float, sample=None, until=None) -> list:
-    """Steps ``seconds`` of simulated time, ``sample(ap)`` after each step, stopping early on ``until(ap)``."""
+    """Steps ``seconds`` of simulated time, ``sample(ap)`` after each step; stops early on ``until(ap)``."""
     samples = []
     end_ns = ap.sim.t_ns + round(seconds * 1e9)
     while ap.sim.t_ns < end_ns:
