@@ -50,11 +50,14 @@ class MissionStore:
         tangent_plane: converts global item positions to world ENU.
         send: callable(name, **fields) that sends a MAVLink message to the ground station.
         clock: wall clock, s.
+        flush_events: callable that sends the queued STATUSTEXTs now (a refusal's reason goes before its
+            MISSION_ACK, so a ground station can print them together).
     """
 
-    def __init__(self, tangent_plane, send, clock=time.monotonic) -> None:
+    def __init__(self, tangent_plane, send, clock=time.monotonic, flush_events=lambda: None) -> None:
         self.tangent_plane = tangent_plane
         self.send = send
+        self.flush_events = flush_events
         self.clock = clock
         self.items: list[StoredItem] = []
         self.current_seq = 0
@@ -141,6 +144,7 @@ class MissionStore:
         )
 
     def _ack(self, system: int, component: int, result: int, mission_type: int = MISSION) -> None:
+        self.flush_events()
         self.send(
             "MISSION_ACK",
             target_system=system,

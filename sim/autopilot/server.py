@@ -123,7 +123,7 @@ class SimAutopilot(TelemetryMixin):
                 self.sim.close()
                 raise AutopilotError(str(error)) from None
         self.logic = CopterLogic(self.sim, self.config)
-        self.mission = MissionStore(self.sim.tangent_plane, self._send)
+        self.mission = MissionStore(self.sim.tangent_plane, self._send, flush_events=self._flush_events)
         self.logic.mission = self.mission
         self.params.say = self.logic.say
         self.counters: Counter[str] = Counter()
