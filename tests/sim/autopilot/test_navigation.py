@@ -16,7 +16,7 @@ from sim.autopilot.connection import mavlink
 from sim.autopilot.mission_items import StoredItem
 from sim.autopilot.modes import CopterMode
 from sim.autopilot.server import SimAutopilot
-from tests.sim.autopilot.testing import free_port, light_scenario
+from tests.sim.autopilot.testing import clear_scenario, free_port
 
 pytestmark = pytest.mark.sim
 RELATIVE = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
@@ -24,7 +24,7 @@ RELATIVE = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
 
 @pytest.fixture(scope="module")
 def scenario():
-    return light_scenario()
+    return clear_scenario()
 
 
 def _vehicle(scenario, **config) -> SimAutopilot:

@@ -38,6 +38,14 @@ def light_scenario(seed: int | None = None, camera_px: tuple[int, int] | None = 
     return scenario.model_copy(update=update)
 
 
+def clear_scenario(seed: int | None = None) -> Scenario:
+    """:func:`light_scenario` without trees: a clear field where low flights meet nothing (rocks and bushes
+    stay under 1.5 m)."""
+    scenario = light_scenario(seed)
+    trees = scenario.world.trees.model_copy(update={"density_per_ha": 0.0})
+    return scenario.model_copy(update={"world": scenario.world.model_copy(update={"trees": trees})})
+
+
 class ServedProcess:
     """``sylvan sim serve --camera`` for a scenario in another process (``--speedup inf``, lockstep).
 
