@@ -33,6 +33,11 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[dev]'
+	# MAVProxy (a test-only ground station) without its declared opencv-python: see pyproject's dev extra.
+	$(PY) -m pip install -q --no-deps MAVProxy==1.8.75
+	@if $(PY) -m pip show -q opencv-python >/dev/null 2>&1; then \
+	  echo "opencv-python (not -headless) got into $(VENV): it breaks cv2"; exit 1; fi
+	$(PY) -c "import cv2, MAVProxy, mavsdk, pexpect"
 	touch $(STAMP)
 
 setup: system $(STAMP)

@@ -98,6 +98,10 @@ class Simulator:
         c, s = np.cos(yaw_rad), np.sin(yaw_rad)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         self.quadrotor.reset(QuadrotorState(np.array([x_m, y_m, z_m]), np.zeros(3), R, np.zeros(3)))
+        # The quadrotor rests on its gear too (reset() cleared its flag): else the first step with the
+        # thrust commanded above hover integrates a free fall at the spooling motors' low thrust, and the IMU
+        # reads ~0 g for that one step before the ground catches the vehicle again.
+        self.quadrotor.land_at(z_m)
         self.landed = True
         self.setpoint = PositionSetpoint(np.array([x_m, y_m, z_m]), yaw_rad)
 
@@ -232,4 +236,3 @@ class Simulator:
         )
         log.warning("collision with %s (body %d) at t=%.2f s", kind, object_id, self.t_s)
         self.collisions.append(collision)
-

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim.autopilot.battery import BatteryLevel
+from sim.autopilot.copter_enums import CopterMode, Severity
 
 FENCE_TYPE_ALT_MAX, FENCE_TYPE_CIRCLE = 1, 2
 # Action codes -> mode name (None: report only). FENCE_ACTION and BATT_FS_*_ACT share most of them.
@@ -39,8 +40,6 @@ def fence_breach(logic) -> str | None:
 
 def check_failsafes(logic) -> None:
     """Runs the three failsafes once (see the module docstring)."""
-    from sim.autopilot.modes import CopterMode, Severity  # modes imports this module
-
     if logic.sim.crashed and logic.armed:
         logic.armed = False
         logic.say(Severity.CRITICAL, "Crash: Disarming")

@@ -36,7 +36,6 @@ time even when the simulation runs faster. Vehicle timers (auto disarm, telemetr
 
 from __future__ import annotations
 
-import enum
 import logging
 import time
 from dataclasses import dataclass
@@ -46,6 +45,7 @@ import numpy as np
 from mapping.messages import VelocitySetpoint
 from sim.autopilot.battery import Battery, BatteryLevel
 from sim.autopilot.config import AutopilotConfig
+from sim.autopilot.copter_enums import CopterMode, Severity
 from sim.autopilot.failsafes import check_failsafes, fence_breach
 from sim.autopilot.navigation import SpeedOverride, waypoint_setpoint
 from sim.controller import PositionSetpoint, StickInput, StickMode
@@ -57,30 +57,8 @@ ARMING_FORCE_MAGIC = 21196
 IDLE = StickInput(throttle_pwm=1000.0, mode=StickMode.STABILIZE)  # motors at idle: cannot lift off
 
 
-class CopterMode(enum.IntEnum):
-    """ArduCopter flight modes (HEARTBEAT.custom_mode) the simulated autopilot supports."""
-
-    STABILIZE = 0
-    ALT_HOLD = 2
-    AUTO = 3
-    GUIDED = 4
-    LOITER = 5
-    RTL = 6
-    LAND = 9
-    BRAKE = 17
-
-
 ARMABLE_MODES = {CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.GUIDED, CopterMode.LOITER}
 RC_MODES = {CopterMode.STABILIZE, CopterMode.ALT_HOLD, CopterMode.LOITER}
-
-
-class Severity(enum.IntEnum):
-    """MAV_SEVERITY values used in STATUSTEXT."""
-
-    CRITICAL = 2
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
 
 
 @dataclass

@@ -76,6 +76,25 @@ def test_motor_physics_signs(backend):
     assert state["imu"]["gyro"][2] > 0.05
 
 
+def test_a_throttle_step_on_the_ground_never_reads_free_fall(backend):
+    """Issue 22: the first frame after a throttle step on the ground read ~0 g, then -9.8 again."""
+    _fly(backend, [1000] * 4, 10, 0)
+    accel_z = [_fly(backend, [1800] * 4, 1, 10 + i)["imu"]["accel_body"][2] for i in range(200)]
+    assert max(accel_z) <= -9.5, max(accel_z)  # resting (-g) until lift-off, then climbing (below -g)
+    assert min(accel_z) < -10.5  # it did lift off within the half second
+
+
+def test_the_backend_warns_when_it_listens_wider_than_loopback(caplog):
+    from sim.listen_warning import is_loopback, warn_if_exposed
+
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("") and not is_loopback("192.168.1.5")
+    with caplog.at_level("WARNING"):
+        assert not warn_if_exposed("127.0.0.1", "the test service")
+        assert warn_if_exposed("0.0.0.0", "the test service")
+    assert "the test service listens on 0.0.0.0, reachable from other machines" in caplog.text
+
+
 def test_duplicates_restarts_and_garbage(backend):
     first = _fly(backend, [1000] * 4, 5, 0)
     again = _state(backend.handle(pack_servo_packet(RATE_HZ, 4, [1000] * 4)))
