@@ -35,6 +35,7 @@ def run(
     camera_width_px: int | None = None,
     summary_path: str | Path | None = None,
     params_path: str | Path | None = None,
+    transcript_path: str | Path | None = None,
 ) -> dict:
     """Serves the world's vehicle as a MAVLink vehicle until interrupted (Ctrl-C, SIGTERM) or ``duration_s``.
 
@@ -43,6 +44,8 @@ def run(
         camera_width_px: render width (aspect kept); None keeps the scenario's.
         summary_path: where to write the returned summary as JSON at exit.
         params_path: JSON file that keeps the vehicle's parameters (read at start, written on PARAM_SET).
+        transcript_path: where to write, at exit, the requests the ground station sent and the answers
+            (:mod:`sim.autopilot.transcript`) as JSON.
 
     Returns:
         counters of the session (messages received / sent, bad data, camera frames, ...) and the final
@@ -86,6 +89,8 @@ def run(
         }
         if autopilot.camera is not None:
             summary.update({f"camera_{k}": v for k, v in autopilot.camera.counters.items()})
+        if transcript_path is not None:
+            Path(transcript_path).write_text(json.dumps(list(autopilot.transcript.entries), indent=1))
     if summary_path is not None:
         Path(summary_path).write_text(json.dumps(summary, indent=2))
     return summary
@@ -107,6 +112,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         camera_width_px=args.camera_width,
         summary_path=args.summary,
         params_path=args.params,
+        transcript_path=args.transcript,
     )
     return 0
 
@@ -148,6 +154,9 @@ def add_subcommand(subparsers) -> None:
         type=Path,
         default=None,
         help="JSON file keeping this vehicle's parameters across sessions",
+    )
+    serve.add_argument(
+        "--transcript", type=Path, default=None, help="write the ground station's requests and answers here"
     )
     serve.set_defaults(func=_cmd_serve)
     backend = commands.add_parser("sitl-json", help="ArduPilot SITL physics backend (--model JSON)")

@@ -89,6 +89,7 @@ class ServedVehicle:
         command = [sys.executable, "-m", "mission.cli", "sim", "serve", "--listen", self.url]
         command += ["--world", str(world), "--speedup", str(speedup)]
         command += ["--summary", str(self.folder / "summary.json")]
+        command += ["--transcript", str(self.folder / "transcript.json")]
         repo = Path(__file__).resolve().parents[3]
         self._log = (self.folder / "serve.log").open("w")
         self.process = subprocess.Popen(command, cwd=repo, stdout=self._log, stderr=subprocess.STDOUT)
@@ -115,8 +116,9 @@ class ServedVehicle:
                 self.process.kill()
                 self.process.wait()
         self._log.close()
-        summary = self.folder / "summary.json"
+        summary, transcript = self.folder / "summary.json", self.folder / "transcript.json"
         self.summary = json.loads(summary.read_text()) if summary.is_file() else {}
+        self.transcript = json.loads(transcript.read_text()) if transcript.is_file() else []
         return self.summary
 
     def __enter__(self) -> ServedVehicle:

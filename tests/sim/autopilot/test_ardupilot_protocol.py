@@ -280,3 +280,35 @@ def test_guided_item_takeoff_and_mission_end_semantics(served):
         "MISSION_CURRENT", lambda m: m.mission_state == mavlink.MISSION_STATE_COMPLETE, timeout_s=5
     )
     assert current.seq == 1 and current.total == 1  # never past the end
+
+
+def test_position_targets_with_arducopters_type_masks(served):
+    ap, gcs = served
+    assert gcs.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 4) == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.wait("GLOBAL_POSITION_INT", lambda m: m.relative_alt > 2800, timeout_s=10)
+    ignore = {name: getattr(mavlink, f"POSITION_TARGET_TYPEMASK_{name}_IGNORE") for name in ("X", "Y", "Z")}
+    position_bits = ignore["X"] | ignore["Y"] | ignore["Z"]
+    accel_bits = 0b111 << 6
+    yaw_bits = mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    velocity_only = position_bits | accel_bits | yaw_bits
+    frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and abs(ap.sim.state.velocity_world_mps[1] - 2.0) > 0.1:
+        gcs.link.mav.set_position_target_global_int_send(
+            0, 1, 1, frame, velocity_only, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0
+        )
+        time.sleep(0.02)
+    assert np.allclose(ap.sim.state.velocity_world_mps, [0.0, 2.0, 0.0], atol=0.1)  # NED vx north = ENU y
+    nothing = velocity_only | (0b111 << 3)  # no position, velocity or acceleration: ArduCopter holds
+    gcs.link.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, nothing, *[0] * 11)
+    gcs.wait("STATUSTEXT", lambda m: "holds position" in m.text)
+    deadline = time.monotonic() + 3.0
+    while time.monotonic() < deadline and np.linalg.norm(ap.sim.state.velocity_world_mps) > 0.1:
+        time.sleep(0.02)
+    assert np.linalg.norm(ap.sim.state.velocity_world_mps) <= 0.1
+    gcs.link.mav.set_position_target_local_ned_send(
+        0, 1, 1, mavlink.MAV_FRAME_BODY_FRD, velocity_only, *[0] * 11
+    )
+    gcs.wait("STATUSTEXT", lambda m: "frame 12 unsupported" in m.text)
