@@ -32,6 +32,8 @@ ANSWER_OF = {
     "MISSION_COUNT": "MISSION_ACK",
     "MISSION_CLEAR_ALL": "MISSION_ACK",
     "PARAM_SET": "PARAM_VALUE",
+    "MISSION_REQUEST_LIST": "MISSION_COUNT",
+    "FILE_TRANSFER_PROTOCOL": "FILE_TRANSFER_PROTOCOL",
 }
 
 
@@ -49,6 +51,10 @@ def _request_text(entry: dict) -> tuple[str, str]:
         return kind, f"type_mask {entry['type_mask']} ({entry['frame']})"
     if kind == "MISSION_COUNT":
         return kind, f"count {entry['count']}"
+    if kind == "FILE_TRANSFER_PROTOCOL":
+        return "FILE_TRANSFER_PROTOCOL (MAVFTP)", f"{entry['opcode']} {entry.get('path', '')}".strip()
+    if kind == "REQUEST_DATA_STREAM":
+        return kind, f"stream {entry.get('req_stream_id')} at {entry.get('req_message_rate')} Hz"
     return kind, ""
 
 
@@ -57,35 +63,30 @@ def _answer_text(entry: dict) -> str:
         return entry["result"].removeprefix("MAV_RESULT_")
     if entry["msg"] == "MISSION_ACK":
         return "MISSION_ACK " + entry["result"].removeprefix("MAV_MISSION_")
+    if entry["msg"] == "MISSION_COUNT":
+        return f"MISSION_COUNT {entry['count']}"
+    if entry["msg"] == "FILE_TRANSFER_PROTOCOL":
+        return f"{entry['opcode']}" + (f" (error {entry['error']})" if "error" in entry else "")
     return f"PARAM_VALUE {entry['value']:g}"
 
 
 def exchange_table(transcript: list[dict]) -> Counter:
     """(request, details, answer) -> how often, pairing each request with the answer that followed it."""
     rows: Counter = Counter()
-    pending: list[tuple[str, str]] = []  # mission items wait for the upload's MISSION_ACK
     entries = list(transcript)
     for i, entry in enumerate(entries):
         if entry["dir"] != "in":
             continue
         kind, details = _request_text(entry)
-        if kind in ("MISSION_ITEM_INT", "MISSION_ITEM") and entry["current"] != 2:
-            pending.append((kind, details))
-            continue
-        wanted = "MISSION_ACK" if kind.startswith("MISSION_ITEM") else ANSWER_OF.get(kind)
-        answer = "(no answer: none in MAVLink)"
+        upload_item = kind.startswith("MISSION_ITEM") and entry["current"] != 2
+        wanted = "MISSION_ACK" if kind.startswith("MISSION_ITEM") else ANSWER_OF.get(entry["msg"])
+        answer = "(none: MAVLink has no answer to it)"
         if wanted is not None:
             for later in entries[i + 1 :]:
                 if later["dir"] == "out" and later["msg"] == wanted:
                     answer = _answer_text(later)
                     break
-        rows[(kind, details, answer)] += 1
-        if kind == "MISSION_COUNT":
-            for item_kind, item_details in pending:
-                rows[(item_kind, item_details, "(with the upload's " + answer + ")")] += 1
-            pending.clear()
-    for item_kind, item_details in pending:  # items of the last upload (the count came first)
-        rows[(item_kind, item_details, "(in the upload above)")] += 1
+        rows[(kind, details, f"upload's {answer}" if upload_item else answer)] += 1
     return rows
 
 

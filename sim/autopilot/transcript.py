@@ -13,7 +13,7 @@ from collections import deque
 from sim.autopilot.connection import mavlink
 
 MAX_ENTRIES = 5000
-REQUESTS = {
+REQUESTS = {  # and the first of each streamed kind (position targets, data-stream requests)
     "COMMAND_LONG",
     "COMMAND_INT",
     "SET_MODE",
@@ -25,8 +25,19 @@ REQUESTS = {
     "PARAM_SET",
     "SET_POSITION_TARGET_LOCAL_NED",
     "SET_POSITION_TARGET_GLOBAL_INT",
+    "MISSION_REQUEST_LIST",
+    "REQUEST_DATA_STREAM",
+    "FILE_TRANSFER_PROTOCOL",
 }
-ANSWERS = {"COMMAND_ACK", "MISSION_ACK", "PARAM_VALUE"}
+ANSWERS = {"COMMAND_ACK", "MISSION_ACK", "PARAM_VALUE", "MISSION_COUNT", "FILE_TRANSFER_PROTOCOL"}
+FTP_OPCODES = {
+    1: "TerminateSession",
+    2: "ResetSessions",
+    3: "ListDirectory",
+    4: "OpenFileRO",
+    128: "ACK",
+    129: "NAK",
+}
 
 
 def _enum_name(enum: str, value: int) -> str:
@@ -68,6 +79,15 @@ def describe(kind: str, fields: dict) -> dict:
         }
     if kind == "SET_MODE":
         return {"custom_mode": fields["custom_mode"]}
+    if kind == "FILE_TRANSFER_PROTOCOL":
+        payload = bytes(fields["payload"])
+        opcode, size = payload[3], payload[4]
+        out = {"opcode": FTP_OPCODES.get(opcode, str(opcode))}
+        if opcode == 129 and size:
+            out["error"] = payload[12]
+        elif opcode not in (128, 129) and size:
+            out["path"] = payload[12 : 12 + size].decode(errors="replace")
+        return out
     return {k: v for k, v in fields.items() if isinstance(v, (int, float))}
 
 
@@ -84,8 +104,8 @@ class Transcript:
         if kind not in REQUESTS:
             return
         fields = msg.to_dict()
-        if kind.startswith("SET_POSITION_TARGET"):
-            key = (kind, fields["type_mask"], fields["coordinate_frame"])
+        if kind.startswith("SET_POSITION_TARGET") or kind == "REQUEST_DATA_STREAM":
+            key = (kind, fields.get("type_mask"), fields.get("coordinate_frame"), fields.get("req_stream_id"))
             if key in self._targets_seen:
                 return
             self._targets_seen.add(key)
