@@ -21,7 +21,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from tests.sim.autopilot.ground_stations import ServedVehicle, fly_mavproxy, fly_mavsdk  # noqa: E402
+from tests.sim.autopilot.ground_stations import (  # noqa: E402
+    NEW_WPNAV_SPEED_CMS,
+    ServedVehicle,
+    fly_mavproxy,
+    fly_mavsdk,
+)
 from tests.sim.autopilot.testing import clear_scenario  # noqa: E402
 
 log = logging.getLogger("bench.ground_stations")
@@ -126,11 +131,12 @@ def _print(client: str, records: list, table: Counter, runs: int, markdown: bool
         else:
             print(f"{kind:32s} {details:60s} {answer:38s} x{count}")
     print()
+    new_mps = NEW_WPNAV_SPEED_CMS / 100.0
     if markdown:
         print("| figure | runs | target |\n|---|---|---|")
     for leg in records[0].cruise_mps:
         speeds = ", ".join(f"{r.cruise_mps[leg]:.3f}" for r in records)
-        target = 5.0 if "500" in leg or "WPNAV_SPEED)" in leg else (3.0 if "DO_CHANGE" in leg else 2.5)
+        target = 5.0 if "500" in leg or "WPNAV_SPEED)" in leg else (3.0 if "DO_CHANGE" in leg else new_mps)
         row = (f"cruise {leg}, m/s", speeds, f"{target:g} +- 5 %")
         print(f"| {' | '.join(row)} |" if markdown else "  ".join(row))
     for point in records[0].errors_m:

@@ -29,13 +29,13 @@ import yaml
 from mapping.frames import LocalTangentPlane
 from sim.scenario import Scenario
 
-SPEEDUP = 5.0
+SPEEDUP = 10.0
 ALTITUDE_M = 5.0
 WP_RADIUS_M = 2.0
 GOTO_EN_M = (0.0, 20.0)
 MISSION_EN_M = ((20.0, 20.0), (20.0, 0.0))  # the speed changes to MISSION_SPEED_MPS between them
 MISSION_SPEED_MPS = 3.0
-NEW_WPNAV_SPEED_CMS = 250
+NEW_WPNAV_SPEED_CMS = 400
 # A shorter RTL (the steps are the same): return at the present height, the slow descent from 1 m only.
 SETUP_PARAMS = {"RTL_ALT": 300.0, "LAND_ALT_LOW": 100.0}
 

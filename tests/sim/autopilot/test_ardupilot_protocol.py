@@ -4,6 +4,7 @@ COMMAND_ACK results, mission transfer rules, MAVFTP refusal, SYS_STATUS flags, G
 from __future__ import annotations
 
 import json
+import math
 import time
 
 import numpy as np
@@ -16,7 +17,7 @@ from sim.autopilot.server import SimAutopilot
 from tests.sim.autopilot.testing import free_port, light_scenario
 
 pytestmark = pytest.mark.sim
-SPEEDUP = 10.0
+SPEEDUP = math.inf  # free-running: the waits are on the vehicle's own messages
 DEADLINE_S = 5.0
 
 
