@@ -320,6 +320,7 @@ class CopterLogic:
 
     def _check_failsafes(self) -> None:
         hover = self.sim.quadrotor.hover_thrust_n
+        self.battery.capacity_mah = self.config.battery_capacity_mah  # BATT_CAPACITY may change in flight
         self.battery.update(self.sim.state.thrust_n / hover, self.armed, self.sim.dt_s)
         check_failsafes(self)
 
@@ -455,7 +456,8 @@ class CopterLogic:
         if self._rtl_phase == "climb":
             if position[2] >= return_z - 0.5:
                 self._rtl_phase = "return"
-            return PositionSetpoint(np.array([self._hold_world_m[0], self._hold_world_m[1], return_z]))
+            climb_to = np.array([self._hold_world_m[0], self._hold_world_m[1], return_z])
+            return waypoint_setpoint(self, climb_to, rtl=True)  # at WPNAV_SPEED_UP, heading kept
         if self._rtl_phase == "return":
             target = np.array([home[0], home[1], return_z])
             close = np.linalg.norm(position[:2] - home[:2]) < 0.5 * self.config.wp_radius_m
