@@ -24,6 +24,13 @@ serve --camera`` in another process (:mod:`mission.simulated.served_flight`): se
 MAVLink and the camera stream, and the report's truth is the simulator's, attached to each streamed frame for
 the report only. The served world and seed must be the ones given here; the camera size is the server's.
 
+Survey maps: ``save_map`` writes the flight's map keyframes (:class:`mapping.map_session.MapSession`, poses
+in the estimate's world: local ENU at the simulated GPS origin, the map's home) after landing; ``load_map``
+loads a map of the same rig and area before take-off and relocalises against it along the flight. The
+relocalisation is measured, not flown on: :attr:`Flight.survey_map` holds its figures and each frame's
+map-frame position error. A refused map (corrupt, another version, rig, area or vocabulary) is logged,
+named there, and the flight goes on without it.
+
 The command's arguments are parsed in :mod:`mission.simulated.fly_cli`.
 """
 
@@ -39,7 +46,10 @@ import numpy as np
 from detection.runtime.spotter import SpotterConfig
 from mapping.cli_args import parse_address
 from mapping.estimator import Estimator, EstimatorConfig
+from mapping.features import to_grey
 from mapping.imu_preintegration import EUROC_IMU_NOISE
+from mapping.map_file import RigFingerprint, load_map_or_none
+from mapping.map_session import MapSession
 from mapping.messages import NavState, StereoFrame
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
 from mapping.occupancy import OccupancyConfig
@@ -140,6 +150,10 @@ class Flight:
         report_dir: where ``report.json`` and ``report.md`` were written.
         records: what the drone queued for the station, with the mission time (ns) each was queued at:
             each individual's first record and its updates (empty without the station).
+        survey_map: with ``save_map`` / ``load_map``: the map session's figures (keyframes, relocalisation
+            counts, ``first_relocalised_t_ns``), ``saved`` (the file), ``refused`` (why the loaded map was
+            refused, or None) and ``map_error_m`` (per estimated frame, the distance of the map-frame position
+            from the truth, NaN before relocalising); empty without them.
     """
 
     summary: FlightSummary
@@ -150,6 +164,7 @@ class Flight:
     polygon_xy_m: np.ndarray
     report_dir: Path
     records: list = field(default_factory=list)
+    survey_map: dict = field(default_factory=dict)
 
 
 def run(
@@ -204,6 +219,8 @@ def fly_mission(
     detect_every_n_frames: int = 1,
     drain_timeout_s: float = 60.0,
     frame_hook: DetectorHook | None = None,
+    save_map: str | Path | None = None,
+    load_map: str | Path | None = None,
 ) -> Flight:
     """Flies ``mission_config`` in ``scenario`` in closed loop and writes the report into ``report_dir``.
 
@@ -213,6 +230,8 @@ def fly_mission(
         mission_config: altitude, speed, failsafes, and the area the lawnmower covers.
         route: fly these waypoints instead of the lawnmower over the area (which the report still draws).
         frame_hook: called with every usable stereo frame and its estimate (world ENU), after the detector.
+        save_map: write the flight's survey map there after landing.
+        load_map: relocalise against this survey map (a refused one is logged and left out).
         known_map, progress, runner_config, link_loss_s, vehicle_url, camera_url, station, station_http,
             detect_every_n_frames, drain_timeout_s: as in :func:`run`.
 
@@ -258,6 +277,7 @@ def fly_mission(
         rig = sim.camera.rig
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
         mapper = ObstacleMapper(rig, mapper_config)
+        survey = _SurveyMap(estimator, home, load_map) if save_map or load_map else None
         vehicle = SimVehicle(sim, link_loss_s) if isinstance(sim, Simulator) else sim.link
         onboard = (
             _Onboard(report_dir, rig, home, polygon, station_http, detect_every_n_frames) if station else None
@@ -271,7 +291,7 @@ def fly_mission(
                 waypoints,
                 (0.0, 0.0),
                 runner_config,
-                detector=_frame_hooks(onboard.pipeline if onboard else no_detector, frame_hook),
+                detector=_frame_hooks(onboard.pipeline if onboard else no_detector, frame_hook, survey),
                 truth=sim.ground_truth,
             )
             log = _fly(runner, sim, len(waypoints), progress)
@@ -305,19 +325,54 @@ def fly_mission(
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     records = onboard.pipeline.queued if onboard else []
-    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir), records)
+    survey_map = survey.finish(save_map, log) if survey is not None else {}
+    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir), records, survey_map)
 
 
-def _frame_hooks(detector: DetectorHook, frame_hook: DetectorHook | None) -> DetectorHook:
-    """The runner's one hook: the detector, then the caller's ``frame_hook`` when given."""
-    if frame_hook is None:
+def _frame_hooks(detector: DetectorHook, *hooks: DetectorHook | None) -> DetectorHook:
+    """The runner's one hook: the detector, then the other hooks given (``frame_hook``, the survey map)."""
+    hooks = tuple(hook for hook in hooks if hook is not None)
+    if not hooks:
         return detector
 
-    def both(frame: StereoFrame, state: NavState) -> None:
+    def every(frame: StereoFrame, state: NavState) -> None:
         detector(frame, state)
-        frame_hook(frame, state)
+        for hook in hooks:
+            hook(frame, state)
 
-    return both
+    return every
+
+
+class _SurveyMap:
+    """The flight's map session as a frame hook: keyframes for ``save_map``, relocalising on ``load_map``."""
+
+    def __init__(self, estimator: Estimator, home, load_map) -> None:
+        self.home = home
+        self.rectification = estimator.front_end.rectification
+        rig = estimator.front_end.rig
+        prior, self.refused = None, None
+        if load_map is not None:
+            prior, self.refused = load_map_or_none(load_map, rig=RigFingerprint.of_rig(rig), home=home)
+        self.session = MapSession(rig, prior)
+        self.map_xyz: dict[int, np.ndarray] = {}  # t_ns -> map-frame position, once relocalised
+
+    def __call__(self, frame: StereoFrame, state: NavState) -> None:
+        if self.session.wants_keyframe(state.T_world_body):
+            left, right = self.rectification.rectify(to_grey(frame.image_left), to_grey(frame.image_right))
+            self.session.observe(frame.t_ns, left, right, state.T_world_body)
+        if self.session.relocalised:
+            self.map_xyz[frame.t_ns] = self.session.to_map(state.T_world_body)[:3, 3]
+
+    def finish(self, save_map, log: FlightLog) -> dict:
+        """Saves the map (when asked) and returns the figures of :attr:`Flight.survey_map`."""
+        saved = str(self.session.save(save_map, self.home, heading="enu")) if save_map is not None else None
+        errors = [
+            float(np.linalg.norm(self.map_xyz[e.t_ns] - t.position_world_m))
+            if e.t_ns in self.map_xyz
+            else np.nan
+            for e, t in zip(log.estimated, log.truth, strict=False)  # no truth: no errors
+        ]
+        return {**self.session.summary(), "saved": saved, "refused": self.refused, "map_error_m": errors}
 
 
 def _fly(runner: MissionRunner, sim, num_waypoints: int, progress: bool):

@@ -1,7 +1,8 @@
 """``sylvan fly``'s command line: parses its arguments and calls :func:`~mission.simulated.fly.run`.
 
 ``sylvan fly [--world SCENARIO.yaml] [--seed N] [--mission MISSION.yaml] --report DIR [--camera-width PX]
-[--known-map] [--vehicle URL --camera URL] [--no-station] [--station-http HOST:PORT] [--detect-every N]``
+[--known-map] [--vehicle URL --camera URL] [--no-station] [--station-http HOST:PORT] [--detect-every N]
+[--save-map PATH] [--load-map PATH]``
 flies one simulated survey and writes ``report.md`` / ``report.json`` into ``DIR``; it prints the report's
 path and exits 0 when the flight had no collision, 1 otherwise. Bad input raises before take-off (see
 :func:`~mission.simulated.fly.run`).
@@ -43,6 +44,13 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--detect-every", type=int, default=1, help="run the detector on every N-th frame (default 1)"
     )
+    parser.add_argument("--save-map", type=Path, default=None, help="write the flight's survey map there")
+    parser.add_argument(
+        "--load-map",
+        type=Path,
+        default=None,
+        help="relocalise against this survey map (refused ones are skipped)",
+    )
     parser.set_defaults(func=_main)
     return parser
 
@@ -60,6 +68,8 @@ def _main(args) -> int:
         station=not args.no_station,
         station_http=args.station_http,
         detect_every_n_frames=args.detect_every,
+        save_map=args.save_map,
+        load_map=args.load_map,
     )
     print(f"report: {args.report / 'report.md'}")  # noqa: T201 - the command's one line of output
     return 0 if summary.collisions == 0 else 1

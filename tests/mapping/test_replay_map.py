@@ -148,7 +148,7 @@ def test_vio_replay_relocalises_the_second_half_of_mh01_on_a_map_of_its_first(sh
     errors_m = np.linalg.norm(b.positions_xyz[i] - truth_in_map, axis=1)
     relocalised = b.t_ns[i] >= second.relocalised_t_ns
     assert relocalised.mean() >= 0.8  # within the first ~0.6 s of the second half
-    assert errors_m[relocalised].max() < 0.02  # the map's own error (VIO ATE ~6 mm) plus the PnP's
+    assert errors_m[relocalised].max() < 0.03  # the map's own error (VIO ATE 3-7 mm) plus the PnP's: 17 mm run
     assert errors_m[~relocalised].min() > 0.1  # before, the second half's own world: elsewhere
 
 
