@@ -1,4 +1,4 @@
-"""The survey map file: a saved map loads back bit for bit; every bad or mismatched file is refused."""
+"""The survey map file: a saved map loads back as it was; every bad or mismatched file is refused."""
 
 from __future__ import annotations
 
@@ -75,7 +75,7 @@ def _rewrite(path, change_header=None, change_member=None):
             archive.writestr(name, data)
 
 
-def test_a_saved_map_loads_back_bit_for_bit_as_fixed_keyframes(euroc, saved):
+def test_a_saved_map_loads_back_as_the_same_fixed_keyframes(euroc, saved):
     keyframe_map, _ = euroc
     path, rig = saved
     loaded = load_map(path, rig=rig, home=HOME)
@@ -84,7 +84,8 @@ def test_a_saved_map_loads_back_bit_for_bit_as_fixed_keyframes(euroc, saved):
     assert loaded.baseline_m == keyframe_map.baseline_m
     for original, back in zip(keyframe_map, loaded, strict=True):
         assert (back.keyframe_id, back.t_ns, back.fixed) == (original.keyframe_id, original.t_ns, True)
-        np.testing.assert_array_equal(back.T_map_body, original.T_map_body)
+        # The file holds the pose bit for bit; the map re-orthonormalises what it is given (to 1e-15).
+        np.testing.assert_allclose(back.T_map_body, original.T_map_body, rtol=0.0, atol=1e-12)
         for name in ("keypoints_px", "descriptors", "octaves", "points_cam_m", "disparity_px"):
             np.testing.assert_array_equal(getattr(back.features, name), getattr(original.features, name))
     # The index is rebuilt: a query finds the same keyframes with the same scores.
