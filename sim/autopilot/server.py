@@ -10,9 +10,16 @@ FRD of MAVLink, with :mod:`mapping.frames`, here and nowhere else.
 Listen URLs: ``tcp:HOST:PORT`` (listen for one ground station, as SITL), ``udp:HOST:PORT`` / ``udpin:``
 (listen, answer whoever sent last), ``udpout:HOST:PORT`` (send to a ground station, as SITL ``--out``).
 
-Telemetry (rates in simulated time, ``AutopilotConfig.telemetry_rates_hz``): HEARTBEAT, SYS_STATUS,
-ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, HIGHRES_IMU, RC_CHANNELS,
-EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, STATUSTEXT on events, COMMAND_ACK for every command.
+Commands: :mod:`sim.autopilot.commands` (a COMMAND_ACK for every one); position targets:
+:mod:`sim.autopilot.targets`; mission protocol: :mod:`sim.autopilot.mission`; parameters (ArduCopter's
+names, persisted with ``params_path``): :mod:`sim.autopilot.params`; MAVFTP is refused at once
+(:mod:`sim.autopilot.ftp`) so that ground stations read the parameters with PARAM_* without waiting; every
+request and answer is kept in ``transcript`` (:mod:`sim.autopilot.transcript`).
+
+Telemetry (rates in simulated time, ``AutopilotConfig.telemetry_rates_hz``): HEARTBEAT, SYS_STATUS and
+BATTERY_STATUS, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD, GPS_RAW_INT, HIGHRES_IMU,
+RC_CHANNELS, EXTENDED_SYS_STATE, HOME_POSITION, MISSION_CURRENT, STATUSTEXT on events, COMMAND_ACK for
+every command.
 Position and attitude are the simulator's ground truth (the sim has no EKF); GPS_RAW_INT and HIGHRES_IMU
 are the simulated sensors, stamped in simulated time (``time_usec`` = the sample's ``t_ns`` / 1000, one
 clock with the camera stream). With ``AutopilotConfig.sensor_streams`` every IMU sample and every GPS fix is
