@@ -22,12 +22,11 @@ import pybullet as p
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from mission_suite import suite_world  # noqa: E402
-
 from mapping.frames import make_transform, rotation_from_rpy  # noqa: E402
 from mapping.messages import StereoFrame  # noqa: E402
 from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig  # noqa: E402
 from mapping.occupancy import OccupancyConfig  # noqa: E402
+from mission.simulated.suite_world import suite_world  # noqa: E402
 from sim.camera import StereoCamera  # noqa: E402
 from sim.world import World  # noqa: E402
 

@@ -1,5 +1,8 @@
 """The mission suite: closed-loop surveys of seeded forest worlds, sparse to dense, on the estimate.
 
+The worlds, the flight and the figures are :mod:`mission.simulated.suite_world`'s (``sylvan suite run`` flies
+the same worlds, in parallel and resumable); this script flies them one after another in this process.
+
 For each seed a small world (60 m terrain, no specimens, a few rocks and bushes) with a tree density from
 20 to 120 per hectare (``seed % 10`` sets it) is flown with each planner over the same survey, without the
 detector and the station; every flight writes its own report under ``--out``. Prints one row per flight
@@ -15,51 +18,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import time
 from pathlib import Path
 
 import numpy as np
 
 from mapping.cli_args import parse_seed_range
-from mission.onboard.mission_config import MissionConfig
-from mission.onboard.runner import RunnerConfig
-from mission.simulated.fly import run
-from sim.scenario import Scenario, load_scenario
-
-SURVEY = [(-6.0, -7.0), (16.0, -7.0), (16.0, 7.0), (-6.0, 7.0)]
-
-
-def density_per_ha(seed: int) -> float:
-    return 20.0 + 100.0 * (seed % 10) / 9.0
-
-
-def suite_world(seed: int) -> Scenario:
-    scenario = load_scenario(seed=seed)
-    w = scenario.world
-    world = w.model_copy(
-        update={
-            "terrain": w.terrain.model_copy(update={"size_m": 60.0, "texture_px": 1024}),
-            "survey_area": w.survey_area.model_copy(
-                update={"xmin_m": -25.0, "xmax_m": 25.0, "ymin_m": -25.0, "ymax_m": 25.0}
-            ),
-            "specimens": w.specimens.model_copy(update={"count": 0}),
-            "trees": w.trees.model_copy(
-                update={"density_per_ha": density_per_ha(seed), "clear_radius_m": 4.0}
-            ),
-            "rocks": w.rocks.model_copy(update={"count": 6}),
-            "bushes": w.bushes.model_copy(update={"count": 6}),
-        }
-    )
-    camera = scenario.camera.model_copy(update={"width_px": 320, "height_px": 240})
-    return scenario.model_copy(update={"world": world, "camera": camera})
-
-
-def suite_mission() -> MissionConfig:
-    return MissionConfig(area={"vertices": SURVEY}, line_spacing_m=7.0, inset_m=1.0, speed_mps=2.0)
-
-
-def success(summary: dict) -> bool:
-    return summary["collisions"] == 0 and summary["waypoints_reached"] >= summary["waypoints_reachable"]
+from mission.simulated.suite_world import WorldSpec, density_per_ha, fly_world, success
 
 
 def main() -> None:
@@ -78,19 +42,8 @@ def main() -> None:
     )
     for seed in seeds:
         for planner in planners:
-            start, cpu_start = time.perf_counter(), time.process_time()
-            summary = run(
-                args.out / f"seed{seed:03d}_{planner}",
-                suite_world(seed),
-                mission=suite_mission(),
-                progress=False,
-                runner_config=RunnerConfig(planner_kind=planner, max_mission_s=240.0),
-                station=False,  # navigation only: the suite worlds hold no specimens
-            )
-            data = json.loads(json.dumps(summary.__dict__, default=float))
-            data["wall_s"] = time.perf_counter() - start
-            data["cpu_s"] = time.process_time() - cpu_start
-            data["planner"] = planner
+            spec = WorldSpec(f"seed{seed:03d}_{planner}", seed, planner)
+            data = fly_world(spec, args.out / spec.key)
             results[planner].append(data)
             ratio = f"{data['path_ratio']:.2f}" if data["path_ratio"] else "n/a"
             print(

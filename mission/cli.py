@@ -54,6 +54,7 @@ def _cmd_world_picture(args: argparse.Namespace) -> int:
 # Subcommand -> (module with add_subcommand(subparsers), one-line help).
 MODULE_COMMANDS = {
     "fly": ("mission.simulated.fly_cli", "fly a simulated survey mission in closed loop and write a report"),
+    "suite": ("mission.simulated.suite_cli", "simulated-world regression suites: run, compare"),
     "replay": ("mapping.replay", "run the estimator over a EuRoC/KITTI folder, write a TUM trajectory"),
     "calibrate": ("mapping.stereo_calibration", "stereo calibration from leftNN/rightNN chessboard pairs"),
     "station": ("mission.station.cli", "run the base station (link receiver + review web page)"),

@@ -154,6 +154,7 @@ class Flight:
             counts, ``first_relocalised_t_ns``), ``saved`` (the file), ``refused`` (why the loaded map was
             refused, or None) and ``map_error_m`` (per estimated frame, the distance of the map-frame position
             from the truth, NaN before relocalising); empty without them.
+        grid: the estimated occupancy grid (odometry frame) the flight ended with.
     """
 
     summary: FlightSummary
@@ -165,6 +166,7 @@ class Flight:
     report_dir: Path
     records: list = field(default_factory=list)
     survey_map: dict = field(default_factory=dict)
+    grid: object = None
 
 
 def run(
@@ -326,7 +328,18 @@ def fly_mission(
     logger.info("report written to %s", Path(report_dir) / "report.md")
     records = onboard.pipeline.queued if onboard else []
     survey_map = survey.finish(save_map, log) if survey is not None else {}
-    return Flight(summary, sightings, log, waypoints, status, polygon, Path(report_dir), records, survey_map)
+    return Flight(
+        summary,
+        sightings,
+        log,
+        waypoints,
+        status,
+        polygon,
+        Path(report_dir),
+        records,
+        survey_map,
+        mapper.grid,
+    )
 
 
 def _frame_hooks(detector: DetectorHook, *hooks: DetectorHook | None) -> DetectorHook:

@@ -1,0 +1,45 @@
+"""Bit-identical simulated flights: the numeric libraries' thread pools pinned to one thread for a flight.
+
+Measured (issue 21): the same scenario, seed and code flew different flights from run to run (226 vs 227
+estimates on a 15 m tour) while OpenCV and open3d ran their default thread pools. open3d's RANSAC
+(``segment_plane``, the ground fit) draws its samples from one seeded generator across OpenMP threads, so the
+draws each iteration gets depend on the threads' timing; OpenCV's parallel loops split work by the pool size.
+With both pools at one thread the flight is bit-identical run to run (trajectory, map, report), and on a
+shared 2-core machine no slower (29-40 s single-threaded vs ~51 s with the pools, one tiny world).
+
+:func:`deterministic_numerics` pins them for the duration of a ``with`` block and restores the previous
+settings after. BLAS (OpenBLAS) splits its work by the thread count, not by timing, so a fixed count gives a
+fixed result; set ``OPENBLAS_NUM_THREADS=1`` in the environment for results independent of the core count
+(worker processes of the suite do, see :mod:`mission.simulated.suite_pool`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+# Set in a fresh process before numpy, OpenCV or open3d load (the suite's worker processes): one thread each.
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+@contextlib.contextmanager
+def deterministic_numerics(enabled: bool = True) -> Iterator[None]:
+    """Within the block OpenCV and open3d run on one thread (see the module docstring); restored after.
+
+    Args:
+        enabled: False leaves the pools as they are (a no-op block).
+    """
+    if not enabled:
+        yield
+        return
+    import cv2
+    import open3d as o3d
+
+    cv_threads, o3d_threads = cv2.getNumThreads(), o3d.utility.get_max_threads()
+    cv2.setNumThreads(1)
+    o3d.utility.set_max_threads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(cv_threads)
+        o3d.utility.set_max_threads(o3d_threads)

@@ -1,0 +1,159 @@
+"""One world of a simulated-world suite: the world, the mission, the flight, and its row of figures.
+
+Moved here from ``bench/mission_suite.py`` (which now calls it): a small world (60 m terrain, no specimens, a
+few rocks and bushes) with a tree density from 20 to 120 per hectare (``seed % 10`` sets it), or a scenario
+file, flown on the estimate over one survey without the detector and the station. :func:`fly_world` flies it
+inside :func:`mission.simulated.determinism.deterministic_numerics` and returns the row a suite keeps: the
+report's figures plus ``success``, ``flight_digest`` (SHA-256 of the true trajectory, full precision) and
+``map_digest`` (SHA-256 of the estimated occupancy grid), so repeatability can be checked from outside.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mapping.messages import NavState
+from mission.onboard.mission_config import MissionConfig
+from mission.onboard.runner import RunnerConfig
+from mission.simulated.determinism import deterministic_numerics
+from mission.simulated.fly import flight_scenario, fly_mission
+from sim.scenario import Scenario, load_scenario
+
+SURVEY_XY_M = [(-6.0, -7.0), (16.0, -7.0), (16.0, 7.0), (-6.0, 7.0)]
+# Report fields measured on the wall clock: they differ run to run by nature and are kept out of digests.
+WALL_CLOCK_FIELDS = ("planner_ms_median", "cycle_ms_median", "wall_s", "cpu_s")
+
+
+def density_per_ha(seed: int) -> float:
+    """Tree density of the seeded suite world: 20 to 120 trees per hectare, set by ``seed % 10``."""
+    return 20.0 + 100.0 * (seed % 10) / 9.0
+
+
+def suite_world(seed: int, width_px: int = 320, height_px: int = 240) -> Scenario:
+    """The seeded suite world (see the module docstring), its camera rendered ``width_px`` x ``height_px``."""
+    scenario = load_scenario(seed=seed)
+    w = scenario.world
+    world = w.model_copy(
+        update={
+            "terrain": w.terrain.model_copy(update={"size_m": 60.0, "texture_px": 1024}),
+            "survey_area": w.survey_area.model_copy(
+                update={"xmin_m": -25.0, "xmax_m": 25.0, "ymin_m": -25.0, "ymax_m": 25.0}
+            ),
+            "specimens": w.specimens.model_copy(update={"count": 0}),
+            "trees": w.trees.model_copy(
+                update={"density_per_ha": density_per_ha(seed), "clear_radius_m": 4.0}
+            ),
+            "rocks": w.rocks.model_copy(update={"count": 6}),
+            "bushes": w.bushes.model_copy(update={"count": 6}),
+        }
+    )
+    camera = scenario.camera.model_copy(update={"width_px": width_px, "height_px": height_px})
+    return scenario.model_copy(update={"world": world, "camera": camera})
+
+
+def suite_mission(vertices_xy_m=None, line_spacing_m: float = 7.0) -> MissionConfig:
+    """The suite's survey: the polygon (world ENU m, default :data:`SURVEY_XY_M`) at 2 m/s."""
+    return MissionConfig(
+        area={"vertices": list(vertices_xy_m or SURVEY_XY_M)},
+        line_spacing_m=line_spacing_m,
+        inset_m=1.0,
+        speed_mps=2.0,
+    )
+
+
+def success(row: dict) -> bool:
+    """Every waypoint reachable on the true map visited, and zero collisions."""
+    return row["collisions"] == 0 and row["waypoints_reached"] >= row["waypoints_reachable"]
+
+
+def trajectory_digest(states: list[NavState]) -> str:
+    """SHA-256 (hex) of the trajectory at full precision: each state's ``t_ns`` (int64) and pose (float64)."""
+    digest = hashlib.sha256()
+    for state in states:
+        digest.update(np.int64(state.t_ns).tobytes())
+        digest.update(np.ascontiguousarray(state.T_world_body, dtype="<f8").tobytes())
+    return digest.hexdigest()
+
+
+def grid_digest(grid) -> str:
+    """SHA-256 (hex) of the occupancy grid's log-odds and origin."""
+    log_odds, origin = grid.to_array()
+    digest = hashlib.sha256(np.ascontiguousarray(log_odds, dtype="<f4").tobytes())
+    digest.update(np.ascontiguousarray(origin, dtype="<f8").tobytes())
+    digest.update(str(log_odds.shape).encode())
+    return digest.hexdigest()
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """What one world of a suite is: picklable, so a worker process or a Ray task can fly it.
+
+    Attributes:
+        key: the world's name in the summary (``seed007_tangent_bug``): unique within a suite.
+        seed: the world's seed (a seeded suite world, or the scenario file's seed override).
+        planner: the navigator's local planner ("tangent_bug" or "bug2").
+        scenario_file: a scenario YAML flown instead of the seeded suite world (None: seeded world).
+        width_px, height_px: the camera's render size.
+        max_mission_s: the mission loop's deadline, simulated seconds.
+        survey_xy_m: the survey polygon, world ENU metres.
+        line_spacing_m: the lawnmower's line spacing.
+    """
+
+    key: str
+    seed: int
+    planner: str = "tangent_bug"
+    scenario_file: str | None = None
+    width_px: int = 320
+    height_px: int = 240
+    max_mission_s: float = 240.0
+    survey_xy_m: tuple[tuple[float, float], ...] = tuple(SURVEY_XY_M)
+    line_spacing_m: float = 7.0
+
+    def scenario(self) -> Scenario:
+        """The scenario flown (ScenarioError: a missing or invalid scenario file)."""
+        if self.scenario_file is None:
+            return suite_world(self.seed, self.width_px, self.height_px)
+        scenario = flight_scenario(self.scenario_file, self.seed, None)
+        camera = scenario.camera.model_copy(update={"width_px": self.width_px, "height_px": self.height_px})
+        return scenario.model_copy(update={"camera": camera})
+
+
+def fly_world(spec: WorldSpec, out_dir: str | Path) -> dict:
+    """Flies one world deterministically and returns its row (JSON-ready).
+
+    Args:
+        spec: the world.
+        out_dir: the world's report folder (report.json, report.md, images).
+
+    Returns:
+        The report's fields (:class:`mission.simulated.report.FlightSummary`) plus ``key``, ``planner``,
+        ``success``, ``flight_digest``, ``map_digest``, ``wall_s`` and ``cpu_s`` (this process).
+    """
+    start, cpu_start = time.perf_counter(), time.process_time()
+    with deterministic_numerics():
+        flight = fly_mission(
+            out_dir,
+            spec.scenario(),
+            suite_mission(spec.survey_xy_m, spec.line_spacing_m),
+            progress=False,
+            runner_config=RunnerConfig(planner_kind=spec.planner, max_mission_s=spec.max_mission_s),
+            station=False,  # navigation only: the suite worlds hold no specimens
+        )
+    row = json.loads(json.dumps(asdict(flight.summary), default=float))
+    row.update(
+        key=spec.key,
+        seed=spec.seed,
+        planner=spec.planner,
+        success=success(row),
+        flight_digest=trajectory_digest(flight.log.truth),
+        map_digest=grid_digest(flight.grid),
+        wall_s=time.perf_counter() - start,
+        cpu_s=time.process_time() - cpu_start,
+    )
+    return row

@@ -1,0 +1,140 @@
+"""`sylvan suite`: the same world flown twice is bit-identical; bad suite files, baselines of another suite
+and Ray addresses that do not answer are refused with the reason; compare finds a regression;
+a finished run resumes without flying."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import time
+
+import pytest
+
+from mapping.errors import ConfigError, SimulationError
+from mission.cli import main
+from mission.simulated.suite_compare import compare
+from mission.simulated.suite_config import validate_suite
+from mission.simulated.suite_run import run_suite
+from mission.simulated.suite_world import WALL_CLOCK_FIELDS
+
+# One short world: a 5 m x 2 m survey near home in seed 11's sparse forest, cut at 12 s of mission time.
+TINY = {
+    "name": "tiny",
+    "survey_xy_m": [(-9, -2), (-2, -2), (-2, 2), (-9, 2)],
+    "line_spacing_m": 4.0,
+    "max_mission_s": 12.0,
+}
+
+
+def tiny_suite(seeds: str = "11", **changes):
+    return validate_suite({**TINY, "worlds": [{"seeds": seeds}], **changes})
+
+
+def without_wall_clock(data: dict) -> dict:
+    return {k: v for k, v in data.items() if k not in WALL_CLOCK_FIELDS}
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    """The tiny suite flown twice into two folders, each world in a fresh worker process."""
+    root = tmp_path_factory.mktemp("suite")
+    for name in ("a", "b"):
+        run_suite(tiny_suite(), root / name, progress=False)
+    return root / "a", root / "b"
+
+
+@pytest.mark.sim
+def test_the_same_world_twice_is_bit_identical(two_runs):
+    a, b = two_runs
+    row_a, row_b = (json.loads((d / "summary.json").read_text())["worlds"][0] for d in (a, b))
+    assert "failed" not in row_a, row_a.get("failed")
+    assert len(row_a["flight_digest"]) == 64
+    assert row_a["flight_digest"] == row_b["flight_digest"]
+    assert row_a["map_digest"] == row_b["map_digest"]
+    # The whole report, byte for byte, but for the figures measured on the wall clock.
+    report_a, report_b = (json.loads((d / row_a["key"] / "report.json").read_text()) for d in (a, b))
+    assert json.dumps(without_wall_clock(report_a)) == json.dumps(without_wall_clock(report_b))
+    assert without_wall_clock(row_a) == without_wall_clock(row_b)
+    for field in (
+        "seed",
+        "collisions",
+        "waypoints_reached",
+        "waypoints_reachable",
+        "path_ratio",
+        "ate_rmse_m",
+    ):
+        assert field in row_a
+    assert (a / "junit.xml").read_text().count("<testcase") == 1
+
+
+@pytest.mark.sim
+def test_compare_passes_identical_runs_and_fails_a_regression(two_runs, tmp_path, capsys):
+    a, b = two_runs
+    assert main(["suite", "compare", str(a), str(b)]) == 0
+    assert "0 regression(s)" in capsys.readouterr().out
+    worse = tmp_path / "worse"
+    shutil.copytree(b, worse)
+    summary = json.loads((worse / "summary.json").read_text())
+    summary["worlds"][0]["ate_rmse_m"] += 0.2  # beyond the 0.05 m tolerance
+    (worse / "summary.json").write_text(json.dumps(summary))
+    assert main(["suite", "compare", str(a), str(worse)]) == 1
+    out = capsys.readouterr().out
+    assert "REGRESSED" in out and "ate_rmse_m" in out and "1 regression(s)" in out
+
+
+@pytest.mark.sim
+def test_a_finished_run_resumes_without_flying_and_refuses_another_suite(two_runs):
+    a, _ = two_runs
+    row_file = next((a / "rows").iterdir())
+    before = row_file.read_bytes()
+    start = time.perf_counter()
+    run_suite(tiny_suite(), a, progress=False)
+    assert time.perf_counter() - start < 5.0  # nothing flew
+    assert row_file.read_bytes() == before
+    with pytest.raises(ConfigError, match="max_mission_s: 12.0 != 13.0"):
+        run_suite(tiny_suite(max_mission_s=13.0), a, progress=False)
+
+
+def test_compare_refuses_a_baseline_of_another_suite(tmp_path):
+    for name, seeds in (("base", "1-2"), ("cur", "1-3")):
+        out = tmp_path / name
+        out.mkdir()
+        from mission.simulated.suite_run import write_summary
+
+        config = tiny_suite(seeds)
+        write_summary(out, config, [])
+    with pytest.raises(ConfigError, match=r"worlds: .*'1-2'.*'1-3'"):
+        compare(tmp_path / "base", tmp_path / "cur")
+
+
+@pytest.mark.parametrize(
+    ("text", "field"),
+    [
+        ("worlds: [{seeds: 0-3}]\nnavigators: [dijkstra]\n", "navigators.0"),
+        ("worlds: [{seeds: 5-2}]\n", "worlds.0.seeds"),
+        ("worlds: [{seeds: 1-x}]\n", "worlds.0.seeds"),
+        ("worlds: [{seeds: 1-2}]\ncamera: {width_px: 3}\n", "camera.width_px"),
+        ("worlds: [{seeds: 1-2}]\ntolerances: {speed: 1}\n", "tolerances"),
+        ("worlds: []\n", "worlds"),
+    ],
+)
+def test_a_bad_suite_file_names_the_field_before_any_world_flies(tmp_path, capsys, caplog, text, field):
+    path = tmp_path / "suite.yaml"
+    path.write_text(text)
+    start = time.perf_counter()
+    assert main(["suite", "run", str(path), "--out", str(tmp_path / "out"), "--no-progress"]) == 2
+    assert f"field {field}" in caplog.text
+    assert not (tmp_path / "out").exists()  # nothing flew, nothing written
+    assert time.perf_counter() - start < 10.0
+
+
+def test_a_ray_address_that_does_not_answer_is_a_clear_error_within_30_s(tmp_path):
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    start = time.perf_counter()
+    with pytest.raises(SimulationError, match=f"127.0.0.1:{port} does not answer"):
+        run_suite(tiny_suite(), tmp_path / "out", ray=f"127.0.0.1:{port}", progress=False)
+    assert time.perf_counter() - start < 30.0
+    assert not (tmp_path / "out" / "rows").exists() or not any((tmp_path / "out" / "rows").iterdir())
