@@ -86,7 +86,8 @@ class Estimator:
             :class:`mapping.odometry.StereoOdometry` on ``rig``.
         prior_map: a loaded keyframe map of the area (e.g. a previous flight's ``--save-map``): its
             keyframes join :attr:`keyframe_map` as fixed ones; a verified match of a live keyframe against
-            one of them is a relocalisation (it sets :attr:`T_map_odom`).
+            one of them is a relocalisation (it sets :attr:`T_map_odom`; only with ``loop_closure.enabled``,
+            the machinery that searches and verifies matches).
 
     Raises:
         KeyframeMapError: ``prior_map`` was made with another camera (rectified K, baseline, cam0 pose).

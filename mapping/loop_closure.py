@@ -51,6 +51,11 @@ log = logging.getLogger(__name__)
 class LoopClosureConfig(BaseModel):
     """Settings of loop closure and relocalisation in :class:`mapping.estimator.Estimator`.
 
+    Off by default: on the simulated return-home surveys (``bench/loop_closure_sim.py``) the VIO drifts about
+    0.1 % of the path, less than what the forward 0.12 m stereo pins a revisit to (0.1-0.25 m), so loops
+    bring the end point closer but not the trajectory; and each keyframe costs ~35-100 ms of features and
+    verification on the loop-closure thread. Worth it where VIO drifts further (long flights without GPS).
+
     Attributes:
         enabled: look for loops at every VO keyframe (and relocalise against a prior map).
     """
