@@ -18,9 +18,9 @@ estimate); the obstacle map, the planner and the terrain height work in the esti
 (:attr:`mapping.estimator.Estimator.odometry_state`, VIO without GPS), which never jumps on a GPS
 correction, so the map stays consistent with itself and with the vehicle's position in it (ROS REP 105's
 "odom" and "map"). Each goal is carried into the odometry frame when it is set, and again when a loop
-closure or a relocalisation has moved world ENU against odom by more than ``goal_reanchor_m`` (the estimator
-moves that correction at a bounded rate, so the vehicle does not jump); the planner's direction is turned
-back into world ENU.
+closure or a relocalisation (an estimator with a ``loop_closer``) has moved world ENU against odom by more
+than ``goal_reanchor_m`` (the estimator moves that correction at a bounded rate, so the vehicle does not
+jump); the planner's direction is turned back into world ENU.
 
 Altitude: ``altitude_reference: terrain`` holds ``altitude_agl_m`` above the mapper's elevation map of the
 ground seen so far, or where it has none, the ground plane its ground segmenter last fitted (read
@@ -179,6 +179,9 @@ class MissionRunner:
         self._goal: np.ndarray | None = None
         self._goal_odom: np.ndarray | None = None  # the goal as carried into odom when last set
         self._last_carried: np.ndarray | None = None  # ... and as carried at the previous cycle
+        # Only an estimator that closes loops moves the map frame on purpose; GPS corrections (the EKF) keep
+        # the goal carried once, as before.
+        self._reanchors = getattr(estimator, "loop_closer", None) is not None
         self._goal_status = "active"
         self._hold_xy: np.ndarray | None = None
         self._ground_z = 0.0
@@ -310,7 +313,7 @@ class MissionRunner:
                 self._goal = goal.copy()
                 self._goal_odom = carried
                 self.planner.set_goal(carried, local.xy)
-            else:
+            elif self._reanchors:
                 # The map frame moved against odom (a loop closed): the same goal, re-anchored every
                 # goal_reanchor_m while the correction moves, and once more where it settles, so the planner
                 # does not replan on every correction step.

@@ -252,6 +252,8 @@ class LoopCorrected:
     """Odometry = the vehicle; the fused (map-frame) estimate moves 3 m south of it between t = 4 and 10 s,
     at 0.5 m/s, as the estimator moves a loop closure's correction (T_map_odom) onto its output."""
 
+    loop_closer = "on"  # the runner re-anchors goals only for an estimator that closes loops
+
     def __init__(self, vehicle) -> None:
         self.vehicle = vehicle
         self.odometry_state = None
