@@ -284,7 +284,8 @@ class LoopCloser:
             self._counts[name] = n if replace else self._counts[name] + n
 
     def flush(self, timeout_s: float = 5.0) -> bool:
-        """Waits until the handed keyframes are processed; False past ``timeout_s``."""
+        """Waits until the handed keyframes are processed and the pose graph's answer to them is applied (the
+        keyframe map is then final, e.g. to save it); False past ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         with self._idle:
             while self._busy > 0:
@@ -292,6 +293,16 @@ class LoopCloser:
                 if left <= 0 or self._thread is None or not self._thread.is_alive():
                     return False
                 self._idle.wait(left)
+        if self.config.threaded and self.failure is None and self._live_ids:
+            # The worker took the snapshot that was out when it finished its last keyframe; the optimisation
+            # of that keyframe comes after. The worker is idle and only this thread hands it work.
+            try:
+                self._graph.wait_for_revision(
+                    self._revision + 1, min(0.5, max(0.0, deadline - time.monotonic()))
+                )
+            except EstimationError:
+                pass  # nothing newer was coming
+            self._take_snapshot(wait=False)
         return True
 
     def stop(self, timeout_s: float = 2.0) -> None:

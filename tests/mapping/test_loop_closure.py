@@ -285,6 +285,13 @@ def test_threaded_loop_closure_returns_at_once_and_corrects_once_flushed(kitti):
         assert closer.counters().get("keyframes_dropped", 0) == 0
         assert closer.counters().get("loops_accepted", 0) >= 10
         after_m, _ = _pose_error(T_world_body[odd[-1]], closer.T_map_odom @ drift @ T_world_body[odd[-1]])
-        assert after_m < 0.5, after_m
+        assert after_m < 0.4, after_m
+        # Flushed, the map holds the pose graph's final answer: the second pass re-anchored near the truth.
+        errors = [
+            _pose_error(T_world_body[odd[k.keyframe_id - len(even)]], k.T_map_body)[0]
+            for k in closer.map
+            if k.keyframe_id >= len(even)
+        ]
+        assert np.max(errors) < 0.5, np.max(errors)
     finally:
         closer.stop()
