@@ -51,6 +51,19 @@ def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> tuple[s
     return host, int(port_text)
 
 
+def loopback_addresses_kept() -> None:
+    """Makes this process's Ray keep a 127.0.0.1 address as given.
+
+    Ray (2.61) rewrites a loopback address (``--address 127.0.0.1:PORT``, ``--node-ip-address 127.0.0.1``)
+    into the machine's routable IP, where a cluster bound to loopback does not answer (and a cluster that
+    does listen there listens on every interface). A suite driver of a loopback cluster, and the test's
+    ``ray start`` of one, keep the address as given.
+    """
+    from ray._private import services
+
+    services.resolve_ip_for_localhost = lambda host: host
+
+
 def _task(spec: WorldSpec, out_dir: str) -> tuple[dict, str]:
     import ray
 
@@ -79,6 +92,8 @@ def fly_worlds_ray(specs: list[WorldSpec], out_dir: Path, address: str) -> Itera
             env[key] = os.environ[key]
     started_here = not ray.is_initialized()
     if started_here:
+        if address != "auto" and check_address(address)[0] in ("127.0.0.1", "localhost"):
+            loopback_addresses_kept()
         ray.init(
             address=None if address == "auto" else address,
             runtime_env={"env_vars": env},
