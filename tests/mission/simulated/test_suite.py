@@ -138,3 +138,17 @@ def test_a_ray_address_that_does_not_answer_is_a_clear_error_within_30_s(tmp_pat
         run_suite(tiny_suite(), tmp_path / "out", ray=f"127.0.0.1:{port}", progress=False)
     assert time.perf_counter() - start < 30.0
     assert not (tmp_path / "out" / "rows").exists() or not any((tmp_path / "out" / "rows").iterdir())
+
+
+def test_a_world_that_fails_is_reported_with_the_reason_and_the_suite_goes_on(tmp_path):
+    from mission.simulated.suite_pool import fly_worlds_local
+    from mission.simulated.suite_run import write_junit
+    from mission.simulated.suite_world import WorldSpec
+
+    # A scenario file that is not there: the worker's flight raises before take-off.
+    bad = WorldSpec("missing_world", 3, scenario_file=str(tmp_path / "absent.yaml"))
+    rows = [row for _, row in fly_worlds_local([bad], tmp_path, workers=1)]
+    assert len(rows) == 1 and not rows[0]["success"]
+    assert "absent.yaml" in rows[0]["failed"]
+    write_junit(tmp_path / "junit.xml", "s", rows)
+    assert '<error message="' in (tmp_path / "junit.xml").read_text()
