@@ -89,15 +89,9 @@ class _Linearisation:
     g_l: np.ndarray  # (n, 3) of the landmarks
 
 
-class LocalStereoBA:
-    """Pose-and-structure refinement over a window of held keyframes.
-
-    Args:
-        K: 3x3 intrinsics of the rectified pair.
-        baseline_m: stereo baseline, metres.
-        pixel_sigma_px: standard deviation of one pixel coordinate.
-        huber_px: Huber threshold, pixels.
-        max_iterations: LM iteration cap.
+class _StereoBundleAdjuster:
+    """The stereo reprojection model and the LM schedule that :class:`LocalStereoBA` and
+    :class:`WindowStereoBA` share; its constructor's arguments are documented on :class:`LocalStereoBA`.
     """
 
     def __init__(
@@ -115,6 +109,94 @@ class LocalStereoBA:
         self._huber_k = huber_px / pixel_sigma_px  # on the whitened error norm, as gtsam's Robust model
         self._max_iterations = max_iterations
         self._relative_tolerance, self._absolute_tolerance = 1e-4, 1e-6
+
+    def _residuals(self, p: np.ndarray, observations: np.ndarray):
+        """Stereo reprojection residuals of camera-frame points.
+
+        Args:
+            p: (M, 3) points in their observing camera's frame, metres.
+            observations: (M, 3) ``[u_left, u_right (NaN: none), v]``, pixels.
+
+        Returns:
+            ``(residual (M, 3) pixels, stereo (M,) bool, front (M,) bool, x, y, z (M,) metres)``: residual
+            rows ``[u_left, u_right, v]``, the ``u_right`` row zero where ``stereo`` is False (left only); a
+            point behind its camera (``front`` False) gets gtsam's cheirality error, ``2 fx`` per coordinate,
+            and its ``z`` is replaced by 1 so that Jacobians stay finite (they get no weight).
+        """
+        fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
+        stereo = np.isfinite(observations[:, 1])
+        front = p[:, 2] > 0.0
+        x, y, z = p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)
+        residual = np.stack([fx * x / z + cx, fx * (x - baseline) / z + cx, fy * y / z + cy], axis=1)
+        residual -= np.where(np.isnan(observations), 0.0, observations)
+        residual[~front] = 2.0 * fx
+        residual[~stereo, 1] = 0.0
+        return residual, stereo, front, x, y, z
+
+    def _robust(self, residual: np.ndarray, front: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """Huber cost and IRLS weights of residuals (gtsam's Robust noise model on the whitened norm).
+
+        Args:
+            residual: (M, 3) pixel residuals.
+            front: (M,) bool, False where the point is behind its camera (weight zero).
+
+        Returns:
+            ``(error_px (M,) residual norms in pixels, cost (the graph error), weight (M,) per pixel^2)``.
+        """
+        error_px = np.linalg.norm(residual, axis=1)
+        error = error_px / self._sigma_px
+        k = self._huber_k
+        cost = float(np.sum(np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k * k)))
+        weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
+        return error_px, cost, weight
+
+    def _levenberg_marquardt(self, estimate, linearise, step, retract):
+        """gtsam's LM schedule from ``estimate``.
+
+        Args:
+            estimate: the initial variables (any value ``linearise`` and ``retract`` take).
+            linearise: ``estimate -> state`` with a ``cost`` attribute.
+            step: ``(state, lambda) -> increment``, the damped Gauss-Newton step.
+            retract: ``(estimate, increment) -> estimate``.
+
+        Returns:
+            ``(estimate, state at it, cost before, iterations run)``.
+
+        Raises:
+            np.linalg.LinAlgError: where ``step`` cannot be solved.
+        """
+        state = linearise(estimate)
+        error_before, lam, iterations = state.cost, _LAMBDA_INITIAL, 0
+        while iterations < self._max_iterations:
+            iterations += 1
+            accepted = False
+            while lam <= _LAMBDA_MAX:
+                trial_estimate = retract(estimate, step(state, lam))
+                trial = linearise(trial_estimate)
+                if trial.cost <= state.cost:
+                    accepted = True
+                    break
+                lam *= _LAMBDA_FACTOR
+            if not accepted:
+                break
+            decrease = state.cost - trial.cost
+            converged = decrease <= max(self._absolute_tolerance, self._relative_tolerance * state.cost)
+            estimate, state, lam = trial_estimate, trial, max(lam / _LAMBDA_FACTOR, 1e-12)
+            if converged:
+                break
+        return estimate, state, error_before, iterations
+
+
+class LocalStereoBA(_StereoBundleAdjuster):
+    """Pose-and-structure refinement over a window of held keyframes.
+
+    Args:
+        K: 3x3 intrinsics of the rectified pair.
+        baseline_m: stereo baseline, metres.
+        pixel_sigma_px: standard deviation of one pixel coordinate.
+        huber_px: Huber threshold, pixels.
+        max_iterations: LM iteration cap.
+    """
 
     def solve(
         self,
@@ -158,27 +240,14 @@ class LocalStereoBA:
             t_all = np.concatenate([t_kf, np.broadcast_to(T[:3, 3], (n, 3))])
             return self._linearise(R_all, t_all, points, point_rows, observations, sizes, n)
 
-        state = linearise(T, points)
-        error_before, lam, iterations = state.cost, _LAMBDA_INITIAL, 0
+        def retract(estimate, increment):
+            (T, points), (dx, dl) = estimate, increment
+            return T @ gtsam.Pose3.Expmap(dx).matrix(), points + dl
+
         try:
-            while iterations < self._max_iterations:
-                iterations += 1
-                accepted = False
-                while lam <= _LAMBDA_MAX:
-                    dx, dl = self._step(state, lam)
-                    T_new, points_new = T @ gtsam.Pose3.Expmap(dx).matrix(), points + dl
-                    trial = linearise(T_new, points_new)
-                    if trial.cost <= state.cost:
-                        accepted = True
-                        break
-                    lam *= _LAMBDA_FACTOR
-                if not accepted:
-                    break
-                decrease = state.cost - trial.cost
-                converged = decrease <= max(self._absolute_tolerance, self._relative_tolerance * state.cost)
-                T, points, state, lam = T_new, points_new, trial, max(lam / _LAMBDA_FACTOR, 1e-12)
-                if converged:
-                    break
+            (T, points), state, error_before, iterations = self._levenberg_marquardt(
+                (T, points), lambda estimate: linearise(*estimate), self._step, retract
+            )
         except np.linalg.LinAlgError as error:  # an indeterminate system (too few constraints)
             logger.warning("local BA failed (%s); keeping the initial estimate", error)
             T0 = np.asarray(T_world_cam0_initial, dtype=float).copy()
@@ -203,14 +272,10 @@ class LocalStereoBA:
         the Schur complement of the landmarks. A landmark's direction that no view constrains (one left-only
         view: its depth) carries no pose information: a weak prior (1e-12 of the block's scale) keeps that
         block invertible, and H_pl has no component along such a direction."""
-        scale = 1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12
+        scale = _weak_prior_scale(state.H_ll)
         H_ll_inv = np.linalg.inv(state.H_ll + scale[:, None, None] * np.eye(3))
         information = state.H_pp - (state.H_pl @ H_ll_inv @ state.H_pl.transpose(0, 2, 1)).sum(axis=0)
-        try:
-            cov = np.linalg.inv(0.5 * (information + information.T))
-        except np.linalg.LinAlgError:
-            return np.full((6, 6), np.nan)
-        return 0.5 * (cov + cov.T)
+        return _symmetric_inverse(information)
 
     def _linearise(self, R, t, points, point_rows, observations, sizes, n) -> _Linearisation:
         """Robust cost and weighted normal equations of M observations, each of a pose ``(R (M, 3, 3),
@@ -218,18 +283,10 @@ class LocalStereoBA:
         order, and the first ones the keyframes' (``sizes`` per keyframe). Residual rows
         ``[u_left, u_right, v]``, the ``u_right`` row zero for a left-only observation. A point behind its
         camera gets gtsam's cheirality error (``2 fx`` per coordinate) and no Jacobian."""
-        fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
+        fx, fy, baseline = self._fx, self._fy, self._baseline_m
         p = np.einsum("mji,mj->mi", R, points[point_rows] - t)  # camera frame
-        stereo = np.isfinite(observations[:, 1])
-        front = p[:, 2] > 0.0
-        x, y, z = p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)
-        residual = np.stack([fx * x / z + cx, fx * (x - baseline) / z + cx, fy * y / z + cy], axis=1)
-        residual -= np.where(np.isnan(observations), 0.0, observations)
-        residual[~front] = 2.0 * fx
-        residual[~stereo, 1] = 0.0
-        error = np.linalg.norm(residual, axis=1) / self._sigma_px
-        k = self._huber_k
-        cost = float(np.sum(np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k * k)))
+        residual, stereo, front, x, y, z = self._residuals(p, observations)
+        _, cost, weight = self._robust(residual, front)
         J = np.zeros((p.shape[0], 3, 3))  # d(pixels) / d(p_cam)
         J[:, 0, 0] = J[:, 1, 0] = fx / z
         J[:, 0, 2] = -fx * x / z**2
@@ -237,7 +294,6 @@ class LocalStereoBA:
         J[:, 2, 1] = fy / z
         J[:, 2, 2] = -fy * y / z**2
         J[~stereo, 1, :] = 0.0
-        weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
         B = J @ R.transpose(0, 2, 1)  # d(residual) / d(point) = J R^T
         wB = B * weight[:, None, None]
         BtB, Btr = wB.transpose(0, 2, 1) @ B, np.einsum("mki,mk->mi", wB, residual)
@@ -250,10 +306,7 @@ class LocalStereoBA:
             start += size
         # The current frame (last n rows): d(p_cam)/d(xi) = [p_cam]x | -I (rotation, translation).
         c = slice(p.shape[0] - n, p.shape[0])
-        skew = np.zeros((n, 3, 3))
-        skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p[c, 2], p[c, 1], -p[c, 0]
-        skew -= skew.transpose(0, 2, 1)
-        A = np.concatenate([J[c] @ skew, -J[c]], axis=2)  # (n, 3, 6)
+        A = np.concatenate([J[c] @ _skew(p[c]), -J[c]], axis=2)  # (n, 3, 6)
         wA = A * weight[c, None, None]
         H_pp = wA.reshape(-1, 6).T @ A.reshape(-1, 6)
         g_p = wA.reshape(-1, 6).T @ residual[c].reshape(-1)
@@ -375,7 +428,7 @@ class WindowSolution:
     iterations: int
 
 
-class WindowStereoBA:
+class WindowStereoBA(_StereoBundleAdjuster):
     """Sliding-window stereo bundle adjustment: several free poses and their landmarks, jointly.
 
     The graph is the one of :class:`LocalStereoBA` (stereo and left-only reprojection residuals with a
@@ -388,29 +441,8 @@ class WindowStereoBA:
     ``tests/mapping/test_stereo_ba.py`` checks the solution and the covariance against gtsam's LM and
     Marginals on the same graph.
 
-    Args:
-        K: 3x3 intrinsics of the rectified pair.
-        baseline_m: stereo baseline, metres.
-        pixel_sigma_px: standard deviation of one pixel coordinate.
-        huber_px: Huber threshold, pixels.
-        max_iterations: LM iteration cap.
+    The constructor takes the arguments of :class:`LocalStereoBA`.
     """
-
-    def __init__(
-        self,
-        K: np.ndarray,
-        baseline_m: float,
-        pixel_sigma_px: float,
-        huber_px: float,
-        max_iterations: int = 8,
-    ) -> None:
-        K = np.asarray(K, dtype=float)
-        self._fx, self._fy, self._cx, self._cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
-        self._baseline_m = float(baseline_m)
-        self._sigma_px = float(pixel_sigma_px)
-        self._huber_k = huber_px / pixel_sigma_px
-        self._max_iterations = max_iterations
-        self._relative_tolerance, self._absolute_tolerance = 1e-4, 1e-6
 
     def solve(
         self,
@@ -453,31 +485,22 @@ class WindowStereoBA:
         if m and (views.min() < 0 or views.max() >= num_views or rows.min() < 0 or rows.max() >= num_points):
             raise ValueError("an observation's view or landmark index is out of range")
         structure = _WindowStructure(free, views, rows, num_points)
-        state = self._linearise(poses, points, views, rows, observations, structure)
-        error_before, lam, iterations = state.cost, _LAMBDA_INITIAL, 0
         free_views = np.flatnonzero(free)
+
+        def retract(estimate, increment):
+            (poses, points), (dx, dl) = estimate, increment
+            poses_new = poses.copy()
+            for k, view in enumerate(free_views):
+                poses_new[view] = poses[view] @ gtsam.Pose3.Expmap(dx[k]).matrix()
+            return poses_new, points + dl
+
         try:
-            while iterations < self._max_iterations:
-                iterations += 1
-                accepted = False
-                while lam <= _LAMBDA_MAX:
-                    dx, dl = self._step(state, structure, lam)
-                    poses_new = poses.copy()
-                    for k, view in enumerate(free_views):
-                        poses_new[view] = poses[view] @ gtsam.Pose3.Expmap(dx[k]).matrix()
-                    points_new = points + dl
-                    trial = self._linearise(poses_new, points_new, views, rows, observations, structure)
-                    if trial.cost <= state.cost:
-                        accepted = True
-                        break
-                    lam *= _LAMBDA_FACTOR
-                if not accepted:
-                    break
-                decrease = state.cost - trial.cost
-                converged = decrease <= max(self._absolute_tolerance, self._relative_tolerance * state.cost)
-                poses, points, state, lam = poses_new, points_new, trial, max(lam / _LAMBDA_FACTOR, 1e-12)
-                if converged:
-                    break
+            (poses, points), state, error_before, iterations = self._levenberg_marquardt(
+                (poses, points),
+                lambda estimate: self._linearise(*estimate, views, rows, observations, structure),
+                lambda state, lam: self._step(state, structure, lam),
+                retract,
+            )
         except np.linalg.LinAlgError as error:  # an indeterminate system (a free view without constraints)
             logger.warning("window BA failed (%s); keeping the initial estimate", error)
             poses0 = np.array(T_world_cam0, dtype=float).reshape(-1, 4, 4)
@@ -495,22 +518,12 @@ class WindowStereoBA:
         """Robust cost and the weighted normal-equation blocks at one estimate (residual rows
         ``[u_left, u_right, v]``, the ``u_right`` row zero for a left-only observation; a point behind its
         camera gets gtsam's cheirality error, ``2 fx`` per coordinate, and no Jacobian)."""
-        fx, fy, cx, cy, baseline = self._fx, self._fy, self._cx, self._cy, self._baseline_m
+        fx, fy, baseline = self._fx, self._fy, self._baseline_m
         R, t = poses[views, :3, :3], poses[views, :3, 3]
         Rt = R.transpose(0, 2, 1)
         p = (Rt @ (points[rows] - t)[:, :, None])[:, :, 0]  # camera frame
-        stereo = np.isfinite(observations[:, 1])
-        front = p[:, 2] > 0.0
-        x, y, z = p[:, 0], p[:, 1], np.where(front, p[:, 2], 1.0)
-        residual = np.stack([fx * x / z + cx, fx * (x - baseline) / z + cx, fy * y / z + cy], axis=1)
-        residual -= np.where(np.isnan(observations), 0.0, observations)
-        residual[~front] = 2.0 * fx
-        residual[~stereo, 1] = 0.0
-        error_px = np.linalg.norm(residual, axis=1)
-        error = error_px / self._sigma_px
-        k = self._huber_k
-        cost = float(np.sum(np.where(error <= k, 0.5 * error**2, k * error - 0.5 * k * k)))
-        weight = np.where(error <= k, 1.0, k / np.maximum(error, 1e-12)) * front / self._sigma_px**2
+        residual, stereo, front, x, y, z = self._residuals(p, observations)
+        error_px, cost, weight = self._robust(residual, front)
         # J = d(pixels)/d(p_cam) has rows j0 = (a, 0, c0), j1 = s (a, 0, c1), j2 = (0, e, c2); the blocks are
         # built from Q = J^T W J and u = J^T W r, element by element (cheaper than stacked 3x3 products):
         # landmark R Q R^T, R u; pose D^T Q D, D^T u with D = d(p_cam)/d(xi) = [[p]x | -I].
@@ -533,9 +546,7 @@ class WindowStereoBA:
         # Observations of free views (rotation, translation tangent).
         f = structure.free_obs
         pf, Qf, uf = p[f], Q[f], u[f]
-        P = np.zeros((pf.shape[0], 3, 3))  # [p]x
-        P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -pf[:, 2], pf[:, 1], -pf[:, 0]
-        P -= P.transpose(0, 2, 1)
+        P = _skew(pf)
         PQ = P @ Qf
         H_pp_obs = np.empty((pf.shape[0], 6, 6))
         H_pp_obs[:, :3, :3] = -(PQ @ P)
@@ -577,13 +588,9 @@ class WindowStereoBA:
         """Joint marginal covariance of the free poses: the inverse of the reduced camera system at the
         solution. A landmark direction no view constrains (one left-only view: its depth) carries no pose
         information; a weak prior (1e-12 of the block's scale) keeps its block invertible."""
-        scale = 1e-12 * np.trace(state.H_ll, axis1=1, axis2=2) + 1e-12
+        scale = _weak_prior_scale(state.H_ll)
         S = self._reduced_system(state, structure, 0.0, prior_scale=scale)[0]
-        try:
-            cov = np.linalg.inv(0.5 * (S + S.T))
-        except np.linalg.LinAlgError:
-            return np.full(S.shape, np.nan)
-        return 0.5 * (cov + cov.T)
+        return _symmetric_inverse(S)
 
 
 @dataclass
@@ -641,3 +648,26 @@ def _inverse_3x3(A: np.ndarray) -> np.ndarray:
     if not np.all(np.abs(det) > 1e-14 * scale):
         raise np.linalg.LinAlgError("singular 3x3 block")
     return co / det[:, None, None]
+
+
+def _skew(p: np.ndarray) -> np.ndarray:
+    """The cross-product matrices ``[p]x`` (N, 3, 3) of a stack of vectors (N, 3)."""
+    P = np.zeros((p.shape[0], 3, 3))
+    P[:, 0, 1], P[:, 0, 2], P[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
+    P -= P.transpose(0, 2, 1)
+    return P
+
+
+def _weak_prior_scale(H_ll: np.ndarray) -> np.ndarray:
+    """(L,) the weak prior (1e-12 of each landmark block's (L, 3, 3) trace, plus 1e-12) that keeps a block
+    with an unconstrained direction invertible for a covariance."""
+    return 1e-12 * np.trace(H_ll, axis1=1, axis2=2) + 1e-12
+
+
+def _symmetric_inverse(information: np.ndarray) -> np.ndarray:
+    """The symmetrised inverse of the symmetrised square ``information``; all NaN where it is singular."""
+    try:
+        cov = np.linalg.inv(0.5 * (information + information.T))
+    except np.linalg.LinAlgError:
+        return np.full(information.shape, np.nan)
+    return 0.5 * (cov + cov.T)
