@@ -43,30 +43,26 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for bench.vio_sim
 
 from bench.vio_sim import (  # noqa: E402
     AGL_M,
     DESCENT_LIMIT_MPS,
-    POSITION_GAIN,
     ROUTE_XY,
     SPEED_MPS,
     STATIC_S,
-    YAW_RATE_RADPS,
     RouteReference,
+    fly_route,
     plan_route,
-    terrain_following_climb_mps,
 )
 from mapping.estimator import Estimator, EstimatorConfig  # noqa: E402
 from mapping.evaluation import umeyama_alignment  # noqa: E402
 from mapping.features import to_grey  # noqa: E402
-from mapping.frames import wrap_angle  # noqa: E402
 from mapping.imu_preintegration import EUROC_IMU_NOISE  # noqa: E402
 from mapping.map_file import RigFingerprint, load_map, save_map  # noqa: E402
 from mapping.map_session import MapSession  # noqa: E402
-from mapping.messages import GpsFix, StereoFrame, VelocitySetpoint  # noqa: E402
+from mapping.messages import GpsFix, StereoFrame  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 from sim.simulator import Simulator  # noqa: E402
 
@@ -129,42 +125,12 @@ def fly(
         rectification = estimator.front_end.rectification
         session = MapSession(estimator.front_end.rig, prior_map)
         run.session = session
-        yaw_target, phase = start_yaw_rad, "static"
-        deadline_s = STATIC_S + 10.0 + 3.0 * reference.total_m / SPEED_MPS
-        progress = tqdm(total=round(reference.total_m), desc=f"flight seed {seed}", disable=None)
-        while sim.t_s < deadline_s and not sim.collisions:
-            position, velocity = sim.state.position_world_m, sim.state.velocity_world_mps
-            _, direction = reference.point(reference.s_m)
-            heading = float(np.arctan2(direction[1], direction[0]))
-            if phase == "static":
-                sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
-                if sim.t_s >= STATIC_S:
-                    phase, run.take_off_ns = "climb", sim.t_ns
-            elif phase == "climb":
-                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], np.zeros(2), AGL_M)
-                yaw_target += np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0) * YAW_RATE_RADPS * sim.dt_s
-                sim.set_setpoint(VelocitySetpoint(np.array([0.0, 0.0, max(climb, 0.5)]), yaw_rad=yaw_target))
-                if (
-                    sim.height_above_ground_m() >= AGL_M - 0.3
-                    and abs(wrap_angle(heading - yaw_target)) < 0.05
-                ):
-                    phase = "route"
-            else:
-                before = reference.s_m
-                reference.advance(sim.dt_s, position[:2])
-                progress.update(round(reference.s_m) - round(before))
-                if reference.done and float((position[:2] - reference.route[-1]) @ direction) > -0.5:
-                    break
-                xy, direction = reference.point(reference.s_m)
-                command_xy = reference.speed_at(reference.s_m) * direction + POSITION_GAIN * (
-                    xy - position[:2]
-                )
-                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], velocity[:2], AGL_M)
-                step = np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0)
-                yaw_target = wrap_angle(yaw_target + step * YAW_RATE_RADPS * sim.dt_s)
-                sim.set_setpoint(VelocitySetpoint(np.array([*command_xy, climb]), yaw_rad=yaw_target))
-            truth = sim.ground_truth()  # the frame is rendered at this pose
-            for message in sim.step():
+        for phase, truth, messages in fly_route(
+            sim, reference, start_yaw_rad, AGL_M, STATIC_S, f"flight seed {seed}"
+        ):
+            if phase != "static" and not run.take_off_ns:
+                run.take_off_ns = truth.t_ns
+            for message in messages:
                 if isinstance(message, GpsFix):
                     continue  # GPS off
                 state = estimator.process(message)
@@ -185,7 +151,6 @@ def fly(
                 run.map_xyz.append(session.to_map(state.T_world_body)[:3, 3])
                 run.truth_xyz.append(truth.position_world_m.copy())
                 run.relocalised.append(session.relocalised)
-        progress.close()
         run.collisions = len(sim.collisions)
         run.completed = reference.done and not sim.collisions
     run.wall_s = time.perf_counter() - tic

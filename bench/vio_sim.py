@@ -32,6 +32,7 @@ import pstats
 import statistics
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,7 +44,15 @@ from mapping.estimator import Estimator, EstimatorConfig
 from mapping.evaluation import absolute_trajectory_error, path_length_m
 from mapping.frames import rpy_from_rotation, wrap_angle
 from mapping.imu_preintegration import EUROC_IMU_NOISE
-from mapping.messages import GpsFix, ImuSample, NavState, StereoFrame, VelocitySetpoint, merge_by_time
+from mapping.messages import (
+    GpsFix,
+    ImuSample,
+    Message,
+    NavState,
+    StereoFrame,
+    VelocitySetpoint,
+    merge_by_time,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
 from mission.simulated.astar import flight_level_view, shortest_path
@@ -214,6 +223,78 @@ def terrain_following_climb_mps(world, xy: np.ndarray, z_m: float, velocity_xy: 
 
 
 # ----------------------------------------------------------------------------------------------- flight
+def fly_route(
+    sim,
+    reference: RouteReference,
+    yaw_target_rad: float,
+    agl_m: float = AGL_M,
+    static_s: float = STATIC_S,
+    progress_desc: str = "survey m",
+) -> Iterator[tuple[str, NavState, list[Message]]]:
+    """Flies ``reference`` on ground truth with the guided controller, one IMU period a tick.
+
+    Phases: ``"static"`` (zero velocity on the ground until ``static_s``), ``"climb"`` (terrain-following
+    climb to ``agl_m`` above the ground while turning to the route's heading at most ``YAW_RATE_RADPS``), then
+    ``"route"`` (following ``reference`` at its speed profile, ``agl_m`` above the terrain, yaw rate-limited).
+    The flight stops at the route's end, on a collision or at a deadline (``static_s + 10 s`` plus three
+    times the route's duration at ``SPEED_MPS``); a tqdm bar shows the route's metres flown.
+
+    Args:
+        sim: the simulator (a :class:`sim.simulator.Simulator`), on the ground at the route's start.
+        reference: the route to follow; advanced in place (``reference.done`` tells whether it was flown).
+        yaw_target_rad: the initial yaw target, ENU rad (the vehicle's yaw on the ground).
+        agl_m: flight height above the terrain, metres.
+        static_s: simulated seconds on the ground before take-off.
+        progress_desc: the progress bar's label.
+
+    Yields:
+        ``(phase, truth, messages)`` each tick: the phase flown in it, the ground truth at its start (the pose
+        its camera frame is rendered at; ``truth.t_ns`` is the tick's start) and the messages of
+        ``sim.step()``, stepped before the yield.
+    """
+    yaw_target = yaw_target_rad
+    phase = "static"
+    deadline_s = static_s + 10.0 + 3.0 * reference.total_m / SPEED_MPS
+    progress = tqdm(total=round(reference.total_m), desc=progress_desc, disable=None)
+    try:
+        while sim.t_s < deadline_s and not sim.collisions:
+            state = sim.state
+            position, velocity = state.position_world_m, state.velocity_world_mps
+            _, direction = reference.point(reference.s_m)
+            heading = float(np.arctan2(direction[1], direction[0]))
+            if phase == "static":
+                sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
+                if sim.t_s >= static_s:
+                    phase = "climb"
+            elif phase == "climb":
+                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], np.zeros(2), agl_m)
+                yaw_target += np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0) * YAW_RATE_RADPS * sim.dt_s
+                sim.set_setpoint(VelocitySetpoint(np.array([0.0, 0.0, max(climb, 0.5)]), yaw_rad=yaw_target))
+                if (
+                    sim.height_above_ground_m() >= agl_m - 0.3
+                    and abs(wrap_angle(heading - yaw_target)) < 0.05
+                ):
+                    phase = "route"
+            else:
+                before = reference.s_m
+                reference.advance(sim.dt_s, position[:2])
+                progress.update(round(reference.s_m) - round(before))
+                if reference.done and float((position[:2] - reference.route[-1]) @ direction) > -0.5:
+                    break
+                xy, direction = reference.point(reference.s_m)
+                command_xy = reference.speed_at(reference.s_m) * direction + POSITION_GAIN * (
+                    xy - position[:2]
+                )
+                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], velocity[:2], agl_m)
+                step = np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0)
+                yaw_target = wrap_angle(yaw_target + step * YAW_RATE_RADPS * sim.dt_s)
+                sim.set_setpoint(VelocitySetpoint(np.array([*command_xy, climb]), yaw_rad=yaw_target))
+            truth = sim.ground_truth()  # the frame is rendered at this pose
+            yield phase, truth, sim.step()
+    finally:
+        progress.close()
+
+
 def fly_survey(
     seed: int = 7,
     synthetic_vo: bool = False,
@@ -252,44 +333,9 @@ def fly_survey(
 
             front_end = StereoOdometry(rec.rig)
         frame_period_ns = round(1e9 / scenario.camera.rate_hz)
-        yaw_target = float(sim.state.yaw_rad)
-        phase = "static"
-        deadline_s = static_s + 10.0 + 3.0 * reference.total_m / SPEED_MPS
-        progress = tqdm(total=round(reference.total_m), desc="survey m", disable=None)
-        while sim.t_s < deadline_s and not sim.collisions:
-            state = sim.state
-            position, velocity = state.position_world_m, state.velocity_world_mps
-            _, direction = reference.point(reference.s_m)
-            heading = float(np.arctan2(direction[1], direction[0]))
-            if phase == "static":
-                sim.set_setpoint(VelocitySetpoint(np.zeros(3)))
-                if sim.t_s >= static_s:
-                    phase = "climb"
-            elif phase == "climb":
-                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], np.zeros(2), agl_m)
-                yaw_target += np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0) * YAW_RATE_RADPS * sim.dt_s
-                sim.set_setpoint(VelocitySetpoint(np.array([0.0, 0.0, max(climb, 0.5)]), yaw_rad=yaw_target))
-                if (
-                    sim.height_above_ground_m() >= agl_m - 0.3
-                    and abs(wrap_angle(heading - yaw_target)) < 0.05
-                ):
-                    phase = "route"
-            else:
-                before = reference.s_m
-                reference.advance(sim.dt_s, position[:2])
-                progress.update(round(reference.s_m) - round(before))
-                if reference.done and float((position[:2] - reference.route[-1]) @ direction) > -0.5:
-                    break
-                xy, direction = reference.point(reference.s_m)
-                command_xy = reference.speed_at(reference.s_m) * direction + POSITION_GAIN * (
-                    xy - position[:2]
-                )
-                climb = terrain_following_climb_mps(sim.world, position[:2], position[2], velocity[:2], agl_m)
-                step = np.clip(wrap_angle(heading - yaw_target), -1.0, 1.0)
-                yaw_target = wrap_angle(yaw_target + step * YAW_RATE_RADPS * sim.dt_s)
-                sim.set_setpoint(VelocitySetpoint(np.array([*command_xy, climb]), yaw_rad=yaw_target))
-            truth = sim.ground_truth()  # the frame is rendered at this pose
-            for message in sim.step():
+        ticks = fly_route(sim, reference, float(sim.state.yaw_rad), agl_m, static_s, "survey m")
+        for phase, truth, messages in ticks:
+            for message in messages:
                 if isinstance(message, ImuSample):
                     rec.imu.append(message)
                 elif isinstance(message, GpsFix):
@@ -300,7 +346,6 @@ def fly_survey(
                 _record_frame(
                     rec, sim.t_ns, sim.ground_truth(), front_end, _Tick(sim.t_ns), sim, phase == "route"
                 )
-        progress.close()
         rec.collisions = list(sim.collisions)
         rec.completed = reference.done and not rec.collisions
         if rec.collisions:
