@@ -7,20 +7,11 @@ binding it to another interface must be a visible choice.
 
 from __future__ import annotations
 
-import ipaddress
 import logging
 
+from mapping.network import is_loopback
+
 log = logging.getLogger(__name__)
-
-
-def is_loopback(host: str) -> bool:
-    """True for 127.0.0.0/8, ::1 and "localhost"; False for any other name or address (0.0.0.0 included)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def warn_if_exposed(host: str, service: str) -> bool:

@@ -33,6 +33,7 @@ from cheroot.ssl.builtin import BuiltinSSLAdapter
 from waitress import wasyncore
 
 from mapping.errors import StationError
+from mapping.network import is_loopback
 
 log = logging.getLogger(__name__)
 
@@ -68,16 +69,6 @@ class HttpOptions:
     @property
     def tls(self) -> bool:
         return self.tls_cert is not None
-
-
-def is_loopback(host: str) -> bool:
-    """True for ``localhost`` and loopback IP addresses; False for any other name or address."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def check_exposure(host: str, port: int, options: HttpOptions) -> None:
