@@ -35,26 +35,39 @@ def density_per_ha(seed: int) -> float:
     return 20.0 + 100.0 * (seed % 10) / 9.0
 
 
-def suite_world(seed: int, width_px: int = 320, height_px: int = 240) -> Scenario:
-    """The seeded suite world (see the module docstring), its camera rendered ``width_px`` x ``height_px``."""
+def small_world(
+    seed: int,
+    density_per_ha: float,
+    survey_half_m: float = 25.0,
+    obstacle_count: int = 6,
+    width_px: int = 320,
+    height_px: int = 240,
+) -> Scenario:
+    """A small seeded world: 60 m terrain, no specimens, the survey area ``survey_half_m`` either side of the
+    origin, trees at ``density_per_ha`` (4 m clear around the start), ``obstacle_count`` rocks and as many
+    bushes; the camera rendered ``width_px`` x ``height_px``."""
     scenario = load_scenario(seed=seed)
     w = scenario.world
+    half = float(survey_half_m)
     world = w.model_copy(
         update={
             "terrain": w.terrain.model_copy(update={"size_m": 60.0, "texture_px": 1024}),
             "survey_area": w.survey_area.model_copy(
-                update={"xmin_m": -25.0, "xmax_m": 25.0, "ymin_m": -25.0, "ymax_m": 25.0}
+                update={"xmin_m": -half, "xmax_m": half, "ymin_m": -half, "ymax_m": half}
             ),
             "specimens": w.specimens.model_copy(update={"count": 0}),
-            "trees": w.trees.model_copy(
-                update={"density_per_ha": density_per_ha(seed), "clear_radius_m": 4.0}
-            ),
-            "rocks": w.rocks.model_copy(update={"count": 6}),
-            "bushes": w.bushes.model_copy(update={"count": 6}),
+            "trees": w.trees.model_copy(update={"density_per_ha": density_per_ha, "clear_radius_m": 4.0}),
+            "rocks": w.rocks.model_copy(update={"count": obstacle_count}),
+            "bushes": w.bushes.model_copy(update={"count": obstacle_count}),
         }
     )
     camera = scenario.camera.model_copy(update={"width_px": width_px, "height_px": height_px})
     return scenario.model_copy(update={"world": world, "camera": camera})
+
+
+def suite_world(seed: int, width_px: int = 320, height_px: int = 240) -> Scenario:
+    """The seeded suite world (see the module docstring), its camera rendered ``width_px`` x ``height_px``."""
+    return small_world(seed, density_per_ha(seed), width_px=width_px, height_px=height_px)
 
 
 def suite_mission(vertices_xy_m=None, line_spacing_m: float = 7.0) -> MissionConfig:

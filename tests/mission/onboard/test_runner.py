@@ -16,29 +16,14 @@ from mission.onboard.mission_config import MissionConfig
 from mission.onboard.runner import MissionRunner, RunnerConfig
 from mission.onboard.state_machine import Phase
 from mission.simulated.sim_vehicle import SimVehicle
-from sim.scenario import load_scenario
+from mission.simulated.suite_world import small_world
 from sim.simulator import Simulator
 
 pytestmark = pytest.mark.sim
 
 
 def small_forest(seed: int = 5, density_per_ha: float = 80.0):
-    scenario = load_scenario(seed=seed)
-    w = scenario.world
-    world = w.model_copy(
-        update={
-            "terrain": w.terrain.model_copy(update={"size_m": 60.0, "texture_px": 1024}),
-            "survey_area": w.survey_area.model_copy(
-                update={"xmin_m": -20.0, "xmax_m": 20.0, "ymin_m": -20.0, "ymax_m": 20.0}
-            ),
-            "specimens": w.specimens.model_copy(update={"count": 0}),
-            "trees": w.trees.model_copy(update={"density_per_ha": density_per_ha, "clear_radius_m": 4.0}),
-            "rocks": w.rocks.model_copy(update={"count": 4}),
-            "bushes": w.bushes.model_copy(update={"count": 4}),
-        }
-    )
-    camera = scenario.camera.model_copy(update={"width_px": 320, "height_px": 240})
-    return scenario.model_copy(update={"world": world, "camera": camera})
+    return small_world(seed, density_per_ha, survey_half_m=20.0, obstacle_count=4)
 
 
 class ProtocolOnly:
