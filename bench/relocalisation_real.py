@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mapping import replay  # noqa: E402
 from mapping.datasets import EurocDataset, open_dataset, read_tum  # noqa: E402
-from mapping.evaluation import associate, umeyama_alignment  # noqa: E402
+from mapping.evaluation import errors_in_map_frame  # noqa: E402
 from mapping.map_session import MapSessionConfig  # noqa: E402
 from mapping.paths import shared_data_dir  # noqa: E402
 from tests.mapping.test_replay_map import _euroc_part, _kitti_part  # noqa: E402
@@ -68,14 +68,11 @@ def main() -> None:
         truth = EurocDataset(euroc, euroc / "groundtruth_tum.txt").ground_truth()
         truth_t = np.array([s.t_ns for s in truth])
         truth_xyz = np.array([s.position_world_m for s in truth])
-        first_rows = read_tum(folder / "ea.txt")
-        i, j = associate(first_rows.t_ns, truth_t)
-        T_map_truth = np.linalg.inv(umeyama_alignment(first_rows.positions_xyz[i], truth_xyz[j]))
-        rows = read_tum(folder / "eb.txt")
-        i, j = associate(rows.t_ns, truth_t)
-        in_map = truth_xyz[j] @ T_map_truth[:3, :3].T + T_map_truth[:3, 3]
-        errors = np.linalg.norm(rows.positions_xyz[i] - in_map, axis=1)
-        print(_line("EuRoC MH_01 frames 75-149 on the map of 0-74 (VIO)", rows.t_ns[i],
+        first, rows = read_tum(folder / "ea.txt"), read_tum(folder / "eb.txt")
+        t_ns, errors = errors_in_map_frame(
+            first.t_ns, first.positions_xyz, rows.t_ns, rows.positions_xyz, truth_t, truth_xyz
+        )
+        print(_line("EuRoC MH_01 frames 75-149 on the map of 0-74 (VIO)", t_ns,
                     second.relocalised_t_ns, errors, second.map))  # fmt: skip
 
 

@@ -85,6 +85,27 @@ def umeyama_alignment(source_xyz: np.ndarray, target_xyz: np.ndarray, with_scale
     return T
 
 
+def errors_in_map_frame(
+    map_t_ns: np.ndarray,
+    map_xyz: np.ndarray,
+    t_ns: np.ndarray,
+    xyz: np.ndarray,
+    truth_t_ns: np.ndarray,
+    truth_xyz: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Position errors of a run in another run's (the map's) frame: (matched ``t_ns``, errors in metres).
+
+    The ground truth is moved into the map frame by the rigid alignment of the map run's own estimate onto it
+    (so the map's drift is part of the error), then compared with the run's positions at the nearest truth
+    times. ``*_xyz`` are (N, 3) positions, metres.
+    """
+    i, j = associate(map_t_ns, truth_t_ns)
+    T_map_truth = invert_transform(umeyama_alignment(np.asarray(map_xyz)[i], np.asarray(truth_xyz)[j]))
+    i, j = associate(t_ns, truth_t_ns)
+    truth_in_map = np.asarray(truth_xyz)[j] @ T_map_truth[:3, :3].T + T_map_truth[:3, 3]
+    return np.asarray(t_ns)[i], np.linalg.norm(np.asarray(xyz)[i] - truth_in_map, axis=1)
+
+
 def _poses(states: Sequence[NavState] | np.ndarray) -> np.ndarray:
     if isinstance(states, np.ndarray):
         return states.reshape(-1, 4, 4)

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from mapping.evaluation import (
     absolute_trajectory_error,
     associate,
     end_point_drift_percent,
+    errors_in_map_frame,
     evaluate,
     path_length_m,
     relative_pose_error,
@@ -108,3 +110,15 @@ def test_ate_agrees_with_evo():
     stats = ape.get_all_statistics()
     assert ours.rmse == pytest.approx(stats["rmse"], rel=1e-9)
     assert ours.max == pytest.approx(stats["max"], rel=1e-9)
+
+
+def test_errors_in_map_frame_are_the_run_against_truth_moved_by_the_maps_alignment():
+    rng = np.random.default_rng(3)
+    t_ns = np.arange(40, dtype=np.int64) * 50_000_000
+    truth_xyz = np.cumsum(rng.normal(size=(40, 3)), axis=0)
+    R = Rotation.from_euler("z", 0.7).as_matrix()
+    in_map = truth_xyz @ R.T + np.array([5.0, -2.0, 1.0])  # both runs' frame: truth rotated and moved
+    offset = np.array([0.0, 0.3, 0.0])  # the second run is 0.3 m off in that frame
+    matched_t, errors = errors_in_map_frame(t_ns[:20], in_map[:20], t_ns[20:], in_map[20:] + offset, t_ns,
+                                            truth_xyz)  # fmt: skip
+    assert np.array_equal(matched_t, t_ns[20:]) and np.allclose(errors, 0.3, atol=1e-9)

@@ -15,7 +15,7 @@ import pytest
 
 from mapping import replay
 from mapping.datasets import EurocDataset, open_dataset, read_tum
-from mapping.evaluation import associate, umeyama_alignment
+from mapping.evaluation import errors_in_map_frame
 from mapping.map_file import read_map_header
 from mapping.map_session import MapSessionConfig
 
@@ -139,16 +139,11 @@ def test_vio_replay_relocalises_the_second_half_of_mh01_on_a_map_of_its_first(sh
     truth = EurocDataset(source, source / "groundtruth_tum.txt").ground_truth()
     truth_t = np.array([s.t_ns for s in truth])
     truth_xyz = np.array([s.position_world_m for s in truth])
-    a = read_tum(tmp_path / "a.txt")
-    i, j = associate(a.t_ns, truth_t)
-    T_map_truth = np.linalg.inv(umeyama_alignment(a.positions_xyz[i], truth_xyz[j]))
-    b = read_tum(tmp_path / "b.txt")
-    i, j = associate(b.t_ns, truth_t)
-    truth_in_map = truth_xyz[j] @ T_map_truth[:3, :3].T + T_map_truth[:3, 3]
-    errors_m = np.linalg.norm(b.positions_xyz[i] - truth_in_map, axis=1)
-    relocalised = b.t_ns[i] >= second.relocalised_t_ns
+    a, b = read_tum(tmp_path / "a.txt"), read_tum(tmp_path / "b.txt")
+    t_ns, errors_m = errors_in_map_frame(a.t_ns, a.positions_xyz, b.t_ns, b.positions_xyz, truth_t, truth_xyz)
+    relocalised = t_ns >= second.relocalised_t_ns
     assert relocalised.mean() >= 0.8  # within the first ~0.6 s of the second half
-    assert errors_m[relocalised].max() < 0.03  # the map's own error (VIO ATE 3-7 mm) plus the PnP's: 17 mm run
+    assert errors_m[relocalised].max() < 0.03  # the map's own error (VIO ATE 3-7 mm) plus the PnP's: 17 mm
     assert errors_m[~relocalised].min() > 0.1  # before, the second half's own world: elsewhere
 
 
