@@ -107,6 +107,9 @@ class MissionConfig(BaseModel):
     line_spacing_m: float | None = Field(None, gt=0.0, description="overrides the footprint spacing")
     sweep_angle_deg: float | None = None
     inset_m: float = Field(2.0, ge=0.0)
+    end: Literal["return", "land"] = Field(
+        "return", description="after the last waypoint: fly home and land there, or land at the waypoint"
+    )
     catalogue: Path | None = None
     station: str | None = None
     failsafe: FailsafeConfig = FailsafeConfig()

@@ -195,6 +195,7 @@ class MissionRunner:
             np.asarray(home_xy_m, dtype=float),
             mission.altitude_agl_m,
             mission.failsafe,
+            end=mission.end,
         )
         self.log = FlightLog()
         self.state: NavState | None = None

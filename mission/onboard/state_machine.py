@@ -101,13 +101,15 @@ class WaypointResult:
 
 @dataclass
 class MissionStateMachine:
-    """Args: waypoints (N, 2) ENU; home_xy_m; altitude_agl_m; failsafe limits; ``takeoff_tolerance_m``."""
+    """Args: waypoints (N, 2) ENU; home_xy_m; altitude_agl_m; failsafe limits; ``takeoff_tolerance_m``;
+    ``end``: after the last waypoint, "return" (home, then land) or "land" (where it is)."""
 
     waypoints_xy_m: np.ndarray
     home_xy_m: np.ndarray
     altitude_agl_m: float
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     takeoff_tolerance_m: float = 0.3
+    end: str = "return"
 
     def __post_init__(self) -> None:
         self.waypoints_xy_m = np.asarray(self.waypoints_xy_m, dtype=float).reshape(-1, 2)
@@ -244,6 +246,9 @@ class MissionStateMachine:
                 result = self.results[self.index]
                 result.status, result.t_s = s.goal_status, s.t_s
                 self.index += 1
+                if self.index >= len(self.results) and self.end == "land":
+                    self._go(Phase.LAND, s.t_s, "survey complete")
+                    return Command(self.phase, Action.LAND)
                 if self.index >= len(self.results):
                     self._go(Phase.RETURN, s.t_s, "survey complete")
                     return Command(self.phase, Action.NAVIGATE, self.home_xy_m.copy())

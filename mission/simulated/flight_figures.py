@@ -82,7 +82,8 @@ def summarise_flight(
     lo = np.minimum(polygon.min(axis=0), 0.0) - VIEW_MARGIN_M
     hi = np.maximum(polygon.max(axis=0), 0.0) + VIEW_MARGIN_M
     view = flight_level_view(sim.world, mission.altitude_agl_m, inflation_m, (lo[0], hi[0], lo[1], hi[1]))
-    tour = np.vstack([[0.0, 0.0], waypoints, [0.0, 0.0]])
+    back_home = [[0.0, 0.0]] if mission.end == "return" else np.zeros((0, 2))
+    tour = np.vstack([[0.0, 0.0], waypoints, back_home])
     astar_length, reachable = tour_length_m(view, tour)
     ate = float("nan")
     if len(est) and len(est) == len(truth):
@@ -92,7 +93,7 @@ def summarise_flight(
     machine = runner.machine
     # The reference for the path ratio covers the same waypoints the vehicle actually reached.
     visited = [k for k, r in enumerate(machine.results) if r.status == "reached"]
-    reference, _ = tour_length_m(view, np.vstack([[0.0, 0.0], waypoints[visited], [0.0, 0.0]]))
+    reference, _ = tour_length_m(view, np.vstack([[0.0, 0.0], waypoints[visited], back_home]))
     summary = FlightSummary(
         collisions=len(sim.collisions),
         waypoints_total=len(waypoints),
@@ -101,7 +102,7 @@ def summarise_flight(
         astar_length_m=float(reference),
         ate_rmse_m=ate,
         duration_s=float(sim.t_s),
-        waypoints_reachable=int(sum(reachable[1:-1])),
+        waypoints_reachable=int(sum(reachable[1 : 1 + len(waypoints)])),
         waypoints_unreachable_reported=machine.waypoints_unreachable,
         path_ratio=path_length / reference if reference > 0 else None,
         astar_all_waypoints_m=float(astar_length),

@@ -4,7 +4,7 @@ The worlds are the suite's (:func:`mission.simulated.suite_world.suite_world`, s
 the policies' training data, which takes seeds from 10000 on), static, or with animals walking their own
 seeded paths (``moving_world``, the same trees). The mission is the same for every navigator on a world: take
 off at home, fly to one goal :data:`GOAL_RANGE_M` away across the forest (:func:`bench_goal`: clear of the
-trees, on the world's flattest line from home), return home and land, at
+trees, on the world's flattest line from home that a blind straight flight would crash on) and land there, at
 :data:`mission.simulated.learning.dataset.FLIGHT_ALTITUDE_AGL_M` above the terrain (low, between the trunks)
 at 2 m/s. A collision ends the flight (the simulator's crash). Each flight is
 :func:`mission.simulated.suite_world.fly_world` (worker processes of
@@ -55,7 +55,7 @@ GOAL_RANGE_M = 25.0
 GOAL_BEARINGS_DEG = tuple(float(b) for b in range(0, 360, 10))  # world ENU, from east, counter-clockwise
 GOAL_CLEARANCE_M = 1.0  # the goal this far clear of every inflated obstacle at the flight height
 FOREST_HALF_M = 29.0  # trees stand on the whole 60 m terrain
-TRAVERSE_DEADLINE_S = 90.0  # out and back is ~50 m, 25 s at 2 m/s, plus the take-off and the landing
+TRAVERSE_DEADLINE_S = 60.0  # the goal is 25 m out, 13 s at 2 m/s, plus the take-off, detours and the landing
 PUBLISHED_DEADLINE_S = 30.0  # straight on from home leaves the forest in ~15 s
 INFLATION_M = 0.6  # vehicle radius 0.25 m + the flight's safety margin 0.35 m (the A* reference's)
 
@@ -87,11 +87,14 @@ def bench_goal(seed: int) -> tuple[float, float]:
     """The world's goal (world ENU m): of the points :data:`GOAL_RANGE_M` out at the bearings
     :data:`GOAL_BEARINGS_DEG`, clear of the static obstacles at the flight height (by
     :data:`GOAL_CLEARANCE_M` over the inflation), the one whose straight line from home climbs and falls the
-    least (the least range of terrain heights along it; the first bearing on a tie).
+    least (the least range of terrain heights along it; the first bearing on a tie) among those a blind
+    straight flight would crash on (:func:`blind_line_hits`); the flattest of all when no line has an
+    obstacle on it.
 
-    Why the flattest line: at 1.5 m above the ground, a map navigator takes a hillside rising beside or ahead
-    of it for an obstacle (the mapper keeps every point within the inflation of the vehicle's height), so the
-    bench measures the avoidance of trees and animals on the worlds' gentlest traverse, not the terrain
+    Why blocked: a line nothing stands on measures no avoidance (the straight navigator flies it). Why the
+    flattest: at 1.5 m above the ground, a map navigator takes a hillside rising beside or ahead of it for an
+    obstacle (the mapper keeps every point within the inflation of the vehicle's height), so the bench
+    measures the avoidance of trees and animals on the world's gentlest blocked traverse, not the terrain
     following. The animals of a moving world come and go: the goal is the same for both world types.
     """
     from mission.simulated.astar import true_obstacle_view
@@ -108,21 +111,44 @@ def bench_goal(seed: int) -> tuple[float, float]:
             INFLATION_M + GOAL_CLEARANCE_M,
             (-half, half, -half, half),
         )
-        best, best_rise = None, np.inf
-        for bearing in np.radians(GOAL_BEARINGS_DEG):
+        candidates = []  # (not blocked, rise, bearing index, goal): the best sorts first
+        for k, bearing in enumerate(np.radians(GOAL_BEARINGS_DEG)):
             direction = np.array([np.cos(bearing), np.sin(bearing)])
             goal = GOAL_RANGE_M * direction
             if view.blocked(goal[0], goal[1]):
                 continue
             along = np.linspace(0.0, GOAL_RANGE_M, 26)
             rise = float(np.ptp([world.terrain_height_m(*(t * direction)) for t in along]))
-            if rise < best_rise - 1e-9:
-                best, best_rise = goal, rise
+            hits = blind_line_hits(world, goal, scenario.vehicle.radius_m)
+            candidates.append((hits == 0, round(rise, 9), k, goal))
     finally:
         world.close()
-    if best is None:
+    if not candidates:
         raise ConfigError(f"world {seed}: no free goal {GOAL_RANGE_M} m out", origin="bench navigators")
-    return round(float(best[0]), 3), round(float(best[1]), 3)
+    goal = min(candidates, key=lambda c: c[:3])[3]
+    return round(float(goal[0]), 3), round(float(goal[1]), 3)
+
+
+def blind_line_hits(world, goal_xy_m, vehicle_radius_m: float, step_m: float = 0.05) -> int:
+    """How many static obstacles the straight line from home to ``goal_xy_m`` (world ENU m) passes within the
+    vehicle's radius of, at :data:`FLIGHT_ALTITUDE_AGL_M`: a tree's trunk (``ground_radius_m``), a rock or
+    bush as tall as the flight height (``radius_m``); the line's first and last metre are left out (the
+    take-off and the goal's clearance)."""
+    goal = np.asarray(goal_xy_m, dtype=float)
+    length = float(np.linalg.norm(goal))
+    t = np.arange(1.0, length - 1.0, step_m)[:, None] / length
+    points = t * goal[None, :]
+    hits = 0
+    for o in world.obstacles():
+        if o.kind == "tree":
+            radius = o.ground_radius_m if o.ground_radius_m is not None else o.radius_m
+        elif o.height_m >= FLIGHT_ALTITUDE_AGL_M - vehicle_radius_m:
+            radius = o.radius_m
+        else:
+            continue
+        distance = np.linalg.norm(points - np.asarray(o.position_world_m[:2])[None, :], axis=1)
+        hits += bool(np.any(distance < radius + vehicle_radius_m))
+    return hits
 
 
 def bench_specs(
@@ -144,6 +170,7 @@ def bench_specs(
                 altitude_agl_m=altitude_agl_m,
                 survey_xy_m=BENCH_AREA_XY_M,
                 forest_half_m=FOREST_HALF_M,
+                end="land",
             )
             for name in navigators:
                 key = f"{world_type}_seed{seed:03d}_{name}"

@@ -63,7 +63,11 @@ def traverse_figures(flight, forest_half_m: float) -> dict:
     time_to_goal = None
     takeoff = _first_index(log.phases, "takeoff")
     if goal_reached and takeoff is not None:
-        last_goal = _first_index(log.phases, "return", takeoff)
+        # The last goal is reached where the flight turns home ("return") or lands there ("land").
+        ends = [
+            k for k in (_first_index(log.phases, p, takeoff) for p in ("return", "land")) if k is not None
+        ]
+        last_goal = min(ends, default=None)
         if last_goal is not None:
             time_to_goal = float(times_s[last_goal] - times_s[takeoff])
     truth = np.array([s.position_world_m for s in log.truth]).reshape(-1, 3)

@@ -166,6 +166,7 @@ class WorldSpec:
         forest_half_m: with a route: the trees stand within this half-width of the origin (the forest
             distance of the traverse's figures).
         fault: the fault injected into the flight (None: none).
+        end: after the last goal, "return" (home, then land) or "land" there (the mission's ``end``).
     """
 
     key: str
@@ -183,13 +184,16 @@ class WorldSpec:
     goal_term: bool = True
     forest_half_m: float = 29.0
     fault: FaultSpec | None = None
+    end: str = "return"
 
     def mission(self) -> MissionConfig:
-        """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given."""
+        """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given, ending
+        as ``end`` says."""
         mission = suite_mission(self.survey_xy_m, self.line_spacing_m)
-        if self.altitude_agl_m is None:
-            return mission
-        return mission.model_copy(update={"altitude_agl_m": float(self.altitude_agl_m)})
+        update = {"end": self.end}
+        if self.altitude_agl_m is not None:
+            update["altitude_agl_m"] = float(self.altitude_agl_m)
+        return mission.model_copy(update=update)
 
     def runner_config(self) -> RunnerConfig:
         """The runner's settings: the navigator, the deadline, and the goal term only when it is off."""

@@ -76,6 +76,14 @@ def test_nominal_mission_runs_every_phase_in_order():
     assert machine.waypoints_reached == 3 and machine.failsafe_reason is None
 
 
+def test_a_mission_that_ends_by_landing_lands_at_the_last_waypoint_without_flying_home():
+    machine = MissionStateMachine(WAYPOINTS, np.zeros(2), 3.0, end="land")
+    world = FakeWorld()
+    phases = _fly(machine, world)
+    assert _order(phases) == [Phase.TAKEOFF, Phase.TRANSIT, Phase.SURVEY, Phase.LAND, Phase.DONE]
+    assert machine.waypoints_reached == 3 and np.allclose(world.goal, WAYPOINTS[-1])  # never sent home
+
+
 def test_unreachable_waypoint_is_skipped_and_the_mission_continues():
     machine = MissionStateMachine(WAYPOINTS, np.zeros(2), 3.0)
     phases = _fly(machine, FakeWorld(unreachable=[(10.0, 10.0)]))

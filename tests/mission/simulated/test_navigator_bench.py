@@ -21,6 +21,7 @@ from mission.simulated.navigator_bench import (
     NAVIGATOR_NAMES,
     bench_goal,
     bench_specs,
+    blind_line_hits,
     contract_lines,
     parse_navigators,
     run_bench,
@@ -30,7 +31,8 @@ from mission.simulated.navigator_bench import (
 )
 from mission.simulated.navigator_metrics import aggregate, contract_line, traverse_figures
 from mission.simulated.report import FlightSummary
-from mission.simulated.suite_world import WorldSpec, fly_world
+from mission.simulated.suite_world import WorldSpec, fly_world, suite_world
+from sim.world import World
 
 CONTRACT = re.compile(
     r"^navigator=(?P<navigator>[a-z0-9_]+) worlds=(?P<worlds>\d+) goal_rate=(?P<goal_rate>\S+)"
@@ -176,6 +178,33 @@ def test_bench_specs_give_every_navigator_the_same_goal_and_the_learned_ones_a_p
     assert [s.goal_term for s in specs] == [True, True, False] * 2
     goal = specs[0].route_xy_m[0]
     assert math.hypot(*goal) == pytest.approx(25.0, abs=0.01)
+    assert {s.end for s in specs} == {"land"}  # one way: land at the goal
+    scenario = suite_world(3)
+    with World.build(scenario.world, scenario.seed) as world:
+        assert blind_line_hits(world, goal, scenario.vehicle.radius_m) >= 1  # a blind flight would crash
+
+
+def test_a_blind_line_hits_a_trunk_within_the_vehicle_radius_and_flies_over_low_rocks():
+    def thing(kind, x, y, radius, height, ground=None):
+        return SimpleNamespace(
+            kind=kind,
+            position_world_m=np.array([x, y, 0.0]),
+            radius_m=radius,
+            height_m=height,
+            ground_radius_m=ground,
+        )
+
+    things = [
+        thing("tree", 0.2, 0.0, radius=2.0, height=12.0, ground=0.1),  # within the take-off metre
+        thing("tree", 5.0, 0.4, radius=2.0, height=12.0, ground=0.2),  # trunk 0.2 m + 0.25 m > 0.4 m off
+        thing("tree", 8.0, 0.5, radius=2.0, height=12.0, ground=0.2),  # only its canopy overhead
+        thing("rock", 15.0, 0.0, radius=0.5, height=0.4),  # flown over at 1.5 m
+        thing("bush", 18.0, 0.3, radius=0.5, height=1.6),  # as tall as the flight height
+    ]
+    world = SimpleNamespace(obstacles=lambda: things)
+    assert blind_line_hits(world, (25.0, 0.0), 0.25) == 2
+    assert blind_line_hits(world, (25.0, 0.0), 0.35) == 3  # a wider vehicle touches the second trunk too
+    assert blind_line_hits(world, (-25.0, 0.0), 0.25) == 0
 
 
 # Seed 56: a trunk 6.4 m out at (-3.08, 5.61) on the straight line from home to this goal, on level ground.
@@ -248,6 +277,10 @@ def test_traverse_figures_read_the_time_to_goal_and_stop_the_forest_distance_at_
     # The same track where the trees end at 19 m: the distance counts to the last point inside.
     f = traverse_figures(flight_along(xs, phases, ["reached"]), forest_half_m=19.0)
     assert f["ended"] == "forest edge" and f["forest_distance_m"] == pytest.approx(18.0)
+    # Landing at the goal (no return): the goal is reached where the landing begins.
+    landing = ["idle"] * 10 + ["takeoff"] * 5 + ["transit"] * 15 + ["land"] * 5 + ["done"]
+    f = traverse_figures(flight_along(xs[:41][: len(landing)], landing, ["reached"]), forest_half_m=100.0)
+    assert f["goal_reached"] and f["time_to_goal_s"] == pytest.approx(2.0) and f["ended"] == "done"
     # A crash into a tree at 10 m before the goal: no time to goal, the flight ended by the collision.
     crash = flight_along(xs[:20], phases[:20], ["pending"], collisions=[(10.0, 0.0, 1.5)])
     f = traverse_figures(crash, forest_half_m=100.0)
@@ -261,7 +294,7 @@ def test_a_stored_flight_is_the_same_flight_when_only_a_field_at_its_default_is_
     wanted = spec_json(spec)
     older = {k: v for k, v in wanted.items() if k != "goal_term"}  # flown before the field existed
     assert same_flight(older, wanted) and same_flight(wanted, wanted)
-    assert not same_flight({**wanted, "max_mission_s": 60.0}, wanted)
+    assert not same_flight({**wanted, "max_mission_s": wanted["max_mission_s"] + 30.0}, wanted)
     assert not same_flight({**older, "goal_term": False}, wanted)
     assert not same_flight(None, wanted)
 
