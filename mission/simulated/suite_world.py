@@ -187,8 +187,8 @@ class WorldSpec:
     end: str = "return"
 
     def mission(self) -> MissionConfig:
-        """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given, ending
-        as ``end`` says."""
+        """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given,
+        ending as ``end`` says."""
         mission = suite_mission(self.survey_xy_m, self.line_spacing_m)
         update = {"end": self.end}
         if self.altitude_agl_m is not None:
