@@ -5,7 +5,8 @@ resumable from ``--out/rows.json``), prints the tables and the contract lines, a
 BENCHMARKS.md's "Learned navigators (issue 19)" section, subsection "Navigator bench" (created at the end of
 the file when missing; the subsection is replaced, the rest of the file kept)::
 
-    nice -n 10 .venv/bin/python bench/navigators.py --seeds 0-29 --workers 2 --out /tmp/navbench
+    nice -n 10 .venv/bin/python bench/navigators.py --seeds 0-29 --published-seeds 0-9 --workers 2 \
+        --out /tmp/navbench
 
 Every figure of the tables comes from the rows of that one run.
 """
@@ -83,12 +84,22 @@ def main() -> None:
     parser.add_argument("--navigators", type=parse_navigators, default=NAVIGATOR_NAMES)
     parser.add_argument("--world-type", type=parse_world_types, default=WORLD_TYPES)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--published-seeds", type=parse_seed_range, default=None, help="as-published flights on these only"
+    )
     parser.add_argument("--out", type=Path, default=Path("/tmp/sylvan_navbench"))
     parser.add_argument("--machine", default="2-core AMD EPYC VM, shared with other jobs")
     parser.add_argument("--no-write", action="store_true", help="print only; leave BENCHMARKS.md alone")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
-    rows = run_bench(args.seeds, args.navigators, args.world_type, args.out, args.workers)
+    rows = run_bench(
+        args.seeds,
+        args.navigators,
+        args.world_type,
+        args.out,
+        args.workers,
+        published_seeds=args.published_seeds,
+    )
     text = subsection(
         rows,
         args.navigators,

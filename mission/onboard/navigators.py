@@ -10,10 +10,13 @@ fly) and ``uses_map`` (False: the navigator reads no obstacle map).
 :data:`NAVIGATOR_NAMES` is the registry's order (stable: the navigator bench's output names them):
 ``tangent_bug`` and ``bug2`` (:mod:`mission.onboard.tangent_bug`, :mod:`mission.onboard.bug2`: on the
 estimated map), ``straight`` (:class:`StraightNavigator`, blind, a baseline) and the learned ones,
-:data:`LEARNED_NAVIGATORS` (:mod:`mission.onboard.learned`: ``dtc_two_stream``, ``dronet``, ``lrf_cnn``;
-each flies its checkpoint through :class:`~mission.onboard.learned.navigator.LearnedNavigator`). A new
-learned policy is one line in :data:`mission.onboard.learned.checkpoints.POLICY_NETWORKS` and one in
-:data:`mission.onboard.learned.policies.FRAME_POLICIES`; it then appears here.
+:data:`LEARNED_NAVIGATORS` (:mod:`mission.onboard.learned`): the supervised papers' avoid-only policies,
+:data:`AVOID_ONLY_NAVIGATORS` (``dtc_two_stream``, ``dronet``, ``lrf_cnn``, each flying its checkpoint through
+:class:`~mission.onboard.learned.navigator.LearnedNavigator`; a new one is one line in
+:data:`mission.onboard.learned.checkpoints.POLICY_NETWORKS` and one in
+:data:`mission.onboard.learned.policies.FRAME_POLICIES`), and the reinforcement-learning seed's goal-directed
+``dqn_contrastive`` (:class:`~mission.onboard.learned.dqn_navigator.DQNNavigator`: depth from the stereo pair,
+so it needs the rig).
 """
 
 from __future__ import annotations
@@ -25,9 +28,11 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 import torch
 
+from mapping.calibration import StereoRig
 from mapping.messages import StereoFrame
 from mission.onboard.bug2 import Bug2
 from mission.onboard.learned.checkpoints import load_policy
+from mission.onboard.learned.dqn_navigator import DepthDQNPolicy, DQNNavigator
 from mission.onboard.learned.navigator import LearnedNavigator
 from mission.onboard.learned.policies import FRAME_POLICIES
 from mission.onboard.learned.preprocess import FRAME_HW
@@ -97,17 +102,25 @@ class StraightNavigator:
 
 
 def _learned(name: str) -> Callable[..., Navigator]:
-    def build(view, planner_config, *, weights=None, goal_term=True, frame_hw=FRAME_HW, torch_threads=1):
+    def build(
+        view, planner_config, *, weights=None, goal_term=True, frame_hw=FRAME_HW, torch_threads=1, rig=None
+    ):
         network, _data = load_policy(name, weights, frame_hw)
         if torch_threads is not None:
             torch.set_num_threads(torch_threads)
+        if name == DQNNavigator.policy_name:
+            if rig is None:
+                raise ValueError(f"the {name} navigator needs the stereo rig (its depth comes from the pair)")
+            policy = DepthDQNPolicy(network, rig, planner_config.max_speed_mps)
+            return DQNNavigator(policy, planner_config, goal_term=goal_term)
         policy = FRAME_POLICIES[name](network, planner_config.max_speed_mps)
         return LearnedNavigator(policy, planner_config, goal_term=goal_term)
 
     return build
 
 
-LEARNED_NAVIGATORS: tuple[str, ...] = tuple(FRAME_POLICIES)
+AVOID_ONLY_NAVIGATORS: tuple[str, ...] = tuple(FRAME_POLICIES)  # the supervised papers' policies only avoid
+LEARNED_NAVIGATORS: tuple[str, ...] = (*AVOID_ONLY_NAVIGATORS, DQNNavigator.policy_name)
 
 _BUILDERS: dict[str, Callable[..., Navigator]] = {
     "tangent_bug": lambda view, planner_config, **_: TangentBug(view, planner_config),
@@ -128,6 +141,7 @@ def make_navigator(
     goal_term: bool = True,
     frame_hw: Sequence[int] = FRAME_HW,
     torch_threads: int | None = 1,
+    rig: StereoRig | None = None,
 ) -> Navigator:
     """The navigator ``kind`` (one of :data:`NAVIGATOR_NAMES`).
 
@@ -141,9 +155,10 @@ def make_navigator(
             One thread, as the sightings pipeline does: in the flying process a second torch thread competes
             with the renderer and the estimator, and on the loaded 2-core machine a decision took 20-30 times
             longer with two threads (DroNet: ~270 ms instead of ~10 ms).
+        rig: the stereo rig's calibration, for the navigator that reads depth from the pair (the DQN).
 
     Raises:
-        ValueError: an unknown kind (the message names the known ones).
+        ValueError: an unknown kind (the message names the known ones), or no ``rig`` for a depth navigator.
         PolicyCheckpointError: a learned navigator's checkpoint is missing, another policy's or for another
             frame size (before take-off; the message says the training command).
     """
@@ -156,4 +171,5 @@ def make_navigator(
         goal_term=goal_term,
         frame_hw=frame_hw,
         torch_threads=torch_threads,
+        rig=rig,
     )

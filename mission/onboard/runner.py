@@ -185,6 +185,7 @@ class MissionRunner:
             goal_term=self.config.goal_term,
             frame_hw=self.config.policy_frame_hw,
             torch_threads=self.config.policy_threads,
+            rig=mapper.rig,
         )
         # A navigator without a map needs the mapper only for the terrain the altitude is held above.
         self._maps = self.planner.uses_map or mission.altitude_reference == "terrain"

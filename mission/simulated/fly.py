@@ -231,6 +231,7 @@ def fly_mission(
     save_map: str | Path | None = None,
     load_map: str | Path | None = None,
     fault: FaultSpec | None = None,
+    figures: bool = True,
 ) -> Flight:
     """Flies ``mission_config`` in ``scenario`` in closed loop and writes the report into ``report_dir``.
 
@@ -243,6 +244,7 @@ def fly_mission(
         save_map: write the flight's survey map there after landing.
         load_map: relocalise against this survey map (a refused one is logged and left out).
         fault: inject this fault (in-process simulator only); None flies without one.
+        figures: draw the report's PNGs (False: report.json and report.md only, for benches).
         known_map, progress, runner_config, link_loss_s, vehicle_url, camera_url, station, station_http,
             detect_every_n_frames, drain_timeout_s: as in :func:`run`.
 
@@ -348,6 +350,7 @@ def fly_mission(
             heights_above_ground(log, sim),
             sightings,
             np.array([s.position_world_m for s in log.odometry]),
+            figures=figures,
         )
     logger.info("report written to %s", Path(report_dir) / "report.md")
     records = onboard.pipeline.queued if onboard else []

@@ -11,9 +11,11 @@ at 2 m/s. A collision ends the flight (the simulator's crash). Each flight is
 :func:`mission.simulated.suite_pool.fly_worlds_local`, so a world flies the same bit for bit serially and in
 a pool) and its row carries :func:`mission.simulated.navigator_metrics.traverse_figures`.
 
-Each learned policy is also flown as published (``goal_term=False``: avoid only, straight on, no bearing to
-the goal) for :data:`PUBLISHED_DEADLINE_S`: the papers' own task, the distance flown in the forest before a
-collision (the flight also ends where it leaves the forest, or at the deadline).
+Each avoid-only learned policy (:data:`mission.onboard.navigators.AVOID_ONLY_NAVIGATORS`; the DQN is
+goal-directed as published) is also flown as published (``goal_term=False``: avoid only, straight on, no
+bearing to the goal) for :data:`PUBLISHED_DEADLINE_S`: the papers' own task, the distance flown in the forest
+before a collision (the flight also ends where it leaves the forest, or at the deadline).
+
 
 Output: per-world reports under ``out/KEY/``, every row in ``out/rows.json`` (a run resumes from it: the row
 of a flight already flown with the same definition, its ``spec`` with the checkpoint's hash, is kept), the
@@ -35,7 +37,7 @@ import numpy as np
 from mapping.cli_args import ArgumentError, parse_seed_range
 from mapping.errors import ConfigError
 from mission.onboard.learned.checkpoints import default_policy_path
-from mission.onboard.navigators import LEARNED_NAVIGATORS, NAVIGATOR_NAMES
+from mission.onboard.navigators import AVOID_ONLY_NAVIGATORS, LEARNED_NAVIGATORS, NAVIGATOR_NAMES
 from mission.simulated.learning.dataset import FLIGHT_ALTITUDE_AGL_M
 from mission.simulated.navigator_metrics import (
     NavigatorFigures,
@@ -44,7 +46,7 @@ from mission.simulated.navigator_metrics import (
     markdown_table,
     published_table,
 )
-from mission.simulated.suite_world import WorldSpec
+from mission.simulated.suite_world import PRESENTATION_FIELDS, WorldSpec
 
 logger = logging.getLogger(__name__)
 
@@ -157,9 +159,11 @@ def bench_specs(
     world_types: tuple[str, ...] = WORLD_TYPES,
     published: bool = True,
     altitude_agl_m: float = FLIGHT_ALTITUDE_AGL_M,
+    published_seeds: list[int] | None = None,
 ) -> list[WorldSpec]:
     """The flights of a bench run: per world type and seed, each navigator to the world's goal and, with
-    ``published``, each learned one as published."""
+    ``published``, each avoid-only learned one as published (on ``published_seeds`` only, when given). The
+    bench's flights draw no report figures."""
     specs = []
     for seed in seeds:
         route = (bench_goal(seed),)
@@ -171,12 +175,13 @@ def bench_specs(
                 survey_xy_m=BENCH_AREA_XY_M,
                 forest_half_m=FOREST_HALF_M,
                 end="land",
+                figures=False,
             )
             for name in navigators:
                 key = f"{world_type}_seed{seed:03d}_{name}"
                 specs.append(WorldSpec(key, seed, name, max_mission_s=TRAVERSE_DEADLINE_S, **common))
             for name in navigators:
-                if published and name in LEARNED_NAVIGATORS:
+                if published and name in AVOID_ONLY_NAVIGATORS and seed in (published_seeds or seeds):
                     key = f"{world_type}_seed{seed:03d}_{name}_published"
                     specs.append(
                         WorldSpec(
@@ -204,6 +209,7 @@ def run_bench(
     progress: bool = True,
     published: bool = True,
     altitude_agl_m: float = FLIGHT_ALTITUDE_AGL_M,
+    published_seeds: list[int] | None = None,
 ) -> list[dict]:
     """Flies the bench (resuming from ``out/rows.json``) and returns the rows of its flights.
 
@@ -220,7 +226,7 @@ def run_bench(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows_path = out / "rows.json"
-    specs = bench_specs(seeds, navigators, world_types, published, altitude_agl_m)
+    specs = bench_specs(seeds, navigators, world_types, published, altitude_agl_m, published_seeds)
     done = {k: r for k, r in _load_rows(rows_path).items() if not r.get("failed")}
     # A row is kept only for the very flight asked now (same world, navigator, goal, height, deadline).
     rows = {s.key: done[s.key] for s in specs if same_flight(done.get(s.key, {}).get("spec"), spec_json(s))}
@@ -264,7 +270,7 @@ def spec_json(spec: WorldSpec) -> dict:
 def same_flight(stored: dict | None, wanted: dict) -> bool:
     """Whether a stored row's ``spec`` defines the flight ``wanted``: every field equal, a field missing on
     one side standing for its default (so a field added to :class:`WorldSpec` later, at its default, keeps
-    the rows flown before it)."""
+    the rows flown before it); the fields that change only the report (``PRESENTATION_FIELDS``) aside."""
     if stored is None:
         return False
     defaults = {
@@ -272,7 +278,8 @@ def same_flight(stored: dict | None, wanted: dict) -> bool:
         for f in dataclasses.fields(WorldSpec)
         if f.default is not dataclasses.MISSING
     }
-    return all(stored.get(k, defaults.get(k)) == wanted.get(k, defaults.get(k)) for k in {*stored, *wanted})
+    fields = {*stored, *wanted} - set(PRESENTATION_FIELDS)
+    return all(stored.get(k, defaults.get(k)) == wanted.get(k, defaults.get(k)) for k in fields)
 
 
 def _outcome(row: dict) -> str:

@@ -100,8 +100,10 @@ def write_report(
     heights=None,
     sightings: SightingsSummary | None = None,
     odometry_xyz: np.ndarray | None = None,
+    figures: bool = True,
 ) -> Path:
-    """Writes report.json, report.md and the PNGs into ``directory``; returns the markdown path.
+    """Writes report.json, report.md and (with ``figures``) the PNGs into ``directory``; returns the markdown
+    path.
 
     ``grid`` is in the estimator's odometry frame; ``odometry_xyz``, the estimated trajectory in that frame,
     is drawn over it (the world-frame trajectories differ from it by the GPS corrections).
@@ -116,6 +118,80 @@ def write_report(
     true = np.asarray(true_xyz, float).reshape(-1, 3)
     wps = np.asarray(waypoints_xy, float).reshape(-1, 2)
     poly = np.asarray(polygon_xy, float)
+    if figures:
+        _write_figures(
+            out,
+            summary,
+            est,
+            true,
+            times_s,
+            wps,
+            poly,
+            obstacles,
+            grid,
+            reached,
+            true_view,
+            heights,
+            odometry_xyz,
+        )
+
+    ratio = f"{summary.path_ratio:.2f}" if summary.path_ratio else "n/a"
+    lines = [
+        "# Sylvan survey flight",
+        "",
+        f"- completed: **{summary.completed}**"
+        + (f" (failsafe: {summary.failsafe})" if summary.failsafe else ""),
+        f"- collisions: **{summary.collisions}**",
+        f"- waypoints: {summary.waypoints_reached} reached of {summary.waypoints_total} "
+        f"({summary.waypoints_reachable} reachable on the true map, "
+        f"{summary.waypoints_unreachable_reported} reported unreachable by the planner)",
+        f"- path flown (true, horizontal, airborne): {summary.path_length_m:.1f} m; A* on the true map "
+        f"through the same waypoints: {summary.astar_length_m:.1f} m (ratio {ratio}); through every "
+        f"reachable waypoint: {summary.astar_all_waypoints_m:.1f} m",
+        f"- coverage of the survey area: {100 * summary.coverage_fraction:.0f} %",
+        f"- estimator position error (RMSE, no alignment): {summary.ate_rmse_m:.2f} m",
+        f"- duration: {summary.duration_s:.1f} s at {summary.altitude_agl_m:.1f} m above the ground",
+        f"- planner + follower: {summary.planner_ms_median:.2f} ms median per cycle; whole cycle "
+        f"{summary.cycle_ms_median:.0f} ms",
+        "",
+    ]
+    if summary.fault is not None:
+        reaction = summary.fault_reaction or {}
+        verdict = "as documented" if reaction.get("as_documented") else "NOT as documented"
+        lines[-1:-1] = [
+            f"- fault: **{summary.fault['kind']}** at {summary.fault['start_s']:.1f} s after take-off for "
+            f"{summary.fault['duration_s']:.1f} s; reaction ({verdict}): {reaction.get('reaction', 'n/a')}; "
+            f"expected: {reaction.get('expected', 'n/a')}",
+        ]
+    if figures:
+        lines += ["![true map](trajectory_true_map.png)", ""]
+    if figures and grid is not None:
+        lines += ["![occupancy grid](trajectory_occupancy.png)", ""]
+    if figures and (out / "estimator_error.png").exists():
+        lines += ["![estimator error](estimator_error.png)", ""]
+    lines += markdown_lines(sightings)
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _write_figures(
+    out,
+    summary,
+    est,
+    true,
+    times_s,
+    wps,
+    poly,
+    obstacles,
+    grid,
+    reached,
+    true_view,
+    heights,
+    odometry_xyz,
+    sightings,
+) -> None:
+    """The report's PNGs: the trajectories over the true map and the occupancy grid, the estimator error."""
     colours = {"reached": "tab:green", "unreachable": "tab:orange", "pending": "tab:grey"}
 
     def overlay(ax):
@@ -203,41 +279,3 @@ def write_report(
         axes[-1, 0].set_xlabel("time (s)")
         fig.savefig(out / "estimator_error.png", dpi=110, bbox_inches="tight")
         plt.close(fig)
-
-    ratio = f"{summary.path_ratio:.2f}" if summary.path_ratio else "n/a"
-    lines = [
-        "# Sylvan survey flight",
-        "",
-        f"- completed: **{summary.completed}**"
-        + (f" (failsafe: {summary.failsafe})" if summary.failsafe else ""),
-        f"- collisions: **{summary.collisions}**",
-        f"- waypoints: {summary.waypoints_reached} reached of {summary.waypoints_total} "
-        f"({summary.waypoints_reachable} reachable on the true map, "
-        f"{summary.waypoints_unreachable_reported} reported unreachable by the planner)",
-        f"- path flown (true, horizontal, airborne): {summary.path_length_m:.1f} m; A* on the true map "
-        f"through the same waypoints: {summary.astar_length_m:.1f} m (ratio {ratio}); through every "
-        f"reachable waypoint: {summary.astar_all_waypoints_m:.1f} m",
-        f"- coverage of the survey area: {100 * summary.coverage_fraction:.0f} %",
-        f"- estimator position error (RMSE, no alignment): {summary.ate_rmse_m:.2f} m",
-        f"- duration: {summary.duration_s:.1f} s at {summary.altitude_agl_m:.1f} m above the ground",
-        f"- planner + follower: {summary.planner_ms_median:.2f} ms median per cycle; whole cycle "
-        f"{summary.cycle_ms_median:.0f} ms",
-        "",
-    ]
-    if summary.fault is not None:
-        reaction = summary.fault_reaction or {}
-        verdict = "as documented" if reaction.get("as_documented") else "NOT as documented"
-        lines[-1:-1] = [
-            f"- fault: **{summary.fault['kind']}** at {summary.fault['start_s']:.1f} s after take-off for "
-            f"{summary.fault['duration_s']:.1f} s; reaction ({verdict}): {reaction.get('reaction', 'n/a')}; "
-            f"expected: {reaction.get('expected', 'n/a')}",
-        ]
-    lines += ["![true map](trajectory_true_map.png)", ""]
-    if grid is not None:
-        lines += ["![occupancy grid](trajectory_occupancy.png)", ""]
-    if (out / "estimator_error.png").exists():
-        lines += ["![estimator error](estimator_error.png)", ""]
-    lines += markdown_lines(sightings)
-    path = out / "report.md"
-    path.write_text("\n".join(lines))
-    return path

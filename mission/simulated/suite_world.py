@@ -40,6 +40,8 @@ from sim.scenario import Scenario, load_scenario
 SURVEY_XY_M = [(-6.0, -7.0), (16.0, -7.0), (16.0, 7.0), (-6.0, 7.0)]
 # Report fields measured on the wall clock: they differ run to run by nature and are kept out of digests.
 WALL_CLOCK_FIELDS = ("planner_ms_median", "cycle_ms_median", "wall_s", "cpu_s")
+# WorldSpec fields that change the report, not the flight.
+PRESENTATION_FIELDS = ("figures",)
 
 
 def density_per_ha(seed: int) -> float:
@@ -167,6 +169,8 @@ class WorldSpec:
             distance of the traverse's figures).
         fault: the fault injected into the flight (None: none).
         end: after the last goal, "return" (home, then land) or "land" there (the mission's ``end``).
+        figures: draw the report's PNGs (False for benches: the flight is the same, only its report is
+            shorter; see :data:`PRESENTATION_FIELDS`).
     """
 
     key: str
@@ -185,6 +189,7 @@ class WorldSpec:
     forest_half_m: float = 29.0
     fault: FaultSpec | None = None
     end: str = "return"
+    figures: bool = True
 
     def mission(self) -> MissionConfig:
         """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given,
@@ -235,6 +240,7 @@ def fly_world(spec: WorldSpec, out_dir: str | Path) -> dict:
             runner_config=spec.runner_config(),
             station=False,  # navigation only: the suite worlds hold no specimens
             fault=spec.fault,
+            figures=spec.figures,
         )
     row = json.loads(json.dumps(asdict(flight.summary), default=float))
     row.update(

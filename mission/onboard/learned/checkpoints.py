@@ -23,6 +23,7 @@ from torch import nn
 
 from detection.runtime.checkpoints import CheckpointError, load_checkpoint, save_checkpoint, weights_hash
 from mapping.errors import MissionError
+from mission.onboard.learned.depth_dqn import DQNAgent, DQNAgentConfig
 from mission.onboard.learned.dronet import DroNet, DroNetConfig
 from mission.onboard.learned.dtc import DTCConfig, DTCNet
 from mission.onboard.learned.lrf_cnn import LRFConfig, LRFNet
@@ -38,6 +39,7 @@ POLICY_NETWORKS: dict[str, tuple[type[BaseModel], Callable[..., nn.Module]]] = {
     "dtc_two_stream": (DTCConfig, DTCNet),
     "dronet": (DroNetConfig, DroNet),
     "lrf_cnn": (LRFConfig, LRFNet),
+    "dqn_contrastive": (DQNAgentConfig, DQNAgent),
 }
 
 

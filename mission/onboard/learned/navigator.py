@@ -112,8 +112,7 @@ class LearnedNavigator:
         try:
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
                 raise ValueError(f"pose not a finite 4x4 transform (shape {T.shape})")
-            grey = to_grey(np.asarray(frame.image_left))
-            command = self.policy.decide(grey, frame.t_ns)
+            command = self._decide(frame, T)
         except ValueError as error:  # FrameShapeError, PolicyOutputError, to_grey's dtype check
             self._failsafe(f"failsafe: {error}")
         else:
@@ -122,6 +121,10 @@ class LearnedNavigator:
             self.reason = ""
         self._age = 0
         self.decision_ms.append(1000.0 * (time.perf_counter() - start))
+
+    def _decide(self, frame: StereoFrame, T_odom_body: np.ndarray) -> PolicyCommand:
+        """The policy's command for one frame: its left image, in grey."""
+        return self.policy.decide(to_grey(np.asarray(frame.image_left)), frame.t_ns)
 
     def _failsafe(self, reason: str) -> None:
         self._decision = None

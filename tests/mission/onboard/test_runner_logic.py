@@ -95,7 +95,10 @@ class EstimateOf:
 def _runner(vehicle, estimator, failsafe=None, planner_kind="tangent_bug", waypoints=((12.0, 0.0),)):
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
     grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - a wall at x = 6 m, |y| < 2 m
-    mapper = SimpleNamespace(grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None)
+    # The map planners read no rig (the depth navigator does: its tests give one).
+    mapper = SimpleNamespace(
+        grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None, rig=None
+    )
     mission = MissionConfig(
         area={"vertices": [(0, 0), (1, 0), (1, 1)]}, failsafe=failsafe or FailsafeConfig()
     )

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from detection.runtime.checkpoints import save_checkpoint
-from mission.onboard.learned import dronet, dtc, lrf_cnn
+from mission.onboard.learned import depth_dqn, dronet, dtc, lrf_cnn
 from mission.onboard.learned.checkpoints import (
     MAX_CHECKPOINT_BYTES,
     POLICY_FORMAT,
@@ -23,6 +23,13 @@ PREPROCESS = {
     "dtc_two_stream": lambda f: dtc.preprocess(f, f),
     "dronet": dronet.preprocess,
     "lrf_cnn": lrf_cnn.preprocess,
+    # The DQN sees depth (the frames read as metres here) and the goal.
+    "dqn_contrastive": lambda f: (
+        torch.from_numpy(np.stack([depth_dqn.depth_observation(g / 20.0) for g in f])),
+        torch.from_numpy(
+            np.stack([depth_dqn.goal_observation((3.0, 4.0 * k), 0.2, 25.0) for k in range(len(f))])
+        ),
+    ),
 }
 
 
@@ -37,8 +44,10 @@ def test_round_trip_gives_the_same_outputs_and_stays_under_10_mb(tmp_path, name)
     assert not loaded.training
     x = PREPROCESS[name](np.random.default_rng(0).integers(0, 256, (2, 240, 320), dtype=np.uint8))
     with torch.inference_mode():
-        a, b = model(x), loaded(x)
+        inputs = x if isinstance(x, tuple) else (x,)
+        a, b = model(*inputs), loaded(*inputs)
     for u, v in zip(a if isinstance(a, tuple) else (a,), b if isinstance(b, tuple) else (b,), strict=True):
+        assert torch.isfinite(u).all()
         torch.testing.assert_close(u, v)
 
 

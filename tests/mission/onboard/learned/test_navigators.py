@@ -18,6 +18,7 @@ from mission.onboard.learned.navigator import LearnedNavigator
 from mission.onboard.mapview import GridView
 from mission.onboard.mission_config import MissionConfig
 from mission.onboard.navigators import (
+    AVOID_ONLY_NAVIGATORS,
     LEARNED_NAVIGATORS,
     NAVIGATOR_NAMES,
     Navigator,
@@ -27,9 +28,12 @@ from mission.onboard.navigators import (
 from mission.onboard.planning import PlanStatus, TangentBugConfig
 from mission.onboard.runner import MissionRunner, RunnerConfig
 from mission.onboard.state_machine import Phase
+from sim.camera import rig_from_config
 from tests.mission.onboard.test_runner_logic import EstimateOf, KinematicVehicle
+from tests.sim.autopilot.testing import light_scenario
 
 CONFIG = TangentBugConfig(max_speed_mps=2.0)
+RIG = rig_from_config(light_scenario().camera)
 
 
 def _view() -> GridView:
@@ -37,8 +41,17 @@ def _view() -> GridView:
 
 
 def test_the_registry_names_are_the_benchs_contract():
-    assert NAVIGATOR_NAMES == ("tangent_bug", "bug2", "straight", "dtc_two_stream", "dronet", "lrf_cnn")
-    assert LEARNED_NAVIGATORS == ("dtc_two_stream", "dronet", "lrf_cnn")
+    assert NAVIGATOR_NAMES == (
+        "tangent_bug",
+        "bug2",
+        "straight",
+        "dtc_two_stream",
+        "dronet",
+        "lrf_cnn",
+        "dqn_contrastive",
+    )
+    assert AVOID_ONLY_NAVIGATORS == ("dtc_two_stream", "dronet", "lrf_cnn")
+    assert LEARNED_NAVIGATORS == (*AVOID_ONLY_NAVIGATORS, "dqn_contrastive")
     with pytest.raises(ValueError, match="planner_kind must be one of tangent_bug, bug2, straight, dtc"):
         make_navigator("dijkstra", _view(), CONFIG)
 
@@ -49,7 +62,7 @@ def test_every_navigator_satisfies_the_protocol(tmp_path):
         if name in LEARNED_NAVIGATORS:
             torch.manual_seed(0)
             weights = save_policy(tmp_path / f"{name}.pt", name, build_policy(name))
-        navigator = make_navigator(name, _view(), CONFIG, weights=weights)
+        navigator = make_navigator(name, _view(), CONFIG, weights=weights, rig=RIG)
         assert isinstance(navigator, Navigator), name
         assert navigator.uses_map is (name in ("tangent_bug", "bug2")), name
         assert navigator.descent_m == 0.0
@@ -85,7 +98,9 @@ def test_the_straight_navigator_flies_the_straight_line_and_brakes_into_the_goal
 def _runner(config: RunnerConfig, waypoints=((12.0, 0.0),)):
     vehicle = KinematicVehicle()
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    mapper = SimpleNamespace(grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None)
+    mapper = SimpleNamespace(
+        grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None, rig=RIG
+    )
     mission = MissionConfig(area={"vertices": [(0, 0), (1, 0), (1, 1)]})
     return MissionRunner(vehicle, EstimateOf(vehicle), mapper, mission, np.array(waypoints), config=config)
 
@@ -135,6 +150,7 @@ def test_the_mapper_runs_only_for_a_map_or_the_terrain(kind, reference, mapped):
         ground=SimpleNamespace(plane=None),
         terrain=TerrainMap(),
         update=lambda frame, T: updates.append(frame.t_ns) or SimpleNamespace(applied=False),
+        rig=RIG,
     )
     mission = MissionConfig(area={"vertices": [(0, 0), (1, 0), (1, 1)]}, altitude_reference=reference)
     config = RunnerConfig(planner_kind=kind, max_mission_s=30.0)
