@@ -42,8 +42,14 @@ CRASH, NO_CRASH = 1, 0
 
 
 def depth_observation(depth_m: np.ndarray, depth_hw=DEPTH_HW, max_range_m: float = MAX_RANGE_M) -> np.ndarray:
-    """A depth image (metres along the optical axis, any size; inf or NaN where unknown) -> (1, H, W)
-    float32 in [0, 1] at ``depth_hw``: ``min(z, max_range_m) / max_range_m``, unknown pixels 1.0.
+    """A depth image (metres along the optical axis; inf or NaN where unknown) -> (1, H, W) float32 in [0, 1]
+    at ``depth_hw``: ``min(z, max_range_m) / max_range_m``, 1.0 where nothing was seen within range.
+
+    An image larger than ``depth_hw`` (a stereo depth map at the matched size) is brought down block by block
+    to each block's NEAREST valid depth (its rows and columns cropped to whole blocks): a thin trunk stays as
+    near as it is, and a block is unknown only when none of its pixels is known; a smaller one is enlarged
+    (nearest pixel). Unknown reads as far (1.0): the matcher's holes are mostly sky and far, texture-poor
+    ground, and 0 would read as touching.
 
     Raises:
         ValueError: not a 2-D array, or a non-positive range.
@@ -51,11 +57,14 @@ def depth_observation(depth_m: np.ndarray, depth_hw=DEPTH_HW, max_range_m: float
     depth = np.asarray(depth_m, dtype=np.float32)
     if depth.ndim != 2 or max_range_m <= 0.0:
         raise ValueError(f"depth must be 2-D metres and max_range_m > 0 (got {depth.shape}, {max_range_m})")
-    clipped = np.where(np.isfinite(depth), np.clip(depth, 0.0, max_range_m), max_range_m) / max_range_m
-    rows, cols = depth_hw
-    # INTER_AREA averages the pixels a cell covers (the shrinking the issue's small input needs).
-    small = cv2.resize(clipped.astype(np.float32), (cols, rows), interpolation=cv2.INTER_AREA)
-    return np.clip(small, 0.0, 1.0)[None]
+    rows, cols = (int(v) for v in depth_hw)
+    depth = np.where(np.isfinite(depth) & (depth > 0.0), depth, np.inf)
+    by, bx = depth.shape[0] // rows, depth.shape[1] // cols
+    if by >= 1 and bx >= 1:
+        depth = depth[: by * rows, : bx * cols].reshape(rows, by, cols, bx).min(axis=(1, 3))
+    else:
+        depth = cv2.resize(depth, (cols, rows), interpolation=cv2.INTER_NEAREST)
+    return (np.minimum(depth, max_range_m) / max_range_m).astype(np.float32)[None]
 
 
 def goal_observation(offset_xy_m, yaw_rad: float, goal_range_m: float) -> np.ndarray:

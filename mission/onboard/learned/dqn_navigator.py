@@ -75,7 +75,13 @@ class DepthDQNPolicy:
             )
         return depth_from_stereo(self.matcher, self.rig, left, right)
 
-    def _choose_turn(self, depth: np.ndarray, goal: np.ndarray) -> float:
+    def choose_turn(self, depth: np.ndarray, goal: np.ndarray) -> float:
+        """The heading change (rad, left +) for one observation: depth (1, H, W) and goal (3,) as
+        :func:`depth_observation` and :func:`goal_observation` give them.
+
+        Raises:
+            PolicyOutputError: a network output that is not finite.
+        """
         with torch.inference_mode():
             q, crash = self.network(torch.from_numpy(depth)[None], torch.from_numpy(goal)[None])
         outputs = [q] if crash is None else [q, crash]
@@ -100,7 +106,7 @@ class DepthDQNPolicy:
             q = config.q
             depth = depth_observation(self._depth_m(frame), q.depth_hw, q.max_range_m)
             goal = goal_observation(np.asarray(goal_xy_m, dtype=float)[:2] - T[:2, 3], yaw, q.goal_range_m)
-            self._target_yaw = yaw + self._choose_turn(depth, goal)
+            self._target_yaw = yaw + self.choose_turn(depth, goal)
             self._decide_at_ns = int(frame.t_ns) + round(config.step_s * 1e9)
         change = wrap_angle(self._target_yaw - yaw)
         speed = self.max_speed_mps * max(0.0, float(np.cos(change)))

@@ -1,5 +1,7 @@
 """``sylvan train policy NAME``: render the labelled worlds a policy needs (cached), train it, write the
-checkpoint the navigator flies (by default the shipped ``mission/onboard/weights/NAME.pt``).
+checkpoint the navigator flies (by default the shipped ``mission/onboard/weights/NAME.pt``). The DQN
+(``dqn_contrastive``) learns in the forest environment instead
+(:func:`mission.simulated.rl.train.train_shipped`).
 
 Rendered shards are cached under ``--data`` by split (``train/``, ``validation/``, ``test/``; a shard's
 name says its world, sample count and seed), so a second run, another policy or ``--resume`` renders
@@ -22,7 +24,9 @@ logger = logging.getLogger(__name__)
 
 DATA_SEED = 0  # the dataset's rendering seed: one cache serves every training seed
 DEFAULT_DATA_DIR = Path("out/policy-data")
-POLICIES = ("dtc_two_stream", "dronet", "lrf_cnn")
+SUPERVISED_POLICIES = ("dtc_two_stream", "dronet", "lrf_cnn")
+RL_POLICY = "dqn_contrastive"  # trained in the environment (mission.simulated.rl.train), no rendered data
+POLICIES = (*SUPERVISED_POLICIES, RL_POLICY)
 
 # The shipped size (issue 19: <= 30 min per policy on the CPU): worlds, samples per world, epochs.
 DEFAULT_TRAIN_WORLDS = 28
@@ -84,9 +88,11 @@ def run_train_policy(
     threads: int = 1,
     model: dict | None = None,
     progress: bool = True,
+    steps: int | None = None,
 ) -> dict:
     """Renders what is missing, trains ``name``, writes its checkpoint -> a summary (checkpoint path,
-    epochs, best validation metrics, wall times).
+    epochs, best validation metrics, wall times). The DQN (``dqn_contrastive``) trains in the environment
+    instead, for ``steps`` environment steps (None: the shipped size), its state under ``data_dir/rl``.
 
     Raises:
         ConfigError: unknown policy or bad sizes.
@@ -97,6 +103,10 @@ def run_train_policy(
 
     if name not in POLICIES:
         raise ConfigError(f"no trainable policy {name!r}; known: {', '.join(POLICIES)}")
+    if name == RL_POLICY:
+        return _train_rl(
+            out, data_dir, resume=resume, seed=seed, steps=steps, threads=threads, progress=progress
+        )
     started = time.perf_counter()
     train, train_seeds = load_split("train", train_worlds, samples_per_world, data_dir, progress=progress)
     validation, val_seeds = load_split(
@@ -157,6 +167,21 @@ def run_train_policy(
     return summary
 
 
+def _train_rl(
+    out, data_dir: Path, *, resume: bool, seed: int, steps: int | None, threads: int, progress: bool
+):
+    from mission.onboard.learned import checkpoints
+    from mission.simulated.rl.train import AgentTrainConfig, train_shipped
+
+    config = AgentTrainConfig(seed=seed, threads=threads, **({"steps": steps} if steps else {}))
+    out = Path(out) if out is not None else checkpoints.default_policy_path(RL_POLICY)
+    summary = train_shipped(
+        out, Path(data_dir) / "rl" / f"seed{seed}", config=config, resume=resume, progress=progress
+    )
+    logger.info("%s: %s", RL_POLICY, {k: summary[k] for k in ("checkpoint", "size_mb", "agent", "obstacle")})
+    return summary
+
+
 def add_policy_parser(subparsers) -> argparse.ArgumentParser:
     """Registers ``policy NAME ...`` under ``sylvan train``."""
     parser = subparsers.add_parser(
@@ -170,6 +195,7 @@ def add_policy_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue the interrupted run of this seed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=None, help="default: the shipped size's")
+    parser.add_argument("--steps", type=int, default=None, help=f"{RL_POLICY}: environment steps")
     parser.add_argument("--samples-per-world", type=int, default=DEFAULT_SAMPLES_PER_WORLD)
     parser.add_argument("--train-worlds", type=int, default=DEFAULT_TRAIN_WORLDS)
     parser.add_argument("--validation-worlds", type=int, default=DEFAULT_VALIDATION_WORLDS)
@@ -190,6 +216,7 @@ def _main(args: argparse.Namespace) -> int:
         train_worlds=args.train_worlds,
         validation_worlds=args.validation_worlds,
         threads=args.threads,
+        steps=args.steps,
     )
     print(summary["checkpoint"])
     return 0
