@@ -16,10 +16,11 @@ from __future__ import annotations
 import argparse
 import datetime
 import logging
-import re
 import statistics
 import sys
 from pathlib import Path
+
+from benchmarks_md import BENCHMARKS_MD, write_subsection  # the sibling module (bench/ is on sys.path)
 
 from mapping.cli_args import parse_seed_range
 from mission.simulated.navigator_bench import (
@@ -34,7 +35,6 @@ from mission.simulated.navigator_bench import (
 
 SECTION = "## Learned navigators (issue 19)"
 SUBSECTION = "### Navigator bench"
-BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
 
 
 def subsection(rows: list[dict], navigators, command: str, machine: str) -> str:
@@ -58,24 +58,7 @@ def subsection(rows: list[dict], navigators, command: str, machine: str) -> str:
 
 def write_benchmarks(text: str, path: Path = BENCHMARKS_MD) -> None:
     """Replaces (or adds) the subsection inside the issue's section of BENCHMARKS.md."""
-    content = path.read_text()
-    if SECTION not in content:
-        content = content.rstrip("\n") + f"\n\n{SECTION}\n\n"
-    start = content.index(SECTION)
-    rest = content[start:]
-    next_section = re.search(r"^## ", rest[len(SECTION) :], flags=re.M)
-    end = start + len(SECTION) + next_section.start() if next_section else len(content)
-    section = content[start:end]
-    if SUBSECTION in section:
-        a = section.index(SUBSECTION)
-        following = re.search(r"^### ", section[a + len(SUBSECTION) :], flags=re.M)
-        b = a + len(SUBSECTION) + following.start() if following else len(section)
-        section = section[:a] + text.rstrip("\n") + "\n\n" + section[b:].lstrip("\n")
-    else:
-        section = section.rstrip("\n") + "\n\n" + text.rstrip("\n") + "\n\n"
-    path.write_text(
-        content[:start] + section.rstrip("\n") + "\n" + ("\n" + content[end:] if content[end:] else "")
-    )
+    write_subsection(SECTION, SUBSECTION, text, path)
 
 
 def main() -> None:
