@@ -177,6 +177,20 @@ class StereoCamera:
         seg = np.asarray(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
         return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
 
+    def render_depth(self, T_world_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The left camera alone, without the right image or the segmentation (the cheapest render).
+
+        Args:
+            T_world_body: 4x4 pose of the body (FLU) in the world (ENU).
+
+        Returns:
+            (depth, image): float32 (H, W) z along cam0's optical axis, metres (inf for sky: depth at the far
+            plane), and the left RGB uint8 (H, W, 3).
+        """
+        T_world_cam = np.asarray(T_world_body, dtype=float) @ self._rig.cam0.T_body_cam
+        rgb, depth, _ = self._render(T_world_cam, segmentation=False)
+        return self.linearise_depth(depth), rgb
+
     def render_right(self, T_world_body: np.ndarray) -> np.ndarray:
         """The right (cam1) image alone from the body pose: RGB uint8 HxWx3."""
         return self._render(np.asarray(T_world_body, dtype=float) @ self._rig.cam1.T_body_cam, False)[0]
