@@ -314,6 +314,12 @@ class ForestSurveyEnv(gymnasium.Env):
             "blocked_line": bool(line.blocked),
         }
 
+    @property
+    def world(self):
+        """The current episode's :class:`sim.world.World` (ground truth for evaluation and tests; None before
+        the first reset). Its animals stand where they are at the episode's current time."""
+        return None if self._built is None else self._built.world
+
     # ------------------------------------------------------------------------------------- render
     def render(self):
         """The left camera's RGB image (H, W, 3) uint8 at the depth size, with ``render_mode="rgb_array"``

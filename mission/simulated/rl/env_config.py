@@ -23,7 +23,7 @@ class ForestSurveyConfig(BaseModel):
         world_seeds: half-open range [first, last) the episodes' world seeds are drawn from (the default is
             disjoint from the navigator bench's 0-999 and the supervised dataset's 10000+, 20000+, 30000+).
         worlds_cached: how many built worlds an environment keeps (least recently used evicted). A world
-            costs about 1 s to build and ~40 MB of pybullet memory (``bench/rl_env_speed.py``); a seed range
+            costs about 1 s to build and ~175 MB of memory (``bench/rl_env_speed.py``); a seed range
             no longer than this never rebuilds one.
         step_s: simulated seconds per step (the paper's 3 s is one setting).
         speed_mps: forward speed, m/s (discrete: every step; continuous: the action's top speed).
