@@ -43,6 +43,10 @@ straight on for one step from here would collide, the animals held where they ar
 label), ``seed`` (= ``world_seed``), ``t0_s`` and ``blocked_line`` (whether a blind straight flight from the
 start would hit a static obstacle).
 
+Worlds: a reset draws the world type ("mixed") and seed (``world_seeds``); a drawn world serves
+``episodes_per_world`` episodes in a row before the next is drawn (a reset given a seed always draws), and the
+environment keeps the last ``worlds_cached`` built worlds.
+
 ``reset(options=...)`` may pin an episode: ``world_seed`` (int), ``world_type`` ("static" or "moving"),
 ``start_xy_m`` and ``goal_xy_m`` (both or neither; the line as given, any length).
 """
@@ -125,6 +129,8 @@ class ForestSurveyEnv(gymnasium.Env):
         self._worlds: OrderedDict[tuple[str, int], _BuiltWorld] = OrderedDict()
         self._built: _BuiltWorld | None = None
         self._running = False
+        self._drawn: tuple[str, int] | None = None  # the world drawn last, and how many episodes it served
+        self._drawn_episodes = 0
 
     # ----------------------------------------------------------------------------------------- worlds
     def _world(self, world_type: str, seed: int) -> _BuiltWorld:
@@ -164,6 +170,12 @@ class ForestSurveyEnv(gymnasium.Env):
         # Every draw is made whatever the options pin, so a seed gives the same rest of the episode.
         drawn_type = ("static", "moving")[int(rng.integers(2))] if c.world_type == "mixed" else c.world_type
         drawn_seed = int(rng.integers(*c.world_seeds))
+        keep = self._drawn is not None and seed is None and self._drawn_episodes < c.episodes_per_world
+        if keep:  # the drawn world serves another episode
+            drawn_type, drawn_seed = self._drawn
+            self._drawn_episodes += 1
+        else:
+            self._drawn, self._drawn_episodes = (drawn_type, drawn_seed), 1
         world_type = str(options.get("world_type", drawn_type))
         if world_type not in ("static", "moving"):
             raise ValueError(f"reset options: world_type must be 'static' or 'moving', got {world_type!r}")

@@ -25,6 +25,11 @@ class ForestSurveyConfig(BaseModel):
         worlds_cached: how many built worlds an environment keeps (least recently used evicted). A world
             costs about 1 s to build and ~175 MB of memory (``bench/rl_env_speed.py``); a seed range
             no longer than this never rebuilds one.
+        episodes_per_world: a drawn world serves this many episodes in a row (each with its own start, goal
+            and animals' clock) before the next world is drawn; a reset given a seed always draws, so
+            ``reset(seed=s)`` replays an episode. Building a world costs ~1 s, 20-100 steps of this
+            environment: at 1 (a new world every episode) early training's short episodes would be
+            build-bound (``bench/rl_env_speed.py``).
         step_s: simulated seconds per step (the paper's 3 s is one setting).
         speed_mps: forward speed, m/s (discrete: every step; continuous: the action's top speed).
         actions: "discrete" (0 forward, 1 turn +45 deg then forward, 2 turn -45 deg then forward) or
@@ -54,6 +59,7 @@ class ForestSurveyConfig(BaseModel):
     world_type: Literal["static", "moving", "mixed"] = "moving"
     world_seeds: tuple[int, int] = (40000, 41000)
     worlds_cached: int = Field(4, ge=1, le=64)
+    episodes_per_world: int = Field(16, ge=1)
     step_s: float = Field(1.0, gt=0.0, le=10.0)
     speed_mps: float = Field(2.0, gt=0.0, le=10.0)
     actions: Literal["discrete", "continuous"] = "discrete"
