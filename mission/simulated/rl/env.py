@@ -61,6 +61,7 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import InvalidAction, ResetNeeded
 
+from mission.onboard.learned.depth_dqn import goal_observation
 from mission.simulated.learning.dataset import FLIGHT_ALTITUDE_AGL_M
 from mission.simulated.learning.expert import level_pose
 from mission.simulated.learning.poses import MAX_START_S
@@ -284,12 +285,9 @@ class ForestSurveyEnv(gymnasium.Env):
             built.world.move_animals(self._animals_t_ns())
         z_m = built.world.terrain_height_m(*self._xy) + FLIGHT_ALTITUDE_AGL_M
         T_world_body = level_pose(self._xy[0], self._xy[1], z_m, self._yaw)
-        offset = self._line.goal_xy_m - self._xy
-        bearing = float(np.arctan2(offset[1], offset[0])) - self._yaw
-        ratio = min(self._distance_m() / self.config.goal_range_m, 1.0)
         observation = {
             "depth": built.eye.observe(T_world_body),
-            "goal": np.array([ratio, np.cos(bearing), np.sin(bearing)], dtype=np.float32),
+            "goal": goal_observation(self._line.goal_xy_m - self._xy, self._yaw, self.config.goal_range_m),
         }
         if "grey" in self.config.observations:
             observation["grey"] = built.eye.grey()

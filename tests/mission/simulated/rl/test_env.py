@@ -178,6 +178,18 @@ def test_depth_is_the_distance_to_a_known_trunk_ahead(static_env):
     z_obs_m = float(obs["depth"][0, row, column]) * static_env.config.max_range_m
     assert 4.0 < z_true_m < 6.0
     assert z_obs_m == pytest.approx(z_true_m, rel=0.03)
+    # The same view through the stereo matcher, as the drone measures it.
+    stereo = ForestSurveyEnv(
+        world_type="static", world_seeds=(STATIC_SEED, STATIC_SEED + 1), depth_source="stereo"
+    )
+    try:
+        obs, _ = stereo.reset(options={"start_xy_m": tuple(start), "goal_xy_m": tuple(goal)})
+    finally:
+        stereo.close()
+    z_stereo_m = float(obs["depth"][0, row, column]) * stereo.config.max_range_m
+    # Matched at 160 x 120 (f = 80 px, B = 0.12 m): the trunk is ~1.8 px of disparity away; within 0.25 px.
+    focal_baseline = 2.0 * rig.cam0.fx_px * rig.baseline_m  # rendered 4x the 80 px rig, matched at half
+    assert focal_baseline / z_stereo_m == pytest.approx(focal_baseline / z_true_m, abs=0.25)
 
 
 def test_a_free_line_flown_straight_reaches_the_goal_with_its_distance_as_progress(static_env):
