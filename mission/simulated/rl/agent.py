@@ -122,6 +122,7 @@ class SylvanDQN(DQN):
         self.double = bool(double)
         self.contrastive = ContrastiveConfig.model_validate(contrastive) if contrastive is not None else None
         self.contrastive_losses: list[float] = []
+        self.td_losses: list[float] = []  # the mean TD (Huber) loss of each train() call
         super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
@@ -172,7 +173,9 @@ class SylvanDQN(DQN):
                 for _ in range(self.contrastive.steps):
                     self._contrastive_step()
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/loss", float(np.mean(losses)) if losses else float("nan"))
+        if losses:
+            self.td_losses.append(float(np.mean(losses)))
+            self.logger.record("train/loss", self.td_losses[-1])
         if self.contrastive_losses:
             self.logger.record("train/contrastive_loss", self.contrastive_losses[-1])
 

@@ -162,7 +162,9 @@ def train_agent(config: AgentTrainConfig, work_dir: Path, *, resume: bool = Fals
     try:
         if resume and model_path.is_file():
             saved = AgentTrainConfig.model_validate_json(config_path.read_text())
-            if saved.model_dump(exclude={"steps"}) != config.model_dump(exclude={"steps"}):
+            if saved.model_dump(mode="json", exclude={"steps"}) != config.model_dump(
+                mode="json", exclude={"steps"}
+            ):
                 raise ConfigError(f"{work_dir} holds a run of another configuration: {saved}")
             model = SylvanDQN.load(model_path, env=env, device="cpu")
             if replay_path.is_file():
@@ -209,7 +211,6 @@ def train_obstacle_classifier(
     """Collects balanced crash / no-crash samples on the classifier's own worlds (train and validation apart)
     and trains it -> (classifier, metrics with the per-class validation accuracy)."""
     from mission.simulated.rl.env import ForestSurveyEnv
-
     from mission.simulated.rl.obstacle import collect_samples, train_classifier
 
     data = {}
@@ -222,9 +223,8 @@ def train_obstacle_classifier(
             data[split] = collect_samples(env, n, seed + offset, progress=progress)
         finally:
             env.close()
-    from mission.simulated.rl.env_config import ForestSurveyConfig
-
     from mission.onboard.learned.depth_dqn import ObstacleConfig
+    from mission.simulated.rl.env_config import ForestSurveyConfig
 
     env = ForestSurveyConfig(**env_fields)
     shape = ObstacleConfig(depth_hw=env.depth_hw, max_range_m=env.max_range_m)
@@ -246,11 +246,10 @@ def train_shipped(
 ) -> dict:
     """``sylvan train policy dqn_contrastive``: the self-supervised DQN and the obstacle classifier, written
     to ``out`` as one :class:`~mission.onboard.learned.depth_dqn.DQNAgent` checkpoint -> a summary."""
-    from mission.simulated.rl.env_config import ForestSurveyConfig
-
     from mission.onboard.learned import checkpoints
     from mission.onboard.learned.depth_dqn import DQNAgent, DQNAgentConfig
     from mission.simulated.rl.agent import export_q_network
+    from mission.simulated.rl.env_config import ForestSurveyConfig
 
     config = config or AgentTrainConfig()
     model, summary = train_agent(config, Path(work_dir) / config.variant, resume=resume, progress=progress)
