@@ -61,9 +61,10 @@ class DepthEye:
         if not self.stereo:
             z_m, rgb = self.camera.render_depth(T_world_body)
         else:
-            pair = self.camera.render(T_world_body, right=True)
-            z_m = depth_from_stereo(self._matcher, self.camera.rig, pair.image_left, pair.image_right)
-            rgb = cv2.resize(pair.image_left, self.hw[::-1], interpolation=cv2.INTER_AREA)
+            _, left = self.camera.render_depth(T_world_body)  # the left image without its segmentation
+            right = self.camera.render_right(T_world_body)
+            z_m = depth_from_stereo(self._matcher, self.camera.rig, left, right)
+            rgb = cv2.resize(left, self.hw[::-1], interpolation=cv2.INTER_AREA)
         self.rgb = rgb
         return depth_observation(z_m, self.hw, self.max_range_m).astype(np.float32, copy=False)
 
