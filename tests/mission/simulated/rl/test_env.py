@@ -393,3 +393,16 @@ def test_config_defaults_are_the_contract():
         10.0,
         10.0,
     )
+
+
+def test_a_drawn_world_serves_episodes_per_world_episodes():
+    env = ForestSurveyEnv(world_type="static", episodes_per_world=2, worlds_cached=1)
+    try:
+        infos = [env.reset(seed=4)[1]] + [env.reset()[1] for _ in range(3)]
+        seeds = [info["world_seed"] for info in infos]
+        assert seeds[0] == seeds[1] and seeds[2] == seeds[3] and seeds[1] != seeds[2]
+        assert infos[0]["goal_xy_m"] != infos[1]["goal_xy_m"]  # a new episode on the same world
+        assert env.reset(seed=4)[1] == infos[0]  # a seed always draws: the episode replays
+        assert all(40000 <= s < 41000 for s in seeds)
+    finally:
+        env.close()
