@@ -16,11 +16,10 @@ import pytest
 from gymnasium.error import InvalidAction, ResetNeeded
 from gymnasium.utils.env_checker import check_env
 
-from mission.simulated.learning.dataset import FLIGHT_ALTITUDE_AGL_M
-from mission.simulated.learning.expert import level_pose
 from mission.simulated.rl import ENV_ID
 from mission.simulated.rl.env import ForestSurveyEnv
-from mission.simulated.rl.env_config import ForestSurveyConfig
+from mission.simulated.rl.env_config import FLIGHT_ALTITUDE_AGL_M, ForestSurveyConfig
+from mission.simulated.rl.kinematics import level_pose
 from mission.simulated.suite_world import suite_world
 from sim.camera import rig_from_config
 
@@ -362,6 +361,17 @@ def test_async_vector_envs_in_two_processes_fly_the_same_episode():
     finally:
         envs.close(terminate=True)
         local.close()
+
+
+def test_the_constants_repeated_from_the_learning_package_and_the_bench_are_theirs():
+    from mission.simulated.learning import dataset, expert, poses
+    from mission.simulated.navigator_bench import GOAL_CLEARANCE_M
+    from mission.simulated.rl import env_config, kinematics
+
+    assert env_config.FLIGHT_ALTITUDE_AGL_M == dataset.FLIGHT_ALTITUDE_AGL_M
+    assert env_config.ANIMALS_START_MAX_S == poses.MAX_START_S
+    assert env_config.GOAL_CLEARANCE_M == GOAL_CLEARANCE_M
+    assert np.array_equal(kinematics.level_pose(1.0, -2.0, 3.0, 0.7), expert.level_pose(1.0, -2.0, 3.0, 0.7))
 
 
 def test_config_defaults_are_the_contract():
