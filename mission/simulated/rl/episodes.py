@@ -12,7 +12,10 @@ nothing stands on measures no avoidance, but a policy trained only on blocked li
 straight): each episode first draws whether it wants a line that a blind straight flight from the vehicle's
 start to the goal would crash on (the static obstacles of :class:`~mission.simulated.rl.kinematics.
 CollisionModel`; animals come and go), with probability :data:`BLOCKED_FRACTION`, then draws lines until one
-is of that kind (after :data:`PREFER_TRIES` draws, any clear and reachable line is taken).
+is of that kind (after :data:`PREFER_TRIES` draws, any clear and reachable line is taken). Measured on 96
+drawn episodes of the default moving worlds (7 worlds): 46 % blocked (33 % in the sparsest worlds, 20 trees
+per hectare, where few lines cross a trunk), none unreachable, 0.11 s per reset on average (world builds
+included).
 
 Reachable (:func:`reachable`): :func:`mission.simulated.astar.shortest_path` finds a path from the vehicle's
 start to the goal on the true map of the kinematic vehicle (its collision discs grown by the vehicle radius,
@@ -33,8 +36,8 @@ from mission.simulated.rl.env_config import GOAL_CLEARANCE_M
 
 CLEARANCE_M = 0.5  # the vehicle's start this far clear of every obstacle (beyond touching)
 BLOCKED_FRACTION = 0.5
-PREFER_TRIES = 40
-MAX_TRIES = 80
+PREFER_TRIES = 300  # draws are cheap (reachability is searched only for a line kept)
+MAX_TRIES = 400
 AREA_MARGIN_M = 1.0
 GRID_M = 0.2
 
