@@ -416,3 +416,40 @@ def test_a_drawn_world_serves_episodes_per_world_episodes():
         assert all(40000 <= s < 41000 for s in seeds)
     finally:
         env.close()
+
+
+def test_every_collision_touches_what_it_names_where_the_world_has_it_then():
+    env = ForestSurveyEnv(world_type="moving", world_seeds=(40005, 40006), step_s=3.0)
+    vehicle_radius_m = suite_world(40005).vehicle.radius_m
+    rng = np.random.default_rng(1)
+    kinds = []
+    try:
+        for seed in range(40):
+            infos, _ = _episode(env, list(rng.integers(0, 3, size=60)), seed=seed)
+            final = infos[-1]
+            if final["reason"] != "collision":
+                continue
+            kinds.append(final["collision_kind"])
+            xy = np.asarray(final["position_xy_m"])
+            world = env.world
+            if final["collision_kind"] == "animal":
+                t_ns = round((final["t0_s"] + final["t_s"]) * 1e9)
+                points, _ = world.animal_poses(t_ns)
+                reach = [a.shape.footprint_radius_m + vehicle_radius_m for a in world.animals]
+                tall = [a.shape.height_m >= FLIGHT_ALTITUDE_AGL_M - vehicle_radius_m for a in world.animals]
+                gaps = np.linalg.norm(points[:, :2] - xy, axis=1) - np.array(reach)
+                assert np.min(gaps[np.array(tall)]) < 1e-6
+            else:
+                trunks = [o for o in world.obstacles() if o.kind == final["collision_kind"]]
+                gaps = [
+                    np.linalg.norm(o.position_world_m[:2] - xy)
+                    - (o.ground_radius_m or o.radius_m)
+                    - vehicle_radius_m
+                    for o in trunks
+                ]
+                assert min(gaps) < 0.0
+            if len(set(kinds)) == 2:
+                break
+    finally:
+        env.close()
+    assert {"tree", "animal"} <= set(kinds)
