@@ -203,15 +203,15 @@ class ForestSurveyEnv(gymnasium.Env):
         if not self._running:
             raise ResetNeeded("ForestSurveyEnv: call reset() before step() (and after an episode ends)")
         c = self.config
+        command = self._discrete(action) if c.actions == "discrete" else self._continuous(action)
         if not self._line.reachable:
             self._running = False
             self._steps += 1
             return self._observe(), 0.0, False, True, self._info()
         if c.actions == "discrete":
-            motion = discrete_motion(self._xy, self._yaw, self._discrete(action), c.speed_mps, c.step_s)
+            motion = discrete_motion(self._xy, self._yaw, command, c.speed_mps, c.step_s)
         else:
-            forward, yaw_rate = self._continuous(action)
-            motion = continuous_motion(self._xy, self._yaw, forward, yaw_rate, c.speed_mps, c.step_s)
+            motion = continuous_motion(self._xy, self._yaw, *command, c.speed_mps, c.step_s)
         collision = self._built.collision
         now_ns = self._animals_t_ns()
         times = now_ns + np.round(motion.t_s * 1e9).astype(np.int64) if collision.moving else None
