@@ -47,7 +47,7 @@ DTC_VARIANTS = [("single stream", {"streams": 1})] + [
 def shipped_rows(test: dict) -> dict:
     """The shipped checkpoints' metrics on the test arrays, with their recorded training."""
     rows = {}
-    for name in policy_cli.SUPERVISED_POLICIES:
+    for name in policy_cli.POLICIES:
         path = checkpoints.default_policy_path(name)
         if not path.is_file():
             logging.warning("no shipped %s checkpoint at %s: skipped", name, path)

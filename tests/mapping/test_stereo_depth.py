@@ -26,7 +26,8 @@ def test_a_plane_at_a_known_disparity_comes_back_at_its_depth(downscale):
     rig = _rig(left.shape[1], left.shape[0], f_px=200.0, baseline_m=0.12)
     matcher = StereoMatcher(DisparityConfig(downscale=downscale))
     depth = depth_from_stereo(matcher, rig, left, right)
-    assert depth.dtype == np.float32 and depth.shape == (left.shape[0] // downscale, left.shape[1] // downscale)
+    assert depth.dtype == np.float32
+    assert depth.shape == (left.shape[0] // downscale, left.shape[1] // downscale)
     known = np.isfinite(depth)
     assert known.mean() > 0.6
     assert np.median(depth[known]) == pytest.approx(200.0 * 0.12 / 8.0, rel=0.05)  # 3 m

@@ -1,7 +1,7 @@
 """``sylvan train policy NAME``: render the labelled worlds a policy needs (cached), train it, write the
-checkpoint the navigator flies (by default the shipped ``mission/onboard/weights/NAME.pt``). The DQN
-(``dqn_contrastive``) learns in the forest environment instead
-(:func:`mission.simulated.rl.train.train_shipped`).
+checkpoint the navigator flies (by default the shipped ``mission/onboard/weights/NAME.pt``). Policies
+trained otherwise (the DQN, in the forest environment) join the same command through ``others``
+(:func:`add_policy_parser`; :mod:`mission.train_cli` wires them).
 
 Rendered shards are cached under ``--data`` by split (``train/``, ``validation/``, ``test/``; a shard's
 name says its world, sample count and seed), so a second run, another policy or ``--resume`` renders
@@ -24,9 +24,7 @@ logger = logging.getLogger(__name__)
 
 DATA_SEED = 0  # the dataset's rendering seed: one cache serves every training seed
 DEFAULT_DATA_DIR = Path("out/policy-data")
-SUPERVISED_POLICIES = ("dtc_two_stream", "dronet", "lrf_cnn")
-RL_POLICY = "dqn_contrastive"  # trained in the environment (mission.simulated.rl.train), no rendered data
-POLICIES = (*SUPERVISED_POLICIES, RL_POLICY)
+POLICIES = ("dtc_two_stream", "dronet", "lrf_cnn")
 
 # The shipped size (issue 19: <= 30 min per policy on the CPU): worlds, samples per world, epochs.
 DEFAULT_TRAIN_WORLDS = 28
@@ -88,11 +86,9 @@ def run_train_policy(
     threads: int = 1,
     model: dict | None = None,
     progress: bool = True,
-    steps: int | None = None,
 ) -> dict:
     """Renders what is missing, trains ``name``, writes its checkpoint -> a summary (checkpoint path,
-    epochs, best validation metrics, wall times). The DQN (``dqn_contrastive``) trains in the environment
-    instead, for ``steps`` environment steps (None: the shipped size), its state under ``data_dir/rl``.
+    epochs, best validation metrics, wall times).
 
     Raises:
         ConfigError: unknown policy or bad sizes.
@@ -103,10 +99,6 @@ def run_train_policy(
 
     if name not in POLICIES:
         raise ConfigError(f"no trainable policy {name!r}; known: {', '.join(POLICIES)}")
-    if name == RL_POLICY:
-        return _train_rl(
-            out, data_dir, resume=resume, seed=seed, steps=steps, threads=threads, progress=progress
-        )
     started = time.perf_counter()
     train, train_seeds = load_split("train", train_worlds, samples_per_world, data_dir, progress=progress)
     validation, val_seeds = load_split(
@@ -167,27 +159,15 @@ def run_train_policy(
     return summary
 
 
-def _train_rl(
-    out, data_dir: Path, *, resume: bool, seed: int, steps: int | None, threads: int, progress: bool
-):
-    from mission.onboard.learned import checkpoints
-    from mission.simulated.rl.train import AgentTrainConfig, train_shipped
-
-    config = AgentTrainConfig(seed=seed, threads=threads, **({"steps": steps} if steps else {}))
-    out = Path(out) if out is not None else checkpoints.default_policy_path(RL_POLICY)
-    summary = train_shipped(
-        out, Path(data_dir) / "rl" / f"seed{seed}", config=config, resume=resume, progress=progress
-    )
-    logger.info("%s: %s", RL_POLICY, {k: summary[k] for k in ("checkpoint", "size_mb", "agent", "obstacle")})
-    return summary
-
-
-def add_policy_parser(subparsers) -> argparse.ArgumentParser:
-    """Registers ``policy NAME ...`` under ``sylvan train``."""
+def add_policy_parser(subparsers, others: dict | None = None) -> argparse.ArgumentParser:
+    """Registers ``policy NAME ...`` under ``sylvan train``. ``others``: more trainable names, each with the
+    function that trains it from the parsed arguments (``--out``, ``--data``, ``--resume``, ``--seed``,
+    ``--threads``, ``--steps``) and returns the exit status."""
+    others = dict(others or {})
     parser = subparsers.add_parser(
         "policy", help="train a learned navigator's network (renders its labelled worlds first, cached)"
     )
-    parser.add_argument("name", choices=POLICIES, help="the navigator whose network to train")
+    parser.add_argument("name", choices=(*POLICIES, *others), help="the navigator whose network to train")
     parser.add_argument(
         "--out", type=Path, default=None, help="checkpoint to write (default the shipped weights/NAME.pt)"
     )
@@ -195,12 +175,12 @@ def add_policy_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--resume", action="store_true", help="continue the interrupted run of this seed")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--epochs", type=int, default=None, help="default: the shipped size's")
-    parser.add_argument("--steps", type=int, default=None, help=f"{RL_POLICY}: environment steps")
+    parser.add_argument("--steps", type=int, default=None, help="a reinforcement-learned policy's steps")
     parser.add_argument("--samples-per-world", type=int, default=DEFAULT_SAMPLES_PER_WORLD)
     parser.add_argument("--train-worlds", type=int, default=DEFAULT_TRAIN_WORLDS)
     parser.add_argument("--validation-worlds", type=int, default=DEFAULT_VALIDATION_WORLDS)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: the machine is shared)")
-    parser.set_defaults(func=_main)
+    parser.set_defaults(func=lambda args: others[args.name](args) if args.name in others else _main(args))
     return parser
 
 
@@ -216,7 +196,6 @@ def _main(args: argparse.Namespace) -> int:
         train_worlds=args.train_worlds,
         validation_worlds=args.validation_worlds,
         threads=args.threads,
-        steps=args.steps,
     )
     print(summary["checkpoint"])
     return 0

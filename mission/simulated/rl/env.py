@@ -3,7 +3,7 @@
 The world is the navigator bench's: the suite's seeded world (:func:`mission.simulated.suite_world.
 suite_world`, trees, rocks, bushes) or the same world with walking animals (``moving_world``); the vehicle is
 kinematic (:mod:`mission.simulated.rl.kinematics`: why, and the swept collision check) at
-:data:`~mission.simulated.rl.env_config.FLIGHT_ALTITUDE_AGL_M` above the terrain; the episode's start and
+:data:`~mission.simulated.learning.dataset.FLIGHT_ALTITUDE_AGL_M` above the terrain; the episode's start and
 goal are drawn clear and reachable (:mod:`mission.simulated.rl.episodes`); the depth image is rendered or
 stereo-matched (:mod:`mission.simulated.rl.observe`). Settings: :class:`~mission.simulated.rl.env_config.
 ForestSurveyConfig` (keyword arguments of ``gymnasium.make`` are its fields).
@@ -62,9 +62,12 @@ from gymnasium import spaces
 from gymnasium.error import InvalidAction, ResetNeeded
 
 from mission.onboard.learned.depth_dqn import goal_observation
+from mission.simulated.learning.dataset import FLIGHT_ALTITUDE_AGL_M
+from mission.simulated.learning.expert import level_pose
+from mission.simulated.learning.poses import MAX_START_S
 from mission.simulated.rl import episodes
-from mission.simulated.rl.env_config import ANIMALS_START_MAX_S, FLIGHT_ALTITUDE_AGL_M, ForestSurveyConfig
-from mission.simulated.rl.kinematics import CollisionModel, continuous_motion, discrete_motion, level_pose
+from mission.simulated.rl.env_config import ForestSurveyConfig
+from mission.simulated.rl.kinematics import CollisionModel, continuous_motion, discrete_motion
 from mission.simulated.rl.observe import DepthEye
 
 OPTION_KEYS = ("world_seed", "world_type", "start_xy_m", "goal_xy_m")
@@ -181,7 +184,7 @@ class ForestSurveyEnv(gymnasium.Env):
         if world_seed < 0:
             raise ValueError(f"reset options: world_seed must be >= 0, got {world_seed}")
         self._built = built = self._world(world_type, world_seed)
-        self._t0_ns = int(rng.integers(0, round(ANIMALS_START_MAX_S * 1e9))) if built.collision.moving else 0
+        self._t0_ns = int(rng.integers(0, round(MAX_START_S * 1e9))) if built.collision.moving else 0
         if "goal_xy_m" in options:
             line = episodes.pinned_line(
                 built.collision, c, options["start_xy_m"], options["goal_xy_m"], self._t0_ns

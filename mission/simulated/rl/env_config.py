@@ -11,14 +11,6 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 OBSERVATION_KEYS = ("depth", "grey", "pose")
-# The values of mission.simulated.learning's dataset (FLIGHT_ALTITUDE_AGL_M: the dataset's and the navigator
-# bench's flight height) and pose sampler (MAX_START_S: a moving world's flight starts at a random time
-# within it), and of the navigator bench's goal clearance (GOAL_CLEARANCE_M), repeated here because
-# mission.simulated.learning imports this package (its `sylvan train policy dqn_contrastive`) and the
-# siblings may not import each other both ways; tests/mission/simulated/rl/test_env.py holds them equal.
-FLIGHT_ALTITUDE_AGL_M = 1.5
-ANIMALS_START_MAX_S = 600.0
-GOAL_CLEARANCE_M = 1.0
 
 
 class ForestSurveyConfig(BaseModel):

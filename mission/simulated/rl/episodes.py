@@ -32,7 +32,7 @@ import numpy as np
 
 from mission.onboard.mapview import MaskView
 from mission.simulated.astar import shortest_path
-from mission.simulated.rl.env_config import GOAL_CLEARANCE_M
+from mission.simulated.navigator_bench import GOAL_CLEARANCE_M
 
 CLEARANCE_M = 0.5  # the vehicle's start this far clear of every obstacle (beyond touching)
 BLOCKED_FRACTION = 0.5

@@ -3,7 +3,7 @@
 Why kinematic (no quadrotor dynamics, no controller, no estimator): the environment's throughput target
 (>= 20 steps/s on 2 cores, ``bench/rl_env_speed.py``); a closed-loop quadrotor step of one simulated second
 costs about as much as a whole episode here. The vehicle moves exactly as commanded, level, at
-:data:`~mission.simulated.rl.env_config.FLIGHT_ALTITUDE_AGL_M` above the terrain.
+:data:`~mission.simulated.learning.dataset.FLIGHT_ALTITUDE_AGL_M` above the terrain.
 
 A step's motion is cut into sub-steps of at most :data:`MAX_SUBSTEP_M`; at each sub-step the vehicle (a
 disc of the vehicle radius in the horizontal plane) is tested against
@@ -28,15 +28,6 @@ from mapping.frames import wrap_angle
 MAX_SUBSTEP_M = 0.1
 TURN_RAD = np.radians(45.0)  # the discrete turn, and the continuous yaw rate's full scale per second
 KINDS = ("tree", "rock", "bush", "animal")
-
-
-def level_pose(x_m: float, y_m: float, z_m: float, yaw_rad: float) -> np.ndarray:
-    """4x4 body pose (FLU in ENU), level, heading ``yaw_rad`` (CCW from east)."""
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    T = np.eye(4)
-    T[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
-    T[:3, 3] = [x_m, y_m, z_m]
-    return T
 
 
 @dataclass(frozen=True, slots=True)

@@ -16,10 +16,11 @@ import pytest
 from gymnasium.error import InvalidAction, ResetNeeded
 from gymnasium.utils.env_checker import check_env
 
+from mission.simulated.learning.dataset import FLIGHT_ALTITUDE_AGL_M
+from mission.simulated.learning.expert import level_pose
 from mission.simulated.rl import ENV_ID
 from mission.simulated.rl.env import ForestSurveyEnv
-from mission.simulated.rl.env_config import FLIGHT_ALTITUDE_AGL_M, ForestSurveyConfig
-from mission.simulated.rl.kinematics import level_pose
+from mission.simulated.rl.env_config import ForestSurveyConfig
 from mission.simulated.suite_world import suite_world
 from sim.camera import rig_from_config
 
@@ -328,17 +329,6 @@ def test_the_id_works_in_a_fresh_process_with_only_gymnasium_imported():
     assert done.stdout.split()[:1] == [ENV_ID] and "(1, 60, 80) 40000" in done.stdout
 
 
-@pytest.mark.skipif(
-    not hasattr(gymnasium.envs.registration, "load_plugin_envs"),
-    reason=f"Gymnasium {gymnasium.__version__} loads no plugin entry points: the bare id "
-    f"{ENV_ID!r} needs `import mission.simulated.rl` (or the 'mission.simulated.rl:{ENV_ID}' form)",
-)
-def test_the_bare_id_with_only_gymnasium_imported():
-    code = f"import gymnasium\ngymnasium.make({ENV_ID!r}, world_seeds=(40000, 40001)).close()\n"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-
-
 def test_async_vector_envs_in_two_processes_fly_the_same_episode():
     kwargs = dict(world_type="moving", world_seeds=(40002, 40003))
     envs = gymnasium.make_vec(ENV_ID, num_envs=2, vectorization_mode="async", **kwargs)
@@ -361,17 +351,6 @@ def test_async_vector_envs_in_two_processes_fly_the_same_episode():
     finally:
         envs.close(terminate=True)
         local.close()
-
-
-def test_the_constants_repeated_from_the_learning_package_and_the_bench_are_theirs():
-    from mission.simulated.learning import dataset, expert, poses
-    from mission.simulated.navigator_bench import GOAL_CLEARANCE_M
-    from mission.simulated.rl import env_config, kinematics
-
-    assert env_config.FLIGHT_ALTITUDE_AGL_M == dataset.FLIGHT_ALTITUDE_AGL_M
-    assert env_config.ANIMALS_START_MAX_S == poses.MAX_START_S
-    assert env_config.GOAL_CLEARANCE_M == GOAL_CLEARANCE_M
-    assert np.array_equal(kinematics.level_pose(1.0, -2.0, 3.0, 0.7), expert.level_pose(1.0, -2.0, 3.0, 0.7))
 
 
 def test_config_defaults_are_the_contract():
