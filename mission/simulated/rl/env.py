@@ -67,7 +67,7 @@ from mission.simulated.learning.expert import level_pose
 from mission.simulated.learning.poses import MAX_START_S
 from mission.simulated.rl import episodes
 from mission.simulated.rl.env_config import ForestSurveyConfig
-from mission.simulated.rl.kinematics import CollisionModel, continuous_motion, discrete_motion
+from mission.simulated.rl.kinematics import CollisionModel, continuous_motion, discrete_motion, turn_motion
 from mission.simulated.rl.observe import DepthEye
 
 OPTION_KEYS = ("world_seed", "world_type", "start_xy_m", "goal_xy_m")
@@ -208,13 +208,40 @@ class ForestSurveyEnv(gymnasium.Env):
         c = self.config
         command = self._discrete(action) if c.actions == "discrete" else self._continuous(action)
         if not self._line.reachable:
-            self._running = False
-            self._steps += 1
-            return self._observe(), 0.0, False, True, self._info()
+            return self._truncate_unreachable()
         if c.actions == "discrete":
             motion = discrete_motion(self._xy, self._yaw, command, c.speed_mps, c.step_s)
         else:
             motion = continuous_motion(self._xy, self._yaw, *command, c.speed_mps, c.step_s)
+        return self._advance(motion)
+
+    def turn_in_place(self, angle_rad: float):
+        """One step that turns the vehicle by ``angle_rad`` (left +) where it is, over ``step_s`` (the
+        animals walk on; one may walk into it): the seed paper's obstacle-classifier override. Returns what
+        :meth:`step` returns.
+
+        Raises:
+            ResetNeeded: before :meth:`reset` or after the episode ended.
+            InvalidAction: an angle that is not finite.
+        """
+        if not self._running:
+            raise ResetNeeded("ForestSurveyEnv: call reset() before turn_in_place()")
+        if not np.isfinite(angle_rad):
+            raise InvalidAction(f"turn_in_place: the angle must be finite, got {angle_rad!r}")
+        if not self._line.reachable:
+            return self._truncate_unreachable()
+        return self._advance(turn_motion(self._xy, self._yaw, float(angle_rad), self.config.step_s))
+
+    def _truncate_unreachable(self):
+        """The one step of an episode whose goal is unreachable: truncated where it stands."""
+        self._running = False
+        self._steps += 1
+        return self._observe(), 0.0, False, True, self._info()
+
+    def _advance(self, motion):
+        """Moves the vehicle along ``motion`` to its first event (collision, corridor, goal) -> step()'s
+        result."""
+        c = self.config
         collision = self._built.collision
         now_ns = self._animals_t_ns()
         times = now_ns + np.round(motion.t_s * 1e9).astype(np.int64) if collision.moving else None

@@ -78,6 +78,14 @@ def continuous_motion(
     return Motion(xy, yaw, k * dt)
 
 
+def turn_motion(xy_m, yaw_rad: float, angle_rad: float, step_s: float, substeps: int = 10) -> Motion:
+    """A turn by ``angle_rad`` (left +) where the vehicle stands, spread evenly over ``step_s``."""
+    k = np.arange(1, substeps + 1)
+    xy = np.repeat(np.asarray(xy_m, dtype=float)[None, :], substeps, axis=0)
+    yaw = (yaw_rad + angle_rad * k / substeps + np.pi) % (2.0 * np.pi) - np.pi
+    return Motion(xy, yaw, k * step_s / substeps)
+
+
 class CollisionModel:
     """The discs one world's vehicle may not touch (see the module docstring).
 
