@@ -46,9 +46,11 @@ setup: system $(STAMP)
 demo: setup
 	$(VENV)/bin/sylvan fly --report $(OUT)/demo
 
+# Two test workers (pytest-xdist): most tests fly a simulated world on one core.
+TEST_WORKERS ?= 2
 test: setup system-test
 	$(VENV)/bin/lint-imports
-	$(PY) -m pytest
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 lint: setup
 	$(VENV)/bin/ruff check mapping detection mission sim tests bench examples

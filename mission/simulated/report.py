@@ -133,6 +133,7 @@ def write_report(
             true_view,
             heights,
             odometry_xyz,
+            sightings,
         )
 
     ratio = f"{summary.path_ratio:.2f}" if summary.path_ratio else "n/a"

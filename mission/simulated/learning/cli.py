@@ -180,11 +180,14 @@ def add_policy_parser(subparsers, others: dict | None = None) -> argparse.Argume
     parser.add_argument("--train-worlds", type=int, default=DEFAULT_TRAIN_WORLDS)
     parser.add_argument("--validation-worlds", type=int, default=DEFAULT_VALIDATION_WORLDS)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (1: the machine is shared)")
-    parser.set_defaults(func=lambda args: others[args.name](args) if args.name in others else _main(args))
+    parser.set_defaults(func=_main, other_trainers=others)
     return parser
 
 
 def _main(args: argparse.Namespace) -> int:
+    trainer = args.other_trainers.get(args.name)
+    if trainer is not None:
+        return trainer(args)
     summary = run_train_policy(
         args.name,
         out=args.out,

@@ -252,6 +252,14 @@ def test_sylvan_train_keeps_the_detector_and_adds_policy():
     args = build_parser(argv).parse_args(argv)
     assert args.func is policy_cli._main
     assert (args.name, args.seed, args.epochs, str(args.out), args.resume) == ("dronet", 3, 2, "x.pt", False)
+    argv = ["train", "policy", "dqn_contrastive", "--steps", "100", "--resume"]
+    args = build_parser(argv).parse_args(argv)
+    from mission.simulated.rl import cli as rl_cli
+
+    assert args.other_trainers[args.name] is rl_cli.train_from_args and (args.steps, args.resume) == (
+        100,
+        True,
+    )
     argv = ["train", "--data", "D", "--steps", "5"]
     args = build_parser(argv).parse_args(argv)
     assert args.func is detector_cli._main and (str(args.data), args.steps) == ("D", 5)
