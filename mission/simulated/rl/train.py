@@ -29,7 +29,6 @@ from mission.simulated.rl.agent import DepthQPolicy, SylvanDQN
 
 logger = logging.getLogger(__name__)
 
-ENV_ID = "Sylvan/ForestSurvey-v0"
 # variant -> SylvanDQN keyword arguments (the policy's q_config under "q_config").
 VARIANTS: dict[str, dict] = {
     "dqn": {},
@@ -94,12 +93,14 @@ class _Progress(BaseCallback):
 
 
 def _vec_env(config: AgentTrainConfig):
-    import mission.simulated.rl  # noqa: F401 - registers the environment in this process
+    """``config.envs`` environments: in this process for one, else each in a worker process (spawned: the
+    environment class travels by reference, so a worker imports it whatever its parent imported)."""
+    from mission.simulated.rl.env import ForestSurveyEnv
 
     cls = SubprocVecEnv if config.envs > 1 else DummyVecEnv
     kwargs = {"start_method": "spawn"} if config.envs > 1 else None
     return make_vec_env(
-        ENV_ID,
+        ForestSurveyEnv,
         n_envs=config.envs,
         seed=config.seed,
         env_kwargs=dict(config.env),
@@ -158,14 +159,16 @@ def train_agent(config: AgentTrainConfig, work_dir: Path, *, resume: bool = Fals
         work_dir / "replay.pkl",
         work_dir / "config.json",
     )
+    resuming = resume and model_path.is_file()
+    if resuming:  # before any environment is started
+        saved = AgentTrainConfig.model_validate_json(config_path.read_text())
+        if saved.model_dump(mode="json", exclude={"steps"}) != config.model_dump(
+            mode="json", exclude={"steps"}
+        ):
+            raise ConfigError(f"{work_dir} holds a run of another configuration: {saved}")
     env = _vec_env(config)
     try:
-        if resume and model_path.is_file():
-            saved = AgentTrainConfig.model_validate_json(config_path.read_text())
-            if saved.model_dump(mode="json", exclude={"steps"}) != config.model_dump(
-                mode="json", exclude={"steps"}
-            ):
-                raise ConfigError(f"{work_dir} holds a run of another configuration: {saved}")
+        if resuming:
             model = SylvanDQN.load(model_path, env=env, device="cpu")
             if replay_path.is_file():
                 model.load_replay_buffer(replay_path)

@@ -107,6 +107,16 @@ def test_training_resumes_from_its_last_save(tmp_path):
         train_agent(_config(steps=300, batch_size=8), tmp_path, resume=True, progress=False)
 
 
+def test_environments_in_worker_processes_need_nothing_imported_by_their_parent():
+    # Spawned workers import only what they are sent (pytest's main module imports nothing of Sylvan's).
+    venv = _vec_env(_config(envs=2))
+    try:
+        observation = venv.reset()
+        assert observation["depth"].shape == (2, 1, 60, 80) and observation["goal"].shape == (2, 3)
+    finally:
+        venv.close()
+
+
 @pytest.mark.parametrize("variant", list(VARIANTS))
 def test_every_variant_builds_updates_and_exports(variant):
     torch.set_num_threads(1)
