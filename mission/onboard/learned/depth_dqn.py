@@ -20,8 +20,7 @@ layers, or with ``dueling`` the dueling head (Wang et al. 2016: ``Q = V + A - me
 :class:`ObstacleClassifier` is the paper's separate obstacle detection model: a second, smaller trunk on the
 depth image alone, two logits (0 no crash, 1 crash ahead). :class:`DQNAgent` holds both, as the navigator
 flies them (one checkpoint): when the classifier's P(crash) exceeds its ``crash_threshold``, its 90 degree
-turn replaces the Q-network's action. """
-
+turn replaces the Q-network's action."""
 
 from __future__ import annotations
 
@@ -173,6 +172,22 @@ class ObstacleClassifier(nn.Module):
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         return self.net(depth)
+
+    def crash_probability(self, depth: np.ndarray) -> float:
+        """P(crash ahead) for one depth observation (1, H, W) (no gradients; the net's current mode)."""
+        with torch.inference_mode():
+            return float(torch.softmax(self(torch.from_numpy(depth)[None])[0], dim=0)[CRASH])
+
+
+def farther_side_turn(depth: np.ndarray, turn_rad: float) -> float:
+    """The obstacle classifier's override: ``turn_rad`` toward the half of the depth observation (1, H, W)
+    that is farther on average (left, counter-clockwise +, on a tie)."""
+    half = depth.shape[-1] // 2
+    return (
+        float(turn_rad)
+        if float(depth[..., :half].mean()) >= float(depth[..., half:].mean())
+        else -float(turn_rad)
+    )
 
 
 class DQNAgentConfig(BaseModel):

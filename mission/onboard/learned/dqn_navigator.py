@@ -36,6 +36,7 @@ from mission.onboard.learned.depth_dqn import (
     CRASH,
     DQNAgent,
     depth_observation,
+    farther_side_turn,
     goal_observation,
 )
 from mission.onboard.learned.navigator import LearnedNavigator
@@ -88,13 +89,12 @@ class DepthDQNPolicy:
         if not all(torch.isfinite(o).all() for o in outputs):
             raise PolicyOutputError(f"DQN output not finite: {[o.tolist() for o in outputs]}")
         turn = ACTION_TURNS_RAD[int(torch.argmax(q[0]))]
-        if crash is not None:
-            p_crash = float(torch.softmax(crash[0], dim=0)[CRASH])
-            if p_crash > self.network.config.obstacle.crash_threshold:
-                half = depth.shape[-1] // 2
-                left_farther = float(depth[..., :half].mean()) >= float(depth[..., half:].mean())
-                turn = self.network.config.override_turn_rad * (1.0 if left_farther else -1.0)
-                self.overrides += 1
+        if (
+            crash is not None
+            and float(torch.softmax(crash[0], dim=0)[CRASH]) > self.network.config.obstacle.crash_threshold
+        ):
+            turn = farther_side_turn(depth, self.network.config.override_turn_rad)
+            self.overrides += 1
         return turn
 
     def decide(self, frame: StereoFrame, T_odom_body: np.ndarray, goal_xy_m: np.ndarray) -> PolicyCommand:

@@ -20,7 +20,7 @@ import gymnasium
 import numpy as np
 import torch
 
-from mission.onboard.learned.depth_dqn import CRASH, DepthQNet, ObstacleClassifier
+from mission.onboard.learned.depth_dqn import DepthQNet, ObstacleClassifier, farther_side_turn
 
 EVAL_WORLD_SEEDS = (0, 1, 2)  # the navigator bench's worlds (seeds 0-999): no agent trains on them
 EVAL_REPEATS = 10
@@ -56,14 +56,9 @@ class ObstacleOverride(gymnasium.Wrapper):
         return observation, info
 
     def step(self, action):
-        with torch.inference_mode():
-            logits = self.classifier(torch.from_numpy(self._depth)[None])[0]
-        p_crash = float(torch.softmax(logits, dim=0)[CRASH])
-        if p_crash > self.classifier.config.crash_threshold:
-            half = self._depth.shape[-1] // 2
-            left = float(self._depth[..., :half].mean()) >= float(self._depth[..., half:].mean())
+        if self.classifier.crash_probability(self._depth) > self.classifier.config.crash_threshold:
             self.overrides += 1
-            result = self.env.unwrapped.turn_in_place(self.turn_rad if left else -self.turn_rad)
+            result = self.env.unwrapped.turn_in_place(farther_side_turn(self._depth, self.turn_rad))
         else:
             result = self.env.step(action)
         self._depth = result[0]["depth"]
