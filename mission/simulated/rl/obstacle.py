@@ -40,6 +40,7 @@ def collect_samples(
     per_class = int(np.ceil(samples * max_fraction))
     kept: dict[int, list[np.ndarray]] = {CRASH: [], NO_CRASH: []}
     max_steps = max_steps or 50 * samples
+    env.action_space.seed(int(rng.integers(2**31)))
     observation, info = env.reset(seed=int(rng.integers(2**31)))
     bar = tqdm(total=samples, desc="obstacle samples", unit="sample", disable=not progress)
     steps = 0
@@ -55,8 +56,8 @@ def collect_samples(
             bar.update(1)
         observation, _reward, terminated, truncated, info = env.step(env.action_space.sample())
         steps += 1
-        if terminated or truncated:
-            observation, info = env.reset(seed=int(rng.integers(2**31)))
+        if terminated or truncated:  # unseeded: the env's own stream goes on, its world serves more episodes
+            observation, info = env.reset()
     bar.close()
     depth = np.stack(kept[CRASH] + kept[NO_CRASH]).astype(np.float32)
     labels = np.array([CRASH] * len(kept[CRASH]) + [NO_CRASH] * len(kept[NO_CRASH]), dtype=np.int64)
