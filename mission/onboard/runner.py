@@ -271,7 +271,8 @@ class MissionRunner:
                     self.log.map_updates += int(update.applied)
                 start = time.process_time()
                 self.planner.observe(message, self.odometry.T_world_body)
-                if not self.planner.uses_map:
+                # A map-less navigator decides in observe; one that decides only every few frames says so.
+                if not self.planner.uses_map and getattr(self.planner, "decided", True):
                     self.log.decision_ms.append(1000.0 * (time.process_time() - start))
                 self.detector(message, state)
 

@@ -66,6 +66,7 @@ class DepthDQNPolicy:
     def reset(self) -> None:
         self._target_yaw: float | None = None
         self._decide_at_ns: int | None = None
+        self.decided = False
 
     def _depth_m(self, frame: StereoFrame) -> np.ndarray:
         left, right = np.asarray(frame.image_left), np.asarray(frame.image_right)
@@ -98,11 +99,13 @@ class DepthDQNPolicy:
         return turn
 
     def decide(self, frame: StereoFrame, T_odom_body: np.ndarray, goal_xy_m: np.ndarray) -> PolicyCommand:
-        """One usable stereo frame, the body pose then (odometry frame, 4x4) and the goal (odometry x, y)."""
+        """One usable stereo frame, the body pose then (odometry frame, 4x4) and the goal (odometry x, y).
+        ``decided`` says whether this frame went through the networks (once per ``step_s``)."""
         T = np.asarray(T_odom_body, dtype=float)
         yaw = float(np.arctan2(T[1, 0], T[0, 0]))
         config = self.network.config
-        if self._decide_at_ns is None or frame.t_ns >= self._decide_at_ns:
+        self.decided = self._decide_at_ns is None or frame.t_ns >= self._decide_at_ns
+        if self.decided:
             q = config.q
             depth = depth_observation(self._depth_m(frame), q.depth_hw, q.max_range_m)
             goal = goal_observation(np.asarray(goal_xy_m, dtype=float)[:2] - T[:2, 3], yaw, q.goal_range_m)
@@ -119,7 +122,17 @@ class DQNNavigator(LearnedNavigator):
 
     policy_name = DepthDQNPolicy.name
 
-    def _decide(self, frame: StereoFrame, T_odom_body: np.ndarray) -> PolicyCommand:
+    @property
+    def decided(self) -> bool:
+        """Whether the last observed frame went through the networks (the others only steer)."""
+        return self.policy.decided
+
+    def observe(self, frame: StereoFrame, T_odom_body: np.ndarray) -> None:
+        """As :meth:`LearnedNavigator.observe`; frames before the first goal (the take-off) are not used."""
         if self.goal_xy is None:
-            raise ValueError("no goal yet")
+            self.policy.decided = False
+            return
+        super().observe(frame, T_odom_body)
+
+    def _decide(self, frame: StereoFrame, T_odom_body: np.ndarray) -> PolicyCommand:
         return self.policy.decide(frame, T_odom_body, self.goal_xy)

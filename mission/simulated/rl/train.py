@@ -177,11 +177,14 @@ def train_agent(config: AgentTrainConfig, work_dir: Path, *, resume: bool = Fals
             model = build_agent(config, env)
         config_path.write_text(config.model_dump_json(indent=1))
 
+        started = time.perf_counter()
+        before_s = float(getattr(model, "training_s", 0.0))  # the runs before a resume, to their last save
+
         def save() -> None:
+            model.training_s = before_s + time.perf_counter() - started  # saved with the model
             model.save(model_path)
             model.save_replay_buffer(replay_path)
 
-        started = time.perf_counter()
         remaining = max(0, config.steps - model.num_timesteps)
         callback = _Progress(config.steps, save, config.checkpoint_every, progress)
         model.learn(remaining, callback=callback, reset_num_timesteps=False)
@@ -191,7 +194,7 @@ def train_agent(config: AgentTrainConfig, work_dir: Path, *, resume: bool = Fals
             "variant": config.variant,
             "steps": int(model.num_timesteps),
             "updates": int(model._n_updates),
-            "train_s": time.perf_counter() - started,
+            "train_s": model.training_s,  # wall seconds over every run of this work folder
             "last_episodes_return": (sum(e["r"] for e in episodes) / len(episodes)) if episodes else None,
             "contrastive_loss_first_last": (
                 [model.contrastive_losses[0], model.contrastive_losses[-1]]

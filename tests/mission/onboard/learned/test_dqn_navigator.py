@@ -98,16 +98,17 @@ def test_an_action_is_held_for_one_environment_step_then_decided_again():
     policy = DepthDQNPolicy(_agent(action=1, crash=False), RIG, 2.0)  # always "turn 45 degrees left"
     goal = np.array([20.0, 0.0])
     first = policy.decide(_frame(0), _pose((0, 0), 0.0), goal)
-    assert first.yaw_change_rad == pytest.approx(TURN_RAD) and not first.clear
+    assert first.yaw_change_rad == pytest.approx(TURN_RAD) and not first.clear and policy.decided
     # 0.5 s later, turned 30 degrees: the same target heading, 15 degrees left to turn, and faster.
     held = policy.decide(_frame(500_000_000), _pose((0.5, 0), np.radians(30.0)), goal)
+    assert not policy.decided
     assert held.yaw_change_rad == pytest.approx(np.radians(15.0))
     assert (
         held.speed_mps == pytest.approx(2.0 * np.cos(np.radians(15.0))) and held.speed_mps > first.speed_mps
     )
     # One step (1 s) after the first decision: a new one, 45 degrees from the heading then.
     again = policy.decide(_frame(1_000_000_000), _pose((1, 0), np.radians(40.0)), goal)
-    assert again.yaw_change_rad == pytest.approx(TURN_RAD)
+    assert again.yaw_change_rad == pytest.approx(TURN_RAD) and policy.decided
 
 
 def test_the_obstacle_classifier_turns_90_degrees_toward_the_farther_side():
@@ -124,6 +125,15 @@ def test_the_obstacle_classifier_turns_90_degrees_toward_the_farther_side():
 
 def _navigator(agent: DQNAgent) -> DQNNavigator:
     return DQNNavigator(DepthDQNPolicy(agent, RIG, 2.0), CONFIG)
+
+
+def test_frames_before_the_first_goal_are_not_used():
+    navigator = _navigator(_agent(action=0, crash=False))
+    navigator.observe(_frame(0), _pose((0, 0), 0.0))  # the take-off: no goal yet
+    assert navigator.failsafes == 0 and not navigator.decided and not navigator.reason
+    navigator.set_goal((20.0, 0.0), (0.0, 0.0))
+    navigator.observe(_frame(100_000_000), _pose((0, 0), 0.0))
+    assert navigator.decided and navigator.step((0.0, 0.0)).speed_mps > 0.0
 
 
 def test_a_nan_output_or_a_frame_of_the_wrong_size_brakes_and_hovers():

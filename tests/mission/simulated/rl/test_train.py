@@ -97,11 +97,12 @@ def test_training_resumes_from_its_last_save(tmp_path):
     assert (
         summary["steps"] == 150 and (tmp_path / "model.zip").is_file() and (tmp_path / "replay.pkl").is_file()
     )
-    stored = first.replay_buffer.size()
+    stored, first_s = first.replay_buffer.size(), summary["train_s"]
     resumed, summary = train_agent(
         _config(steps=220, learning_starts=50), tmp_path, resume=True, progress=False
     )
     assert summary["steps"] == 220 and resumed.num_timesteps == 220
+    assert summary["train_s"] > first_s  # the training time adds up over the runs
     assert resumed.replay_buffer.size() == stored + 70  # the buffer came back and grew by the new steps
     with pytest.raises(Exception, match="another configuration"):
         train_agent(_config(steps=300, batch_size=8), tmp_path, resume=True, progress=False)
