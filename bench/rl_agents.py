@@ -21,7 +21,7 @@ from pathlib import Path
 
 from benchmarks_md import write_subsection  # the sibling module (bench/ is on sys.path)
 
-from mission.simulated.rl.evaluate import EVAL_REPEATS, EVAL_WORLD_SEEDS, ObstacleOverride, evaluate, greedy
+from mission.simulated.rl.evaluate import EVAL_REPEATS, EVAL_WORLD_SEEDS, evaluate_agent
 from mission.simulated.rl.train import VARIANTS, AgentTrainConfig, train_agent, train_obstacle_classifier
 
 SECTION = "## Reinforcement learning (issue 20)"
@@ -36,33 +36,21 @@ LABELS = {
 
 
 def run(args) -> tuple[dict, dict]:
-    from mission.simulated.rl.env import ForestSurveyEnv
-
     from mission.simulated.rl.agent import export_q_network
 
     results, trained = {}, {}
-    env_fields = {"start_mode": "mid_path"}
     for variant in VARIANTS:
         config = AgentTrainConfig(variant=variant, steps=args.steps, seed=args.seed, envs=args.envs)
         model, summary = train_agent(config, args.work / variant, resume=True, progress=not args.no_progress)
         trained[variant] = summary
         q_net = export_q_network(model)
-        env = ForestSurveyEnv(**env_fields)
-        try:
-            results[variant] = evaluate(greedy(q_net), env, EVAL_WORLD_SEEDS, args.repeats)
-        finally:
-            env.close()
+        results[variant] = evaluate_agent(q_net, None, EVAL_WORLD_SEEDS, args.repeats)
         if variant == "contrastive":
             classifier, obstacle = train_obstacle_classifier({}, args.obstacle_samples, args.seed)
             trained["classifier"] = {k: v for k, v in obstacle.items() if k != "history"}
-            env = ObstacleOverride(ForestSurveyEnv(**env_fields), classifier)
-            try:
-                results["contrastive+classifier"] = {
-                    **evaluate(greedy(q_net), env, EVAL_WORLD_SEEDS, args.repeats),
-                    "overrides": env.overrides,
-                }
-            finally:
-                env.close()
+            results["contrastive+classifier"] = evaluate_agent(
+                q_net, classifier, EVAL_WORLD_SEEDS, args.repeats
+            )
     return results, trained
 
 

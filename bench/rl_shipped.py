@@ -17,26 +17,17 @@ import time
 import torch
 
 from mission.onboard.learned.checkpoints import load_policy
-from mission.simulated.rl.env import ForestSurveyEnv
-from mission.simulated.rl.evaluate import EVAL_REPEATS, EVAL_WORLD_SEEDS, ObstacleOverride, evaluate, greedy
+from mission.simulated.rl.evaluate import EVAL_REPEATS, EVAL_WORLD_SEEDS, evaluate_agent
 
 
 def main(argv: list[str]) -> int:
     torch.set_num_threads(1)
     agent, data = load_policy("dqn_contrastive", argv[0] if argv else None)
     out = {"training": data["training"]["agent"], "obstacle": data["training"]["obstacle"]}
-    for name, with_classifier in (("self-supervised DQN", False), ("+ obstacle classifier", True)):
-        env = ForestSurveyEnv(start_mode="mid_path")
-        if with_classifier:
-            env = ObstacleOverride(env, agent.obstacle)
+    for name, classifier in (("self-supervised DQN", None), ("+ obstacle classifier", agent.obstacle)):
         started = time.perf_counter()
-        try:
-            out[name] = evaluate(greedy(agent.q), env, EVAL_WORLD_SEEDS, EVAL_REPEATS)
-        finally:
-            env.close()
+        out[name] = evaluate_agent(agent.q, classifier, EVAL_WORLD_SEEDS, EVAL_REPEATS)
         out[name]["wall_s"] = time.perf_counter() - started
-        if with_classifier:
-            out[name]["overrides"] = env.overrides
     print(json.dumps(out, indent=1, default=str))
     return 0
 

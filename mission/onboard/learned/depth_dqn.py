@@ -27,7 +27,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
 from mission.onboard.learned.dronet import resnet8_trunk
@@ -203,6 +203,19 @@ class DQNAgentConfig(BaseModel):
     obstacle: ObstacleConfig | None = ObstacleConfig()
     step_s: float = Field(1.0, gt=0.0)
     override_turn_rad: float = Field(float(np.radians(90.0)), gt=0.0, le=np.pi)
+
+    @model_validator(mode="after")
+    def _one_input(self):
+        o = self.obstacle
+        if o is not None and (tuple(o.depth_hw), o.max_range_m) != (
+            tuple(self.q.depth_hw),
+            self.q.max_range_m,
+        ):
+            raise ValueError(
+                f"the obstacle classifier reads {o.depth_hw} depth to {o.max_range_m} m, the Q network "
+                f"{self.q.depth_hw} to {self.q.max_range_m} m: they must read the same observation"
+            )
+        return self
 
 
 class DQNAgent(nn.Module):

@@ -109,3 +109,26 @@ def evaluate(
         "mean_steps": float(np.mean(steps)),
         "reasons": reasons,
     }
+
+
+def evaluate_agent(
+    q_net: DepthQNet,
+    classifier: ObstacleClassifier | None = None,
+    world_seeds=EVAL_WORLD_SEEDS,
+    repeats: int = EVAL_REPEATS,
+) -> dict:
+    """:func:`evaluate` of a greedy Q network in its own mid-path environment (defaults otherwise), with
+    ``classifier`` in the loop (:class:`ObstacleOverride`; the result then counts its ``overrides``) when
+    given."""
+    from mission.simulated.rl.env import ForestSurveyEnv
+
+    env = ForestSurveyEnv(start_mode="mid_path")
+    if classifier is not None:
+        env = ObstacleOverride(env, classifier)
+    try:
+        result = evaluate(greedy(q_net), env, world_seeds, repeats)
+    finally:
+        env.close()
+    if classifier is not None:
+        result["overrides"] = env.overrides
+    return result

@@ -12,8 +12,9 @@ and the matcher's holes are mostly sky and far texture-poor ground (a near trunk
   right image, no segmentation).
 * ``stereo``: the pair rendered at ``stereo_render_scale`` times ``depth_hw`` (the flight camera's 320 x 240
   for 80 x 60), turned into depth by :func:`mapping.stereo_depth.depth_from_stereo` with the obstacle mapper's
-  matcher settings (:data:`mapping.obstacle_map.FAST_DISPARITY`) and shrunk to ``depth_hw`` by averaging
-  (INTER_AREA), exactly as the navigator does on the drone's frames.
+  matcher settings (:data:`mapping.obstacle_map.FAST_DISPARITY`) and shrunk to ``depth_hw`` block by block to
+  each block's nearest return (:func:`~mission.onboard.learned.depth_dqn.depth_observation`), exactly as the
+  navigator does on the drone's frames.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ class DepthEye:
             z_m = depth_from_stereo(self._matcher, self.camera.rig, left, right)
             rgb = cv2.resize(left, self.hw[::-1], interpolation=cv2.INTER_AREA)
         self.rgb = rgb
-        return depth_observation(z_m, self.hw, self.max_range_m).astype(np.float32, copy=False)
+        return depth_observation(z_m, self.hw, self.max_range_m)
 
     def grey(self) -> np.ndarray:
         """The last left image in grey, (1, H, W) uint8."""
