@@ -9,14 +9,25 @@ Framing: every packet is ``MAGIC (4 bytes) | kind (uint8) | payload length (uint
 payload``. Kinds:
 
 * ``HELLO`` (server -> client, once on connect): UTF-8 JSON ``{"version", "calibration_yaml",
-  "scenario"}``; ``calibration_yaml`` is the rig as :func:`mapping.calibration_io.write_opencv_yaml` writes
-  it, ``scenario`` the served world (report only).
+  "scenario", "lockstep"}``; ``calibration_yaml`` is the rig as
+  :func:`mapping.calibration_io.write_opencv_yaml` writes it, ``scenario`` the served world (report only),
+  ``lockstep`` whether the server holds its vehicle for the acknowledgements (see below; absent = false).
 * ``FRAME`` (server -> client): ``t_ns`` int64, ``height``, ``width`` uint16, ``channels`` uint8, truth
   length uint32, the truth JSON, then the left and the right image (uint8, row-major, ``h*w*c`` bytes
   each). The truth record (:func:`truth_record`: ``T_world_body`` of the body FLU in world ENU at ``t_ns``,
   ``velocity_world_mps``, ``collisions``, ``crashed``) is a simulator's ground truth for the flight report
   only: a navigator must never read it. A camera without truth sends ``{}``.
-* ``ACK`` (client -> server): ``t_ns`` int64 of the frame the client has finished with.
+* ``ACK`` (client -> server): ``t_ns`` int64 of the frame the client has finished with, then
+  ``mavlink_sent`` uint32, ``mavlink_system`` and ``mavlink_component`` uint8: how many MAVLink messages the
+  client has sent to the vehicle on its MAVLink link so far, and its MAVLink identity. The 8-byte form
+  (``t_ns`` alone) is an acknowledgement from a client that sends no MAVLink.
+
+Lockstep (a served simulated vehicle; ``lockstep`` in HELLO): each FRAME goes out after every MAVLink message
+the vehicle sent up to the frame's time, the HIGHRES_IMU stamped at the frame's time last, so a client that
+has that sample has everything the vehicle said before the frame; and the vehicle does not simulate past an
+acknowledged frame until it has received the ``mavlink_sent`` messages the ACK counts (the command the client
+computed on the frame among them). Both ways a message is then read at the same simulated time in every
+run, which makes a served flight repeatable.
 """
 
 from __future__ import annotations
@@ -39,11 +50,12 @@ from mapping.errors import ConfigError, VehicleError
 from mapping.messages import Collision, NavState, StereoFrame, TruthRecord
 
 MAGIC = b"SYLC"
-VERSION = 1
+VERSION = 2  # 2: ACK counts the client's MAVLink messages, HELLO says lockstep
 HELLO, FRAME, ACK = 1, 2, 3
 _HEADER = struct.Struct("<4sBI")
 _FRAME_HEAD = struct.Struct("<qHHBI")
-_ACK = struct.Struct("<q")
+_ACK_T = struct.Struct("<q")
+_ACK = struct.Struct("<qIBB")
 MAX_PAYLOAD_BYTES = 64 * 1024 * 1024  # a garbage length must not make the reader allocate gigabytes
 
 
@@ -73,14 +85,40 @@ def pack(kind: int, payload: bytes) -> bytes:
     return _HEADER.pack(MAGIC, kind, len(payload)) + payload
 
 
-def hello_payload(rig: StereoRig, scenario_json: dict | None) -> bytes:
-    """The HELLO payload: the wire version, the rig's calibration YAML and the served scenario (or None)."""
-    hello = {"version": VERSION, "calibration_yaml": rig_to_yaml(rig), "scenario": scenario_json}
+@dataclasses.dataclass(frozen=True)
+class Hello:
+    """What a HELLO says: the rig, the served scenario (a dict, report only, or None) and whether the server
+    holds its vehicle in lockstep with the acknowledgements."""
+
+    rig: StereoRig
+    scenario: dict | None
+    lockstep: bool = False
+
+
+@dataclasses.dataclass(frozen=True)
+class Ack:
+    """An acknowledgement: the frame's ``t_ns``, and (None from a client that sends no MAVLink) how many
+    MAVLink messages the client has sent to the vehicle, from ``mavlink_source`` (system, component)."""
+
+    t_ns: int
+    mavlink_sent: int | None = None
+    mavlink_source: tuple[int, int] | None = None
+
+
+def hello_payload(rig: StereoRig, scenario_json: dict | None, lockstep: bool = False) -> bytes:
+    """The HELLO payload: the wire version, the rig's calibration YAML, the served scenario (or None) and
+    whether the server runs in lockstep."""
+    hello = {
+        "version": VERSION,
+        "calibration_yaml": rig_to_yaml(rig),
+        "scenario": scenario_json,
+        "lockstep": bool(lockstep),
+    }
     return json.dumps(hello).encode()
 
 
-def parse_hello(payload: bytes, source: str) -> tuple[StereoRig, dict | None]:
-    """Inverse of :func:`hello_payload`: (rig, scenario or None).
+def parse_hello(payload: bytes, source: str) -> Hello:
+    """Inverse of :func:`hello_payload`.
 
     Args:
         payload: the HELLO payload.
@@ -96,7 +134,7 @@ def parse_hello(payload: bytes, source: str) -> tuple[StereoRig, dict | None]:
         raise CameraStreamError(f"camera stream {source}: malformed HELLO ({error})") from None
     if hello.get("version") != VERSION:
         raise CameraStreamError(f"camera stream {source}: version {hello.get('version')}, expected {VERSION}")
-    return rig, hello.get("scenario")
+    return Hello(rig, hello.get("scenario"), bool(hello.get("lockstep", False)))
 
 
 def frame_payload(frame: StereoFrame, truth: dict | None = None) -> bytes:
@@ -135,16 +173,25 @@ def parse_frame(payload: bytes) -> tuple[StereoFrame, dict]:
     return StereoFrame(int(t_ns), images[0].copy(), images[1].copy()), truth
 
 
-def ack_payload(t_ns: int) -> bytes:
-    """The ACK payload for the frame at ``t_ns``."""
-    return _ACK.pack(int(t_ns))
+def ack_payload(
+    t_ns: int, mavlink_sent: int | None = None, mavlink_source: tuple[int, int] | None = None
+) -> bytes:
+    """The ACK payload for the frame at ``t_ns``; with ``mavlink_sent``, the count of MAVLink messages the
+    client has sent from ``mavlink_source`` (system, component) (the short form without)."""
+    if mavlink_sent is None:
+        return _ACK_T.pack(int(t_ns))
+    system, component = mavlink_source or (0, 0)
+    return _ACK.pack(int(t_ns), int(mavlink_sent) & 0xFFFFFFFF, int(system), int(component))
 
 
-def parse_ack(payload: bytes) -> int | None:
-    """The acknowledged frame's ``t_ns``, or None when ``payload`` is not an ACK payload."""
+def parse_ack(payload: bytes) -> Ack | None:
+    """Inverse of :func:`ack_payload`; None when ``payload`` is not an ACK payload."""
+    if len(payload) == _ACK_T.size:
+        return Ack(int(_ACK_T.unpack(payload)[0]))
     if len(payload) != _ACK.size:
         return None
-    return int(_ACK.unpack(payload)[0])
+    t_ns, sent, system, component = _ACK.unpack(payload)
+    return Ack(int(t_ns), int(sent), (int(system), int(component)))
 
 
 def truth_record(state: NavState, collisions: list[Collision], crashed: bool) -> dict:

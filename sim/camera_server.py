@@ -7,9 +7,18 @@ the format of :mod:`mapping.camera_wire` to the companion's
 Lockstep: with ``lockstep`` the server does not step the simulation further while more than
 ``frames_ahead`` frames are unacknowledged (``frames_ahead=0``: the vehicle waits at each frame until the
 client is done with it, so the command computed on a frame takes effect right after it, as in the in-process
-loop; 1: the simulation runs on to the next frame meanwhile, as Gazebo/PX4 lockstep). A client that does
-not acknowledge within ``ack_timeout_s`` (wall) is counted and the simulation goes on, so a stalled client
-cannot freeze the vehicle. Without a client frames are dropped (counted) and nothing waits.
+loop; 1: the simulation runs on to the next frame meanwhile, as Gazebo/PX4 lockstep). It also holds the
+simulation at its start until the first client has connected, so the client's first frame is the
+simulation's first (up to ``connect_timeout_s`` wall, then it runs on without, counted in
+``connect_timeouts``). Each acknowledgement carries how many MAVLink messages the client has sent
+(:class:`mapping.camera_wire.Ack`); :attr:`CameraStreamServer.mavlink_expected` hands that to the autopilot,
+which holds the simulation until it has received them. With ``frames_ahead=0`` a served flight is then
+repeatable: the same scenario, seed and code give the same flight, bit for bit (``frames_ahead`` >= 1 lets a
+command land at whichever step it arrives).
+
+A client that does not acknowledge within ``ack_timeout_s`` (wall) is counted and the simulation goes on, so
+a stalled client cannot freeze the vehicle. Without a client (once the first has gone, or after
+``connect_timeout_s``) frames are dropped (counted) and nothing waits.
 """
 
 from __future__ import annotations
@@ -49,7 +58,10 @@ class CameraStreamConfig(BaseModel):
         listen: ``tcp:HOST:PORT`` to listen on for one client.
         lockstep: hold the simulation until frames are acknowledged (see the module docstring).
         frames_ahead: unacknowledged frames the simulation may run ahead by (0 or more).
-        ack_timeout_s: wall seconds to wait for an acknowledgement before counting it and going on.
+        ack_timeout_s: wall seconds to wait for an acknowledgement (and the MAVLink messages it counts)
+            before counting it and going on.
+        connect_timeout_s: lockstep: wall seconds the simulation waits at its start for the first client
+            before it runs on without one.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -58,6 +70,7 @@ class CameraStreamConfig(BaseModel):
     lockstep: bool = True
     frames_ahead: int = Field(0, ge=0)
     ack_timeout_s: float = Field(10.0, gt=0.0)
+    connect_timeout_s: float = Field(60.0, ge=0.0)
 
 
 class CameraStreamServer:
@@ -87,11 +100,15 @@ class CameraStreamServer:
             raise CameraStreamError(f"cannot listen on {config.listen}: {reason}") from None
         self._listener.listen(1)
         self._listener.setblocking(False)
-        self._hello = pack(HELLO, hello_payload(rig, scenario_json))
+        self._hello = pack(HELLO, hello_payload(rig, scenario_json, config.lockstep))
         self._client: socket.socket | None = None
         self._reader: PacketReader | None = None
         self._unacked: list[int] = []
         self._waiting_since: float | None = None
+        self._connect_wait_since: float | None = None
+        self._awaiting_first_client = config.lockstep and config.connect_timeout_s > 0.0
+        self.mavlink_expected: tuple[tuple[int, int], int] | None = None
+        """The latest acknowledgement's MAVLink count: ((system, component), messages sent), or None."""
         self.counters: Counter[str] = Counter()
 
     @property
@@ -107,6 +124,7 @@ class CameraStreamServer:
             log.info("camera client dropped: %s", reason)
             self._client.close()
         self._client, self._reader, self._unacked, self._waiting_since = None, None, [], None
+        self.mavlink_expected = None
 
     def poll(self) -> None:
         """Accepts a client and reads its acknowledgements, without blocking."""
@@ -118,6 +136,7 @@ class CameraStreamServer:
             client.setblocking(True)
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             self._client, self._reader = client, PacketReader(client, f"camera client {peer[0]}:{peer[1]}")
+            self._awaiting_first_client = False
             self.counters["clients"] += 1
             log.info("camera client %s:%d connected", *peer)
             if not self._write(self._hello):
@@ -138,12 +157,14 @@ class CameraStreamServer:
                 return
             timeout_s = None
             kind, payload = packet
-            t_ns = parse_ack(payload) if kind == ACK else None
-            if t_ns is None:
+            ack = parse_ack(payload) if kind == ACK else None
+            if ack is None:
                 self.counters["bad_packets"] += 1
                 continue
-            self._unacked = [t for t in self._unacked if t > t_ns]
+            self._unacked = [t for t in self._unacked if t > ack.t_ns]
             self._waiting_since = None
+            if ack.mavlink_sent is not None:
+                self.mavlink_expected = (ack.mavlink_source, ack.mavlink_sent)
             self.counters["acks"] += 1
 
     def _write(self, data: bytes) -> bool:
@@ -166,7 +187,18 @@ class CameraStreamServer:
             self.counters["frames_sent"] += 1
 
     def must_wait(self) -> bool:
-        """Whether lockstep holds the simulation now; gives up (counted) once ``ack_timeout_s`` passed."""
+        """Whether lockstep holds the simulation now: a frame unacknowledged (given up on, counted, once
+        ``ack_timeout_s`` passed), or the first client not yet connected (``connect_timeout_s``)."""
+        if self._awaiting_first_client:
+            now = time.monotonic()
+            if self._connect_wait_since is None:
+                self._connect_wait_since = now
+            if now - self._connect_wait_since <= self.config.connect_timeout_s:
+                return True
+            self._awaiting_first_client = False
+            self.counters["connect_timeouts"] += 1
+            waited_s = now - self._connect_wait_since
+            log.warning("no camera client within %.1f s: the simulation starts without", waited_s)
         if not (self.config.lockstep and self._client is not None):
             return False
         if len(self._unacked) <= self.config.frames_ahead:

@@ -2,7 +2,9 @@
 
 :class:`CameraStreamClient` connects to a camera server (the simulated camera of ``sylvan sim serve
 --camera``), reads the rig's calibration from its HELLO, then waits for frames (every wait has a deadline)
-and acknowledges each when done with it, which a lockstep server waits for.
+and acknowledges each when done with it, which a lockstep server waits for; the acknowledgement can carry
+how many MAVLink messages the companion has sent, which a lockstep server waits for too
+(:mod:`mapping.camera_wire`).
 """
 
 from __future__ import annotations
@@ -45,10 +47,13 @@ class CameraStreamClient:
     Attributes:
         rig: the calibration from HELLO.
         scenario: the served scenario (a dict, report only), or None.
+        lockstep: the server holds its vehicle in lockstep with the acknowledgements (from HELLO).
     """
 
-    def __init__(self, sock: socket.socket, url: str, rig: StereoRig, scenario: dict | None) -> None:
-        self.sock, self.url, self.rig, self.scenario = sock, url, rig, scenario
+    def __init__(
+        self, sock: socket.socket, url: str, rig: StereoRig, scenario: dict | None, lockstep: bool = False
+    ) -> None:
+        self.sock, self.url, self.rig, self.scenario, self.lockstep = sock, url, rig, scenario, lockstep
         self._reader = PacketReader(sock, f"camera stream {url}")
 
     @classmethod
@@ -81,11 +86,11 @@ class CameraStreamClient:
             kind, payload = packet
             if kind != HELLO:
                 raise CameraStreamError(f"camera stream {url}: first packet is kind {kind}, not HELLO")
-            rig, scenario = parse_hello(payload, url)
+            hello = parse_hello(payload, url)
         except CameraStreamError:
             sock.close()
             raise
-        client = cls(sock, url, rig, scenario)
+        client = cls(sock, url, hello.rig, hello.scenario, hello.lockstep)
         client._reader = reader  # keeps whatever followed HELLO in its buffer
         return client
 
@@ -115,10 +120,19 @@ class CameraStreamClient:
                 return StreamedFrame(frame, parse_truth_record(record, frame.t_ns))
             log.debug("camera stream: ignoring packet kind %d", kind)
 
-    def ack(self, t_ns: int) -> None:
-        """Tells the server the frame at ``t_ns`` (and every earlier one) is done."""
+    def ack(
+        self, t_ns: int, mavlink_sent: int | None = None, mavlink_source: tuple[int, int] | None = None
+    ) -> None:
+        """Tells the server the frame at ``t_ns`` (and every earlier one) is done.
+
+        Args:
+            t_ns: the frame's time.
+            mavlink_sent: how many MAVLink messages the companion has sent to the vehicle so far (None: it
+                sends none); a lockstep server steps on once it has received them.
+            mavlink_source: the companion's MAVLink (system, component).
+        """
         try:
-            self.sock.sendall(pack(ACK, ack_payload(t_ns)))
+            self.sock.sendall(pack(ACK, ack_payload(t_ns, mavlink_sent, mavlink_source)))
         except OSError as error:
             raise CameraStreamError(
                 f"camera stream {self.url}: ack failed: {error.strerror or error}"

@@ -301,6 +301,17 @@ class Connection:
 
     # ---------------------------------------------------------------------------------- link state
     @property
+    def source(self) -> tuple[int, int]:
+        """Our own MAVLink identity: (system, component)."""
+        mav = self.io.conn.mav
+        return int(mav.srcSystem), int(mav.srcComponent)
+
+    @property
+    def messages_sent(self) -> int:
+        """MAVLink messages sent to the link so far (our heartbeats included)."""
+        return self.io.sent
+
+    @property
     def heartbeat_age_s(self) -> float | None:
         """Wall seconds since the vehicle's last heartbeat (None before the first)."""
         t = self._received_wall_s.get("HEARTBEAT")
@@ -319,9 +330,7 @@ class Connection:
     # -------------------------------------------------------------------------------------- send
     def send_to_vehicle(self, name: str, **fields) -> None:
         """Sends one message addressed to the vehicle (its target system and component filled in)."""
-        self.io.send(
-            name, target_system=self.target_system, target_component=self.target_component, **fields
-        )
+        self.io.send(name, target_system=self.target_system, target_component=self.target_component, **fields)
 
     def command_long(
         self, command: int, params: list[float] | tuple = (), timeout_s: float = 1.0, retries: int = 3

@@ -46,6 +46,7 @@ class MavlinkIo:
         # receiving and iterates that set while sending. Every read and write of ``conn`` holds this
         # lock; the receiver waits for data with select() outside it, so senders never wait on it.
         self._io_lock = threading.Lock()
+        self._sent = 0
         self._stop = threading.Event()
         self._threads = [
             threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True),
@@ -58,6 +59,13 @@ class MavlinkIo:
         """Sends one message by name (``"COMMAND_LONG"``, ...) with its fields; thread-safe."""
         with self._io_lock:
             getattr(self.conn.mav, name.lower() + "_send")(**fields)
+            self._sent += 1
+
+    @property
+    def sent(self) -> int:
+        """Messages sent so far (heartbeats included): each was handed to the link before it was counted."""
+        with self._io_lock:
+            return self._sent
 
     def write_raw(self, data: bytes) -> None:
         """Writes bytes as they are (tests use it to put garbage on the link)."""

@@ -19,8 +19,12 @@ of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --camera``).
   :attr:`crashed_truth` and :attr:`t_s` read it for the flight report.
 
 Lockstep: the frame returned by :meth:`poll` is acknowledged on the next :meth:`poll`, after the runner has
-sent the command it computed from it; a lockstep server holds the simulation until then. :meth:`end_flight`
-releases the stream when the mission is done.
+sent the command it computed from it; a lockstep server holds the simulation until then, and the
+acknowledgement carries how many MAVLink messages the link has sent so far, so the server also waits until
+the command has arrived (:mod:`mapping.camera_wire`). The sensor subscription starts before the camera
+stream connects, so a server that starts its simulation on that connection loses no sample to us; with a
+lockstep server (its HELLO says so) :meth:`poll` waits for the frame's IMU sample up to ``imu_timeout_s``
+and never skips a frame. :meth:`end_flight` releases the stream when the mission is done.
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ class MavlinkVehicleLink:
         camera: the connected camera stream.
         frame_timeout_s: wall seconds :meth:`poll` waits for a frame.
         imu_timeout_s: wall seconds :meth:`poll` waits for the IMU to reach the frame's time.
+        sensors: the vehicle's HIGHRES_IMU and GPS_RAW_INT subscription (None: subscribed now).
     """
 
     def __init__(
@@ -69,6 +74,7 @@ class MavlinkVehicleLink:
         camera: CameraStreamClient,
         frame_timeout_s: float = 30.0,
         imu_timeout_s: float = 5.0,
+        sensors: queue.Queue | None = None,
     ) -> None:
         self.vehicle = vehicle
         self.camera = camera
@@ -77,7 +83,7 @@ class MavlinkVehicleLink:
         self.counters: Counter[str] = Counter()
         self.max_imu_gap_ns = 0
         self.truth: TruthRecord | None = None
-        self._sensors = vehicle.connection.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
+        self._sensors = sensors if sensors is not None else _subscribe_sensors(vehicle)
         self._pending: list[Message] = []
         self._last_imu_ns: int | None = None
         self._last_gps_ns: int | None = None
@@ -98,12 +104,13 @@ class MavlinkVehicleLink:
             CameraStreamError: the camera stream did not answer.
         """
         vehicle = Vehicle.connect(vehicle_url, timeout_s=timeout_s)
+        sensors = _subscribe_sensors(vehicle)  # before the camera: a lockstep server starts on its connection
         try:
             camera = CameraStreamClient.connect(camera_url, timeout_s=timeout_s)
         except Exception:
             vehicle.close()
             raise
-        return cls(vehicle, camera, **kwargs)
+        return cls(vehicle, camera, sensors=sensors, **kwargs)
 
     def close(self) -> None:
         self.camera.close()
@@ -144,17 +151,21 @@ class MavlinkVehicleLink:
             VehicleTimeoutError: the IMU did not reach the frame's time within ``imu_timeout_s``.
         """
         if self._unacked_ns is not None:
-            self.camera.ack(self._unacked_ns)
+            self._ack(self._unacked_ns)
             self._unacked_ns = None
         streamed = self.camera.next_frame(self.frame_timeout_s)
         frame = streamed.frame
         deadline = time.monotonic() + self.imu_timeout_s
         while self._last_imu_ns is None or self._last_imu_ns < frame.t_ns:
             remaining = deadline - time.monotonic()
-            if self._last_imu_ns is None and remaining < self.imu_timeout_s - PRE_STREAM_WAIT_S:
-                # No sample yet: this frame's IMU went out before we subscribed, and a lockstep server
-                # holds until the frame is acknowledged. Skip it; the next frame's IMU reaches us.
-                self.camera.ack(frame.t_ns)
+            if (
+                self._last_imu_ns is None
+                and not self.camera.lockstep
+                and remaining < self.imu_timeout_s - PRE_STREAM_WAIT_S
+            ):
+                # No sample yet: this frame's IMU went out before we subscribed, and a server that holds
+                # until the frame is acknowledged would wait for us. Skip it; the next frame's IMU reaches us.
+                self._ack(frame.t_ns)
                 self.counters["frames_before_sensors"] += 1
                 streamed = self.camera.next_frame(self.frame_timeout_s)
                 frame = streamed.frame
@@ -215,9 +226,14 @@ class MavlinkVehicleLink:
         """The mission is over: acknowledges the last frame and closes the camera stream (a lockstep server
         then runs on by itself); :meth:`poll` must not be called afterwards. MAVLink stays open."""
         if self._unacked_ns is not None:
-            self.camera.ack(self._unacked_ns)
+            self._ack(self._unacked_ns)
             self._unacked_ns = None
         self.camera.close()
+
+    def _ack(self, t_ns: int) -> None:
+        """Acknowledges the frame at ``t_ns`` with the count of MAVLink messages sent so far (lockstep)."""
+        connection = self.vehicle.connection
+        self.camera.ack(t_ns, connection.messages_sent, connection.source)
 
     # --------------------------------------------------------------------------------------- state
     def time_ns(self) -> int:
@@ -260,3 +276,8 @@ class MavlinkVehicleLink:
         if self._frame_ns is None:
             return 0.0
         return (self._frame_ns - self._first_frame_ns) * 1e-9
+
+
+def _subscribe_sensors(vehicle: Vehicle) -> queue.Queue:
+    """Every HIGHRES_IMU and GPS_RAW_INT from the vehicle from now on."""
+    return vehicle.connection.subscribe("HIGHRES_IMU", "GPS_RAW_INT")

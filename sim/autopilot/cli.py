@@ -100,7 +100,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     camera = None
     if args.camera is not None:
         camera = CameraStreamConfig(
-            listen=args.camera, lockstep=not args.no_lockstep, frames_ahead=args.frames_ahead
+            listen=args.camera,
+            lockstep=not args.no_lockstep,
+            frames_ahead=args.frames_ahead,
+            connect_timeout_s=args.connect_timeout,
         )
     run(
         args.listen,
@@ -146,7 +149,16 @@ def add_subcommand(subparsers) -> None:
         "--no-lockstep", action="store_true", help="do not wait for the camera client's acknowledgements"
     )
     serve.add_argument(
-        "--frames-ahead", type=int, default=0, help="lockstep: unacknowledged frames allowed (default 0)"
+        "--frames-ahead",
+        type=int,
+        default=0,
+        help="lockstep: unacknowledged frames allowed (default 0, the only setting with repeatable flights)",
+    )
+    serve.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=60.0,
+        help="lockstep: wall seconds the simulation waits at its start for the camera client (default 60)",
     )
     serve.add_argument("--summary", type=Path, default=None, help="write the session summary JSON here")
     serve.add_argument(

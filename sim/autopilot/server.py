@@ -27,9 +27,25 @@ sent as it is produced (what a companion computer's VIO needs) instead of on the
 
 Camera: with ``camera=CameraStreamConfig(listen="tcp:127.0.0.1:5770")`` the stereo camera is rendered and
 served to one companion client by :mod:`sim.camera_server` (calibration in its HELLO, lockstep on its
-acknowledgements, the simulator's truth attached to each frame for the flight report only). While lockstep
-holds the simulation the link is still polled and a HEARTBEAT goes out every wall second, so commands are
-answered and the ground station does not think the link lost.
+acknowledgements, the simulator's truth attached to each frame for the flight report only).
+
+Lockstep (the contract of :mod:`mapping.camera_wire`, with the default ``frames_ahead=0``), so that a served
+flight is repeatable bit for bit:
+
+* The simulation starts when the camera client has connected (``connect_timeout_s``).
+* Each simulation step sends its telemetry first, then its sensor samples (GPS_RAW_INT, then HIGHRES_IMU),
+  then its camera frame: a companion that has the HIGHRES_IMU of the frame's time has every MAVLink message
+  sent before the frame.
+* After an acknowledgement the simulation steps on only once it has received the MAVLink messages the
+  acknowledgement counts from that system and component (the command computed on the frame among them),
+  within ``ack_timeout_s`` wall (then counted in ``mavlink_wait_timeouts`` and it goes on).
+* While held the link is still polled, so commands are answered (a command that changes the mode or the
+  arming is followed by a HEARTBEAT of the new state right after its COMMAND_ACK), and the last HEARTBEAT is
+  sent again every wall second (``HEARTBEAT_WALL_PERIOD_S``), so the ground station does not think the link
+  lost and learns nothing that simulated time has not yet told it.
+
+The wall-clock link timeouts of :mod:`sim.autopilot.modes` (velocity targets, GCS heartbeat, RC override)
+still run on the wall clock: a companion that stalls past one of them changes the flight.
 """
 
 from __future__ import annotations
@@ -142,7 +158,10 @@ class SimAutopilot(TelemetryMixin):
         self._gcs = (255, 0)
         self._next_ns = {name: 0 for name in self.config.telemetry_rates_hz}
         self._heartbeat_wall_s = 0.0
+        self._last_heartbeat: dict | None = None
+        self._received_from: Counter[tuple[int, int]] = Counter()  # (system, component) -> messages
         self._stop = threading.Event()
+        self._end_wall_s = math.inf  # serve's duration_s, which a lockstep hold keeps too
         self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------------------------ lifecycle
@@ -179,6 +198,7 @@ class SimAutopilot(TelemetryMixin):
         wall0 = time.monotonic()
         sim0_ns = self.sim.t_ns
         end = None if duration_s is None else wall0 + duration_s
+        self._end_wall_s = math.inf if end is None else end
         try:
             while not self._stop.is_set() and (end is None or time.monotonic() < end):
                 self._poll_link()
@@ -207,36 +227,61 @@ class SimAutopilot(TelemetryMixin):
             raise
 
     def _hold(self) -> bool:
-        """Lockstep: waits (polling the link) while the camera client is behind; True if still held."""
+        """Lockstep: waits, polling both links, while the camera client is behind or the MAVLink messages
+        its latest acknowledgement counts have not all arrived (module docstring); True if stopping."""
         camera = self.camera
-        if camera is None or not camera.must_wait():
+        if camera is None or not (camera.must_wait() or self._mavlink_behind()):
             return False
-        while camera.must_wait() and not self._stop.is_set():
+        behind_since = None
+        while not self._stop.is_set() and time.monotonic() < self._end_wall_s:
+            camera.poll()
             self._poll_link()
             self._flush_events()
+            if camera.must_wait():
+                behind_since = None
+            elif self._mavlink_behind():
+                now = time.monotonic()
+                behind_since = now if behind_since is None else behind_since
+                if now - behind_since > camera.config.ack_timeout_s:
+                    source, count = camera.mavlink_expected
+                    self.counters["mavlink_wait_timeouts"] += 1
+                    missing = count - self._received_from[source]
+                    log.warning(
+                        "%d of %d MAVLink messages from %d/%d missing after %.1f s: simulation goes on",
+                        missing, count, *source, now - behind_since,
+                    )  # fmt: skip
+                    camera.mavlink_expected = None
+                    return False
+            else:
+                return False
             if time.monotonic() - self._heartbeat_wall_s >= HEARTBEAT_WALL_PERIOD_S:
-                self._telemetry("heartbeat")
-            camera.read_acks(0.002)
-        self._poll_link()  # the setpoint the client sent just before its acknowledgement
-        return self._stop.is_set()
+                self._send_heartbeat(self._last_heartbeat or self._heartbeat_fields())
+            if behind_since is None and camera.connected:
+                camera.read_acks(0.002)
+            else:  # MAVLink behind, or no camera client yet (its MAVLink link comes first)
+                self.conn.select(0.002)
+        return True
+
+    def _mavlink_behind(self) -> bool:
+        """Whether messages the camera client's latest acknowledgement counts have not arrived yet."""
+        expected = self.camera.mavlink_expected
+        return expected is not None and self._received_from[expected[0]] < expected[1]
 
     def _step(self) -> None:
         self.logic.update()
         self._flush_events()  # before the telemetry: a ground station reads why before it sees the effect
         truth = self.sim.ground_truth() if self.camera is not None else None  # at the frame's time
         streams = self.config.sensor_streams
+        fixes, samples, frame = [], [], None
         for message in self.sim.step():
             if isinstance(message, ImuSample):
                 self.last_imu = message
-                if streams:
-                    self._send_imu(message)
+                samples.append(message)
             elif isinstance(message, GpsFix):
                 self.last_gps = message
-                if streams:
-                    self._send_gps(message)
-            elif isinstance(message, StereoFrame) and self.camera is not None:
-                record = truth_record(truth, self.sim.collisions, self.sim.crashed)
-                self.camera.send_frame(message, record)
+                fixes.append(message)
+            elif isinstance(message, StereoFrame):
+                frame = message
         self.logic.gps_ok = (
             self.last_gps is not None and self.sim.t_ns - self.last_gps.t_ns < GPS_FIX_MAX_AGE_NS
         )
@@ -247,6 +292,15 @@ class SimAutopilot(TelemetryMixin):
             if rate > 0.0 and self.sim.t_ns >= self._next_ns[name]:
                 self._next_ns[name] = self.sim.t_ns + round(1e9 / rate)
                 self._telemetry(name)
+        # Lockstep order (module docstring): telemetry, fixes, IMU samples, then the frame.
+        if streams:
+            for fix in fixes:
+                self._send_gps(fix)
+            for sample in samples:
+                self._send_imu(sample)
+        if frame is not None and self.camera is not None:
+            record = truth_record(truth, self.sim.collisions, self.sim.crashed)
+            self.camera.send_frame(frame, record)
 
     # ----------------------------------------------------------------------------------------- send
     def _send(self, name: str, **fields) -> None:
@@ -272,6 +326,9 @@ class SimAutopilot(TelemetryMixin):
             target_system=self._gcs[0],
             target_component=self._gcs[1],
         )
+        heartbeat = self._heartbeat_fields()
+        if heartbeat != self._last_heartbeat:  # a new mode or arming state: said now, not at the next beat
+            self._send_heartbeat(heartbeat)
 
     def _poll_link(self) -> None:
         for _ in range(200):
@@ -295,11 +352,12 @@ class SimAutopilot(TelemetryMixin):
             self.counters["bad_data"] += 1
             return
         self.counters["received"] += 1
+        source = (msg.get_srcSystem(), msg.get_srcComponent())
+        self._received_from[source] += 1
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.config.system_id):
             self.counters["other_system"] += 1
             return
-        source = (msg.get_srcSystem(), msg.get_srcComponent())
         self.transcript.received(msg, source)
         if kind == "HEARTBEAT":
             if msg.type == mavlink.MAV_TYPE_GCS:

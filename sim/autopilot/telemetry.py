@@ -28,30 +28,7 @@ class TelemetryMixin:
         t_ms = self.sim.t_ns // 1_000_000 & 0xFFFFFFFF
         logic = self.logic
         if name == "heartbeat":
-            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
-            if logic.mode in (
-                CopterMode.GUIDED,
-                CopterMode.AUTO,
-                CopterMode.RTL,
-                CopterMode.LAND,
-                CopterMode.LOITER,
-            ):
-                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
-            if logic.armed:
-                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-            status = mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY
-            if logic.failsafe_active:
-                status = mavlink.MAV_STATE_CRITICAL
-            self._heartbeat_wall_s = time.monotonic()
-            self._send(
-                "HEARTBEAT",
-                type=mavlink.MAV_TYPE_QUADROTOR,
-                autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                base_mode=base,
-                custom_mode=int(logic.mode),
-                system_status=status,
-                mavlink_version=3,
-            )
+            self._send_heartbeat(self._heartbeat_fields())
         elif name == "sys_status":
             self._send_sys_status()
         elif name == "attitude":
@@ -131,6 +108,37 @@ class TelemetryMixin:
             self._send("EXTENDED_SYS_STATE", vtol_state=0, landed_state=landed_state)
             self._send_home()
             self.mission.send_current(logic)
+
+    def _heartbeat_fields(self) -> dict:
+        """The HEARTBEAT of the vehicle's state now (mode, armed, failsafe)."""
+        logic = self.logic
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if logic.mode in (
+            CopterMode.GUIDED,
+            CopterMode.AUTO,
+            CopterMode.RTL,
+            CopterMode.LAND,
+            CopterMode.LOITER,
+        ):
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        if logic.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        status = mavlink.MAV_STATE_ACTIVE if logic.armed else mavlink.MAV_STATE_STANDBY
+        if logic.failsafe_active:
+            status = mavlink.MAV_STATE_CRITICAL
+        return {
+            "type": mavlink.MAV_TYPE_QUADROTOR,
+            "autopilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+            "base_mode": base,
+            "custom_mode": int(logic.mode),
+            "system_status": status,
+            "mavlink_version": 3,
+        }
+
+    def _send_heartbeat(self, fields: dict) -> None:
+        self._heartbeat_wall_s = time.monotonic()
+        self._last_heartbeat = fields
+        self._send("HEARTBEAT", **fields)
 
     def _send_sys_status(self) -> None:
         """SYS_STATUS with ArduCopter's sensor flags (fence, pre-arm) and the battery; then BATTERY_STATUS.

@@ -15,11 +15,16 @@ from mapping.camera_wire import (
     ACK,
     FRAME,
     MAGIC,
+    Ack,
     CameraStreamError,
     PacketReader,
+    ack_payload,
     frame_payload,
+    hello_payload,
     pack,
+    parse_ack,
     parse_frame,
+    parse_hello,
     parse_tcp_url,
     parse_truth_record,
     rig_from_yaml,
@@ -59,6 +64,16 @@ def test_calibration_round_trips_through_the_hello_yaml():
     np.testing.assert_allclose(back.cam0.K, rig.cam0.K, atol=1e-9)
     np.testing.assert_allclose(back.cam1.T_body_cam, rig.cam1.T_body_cam, atol=1e-12)
     assert back.baseline_m == pytest.approx(rig.baseline_m, abs=1e-12)
+
+
+def test_ack_and_hello_round_trip_the_lockstep_fields():
+    assert parse_ack(ack_payload(-5)) == Ack(-5)  # a client that sends no MAVLink
+    assert parse_ack(ack_payload(2**40, 70_000, (255, 190))) == Ack(2**40, 70_000, (255, 190))
+    assert parse_ack(b"\x00" * 9) is None
+    rig = rig_from_config(light_scenario().camera)
+    hello = parse_hello(hello_payload(rig, {"seed": 3}, lockstep=True), "test")
+    assert hello.lockstep and hello.scenario == {"seed": 3} and hello.rig.cam0.width_px == rig.cam0.width_px
+    assert not parse_hello(hello_payload(rig, None), "test").lockstep
 
 
 def test_reader_splits_packets_that_arrive_in_pieces():

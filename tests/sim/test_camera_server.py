@@ -1,5 +1,6 @@
 """The simulated camera's server: bad addresses are clear errors, and lockstep holds the served simulation
-until the client acknowledges."""
+until the client has connected, until it acknowledges, and until the MAVLink messages its acknowledgement
+counts have arrived, each wait with its deadline."""
 
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import pytest
 
 from mapping.camera_wire import CameraStreamError
 from mission.vehicle.camera_client import CameraStreamClient
+from mission.vehicle.connection import Connection
+from mission.vehicle.mavlink_io import mavlink
 from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import AutopilotError, SimAutopilot
 from sim.camera import rig_from_config
@@ -77,3 +80,59 @@ def test_lockstep_one_frame_ahead_runs_on_to_the_next_frame_and_holds_there():
             assert ap.sim.t_ns == second.t_ns + ap.sim.dt_ns
             client.ack(first.t_ns)
             assert client.next_frame(10.0).frame.t_ns > second.t_ns
+
+
+def _gcs_heartbeat(connection: Connection) -> None:
+    connection.io.send(
+        "HEARTBEAT",
+        type=mavlink.MAV_TYPE_GCS,
+        autopilot=mavlink.MAV_AUTOPILOT_INVALID,
+        base_mode=0,
+        custom_mode=0,
+        system_status=mavlink.MAV_STATE_ACTIVE,
+    )
+
+
+@pytest.mark.sim
+def test_lockstep_starts_with_the_client_and_waits_for_the_mavlink_its_ack_counts():
+    scenario = light_scenario(camera_px=(64, 48))
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", ack_timeout_s=1.0)
+    listen = f"tcp:127.0.0.1:{free_port()}"
+    with SimAutopilot(scenario, listen, AutopilotConfig(sensor_streams=True), math.inf, camera=config) as ap:
+        ap.start()
+        connection = Connection.open(listen, timeout_s=10.0, heartbeat_timeout_s=10.0)
+        try:
+            connection.set_gcs_heartbeat(False)  # only the messages this test sends
+            time.sleep(0.3)
+            assert ap.sim.t_ns == 0  # MAVLink alone does not start a lockstep simulation
+            with CameraStreamClient.connect(config.listen, timeout_s=10.0) as client:
+                assert client.lockstep
+                first = client.next_frame(10.0).frame
+                assert first.t_ns == 0  # the client's first frame is the simulation's first
+                # The ack counts one message more than has been sent: the simulation waits for it.
+                client.ack(first.t_ns, connection.messages_sent + 1, connection.source)
+                time.sleep(0.3)
+                assert ap.sim.t_ns == first.t_ns + ap.sim.dt_ns
+                _gcs_heartbeat(connection)
+                second = client.next_frame(10.0).frame
+                assert second.t_ns == round(1e9 / scenario.camera.rate_hz)
+                # One never sent: given up on (counted) after ack_timeout_s, and the simulation goes on.
+                client.ack(second.t_ns, connection.messages_sent + 1, connection.source)
+                start = time.monotonic()
+                third = client.next_frame(10.0).frame
+                assert 0.9 < time.monotonic() - start < 3.0 and third.t_ns > second.t_ns
+                assert ap.counters["mavlink_wait_timeouts"] == 1
+                assert ap.camera.counters["ack_timeouts"] == 0
+        finally:
+            connection.close()
+
+
+@pytest.mark.sim
+def test_lockstep_start_gives_up_on_a_client_that_never_connects():
+    scenario = light_scenario(camera_px=(64, 48))
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", connect_timeout_s=0.5)
+    with SimAutopilot(scenario, f"tcp:127.0.0.1:{free_port()}", speedup=math.inf, camera=config) as ap:
+        ap.start()
+        time.sleep(1.5)
+        assert ap.camera.counters["connect_timeouts"] == 1 and ap.sim.t_ns > 0
+        assert ap.camera.counters["frames_dropped"] > 0

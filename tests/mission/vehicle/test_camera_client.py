@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from mapping.camera_wire import HELLO, CameraStreamError, pack, rig_to_yaml
+from mapping.camera_wire import HELLO, VERSION, CameraStreamError, pack, rig_to_yaml
 from mission.vehicle.camera_client import CameraStreamClient
 from sim.camera import rig_from_config
 from tests.sim.autopilot.testing import free_port, light_scenario
@@ -43,7 +43,7 @@ def test_client_deadline_when_frames_stop_and_errors_on_bad_hello():
         time.sleep(1.0)
         conn.close()
 
-    hello = pack(HELLO, json.dumps({"version": 1, "calibration_yaml": rig_to_yaml(rig)}).encode())
+    hello = pack(HELLO, json.dumps({"version": VERSION, "calibration_yaml": rig_to_yaml(rig)}).encode())
     thread = threading.Thread(target=serve, args=(hello,))
     thread.start()
     with CameraStreamClient.connect(url, timeout_s=2.0) as client:

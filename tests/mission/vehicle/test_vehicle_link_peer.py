@@ -116,7 +116,7 @@ class Peer:
             except CameraStreamClosed:
                 return  # the companion is done with the stream
             assert kind == ACK
-            self.acked.append(parse_ack(payload))
+            self.acked.append(parse_ack(payload).t_ns)
         camera.close()
         conn.close()
 
