@@ -1,0 +1,73 @@
+"""One short world flown twice through ``sylvan sim serve --camera`` in lockstep, each time in a fresh server
+process: the true trajectory, the map and the report (wall-clock figures aside) are identical byte for byte
+(issue 21: deterministic flights through the served path, as in-process)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from mission.onboard.mission_config import MissionConfig
+from mission.onboard.runner import RunnerConfig
+from mission.onboard.survey import Route
+from mission.simulated.determinism import deterministic_numerics
+from mission.simulated.fly import flight_scenario, fly_mission
+from mission.simulated.suite_world import WALL_CLOCK_FIELDS, grid_digest, trajectory_digest
+from tests.mission.onboard.test_runner import small_forest
+from tests.sim.autopilot.testing import ServedProcess
+
+pytestmark = pytest.mark.sim
+
+
+def _without_wall_clock(report: dict) -> dict:
+    return {k: v for k, v in report.items() if k not in WALL_CLOCK_FIELDS}
+
+
+def _fly_served(folder) -> tuple[dict, dict]:
+    """Flies the short world once through a fresh served vehicle: take-off (GUIDED, arm, NAV_TAKEOFF while
+    lockstep holds the simulation), a 1 m hop, LAND until the vehicle says it is down. Returns the flight's
+    digests and report, and the server's summary."""
+    scenario = flight_scenario(small_forest(seed=11, density_per_ha=40.0), camera_width_px=160)
+    mission = MissionConfig(
+        area={"vertices": [(-8, -1), (-3, -1), (-3, 1), (-8, 1)]}, altitude_agl_m=1.0, end="land"
+    )
+    folder.mkdir()
+    server = ServedProcess(scenario, folder)
+    try:
+        with deterministic_numerics():
+            flight = fly_mission(
+                folder / "report",
+                scenario,
+                mission,
+                route=Route(((-1.0, 0.0),)),
+                progress=False,
+                runner_config=RunnerConfig(max_mission_s=20.0),
+                station=False,
+                figures=False,
+                vehicle_url=server.vehicle_url,
+                camera_url=server.camera_url,
+            )
+    finally:
+        served = server.stop()
+    report = json.loads((folder / "report" / "report.json").read_text())
+    return {
+        "flight_digest": trajectory_digest(flight.log.truth),
+        "map_digest": grid_digest(flight.grid),
+        "estimates": len(flight.log.estimated),
+        "completed": flight.summary.completed,
+        "report": json.dumps(_without_wall_clock(report)),
+    }, served
+
+
+def test_the_same_world_served_twice_in_lockstep_is_bit_identical(tmp_path):
+    a, served_a = _fly_served(tmp_path / "a")
+    b, served_b = _fly_served(tmp_path / "b")
+    for served in (served_a, served_b):  # really in lockstep: every frame waited for, none given up on
+        assert served.get("camera_ack_timeouts", 0) == 0 and served["camera_frames_sent"] > 50
+        assert served.get("mavlink_wait_timeouts", 0) == 0 and served.get("camera_connect_timeouts", 0) == 0
+    assert a["completed"] and a["estimates"] > 50  # landed: the phase that ends on the vehicle's word
+    assert served_a["landed"] and not served_a["armed"]
+    assert a["flight_digest"] == b["flight_digest"]
+    assert a["map_digest"] == b["map_digest"]
+    assert a["report"] == b["report"]
