@@ -1,6 +1,7 @@
 """``sylvan train``: train the species detector from scratch (render the dataset first, or pass one).
 
-Also ``python -m detection.training.cli train --data D [--render-seeds 0-49] [--steps N]``.
+Also ``python -m detection.training.cli train --data D [--render-seeds 0-49 [--workers N | --ray
+auto|ADDRESS]] [--steps N]``: the worlds render in N local processes or as Ray tasks, into the same files.
 """
 
 from __future__ import annotations
@@ -11,7 +12,11 @@ from pathlib import Path
 
 from detection.training.dataset import RenderConfig, build_dataset, split_for_seed
 from detection.training.train_detector import TrainConfig, run
+from mapping import tasks
 from mapping.cli_args import parse_seed_range
+from mapping.errors import SylvanError
+
+logger = logging.getLogger(__name__)
 
 
 def add_subcommand(subparsers, data_required: bool = True) -> argparse.ArgumentParser:
@@ -37,6 +42,7 @@ def add_subcommand(subparsers, data_required: bool = True) -> argparse.ArgumentP
         help="render this seed range into --data first (e.g. 0-49; test seeds are refused)",
     )
     parser.add_argument("--views-per-world", type=int, default=100)
+    tasks.add_arguments(parser, "--render-seeds' worlds")
     parser.set_defaults(func=_main)
     return parser
 
@@ -45,11 +51,22 @@ def _main(args: argparse.Namespace) -> int:
     if args.data is None:
         raise ValueError("sylvan train: the detector needs --data DIR (or: sylvan train policy NAME)")
     if args.render_seeds:
+        runner = tasks.runner_from_args(args)
+        try:
+            runner.check()  # a Ray address that does not answer: a clear message in seconds, nothing written
+        except SylvanError as error:
+            logger.error("%s", error)
+            return 2
         seeds = args.render_seeds
         test = [s for s in seeds if split_for_seed(s) == "test"]
         if test:
             raise SystemExit(f"seeds {test[:5]}... are test worlds: never render them for training")
-        build_dataset(args.data, seeds, RenderConfig(views_per_world=args.views_per_world))
+        build_dataset(
+            args.data,
+            seeds,
+            RenderConfig(views_per_world=args.views_per_world),
+            runner=runner,
+        )
     summary = run(args.data, args.out, TrainConfig(steps=args.steps, seed=args.seed), resume=args.resume)
     print(summary["checkpoint"])
     return 0

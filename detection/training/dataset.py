@@ -14,11 +14,14 @@ are never rendered into train or val; within the rest, every fifth seed is valid
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -29,6 +32,7 @@ from tqdm import tqdm
 
 from mapping.calibration import PinholeCamera
 from mapping.config import read_yaml
+from mapping.tasks import TaskRunner
 from sim import assets
 from sim.camera import StereoCameraConfig, boxes_from_segmentation, rig_from_config
 from sim.world import World
@@ -328,70 +332,108 @@ def read_yolo_labels(
     return np.asarray(boxes, np.float32).reshape(-1, 4), np.asarray(classes, np.int64)
 
 
+class EncodedView(NamedTuple):
+    """One view as its files hold it.
+
+    Attributes:
+        name: the file stem (``w00012_0003``).
+        jpeg: the image file's bytes.
+        label_text: the YOLO label file's text (one line per box).
+        meta_line: the view's line of ``meta/<split>.jsonl`` (with its newline).
+    """
+
+    name: str
+    jpeg: bytes
+    label_text: str
+    meta_line: str
+
+
+def render_world_views(seed: int, config: RenderConfig) -> list[EncodedView]:
+    """The ``config.views_per_world`` views of world ``seed``, encoded: a pure function of (seed, config).
+
+    Raises:
+        OSError: a view cannot be encoded as JPEG.
+    """
+    index = {s: i for i, s in enumerate(all_species_ids())}
+    views = []
+    with World.build(world_config_for_split(split_for_seed(seed), config.specimens_per_world), seed) as world:
+        renderer = ViewRenderer(world, config)
+        rng = np.random.default_rng([seed, 6])
+        for k in range(config.views_per_world):
+            view = renderer.render(renderer.sample_pose(rng), rng)
+            name = f"w{seed:05d}_{k:04d}"
+            ok, jpg = cv2.imencode(
+                ".jpg", view.image_rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
+            )
+            if not ok:
+                raise OSError(f"cannot encode {name}")
+            lines = yolo_lines(
+                view.boxes_xyxy, [index[s] for s in view.species], config.width_px, config.height_px
+            )
+            meta = {
+                "name": name,
+                "seed": seed,
+                "species": view.species,
+                "range_m": view.range_m,
+                "visibility": view.visibility,
+                "ignore_xyxy": view.ignore_xyxy.tolist(),
+            }
+            views.append(
+                EncodedView(
+                    name, jpg.tobytes(), "".join(line + "\n" for line in lines), json.dumps(meta) + "\n"
+                )
+            )
+    return views
+
+
 def build_dataset(
     root: Path,
     seeds: list[int],
     config: RenderConfig | None = None,
     progress: bool = True,
+    runner: TaskRunner | None = None,
 ) -> dict[str, int]:
     """Renders views of each seeded world into ``root`` in the YOLO layout.
 
+    Whichever ``runner`` renders the worlds, this process writes them in the order of ``seeds``, so the
+    files (the ``meta`` lines' order included) are the serial run's, byte for byte.
+
     Args:
-        root: output folder (created; existing images of the same names are overwritten).
+        root: output folder (created; existing images of the same names are overwritten, ``meta`` lines
+            are appended).
         seeds: world seeds; each goes to the split :func:`split_for_seed` gives it.
         config: view settings.
         progress: show a tqdm bar.
+        runner: where the worlds render (:class:`~mapping.tasks.TaskRunner`: worker processes, Ray tasks);
+            None: one after another in this process.
 
     Returns:
         Number of images written per split.
+
+    Raises:
+        ConfigError, SimulationError, TaskError: as :meth:`mapping.tasks.TaskRunner.map`.
     """
     config = config or RenderConfig()
+    runner = runner or TaskRunner()
     root = Path(root)
     names = all_species_ids()
-    index = {s: i for i, s in enumerate(names)}
     counts = dict.fromkeys(SPLITS, 0)
+    worlds = runner.map(functools.partial(render_world_views, config=config), seeds)  # checks before writing
     for split in SPLITS:
         (root / "images" / split).mkdir(parents=True, exist_ok=True)
         (root / "labels" / split).mkdir(parents=True, exist_ok=True)
     (root / "meta").mkdir(exist_ok=True)
     bar = tqdm(total=len(seeds) * config.views_per_world, disable=not progress, desc="render", unit="view")
-    for seed in seeds:
-        split = split_for_seed(seed)
-        with (
-            World.build(world_config_for_split(split, config.specimens_per_world), seed) as world,
-            (root / "meta" / f"{split}.jsonl").open("a") as meta,
-        ):
-            renderer = ViewRenderer(world, config)
-            rng = np.random.default_rng([seed, 6])
-            for k in range(config.views_per_world):
-                view = renderer.render(renderer.sample_pose(rng), rng)
-                name = f"w{seed:05d}_{k:04d}"
-                ok, jpg = cv2.imencode(
-                    ".jpg", view.image_rgb[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, config.jpeg_quality]
-                )
-                if not ok:
-                    raise OSError(f"cannot encode {name}")
-                (root / "images" / split / f"{name}.jpg").write_bytes(jpg.tobytes())
-                lines = yolo_lines(
-                    view.boxes_xyxy, [index[s] for s in view.species], config.width_px, config.height_px
-                )
-                (root / "labels" / split / f"{name}.txt").write_text("".join(line + "\n" for line in lines))
-                meta.write(
-                    json.dumps(
-                        {
-                            "name": name,
-                            "seed": seed,
-                            "species": view.species,
-                            "range_m": view.range_m,
-                            "visibility": view.visibility,
-                            "ignore_xyxy": view.ignore_xyxy.tolist(),
-                        }
-                    )
-                    + "\n"
-                )
-                counts[split] += 1
-                bar.update()
-    bar.close()
+    with contextlib.closing(worlds), bar:
+        for seed, views in zip(seeds, worlds, strict=True):
+            split = split_for_seed(seed)
+            with (root / "meta" / f"{split}.jsonl").open("a") as meta:
+                for view in views:
+                    (root / "images" / split / f"{view.name}.jpg").write_bytes(view.jpeg)
+                    (root / "labels" / split / f"{view.name}.txt").write_text(view.label_text)
+                    meta.write(view.meta_line)
+                    counts[split] += 1
+                    bar.update()
     data = {
         "path": str(root.resolve()),
         "train": "images/train",

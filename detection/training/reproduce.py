@@ -20,15 +20,22 @@ from detection.training.dataset import RenderConfig, build_dataset, split_for_se
 from detection.training.train_crops import train_shipped
 from detection.training.train_detector import TrainConfig, run
 from detection.training.training_set import TrainingSet
+from mapping import tasks
 
 
-def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int | None = None) -> Path:
+def reproduce(
+    work_dir: Path,
+    weights_dir: Path | None = None,
+    stop_after: int | None = None,
+    runner: tasks.TaskRunner | None = None,
+) -> Path:
     """Rebuilds ``detector.pt``, ``crop_net.pt`` and ``catalogue.sqlite`` (see the module docstring).
 
     Args:
         work_dir: the dataset, the training runs and the mined crops go here; a run found there resumes.
         weights_dir: where the three files are written (default: ``detection/weights/``).
         stop_after: stop the detector's training at this step (a checkpoint to resume from).
+        runner: where the dataset's worlds render (None: one after another here); the same files either way.
 
     Returns:
         The path of the detector checkpoint written.
@@ -37,13 +44,11 @@ def reproduce(work_dir: Path, weights_dir: Path | None = None, stop_after: int |
     weights_dir = Path(weights_dir) if weights_dir else WEIGHTS_DIR
     data = work_dir / "data"
     if not (data / "data.yaml").is_file():
-        seeds = range(50)
-        build_dataset(
-            data, [s for s in seeds if split_for_seed(s) == "val"], RenderConfig(views_per_world=40)
-        )
-        build_dataset(
-            data, [s for s in seeds if split_for_seed(s) == "train"], RenderConfig(views_per_world=100)
-        )
+        seeds, runner = range(50), runner or tasks.TaskRunner()
+        with runner.session():
+            for split, views in (("val", 40), ("train", 100)):
+                chosen = [s for s in seeds if split_for_seed(s) == split]
+                build_dataset(data, chosen, RenderConfig(views_per_world=views), runner=runner)
     summary = run(data, work_dir / "run", TrainConfig(), resume=True, stop_after=stop_after)
     weights_dir.mkdir(parents=True, exist_ok=True)
     target = weights_dir / "detector.pt"
@@ -70,8 +75,9 @@ def main() -> None:
     parser.add_argument(
         "--weights", type=Path, default=None, help="write the three files here (default: detection/weights/)"
     )
+    tasks.add_arguments(parser, "the dataset's worlds")
     args = parser.parse_args()
-    print(reproduce(args.work, args.weights, stop_after=args.stop_after))
+    print(reproduce(args.work, args.weights, stop_after=args.stop_after, runner=tasks.runner_from_args(args)))
 
 
 if __name__ == "__main__":

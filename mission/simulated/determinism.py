@@ -10,7 +10,8 @@ shared 2-core machine no slower (29-40 s single-threaded vs ~51 s with the pools
 :func:`deterministic_numerics` pins them for the duration of a ``with`` block and restores the previous
 settings after. BLAS (OpenBLAS) splits its work by the thread count, not by timing, so a fixed count gives a
 fixed result; set ``OPENBLAS_NUM_THREADS=1`` in the environment for results independent of the core count
-(worker processes of the suite do, see :mod:`mission.simulated.suite_pool`).
+(worker processes of the suite do, see :mod:`mission.simulated.suite_pool`; :data:`SINGLE_THREAD_ENV` is
+:mod:`mapping.tasks`', whose pools and Ray tasks start with it too).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
-# Set in a fresh process before numpy, OpenCV or open3d load (the suite's worker processes): one thread each.
-SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+from mapping.tasks import SINGLE_THREAD_ENV
+
+__all__ = ["SINGLE_THREAD_ENV", "deterministic_numerics"]
 
 
 @contextlib.contextmanager

@@ -1,26 +1,23 @@
 """Where a suite's worlds fly: worker processes of this machine, or Ray tasks (``--ray``).
 
-Every world flies in a fresh worker process started with
-:data:`mission.simulated.determinism.SINGLE_THREAD_ENV` (one BLAS/OpenMP thread), serial runs included
-(one worker), so a world's flight is the same bit for bit whichever executor flew it. :func:`fly_worlds`
-yields ``(spec, row)`` as worlds finish; a world whose worker died is flown once more, then reported failed
-with the reason, and the suite goes on (a world that raised is reported failed at once: flying it again
-would raise again).
+Every world flies in a fresh worker process started with :data:`mapping.tasks.SINGLE_THREAD_ENV` (one
+BLAS/OpenMP thread), serial runs included (one worker), so a world's flight is the same bit for bit
+whichever executor flew it. :func:`fly_worlds_local` yields ``(spec, row)`` as worlds finish; a world whose
+worker died is flown once more, then reported failed with the reason, and the suite goes on (a world that
+raised is reported failed at once: flying it again would raise again).
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import multiprocessing
-import os
 import traceback
 from collections.abc import Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
-from mission.simulated.determinism import SINGLE_THREAD_ENV
+from mapping.tasks import single_thread_environment
 from mission.simulated.suite_world import WorldSpec, fly_world
 
 logger = logging.getLogger(__name__)
@@ -44,28 +41,13 @@ def fly_one(spec: WorldSpec, out_dir: str) -> dict:
         return failed_row(spec, f"{type(error).__name__}: {error} ({tail})")
 
 
-@contextlib.contextmanager
-def _single_thread_environment() -> Iterator[None]:
-    """The worker processes spawned inside the block start with :data:`SINGLE_THREAD_ENV`."""
-    saved = {k: os.environ.get(k) for k in SINGLE_THREAD_ENV}
-    os.environ.update(SINGLE_THREAD_ENV)
-    try:
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
 def fly_worlds_local(specs: list[WorldSpec], out_dir: Path, workers: int) -> Iterator[tuple[WorldSpec, dict]]:
     """Flies ``specs`` in ``workers`` spawned processes; yields (spec, row) as each finishes."""
     attempts = dict.fromkeys((s.key for s in specs), 0)
     pending = list(specs)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter: the environment is read at start
     while pending:
-        with _single_thread_environment(), ProcessPoolExecutor(workers, mp_context=context) as pool:
+        with single_thread_environment(), ProcessPoolExecutor(workers, mp_context=context) as pool:
             futures = {pool.submit(fly_one, spec, str(out_dir)): spec for spec in pending}
             pending = []
             while futures:

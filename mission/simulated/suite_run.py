@@ -168,7 +168,7 @@ def run_suite(
     out = Path(out)
     specs = suite_worlds(config)
     if ray not in (None, "auto"):
-        from mission.simulated.suite_ray import check_address
+        from mapping.tasks import check_address
 
         check_address(ray)  # before anything is written or flies
     _prepare(out, config)

@@ -22,13 +22,18 @@ animals' time; they are moved there before its ray casts and its render (and to 
 the previous image's), so the ranges, the collision label and the expert all see them.
 
 Shards are named by world seed, sample count and seed (``w010003_n200_s0_v2.npz``), written atomically, and
-kept when they exist (resumable); a shard is a pure function of (world seed, samples per world, seed).
+kept when they exist (resumable); a shard file is a pure function of (world seed, samples per world, seed),
+byte for byte (:func:`shard_bytes`), whether the worlds rendered here, in worker processes or as Ray tasks.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import io
 import logging
 import os
+import zipfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -37,6 +42,7 @@ from tqdm import tqdm
 
 from mapping.errors import DataError, SimulationError
 from mapping.features import to_grey
+from mapping.tasks import TaskRunner
 from mission.onboard.learned import labels
 from mission.simulated.learning.poses import PREVIOUS_DT_NS, PoseSampler
 from mission.simulated.suite_world import suite_world
@@ -83,6 +89,7 @@ def render_dataset(
     seed: int,
     moving: bool = False,
     progress: bool = True,
+    runner: TaskRunner | None = None,
 ) -> list[Path]:
     """Renders one shard per world seed (existing shards are kept) and returns their paths, in seed order.
 
@@ -93,12 +100,34 @@ def render_dataset(
         seed: the sampling seed (poses, perturbations, goals): the same seed gives the same arrays.
         moving: worlds with walking animals (:func:`world_scenario`).
         progress: a tqdm bar over the worlds.
+        runner: where the worlds render (:class:`~mapping.tasks.TaskRunner`: worker processes, Ray tasks);
+            None: one after another in this process. The shards are the same files, byte for byte.
 
     Raises:
         SimulationError: ``moving`` where this build has no moving worlds, or a world where the poses
-            cannot be drawn.
+            cannot be drawn (the first such world in seed order; the shards before it are written).
         ValueError: ``samples_per_world`` below 1.
+        TaskError: as :meth:`mapping.tasks.TaskRunner.map`.
     """
+    return list(_render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, False).values())
+
+
+def render_worlds(
+    seeds: Iterable[int],
+    samples_per_world: int,
+    out_dir: str | Path,
+    *,
+    seed: int,
+    moving: bool = False,
+    progress: bool = True,
+    runner: TaskRunner | None = None,
+) -> dict[int, Path | SimulationError]:
+    """As :func:`render_dataset`, going on past the worlds that cannot be rendered -> world seed -> its
+    shard's path, or the :class:`~mapping.errors.SimulationError` that stopped it (in seed order)."""
+    return _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, True)
+
+
+def _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, keep_going: bool) -> dict:
     if int(samples_per_world) < 1:
         raise ValueError(f"samples_per_world must be >= 1, got {samples_per_world}")
     if moving:
@@ -106,18 +135,54 @@ def render_dataset(
     seeds = [int(s) for s in seeds]
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [shard_path(out, s, samples_per_world, seed, moving) for s in seeds]
-    todo = [(s, path) for s, path in zip(seeds, paths, strict=True) if not path.exists()]
+    results: dict[int, Path | SimulationError] = {
+        s: shard_path(out, s, samples_per_world, seed, moving) for s in seeds
+    }
+    todo = [s for s, path in results.items() if not path.exists()]
     if len(todo) < len(seeds):
         logger.info("keeping %d existing shards in %s", len(seeds) - len(todo), out)
-    bar = tqdm(todo, desc="policy dataset", unit="world", disable=not progress)
-    for world_seed, path in bar:
-        bar.set_postfix_str(f"world {world_seed}")
-        arrays = render_world(world_seed, samples_per_world, seed, moving)
-        tmp = path.with_name(path.name + ".tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-    return paths
+    render = functools.partial(
+        _shard_or_error, samples_per_world=int(samples_per_world), seed=int(seed), moving=moving
+    )
+    bar = tqdm(total=len(todo), desc="policy dataset", unit="world", disable=not progress)
+    with contextlib.closing((runner or TaskRunner()).map(render, todo)) as shards, bar:
+        for world_seed, result in zip(todo, shards, strict=True):
+            bar.set_postfix_str(f"world {world_seed}")
+            bar.update()
+            if isinstance(result, SimulationError):
+                if not keep_going:
+                    raise result
+                results[world_seed] = result
+                continue
+            path = results[world_seed]
+            tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one writer's own: never half a shard
+            tmp.write_bytes(result)
+            os.replace(tmp, path)
+    return results
+
+
+def _shard_or_error(
+    world_seed: int, samples_per_world: int, seed: int, moving: bool
+) -> bytes | SimulationError:
+    """A worker's job: one world's shard file, or the SimulationError that stopped it (a result, so that the
+    worlds after it go on)."""
+    try:
+        return shard_bytes(render_world(world_seed, samples_per_world, seed, moving))
+    except SimulationError as error:
+        return error
+
+
+def shard_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """A shard file's bytes: ``np.savez_compressed``'s layout (read by ``np.load``) with every member dated
+    1980-01-01, so that the same arrays give the same file, byte for byte."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED, allowZip64=True) as archive:
+        for name, array in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            with archive.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(array), allow_pickle=False)
+    return buffer.getvalue()
 
 
 def load_shards(paths: Sequence[str | Path]) -> dict[str, np.ndarray]:

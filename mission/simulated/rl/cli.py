@@ -12,9 +12,9 @@ logger = logging.getLogger(__name__)
 POLICY = "dqn_contrastive"
 
 
-def train_from_args(args: argparse.Namespace) -> int:
+def train_from_args(args: argparse.Namespace) -> dict:
     """Trains the shipped DQN (:func:`mission.simulated.rl.train.train_shipped`; state under
-    ``--data/rl/seedN``, ``--resume`` continues it) and prints the checkpoint's path."""
+    ``--data/rl/seedN``, ``--resume`` continues it) -> its summary (``checkpoint``: the path written)."""
     from mission.onboard.learned import checkpoints
     from mission.simulated.rl.train import AgentTrainConfig, train_shipped
 
@@ -23,8 +23,11 @@ def train_from_args(args: argparse.Namespace) -> int:
     )
     out = Path(args.out) if args.out is not None else checkpoints.default_policy_path(POLICY)
     summary = train_shipped(
-        out, Path(args.data) / "rl" / f"seed{args.seed}", config=config, resume=args.resume
+        out,
+        Path(args.data) / "rl" / f"seed{args.seed}",
+        config=config,
+        resume=args.resume,
+        progress=getattr(args, "progress", True),
     )
     logger.info("%s: agent %s, obstacle classifier %s", POLICY, summary["agent"], summary["obstacle"])
-    print(summary["checkpoint"])
-    return 0
+    return summary

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import socket
 
 import cv2
 import numpy as np
@@ -13,6 +14,7 @@ from detection.training.dataset import (
     RenderConfig,
     ViewRenderer,
     all_species_ids,
+    build_dataset,
     look_at,
     read_yolo_labels,
     split_for_seed,
@@ -20,6 +22,7 @@ from detection.training.dataset import (
 )
 from mapping.cli_args import parse_seed_range, parse_wxh
 from mapping.errors import ConfigError
+from mapping.tasks import TaskRunner
 from sim.world import World
 
 
@@ -53,6 +56,42 @@ def test_layout_is_yolo(tiny_dataset):
     assert total >= 3
     meta = [json.loads(line) for line in (tiny_dataset / "meta" / "train.jsonl").read_text().splitlines()]
     assert {m["seed"] for m in meta} == {0}
+
+
+def _files(root) -> dict[str, bytes]:
+    files = {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+    data = yaml.safe_load(files.pop("data.yaml"))
+    assert data.pop("path") == str(root.resolve())
+    files["data.yaml"] = yaml.safe_dump(data).encode()
+    return files
+
+
+def test_worker_processes_write_the_serial_dataset_byte_for_byte(tmp_path):
+    config = RenderConfig(width_px=96, height_px=72, views_per_world=3, specimens_per_world=6)
+    seeds = [4, 0, 1]  # a validation world between training worlds: the meta lines' order is the seeds'
+    serial = build_dataset(tmp_path / "serial", seeds, config, progress=False)
+    pooled = build_dataset(tmp_path / "pool", seeds, config, progress=False, runner=TaskRunner(workers=2))
+    assert serial == pooled == {"train": 6, "val": 3, "test": 0}
+    files = _files(tmp_path / "serial")
+    assert files == _files(tmp_path / "pool")
+    names = [json.loads(line)["name"] for line in files["meta/train.jsonl"].decode().splitlines()]
+    assert names == [f"w{s:05d}_{k:04d}" for s in (0, 1) for k in range(3)]
+
+
+def test_a_ray_address_that_does_not_answer_exits_2_before_anything_renders(tmp_path, caplog):
+    import argparse
+
+    from detection.training import cli
+
+    parser = argparse.ArgumentParser()
+    cli.add_subcommand(parser.add_subparsers())
+    with socket.socket() as s:  # a loopback port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    argv = ["train", "--data", str(tmp_path / "d"), "--render-seeds", "0-1", "--ray", f"127.0.0.1:{port}"]
+    args = parser.parse_args(argv)
+    assert args.func(args) == 2
+    assert "does not answer" in caplog.text and not (tmp_path / "d").exists()
 
 
 def test_boxes_match_the_specimens_ground_truth():

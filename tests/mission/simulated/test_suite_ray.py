@@ -23,9 +23,9 @@ from tests.mission.simulated.test_suite import tiny_suite, without_wall_clock
 pytest.importorskip("ray")
 
 ROOT = Path(__file__).resolve().parents[3]
-# `ray start` with loopback addresses kept (see mission.simulated.suite_ray.loopback_addresses_kept).
+# `ray start` with loopback addresses kept (see mapping.tasks.loopback_addresses_kept).
 RAY_START = (
-    "import sys; from mission.simulated.suite_ray import loopback_addresses_kept; loopback_addresses_kept(); "
+    "import sys; from mapping.tasks import loopback_addresses_kept; loopback_addresses_kept(); "
     "from ray.scripts.scripts import main; sys.argv[0] = 'ray'; main()"
 )
 

@@ -7,6 +7,7 @@ import pybullet as p
 import pytest
 
 from mapping.errors import DataError, SimulationError
+from mapping.tasks import TaskRunner
 from mission.onboard.learned import labels
 from mission.simulated.learning import dataset
 from mission.simulated.learning.expert import RATE_HZ, SPEED_MPS, Expert, level_pose
@@ -116,12 +117,26 @@ def test_render_is_deterministic_resumable_and_seeded(shard, tmp_path):
     assert dataset.render_dataset([WORLD_SEED], SAMPLES, path.parent, seed=5, progress=False) == [path]
     assert path.stat().st_mtime_ns == stamp  # kept, not rendered again
     (again,) = dataset.render_dataset([WORLD_SEED], SAMPLES, tmp_path, seed=5, progress=False)
+    assert again.read_bytes() == path.read_bytes()  # the same file, byte for byte
     other = dataset.load_shards([again])
     for name in dataset.ARRAYS:
         np.testing.assert_array_equal(other[name], data[name], err_msg=name)
     (reseeded,) = dataset.render_dataset([WORLD_SEED], 3, tmp_path, seed=6, progress=False)
     assert reseeded.name != again.name
     assert not np.allclose(dataset.load_shards([reseeded])["T_world_body"], data["T_world_body"][:3])
+
+
+def test_worker_processes_write_the_serial_shards_byte_for_byte(shard, tmp_path):
+    seeds = [WORLD_SEED + 1, WORLD_SEED]
+    serial = dataset.render_dataset(seeds, SAMPLES, tmp_path / "serial", seed=5, progress=False)
+    pooled = dataset.render_dataset(
+        seeds, SAMPLES, tmp_path / "pool", seed=5, progress=False, runner=TaskRunner(workers=2)
+    )
+    assert [p.name for p in pooled] == [p.name for p in serial]
+    assert sorted(p.name for p in (tmp_path / "pool").iterdir()) == sorted(p.name for p in serial)  # no tmp
+    for a, b in zip(serial, pooled, strict=True):
+        assert a.read_bytes() == b.read_bytes(), a.name
+    assert pooled[1].read_bytes() == shard[0].read_bytes()
 
 
 def test_seed_splits_are_disjoint_and_never_the_benchs():
