@@ -14,6 +14,9 @@ the field named before any world flies::
     faults:                         # optional: one injected fault per world (mission.simulated.faults)
       kinds: [all]                  # or a list of FAULT_KINDS; the worlds take them in turn
       start_s: [12, 40]             # each start drawn from the world's seed in this window (s after take-off)
+    recipe: harder                  # optional: the seeded worlds' recipe, suite (default) or harder
+    world_type: moving              # optional: static (default) or moving (walking animals added)
+    speeds_mps: [2, 4, 6]           # optional: each world flown at each mission speed (default [2])
 
 :func:`suite_worlds` expands it into :class:`~mission.simulated.suite_world.WorldSpec` s;
 :meth:`SuiteConfig.definition` is what must match for two suite runs to be compared (tolerances excluded).
@@ -31,10 +34,12 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from mapping.cli_args import parse_seed_range
 from mapping.errors import ConfigError
 from mission.simulated.faults import DEFAULT_START_WINDOW_S, FAULT_KINDS, draw_fault
-from mission.simulated.suite_world import SURVEY_XY_M, WorldSpec
+from mission.simulated.suite_world import RECIPES, SURVEY_XY_M, WorldSpec
 
 Navigator = Literal["tangent_bug", "bug2"]
 
+# Fields added after suites were first run (left out of a definition at their defaults).
+LATER_FIELDS = ("recipe", "world_type", "speeds_mps")
 # Per metric: (direction, absolute tolerance). "higher" is better for success; "lower" for the others.
 DEFAULT_TOLERANCES = {
     "success_rate": 0.0,
@@ -127,6 +132,16 @@ class SuiteConfig(BaseModel):
     line_spacing_m: float = Field(7.0, gt=0.0)
     tolerances: dict[str, float] = Field(default_factory=dict)
     faults: FaultSettings | None = None
+    recipe: Literal[RECIPES] = "suite"
+    world_type: Literal["static", "moving"] = "static"
+    speeds_mps: list[float] = Field(default_factory=lambda: [2.0], min_length=1)
+
+    @field_validator("speeds_mps")
+    @classmethod
+    def _speeds(cls, value: list[float]) -> list[float]:
+        if any(not 0.0 < v <= 10.0 for v in value) or len(set(value)) < len(value):
+            raise ValueError(f"speeds_mps {value}: distinct speeds in (0, 10] m/s")
+        return value
 
     @field_validator("tolerances")
     @classmethod
@@ -139,8 +154,14 @@ class SuiteConfig(BaseModel):
         return value
 
     def definition(self) -> dict:
-        """What two runs must share to be compared: everything but the tolerances and the name."""
-        return self.model_dump(mode="json", exclude={"tolerances", "name"})
+        """What two runs must share to be compared: everything but the tolerances and the name (the fields
+        of :data:`LATER_FIELDS` only when set, so a baseline written before they existed still compares)."""
+        definition = self.model_dump(mode="json", exclude={"tolerances", "name"})
+        defaults = SuiteConfig.model_validate({"worlds": [{"seeds": "0"}]}).model_dump(mode="json")
+        for key in LATER_FIELDS:
+            if definition[key] == defaults[key]:
+                del definition[key]
+        return definition
 
     def all_tolerances(self) -> dict[str, float]:
         """The defaults, overridden by the file's ``tolerances``."""
@@ -194,22 +215,25 @@ def suite_worlds(config: SuiteConfig) -> list[WorldSpec]:
         max_mission_s=config.max_mission_s,
         survey_xy_m=tuple(tuple(v) for v in config.survey_xy_m),
         line_spacing_m=config.line_spacing_m,
+        recipe=config.recipe,
+        world_type=config.world_type,
     )
+    # A speed in the key only when the suite flies several.
+    speeds = [(v, f"_{v:g}mps" if len(config.speeds_mps) > 1 else "") for v in config.speeds_mps]
     specs: list[WorldSpec] = []
     for entry in config.worlds:
         if entry.seeds is not None:
-            for seed in parse_seed_range(entry.seeds):
-                for planner in config.navigators:
-                    specs.append(WorldSpec(f"seed{seed:03d}_{planner}", seed, planner, None, **common))
+            worlds = [(f"seed{seed:03d}", seed, None) for seed in parse_seed_range(entry.seeds)]
         else:
             from sim.scenario import load_scenario
 
             seed = entry.seed if entry.seed is not None else load_scenario(entry.scenario).seed
-            stem = Path(entry.scenario).stem
+            worlds = [(f"{Path(entry.scenario).stem}_seed{seed:03d}", seed, entry.scenario)]
+        for name, seed, scenario_file in worlds:
             for planner in config.navigators:
-                specs.append(
-                    WorldSpec(f"{stem}_seed{seed:03d}_{planner}", seed, planner, entry.scenario, **common)
-                )
+                for speed, suffix in speeds:
+                    key = f"{name}_{planner}{suffix}"
+                    specs.append(WorldSpec(key, seed, planner, scenario_file, speed_mps=speed, **common))
     if config.faults is not None:
         specs = [_with_fault(spec, k, config.faults) for k, spec in enumerate(specs)]
     keys = [s.key for s in specs]

@@ -38,6 +38,9 @@ from mission.simulated.navigator_metrics import traverse_figures
 from sim.scenario import Scenario, load_scenario
 
 SURVEY_XY_M = [(-6.0, -7.0), (16.0, -7.0), (16.0, 7.0), (-6.0, 7.0)]
+# The harder recipe's survey (issue 23): 60 m x 40 m, home at its west edge.
+HARDER_SURVEY_XY_M = [(-2.0, -20.0), (58.0, -20.0), (58.0, 20.0), (-2.0, 20.0)]
+RECIPES = ("suite", "harder")
 # Report fields measured on the wall clock: they differ run to run by nature and are kept out of digests.
 WALL_CLOCK_FIELDS = ("planner_ms_median", "cycle_ms_median", "wall_s", "cpu_s")
 # WorldSpec fields that change the report, not the flight.
@@ -84,6 +87,32 @@ def suite_world(seed: int, width_px: int = 320, height_px: int = 240) -> Scenari
     return small_world(seed, density_per_ha(seed), width_px=width_px, height_px=height_px)
 
 
+def harder_world(seed: int, width_px: int = 320, height_px: int = 240) -> Scenario:
+    """The harder recipe's seeded world: a 140 m terrain with 2.0, 2.5 or 3.0 m of relief
+    (``(seed // 4) % 3``) and 150, 200, 250 or 300 trees per hectare (``seed % 4``) over the 60 m x 40 m
+    survey (:data:`HARDER_SURVEY_XY_M`) and 10 m around it, 4 m clear around home; 20 rocks and as many
+    bushes."""
+    scenario = small_world(
+        seed, 150.0 + 50.0 * (seed % 4), obstacle_count=20, width_px=width_px, height_px=height_px
+    )
+    w = scenario.world
+    world = w.model_copy(
+        update={
+            "terrain": w.terrain.model_copy(
+                update={
+                    "size_m": 140.0,
+                    "texture_px": 2048,
+                    "relief_amplitude_m": 2.0 + 0.5 * ((seed // 4) % 3),
+                }
+            ),
+            "survey_area": w.survey_area.model_copy(
+                update={"xmin_m": -12.0, "xmax_m": 68.0, "ymin_m": -30.0, "ymax_m": 30.0}
+            ),
+        }
+    )
+    return scenario.model_copy(update={"world": world})
+
+
 def animals_per_ha(seed: int) -> float:
     """Animal density of the seeded moving world: 96, 144 or 192 per hectare of survey area, set by
     ``(seed // 10) % 3`` (so it varies apart from the tree density, which ``seed % 10`` sets)."""
@@ -100,7 +129,12 @@ def moving_world(
         width_px, height_px: the camera's render size.
         per_ha: animals per hectare of survey area (None: :func:`animals_per_ha` of the seed).
     """
-    scenario = suite_world(seed, width_px, height_px)
+    return with_animals(suite_world(seed, width_px, height_px), seed, per_ha)
+
+
+def with_animals(scenario: Scenario, seed: int, per_ha: float | None = None) -> Scenario:
+    """``scenario`` with :func:`animals_per_ha` of ``seed`` (or ``per_ha``) walking animals per hectare of
+    its survey area."""
     w = scenario.world
     a = w.survey_area
     area_ha = (a.xmax_m - a.xmin_m) * (a.ymax_m - a.ymin_m) / 1e4
@@ -109,13 +143,13 @@ def moving_world(
     return scenario.model_copy(update={"world": world})
 
 
-def suite_mission(vertices_xy_m=None, line_spacing_m: float = 7.0) -> MissionConfig:
-    """The suite's survey: the polygon (world ENU m, default :data:`SURVEY_XY_M`) at 2 m/s."""
+def suite_mission(vertices_xy_m=None, line_spacing_m: float = 7.0, speed_mps: float = 2.0) -> MissionConfig:
+    """The suite's survey: the polygon (world ENU m, default :data:`SURVEY_XY_M`) at ``speed_mps``."""
     return MissionConfig(
         area={"vertices": list(vertices_xy_m or SURVEY_XY_M)},
         line_spacing_m=line_spacing_m,
         inset_m=1.0,
-        speed_mps=2.0,
+        speed_mps=speed_mps,
     )
 
 
@@ -171,6 +205,8 @@ class WorldSpec:
         end: after the last goal, "return" (home, then land) or "land" there (the mission's ``end``).
         figures: draw the report's PNGs (False for benches: the flight is the same, only its report is
             shorter; see :data:`PRESENTATION_FIELDS`).
+        recipe: the seeded world's recipe, "suite" (:func:`suite_world`) or "harder" (:func:`harder_world`).
+        speed_mps: the mission's speed.
     """
 
     key: str
@@ -190,11 +226,13 @@ class WorldSpec:
     fault: FaultSpec | None = None
     end: str = "return"
     figures: bool = True
+    recipe: str = "suite"
+    speed_mps: float = 2.0
 
     def mission(self) -> MissionConfig:
         """The mission flown: the suite's survey over ``survey_xy_m``, at ``altitude_agl_m`` when given,
         ending as ``end`` says."""
-        mission = suite_mission(self.survey_xy_m, self.line_spacing_m)
+        mission = suite_mission(self.survey_xy_m, self.line_spacing_m, self.speed_mps)
         update = {"end": self.end}
         if self.altitude_agl_m is not None:
             update["altitude_agl_m"] = float(self.altitude_agl_m)
@@ -209,10 +247,12 @@ class WorldSpec:
         """The scenario flown (ScenarioError: a missing or invalid scenario file)."""
         if self.world_type not in ("static", "moving"):
             raise SimulationError(f"world_type must be 'static' or 'moving', got {self.world_type!r}")
-        if self.scenario_file is None and self.world_type == "moving":
-            return moving_world(self.seed, self.width_px, self.height_px)
+        if self.recipe not in RECIPES:
+            raise SimulationError(f"recipe must be one of {RECIPES}, got {self.recipe!r}")
         if self.scenario_file is None:
-            return suite_world(self.seed, self.width_px, self.height_px)
+            build = harder_world if self.recipe == "harder" else suite_world
+            scenario = build(self.seed, self.width_px, self.height_px)
+            return with_animals(scenario, self.seed) if self.world_type == "moving" else scenario
         scenario = flight_scenario(self.scenario_file, self.seed, None)
         camera = scenario.camera.model_copy(update={"width_px": self.width_px, "height_px": self.height_px})
         return scenario.model_copy(update={"camera": camera})
