@@ -4,17 +4,20 @@
 the format of :mod:`mapping.camera_wire` to the companion's
 :class:`mission.vehicle.camera_client.CameraStreamClient`.
 
-Lockstep: with ``lockstep`` the server does not step the simulation further while more than
-``frames_ahead`` frames are unacknowledged (``frames_ahead=0``: the vehicle waits at each frame until the
-client is done with it, so the command computed on a frame takes effect right after it, as in the in-process
-loop; 1: the simulation runs on to the next frame meanwhile, as Gazebo/PX4 lockstep). It also holds the
-simulation at its start until the first client has connected, so the client's first frame is the
-simulation's first (up to ``connect_timeout_s`` wall, then it runs on without, counted in
-``connect_timeouts``). Each acknowledgement carries how many MAVLink messages the client has sent
-(:class:`mapping.camera_wire.Ack`); :attr:`CameraStreamServer.mavlink_expected` hands that to the autopilot,
-which holds the simulation until it has received them. With ``frames_ahead=0`` a served flight is then
-repeatable: the same scenario, seed and code give the same flight, bit for bit (``frames_ahead`` >= 1 lets a
-command land at whichever step it arrives).
+Lockstep: with ``lockstep`` the server does not step the simulation past frame ``k + frames_ahead`` until it
+has consumed the acknowledgement of frame ``k`` (``frames_ahead=0``: the vehicle waits at each frame until
+the client is done with it, so the command computed on a frame takes effect right after it, as in the
+in-process loop; N >= 1: the simulation runs on to frame ``k + N`` meanwhile, a fixed N-frame latency as a
+real camera pipeline has). Acknowledgements are queued as they arrive and consumed one at a time by
+:meth:`CameraStreamServer.must_wait`, each at the frame that waits for it, so a fast client's later
+acknowledgement never releases an earlier frame's hold. It also holds the simulation at its start until the
+first client has connected, so the client's first frame is the simulation's first (up to
+``connect_timeout_s`` wall, then it runs on without, counted in ``connect_timeouts``). Each
+acknowledgement carries how many MAVLink messages the client has sent (:class:`mapping.camera_wire.Ack`);
+:attr:`CameraStreamServer.mavlink_expected` hands the consumed one's count to the autopilot, which holds
+the simulation until it has received them (and with N >= 1 handles MAVLink messages only at those holds,
+:mod:`sim.autopilot.server`). A served flight is then repeatable for every ``frames_ahead``: the same
+scenario, seed and code give the same flight, bit for bit.
 
 A client that does not acknowledge within ``ack_timeout_s`` (wall) is counted and the simulation goes on, so
 a stalled client cannot freeze the vehicle. Without a client (once the first has gone, or after
@@ -27,7 +30,7 @@ import errno
 import logging
 import socket
 import time
-from collections import Counter
+from collections import Counter, deque
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -36,6 +39,7 @@ from mapping.camera_wire import (
     ACK,
     FRAME,
     HELLO,
+    Ack,
     CameraStreamClosed,
     CameraStreamError,
     PacketReader,
@@ -103,11 +107,14 @@ class CameraStreamServer:
         self._hello = pack(HELLO, hello_payload(rig, scenario_json, config.lockstep))
         self._client: socket.socket | None = None
         self._reader: PacketReader | None = None
-        self._unacked: list[int] = []
+        self._unacked: list[int] = []  # frames sent whose acknowledgement has not been consumed
+        self._acks: deque[Ack] = deque()  # acknowledgements received, not yet consumed
         self._waiting_since: float | None = None
         self._connect_wait_since: float | None = None
         self._awaiting_first_client = config.lockstep and config.connect_timeout_s > 0.0
         self.mavlink_expected: tuple[tuple[int, int], int] | None = None
+        self.acks_consumed = 0
+        """Acknowledgements :meth:`must_wait` has consumed (each releases one frame's hold)."""
         """The latest acknowledgement's MAVLink count: ((system, component), messages sent), or None."""
         self.counters: Counter[str] = Counter()
 
@@ -124,6 +131,7 @@ class CameraStreamServer:
             log.info("camera client dropped: %s", reason)
             self._client.close()
         self._client, self._reader, self._unacked, self._waiting_since = None, None, [], None
+        self._acks.clear()
         self.mavlink_expected = None
 
     def poll(self) -> None:
@@ -144,7 +152,8 @@ class CameraStreamServer:
         self.read_acks(None)
 
     def read_acks(self, timeout_s: float | None) -> None:
-        """Reads acknowledgements (waiting up to ``timeout_s`` for the first; None: no wait)."""
+        """Queues the acknowledgements that arrived (waiting up to ``timeout_s`` for the first; None: no
+        wait); :meth:`must_wait` consumes them."""
         while self._reader is not None:
             try:
                 packet = self._reader.read(timeout_s, "an ACK")
@@ -161,11 +170,19 @@ class CameraStreamServer:
             if ack is None:
                 self.counters["bad_packets"] += 1
                 continue
+            self._acks.append(ack)
+            self.counters["acks"] += 1
+
+    def _consume_acks(self) -> None:
+        """Consumes queued acknowledgements, oldest first, while more than ``frames_ahead`` frames wait for
+        one: the MAVLink count of the last consumed is the one the frame now held for waits for."""
+        while self._acks and len(self._unacked) > self.config.frames_ahead:
+            ack = self._acks.popleft()
             self._unacked = [t for t in self._unacked if t > ack.t_ns]
             self._waiting_since = None
+            self.acks_consumed += 1
             if ack.mavlink_sent is not None:
                 self.mavlink_expected = (ack.mavlink_source, ack.mavlink_sent)
-            self.counters["acks"] += 1
 
     def _write(self, data: bytes) -> bool:
         try:
@@ -186,8 +203,15 @@ class CameraStreamServer:
             self._unacked.append(frame.t_ns)
             self.counters["frames_sent"] += 1
 
+    @property
+    def pipelined(self) -> bool:
+        """Lockstep with ``frames_ahead`` >= 1 and a client connected: the autopilot then handles MAVLink
+        messages only while the simulation is held (:mod:`sim.autopilot.server`)."""
+        return self.config.lockstep and self.config.frames_ahead > 0 and self._client is not None
+
     def must_wait(self) -> bool:
-        """Whether lockstep holds the simulation now: a frame unacknowledged (given up on, counted, once
+        """Whether lockstep holds the simulation now (consuming the acknowledgement it waited for, if it has
+        come): more than ``frames_ahead`` frames unacknowledged (given up on, counted, once
         ``ack_timeout_s`` passed), or the first client not yet connected (``connect_timeout_s``)."""
         if self._awaiting_first_client:
             now = time.monotonic()
@@ -201,6 +225,7 @@ class CameraStreamServer:
             log.warning("no camera client within %.1f s: the simulation starts without", waited_s)
         if not (self.config.lockstep and self._client is not None):
             return False
+        self._consume_acks()
         if len(self._unacked) <= self.config.frames_ahead:
             return False
         now = time.monotonic()

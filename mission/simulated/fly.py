@@ -23,6 +23,8 @@ tcp:127.0.0.1:5770``) the same estimator, mapper, runner and report fly the vehi
 serve --camera`` in another process (:mod:`mission.simulated.served_flight`): sensors and commands go over
 MAVLink and the camera stream, and the report's truth is the simulator's, attached to each streamed frame for
 the report only. The served world and seed must be the ones given here; the camera size is the server's.
+With ``pipeline`` (``sylvan fly --pipeline``) the flight starts that server itself in a child process, one
+frame of latency ahead, so the simulator and the companion run side by side on two cores.
 
 Faults: ``fault`` (a :class:`mission.simulated.faults.FaultSpec`) puts a
 :class:`~mission.simulated.faults.FaultyVehicle` between the simulator and the runner, and the report gains
@@ -223,6 +225,7 @@ def fly_mission(
     link_loss_s: tuple[float, float] | None = None,
     vehicle_url: str | None = None,
     camera_url: str | None = None,
+    pipeline: bool = False,
     station: bool = True,
     station_http: str = "127.0.0.1:0",
     detect_every_n_frames: int = 1,
@@ -245,6 +248,8 @@ def fly_mission(
         load_map: relocalise against this survey map (a refused one is logged and left out).
         fault: inject this fault (in-process simulator only); None flies without one.
         figures: draw the report's PNGs (False: report.json and report.md only, for benches).
+        pipeline: fly through the vehicle served by a child process (:mod:`mission.simulated.sim_process`,
+            its log in ``report_dir/served``) instead of the in-process simulator.
         known_map, progress, runner_config, link_loss_s, vehicle_url, camera_url, station, station_http,
             detect_every_n_frames, drain_timeout_s: as in :func:`run`.
 
@@ -270,11 +275,13 @@ def fly_mission(
     )
     runner_config = runner_config or RunnerConfig()
 
-    if vehicle_url is not None and link_loss_s is not None:
+    served = vehicle_url is not None or pipeline
+    if served and link_loss_s is not None:
         raise ValueError("link_loss_s simulates an outage of the in-process vehicle; not with vehicle_url")
-    if vehicle_url is not None and fault is not None:
+    if served and fault is not None:
         raise ValueError("fault is injected into the in-process vehicle; not with vehicle_url")
-    with served_flight.open_simulation(scenario, vehicle_url, camera_url) as sim:
+    pipeline_folder = Path(report_dir) / "served" if pipeline else None
+    with served_flight.open_simulation(scenario, vehicle_url, camera_url, pipeline_folder) as sim:
         home = sim.tangent_plane
         polygon = mission_config.polygon_enu(home)
         waypoints, spacing = plan_waypoints(mission_config, scenario, polygon, mapper_config.max_range_m)

@@ -1,10 +1,12 @@
 """``sylvan fly``'s command line: parses its arguments and calls :func:`~mission.simulated.fly.run`.
 
 ``sylvan fly [--world SCENARIO.yaml] [--seed N] [--mission MISSION.yaml] --report DIR [--camera-width PX]
-[--known-map] [--vehicle URL --camera URL] [--no-station] [--station-http HOST:PORT] [--detect-every N]
-[--save-map PATH] [--load-map PATH]``
+[--known-map] [--vehicle URL --camera URL | --pipeline] [--no-station] [--station-http HOST:PORT]
+[--detect-every N] [--save-map PATH] [--load-map PATH]``
 flies one simulated survey and writes ``report.md`` / ``report.json`` into ``DIR``; it prints the report's
-path and exits 0 when the flight had no collision, 1 otherwise. Bad input raises before take-off (see
+path and exits 0 when the flight had no collision, 1 otherwise. ``--pipeline`` runs the simulator in a
+child process (``sylvan sim serve`` on free loopback ports, one frame of lockstep latency) beside the
+companion, so the two overlap on two cores. Bad input raises before take-off (see
 :func:`~mission.simulated.fly.run`).
 """
 
@@ -32,6 +34,11 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--camera", default=None, help="with --vehicle: its camera stream (e.g. tcp:127.0.0.1:5770)"
+    )
+    parser.add_argument(
+        "--pipeline",
+        action="store_true",
+        help="simulate in a child process beside the companion (two cores; one frame of latency)",
     )
     parser.add_argument(
         "--no-station", action="store_true", help="fly without the detector and the embedded base station"
@@ -65,6 +72,7 @@ def _main(args) -> int:
         known_map=args.known_map,
         vehicle_url=args.vehicle,
         camera_url=args.camera,
+        pipeline=args.pipeline,
         station=not args.no_station,
         station_http=args.station_http,
         detect_every_n_frames=args.detect_every,

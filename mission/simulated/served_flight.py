@@ -7,14 +7,21 @@ camera stream's calibration), the home tangent plane, and for the pre-flight che
 local copy of the served world (``world``), the ground truth (``ground_truth()``), ``collisions``,
 ``crashed`` and ``t_s``, which come from the truth the simulated camera stream attaches to each frame.
 
+With ``pipeline_folder`` :func:`open_simulation` starts the served vehicle itself, in a child process
+(:class:`mission.simulated.sim_process.SimProcess`, one frame of lockstep latency), and the
+:class:`ServedFlight` stops it when closed.
+
 The served scenario (sent in the camera stream's HELLO) must be the one the flight was planned on, camera
 aside (its size is the server's): a different world or seed is an error before take-off.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from mapping.frames import LocalTangentPlane
 from mapping.messages import Collision, NavState
+from mission.simulated.sim_process import SimProcess
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.scenario import Scenario
 from sim.simulator import Simulator
@@ -51,6 +58,8 @@ class ServedFlight:
         home = served.world.home
         self.tangent_plane = LocalTangentPlane(home.lat_deg, home.lon_deg, home.alt_m)
         self.world = World.build(served.world, served.seed)
+        self.process: SimProcess | None = None  # the child serving the vehicle, when this flight started it
+        self.served_summary: dict = {}  # that child's exit summary, once closed
 
     @classmethod
     def connect(
@@ -74,6 +83,9 @@ class ServedFlight:
     def close(self) -> None:
         self.link.close()
         self.world.close()
+        if self.process is not None:
+            self.served_summary = self.process.stop()
+            self.process = None
 
     def __enter__(self) -> ServedFlight:
         return self
@@ -99,9 +111,29 @@ class ServedFlight:
 
 
 def open_simulation(
-    scenario: Scenario, vehicle_url: str | None = None, camera_url: str | None = None
+    scenario: Scenario,
+    vehicle_url: str | None = None,
+    camera_url: str | None = None,
+    pipeline_folder: str | Path | None = None,
 ) -> Simulator | ServedFlight:
-    """The in-process simulator, or the vehicle served at ``vehicle_url`` / ``camera_url`` when given."""
+    """The in-process simulator, the vehicle served at ``vehicle_url`` / ``camera_url`` when given, or with
+    ``pipeline_folder`` one served by a child process started now (its log and summary in that folder).
+
+    Raises:
+        ValueError: ``pipeline_folder`` together with URLs, or see :meth:`ServedFlight.connect`.
+        SimProcessError: the child did not start.
+    """
+    if pipeline_folder is not None:
+        if vehicle_url is not None or camera_url is not None:
+            raise ValueError("a pipelined flight serves its own vehicle: not with a vehicle or camera URL")
+        process = SimProcess(scenario, pipeline_folder)
+        try:
+            flight = ServedFlight.connect(scenario, *process.urls)
+        except BaseException:
+            process.stop()
+            raise
+        flight.process = process
+        return flight
     if vehicle_url is None and camera_url is None:
         return Simulator(scenario)
     return ServedFlight.connect(scenario, vehicle_url, camera_url)

@@ -13,7 +13,10 @@ of an ArduCopter (real, ArduPilot SITL, or ``sylvan sim serve --camera``).
   MAV_CMD_NAV_TAKEOFF (ArduCopter ignores velocity targets on the ground); :meth:`begin_landing` switches to
   LAND, after which the autopilot lands and disarms by itself.
 * State: :meth:`landed` from EXTENDED_SYS_STATE (on ground) or a disarmed HEARTBEAT, :meth:`link_ok` from the
-  vehicle's heartbeats, :meth:`crashed` from the autopilot's "Crash" STATUSTEXT.
+  vehicle's heartbeats, :meth:`crashed` from the autopilot's "Crash" STATUSTEXT. With a lockstep server
+  :meth:`landed` and :meth:`crashed` say what the vehicle had sent up to the latest frame's time (the
+  messages before its HIGHRES_IMU at that time), not what has arrived since: a server that simulates ahead
+  of the companion (``frames_ahead`` >= 1) must not let timing decide which frame sees the landing.
 * Truth (report only, never for navigation): the simulated camera's frames carry the simulator's ground
   truth (:class:`mapping.messages.TruthRecord`, in :attr:`truth`); :meth:`truth_state`, :attr:`collisions`,
   :attr:`crashed_truth` and :attr:`t_s` read it for the flight report.
@@ -54,6 +57,8 @@ log = logging.getLogger(__name__)
 
 _ORDER = {StereoFrame: 0, GpsFix: 1, ImuSample: 2}  # the simulator's order within one IMU period
 PRE_STREAM_WAIT_S = 0.5  # without any IMU sample this long, the frame predates our subscription
+_SENSOR_KINDS = ("HIGHRES_IMU", "GPS_RAW_INT")
+_STATE_KINDS = ("HEARTBEAT", "EXTENDED_SYS_STATE", "STATUSTEXT")  # landed() and crashed() at a frame's time
 
 
 class MavlinkVehicleLink:
@@ -85,6 +90,10 @@ class MavlinkVehicleLink:
         self.truth: TruthRecord | None = None
         self._sensors = sensors if sensors is not None else _subscribe_sensors(vehicle)
         self._pending: list[Message] = []
+        # State messages not yet applied, each with the time of the IMU sample received before it.
+        self._state_pending: list[tuple[int | None, object]] = []
+        self._state_at_frame: dict[str, object] = {}  # kind -> the latest applied (lockstep)
+        self._crash_at_frame = False
         self._last_imu_ns: int | None = None
         self._last_gps_ns: int | None = None
         self._first_frame_ns: int | None = None
@@ -124,7 +133,11 @@ class MavlinkVehicleLink:
 
     # ------------------------------------------------------------------------------------- sensors
     def _take(self, msg) -> None:
-        if msg.get_type() == "HIGHRES_IMU":
+        kind = msg.get_type()
+        if kind in _STATE_KINDS:
+            self._state_pending.append((self._last_imu_ns, msg))
+            return
+        if kind == "HIGHRES_IMU":
             sample = imu_from_highres(msg)
             if self._last_imu_ns is not None:
                 if sample.t_ns <= self._last_imu_ns:
@@ -184,6 +197,7 @@ class MavlinkVehicleLink:
                 self._take(self._sensors.get_nowait())
             except queue.Empty:
                 break
+        self._apply_state(frame.t_ns)
         ready = [m for m in self._pending if m.t_ns <= frame.t_ns]
         self._pending = [m for m in self._pending if m.t_ns > frame.t_ns]
         ready.append(frame)
@@ -193,6 +207,20 @@ class MavlinkVehicleLink:
         self._frame_ns = self._unacked_ns = frame.t_ns
         self.counters["frames"] += 1
         return ready
+
+    def _apply_state(self, frame_ns: int) -> None:
+        """Applies the state messages the vehicle sent before the frame's IMU sample (module docstring)."""
+        kept = []
+        for imu_ns, msg in self._state_pending:
+            if imu_ns is not None and imu_ns >= frame_ns:
+                kept.append((imu_ns, msg))
+                continue
+            kind = msg.get_type()
+            self._state_at_frame[kind] = msg
+            if kind == "STATUSTEXT":
+                text = msg.text if isinstance(msg.text, str) else msg.text.decode(errors="replace")
+                self._crash_at_frame = self._crash_at_frame or text.startswith("Crash")
+        self._state_pending = kept
 
     # ------------------------------------------------------------------------------------ commands
     def send(self, setpoint: VelocitySetpoint) -> None:
@@ -246,12 +274,22 @@ class MavlinkVehicleLink:
     def link_ok(self) -> bool:
         return self.vehicle.connection.link_ok
 
+    def _at_frame(self) -> bool:
+        """Whether state is read as of the latest frame (a lockstep server, after the first frame)."""
+        return self.camera.lockstep and self._frame_ns is not None
+
     def landed(self) -> bool:
-        ext = self.vehicle.connection.message("EXTENDED_SYS_STATE")
+        if self._at_frame():
+            ext, hb = self._state_at_frame.get("EXTENDED_SYS_STATE"), self._state_at_frame.get("HEARTBEAT")
+            armed = bool(hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        else:
+            ext, armed = self.vehicle.connection.message("EXTENDED_SYS_STATE"), self.vehicle.telemetry.armed
         on_ground = ext is not None and ext.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
-        return on_ground or not self.vehicle.telemetry.armed
+        return on_ground or not armed
 
     def crashed(self) -> bool:
+        if self._at_frame():
+            return self._crash_at_frame
         return any(
             text.startswith("Crash") for text in self.vehicle.connection.statustexts(self._since_wall_s)
         )
@@ -279,5 +317,6 @@ class MavlinkVehicleLink:
 
 
 def _subscribe_sensors(vehicle: Vehicle) -> queue.Queue:
-    """Every HIGHRES_IMU and GPS_RAW_INT from the vehicle from now on."""
-    return vehicle.connection.subscribe("HIGHRES_IMU", "GPS_RAW_INT")
+    """Every HIGHRES_IMU and GPS_RAW_INT from the vehicle from now on, and the state messages among them in
+    the order they came (:meth:`MavlinkVehicleLink.landed` at a frame's time)."""
+    return vehicle.connection.subscribe(*_SENSOR_KINDS, *_STATE_KINDS)

@@ -29,20 +29,8 @@ Camera: with ``camera=CameraStreamConfig(listen="tcp:127.0.0.1:5770")`` the ster
 served to one companion client by :mod:`sim.camera_server` (calibration in its HELLO, lockstep on its
 acknowledgements, the simulator's truth attached to each frame for the flight report only).
 
-Lockstep (the contract of :mod:`mapping.camera_wire`, with the default ``frames_ahead=0``), so that a served
-flight is repeatable bit for bit:
-
-* The simulation starts when the camera client has connected (``connect_timeout_s``).
-* Each simulation step sends its telemetry first, then its sensor samples (GPS_RAW_INT, then HIGHRES_IMU),
-  then its camera frame: a companion that has the HIGHRES_IMU of the frame's time has every MAVLink message
-  sent before the frame.
-* After an acknowledgement the simulation steps on only once it has received the MAVLink messages the
-  acknowledgement counts from that system and component (the command computed on the frame among them),
-  within ``ack_timeout_s`` wall (then counted in ``mavlink_wait_timeouts`` and it goes on).
-* While held the link is still polled, so commands are answered (a command that changes the mode or the
-  arming is followed by a HEARTBEAT of the new state right after its COMMAND_ACK), and the last HEARTBEAT is
-  sent again every wall second (``HEARTBEAT_WALL_PERIOD_S``), so the ground station does not think the link
-  lost and learns nothing that simulated time has not yet told it.
+Lockstep (:mod:`sim.autopilot.lockstep`, the contract of :mod:`mapping.camera_wire`): a served flight is
+repeatable bit for bit, with the simulation waiting at every frame or running ``frames_ahead`` frames ahead.
 
 The wall-clock link timeouts of :mod:`sim.autopilot.modes` (velocity targets, GCS heartbeat, RC override)
 still run on the wall clock: a companion that stalls past one of them changes the flight.
@@ -54,7 +42,7 @@ import logging
 import math
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +60,7 @@ from sim.autopilot.commands import handle_command
 from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.connection import AutopilotError, mavlink, open_vehicle_link
 from sim.autopilot.ftp import ftp_refusal
+from sim.autopilot.lockstep import LockstepMixin
 from sim.autopilot.mission import MissionStore
 from sim.autopilot.modes import CopterLogic, Severity
 from sim.autopilot.params import ParameterTable
@@ -85,7 +74,6 @@ log = logging.getLogger(__name__)
 
 MAX_STEPS_PER_POLL = 20
 MAX_LAG_S = 0.5
-HEARTBEAT_WALL_PERIOD_S = 1.0  # while lockstep holds the simulation
 UINT16_MAX = 65535
 # REQUEST_MESSAGE ids answered from the telemetry streams (the stream that sends each).
 REQUESTABLE = {
@@ -101,7 +89,7 @@ REQUESTABLE = {
 }
 
 
-class SimAutopilot(TelemetryMixin):
+class SimAutopilot(LockstepMixin, TelemetryMixin):
     """A simulated ArduCopter on a MAVLink link. Use ``with`` or call :meth:`close`.
 
     Args:
@@ -160,6 +148,10 @@ class SimAutopilot(TelemetryMixin):
         self._heartbeat_wall_s = 0.0
         self._last_heartbeat: dict | None = None
         self._received_from: Counter[tuple[int, int]] = Counter()  # (system, component) -> messages
+        # frames_ahead >= 1: received, not yet handled: (message, its source, its number from that source)
+        self._inbox: deque[tuple[object, tuple[int, int], int]] = deque()
+        self._after_frame = False  # a frame was sent since the last hold
+        self._acks_released = 0  # the camera's consumed acknowledgements whose messages were handled
         self._stop = threading.Event()
         self._end_wall_s = math.inf  # serve's duration_s, which a lockstep hold keeps too
         self._thread: threading.Thread | None = None
@@ -226,47 +218,6 @@ class SimAutopilot(TelemetryMixin):
             self.error = error
             raise
 
-    def _hold(self) -> bool:
-        """Lockstep: waits, polling both links, while the camera client is behind or the MAVLink messages
-        its latest acknowledgement counts have not all arrived (module docstring); True if stopping."""
-        camera = self.camera
-        if camera is None or not (camera.must_wait() or self._mavlink_behind()):
-            return False
-        behind_since = None
-        while not self._stop.is_set() and time.monotonic() < self._end_wall_s:
-            camera.poll()
-            self._poll_link()
-            self._flush_events()
-            if camera.must_wait():
-                behind_since = None
-            elif self._mavlink_behind():
-                now = time.monotonic()
-                behind_since = now if behind_since is None else behind_since
-                if now - behind_since > camera.config.ack_timeout_s:
-                    source, count = camera.mavlink_expected
-                    self.counters["mavlink_wait_timeouts"] += 1
-                    missing = count - self._received_from[source]
-                    log.warning(
-                        "%d of %d MAVLink messages from %d/%d missing after %.1f s: simulation goes on",
-                        missing, count, *source, now - behind_since,
-                    )  # fmt: skip
-                    camera.mavlink_expected = None
-                    return False
-            else:
-                return False
-            if time.monotonic() - self._heartbeat_wall_s >= HEARTBEAT_WALL_PERIOD_S:
-                self._send_heartbeat(self._last_heartbeat or self._heartbeat_fields())
-            if behind_since is None and camera.connected:
-                camera.read_acks(0.002)
-            else:  # MAVLink behind, or no camera client yet (its MAVLink link comes first)
-                self.conn.select(0.002)
-        return True
-
-    def _mavlink_behind(self) -> bool:
-        """Whether messages the camera client's latest acknowledgement counts have not arrived yet."""
-        expected = self.camera.mavlink_expected
-        return expected is not None and self._received_from[expected[0]] < expected[1]
-
     def _step(self) -> None:
         self.logic.update()
         self._flush_events()  # before the telemetry: a ground station reads why before it sees the effect
@@ -301,6 +252,7 @@ class SimAutopilot(TelemetryMixin):
         if frame is not None and self.camera is not None:
             record = truth_record(truth, self.sim.collisions, self.sim.crashed)
             self.camera.send_frame(frame, record)
+            self._after_frame = True
 
     # ----------------------------------------------------------------------------------------- send
     def _send(self, name: str, **fields) -> None:
@@ -340,20 +292,17 @@ class SimAutopilot(TelemetryMixin):
                 continue
             if msg is None:
                 return
-            try:
-                self._handle(msg)
-            except Exception:  # one message we cannot handle must not stop the vehicle
-                self.counters["handler_errors"] += 1
-                log.exception("error handling %s", msg.get_type())
+            self._receive(msg)
 
-    def _handle(self, msg) -> None:
+    def _handle(self, msg, source: tuple[int, int]) -> None:
+        try:
+            self._dispatch(msg, source)
+        except Exception:  # one message we cannot handle must not stop the vehicle
+            self.counters["handler_errors"] += 1
+            log.exception("error handling %s", msg.get_type())
+
+    def _dispatch(self, msg, source: tuple[int, int]) -> None:
         kind = msg.get_type()
-        if kind in ("BAD_DATA", "UNKNOWN"):
-            self.counters["bad_data"] += 1
-            return
-        self.counters["received"] += 1
-        source = (msg.get_srcSystem(), msg.get_srcComponent())
-        self._received_from[source] += 1
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.config.system_id):
             self.counters["other_system"] += 1

@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 
+import numpy as np
 import pytest
 
 from mapping.camera_wire import CameraStreamError
+from mapping.messages import StereoFrame
 from mission.vehicle.camera_client import CameraStreamClient
 from mission.vehicle.connection import Connection
 from mission.vehicle.mavlink_io import mavlink
@@ -80,6 +83,43 @@ def test_lockstep_one_frame_ahead_runs_on_to_the_next_frame_and_holds_there():
             assert ap.sim.t_ns == second.t_ns + ap.sim.dt_ns
             client.ack(first.t_ns)
             assert client.next_frame(10.0).frame.t_ns > second.t_ns
+
+
+def _poll_until_connected(server: CameraStreamServer, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not server.connected and time.monotonic() < deadline:
+        server.poll()
+        time.sleep(0.01)
+
+
+def test_frames_ahead_consumes_one_acknowledgement_per_frame_however_early_they_come():
+    rig = rig_from_config(light_scenario(camera_px=(64, 48)).camera)
+    config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", frames_ahead=1, connect_timeout_s=0.0)
+    server = CameraStreamServer(config, rig)
+    image = np.zeros((48, 64), np.uint8)
+    accepting = threading.Thread(target=_poll_until_connected, args=(server,), daemon=True)
+    accepting.start()  # the server answers with HELLO, which connect() waits for
+    try:
+        with CameraStreamClient.connect(config.listen, timeout_s=10.0) as client:
+            accepting.join(10.0)
+            for t_ns in (0, 100):
+                server.send_frame(StereoFrame(t_ns, image, image))
+                client.next_frame(10.0)
+            assert server.must_wait()  # two frames out, none acknowledged: held at the second
+            client.ack(0, 5, (255, 190))
+            client.ack(100, 9, (255, 190))  # a fast client: the next frame's acknowledgement already
+            deadline = time.monotonic() + 10.0
+            while server.counters["acks"] < 2 and time.monotonic() < deadline:
+                server.read_acks(0.1)
+            # The hold at the second frame is released by the first frame's acknowledgement only.
+            assert not server.must_wait() and server.mavlink_expected == ((255, 190), 5)
+            assert server.acks_consumed == 1
+            server.send_frame(StereoFrame(200, image, image))
+            assert not server.must_wait() and server.mavlink_expected == ((255, 190), 9)
+            server.send_frame(StereoFrame(300, image, image))
+            assert server.must_wait() and server.acks_consumed == 2
+    finally:
+        server.close()
 
 
 def _gcs_heartbeat(connection: Connection) -> None:

@@ -93,3 +93,12 @@ def test_subcommand_parses_the_stable_interface():
     assert callable(args.func)
     assert np.isfinite(args.camera_width)
     assert args.func is _main and args.camera_width == 320  # the command's entry and its documented default
+    assert not args.pipeline  # in-process unless asked
+    assert parser.parse_args(["fly", "--report", "out", "--pipeline"]).pipeline
+
+
+def test_a_pipelined_flight_serves_its_own_vehicle_and_takes_no_urls_or_faults(tmp_path):
+    with pytest.raises(ValueError, match="serves its own vehicle"):
+        run(tmp_path, small_forest(), pipeline=True, vehicle_url="tcp:127.0.0.1:5760", progress=False)
+    with pytest.raises(ValueError, match="in-process vehicle"):
+        run(tmp_path, small_forest(), pipeline=True, link_loss_s=(1.0, 2.0), progress=False)
