@@ -152,7 +152,7 @@ def add_subcommand(subparsers) -> None:
         "--frames-ahead",
         type=int,
         default=0,
-        help="lockstep: unacknowledged frames allowed (default 0, the only setting with repeatable flights)",
+        help="lockstep: frames the simulation runs ahead of the companion (a fixed latency; default 0)",
     )
     serve.add_argument(
         "--connect-timeout",
