@@ -25,6 +25,7 @@ from pathlib import Path
 
 import yaml
 
+from mapping.errors import SimulationError
 from mapping.tasks import SINGLE_THREAD_ENV
 from sim.scenario import Scenario
 
@@ -34,7 +35,7 @@ READY_LINE = "simulated ArduCopter"  # what sim.autopilot.cli logs once both por
 _ROOT = Path(__file__).resolve().parents[2]  # the checkout the child imports (mission/simulated/ -> root)
 
 
-class SimProcessError(RuntimeError):
+class SimProcessError(SimulationError):
     """The served child did not start, or did not stop, within its deadline (the message says which)."""
 
 
