@@ -30,6 +30,7 @@ import dataclasses
 import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -245,7 +246,10 @@ def run_bench(
             rows[spec.key] = row
             everything = [*_load_rows(rows_path).values(), *rows.values()]
             merged = {r["key"]: r for r in everything}
-            rows_path.write_text(json.dumps(list(merged.values()), indent=1, default=float))
+            # Written beside, then renamed: a bench killed mid-write keeps every row flown before.
+            partial = rows_path.with_suffix(".json.partial")
+            partial.write_text(json.dumps(list(merged.values()), indent=1, default=float))
+            os.replace(partial, rows_path)
             if bar is not None:
                 bar.set_postfix_str(f"{spec.key} {_outcome(row)}", refresh=False)
                 bar.update(1)
