@@ -113,9 +113,9 @@ class CameraStreamServer:
         self._connect_wait_since: float | None = None
         self._awaiting_first_client = config.lockstep and config.connect_timeout_s > 0.0
         self.mavlink_expected: tuple[tuple[int, int], int] | None = None
+        """The latest acknowledgement's MAVLink count: ((system, component), messages sent), or None."""
         self.acks_consumed = 0
         """Acknowledgements :meth:`must_wait` has consumed (each releases one frame's hold)."""
-        """The latest acknowledgement's MAVLink count: ((system, component), messages sent), or None."""
         self.counters: Counter[str] = Counter()
 
     @property

@@ -112,6 +112,21 @@ class MavlinkIo:
             except Exception:  # a bad message must not kill the receiver
                 log.exception("error handling %s", msg.get_type())
 
+    def send_gcs_heartbeat(self) -> None:
+        """Sends one HEARTBEAT of a ground station (MAV_TYPE_GCS, active), as the heartbeat thread does.
+
+        Raises:
+            OSError: the link refused it.
+        """
+        self.send(
+            "HEARTBEAT",
+            type=mavlink.MAV_TYPE_GCS,
+            autopilot=mavlink.MAV_AUTOPILOT_INVALID,
+            base_mode=0,
+            custom_mode=0,
+            system_status=mavlink.MAV_STATE_ACTIVE,
+        )
+
     def _heartbeat_loop(self) -> None:
         period = 1.0 / self.heartbeat_rate_hz if self.heartbeat_rate_hz > 0 else 1.0
         while not self._stop.is_set():
@@ -119,14 +134,7 @@ class MavlinkIo:
                 self._stop.wait(period)
                 continue
             try:
-                self.send(
-                    "HEARTBEAT",
-                    type=mavlink.MAV_TYPE_GCS,
-                    autopilot=mavlink.MAV_AUTOPILOT_INVALID,
-                    base_mode=0,
-                    custom_mode=0,
-                    system_status=mavlink.MAV_STATE_ACTIVE,
-                )
+                self.send_gcs_heartbeat()
             except OSError as error:
                 self.counters["send_errors"] += 1
                 log.debug("heartbeat not sent: %s", error)

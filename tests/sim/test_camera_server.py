@@ -16,7 +16,6 @@ from mapping.camera_wire import CameraStreamError
 from mapping.messages import StereoFrame
 from mission.vehicle.camera_client import CameraStreamClient
 from mission.vehicle.connection import Connection
-from mission.vehicle.mavlink_io import mavlink
 from sim.autopilot.config import AutopilotConfig
 from sim.autopilot.server import AutopilotError, SimAutopilot
 from sim.camera import rig_from_config
@@ -122,17 +121,6 @@ def test_frames_ahead_consumes_one_acknowledgement_per_frame_however_early_they_
         server.close()
 
 
-def _gcs_heartbeat(connection: Connection) -> None:
-    connection.io.send(
-        "HEARTBEAT",
-        type=mavlink.MAV_TYPE_GCS,
-        autopilot=mavlink.MAV_AUTOPILOT_INVALID,
-        base_mode=0,
-        custom_mode=0,
-        system_status=mavlink.MAV_STATE_ACTIVE,
-    )
-
-
 @pytest.mark.sim
 def test_lockstep_starts_with_the_client_and_waits_for_the_mavlink_its_ack_counts():
     scenario = light_scenario(camera_px=(64, 48))
@@ -153,7 +141,7 @@ def test_lockstep_starts_with_the_client_and_waits_for_the_mavlink_its_ack_count
                 client.ack(first.t_ns, connection.messages_sent + 1, connection.source)
                 time.sleep(0.3)
                 assert ap.sim.t_ns == first.t_ns + ap.sim.dt_ns
-                _gcs_heartbeat(connection)
+                connection.io.send_gcs_heartbeat()
                 second = client.next_frame(10.0).frame
                 assert second.t_ns == round(1e9 / scenario.camera.rate_hz)
                 # One never sent: given up on (counted) after ack_timeout_s, and the simulation goes on.

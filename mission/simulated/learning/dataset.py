@@ -105,11 +105,18 @@ def render_dataset(
 
     Raises:
         SimulationError: ``moving`` where this build has no moving worlds, or a world where the poses
-            cannot be drawn (the first such world in seed order; the shards before it are written).
+            cannot be drawn (the first such world in seed order, once every shard that can be is written:
+            :func:`render_worlds`).
         ValueError: ``samples_per_world`` below 1.
         TaskError: as :meth:`mapping.tasks.TaskRunner.map`.
     """
-    return list(_render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, False).values())
+    results = render_worlds(
+        seeds, samples_per_world, out_dir, seed=seed, moving=moving, progress=progress, runner=runner
+    )
+    failed = next((r for r in results.values() if isinstance(r, SimulationError)), None)
+    if failed is not None:
+        raise failed
+    return list(results.values())
 
 
 def render_worlds(
@@ -124,10 +131,6 @@ def render_worlds(
 ) -> dict[int, Path | SimulationError]:
     """As :func:`render_dataset`, going on past the worlds that cannot be rendered -> world seed -> its
     shard's path, or the :class:`~mapping.errors.SimulationError` that stopped it (in seed order)."""
-    return _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, True)
-
-
-def _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, keep_going: bool) -> dict:
     if int(samples_per_world) < 1:
         raise ValueError(f"samples_per_world must be >= 1, got {samples_per_world}")
     if moving:
@@ -142,18 +145,19 @@ def _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, k
     if len(todo) < len(seeds):
         logger.info("keeping %d existing shards in %s", len(seeds) - len(todo), out)
     render = functools.partial(
-        _shard_or_error, samples_per_world=int(samples_per_world), seed=int(seed), moving=moving
+        _shard, samples_per_world=int(samples_per_world), seed=int(seed), moving=moving
     )
     bar = tqdm(total=len(todo), desc="policy dataset", unit="world", disable=not progress)
-    with contextlib.closing((runner or TaskRunner()).map(render, todo)) as shards, bar:
+    shards = (runner or TaskRunner()).map(render, todo, return_exceptions=True)
+    with contextlib.closing(shards), bar:
         for world_seed, result in zip(todo, shards, strict=True):
             bar.set_postfix_str(f"world {world_seed}")
             bar.update()
-            if isinstance(result, SimulationError):
-                if not keep_going:
-                    raise result
+            if isinstance(result, SimulationError):  # this world only: the ones after it go on
                 results[world_seed] = result
                 continue
+            if isinstance(result, BaseException):
+                raise result
             path = results[world_seed]
             tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # one writer's own: never half a shard
             tmp.write_bytes(result)
@@ -161,15 +165,9 @@ def _render(seeds, samples_per_world, out_dir, seed, moving, progress, runner, k
     return results
 
 
-def _shard_or_error(
-    world_seed: int, samples_per_world: int, seed: int, moving: bool
-) -> bytes | SimulationError:
-    """A worker's job: one world's shard file, or the SimulationError that stopped it (a result, so that the
-    worlds after it go on)."""
-    try:
-        return shard_bytes(render_world(world_seed, samples_per_world, seed, moving))
-    except SimulationError as error:
-        return error
+def _shard(world_seed: int, samples_per_world: int, seed: int, moving: bool) -> bytes:
+    """A worker's job: one world's shard file."""
+    return shard_bytes(render_world(world_seed, samples_per_world, seed, moving))
 
 
 def shard_bytes(arrays: dict[str, np.ndarray]) -> bytes:

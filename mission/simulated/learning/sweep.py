@@ -19,6 +19,7 @@ import dataclasses
 import json
 import logging
 import math
+import statistics
 from collections.abc import Callable
 from pathlib import Path
 
@@ -114,9 +115,10 @@ def validation_spread(runs: list[dict]) -> dict[str, dict[str, float | None]]:
     spread = {}
     for name in names:
         values = [float(m[name]) for m in metrics]
-        mean = sum(values) / len(values)
-        std = math.sqrt(sum((v - mean) ** 2 for v in values) / (len(values) - 1)) if len(values) > 1 else None
-        spread[name] = {"mean": mean, "std": std}
+        spread[name] = {
+            "mean": statistics.fmean(values),
+            "std": statistics.stdev(values) if len(values) > 1 else None,
+        }
     return spread
 
 

@@ -53,8 +53,20 @@ def test_a_suite_without_the_new_fields_keeps_its_definition_and_its_worlds():
     specs = suite_worlds(config)
     assert [s.key for s in specs] == ["seed000_tangent_bug", "seed001_tangent_bug"]
     assert specs[0].scenario() == suite_world(0)
+    world = (
+        specs[0].scenario().world
+    )  # the suite's recipe as it was: 60 m, 20 trees/ha at seed 0, 1.5 m relief
+    assert (world.terrain.size_m, world.trees.density_per_ha, world.terrain.relief_amplitude_m) == (
+        60.0,
+        20.0,
+        1.5,
+    )
+    assert specs[0].mission().speed_mps == 2.0
     moving = suite_worlds(validate_suite({"worlds": [{"seeds": "3"}], "world_type": "moving"}))[0]
     assert moving.scenario() == moving_world(3)
+    area = moving.scenario().world.survey_area
+    area_ha = (area.xmax_m - area.xmin_m) * (area.ymax_m - area.ymin_m) / 1e4
+    assert moving.scenario().world.animals.count == round(96.0 * area_ha)  # seed 3: 96 animals per ha
 
 
 @pytest.mark.parametrize(
