@@ -21,7 +21,8 @@ Each frame's world-frame points are split into ground and the rest:
    the ground by that times ``H/Z`` (``H``: camera height above the surface there). Nothing solid lies below
    the ground, so points somewhat below the surface (dips it cuts across) count as ground too.
 
-A plane whose normal is further than ``max_slope_deg`` from world up is refused (a wall, a trunk). A frame
+A plane whose normal is further than ``max_slope_deg`` from world up is refused (a wall, a trunk); the
+default, 50°, admits the steepest hillsides of worlds with 3 m of relief. A frame
 with no plane (no ground in view, everything invalid) reports ``plane=None`` and no ground; the caller decides
 whether to trust the rest of the frame (the obstacle mapper does not). ``plane`` stays the local ground plane
 ahead (terrain following uses it); the surface refines the classification only.
@@ -56,7 +57,7 @@ class GroundConfig(BaseModel):
     ransac_iterations: int = Field(100, ge=10)
     ransac_attempts: int = Field(3, ge=1, description="RANSAC tries when too steep planes win")
     min_inliers: int = Field(150, ge=3)
-    max_slope_deg: float = Field(35.0, gt=0.0, lt=90.0)
+    max_slope_deg: float = Field(50.0, gt=0.0, lt=90.0)
     max_below_fraction: float = Field(
         0.15, gt=0.0, le=1.0, description="a plane with more of the region far below it is not ground"
     )
@@ -274,6 +275,7 @@ class GroundSegmenter:
             camera,
             float(np.arctan2(forward[1], forward[0])),
             plane.distance_m(points_world) / np.float32(plane.normal_world[2]),
+            -plane.normal_world[:2] / plane.normal_world[2],
             self.focal_baseline_px_m,
             self._rng,
         )

@@ -7,9 +7,15 @@ grid around the camera (horizontal distance ``rho`` from the camera, bearing ``p
 bilinear between the nodes, and fits ``delta`` by iteratively reweighted least squares:
 
 - each point's vertical residual ``r`` (metres) is weighed in disparity pixels: a disparity error of ``e`` px
-  moves a ground point along its ray, which changes its height above the ground by about ``e·Z·H/(f·B)``
-  (``Z`` its depth, ``H`` the camera's height above the ground there), so ``r·f·B/(Z·H)`` is in px and has the
-  same spread near and far;
+  moves a ground point along its ray, which changes its height above the ground by ``e·Z·H/(f·B)`` (``Z`` its
+  depth, ``H`` the camera's height above the ground's tangent plane, measured vertically under the camera), so
+  ``r·f·B/(Z·H)`` is in px and has the same spread near and far. On level ground ``H`` is the camera's height.
+  A hillside rising ahead meets the rays more squarely, and its plane extended back passes far below the
+  camera: ``H = (camera z - surface z at the point) + rho·g``, ``rho`` the point's horizontal distance and
+  ``g`` the global plane's slope away from the camera. (The correction's own slope is left out: a surface
+  pulled up toward the canopy would widen its own band and climb further.) The ground/not split of
+  :mod:`mapping.ground` keeps the camera's height above the surface at the point: a tighter band, which lets
+  in fewer obstacle bases;
 - Tukey weights with a scale that shrinks over the iterations (``robust_scales_px``) drop obstacles; points
   above the surface are cut sooner than points below it (``cut_above``, ``cut_below``, in scales), since
   nothing solid lies below the ground while canopies and trunks stand above it;
@@ -95,6 +101,7 @@ class GroundSurface:
         camera_world_m: np.ndarray,
         heading_rad: float,
         plane_height_m: np.ndarray,
+        plane_gradient: np.ndarray,
         focal_baseline_px_m: float,
         rng: np.random.Generator,
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -106,6 +113,7 @@ class GroundSurface:
             camera_world_m: (3,) camera position in the world, metres.
             heading_rad: bearing of the camera's optical axis in the world's x-y plane (ENU, from +x).
             plane_height_m: (N,) vertical height of each point above the global ground plane, metres.
+            plane_gradient: (2,) the global plane's height gradient ``(dz/dx, dz/dy)`` (m/m).
             focal_baseline_px_m: ``f·B`` of the disparity the points come from (px·m).
             rng: random generator for the fit subsample.
 
@@ -121,16 +129,20 @@ class GroundSurface:
         height = plane_height_m.astype(np.float64)
         # Camera height above the surface at a point = its height above the point + the point's own height.
         camera_above = camera_world_m[2] - points_world[:, 2].astype(np.float64)
+        # rho times the plane's slope away from the camera: what turns that height into the camera's height
+        # above the tangent plane (the fit's weighting, see the module docstring).
+        plane_rise = offset @ np.asarray(plane_gradient, dtype=np.float64)
         n, k = len(height), self.rings * self.sectors
         fit = np.arange(n) if n <= c.fit_points else rng.choice(n, c.fit_points, replace=False)
-        f_nodes, f_weights, r_fit, above_fit = nodes[fit], weights[fit], height[fit], camera_above[fit]
+        f_nodes, f_weights, r_fit = nodes[fit], weights[fit], height[fit]
+        tangent_above = camera_above[fit] + plane_rise[fit]
         pairs = (f_nodes[:, :, None] * k + f_nodes[:, None, :]).ravel()
         products = f_weights[:, :, None] * f_weights[:, None, :]
         px_per_m_over_h = focal_baseline_px_m / np.maximum(depth_m[fit].astype(np.float64), 1e-3)
         delta = np.zeros(k)
         for scale in c.robust_scales_px:
             shift = (f_weights * delta[f_nodes]).sum(axis=1)
-            camera_height = np.maximum(above_fit + r_fit - shift, c.min_camera_height_m)
+            camera_height = np.maximum(tangent_above + r_fit - shift, c.min_camera_height_m)
             px_per_m = px_per_m_over_h / camera_height
             residual_px = (r_fit - shift) * px_per_m
             cut = np.where(residual_px > 0.0, c.cut_above, c.cut_below) * max(scale, c.disparity_sigma_px)

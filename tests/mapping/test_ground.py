@@ -29,10 +29,14 @@ def _factory(cam):
         (0.0, 640, 11, 0.97),
         (1.5, 640, 11, 0.95),
         (2.0, 640, 11, 0.95),
+        (3.0, 320, 11, 0.93),
+        (3.0, 320, 5, 0.93),
+        (3.0, 640, 11, 0.93),
     ],
 )
 def test_ground_f1_against_segmentation(relief_m, width_px, world_seed, target):
-    # 1.5 m is the default world's relief; 2.0 m hills are steep (slopes near 30 degrees).
+    # 1.5 m is the default world's relief; 2.0 m hills are steep (slopes near 30 degrees), 3.0 m hills reach
+    # 45-50 degrees.
     with World.build(world_config(relief_m), world_seed) as world:
         cam = camera(world, width_px)
         f1 = ground_f1(world, cam, f1_poses(world, 4), _factory(cam))
@@ -186,7 +190,7 @@ def test_a_rejected_plane_that_holds_every_point_leaves_no_plane_and_no_error():
     rng = np.random.default_rng(5)
     xy = rng.uniform([2, -8], [10, 8], (600, 2))  # all in the expected-ground region
     points = np.column_stack([xy, 3.0 - xy[:, 0]]).astype(np.float32)  # 45°, steeper than max_slope_deg
-    result = GroundSegmenter(GroundConfig(), focal_baseline_px_m=19.2).segment(
+    result = GroundSegmenter(GroundConfig(max_slope_deg=35.0), focal_baseline_px_m=19.2).segment(
         points, points[:, 0].copy(), _camera_pose(z=2.5)
     )
     assert result.plane is None and not result.is_ground.any()
