@@ -61,8 +61,9 @@ def summary_table(results: dict, seeds: list[int], frames: int, command: str, ma
     lines = [
         SUBSECTION,
         "",
-        f"Command: `{command}` ({datetime.date.today().isoformat()}; {machine}). Worlds {seeds[0]}-{seeds[-1]} "
-        f"({len(seeds)}; {'none' if not tuned else len(tuned)} of them used for tuning), F1 pooled over "
+        f"Command: `{command}` ({datetime.date.today().isoformat()}; {machine}). "
+        f"Worlds {seeds[0]}-{seeds[-1]} ({len(seeds)}; {'none' if not tuned else len(tuned)} of them used "
+        "for tuning), F1 pooled over "
         f"2 x {frames} random poses 2.5 m above the ground, 15 m range.",
         "",
         "| relief (m) | width (px) | worlds | worst F1 | mean F1 | worlds below the target | target |",
@@ -99,13 +100,18 @@ def main() -> None:
                     pooled, per_set = world_f1(seed, relief_m, width_px, args.frames)
                     results.setdefault((relief_m, width_px), []).append(pooled)
                     print(
-                        f"relief {relief_m:.1f} m: ground F1 {pooled:.3f} pooled over {2 * args.frames} frames "
+                        f"relief {relief_m:.1f} m: ground F1 {pooled:.3f} pooled over "
+                        f"{2 * args.frames} frames "
                         f"(pose set 0: {per_set[0]:.3f}, set 1: {per_set[1]:.3f}; "
                         f"{width_px}x{width_px * 3 // 4}, world seed {seed})",
                         flush=True,
                     )
     text = summary_table(
-        results, seeds, args.frames, ".venv/bin/python bench/ground_f1.py " + " ".join(sys.argv[1:]), args.machine
+        results,
+        seeds,
+        args.frames,
+        ".venv/bin/python bench/ground_f1.py " + " ".join(sys.argv[1:]),
+        args.machine,
     )
     print(text)
     if args.write:
