@@ -1,8 +1,8 @@
 """Ground segmentation F1 on simulated frames against the segmentation ground truth, flat to steep terrain.
 
 For each terrain relief (standard deviation of the heightfield, metres) and world seed a forest world is
-built, frames are rendered from random poses 2.5 m above the ground, the mapper's fast disparity is computed
-(half the input resolution, grey), and every point with a valid disparity within 15 m is classified ground /
+built, frames are rendered from random poses 2.5 m above the ground, the flying mapper's fast disparity is
+computed (:func:`mapping.obstacle_map.fast_disparity`: matched about 320 px wide, grey), and every point with a valid disparity within 15 m is classified ground /
 not by a fresh segmenter (so every frame runs the RANSAC refit); F1 is pooled over two random pose sets of
 ``--frames`` each. OpenCV and open3d run on one thread (:mod:`mission.simulated.determinism`), so a figure is
 the same run to run. The default world's relief is 1.5 m; 3 m of relief has hillsides of 45-50°.
@@ -30,6 +30,7 @@ from benchmarks_md import write_subsection  # noqa: E402  (the sibling module)
 
 from mapping.cli_args import parse_seed_range  # noqa: E402
 from mapping.ground import GroundConfig, GroundSegmenter  # noqa: E402
+from mapping.obstacle_map import fast_disparity  # noqa: E402
 from mission.simulated.determinism import deterministic_numerics  # noqa: E402
 from sim.world import World  # noqa: E402
 from tests.mapping._sim_frames import camera, f1_poses, ground_f1, world_config  # noqa: E402
@@ -45,15 +46,16 @@ def world_f1(world_seed: int, relief_m: float, width_px: int, frames: int) -> tu
     """F1 pooled over two pose sets (seeds 0 and 1) of ``frames`` each -> (pooled, [set 0, set 1])."""
     with World.build(world_config(relief_m), world_seed) as world:
         cam = camera(world, width_px)
-        fb = cam.rig.cam0.fx_px * cam.rig.baseline_m / 2.0  # the fast matcher works at half resolution
+        disparity = fast_disparity(width_px)
+        fb = cam.rig.cam0.fx_px * cam.rig.baseline_m / disparity.downscale  # matched pixels x metres
 
         def factory():
             return GroundSegmenter(GroundConfig(), fb)
 
         # Two pose sets: views differ so much that one set alone misleads.
         sets = [f1_poses(world, frames, seed=seed) for seed in (0, 1)]
-        per_set = [ground_f1(world, cam, poses, factory) for poses in sets]
-        return ground_f1(world, cam, sets[0] + sets[1], factory), per_set
+        per_set = [ground_f1(world, cam, poses, factory, disparity=disparity) for poses in sets]
+        return ground_f1(world, cam, sets[0] + sets[1], factory, disparity=disparity), per_set
 
 
 def summary_table(results: dict, seeds: list[int], frames: int, command: str, machine: str) -> str:

@@ -44,6 +44,16 @@ logger = logging.getLogger(__name__)
 FAST_DISPARITY = DisparityConfig(
     downscale=2, num_disparities=64, lr_check=False, fill_max_gap_px=0, grey=True
 )
+# The width the flying mapper matches at: at 320x240 full resolution doubles f, so the depth error limit of
+# the obstacle hits is reached at 6.2 m instead of 4.4 m (the stopping distance from 4 m/s is ~5.6 m) for
+# 11 ms more per frame on one core (bench/mapping_speed.py: 14 ms against 3 ms of disparity).
+MATCH_WIDTH_PX = 320
+
+
+def fast_disparity(image_width_px: int) -> DisparityConfig:
+    """The fast matcher for images ``image_width_px`` wide: shrunk by the integer factor (at least 1) that
+    matches them about :data:`MATCH_WIDTH_PX` wide, with the same 64 input-pixel disparity range."""
+    return FAST_DISPARITY.model_copy(update={"downscale": max(1, round(image_width_px / MATCH_WIDTH_PX))})
 
 
 class ObstacleMapperConfig(BaseModel):

@@ -485,6 +485,25 @@ class OccupancyGrid:
                 out |= cv2.dilate(cells.astype(np.uint8), kernel).astype(bool)
         return out, corner
 
+    def unseen_window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The cells of the square around (x, y) seen neither free nor occupied (never observed, or hits and
+        misses that left them between ``log_odds_free`` and ``log_odds_occupied``) outside the inflation of
+        every occupied cell and without a kept obstacle height, and the world x, y of its corner: where
+        stereo gave rays that ended short (a trunk too far for an obstacle hit, the shadow behind it, the
+        ground beyond a crest) or nothing at all. Left out: the undecided cells at the edge of a mapped
+        obstacle (its inflation already keeps the vehicle from them) and those whose hits were placed at a
+        height (canopy over the vehicle, between its hits and the misses of the rays under it: the obstacle
+        window judges those by their height)."""
+        lo, shape = self._window_cells(x_m, y_m, radius_m)
+        log_odds = self._gather(self._tiles, lo, shape, 0.0)
+        c = self.config
+        unseen = (log_odds > c.log_odds_free) & (log_odds < c.log_odds_occupied)
+        if unseen.any():
+            unseen &= ~self.inflated_mask(log_odds)
+        if unseen.any() and self._low:
+            unseen &= ~np.isfinite(self._low_window(lo, shape))
+        return unseen, lo.astype(float) * c.resolution_m
+
     def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
         """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""
         if not (np.isfinite(x_m) and np.isfinite(y_m)):

@@ -28,7 +28,7 @@ class FollowerConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     max_speed_mps: float = Field(2.0, gt=0.0)
-    max_accel_mps2: float = Field(1.5, gt=0.0)
+    max_accel_mps2: float = Field(2.5, gt=0.0)  # ArduCopter's WPNAV_ACCEL default, as the planner brakes
     max_yaw_rate_radps: float = Field(np.radians(60.0), gt=0.0)
     camera_half_fov_rad: float = Field(np.radians(40.0), gt=0.0, lt=np.pi)
     blind_speed_mps: float = Field(0.2, ge=0.0)

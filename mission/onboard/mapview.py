@@ -5,8 +5,10 @@ Two views share one vectorised ray caster (:func:`mapping.occupancy.cast_rays`):
 * :class:`GridView` wraps the estimated :class:`mapping.occupancy.OccupancyGrid` (the map the drone flies on):
   each scan extracts the square window around the vehicle once (at the vehicle's height: canopy above it
   left out), inflates it by the grid's ``vehicle_radius_m`` and casts all rays at once. Unknown cells count
-  as free (the forward camera maps what lies ahead as the vehicle turns towards it; the follower slows down
-  when it does not look where it goes).
+  as free for the planners' paths (the forward camera maps what lies ahead as the vehicle turns towards
+  it; the follower slows down when it does not look where it goes); :meth:`GridView.seen_range` says how
+  far the map has seen along a heading, which bounds the speed
+  (:func:`mission.onboard.planning.seen_speed_limit`).
 * :class:`MaskView` wraps a boolean obstacle raster (already inflated): the true map for A* and the tests.
 
 A scan returns, per heading, the free distance from (x, y) to the first blocked cell, capped at the range.
@@ -138,6 +140,23 @@ class GridView:
         mask, corner = self._local(x_m, y_m, max_range_m)
         r = self.grid.config.resolution_m
         return cast_rays(mask, corner, r, x_m, y_m, headings_rad, max_range_m, exit=True)
+
+    def seen_range(self, x_m: float, y_m: float, heading_rad: float, max_range_m: float) -> float:
+        """How far (m, at most ``max_range_m``) the vehicle's centre may move along an ENU heading before
+        the front of its disc (the grid's ``vehicle_radius_m``) reaches a cell the map has seen neither free
+        nor occupied (:meth:`mapping.occupancy.OccupancyGrid.unseen_window`); 0 for a non-finite position.
+
+        The disc itself counts as seen (the vehicle is there). The ray runs along the centre line only: an
+        unseen patch beside it is a small turn away once mapped, one on it is what the vehicle must be able
+        to stop before.
+        """
+        if not all(np.isfinite([x_m, y_m, heading_rad])):
+            return 0.0
+        radius_m = self.grid.config.vehicle_radius_m
+        x0, y0 = x_m + radius_m * np.cos(heading_rad), y_m + radius_m * np.sin(heading_rad)
+        unseen, corner = self.grid.unseen_window(x_m, y_m, max_range_m + radius_m)
+        r = self.grid.config.resolution_m
+        return float(cast_rays(unseen, corner, r, x0, y0, np.array([heading_rad]), max_range_m)[0])
 
     def blocked(self, x_m: float, y_m: float) -> bool:
         if not (np.isfinite(x_m) and np.isfinite(y_m)):

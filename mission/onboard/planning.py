@@ -46,7 +46,14 @@ class TangentBugConfig(BaseModel):
     max_path_factor: float = Field(6.0, gt=1.0)
     max_path_slack_m: float = Field(60.0, ge=0.0)
     max_speed_mps: float = Field(2.0, gt=0.0)
-    brake_accel_mps2: float = Field(1.5, gt=0.0, description="speed limit sqrt(2 a d) before obstacles")
+    # ArduCopter's WPNAV_ACCEL default (2.5 m/s²), which the follower accelerates at too.
+    brake_accel_mps2: float = Field(2.5, gt=0.0, description="deceleration the stopping distance assumes")
+    reaction_s: float = Field(
+        0.6,
+        ge=0.0,
+        description="flown at full speed before the braking starts: one 0.1 s planning cycle and the "
+        "vehicle's 0.5 s velocity-loop lag (sim.controller)",
+    )
     arrival_speed_mps: float = Field(
         0.5, gt=0.0, description="speed at the goal tolerance: the turn onto the next leg starts slow"
     )
@@ -92,6 +99,10 @@ def speed_limit(
     """The most speed (m/s) that can still stop 0.3 m before the obstacle ``free_m`` ahead and slow down to
     ``arrival_speed_mps`` at the goal tolerance, braking at ``brake_accel_mps2``.
 
+    Stopping takes ``v * reaction_s + v² / 2a``: the vehicle flies on at ``v`` for ``reaction_s`` (the
+    planning cycle and its velocity loop's lag) before it decelerates. A ray free up to the sensing range
+    bounds nothing.
+
     Braking into each waypoint keeps the corners of a survey tight: at full speed the vehicle would overshoot
     a 90-degree corner by about v^2 / 2a (1.3 m at 2 m/s) and fly the way back. With ``goal_in_view`` (the
     ray to the goal is free up to it) the vehicle may stop at the goal itself, however close the obstacle
@@ -99,9 +110,47 @@ def speed_limit(
     """
     a = config.brake_accel_mps2
     stop_m = max(free_m - 0.3, d_goal_m) if goal_in_view else free_m - 0.3
-    obstacle = np.sqrt(2.0 * a * max(0.0, stop_m))
+    # A ray free to the sensing range meets nothing the map holds: what lies beyond is unseen space, which
+    # seen_speed_limit bounds on the estimated map.
+    open_ray = free_m >= config.sensing_range_m - 1e-6
+    obstacle = np.inf if open_ray else stopping_speed(a, config.reaction_s, stop_m)
     goal = np.sqrt(config.arrival_speed_mps**2 + 2.0 * a * max(0.0, d_goal_m - config.goal_tolerance_m))
     return float(min(config.max_speed_mps, obstacle, goal))
+
+
+def stopping_speed(accel_mps2: float, reaction_s: float, distance_m: float) -> float:
+    """The speed v (m/s) with ``v * reaction_s + v² / (2 accel) = distance_m`` (0 for no distance)."""
+    at = accel_mps2 * reaction_s
+    return float(np.sqrt(at * at + 2.0 * accel_mps2 * max(0.0, distance_m)) - at)
+
+
+def stopping_distance_m(config: TangentBugConfig, speed_mps: float) -> float:
+    """How far (m) the vehicle flies from ``speed_mps`` to a stop: ``v * reaction_s + v² / 2a`` plus the
+    0.3 m kept short of an obstacle."""
+    v = float(speed_mps)
+    return v * config.reaction_s + v * v / (2.0 * config.brake_accel_mps2) + 0.3
+
+
+def seen_speed_limit(
+    config: TangentBugConfig, view, x: np.ndarray, direction_xy: np.ndarray, d_goal_m: float
+) -> tuple[float, float]:
+    """The most speed (m/s) with which the vehicle's disc stops 0.3 m short of space the map has not seen
+    along ``direction_xy`` (world ENU) from ``x``, and the distance it may move before its disc reaches
+    that space (m; :meth:`~mission.onboard.mapview.GridView.seen_range`): a trunk beyond the obstacle
+    range, the ground past a crest, the inside of a thicket or a surface stereo finds no texture on is
+    unseen, and the vehicle must be able to stop before it until the map says what it is. A goal before the
+    unseen space may be flown to at the goal braking. A view without ``seen_range`` (a true map) has seen
+    everything.
+    """
+    seen_range = getattr(view, "seen_range", None)
+    norm = float(np.linalg.norm(direction_xy))
+    if seen_range is None or not norm > 1e-9:
+        return config.max_speed_mps, np.inf
+    look_m = stopping_distance_m(config, config.max_speed_mps) + 0.5
+    seen_m = seen_range(float(x[0]), float(x[1]), float(np.arctan2(direction_xy[1], direction_xy[0])), look_m)
+    if seen_m >= look_m:
+        return config.max_speed_mps, seen_m
+    return speed_limit(config, seen_m, d_goal_m, goal_in_view=d_goal_m <= seen_m), seen_m
 
 
 def escape(view: MapView, x: np.ndarray, headings: np.ndarray, range_m: float, mode: Mode) -> PlanStep:

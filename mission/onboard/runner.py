@@ -26,6 +26,11 @@ the ground it sees: the altitude loop holds the height above that terrain estima
 the runner is built, so a missing, wrong-policy or wrong-frame-size checkpoint is an error before take-off
 (:class:`mission.onboard.learned.checkpoints.PolicyCheckpointError`).
 
+Speed: a map navigator's speed limit is further bounded by the space the map has seen along the way
+(:func:`mission.onboard.planning.seen_speed_limit`): the vehicle must be able to stop before what stereo
+has not resolved yet. Each cycle's two limits are kept in ``FlightLog.speed_limits``, and a mission speed not
+held for ``SLOW_WARNING_S`` is logged once per goal.
+
 Frames: the waypoints, the state machine, the setpoints and the report are in world ENU (the fused
 estimate); the obstacle map, the planner and the terrain height work in the estimator's odometry frame
 (:attr:`mapping.estimator.Estimator.odometry_state`, VIO without GPS), which never jumps on a GPS
@@ -58,12 +63,13 @@ from mission.onboard.learned.preprocess import FRAME_HW
 from mission.onboard.mapview import GridView
 from mission.onboard.mission_config import MissionConfig
 from mission.onboard.navigators import make_navigator
-from mission.onboard.planning import PlanStatus, TangentBugConfig
+from mission.onboard.planning import PlanStatus, TangentBugConfig, seen_speed_limit
 from mission.onboard.state_machine import Action, MissionInputs, MissionStateMachine, Phase
 
 logger = logging.getLogger(__name__)
 
 DetectorHook = Callable[[StereoFrame, NavState], None]
+SLOW_WARNING_S = 3.0  # a mission speed the seen space holds down this long is logged
 
 
 def no_detector(frame: StereoFrame, state: NavState) -> None:
@@ -113,6 +119,9 @@ class FlightLog:
     decision_ms: list[float] = field(default_factory=list)  # CPU ms of each observe of a map-less navigator
     map_updates: int = 0
     goals_reanchored: int = 0  # goals carried into odom again after world ENU moved against it
+    # Each navigating cycle of a map navigator: (t_s, the planner's speed limit, the limit within the space
+    # the map has seen ahead), m/s (planning.seen_speed_limit).
+    speed_limits: list[tuple[float, float, float]] = field(default_factory=list)
 
 
 class _Local:
@@ -214,6 +223,8 @@ class MissionRunner:
         self._ground_xy: np.ndarray | None = None
         self._last_t_s: float | None = None
         self._phase = Phase.IDLE
+        self._slow_since: float | None = None  # since when the seen space has held the speed down
+        self._warned_goal: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------- sensing
     def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float) -> float:
@@ -375,9 +386,12 @@ class MissionRunner:
                 index = command.waypoint_index if command.waypoint_index is not None else -1
                 self.log.unreachable.append((index, plan.reason))
             self._hold_xy = None
+            speed = plan.speed_mps
+            if self.planner.uses_map and plan.status is PlanStatus.ACTIVE:
+                speed = self._within_seen(plan, local.xy, float(np.linalg.norm(carried - local.xy)))
             direction = local.R_world_odom_2d @ np.asarray(plan.direction_xy, dtype=float)
             target_height -= self.planner.descent_m  # a goal blocked at the flight height is tried lower
-            return self.follower.update(direction, plan.speed_mps, target_height - height, dt, yaw)
+            return self.follower.update(direction, speed, target_height - height, dt, yaw)
         self._goal = None
         self._goal_status = "active"
         if command.action is Action.CLIMB:
@@ -393,6 +407,27 @@ class MissionRunner:
                 np.array([v[0], v[1], -c.land_speed_mps]), yaw_rad=self.follower.state.yaw_rad
             )
         return VelocitySetpoint(np.zeros(3), yaw_rad=None)
+
+    def _within_seen(self, plan, xy_odom: np.ndarray, d_goal_m: float) -> float:
+        """The plan's speed, bounded by the space the map has seen ahead (logged in ``speed_limits``); a
+        mission speed not held for ``SLOW_WARNING_S`` in a row is logged once per goal."""
+        limit, seen_m = seen_speed_limit(self.planner.config, self.view, xy_odom, plan.direction_xy, d_goal_m)
+        speed = min(plan.speed_mps, limit)
+        t_s = self._last_t_s or 0.0
+        self.log.speed_limits.append((t_s, plan.speed_mps, speed))
+        if limit >= plan.speed_mps:
+            self._slow_since = None
+        elif self._slow_since is None:
+            self._slow_since = t_s
+        elif t_s - self._slow_since >= SLOW_WARNING_S and self._warned_goal is not self._goal:
+            self._warned_goal = self._goal
+            logger.warning(
+                "mission speed %.1f m/s not held: the map has seen %.1f m ahead, flying %.1f m/s",
+                self.mission.speed_mps,
+                seen_m,
+                speed,
+            )
+        return speed
 
     def run(self, on_cycle: Callable[[Phase], None] | None = None) -> FlightLog:
         """Cycles until the mission is done, the vehicle crashed, or ``max_mission_s`` of vehicle time."""

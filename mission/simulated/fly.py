@@ -58,7 +58,7 @@ from mapping.imu_preintegration import EUROC_IMU_NOISE
 from mapping.map_file import RigFingerprint, load_map_or_none
 from mapping.map_session import MapSession
 from mapping.messages import NavState, StereoFrame
-from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig
+from mapping.obstacle_map import ObstacleMapper, ObstacleMapperConfig, fast_disparity
 from mapping.occupancy import OccupancyConfig
 from mission.onboard.flight_track import FlightTrack
 from mission.onboard.mission_config import MissionConfig, check_mission, load_mission
@@ -265,8 +265,9 @@ def fly_mission(
     # current height and grows the rest by the sphere of the inflation round the flight level (as the A*
     # reference does), so canopy met on a climb is already in the map and canopy a descent passes under
     # does not close the way.
-    # Obstacle hits only from points whose expected depth error is within 0.3 m (4.4 m at 320x240,
-    # 6.2 m at 640x480): farther, stereo smears canopies toward the camera and closes reachable waypoints.
+    # Obstacle hits only from points whose expected depth error is within 0.3 m (6.2 m, the pair matched
+    # about 320 px wide: mapping.obstacle_map.fast_disparity): farther, stereo smears canopies toward the
+    # camera and closes reachable waypoints.
     mapper_config = ObstacleMapperConfig(
         occupancy=OccupancyConfig(vehicle_radius_m=inflation),
         max_obstacle_above_vehicle_m=3.0,
@@ -298,7 +299,8 @@ def fly_mission(
         logger.info("%d waypoints%s", len(waypoints), "" if route else f", line spacing {spacing:.1f} m")
         rig = sim.camera.rig
         estimator = Estimator(rig, EUROC_IMU_NOISE, home, EstimatorConfig())
-        mapper = ObstacleMapper(rig, mapper_config)
+        matched = mapper_config.model_copy(update={"disparity": fast_disparity(rig.cam0.width_px)})
+        mapper = ObstacleMapper(rig, matched)
         survey = _SurveyMap(estimator, home, load_map) if save_map or load_map else None
         if isinstance(sim, Simulator):
             vehicle = SimVehicle(sim, link_loss_s, mission_config.failsafe.guided_timeout_s)

@@ -38,9 +38,12 @@ def pose(world: World, x: float, y: float, yaw: float, height_m: float = 2.5, ro
     )
 
 
-def ground_f1(world: World, cam: StereoCamera, poses, segmenter_factory, max_range_m: float = 15.0) -> float:
-    """Pooled F1 of ground vs not over points with a valid disparity, against the segmentation."""
-    matcher = StereoMatcher(FAST_DISPARITY)
+def ground_f1(
+    world: World, cam: StereoCamera, poses, segmenter_factory, max_range_m: float = 15.0, disparity=FAST_DISPARITY
+) -> float:
+    """Pooled F1 of ground vs not over points with a valid disparity (``disparity``: the matcher's
+    settings), against the segmentation."""
+    matcher = StereoMatcher(disparity)
     rig = cam.rig
     tp = fp = fn = 0
     for T in poses:

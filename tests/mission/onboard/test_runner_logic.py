@@ -92,9 +92,26 @@ class EstimateOf:
         )
 
 
-def _runner(vehicle, estimator, failsafe=None, planner_kind="tangent_bug", waypoints=((12.0, 0.0),)):
+def _seen_free(grid: OccupancyGrid, x_max_m: float) -> None:
+    """Marks every cell from x = -20 m to ``x_max_m``, |y| < 16 m, as seen free (log-odds -2)."""
+    cols, rows = np.meshgrid(np.arange(-80, int(round(x_max_m / 0.25))), np.arange(-64, 64))
+    grid._add(np.stack([cols.ravel(), rows.ravel()], axis=1), -2.0)  # noqa: SLF001
+
+
+def _runner(
+    vehicle,
+    estimator,
+    failsafe=None,
+    planner_kind="tangent_bug",
+    waypoints=((12.0, 0.0),),
+    seen_to_m=40.0,
+    wall=True,
+    max_mission_s=120.0,
+):
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - a wall at x = 6 m, |y| < 2 m
+    _seen_free(grid, seen_to_m)  # the camera has seen the way (the mapper is not run here)
+    if wall:
+        grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - at x = 6 m, |y| < 2 m
     # The map planners read no rig (the depth navigator does: its tests give one).
     mapper = SimpleNamespace(
         grid=grid, ground=SimpleNamespace(plane=None), terrain=TerrainMap(), update=None, rig=None
@@ -102,7 +119,7 @@ def _runner(vehicle, estimator, failsafe=None, planner_kind="tangent_bug", waypo
     mission = MissionConfig(
         area={"vertices": [(0, 0), (1, 0), (1, 1)]}, failsafe=failsafe or FailsafeConfig()
     )
-    config = RunnerConfig(planner_kind=planner_kind, max_mission_s=120.0)
+    config = RunnerConfig(planner_kind=planner_kind, max_mission_s=max_mission_s)
     return MissionRunner(vehicle, estimator, mapper, mission, np.array(waypoints), config=config)
 
 
@@ -155,9 +172,7 @@ def _sloped_runner(slope: float, waypoint) -> MissionRunner:
     from mapping.ground import GroundPlane
 
     vehicle = KinematicVehicle()
-    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=(waypoint,))
-    runner.mapper.grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    runner.planner.view.grid = runner.mapper.grid  # no wall: only the terrain
+    runner = _runner(vehicle, EstimateOf(vehicle, offset=(0.0, 0.0, 0.0)), waypoints=(waypoint,), wall=False)
     normal = np.array([-slope, 0.0, 1.0]) / np.hypot(slope, 1.0)
     runner.mapper.ground = SimpleNamespace(plane=GroundPlane(normal, 0.0))
     return runner
@@ -287,3 +302,21 @@ def test_a_loop_closure_moving_the_map_frame_re_anchors_the_goal_a_few_times():
     # The vehicle never jumped: its speed stayed within the follower's limit.
     speeds = np.array([np.linalg.norm(np.asarray(s.velocity_world_mps)[:2]) for s in log.odometry])
     assert speeds.max() < 5.0
+
+
+def test_the_vehicle_stops_before_space_the_map_has_not_seen():
+    # Seen free up to x = 8 m, the goal at 12 m beyond it, and a mapper that never sees more: the vehicle
+    # must brake to a stop short of the unseen edge, whatever the mission speed, and say why.
+    for speed_mps in (2.0, 6.0):
+        vehicle = KinematicVehicle()
+        runner = _runner(vehicle, EstimateOf(vehicle, offset=(0, 0, 0)), seen_to_m=8.0, wall=False, max_mission_s=30.0)
+        runner.mission = runner.mission.model_copy(update={"speed_mps": speed_mps})
+        runner.planner.config = runner.planner.config.model_copy(update={"max_speed_mps": speed_mps})
+        runner.follower.config = runner.follower.config.model_copy(update={"max_speed_mps": speed_mps})
+        log = runner.run()
+        x = np.array([s.position_world_m[0] for s in log.estimated])
+        # It came close, and its disc (0.6 m) never reached the unseen cells.
+        assert 6.5 < x.max() < 8.0 - 0.6, speed_mps
+        planned, held = np.array([(p, h) for _, p, h in log.speed_limits]).T
+        assert np.any(held < planned - 0.5)  # the seen space, not the planner, held it back
+        assert planned.max() == pytest.approx(speed_mps)
