@@ -8,7 +8,10 @@ Limits (world ENU, body heading = yaw CCW from east):
 * look where you go: the forward camera sees +-``camera_half_fov_rad``; the speed is scaled down as the
   heading error grows and is ``blind_speed_mps`` at most once the direction of travel leaves the view, so
   the vehicle never flies fast into space its map has not seen;
-* altitude: a P loop on the altitude error, limited to the climb / descent rates.
+* altitude: a P loop on the altitude error, limited to the climb / descent rates; while the loop asks
+  more than those rates (terrain rising or falling faster than the vehicle can follow at this speed), the
+  horizontal speed is scaled down by the rate's share of what the loop asks, so the vehicle holds its
+  height above the ground instead of flying low into a hillside or high into the canopies.
 """
 
 from __future__ import annotations
@@ -97,6 +100,10 @@ class WaypointFollower:
             wanted = direction * max(speed, 0.0)
         else:
             wanted = np.zeros(2)
+        vz_wanted = c.kp_altitude * altitude_error_m
+        if np.isfinite(vz_wanted) and abs(vz_wanted) > 1e-9:
+            rate = c.max_climb_mps if vz_wanted > 0 else c.max_descent_mps
+            wanted = wanted * min(1.0, rate / abs(vz_wanted))
         change = wanted - self.state.velocity_xy_mps
         step = float(np.linalg.norm(change))
         if step > c.max_accel_mps2 * dt:

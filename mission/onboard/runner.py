@@ -311,7 +311,9 @@ class MissionRunner:
         ground = self._ground_height(local.xy, local.yaw, speed if np.isfinite(speed) else 0.0)
         self.log.ground_estimate.append((t_s, ground))
         height = local.z - ground
-        self.view.set_vehicle_z(local.z)
+        # The view at the height the altitude loop climbs to, when higher: a canopy over rising ground is an
+        # obstacle before the climb reaches it, not once the vehicle is in it.
+        self.view.set_vehicle_z(max(local.z, ground + self.mission.altitude_agl_m - self.planner.descent_m))
         if self.machine.phase is Phase.IDLE:
             usable = state.status in (NavStatus.OK, NavStatus.DEGRADED)
             self._ready_since = (self._ready_since or t_s) if usable else None

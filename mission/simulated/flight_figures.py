@@ -90,6 +90,10 @@ def summarise_flight(
         ate = float(absolute_trajectory_error(log.estimated, log.truth, alignment="none").translation_m.rmse)
     survey = np.array([p in ("transit", "survey") for p in log.phases])
     track = truth[: len(survey)][survey[: len(truth)]] if len(truth) else truth
+    velocities = np.array([s.velocity_world_mps for s in log.truth]).reshape(-1, 3)[: len(survey)]
+    surveying = np.linalg.norm(velocities[survey[: len(velocities)], :2], axis=1)
+    limits = np.array(log.speed_limits, dtype=float).reshape(-1, 3)
+    slowed = float(np.mean(limits[:, 2] < limits[:, 1] - 0.05)) if len(limits) else 0.0
     machine = runner.machine
     # The reference for the path ratio covers the same waypoints the vehicle actually reached.
     visited = [k for k, r in enumerate(machine.results) if r.status == "reached"]
@@ -114,6 +118,9 @@ def summarise_flight(
         altitude_agl_m=mission.altitude_agl_m,
         planner_ms_median=float(np.median(log.planner_ms)) if log.planner_ms else 0.0,
         cycle_ms_median=float(np.median(log.cycle_ms)) if log.cycle_ms else 0.0,
+        mission_speed_mps=mission.speed_mps,
+        mean_speed_mps=float(np.mean(surveying)) if len(surveying) else 0.0,
+        slowed_by_unseen_fraction=slowed,
         collision_details=[
             {
                 "t_s": c.t_ns * 1e-9,

@@ -56,6 +56,9 @@ class FlightSummary:
     altitude_agl_m: float = 0.0
     planner_ms_median: float = 0.0
     cycle_ms_median: float = 0.0
+    mission_speed_mps: float = 0.0
+    mean_speed_mps: float = 0.0  # true horizontal speed, mean over the transit and survey phases
+    slowed_by_unseen_fraction: float = 0.0  # of a map navigator's cycles: the unseen space ahead set the speed
     collision_details: list[dict] = field(default_factory=list)
     unreachable: list[list] = field(default_factory=list)
     sightings: dict | None = None  # SightingsSummary.to_dict(); None when flown without the station
@@ -154,6 +157,9 @@ def write_report(
         f"- duration: {summary.duration_s:.1f} s at {summary.altitude_agl_m:.1f} m above the ground",
         f"- planner + follower: {summary.planner_ms_median:.2f} ms median per cycle; whole cycle "
         f"{summary.cycle_ms_median:.0f} ms",
+        f"- speed: mission {summary.mission_speed_mps:.1f} m/s, mean {summary.mean_speed_mps:.1f} m/s while "
+        f"surveying; space the map had not seen ahead held it down "
+        f"{100 * summary.slowed_by_unseen_fraction:.0f} % of the time",
         "",
     ]
     if summary.fault is not None:

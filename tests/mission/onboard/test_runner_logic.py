@@ -92,7 +92,7 @@ class EstimateOf:
         )
 
 
-def _seen_free(grid: OccupancyGrid, x_max_m: float) -> None:
+def seen_free(grid: OccupancyGrid, x_max_m: float) -> None:
     """Marks every cell from x = -20 m to ``x_max_m``, |y| < 16 m, as seen free (log-odds -2)."""
     cols, rows = np.meshgrid(np.arange(-80, int(round(x_max_m / 0.25))), np.arange(-64, 64))
     grid._add(np.stack([cols.ravel(), rows.ravel()], axis=1), -2.0)  # noqa: SLF001
@@ -109,7 +109,7 @@ def _runner(
     max_mission_s=120.0,
 ):
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
-    _seen_free(grid, seen_to_m)  # the camera has seen the way (the mapper is not run here)
+    seen_free(grid, seen_to_m)  # the camera has seen the way (the mapper is not run here)
     if wall:
         grid._add(np.array([[24, j] for j in range(-8, 8)]), 3.0)  # noqa: SLF001 - at x = 6 m, |y| < 2 m
     # The map planners read no rig (the depth navigator does: its tests give one).

@@ -29,7 +29,7 @@ from mission.onboard.planning import PlanStatus, TangentBugConfig
 from mission.onboard.runner import MissionRunner, RunnerConfig
 from mission.onboard.state_machine import Phase
 from sim.camera import rig_from_config
-from tests.mission.onboard.test_runner_logic import EstimateOf, KinematicVehicle
+from tests.mission.onboard.test_runner_logic import EstimateOf, KinematicVehicle, seen_free
 from tests.sim.autopilot.testing import light_scenario
 
 CONFIG = TangentBugConfig(max_speed_mps=2.0)
@@ -145,6 +145,7 @@ def test_the_mapper_runs_only_for_a_map_or_the_terrain(kind, reference, mapped):
     vehicle = FramingVehicle()
     updates = []
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
+    seen_free(grid, 20.0)  # the mapper stand-in maps nothing: the way counts as seen
     mapper = SimpleNamespace(
         grid=grid,
         ground=SimpleNamespace(plane=None),
