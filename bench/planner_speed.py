@@ -51,6 +51,9 @@ def forest_grid(seed: int) -> OccupancyGrid:
     shadows = np.floor(rng.uniform(-30, 30, (200, 2)) / 0.25).astype(np.int64)
     seen = seen[~np.isin(seen @ [1, 1 << 20], shadows @ [1, 1 << 20])]  # single unseen cells
     grid._add(seen, -2.0)  # noqa: SLF001
+    resolved = np.zeros((280, 280), bool)
+    resolved[seen[:, 1] + 140, seen[:, 0] + 140] = True
+    grid.mark_resolved(np.array([-140, -140]), resolved)
     cells, first = np.unique(np.concatenate(cells), axis=0, return_index=True)
     grid._add(cells, 5.0)  # noqa: SLF001 - a known map for the bench
     grid._lower(cells, np.concatenate(lows)[first])  # noqa: SLF001

@@ -184,7 +184,9 @@ class ObstacleMapper:
             obstacle |= band
             observed = ground.is_ground | obstacle
         obstacle &= camera_points.points_cam_m[:, 2] <= self.obstacle_range_m
-        self.grid.update(T_world_cam[:3, 3], points_world[obstacle], points_world[observed])
+        self.grid.update(
+            T_world_cam[:3, 3], points_world[obstacle], points_world[observed], self.obstacle_range_m
+        )
         if ground.plane is not None:
             self.terrain.add(points_world[ground.is_ground], camera_points.points_cam_m[ground.is_ground, 2])
         timings["grid"] = 1000 * (time.perf_counter() - t0)

@@ -115,6 +115,8 @@ class OccupancyGrid:
         self.config = config or OccupancyConfig()
         self._tiles: dict[tuple[int, int], np.ndarray] = {}
         self._low: dict[tuple[int, int], np.ndarray] = {}  # lowest obstacle z per cell (inf: none)
+        # 1 where a ray has passed within the resolved range (update's resolved_range_m) of its camera
+        self._resolved: dict[tuple[int, int], np.ndarray] = {}
         self._last_centre = np.zeros(2)
         self._rng = np.random.default_rng(0)
         self.updates = 0
@@ -177,7 +179,11 @@ class OccupancyGrid:
 
     # ------------------------------------------------------------------------------------------ update
     def update(
-        self, origin_world_m: np.ndarray, obstacle_xy_m: np.ndarray, free_end_xy_m: np.ndarray
+        self,
+        origin_world_m: np.ndarray,
+        obstacle_xy_m: np.ndarray,
+        free_end_xy_m: np.ndarray,
+        resolved_range_m: float | None = None,
     ) -> None:
         """One frame's evidence.
 
@@ -188,6 +194,9 @@ class OccupancyGrid:
             free_end_xy_m: (M, 2) world x, y of every observed point (ground and obstacle): the rays from the
                 origin to them are free space up to the cell before their end; (M, 3) with z (and a 3D
                 origin) clears a cell only where the ray passes no lower than its kept obstacle z.
+            resolved_range_m: the cells those rays clear within this horizontal distance of the origin are
+                also marked resolved (:meth:`unseen_window`): the depth within which an obstacle in view
+                would have made hits (the mapper's obstacle range).
         """
         origin_full = np.asarray(origin_world_m, dtype=np.float64).reshape(-1)
         origin = origin_full[:2]
@@ -231,6 +240,8 @@ class OccupancyGrid:
             self._add_mask(lo, free, -c.log_odds_miss)
             if self._low:
                 self._forget_low(lo, free)
+            if resolved_range_m is not None:
+                self.mark_resolved(lo, free & self._within(lo, free.shape, origin, resolved_range_m))
         self._add(hit_cells, c.log_odds_hit)
         self._last_centre = origin
         self.updates += 1
@@ -330,6 +341,25 @@ class OccupancyGrid:
             view = self._tile(key, create=True)[tile_index]
             view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
 
+    def _within(self, lo: np.ndarray, shape: tuple[int, int], origin: np.ndarray, range_m: float) -> np.ndarray:
+        """The cells of a (rows, cols) region with corner cell ``lo`` whose centres lie within ``range_m``."""
+        r = self.config.resolution_m
+        xs = (lo[0] + np.arange(shape[1]) + 0.5) * r - origin[0]
+        ys = (lo[1] + np.arange(shape[0]) + 0.5) * r - origin[1]
+        return ys[:, None] ** 2 + xs[None, :] ** 2 <= range_m * range_m
+
+    def mark_resolved(self, lo: np.ndarray, mask: np.ndarray) -> None:
+        """Marks the cells where ``mask`` (rows, cols; corner cell ``lo``) is true as resolved: seen from
+        close enough that an obstacle there would be in the map (see :meth:`unseen_window`)."""
+        n = self.config.tile_cells
+        for key, part_index, tile_index in self._tile_parts(np.asarray(lo), mask.shape):
+            part = mask[part_index]
+            if part.any():
+                tile = self._resolved.get(key)
+                if tile is None:
+                    tile = self._resolved[key] = np.zeros((n, n), np.float32)
+                tile[tile_index][part] = 1.0
+
     def _gather(self, store: dict, lo: np.ndarray, shape: tuple[int, int], fill: float) -> np.ndarray:
         """A (rows, cols) region with corner cell ``lo`` copied out of tiles ``store`` (``fill``: none)."""
         out = np.full(shape, fill, np.float32)
@@ -363,6 +393,7 @@ class OccupancyGrid:
         for index in np.argsort(-distance)[:excess]:
             del self._tiles[keys[index]]
             self._low.pop(keys[index], None)
+            self._resolved.pop(keys[index], None)
 
     # ---------------------------------------------------------------------------------------- raster
     @property
@@ -486,18 +517,18 @@ class OccupancyGrid:
         return out, corner
 
     def unseen_window(self, x_m: float, y_m: float, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """The cells of the square around (x, y) seen neither free nor occupied (never observed, or hits and
-        misses that left them between ``log_odds_free`` and ``log_odds_occupied``) outside the inflation of
-        every occupied cell and without a kept obstacle height, and the world x, y of its corner: where
-        stereo gave rays that ended short (a trunk too far for an obstacle hit, the shadow behind it, the
-        ground beyond a crest) or nothing at all. Left out: the undecided cells at the edge of a mapped
-        obstacle (its inflation already keeps the vehicle from them) and those whose hits were placed at a
-        height (canopy over the vehicle, between its hits and the misses of the rays under it: the obstacle
-        window judges those by their height)."""
+        """The cells of the square around (x, y) not resolved (no ray of an update's ``resolved_range_m``
+        has cleared them, :meth:`mark_resolved`) nor occupied, outside the inflation of every occupied cell
+        and without a kept obstacle height, and the world x, y of its corner: where stereo gave rays that
+        ended short (a trunk the shadow behind it, the ground beyond a crest), only from too far for an
+        obstacle there to be mapped (a canopy at the flight level over ground seen beneath it from 10 m), or
+        nothing at all. Left out: the undecided cells at the edge of a mapped obstacle (its inflation
+        already keeps the vehicle from them) and those whose hits were placed at a height (canopy over the
+        vehicle: the obstacle window judges those by their height)."""
         lo, shape = self._window_cells(x_m, y_m, radius_m)
         log_odds = self._gather(self._tiles, lo, shape, 0.0)
+        unseen = (self._gather(self._resolved, lo, shape, 0.0) == 0.0) & ~self.occupied_mask(log_odds)
         c = self.config
-        unseen = (log_odds > c.log_odds_free) & (log_odds < c.log_odds_occupied)
         if unseen.any():
             unseen &= ~self.inflated_mask(log_odds)
         if unseen.any() and self._low:

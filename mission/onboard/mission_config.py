@@ -157,6 +157,7 @@ def check_mission(
     obstacle_clearance_m: float = 0.3,
     home_ground_m: float = 0.0,
     obstacle_top_m: Callable[[object], float] | None = None,
+    max_terrain_offset_m: float | None = None,
 ) -> None:
     """The pre-flight checks that need the world; raises MissionError listing every problem.
 
@@ -169,6 +170,9 @@ def check_mission(
             altitude is an error.
         home_ground_m: terrain z at home (the altitude reference).
         obstacle_top_m: top of an obstacle above its base (default ``height_m``).
+        max_terrain_offset_m: with a known terrain and terrain following, the band about home's ground the
+            terrain follower holds (:class:`mission.onboard.runner.RunnerConfig`): a tour from home through
+            the waypoints (and home again) that crosses terrain beyond it is an error.
     """
     problems = []
     points = np.asarray(waypoints_xy_m, dtype=float).reshape(-1, 2)
@@ -208,5 +212,23 @@ def check_mission(
                     f"radius {obstacle.radius_m:.1f} m)"
                 )
                 break
+    if terrain_height_m is not None and max_terrain_offset_m is not None and config.altitude_reference == "terrain":
+        problems += _terrain_band_problems(config, points, terrain_height_m, home_ground_m, max_terrain_offset_m)
     if problems:
         raise MissionError("\n".join(problems))
+
+
+def _terrain_band_problems(config, points, terrain_height_m, home_ground_m, band_m) -> list[str]:
+    """The first place (every 2 m along the tour from home) whose terrain lies beyond ``band_m`` of home's."""
+    tour = np.vstack([[0.0, 0.0], points, [[0.0, 0.0]] if config.end == "return" else np.zeros((0, 2))])
+    for k in range(1, len(tour)):
+        a, b = tour[k - 1], tour[k]
+        for f in np.linspace(0.0, 1.0, max(2, int(np.hypot(*(b - a)) / 2.0) + 1)):
+            px, py = a + f * (b - a)
+            offset = terrain_height_m(px, py) - home_ground_m
+            if abs(offset) > band_m:
+                return [
+                    f"area: the terrain at ({px:.1f}, {py:.1f}) lies {offset:+.1f} m from home's ground, beyond "
+                    f"the altitude limits (terrain following within +-{band_m:.1f} m of it)"
+                ]
+    return []

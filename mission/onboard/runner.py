@@ -97,7 +97,12 @@ class RunnerConfig:
     max_terrain_slope: float = 0.5  # terrain-following: ground estimate change per metre flown
     max_ground_tilt_deg: float = 25.0  # ground planes tilted more than this are not used
     ground_lookahead_m: float = 6.0  # the farthest ahead the plane is read (speed / kp_altitude ahead)
-    max_terrain_offset_m: float = 4.0  # ... and its bound about home's ground level
+    # ... and its bound about home's ground level: the altitude limits are home's ground +- this + the
+    # flight height. Ground read beyond it for terrain_beyond_s is the state machine's terrain failsafe
+    # (a return); a mission whose known terrain leaves the band is refused before take-off
+    # (mission_config.check_mission). The harder suite's 60 m x 40 m surveys span -11.6 to +10.2 m.
+    max_terrain_offset_m: float = 12.0
+    terrain_beyond_s: float = 1.0
     # A loop closure or relocalisation moves world ENU against odom (the estimator's T_map_odom, at a bounded
     # rate): once the goal set in odom is this far from where the goal now lies, it is carried again.
     goal_reanchor_m: float = 1.0
@@ -224,10 +229,11 @@ class MissionRunner:
         self._last_t_s: float | None = None
         self._phase = Phase.IDLE
         self._slow_since: float | None = None  # since when the seen space has held the speed down
+        self._terrain_beyond_since: float | None = None  # since when the ground ahead reads beyond the band
         self._warned_goal: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------- sensing
-    def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float) -> float:
+    def _ground_height(self, xy: np.ndarray, yaw: float, speed_mps: float, t_s: float) -> float:
         """Terrain height the altitude is held above, from the mapper's elevation map, slope-limited.
 
         ``xy`` and ``yaw`` are the vehicle's in the odometry frame, where the map is. The terrain is read
@@ -262,7 +268,15 @@ class MissionRunner:
             limit = c.max_terrain_slope * moved
             self._ground_z += float(np.clip(0.3 * (z - self._ground_z), -limit, limit))
             self._ground_z = float(np.clip(self._ground_z, -c.max_terrain_offset_m, c.max_terrain_offset_m))
+            beyond = abs(z) > c.max_terrain_offset_m and abs(self._ground_z) >= c.max_terrain_offset_m - 1e-6
+            self._terrain_beyond_since = (self._terrain_beyond_since or t_s) if beyond else None
         return self._ground_z
+
+    def _terrain_ok(self, t_s: float) -> bool:
+        """False once the ground ahead has read beyond ``max_terrain_offset_m`` (with the estimate held at
+        that bound) for ``terrain_beyond_s``: the altitude limits cannot hold the flight height there."""
+        since = self._terrain_beyond_since
+        return since is None or t_s - since < self.config.terrain_beyond_s
 
     def _ingest(self, messages: list[Message]) -> None:
         for message in messages:
@@ -308,7 +322,7 @@ class MissionRunner:
         yaw = float(np.arctan2(state.T_world_body[1, 0], state.T_world_body[0, 0]))
         local = _Local(self.odometry, state)
         speed = float(np.linalg.norm(np.asarray(state.velocity_world_mps, dtype=float)[:2]))
-        ground = self._ground_height(local.xy, local.yaw, speed if np.isfinite(speed) else 0.0)
+        ground = self._ground_height(local.xy, local.yaw, speed if np.isfinite(speed) else 0.0, t_s)
         self.log.ground_estimate.append((t_s, ground))
         height = local.z - ground
         # The view at the height the altitude loop climbs to, when higher: a canopy over rising ground is an
@@ -330,6 +344,7 @@ class MissionRunner:
             self._goal_status,
             self.vehicle.landed(),
             self._camera_ok(),
+            self._terrain_ok(t_s),
         )
         command = self.machine.update(inputs)
         self._announce(command.phase)

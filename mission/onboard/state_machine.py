@@ -9,8 +9,9 @@ Phases (:class:`Phase`) and what the navigator is asked to do in each (:class:`C
 
 Failsafes, checked every update while airborne: the time budget (``max_duration_s`` since take-off), the
 battery budget (``battery_budget_s`` less the reserve), the estimator ``LOST`` for ``estimator_lost_s``, the
-vehicle link silent for ``link_lost_s`` (the heartbeat failsafe), the camera out for ``estimator_lost_s``.
-Each makes the vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the
+vehicle link silent for ``link_lost_s`` (the heartbeat failsafe), the camera out for ``estimator_lost_s``,
+and, in transit or survey, terrain beyond the altitude limits (``MissionInputs.terrain_ok`` False: the
+terrain follower cannot hold the flight height there; always a return over the way flown). Each makes the vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the
 estimator lost (nothing to navigate on) or the whole battery spent it always lands, and a return is never
 begun while the camera is out (it lands instead: the planner would fly blind). The first failsafe's reason
 is kept in :attr:`MissionStateMachine.failsafe_reason`.
@@ -79,6 +80,8 @@ class MissionInputs:
         goal_status: the planner's status for the current goal ("active", "reached", "unreachable").
         landed: the vehicle reports it is on the ground.
         camera_ok: the camera's frames are usable (False: refused as blank or frozen).
+        terrain_ok: the ground ahead lies within the altitude limits (False: the terrain follower has read
+            it beyond them; see :class:`mission.onboard.runner.RunnerConfig`).
     """
 
     t_s: float
@@ -89,6 +92,7 @@ class MissionInputs:
     goal_status: str = "active"
     landed: bool = False
     camera_ok: bool = True
+    terrain_ok: bool = True
 
 
 @dataclass(slots=True)
@@ -178,6 +182,8 @@ class MissionStateMachine:
             reason = "battery reserve reached"
         elif not self._returning_for_failsafe and elapsed > c.max_duration_s:
             reason = "time budget exceeded"
+        elif not s.terrain_ok and self.phase in (Phase.TRANSIT, Phase.SURVEY):
+            reason, action = "terrain beyond the altitude limits", Phase.RETURN
         if reason is None:
             return
         # A return goes on through a soft failsafe; the link lost during a survey-complete return is one

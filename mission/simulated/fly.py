@@ -295,6 +295,8 @@ def fly_mission(
             terrain_height_m=sim.world.terrain_height_m,
             obstacles=obstacles if known_map else None,
             obstacle_clearance_m=inflation,
+            home_ground_m=sim.world.terrain_height_m(0.0, 0.0),
+            max_terrain_offset_m=runner_config.max_terrain_offset_m,
         )
         logger.info("%d waypoints%s", len(waypoints), "" if route else f", line spacing {spacing:.1f} m")
         rig = sim.camera.rig

@@ -19,10 +19,11 @@ RESOLUTION_M = 0.25
 
 
 def _grid(seen_to_x_m: float) -> OccupancyGrid:
-    """Seen free from x = -5 m to ``seen_to_x_m``, |y| < 5 m; unknown beyond."""
+    """Seen free from close, x = -5 m to ``seen_to_x_m``, |y| < 5 m; unknown beyond."""
     grid = OccupancyGrid(OccupancyConfig(resolution_m=RESOLUTION_M, vehicle_radius_m=0.6))
     cols, rows = np.meshgrid(np.arange(-20, int(round(seen_to_x_m / RESOLUTION_M))), np.arange(-20, 20))
     grid._add(np.stack([cols.ravel(), rows.ravel()], axis=1), -2.0)  # noqa: SLF001 - seen free
+    grid.mark_resolved(np.array([-20, -20]), np.ones(cols.shape, bool))
     return grid
 
 
@@ -54,13 +55,19 @@ def test_seen_range_runs_from_the_front_of_the_vehicle_disc_to_the_first_unseen_
 
 
 def test_an_obstacle_and_canopy_overhead_are_not_unseen():
-    grid = _grid(8.0)
-    # undecided cells round a trunk at x = 4 m: inside its inflation, the trunk's own limit keeps the
-    # vehicle away; the heading passes it at y = 1.5 m
-    grid._add(np.array([[16, 6]]), 3.0)  # noqa: SLF001
-    grid._add(np.array([[16, 5], [17, 6]]), 2.3)  # noqa: SLF001 - hit and cleared: undecided
-    unseen, _ = grid.unseen_window(4.0, 1.5, 1.0)
-    assert not unseen.any()
+    grid = _grid(3.0)  # resolved up to x = 3 m only
+    grid._add(np.array([[16, 6]]), 3.0)  # noqa: SLF001 - a trunk at x = 4 m, y = 1.5 m
+    grid._add(np.array([[28, 6]]), 0.5)  # noqa: SLF001 - hit and cleared under a canopy at x = 7 m ...
+    grid._lower(np.array([[28, 6]]), np.array([4.0], np.float32))  # noqa: SLF001 - ... 4 m up
+    unseen, corner = grid.unseen_window(5.0, 1.5, 3.0)
+
+    def at(x, y):
+        return unseen[int((y - corner[1]) // RESOLUTION_M), int((x - corner[0]) // RESOLUTION_M)]
+
+    assert not at(4.1, 1.6) and not at(4.4, 1.6)  # the trunk and the cells in its inflation
+    assert not at(7.1, 1.6)  # the canopy cell, judged by its height
+    assert at(6.0, 1.6) and at(7.1, 0.6)  # unresolved open ground beside them
+    assert not at(2.0, 1.6)  # resolved
 
 
 def test_seen_speed_limit_brakes_to_a_stop_before_the_unseen():
@@ -78,3 +85,14 @@ def test_seen_speed_limit_brakes_to_a_stop_before_the_unseen():
     assert seen_speed_limit(config, GridView(_grid(40.0)), x, east, 50.0)[0] == 6.0
     mask = MaskView(np.zeros((10, 10), bool), (-5.0, -5.0), 1.0)
     assert seen_speed_limit(config, mask, x, east, 50.0) == (6.0, np.inf)
+
+
+def test_free_space_seen_only_from_beyond_the_resolved_range_stays_unseen():
+    # One frame from the origin: rays to ground points 15 m east clear the cells all the way, but only
+    # those within 6 m of the camera are resolved (a canopy at the flight level farther off makes no hits).
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=RESOLUTION_M, vehicle_radius_m=0.6))
+    ends = np.c_[np.full(41, 15.0), np.linspace(-3.0, 3.0, 41)]
+    grid.update(np.array([0.0, 0.0]), np.zeros((0, 2)), ends, resolved_range_m=6.0)
+    assert grid.is_free(10.0, 0.0)  # cleared
+    view = GridView(grid)
+    assert view.seen_range(0.0, 0.0, 0.0, 20.0) == pytest.approx(6.0 - 0.6, abs=RESOLUTION_M)

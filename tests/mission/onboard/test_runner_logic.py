@@ -93,9 +93,10 @@ class EstimateOf:
 
 
 def seen_free(grid: OccupancyGrid, x_max_m: float) -> None:
-    """Marks every cell from x = -20 m to ``x_max_m``, |y| < 16 m, as seen free (log-odds -2)."""
+    """Marks every cell from x = -20 m to ``x_max_m``, |y| < 16 m, as seen free (log-odds -2), from close."""
     cols, rows = np.meshgrid(np.arange(-80, int(round(x_max_m / 0.25))), np.arange(-64, 64))
     grid._add(np.stack([cols.ravel(), rows.ravel()], axis=1), -2.0)  # noqa: SLF001
+    grid.mark_resolved(np.array([-80, -64]), np.ones(cols.shape, bool))
 
 
 def _runner(
@@ -320,3 +321,15 @@ def test_the_vehicle_stops_before_space_the_map_has_not_seen():
         planned, held = np.array([(p, h) for _, p, h in log.speed_limits]).T
         assert np.any(held < planned - 0.5)  # the seen space, not the planner, held it back
         assert planned.max() == pytest.approx(speed_mps)
+
+
+def test_ground_read_beyond_the_altitude_limits_turns_the_vehicle_home():
+    """A 40 % slope to the east: the ground 40 m out lies 16 m above home's, beyond the 12 m band."""
+    runner = _sloped_runner(0.4, (40.0, 0.0))
+    log = runner.run()
+    assert runner.machine.failsafe_reason == "terrain beyond the altitude limits"
+    true = np.array([s.position_world_m for s in log.estimated])
+    # turned about where the ground first lies past 12 m (30 m out: the reading's lag, 1 s of it and the
+    # hover's braking beyond), 2.5 m or more above it there, and flew home
+    assert 26.0 < true[:, 0].max() < 33.0
+    assert np.linalg.norm(true[-1, :2]) < 1.0 and log.phases[-1] == "done"

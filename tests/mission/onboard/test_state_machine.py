@@ -149,3 +149,22 @@ def test_estimator_lost_briefly_is_tolerated():
     machine = MissionStateMachine(WAYPOINTS, np.zeros(2), 3.0, FailsafeConfig(estimator_lost_s=3.0))
     phases = _fly(machine, FakeWorld(), status_at=lambda t: NavStatus.LOST if 4 <= t < 6 else NavStatus.OK)
     assert Phase.HOVER not in phases and machine.waypoints_reached == 3
+
+
+def test_terrain_beyond_the_altitude_limits_returns_even_when_the_failsafe_says_land():
+    machine = MissionStateMachine(np.array([[50.0, 0.0]] * 30), np.zeros(2), 3.0, FailsafeConfig(action="land"))
+    world = FakeWorld()
+    machine.start(0.0)
+    phases = []
+    for t in range(300):
+        inputs = world.inputs(float(t))
+        inputs.terrain_ok = not 10 <= t < 60  # the follower read the ground beyond the band for a while
+        command = machine.update(inputs)
+        phases.append(command.phase)
+        world.apply(command)
+        if command.phase is Phase.DONE:
+            break
+    assert machine.failsafe_reason == "terrain beyond the altitude limits"
+    order = _order(phases)
+    assert order[order.index(Phase.HOVER) + 1] is Phase.RETURN  # over the way flown, not down on the slope
+    assert order[-2:] == [Phase.LAND, Phase.DONE] and machine.waypoints_reached < 30
