@@ -341,7 +341,9 @@ class OccupancyGrid:
             view = self._tile(key, create=True)[tile_index]
             view[part] = np.clip(view[part] + delta, self.config.log_odds_min, self.config.log_odds_max)
 
-    def _within(self, lo: np.ndarray, shape: tuple[int, int], origin: np.ndarray, range_m: float) -> np.ndarray:
+    def _within(
+        self, lo: np.ndarray, shape: tuple[int, int], origin: np.ndarray, range_m: float
+    ) -> np.ndarray:
         """The cells of a (rows, cols) region with corner cell ``lo`` whose centres lie within ``range_m``."""
         r = self.config.resolution_m
         xs = (lo[0] + np.arange(shape[1]) + 0.5) * r - origin[0]

@@ -212,8 +212,14 @@ def check_mission(
                     f"radius {obstacle.radius_m:.1f} m)"
                 )
                 break
-    if terrain_height_m is not None and max_terrain_offset_m is not None and config.altitude_reference == "terrain":
-        problems += _terrain_band_problems(config, points, terrain_height_m, home_ground_m, max_terrain_offset_m)
+    if (
+        terrain_height_m is not None
+        and max_terrain_offset_m is not None
+        and config.altitude_reference == "terrain"
+    ):
+        problems += _terrain_band_problems(
+            config, points, terrain_height_m, home_ground_m, max_terrain_offset_m
+        )
     if problems:
         raise MissionError("\n".join(problems))
 

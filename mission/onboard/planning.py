@@ -151,7 +151,9 @@ def seen_speed_limit(
     if seen_m >= look_m:
         return config.max_speed_mps, seen_m
     stop_m = max(seen_m - 0.3, d_goal_m) if d_goal_m <= seen_m else seen_m - 0.3
-    return min(config.max_speed_mps, stopping_speed(config.brake_accel_mps2, config.reaction_s, stop_m)), seen_m
+    return min(
+        config.max_speed_mps, stopping_speed(config.brake_accel_mps2, config.reaction_s, stop_m)
+    ), seen_m
 
 
 def escape(view: MapView, x: np.ndarray, headings: np.ndarray, range_m: float, mode: Mode) -> PlanStep:

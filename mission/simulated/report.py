@@ -58,7 +58,9 @@ class FlightSummary:
     cycle_ms_median: float = 0.0
     mission_speed_mps: float = 0.0
     mean_speed_mps: float = 0.0  # true horizontal speed, mean over the transit and survey phases
-    slowed_by_unseen_fraction: float = 0.0  # of a map navigator's cycles: the unseen space ahead set the speed
+    slowed_by_unseen_fraction: float = (
+        0.0  # of a map navigator's cycles: the unseen space ahead set the speed
+    )
     collision_details: list[dict] = field(default_factory=list)
     unreachable: list[list] = field(default_factory=list)
     sightings: dict | None = None  # SightingsSummary.to_dict(); None when flown without the station

@@ -39,7 +39,12 @@ def pose(world: World, x: float, y: float, yaw: float, height_m: float = 2.5, ro
 
 
 def ground_f1(
-    world: World, cam: StereoCamera, poses, segmenter_factory, max_range_m: float = 15.0, disparity=FAST_DISPARITY
+    world: World,
+    cam: StereoCamera,
+    poses,
+    segmenter_factory,
+    max_range_m: float = 15.0,
+    disparity=FAST_DISPARITY,
 ) -> float:
     """Pooled F1 of ground vs not over points with a valid disparity (``disparity``: the matcher's
     settings), against the segmentation."""

@@ -111,8 +111,15 @@ def test_terrain_beyond_the_altitude_limits_is_refused_before_take_off():
         return 0.5 * max(0.0, x - 10.0)  # 10 m above home's ground at x = 30 m
 
     mission = MissionConfig(altitude_agl_m=3.0)
-    with pytest.raises(MissionError, match=r"\(20.0, 0.0\) lies \+5.0 m from home's ground, beyond the altitude"):
+    with pytest.raises(
+        MissionError, match=r"\(20.0, 0.0\) lies \+5.0 m from home's ground, beyond the altitude"
+    ):
         check_mission(mission, waypoints, terrain_height_m=ridge, max_terrain_offset_m=4.0)
     check_mission(mission, waypoints, terrain_height_m=ridge, max_terrain_offset_m=12.0)
     # at a constant altitude the terrain follower's band does not apply (the leg check does)
-    check_mission(MissionConfig(altitude_agl_m=15.0, altitude_reference="home"), waypoints, ridge, max_terrain_offset_m=4.0)
+    check_mission(
+        MissionConfig(altitude_agl_m=15.0, altitude_reference="home"),
+        waypoints,
+        ridge,
+        max_terrain_offset_m=4.0,
+    )

@@ -310,7 +310,9 @@ def test_the_vehicle_stops_before_space_the_map_has_not_seen():
     # must brake to a stop short of the unseen edge, whatever the mission speed, and say why.
     for speed_mps in (2.0, 6.0):
         vehicle = KinematicVehicle()
-        runner = _runner(vehicle, EstimateOf(vehicle, offset=(0, 0, 0)), seen_to_m=8.0, wall=False, max_mission_s=30.0)
+        runner = _runner(
+            vehicle, EstimateOf(vehicle, offset=(0, 0, 0)), seen_to_m=8.0, wall=False, max_mission_s=30.0
+        )
         runner.mission = runner.mission.model_copy(update={"speed_mps": speed_mps})
         runner.planner.config = runner.planner.config.model_copy(update={"max_speed_mps": speed_mps})
         runner.follower.config = runner.follower.config.model_copy(update={"max_speed_mps": speed_mps})

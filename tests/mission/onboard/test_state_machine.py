@@ -152,7 +152,9 @@ def test_estimator_lost_briefly_is_tolerated():
 
 
 def test_terrain_beyond_the_altitude_limits_returns_even_when_the_failsafe_says_land():
-    machine = MissionStateMachine(np.array([[50.0, 0.0]] * 30), np.zeros(2), 3.0, FailsafeConfig(action="land"))
+    machine = MissionStateMachine(
+        np.array([[50.0, 0.0]] * 30), np.zeros(2), 3.0, FailsafeConfig(action="land")
+    )
     world = FakeWorld()
     machine.start(0.0)
     phases = []
