@@ -234,7 +234,7 @@ def _terrain_band_problems(config, points, terrain_height_m, home_ground_m, band
             offset = terrain_height_m(px, py) - home_ground_m
             if abs(offset) > band_m:
                 return [
-                    f"area: the terrain at ({px:.1f}, {py:.1f}) lies {offset:+.1f} m from home's ground, beyond "
-                    f"the altitude limits (terrain following within +-{band_m:.1f} m of it)"
+                    f"area: the terrain at ({px:.1f}, {py:.1f}) lies {offset:+.1f} m from home's ground, "
+                    f"beyond the altitude limits (terrain following within +-{band_m:.1f} m of it)"
                 ]
     return []

@@ -11,8 +11,8 @@ Failsafes, checked every update while airborne: the time budget (``max_duration_
 battery budget (``battery_budget_s`` less the reserve), the estimator ``LOST`` for ``estimator_lost_s``, the
 vehicle link silent for ``link_lost_s`` (the heartbeat failsafe), the camera out for ``estimator_lost_s``,
 and, in transit or survey, terrain beyond the altitude limits (``MissionInputs.terrain_ok`` False: the
-terrain follower cannot hold the flight height there; always a return over the way flown). Each makes the vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the
-estimator lost (nothing to navigate on) or the whole battery spent it always lands, and a return is never
+terrain follower cannot hold the flight height there; always a return over the way flown). Each makes the
+vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the estimator lost (nothing to navigate on) or the whole battery spent it always lands, and a return is never
 begun while the camera is out (it lands instead: the planner would fly blind). The first failsafe's reason
 is kept in :attr:`MissionStateMachine.failsafe_reason`.
 
