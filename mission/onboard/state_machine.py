@@ -12,8 +12,9 @@ battery budget (``battery_budget_s`` less the reserve), the estimator ``LOST`` f
 vehicle link silent for ``link_lost_s`` (the heartbeat failsafe), the camera out for ``estimator_lost_s``,
 and, in transit or survey, terrain beyond the altitude limits (``MissionInputs.terrain_ok`` False: the
 terrain follower cannot hold the flight height there; always a return over the way flown). Each makes the
-vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the estimator lost (nothing to navigate on) or the whole battery spent it always lands, and a return is never
-begun while the camera is out (it lands instead: the planner would fly blind). The first failsafe's reason
+vehicle ``HOVER`` for ``hover_s``, then ``RETURN`` or ``LAND`` as configured; with the estimator lost
+(nothing to navigate on) or the whole battery spent it always lands, and a return is never begun while the
+camera is out (it lands instead: the planner would fly blind). The first failsafe's reason
 is kept in :attr:`MissionStateMachine.failsafe_reason`.
 
 The camera out (``MissionInputs.camera_ok`` False: the estimator refuses the frames as blank or frozen, so
