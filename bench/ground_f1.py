@@ -5,7 +5,8 @@ built, frames are rendered from random poses 2.5 m above the ground, the flying 
 computed (:func:`mapping.obstacle_map.fast_disparity`: matched about 320 px wide, grey), and every point
 with a valid disparity within 15 m is classified ground / not by a fresh segmenter (so every frame runs the
 RANSAC refit); F1 is pooled over two random pose sets of ``--frames`` each. OpenCV and open3d run on one
-thread (:mod:`mission.simulated.determinism`), so a figure is the same run to run. The default world's relief is 1.5 m; 3 m of relief has hillsides of 45-50°.
+thread (:mod:`mission.simulated.determinism`), so a figure is the same run to run. The default world's relief
+is 1.5 m; 3 m of relief has hillsides of 45-50°.
 
     .venv/bin/python bench/ground_f1.py [--world-seeds 11] [--reliefs 0,0.5,1,1.5,2] [--widths 320]
 
