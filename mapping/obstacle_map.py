@@ -72,6 +72,12 @@ class ObstacleMapperConfig(BaseModel):
     max_obstacle_depth_error_m: float | None = Field(
         None, gt=0.0, description="obstacle hits only from points whose expected depth error is below this"
     )
+    max_resolved_depth_error_m: float | None = Field(
+        None,
+        gt=0.0,
+        description="free space counts as resolved (an obstacle there would be seen) out to the depth whose "
+        "expected error is this; obstacle points between the hit range and it leave their cells unresolved",
+    )
     disparity_noise_px: float = Field(0.15, gt=0.0, description="matcher's disparity noise, matched px")
     flight_band_m: float | None = Field(
         None,
@@ -118,22 +124,25 @@ class ObstacleMapper:
         self.ground = GroundSegmenter(self.config.ground, focal_baseline_px_m)
         self.grid = OccupancyGrid(self.config.occupancy)
         self.terrain = TerrainMap(self.config.terrain)
-        self.obstacle_range_m = self._obstacle_range_m(focal_baseline_px_m)
+        self.obstacle_range_m = self._range_m(focal_baseline_px_m, self.config.max_obstacle_depth_error_m)
+        resolved_m = self._range_m(focal_baseline_px_m, self.config.max_resolved_depth_error_m)
+        self.resolved_range_m = max(self.obstacle_range_m, resolved_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
 
-    def _obstacle_range_m(self, focal_baseline_px_m: float) -> float:
-        """The farthest depth (m) whose points may make obstacle hits.
+    def _range_m(self, focal_baseline_px_m: float, max_error_m: float | None) -> float:
+        """The farthest depth (m) whose expected depth error is ``max_error_m`` (None: ``max_range_m``).
 
-        Stereo depth error grows as ``Z² σ_d / (f B)``; past the depth where it exceeds
+        Stereo depth error grows as ``Z² σ_d / (f B)``. Past the depth where it exceeds
         ``max_obstacle_depth_error_m`` a point's position along its ray is too loose to place an obstacle
         (measured on simulated frames at 320x240, half-resolution matching: median error 0.15 m at 3-5 m,
-        0.5-1 m at 5-9 m, 2-3 m at 11-15 m, biased toward the camera), though its ray still clears free space.
+        0.5-1 m at 5-9 m, 2-3 m at 11-15 m, biased toward the camera), though its ray still clears free
+        space; within ``max_resolved_depth_error_m`` an obstacle is at least seen to be there.
         """
         c = self.config
-        if c.max_obstacle_depth_error_m is None:
+        if max_error_m is None:
             return c.max_range_m
-        limit = np.sqrt(c.max_obstacle_depth_error_m * focal_baseline_px_m / c.disparity_noise_px)
+        limit = np.sqrt(max_error_m * focal_baseline_px_m / c.disparity_noise_px)
         return float(min(c.max_range_m, limit))
 
     def update(self, frame: StereoFrame, T_world_body: np.ndarray) -> MapUpdate:
@@ -183,9 +192,15 @@ class ObstacleMapper:
             obstacle &= points_world[:, 2] <= ceiling
             obstacle |= band
             observed = ground.is_ground | obstacle
-        obstacle &= camera_points.points_cam_m[:, 2] <= self.obstacle_range_m
+        depth = camera_points.points_cam_m[:, 2]
+        seen_only = obstacle & (depth > self.obstacle_range_m) & (depth <= self.resolved_range_m)
+        obstacle &= depth <= self.obstacle_range_m
         self.grid.update(
-            T_world_cam[:3, 3], points_world[obstacle], points_world[observed], self.obstacle_range_m
+            T_world_cam[:3, 3],
+            points_world[obstacle],
+            points_world[observed],
+            self.resolved_range_m,
+            unresolved_xy_m=points_world[seen_only],
         )
         if ground.plane is not None:
             self.terrain.add(points_world[ground.is_ground], camera_points.points_cam_m[ground.is_ground, 2])

@@ -184,6 +184,7 @@ class OccupancyGrid:
         obstacle_xy_m: np.ndarray,
         free_end_xy_m: np.ndarray,
         resolved_range_m: float | None = None,
+        unresolved_xy_m: np.ndarray | None = None,
     ) -> None:
         """One frame's evidence.
 
@@ -196,7 +197,9 @@ class OccupancyGrid:
                 origin) clears a cell only where the ray passes no lower than its kept obstacle z.
             resolved_range_m: the cells those rays clear within this horizontal distance of the origin are
                 also marked resolved (:meth:`unseen_window`): the depth within which an obstacle in view
-                would have made hits (the mapper's obstacle range).
+                would have been seen (the mapper's resolved range).
+            unresolved_xy_m: (K, 2+) world x, y of points seen to be obstacles but too far to place: their
+                cells are not resolved, and lose a resolution they had (something is there now).
         """
         origin_full = np.asarray(origin_world_m, dtype=np.float64).reshape(-1)
         origin = origin_full[:2]
@@ -242,6 +245,9 @@ class OccupancyGrid:
                 self._forget_low(lo, free)
             if resolved_range_m is not None:
                 self.mark_resolved(lo, free & self._within(lo, free.shape, origin, resolved_range_m))
+        unresolved = _finite_rows(unresolved_xy_m) if unresolved_xy_m is not None else np.zeros((0, 2))
+        if len(unresolved):
+            self._unresolve(np.unique(self._cells(unresolved[:, :2]), axis=0))
         self._add(hit_cells, c.log_odds_hit)
         self._last_centre = origin
         self.updates += 1
@@ -361,6 +367,17 @@ class OccupancyGrid:
                 if tile is None:
                     tile = self._resolved[key] = np.zeros((n, n), np.float32)
                 tile[tile_index][part] = 1.0
+
+    def _unresolve(self, cells: np.ndarray) -> None:
+        """Clears the resolved mark of each listed cell (K, 2)."""
+        n = self.config.tile_cells
+        keys = np.floor_divide(cells, n)
+        local = cells - keys * n
+        for key in {(int(a), int(b)) for a, b in keys}:
+            tile = self._resolved.get(key)
+            if tile is not None:
+                rows = np.flatnonzero((keys[:, 0] == key[0]) & (keys[:, 1] == key[1]))
+                tile[local[rows, 1], local[rows, 0]] = 0.0
 
     def _gather(self, store: dict, lo: np.ndarray, shape: tuple[int, int], fill: float) -> np.ndarray:
         """A (rows, cols) region with corner cell ``lo`` copied out of tiles ``store`` (``fill``: none)."""

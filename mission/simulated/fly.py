@@ -265,13 +265,16 @@ def fly_mission(
     # current height and grows the rest by the sphere of the inflation round the flight level (as the A*
     # reference does), so canopy met on a climb is already in the map and canopy a descent passes under
     # does not close the way.
-    # Obstacle hits only from points whose expected depth error is within 0.3 m (6.2 m, the pair matched
-    # about 320 px wide: mapping.obstacle_map.fast_disparity): farther, stereo smears canopies toward the
-    # camera and closes reachable waypoints.
+    # The pair matched about 320 px wide (mapping.obstacle_map.fast_disparity). Obstacle hits only from
+    # points whose expected depth error is within 0.15 m (4.4 m): placed farther, stereo smears canopies
+    # toward the camera and closes reachable waypoints (at 6.2 m, two of the first 19 suite worlds). Out to
+    # 0.3 m of error (6.2 m) free space is resolved and an obstacle is seen, not placed: the speed limit
+    # keeps the vehicle able to stop before it (mission.onboard.planning.seen_speed_limit).
     mapper_config = ObstacleMapperConfig(
         occupancy=OccupancyConfig(vehicle_radius_m=inflation),
         max_obstacle_above_vehicle_m=3.0,
-        max_obstacle_depth_error_m=0.3,
+        max_obstacle_depth_error_m=0.15,
+        max_resolved_depth_error_m=0.3,
         flight_band_m=inflation,  # the A* reference's envelope round the vehicle
     )
     runner_config = runner_config or RunnerConfig()

@@ -96,3 +96,14 @@ def test_free_space_seen_only_from_beyond_the_resolved_range_stays_unseen():
     assert grid.is_free(10.0, 0.0)  # cleared
     view = GridView(grid)
     assert view.seen_range(0.0, 0.0, 0.0, 20.0) == pytest.approx(6.0 - 0.6, abs=RESOLUTION_M)
+
+
+def test_an_obstacle_seen_too_far_to_place_leaves_its_cells_unresolved():
+    grid = OccupancyGrid(OccupancyConfig(resolution_m=RESOLUTION_M, vehicle_radius_m=0.6))
+    ends = np.c_[np.full(41, 15.0), np.linspace(-3.0, 3.0, 41)]
+    grid.update(np.array([0.0, 0.0]), np.zeros((0, 2)), ends, resolved_range_m=6.0)
+    view = GridView(grid)
+    # a trunk at 4.6 m seen from 8 m back: too far to place, near enough to know something is there
+    grid.update(np.array([-4.0, 0.0]), np.zeros((0, 2)), ends, 6.0, unresolved_xy_m=np.array([[4.6, 0.0]]))
+    assert view.seen_range(0.0, 0.0, 0.0, 20.0) == pytest.approx(4.5 - 0.6, abs=RESOLUTION_M)
+    assert view.seen_range(0.0, 0.5, 0.0, 20.0) == pytest.approx(6.0 - 0.6, abs=RESOLUTION_M)  # beside it
