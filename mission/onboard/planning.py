@@ -6,9 +6,10 @@ already inflated, and each planning cycle returns a :class:`PlanStep`: a unit di
 speed limit (m/s), a :class:`PlanStatus` and the :class:`Mode` the planner is in. The helpers here are the
 parts of that behaviour both planners use: :func:`speed_limit` (braking before obstacles and into the
 goal; :func:`seen_speed_limit`, which the runner applies on the estimated map, brakes before space the map
-has not resolved yet), :func:`escape` (out of an inflation that grew round the vehicle), :func:`follow_heading` (boundary
-following on a ray scan) and :class:`BlockedGoal` (the "goal lies inside an obstacle" decision). Positions
-and directions are world ENU metres, headings radians counter-clockwise from east.
+has not resolved yet), :func:`escape` (out of an inflation that grew round the vehicle),
+:func:`follow_heading` (boundary following on a ray scan) and :class:`BlockedGoal` (the "goal lies inside an
+obstacle" decision). Positions and directions are world ENU metres, headings radians counter-clockwise from
+east.
 """
 
 from __future__ import annotations
