@@ -122,9 +122,12 @@ class EmbeddedStation:
         password = secrets.token_urlsafe(12)
         auth.add_user(self.station.store, REVIEWER, password)
         path = self.directory / "station_login.txt"
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        # Written beside and renamed, so whoever waits for the file never reads it half written.
+        partial = path.with_name(path.name + ".partial")
+        fd = os.open(partial, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as handle:
             handle.write(f"url: {self.url}\nusername: {REVIEWER}\npassword: {password}\n")
+        os.replace(partial, path)
         return path
 
     def finish(self, ids: list[str], timeout_s: float = 30.0, poll_s: float = 0.05) -> Delivery:
