@@ -139,15 +139,19 @@ class OccupancyGrid:
             tile = self._low[key] = np.full((n, n), np.inf, np.float32)
         return tile
 
-    def _lower(self, cells: np.ndarray, z: np.ndarray) -> None:
-        """Lowers the kept obstacle height of each listed (unique) cell (K, 2) to ``z`` (K,) where lower."""
+    def _cell_groups(self, cells: np.ndarray):
+        """(tile key, indices into ``cells``, their tile columns and rows) per tile of (K, 2) cells."""
         n = self.config.tile_cells
         keys = np.floor_divide(cells, n)
         local = cells - keys * n
         for key in {(int(a), int(b)) for a, b in keys}:
             rows = np.flatnonzero((keys[:, 0] == key[0]) & (keys[:, 1] == key[1]))
+            yield key, rows, local[rows, 0], local[rows, 1]
+
+    def _lower(self, cells: np.ndarray, z: np.ndarray) -> None:
+        """Lowers the kept obstacle height of each listed (unique) cell (K, 2) to ``z`` (K,) where lower."""
+        for key, rows, ix, iy in self._cell_groups(cells):
             tile = self._low_tile(key)
-            ix, iy = local[rows, 0], local[rows, 1]
             tile[iy, ix] = np.minimum(tile[iy, ix], z[rows])
 
     def _add(self, cells: np.ndarray, delta: float) -> None:
@@ -370,14 +374,10 @@ class OccupancyGrid:
 
     def _unresolve(self, cells: np.ndarray) -> None:
         """Clears the resolved mark of each listed cell (K, 2)."""
-        n = self.config.tile_cells
-        keys = np.floor_divide(cells, n)
-        local = cells - keys * n
-        for key in {(int(a), int(b)) for a, b in keys}:
+        for key, _, ix, iy in self._cell_groups(cells):
             tile = self._resolved.get(key)
             if tile is not None:
-                rows = np.flatnonzero((keys[:, 0] == key[0]) & (keys[:, 1] == key[1]))
-                tile[local[rows, 1], local[rows, 0]] = 0.0
+                tile[iy, ix] = 0.0
 
     def _gather(self, store: dict, lo: np.ndarray, shape: tuple[int, int], fill: float) -> np.ndarray:
         """A (rows, cols) region with corner cell ``lo`` copied out of tiles ``store`` (``fill``: none)."""
@@ -545,14 +545,12 @@ class OccupancyGrid:
         already keeps the vehicle from them) and those whose hits were placed at a height (canopy over the
         vehicle: the obstacle window judges those by their height)."""
         lo, shape = self._window_cells(x_m, y_m, radius_m)
-        log_odds = self._gather(self._tiles, lo, shape, 0.0)
-        unseen = (self._gather(self._resolved, lo, shape, 0.0) == 0.0) & ~self.occupied_mask(log_odds)
-        c = self.config
-        if unseen.any():
-            unseen &= ~self.inflated_mask(log_odds)
+        unseen = self._gather(self._resolved, lo, shape, 0.0) == 0.0
+        if unseen.any():  # the inflation holds the occupied cells themselves
+            unseen &= ~self.inflated_mask(self._gather(self._tiles, lo, shape, 0.0))
         if unseen.any() and self._low:
             unseen &= ~np.isfinite(self._low_window(lo, shape))
-        return unseen, lo.astype(float) * c.resolution_m
+        return unseen, lo.astype(float) * self.config.resolution_m
 
     def is_free(self, x_m: float, y_m: float, unknown_is_free: bool = False) -> bool:
         """True when (x, y) is observed free (or unknown, if allowed) and outside every inflated obstacle."""

@@ -143,8 +143,8 @@ class GridView:
 
     def seen_range(self, x_m: float, y_m: float, heading_rad: float, max_range_m: float) -> float:
         """How far (m, at most ``max_range_m``) the vehicle's centre may move along an ENU heading before
-        the front of its disc (the grid's ``vehicle_radius_m``) reaches a cell the map has seen neither free
-        nor occupied (:meth:`mapping.occupancy.OccupancyGrid.unseen_window`); 0 for a non-finite position.
+        the front of its disc (the grid's ``vehicle_radius_m``) reaches a cell the map has not resolved
+        (:meth:`mapping.occupancy.OccupancyGrid.unseen_window`); 0 for a non-finite position.
 
         The disc itself counts as seen (the vehicle is there). The ray runs along the centre line only: an
         unseen patch beside it is a small turn away once mapped, one on it is what the vehicle must be able

@@ -111,13 +111,21 @@ def speed_limit(
     beyond it: a goal visited from the edge of an inflation lies right before one.
     """
     a = config.brake_accel_mps2
-    stop_m = max(free_m - 0.3, d_goal_m) if goal_in_view else free_m - 0.3
+    stop_m = _stop_m(free_m, d_goal_m, goal_in_view)
     # A ray free to the sensing range meets nothing the map holds: what lies beyond is unseen space, which
     # seen_speed_limit bounds on the estimated map.
     open_ray = free_m >= config.sensing_range_m - 1e-6
     obstacle = np.inf if open_ray else stopping_speed(a, config.reaction_s, stop_m)
     goal = np.sqrt(config.arrival_speed_mps**2 + 2.0 * a * max(0.0, d_goal_m - config.goal_tolerance_m))
     return float(min(config.max_speed_mps, obstacle, goal))
+
+
+STOP_SHORT_M = 0.3  # kept between a stopped vehicle (its inflated disc) and what it stops before
+
+
+def _stop_m(free_m: float, d_goal_m: float, goal_in_view: bool) -> float:
+    """Where the vehicle must stop: ``STOP_SHORT_M`` short of ``free_m``, or at a goal in view beyond that."""
+    return max(free_m - STOP_SHORT_M, d_goal_m) if goal_in_view else free_m - STOP_SHORT_M
 
 
 def stopping_speed(accel_mps2: float, reaction_s: float, distance_m: float) -> float:
@@ -127,10 +135,10 @@ def stopping_speed(accel_mps2: float, reaction_s: float, distance_m: float) -> f
 
 
 def stopping_distance_m(config: TangentBugConfig, speed_mps: float) -> float:
-    """How far (m) the vehicle flies from ``speed_mps`` to a stop: ``v * reaction_s + v² / 2a`` plus the
-    0.3 m kept short of an obstacle."""
+    """How far (m) the vehicle flies from ``speed_mps`` to a stop: ``v * reaction_s + v² / 2a`` plus
+    ``STOP_SHORT_M``."""
     v = float(speed_mps)
-    return v * config.reaction_s + v * v / (2.0 * config.brake_accel_mps2) + 0.3
+    return v * config.reaction_s + v * v / (2.0 * config.brake_accel_mps2) + STOP_SHORT_M
 
 
 def seen_speed_limit(
@@ -152,7 +160,7 @@ def seen_speed_limit(
     seen_m = seen_range(float(x[0]), float(x[1]), float(np.arctan2(direction_xy[1], direction_xy[0])), look_m)
     if seen_m >= look_m:
         return config.max_speed_mps, seen_m
-    stop_m = max(seen_m - 0.3, d_goal_m) if d_goal_m <= seen_m else seen_m - 0.3
+    stop_m = _stop_m(seen_m, d_goal_m, d_goal_m <= seen_m)
     return min(
         config.max_speed_mps, stopping_speed(config.brake_accel_mps2, config.reaction_s, stop_m)
     ), seen_m
