@@ -44,8 +44,8 @@ logger = logging.getLogger(__name__)
 FAST_DISPARITY = DisparityConfig(
     downscale=2, num_disparities=64, lr_check=False, fill_max_gap_px=0, grey=True
 )
-# The width the flying mapper matches at: at 320x240 full resolution doubles f, so the depth error limit of
-# the obstacle hits is reached at 6.2 m instead of 4.4 m (the stopping distance from 4 m/s is ~5.6 m) for
+# The width the flying mapper matches at: at 320x240 full resolution doubles f, so a depth error is reached
+# sqrt(2) times farther (0.3 m at 6.2 m instead of 4.4 m: the range the flight resolves free space to) for
 # 11 ms more per frame on one core (bench/mapping_speed.py: 14 ms against 3 ms of disparity).
 MATCH_WIDTH_PX = 320
 

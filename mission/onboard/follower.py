@@ -110,7 +110,7 @@ class WaypointFollower:
             change *= c.max_accel_mps2 * dt / step
         velocity_xy = self.state.velocity_xy_mps + change
         self.state = FollowerState(velocity_xy, yaw_cmd)
-        vz = float(np.clip(c.kp_altitude * altitude_error_m, -c.max_descent_mps, c.max_climb_mps))
+        vz = float(np.clip(vz_wanted, -c.max_descent_mps, c.max_climb_mps))
         if not np.isfinite(vz):
             vz = 0.0
         return VelocitySetpoint(np.array([velocity_xy[0], velocity_xy[1], vz]), yaw_rad=yaw_cmd)

@@ -59,3 +59,15 @@ def test_stop_on_zero_direction_and_altitude_limits():
     assert down.velocity_world_mps[2] == pytest.approx(-0.5)
     bad = follower.update((np.nan, 0.0), 1.0, np.nan, DT, np.nan)
     assert np.all(np.isfinite(bad.velocity_world_mps))
+
+
+@pytest.mark.parametrize("alt_error_m, share", [(0.5, 1.0), (2.0, 0.5), (-3.2, 0.25)])
+def test_the_horizontal_speed_yields_to_a_saturated_altitude_loop(alt_error_m, share):
+    # kp 1 1/s: an error of 2 m asks 2 m/s of climb against the 1.0 m/s limit, so half the horizontal
+    # speed; -3.2 m asks 3.2 m/s of descent against 0.8 m/s, a quarter; 0.5 m is within the limit.
+    follower = WaypointFollower(FollowerConfig(max_speed_mps=4.0))
+    follower.reset(0.0)
+    for _ in range(100):
+        sp = follower.update(np.array([1.0, 0.0]), 4.0, alt_error_m, 0.1, 0.0)
+    assert np.linalg.norm(sp.velocity_world_mps[:2]) == pytest.approx(4.0 * share, rel=1e-6)
+    assert sp.velocity_world_mps[2] == pytest.approx(np.clip(alt_error_m, -0.8, 1.0))
