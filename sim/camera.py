@@ -130,6 +130,10 @@ class StereoCamera:
     def _render(self, T_world_cam: np.ndarray, segmentation: bool):
         c = self.config
         flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
+        cam0 = self._rig.cam0
+        self.world.show_only_visible(
+            T_world_cam, (c.width_px / 2.0) / cam0.fx_px, (c.height_px / 2.0) / cam0.fy_px, c.near_m, c.far_m
+        )
         _, _, rgba, depth, seg = p.getCameraImage(
             c.width_px,
             c.height_px,

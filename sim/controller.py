@@ -322,7 +322,7 @@ class GuidedController:
         cfg = self.config
         R = state.R_world_body
         b3 = R[:, 2]
-        axis = np.cross(b3, b3_des)
+        axis = _cross(b3, b3_des)
         sin_angle, cos_angle = np.linalg.norm(axis), float(b3 @ b3_des)
         angle = np.arctan2(sin_angle, cos_angle)
         rotvec_w = axis / sin_angle * angle if sin_angle > 1e-12 else np.zeros(3)
@@ -331,10 +331,10 @@ class GuidedController:
         # Heading error measured about b3_des, between the tilted body x axis and the desired one.
         tilted_x = _rotate(R[:, 0], rotvec_w)
         heading = np.array([np.cos(self._yaw_target), np.sin(self._yaw_target), 0.0])
-        b2_des = np.cross(b3_des, heading)
+        b2_des = _cross(b3_des, heading)
         b2_des /= np.linalg.norm(b2_des)
-        b1_des = np.cross(b2_des, b3_des)
-        yaw_error = float(np.arctan2(np.cross(tilted_x, b1_des) @ b3_des, tilted_x @ b1_des))
+        b1_des = _cross(b2_des, b3_des)
+        yaw_error = float(np.arctan2(_cross(tilted_x, b1_des) @ b3_des, tilted_x @ b1_des))
         yaw_rate = np.clip(
             cfg.kp_yaw * yaw_error + yaw_rate_ff, -cfg.max_yaw_rate_radps, cfg.max_yaw_rate_radps
         )
@@ -383,6 +383,14 @@ class GuidedController:
         return float(np.clip(thrust, self.vehicle.min_thrust_n, self.vehicle.max_thrust_n)), rates
 
 
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of two 3-vectors, the same products and differences, without its ~30 us of overhead
+    (this runs several times per control step)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _rotate(vector: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
     """Rodrigues rotation of ``vector`` by the rotation vector ``rotvec`` (rad)."""
     angle = np.linalg.norm(rotvec)
@@ -390,7 +398,5 @@ def _rotate(vector: np.ndarray, rotvec: np.ndarray) -> np.ndarray:
         return vector.copy()
     k = rotvec / angle
     return (
-        vector * np.cos(angle)
-        + np.cross(k, vector) * np.sin(angle)
-        + k * (k @ vector) * (1.0 - np.cos(angle))
+        vector * np.cos(angle) + _cross(k, vector) * np.sin(angle) + k * (k @ vector) * (1.0 - np.cos(angle))
     )

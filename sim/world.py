@@ -27,6 +27,7 @@ from sim import assets
 from sim.animals import Animal
 from sim.assets import SpeciesInfo
 from sim.bodies import fixed_pair_body
+from sim.render_culling import ViewCuller, terrain_tiles
 from sim.world_config import WorldConfig
 
 logger = logging.getLogger(__name__)
@@ -73,6 +74,8 @@ class World:
         self._by_id: dict[int, WorldObject] = {}
         self.heights_m = np.zeros((0, 0))  # (ny, nx) grid heights, row j = y, column i = x
         self._textures: dict[str, int] = {}
+        self._culler: ViewCuller | None = None
+        self._tile_spheres: list[tuple[np.ndarray, float]] = []  # ENU centre (m) and radius (m) per tile
 
     # ------------------------------------------------------------------------------------------ building
     @classmethod
@@ -134,15 +137,48 @@ class World:
             heightfieldTextureScaling=n - 1,
             physicsClientId=self.client_id,
         )
-        # Bullet centres the heightfield's height range on the body origin.
+        # Bullet centres the heightfield's height range on the body origin. The heightfield (the base) is
+        # the collision surface; its tiles (visual-only links) are what renders (sim.render_culling).
         z_mid = 0.5 * (heights.min() + heights.max())
+        tiles = terrain_tiles(heights, cfg.cell_m, z_mid)
+        self._tile_spheres = [(t.centre_m, t.radius_m) for t in tiles]
+        cid = self.client_id
+        visuals = [
+            p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=t.vertices_m.tolist(),
+                indices=list(range(len(t.vertices_m))),
+                uvs=t.uvs.tolist(),
+                normals=t.normals.tolist(),
+                physicsClientId=cid,
+            )
+            for t in tiles
+        ]
+        k = len(tiles)
         body = p.createMultiBody(
-            0, shape, -1, [0.0, 0.0, z_mid], [0, 0, 0, 1], physicsClientId=self.client_id
+            0,
+            shape,
+            -1,
+            [0.0, 0.0, z_mid],
+            [0, 0, 0, 1],
+            linkMasses=[0] * k,
+            linkCollisionShapeIndices=[-1] * k,
+            linkVisualShapeIndices=visuals,
+            linkPositions=[[0.0, 0.0, 0.0]] * k,
+            linkOrientations=[[0, 0, 0, 1]] * k,
+            linkInertialFramePositions=[[0, 0, 0]] * k,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * k,
+            linkParentIndices=[0] * k,
+            linkJointTypes=[p.JOINT_FIXED] * k,
+            linkJointAxis=[[0, 0, 1]] * k,
+            physicsClientId=cid,
         )
         texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
-        p.changeVisualShape(
-            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client_id
-        )
+        p.changeVisualShape(body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
+        for link in range(k):
+            p.changeVisualShape(
+                body, link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
+            )
         self.terrain_id = body
         self._add(WorldObject(body, "terrain", None, np.zeros(3), self._half_m * np.sqrt(2.0), 0.0))
 
@@ -403,6 +439,30 @@ class World:
             WorldObject(a.object_id, "animal", None, point, a.shape.footprint_radius_m, a.shape.height_m)
             for a, point in zip(self.animals, points, strict=True)
         ]
+
+    # ------------------------------------------------------------------------------------------ rendering
+    def show_only_visible(
+        self, T_world_cam: np.ndarray, tan_half_h: float, tan_half_v: float, near_m: float, far_m: float
+    ) -> None:
+        """Hides the terrain tiles and static objects a camera cannot see (see :mod:`sim.render_culling`);
+        call before each render, with that render's view. The images are those of the whole world.
+
+        Args:
+            T_world_cam: 4x4 pose of the camera (optical frame) in the world.
+            tan_half_h, tan_half_v: tangents of the half fields of view, horizontal and vertical.
+            near_m, far_m: the clip planes.
+        """
+        if self._culler is None:
+            tiles = [(((self.terrain_id, k),), c, r) for k, (c, r) in enumerate(self._tile_spheres)]
+            static = [o.object_id for o in self.obstacles()]
+            self._culler = ViewCuller.of_bodies(self.client_id, static, tiles)
+        self._culler.show_only_visible(T_world_cam, tan_half_h, tan_half_v, near_m, far_m)
+
+    def show_all(self) -> None:
+        """Shows everything :meth:`show_only_visible` hid (before a render from elsewhere that does not
+        cull)."""
+        if self._culler is not None:
+            self._culler.show_all()
 
     # ------------------------------------------------------------------------------------------- queries
     def object_by_id(self, body_id: int) -> WorldObject | None:

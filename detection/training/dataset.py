@@ -201,6 +201,13 @@ class ViewRenderer:
                 "lightDiffuseCoeff": float(rng.uniform(0.3, 0.7)),
                 "lightSpecularCoeff": float(rng.uniform(0.0, 0.2)),
             }
+        self.world.show_only_visible(
+            T_world_cam,
+            (c.width_px / 2.0) / self.camera.fx_px,
+            (c.height_px / 2.0) / self.camera.fy_px,
+            self._near,
+            self._far,
+        )
         _, _, rgba, depth, seg = p.getCameraImage(
             c.width_px,
             c.height_px,
