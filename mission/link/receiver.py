@@ -164,8 +164,10 @@ class StationReceiver:
                     peer.acks.append(pk.AckEntry(chunk.sighting_id, chunk.part_index, chunk.offset))
         per_packet = pk.acks_per_packet(self.mtu_bytes)
         for session, peer in self._peers.items():
-            if self.catalogue is not None and peer.catalogue is not None and (
-                peer.catalogue.touched or self.catalogue.push_due(peer.catalogue, now_s)
+            if (
+                self.catalogue is not None
+                and peer.catalogue is not None
+                and (peer.catalogue.touched or self.catalogue.push_due(peer.catalogue, now_s))
             ):
                 for payload in self.catalogue.poll_peer(peer.catalogue, now_s):
                     out.append((self.codec.encode(pk.CATALOGUE, session, payload), peer.addr))

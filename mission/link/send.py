@@ -20,7 +20,6 @@ from mission.link.transports import (
 log = logging.getLogger(__name__)
 
 
-
 def send_outbox(
     outbox_path: Path, key: bytes, to: str | None = None, mavlink: str | None = None,
     timeout_s: float = 3600.0, rate_bps: float | None = None,

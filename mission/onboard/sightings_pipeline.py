@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass
 
 import torch
@@ -26,12 +28,19 @@ from detection.runtime.detector import SpeciesDetector
 from detection.runtime.sighting import Sighting, SightingMetadata, SightingUpdate, apply_update
 from detection.runtime.spotter import Spotter, SpotterConfig
 from mapping.calibration import StereoRig
+from mapping.errors import DetectionError
 from mapping.frames import LocalTangentPlane
 from mapping.messages import NavState, StereoFrame
 from mission.link.outbox import Outbox, OutboxError
 from mission.onboard.flight_track import FlightTrack
 
 logger = logging.getLogger(__name__)
+
+DETECT_TIMEOUT_S = 30.0  # the most the background Spotter may take on one frame
+
+
+class DetectionTimeout(DetectionError, TimeoutError):
+    """The background Spotter did not finish a frame in time."""
 
 
 def load_spotter(
@@ -83,8 +92,8 @@ class PipelineStats:
     updates_not_queued: int = 0
     flight_records_queued: int = 0
     flight_records_not_queued: int = 0
-    wall_s: float = 0.0
-    cpu_s: float = 0.0  # process CPU while the hook ran (torch's worker threads included)
+    wall_s: float = 0.0  # in the Spotter
+    cpu_s: float = 0.0  # CPU of the thread that ran the Spotter, while it did
 
 
 class SightingsPipeline:
@@ -97,15 +106,24 @@ class SightingsPipeline:
             ``max_missed_frames`` count the frames it is given.
         flight: the flight's track, given every usable frame's estimate; its record is queued at once
             (the area), every ``flight_record_every_s`` of mission time and at :meth:`finish`.
+        background: run the Spotter in a worker thread, one frame at a time, while the caller goes on (its
+            network runs without the GIL); a frame's records reach the outbox at the next call or
+            :meth:`finish`, in the synchronous order, so the outbox holds the same records either way.
+
+    Raises (from a call or :meth:`finish`, with ``background``):
+        DetectionTimeout: the Spotter took over :data:`DETECT_TIMEOUT_S` on a frame.
     """
 
     def __init__(
         self, spotter: Spotter, outbox: Outbox, every_n_frames: int = 1, flight: FlightTrack | None = None,
-        flight_record_every_s: float = 60.0,
+        flight_record_every_s: float = 60.0, background: bool = False,
     ) -> None:  # fmt: skip
         if every_n_frames < 1:
             raise ValueError(f"every_n_frames must be >= 1, got {every_n_frames}")
         self.spotter = spotter
+        # One worker thread, one frame in it at a time: the next call (or finish) takes its records first.
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="spotter") if background else None
+        self._pending: Future | None = None
         self.outbox = outbox
         self.flight = flight
         self.flight_record_every_s = flight_record_every_s
@@ -119,6 +137,7 @@ class SightingsPipeline:
             self._queue_flight(ended=False)
 
     def __call__(self, frame: StereoFrame, state: NavState) -> None:
+        self._take_pending()
         self.stats.frames_seen += 1
         if self.flight is not None:
             self.flight.add(state)
@@ -129,16 +148,43 @@ class SightingsPipeline:
                 self._queue_flight(ended=False)
         if (self.stats.frames_seen - 1) % self.every_n_frames:
             return
-        wall, cpu = time.perf_counter(), time.process_time()
         self.stats.frames_detected += 1
-        self._now_t_ns = int(frame.t_ns)
-        self._queue(self.spotter.process(frame, state))
-        self.stats.wall_s += time.perf_counter() - wall
-        self.stats.cpu_s += time.process_time() - cpu
+        if self._worker is None:
+            self._take(self._detect(frame, state))
+        else:
+            self._pending = self._worker.submit(self._detect, frame, state)
+
+    def _detect(self, frame: StereoFrame, state: NavState):
+        wall, cpu = time.perf_counter(), time.thread_time()
+        records = self.spotter.process(frame, state)
+        return int(frame.t_ns), records, time.perf_counter() - wall, time.thread_time() - cpu
+
+    def _take(self, detected) -> None:
+        t_ns, records, wall_s, cpu_s = detected
+        self._now_t_ns = t_ns
+        self._queue(records)
+        self.stats.wall_s += wall_s
+        self.stats.cpu_s += cpu_s
+
+    def _take_pending(self) -> None:
+        """Queues the records of the frame in the worker (waiting for it up to ``DETECT_TIMEOUT_S``), so the
+        outbox gets them in the order the synchronous pipeline would."""
+        if self._pending is None:
+            return
+        pending, self._pending = self._pending, None
+        try:
+            detected = pending.result(timeout=DETECT_TIMEOUT_S)
+        except FutureTimeout as error:
+            raise DetectionTimeout(f"the Spotter took over {DETECT_TIMEOUT_S:g} s on one frame") from error
+        self._take(detected)
 
     def finish(self) -> list[SightingMetadata]:
         """Ends every open track and queues its last records (end of the mission); returns the individuals'
         latest states, in the order they were first queued."""
+        self._take_pending()
+        if self._worker is not None:
+            self._worker.shutdown()
+            self._worker = None
         self._queue(self.spotter.flush())
         if self.flight is not None:
             self._queue_flight(ended=True)

@@ -8,10 +8,12 @@ With both pools at one thread the flight is bit-identical run to run (trajectory
 shared 2-core machine no slower (29-40 s single-threaded vs ~51 s with the pools, one tiny world).
 
 :func:`deterministic_numerics` pins them for the duration of a ``with`` block and restores the previous
-settings after. BLAS (OpenBLAS) splits its work by the thread count, not by timing, so a fixed count gives a
-fixed result; set ``OPENBLAS_NUM_THREADS=1`` in the environment for results independent of the core count
-(worker processes of the suite do, see :mod:`mission.simulated.suite_pool`; :data:`SINGLE_THREAD_ENV` is
-:mod:`mapping.tasks`', whose pools and Ray tasks start with it too).
+settings after; every simulated flight runs in one (:func:`mission.simulated.fly.fly_mission`). It pins the
+BLAS and OpenMP pools too (threadpoolctl): a BLAS call splits its work by the thread count, which is fixed,
+but a flight calls BLAS from two threads at once (the Spotter's worker and the main loop), and a flight's
+own parallelism (the right image in a second process, the Spotter's thread) is what uses the second core.
+Worker processes of the suite start with ``OPENBLAS_NUM_THREADS=1`` as well (:data:`SINGLE_THREAD_ENV`, in
+:mod:`mapping.tasks`' pools and Ray tasks).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ __all__ = ["SINGLE_THREAD_ENV", "deterministic_numerics"]
 
 @contextlib.contextmanager
 def deterministic_numerics(enabled: bool = True) -> Iterator[None]:
-    """Within the block OpenCV and open3d run on one thread (see the module docstring); restored after.
+    """Within the block OpenCV, open3d and the BLAS and OpenMP libraries loaded (threadpoolctl) run on one
+    thread (see the module docstring); restored after. Also a decorator.
 
     Args:
         enabled: False leaves the pools as they are (a no-op block).
@@ -36,12 +39,14 @@ def deterministic_numerics(enabled: bool = True) -> Iterator[None]:
         return
     import cv2
     import open3d as o3d
+    from threadpoolctl import threadpool_limits
 
     cv_threads, o3d_threads = cv2.getNumThreads(), o3d.utility.get_max_threads()
     cv2.setNumThreads(1)
     o3d.utility.set_max_threads(1)
     try:
-        yield
+        with threadpool_limits(1):
+            yield
     finally:
         cv2.setNumThreads(cv_threads)
         o3d.utility.set_max_threads(o3d_threads)

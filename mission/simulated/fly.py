@@ -72,6 +72,7 @@ from mission.onboard.runner import (
 from mission.onboard.sightings_pipeline import SightingsPipeline, load_spotter
 from mission.onboard.survey import Route, footprint_width_m, lawnmower, line_spacing_m, lines_to_waypoints
 from mission.simulated import served_flight
+from mission.simulated.determinism import deterministic_numerics
 from mission.simulated.embedded_station import EmbeddedStation
 from mission.simulated.fault_reaction import fault_reaction
 from mission.simulated.faults import FaultSpec, FaultyVehicle
@@ -184,6 +185,7 @@ def run(
     seed: int | None = None,
     mission: str | Path | MissionConfig | None = None,
     camera_width_px: int | None = 320,
+    parallel_render: bool = False,
     **flight_options,
 ) -> FlightSummary:
     """Flies one simulated survey and writes the report (``sylvan fly``'s headless function).
@@ -194,6 +196,8 @@ def run(
         seed: overrides the scenario's seed.
         mission: mission YAML (or a MissionConfig); None = the world's survey area with default settings.
         camera_width_px: render width (aspect kept); None keeps the scenario's.
+        parallel_render: the in-process simulator renders the right image in a second process (one core
+            more; the same images). A served simulator (``pipeline``, ``vehicle_url``) renders as it is.
         **flight_options: the keyword arguments of :func:`fly_mission` (``known_map``, ``progress``,
             ``runner_config``, ``link_loss_s``, ``vehicle_url``, ``camera_url``, ``station``,
             ``station_http``, ``detect_every_n_frames``, ``drain_timeout_s``, ...).
@@ -203,6 +207,10 @@ def run(
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
     scenario = flight_scenario(world, seed, camera_width_px)
+    served = flight_options.get("pipeline") or flight_options.get("vehicle_url") is not None
+    if parallel_render and not served:
+        camera = scenario.camera.model_copy(update={"parallel_right_image": True})
+        scenario = scenario.model_copy(update={"camera": camera})
     return fly_mission(report_dir, scenario, flight_mission(mission, scenario), **flight_options).summary
 
 
@@ -213,6 +221,7 @@ def _check_station_args(station: bool, station_http: str, detect_every_n_frames:
             raise ValueError(f"detect_every_n_frames must be >= 1, got {detect_every_n_frames}")
 
 
+@deterministic_numerics()
 def fly_mission(
     report_dir: str | Path,
     scenario: Scenario,
@@ -460,7 +469,7 @@ class _Onboard:
         spotter, self.catalogue = load_spotter(rig, home, config)
         self.station = EmbeddedStation(report_dir, station_http, self.catalogue, spotter.catalogue)
         try:
-            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n, flight)
+            self.pipeline = SightingsPipeline(spotter, self.station.outbox, every_n, flight, background=True)
         except BaseException:
             self.station.close()
             raise

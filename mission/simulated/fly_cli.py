@@ -1,12 +1,13 @@
 """``sylvan fly``'s command line: parses its arguments and calls :func:`~mission.simulated.fly.run`.
 
 ``sylvan fly [--world SCENARIO.yaml] [--seed N] [--mission MISSION.yaml] --report DIR [--camera-width PX]
-[--known-map] [--vehicle URL --camera URL | --pipeline] [--no-station] [--station-http HOST:PORT]
-[--detect-every N] [--save-map PATH] [--load-map PATH]``
+[--known-map] [--vehicle URL --camera URL | --pipeline] [--serial-render] [--no-station]
+[--station-http HOST:PORT] [--detect-every N] [--save-map PATH] [--load-map PATH]``
 flies one simulated survey and writes ``report.md`` / ``report.json`` into ``DIR``; it prints the report's
 path and exits 0 when the flight had no collision, 1 otherwise. ``--pipeline`` runs the simulator in a
 child process (``sylvan sim serve`` on free loopback ports, one frame of lockstep latency) beside the
-companion, so the two overlap on two cores. Bad input raises before take-off (see
+companion, so the two overlap on two cores; without it the in-process simulator renders the right image in a
+second process (``--serial-render``: in this one). Bad input raises before take-off (see
 :func:`~mission.simulated.fly.run`).
 """
 
@@ -41,6 +42,11 @@ def add_subcommand(subparsers) -> argparse.ArgumentParser:
         help="simulate in a child process beside the companion (two cores; one frame of latency)",
     )
     parser.add_argument(
+        "--serial-render",
+        action="store_true",
+        help="render both images in this process (default: the right one in a second process)",
+    )
+    parser.add_argument(
         "--no-station", action="store_true", help="fly without the detector and the embedded base station"
     )
     parser.add_argument(
@@ -69,6 +75,7 @@ def _main(args) -> int:
         args.seed,
         args.mission,
         camera_width_px=args.camera_width,
+        parallel_render=not args.serial_render,
         known_map=args.known_map,
         vehicle_url=args.vehicle,
         camera_url=args.camera,

@@ -3,8 +3,8 @@
 Moved here from ``bench/mission_suite.py`` (which now calls it): a small world (60 m terrain, no specimens, a
 few rocks and bushes) with a tree density from 20 to 120 per hectare (``seed % 10`` sets it), or a scenario
 file, flown on the estimate over one survey without the detector and the station. :func:`fly_world` flies it
-inside :func:`mission.simulated.determinism.deterministic_numerics` and returns the row a suite keeps: the
-report's figures plus ``success``, ``flight_digest`` (SHA-256 of the true trajectory, full precision) and
+(deterministically, as every flight: :mod:`mission.simulated.determinism`) and returns the row a suite keeps:
+the report's figures plus ``success``, ``flight_digest`` (SHA-256 of the true trajectory, full precision) and
 ``map_digest`` (SHA-256 of the estimated occupancy grid), so repeatability can be checked from outside.
 
 :func:`moving_world` is the same seeded world with walking animals added (:mod:`sim.animals`): 96, 144 or
@@ -31,7 +31,6 @@ from mapping.messages import NavState
 from mission.onboard.mission_config import MissionConfig
 from mission.onboard.runner import RunnerConfig
 from mission.onboard.survey import Route
-from mission.simulated.determinism import deterministic_numerics
 from mission.simulated.faults import FaultSpec
 from mission.simulated.fly import flight_scenario, fly_mission
 from mission.simulated.navigator_metrics import traverse_figures
@@ -270,18 +269,17 @@ def fly_world(spec: WorldSpec, out_dir: str | Path) -> dict:
         ``success``, ``flight_digest``, ``map_digest``, ``wall_s`` and ``cpu_s`` (this process).
     """
     start, cpu_start = time.perf_counter(), time.process_time()
-    with deterministic_numerics():
-        flight = fly_mission(
-            out_dir,
-            spec.scenario(),
-            spec.mission(),
-            route=None if spec.route_xy_m is None else Route(tuple(spec.route_xy_m)),
-            progress=False,
-            runner_config=spec.runner_config(),
-            station=False,  # navigation only: the suite worlds hold no specimens
-            fault=spec.fault,
-            figures=spec.figures,
-        )
+    flight = fly_mission(
+        out_dir,
+        spec.scenario(),
+        spec.mission(),
+        route=None if spec.route_xy_m is None else Route(tuple(spec.route_xy_m)),
+        progress=False,
+        runner_config=spec.runner_config(),
+        station=False,  # navigation only: the suite worlds hold no specimens
+        fault=spec.fault,
+        figures=spec.figures,
+    )
     row = json.loads(json.dumps(asdict(flight.summary), default=float))
     row.update(
         key=spec.key,

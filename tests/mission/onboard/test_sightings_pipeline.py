@@ -125,3 +125,50 @@ def test_georeference_errors_against_the_truth():
     assert "delivered to the station: **2 of 3**" in text and "still undelivered: 1 (2 parts)" in text
     assert all(s.sighting_id[:8] in text for s in (duck, fish, ghost))
     assert "--no-station" in "\n".join(markdown_lines(None))
+
+
+def _records(pipeline: SightingsPipeline, outbox: Outbox) -> list[tuple]:
+    """What the pipeline queued, in the outbox's order, without the records' random ids."""
+    refs = [ref for ref in outbox.pending(limit=1000) if ref.part_index == 0]
+    parsed = [parse_record(outbox.read_part(ref.sighting_id, 0)) for ref in refs]
+    return [(type(r).__name__, getattr(r, "revision", None)) for r in parsed] + [
+        (t_ns, type(r).__name__) for t_ns, r in pipeline.queued
+    ]
+
+
+def test_the_background_spotter_queues_what_the_synchronous_one_does(tmp_path):
+    area = np.array([[0.0, -5.0], [20.0, -5.0], [20.0, 10.0], [0.0, 10.0]])
+    queued = []
+    for background in (False, True):
+        with Outbox(tmp_path / f"outbox_{background}.db") as outbox:
+            flight = FlightTrack(HOME, area, "drone", spacing_m=0.5)
+            pipeline = SightingsPipeline(
+                make_spotter(), outbox, flight=flight, flight_record_every_s=2.0, background=background
+            )
+            _fly(
+                pipeline, range(72), lambda t: {"duck"} if t < 30 else set() if t < 42 else {"duck", "novel"}
+            )
+            individuals = pipeline.finish()
+            queued.append(
+                (_records(pipeline, outbox), [s.novel for s in individuals], pipeline.stats.frames_detected)
+            )
+    assert queued[0] == queued[1]
+    assert len(queued[0][0]) > 8 and queued[0][1] == [False, True]
+
+
+def test_a_spotter_that_hangs_is_reported_not_waited_for(tmp_path, monkeypatch):
+    import time
+
+    from mission.onboard import sightings_pipeline
+
+    monkeypatch.setattr(sightings_pipeline, "DETECT_TIMEOUT_S", 0.2)
+    spotter = make_spotter()
+    slow = spotter.process
+    spotter.process = lambda frame, nav: (time.sleep(1.0), slow(frame, nav))[1]
+    with Outbox(tmp_path / "outbox.db") as outbox:
+        pipeline = SightingsPipeline(spotter, outbox, background=True)
+        _fly(pipeline, range(1), lambda t: set())
+        start = time.perf_counter()
+        with pytest.raises(sightings_pipeline.DetectionTimeout, match="over 0.2 s on one frame"):
+            _fly(pipeline, range(1, 2), lambda t: set())
+        assert time.perf_counter() - start < 0.8
