@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import logging
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -30,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.disparity import DisparityConfig, StereoMatcher
+from mapping.errors import EstimationError
 from mapping.frames import is_rigid_transform
 from mapping.ground import GroundConfig, GroundSegmenter
 from mapping.messages import StereoFrame
@@ -48,6 +51,7 @@ FAST_DISPARITY = DisparityConfig(
 # sqrt(2) times farther (0.3 m at 6.2 m instead of 4.4 m: the range the flight resolves free space to) for
 # 11 ms more per frame on one core (bench/mapping_speed.py: 14 ms against 3 ms of disparity).
 MATCH_WIDTH_PX = 320
+MATCH_TIMEOUT_S = 30.0  # the most one frame's matching may take in the mapper's thread
 
 
 def fast_disparity(image_width_px: int) -> DisparityConfig:
@@ -114,6 +118,9 @@ class ObstacleMapper:
     Args:
         rig: the stereo calibration (cam0 left; rectified).
         config: settings.
+
+    Raises (from :meth:`update`, after a :meth:`prefetch`):
+        EstimationError: a frame's matching took over :data:`MATCH_TIMEOUT_S`.
     """
 
     def __init__(self, rig: StereoRig, config: ObstacleMapperConfig | None = None) -> None:
@@ -129,6 +136,33 @@ class ObstacleMapper:
         self.resolved_range_m = max(self.obstacle_range_m, resolved_m)
         self.cloud = o3d.geometry.PointCloud()
         self._pending: list[np.ndarray] = []
+        # The matcher's thread (see prefetch), and the frame (t_ns) it is matching with its result.
+        self._matcher_thread: ThreadPoolExecutor | None = None
+        self._matching: tuple[int, Future] | None = None
+
+    def prefetch(self, frame: StereoFrame) -> None:
+        """Starts matching ``frame`` in the mapper's thread (OpenCV's SGBM runs without the GIL), so the
+        caller's next work (the estimator's) overlaps it; the next :meth:`update` of this frame takes the
+        result. From the first call on, every matching runs in that thread."""
+        if self._matcher_thread is None:
+            self._matcher_thread = ThreadPoolExecutor(1, thread_name_prefix="stereo-matcher")
+        future = self._matcher_thread.submit(self.matcher.compute_native, frame.image_left, frame.image_right)
+        self._matching = (int(frame.t_ns), future)
+
+    def _match(self, frame: StereoFrame) -> tuple[np.ndarray, int]:
+        matching, self._matching = self._matching, None
+        if matching is None or matching[0] != frame.t_ns:
+            if self._matcher_thread is None:
+                return self.matcher.compute_native(frame.image_left, frame.image_right)
+            # One matcher, one thread: never two matchings at once.
+            future = self._matcher_thread.submit(
+                self.matcher.compute_native, frame.image_left, frame.image_right
+            )
+            matching = (int(frame.t_ns), future)
+        try:
+            return matching[1].result(timeout=MATCH_TIMEOUT_S)
+        except FutureTimeout as error:
+            raise EstimationError(f"stereo matching took over {MATCH_TIMEOUT_S:g} s on one frame") from error
 
     def _range_m(self, focal_baseline_px_m: float, max_error_m: float | None) -> float:
         """The farthest depth (m) whose expected depth error is ``max_error_m`` (None: ``max_range_m``).
@@ -153,8 +187,8 @@ class ObstacleMapper:
             logger.warning("frame t=%d skipped: the pose is not a finite rigid transform", frame.t_ns)
             return MapUpdate(False, "bad pose")
         start = time.perf_counter()
-        disparity, scale = self.matcher.compute_native(frame.image_left, frame.image_right)
-        timings["disparity"] = 1000 * (time.perf_counter() - start)
+        disparity, scale = self._match(frame)
+        timings["disparity"] = 1000 * (time.perf_counter() - start)  # what was left of it, prefetched
         c = self.config
         t0 = time.perf_counter()
         # One point per matched pixel (at the matched resolution), thinned to about max_points.

@@ -280,6 +280,8 @@ class MissionRunner:
 
     def _ingest(self, messages: list[Message]) -> None:
         for message in messages:
+            if isinstance(message, StereoFrame) and self._maps and self._airborne():
+                self.mapper.prefetch(message)  # the matching overlaps the estimator
             state = self.estimator.process(message)
             if state is None:
                 continue
@@ -291,7 +293,7 @@ class MissionRunner:
                 self.log.truth.append(self.truth())
             usable = state.status in (NavStatus.OK, NavStatus.DEGRADED) and self._camera_ok()
             if isinstance(message, StereoFrame) and usable:
-                if self._maps and self.odometry.position_world_m[2] - self._ground_z > 0.8:  # not the gear's
+                if self._maps and self._airborne():
                     update = self.mapper.update(message, self.odometry.T_world_body)
                     self.log.map_updates += int(update.applied)
                 start = time.process_time()
@@ -300,6 +302,10 @@ class MissionRunner:
                 if not self.planner.uses_map and getattr(self.planner, "decided", True):
                     self.log.decision_ms.append(1000.0 * (time.process_time() - start))
                 self.detector(message, state)
+
+    def _airborne(self) -> bool:
+        """Above the height where the camera sees the landing gear (by the latest estimate): frames map."""
+        return self.odometry is not None and self.odometry.position_world_m[2] - self._ground_z > 0.8
 
     def _camera_ok(self) -> bool:
         """The estimator's frames are usable (an estimator without ``camera_ok`` always says so)."""

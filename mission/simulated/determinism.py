@@ -8,10 +8,13 @@ With both pools at one thread the flight is bit-identical run to run (trajectory
 shared 2-core machine no slower (29-40 s single-threaded vs ~51 s with the pools, one tiny world).
 
 :func:`deterministic_numerics` pins them for the duration of a ``with`` block and restores the previous
-settings after; every simulated flight runs in one (:func:`mission.simulated.fly.fly_mission`). It pins the
-BLAS and OpenMP pools too (threadpoolctl): a BLAS call splits its work by the thread count, which is fixed,
-but a flight calls BLAS from two threads at once (the Spotter's worker and the main loop), and a flight's
-own parallelism (the right image in a second process, the Spotter's thread) is what uses the second core.
+settings after; every simulated flight runs in one (:func:`mission.simulated.fly.fly_mission`). Before,
+only the suite's worlds did, and ``sylvan fly`` was not repeatable: a 20 m x 20 m survey of the default
+world ended at path ratio 1.0571 in some runs and 1.0568 in others; pinned, 1.0568 in each of 10 runs.
+It pins the BLAS and OpenMP pools too (threadpoolctl): a BLAS call splits its work by the thread count,
+which is fixed, but a flight calls BLAS from several threads at once (the Spotter's, the stereo matcher's and
+the main loop), and a flight's own parallelism (those threads, the right image in a second process) is what
+uses the second core.
 Worker processes of the suite start with ``OPENBLAS_NUM_THREADS=1`` as well (:data:`SINGLE_THREAD_ENV`, in
 :mod:`mapping.tasks`' pools and Ray tasks).
 """
