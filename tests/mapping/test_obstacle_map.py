@@ -199,3 +199,17 @@ def test_the_flight_band_maps_what_is_at_the_vehicle_height_when_the_ground_segm
     near = [o for o in world.obstacles() if o.kind == "tree" and np.hypot(*o.position_world_m[:2]) < 10.0]
     for tree in near:
         assert mapper.grid.distance_to_obstacle(*tree.position_world_m[:2], 5.0) < 0.35 + 0.75
+
+
+def test_prefetched_matching_maps_what_matching_in_the_update_does(scene, mapped):
+    """Frames matched in the mapper's thread (prefetched; one not; one after another frame's prefetch) build
+    the very grid of frames matched in the update."""
+    _, cam, poses, frames = scene
+    synchronous, _ = mapped
+    mapper = ObstacleMapper(cam.rig)
+    for k, (frame, T) in enumerate(zip(frames, poses, strict=True)):
+        if k != 2:
+            mapper.prefetch(frames[(k + 1) % len(frames)] if k == 4 else frame)  # frame 4: another one's
+        mapper.update(frame, T)
+    np.testing.assert_array_equal(_snapshot(mapper)[0], _snapshot(synchronous)[0])
+    assert _snapshot(mapper)[1] == _snapshot(synchronous)[1]
