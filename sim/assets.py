@@ -233,6 +233,20 @@ def terrain_texture(seed: int, size_px: int = 2048) -> Path:
     return cached_file("terrain", {"seed": seed, "size_px": size_px}, ".png", write)
 
 
+def terrain_texture_crop(seed: int, size_px: int, crop_px: tuple[int, int, int, int]) -> Path:
+    """A crop of :func:`terrain_texture` (cached PNG path): columns ``crop_px[0]:crop_px[1]``, rows
+    ``crop_px[2]:crop_px[3]`` of the image."""
+
+    def write(path: Path) -> None:
+        image = cv2.imread(str(terrain_texture(seed, size_px)), cv2.IMREAD_COLOR)
+        c0, c1, r0, r1 = crop_px
+        if not cv2.imwrite(str(path), np.ascontiguousarray(image[r0:r1, c0:c1])):
+            raise OSError(f"cannot write {path}")
+
+    params = {"seed": seed, "size_px": size_px, "crop_px": list(crop_px)}
+    return cached_file("terrain-crop", params, ".png", write)
+
+
 def surface_texture(
     kind: Literal["bark", "leaves", "rock", "bush", "fur"], seed: int, size_px: int = 512
 ) -> Path:

@@ -38,10 +38,13 @@ class TerrainTile:
     """One tile of a heightfield's visual mesh.
 
     Attributes:
-        vertices_m: (3 T, 3) vertices in the terrain body's frame (ENU axes, origin ``origin_z_m`` up), three
-            per triangle (flat shading needs them unshared).
+        vertices_m: (3 T, 3) vertices in the terrain body's frame (ENU axes, origin at the middle of the
+            heights' range, where Bullet puts a heightfield's), three per triangle (flat shading needs them
+            unshared).
         normals: (3 T, 3) unit face normals, one per vertex.
-        uvs: (3 T, 2) texture coordinates (the texture spans the whole terrain once).
+        uvs: (3 T, 2) texture coordinates within the tile's crop of the terrain's texture.
+        texture_crop_px: (col0, col1, row0, row1): the crop, columns and rows of the texture image (ends
+            excluded).
         centre_m: (3,) ENU centre of the tile's bounding box.
         radius_m: half the bounding box's diagonal.
     """
@@ -49,38 +52,42 @@ class TerrainTile:
     vertices_m: np.ndarray
     normals: np.ndarray
     uvs: np.ndarray
+    texture_crop_px: tuple[int, int, int, int]
     centre_m: np.ndarray
     radius_m: float
 
 
-def terrain_tiles(heights_m: np.ndarray, cell_m: float, origin_z_m: float) -> list[TerrainTile]:
+def terrain_tiles(heights_m: np.ndarray, cell_m: float, texture_px: int) -> list[TerrainTile]:
     """The heightfield's visual mesh cut into square tiles of :data:`TILE_CELLS` cells or more (at most
     :data:`MAX_TILES_PER_SIDE` along a side; the last row and column of tiles take the remainder), row by row
     from -y, -x.
 
     The mesh is pybullet's: each cell split along the diagonal from grid point (i + 1, j) to (i, j + 1), face
-    normals ``(a - b) x (a - c)``, and texture coordinates ``1 - i / (n - 1)``, ``1 - j / (n - 1)``.
+    normals ``(a - b) x (a - c)``, and texture coordinates ``1 - i / (n - 1)``, ``1 - j / (n - 1)`` of the
+    whole terrain's texture. TinyRenderer keeps a copy of a texture per visual shape, so each tile gets the
+    crop of the texture under it (``texture_crop_px``) and coordinates within that crop, which pick the
+    texels the whole texture's coordinates pick.
 
     Args:
         heights_m: (n, n) grid heights, ENU z, row j = y, column i = x; grid point (i, j) at
             ``(-half + i cell, -half + j cell)`` with ``half = (n - 1) cell / 2``.
         cell_m: grid spacing, metres.
-        origin_z_m: ENU z of the terrain body's origin (the vertices are given in its frame).
+        texture_px: side of the terrain's square texture, pixels.
     """
     n = heights_m.shape[0]
     tile_cells = max(TILE_CELLS, -(-(n - 1) // MAX_TILES_PER_SIDE))
-    half = (n - 1) * cell_m / 2.0
+    # Bullet stores the heights as float32 and centres their range on the body origin.
+    h32 = heights_m.astype(np.float32).astype(float)
+    origin_z = 0.5 * (h32.min() + h32.max())
     starts = range(0, n - 1, tile_cells)
     return [
         _tile(
-            heights_m,
+            h32,
             cell_m,
-            half,
-            origin_z_m,
-            i0,
-            min(i0 + tile_cells, n - 1),
-            j0,
-            min(j0 + tile_cells, n - 1),
+            origin_z,
+            texture_px,
+            (i0, min(i0 + tile_cells, n - 1)),
+            (j0, min(j0 + tile_cells, n - 1)),
         )
         for j0 in starts
         for i0 in starts
@@ -88,13 +95,16 @@ def terrain_tiles(heights_m: np.ndarray, cell_m: float, origin_z_m: float) -> li
 
 
 def _tile(
-    h: np.ndarray, cell_m: float, half: float, origin_z: float, i0: int, i1: int, j0: int, j1: int
+    h32: np.ndarray,
+    cell_m: float,
+    origin_z: float,
+    texture_px: int,
+    cols: tuple[int, int],
+    rows: tuple[int, int],
 ) -> TerrainTile:
-    n = h.shape[0]
-    # Bullet stores the heights as float32 and centres their range on the body origin.
-    h32 = h.astype(np.float32).astype(float)
-    origin_z = 0.5 * (h32.min() + h32.max())
-    i, j = np.meshgrid(np.arange(i0, i1), np.arange(j0, j1))
+    n = h32.shape[0]
+    half = (n - 1) * cell_m / 2.0
+    i, j = np.meshgrid(np.arange(*cols), np.arange(*rows))
     i, j = i.ravel(), j.ravel()
     # Two triangles per cell: (i, j), (i+1, j), (i, j+1) and (i+1, j), (i+1, j+1), (i, j+1).
     ti = np.stack([i, i + 1, i, i + 1, i + 1, i], axis=1).reshape(-1, 3)
@@ -102,17 +112,29 @@ def _tile(
     tri = np.stack([-half + ti * cell_m, -half + tj * cell_m, h32[tj, ti] - origin_z], axis=-1)  # (T, 3, 3)
     normal = np.cross(tri[:, 0] - tri[:, 1], tri[:, 0] - tri[:, 2])
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
-    uv = np.stack([1.0 - ti / (n - 1), 1.0 - tj / (n - 1)], axis=-1)
+    u, crop_u = _crop_coordinates(1.0 - ti.ravel() / (n - 1), texture_px, flip=False)
+    # v counts image rows from the bottom (OpenGL's convention, TinyRenderer's too).
+    v, crop_v = _crop_coordinates(1.0 - tj.ravel() / (n - 1), texture_px, flip=True)
     vertices = tri.reshape(-1, 3)
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
-    centre = (lo + hi) / 2.0 + [0.0, 0.0, origin_z]
     return TerrainTile(
         vertices,
         np.repeat(normal, 3, axis=0),
-        uv.reshape(-1, 2),
-        centre,
+        np.stack([u, v], axis=1),
+        (*crop_u, *crop_v),
+        (lo + hi) / 2.0 + [0.0, 0.0, origin_z],
         float(np.linalg.norm(hi - lo)) / 2.0,
     )
+
+
+def _crop_coordinates(uv: np.ndarray, size_px: int, flip: bool) -> tuple[np.ndarray, tuple[int, int]]:
+    """Texture coordinates ``uv`` of a whole texture ``size_px`` wide, as coordinates within the crop of the
+    texels they span, and that crop (first texel, one past the last, in image order)."""
+    texel = (1.0 - uv if flip else uv) * size_px
+    first = int(np.floor(texel.min()))
+    last = min(size_px, max(first + 1, int(np.ceil(texel.max()))))
+    local = (texel - first) / (last - first)
+    return (1.0 - local if flip else local), (first, last)
 
 
 class ViewCuller:

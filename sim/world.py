@@ -140,7 +140,7 @@ class World:
         # Bullet centres the heightfield's height range on the body origin. The heightfield (the base) is
         # the collision surface; its tiles (visual-only links) are what renders (sim.render_culling).
         z_mid = 0.5 * (heights.min() + heights.max())
-        tiles = terrain_tiles(heights, cfg.cell_m, z_mid)
+        tiles = terrain_tiles(heights, cfg.cell_m, cfg.texture_px)
         self._tile_spheres = [(t.centre_m, t.radius_m) for t in tiles]
         cid = self.client_id
         visuals = [
@@ -173,9 +173,10 @@ class World:
             linkJointAxis=[[0, 0, 1]] * k,
             physicsClientId=cid,
         )
-        texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
         p.changeVisualShape(body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
-        for link in range(k):
+        for link, tile in enumerate(tiles):
+            crop = assets.terrain_texture_crop(self.seed, cfg.texture_px, tile.texture_crop_px)
+            texture = p.loadTexture(str(crop), physicsClientId=cid)
             p.changeVisualShape(
                 body, link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
             )

@@ -104,7 +104,10 @@ def test_flight_code_runs_without_sim_or_pybullet():
     result = subprocess.run(
         [sys.executable, "-c", blocker, "-q", "-p", "no:cacheprovider", "-m", "not slow", *NO_SIM_TESTS]
         + ["-k", "not 1000_sightings"],  # the link's long soak runs once, in the suite itself
-        cwd=ROOT, capture_output=True, text=True, timeout=600,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
     )
     assert result.returncode == 0, result.stdout[-4000:] + result.stderr[-2000:]
     assert " passed" in result.stdout and "error" not in result.stdout.splitlines()[-1]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import open3d as o3d
 import pytest
@@ -201,15 +202,21 @@ def test_the_flight_band_maps_what_is_at_the_vehicle_height_when_the_ground_segm
         assert mapper.grid.distance_to_obstacle(*tree.position_world_m[:2], 5.0) < 0.35 + 0.75
 
 
-def test_prefetched_matching_maps_what_matching_in_the_update_does(scene, mapped):
+def test_prefetched_matching_maps_what_matching_in_the_update_does(scene):
     """Frames matched in the mapper's thread (prefetched; one not; one after another frame's prefetch) build
-    the very grid of frames matched in the update."""
+    the very grid of frames matched in the update, with OpenCV on one thread as flights run it (SGBM's
+    stripes follow the thread count)."""
     _, cam, poses, frames = scene
-    synchronous, _ = mapped
-    mapper = ObstacleMapper(cam.rig)
-    for k, (frame, T) in enumerate(zip(frames, poses, strict=True)):
-        if k != 2:
-            mapper.prefetch(frames[(k + 1) % len(frames)] if k == 4 else frame)  # frame 4: another one's
-        mapper.update(frame, T)
-    np.testing.assert_array_equal(_snapshot(mapper)[0], _snapshot(synchronous)[0])
-    assert _snapshot(mapper)[1] == _snapshot(synchronous)[1]
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        synchronous, prefetched = ObstacleMapper(cam.rig), ObstacleMapper(cam.rig)
+        for k, (frame, T) in enumerate(zip(frames, poses, strict=True)):
+            synchronous.update(frame, T)
+            if k != 2:
+                prefetched.prefetch(frames[(k + 1) % len(frames)] if k == 4 else frame)  # 4: another's
+            prefetched.update(frame, T)
+    finally:
+        cv2.setNumThreads(threads)
+    np.testing.assert_array_equal(_snapshot(prefetched)[0], _snapshot(synchronous)[0])
+    assert _snapshot(prefetched)[1] == _snapshot(synchronous)[1] > 0

@@ -63,7 +63,6 @@ def test_every_vehicle_link_keeps_the_contract(make_link, tmp_path):
         assert not link.crashed()
 
 
-
 def test_every_estimator_the_runner_flies_on_has_the_state_estimator_members():
     members = {name for name in vars(StateEstimator) if not name.startswith("_")}
     assert members == {"process", "odometry_state"}

@@ -8,6 +8,7 @@ import pybullet as p
 import pytest
 
 from mapping.frames import make_transform, rotation_from_rpy
+from sim.assets import terrain_texture
 from sim.camera import StereoCamera, StereoCameraConfig
 from sim.render_culling import ViewCuller, terrain_tiles
 from sim.world import World
@@ -91,7 +92,9 @@ def test_tiles_draw_pybullets_heightfield(world, camera):
     """The tiles against pybullet's own heightfield visual (the base, shown, with the tiles hidden): the same
     depth, and the same colours but for texture-coordinate rounding."""
     cid = world.client_id
-    texture = world._textures["terrain"]
+    texture = p.loadTexture(
+        str(terrain_texture(world.seed, world.config.terrain.texture_px)), physicsClientId=cid
+    )
     poses = _poses(world, 8, seed=2)
     tiles = [camera.render(T, right=False) for T in poses]
     world.show_all()
@@ -114,14 +117,20 @@ def test_tiles_draw_pybullets_heightfield(world, camera):
             p.changeVisualShape(world.terrain_id, link, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
 
 
-def test_tiles_cover_the_grid_once():
+def test_tiles_cover_the_grid_once_and_their_crops_the_texture():
     heights = np.random.default_rng(0).normal(size=(41, 41))
-    tiles = terrain_tiles(heights, 0.5, 0.0)
+    tiles = terrain_tiles(heights, 0.5, 256)
     assert sum(len(t.vertices_m) for t in tiles) == 40 * 40 * 2 * 3
     assert all(
         np.allclose(np.linalg.norm(t.normals, axis=1), 1.0) and (t.normals[:, 2] > 0).all() for t in tiles
     )
-    big = terrain_tiles(np.zeros((301, 301)), 1.0, 0.0)
+    covered = np.zeros((256, 256), int)
+    for t in tiles:
+        c0, c1, r0, r1 = t.texture_crop_px
+        covered[r0:r1, c0:c1] += 1
+        assert ((t.uvs >= 0.0) & (t.uvs <= 1.0)).all()
+    assert (covered >= 1).all() and (covered <= 4).all()  # neighbours share at most their edge texels
+    big = terrain_tiles(np.zeros((301, 301)), 1.0, 2048)
     assert len(big) <= 127  # pybullet keeps at most 127 links of a body
 
 

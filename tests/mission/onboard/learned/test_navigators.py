@@ -143,7 +143,7 @@ class FramingVehicle(KinematicVehicle):
 )
 def test_the_mapper_runs_only_for_a_map_or_the_terrain(kind, reference, mapped):
     vehicle = FramingVehicle()
-    updates = []
+    updates, prefetched = [], []
     grid = OccupancyGrid(OccupancyConfig(resolution_m=0.25, vehicle_radius_m=0.6))
     seen_free(grid, 20.0)  # the mapper stand-in maps nothing: the way counts as seen
     mapper = SimpleNamespace(
@@ -151,6 +151,7 @@ def test_the_mapper_runs_only_for_a_map_or_the_terrain(kind, reference, mapped):
         ground=SimpleNamespace(plane=None),
         terrain=TerrainMap(),
         update=lambda frame, T: updates.append(frame.t_ns) or SimpleNamespace(applied=False),
+        prefetch=lambda frame: prefetched.append(frame.t_ns),
         rig=RIG,
     )
     mission = MissionConfig(area={"vertices": [(0, 0), (1, 0), (1, 1)]}, altitude_reference=reference)
@@ -160,6 +161,6 @@ def test_the_mapper_runs_only_for_a_map_or_the_terrain(kind, reference, mapped):
     )
     runner.run()
     assert runner.machine.results[0].status == "reached"
-    assert bool(updates) is mapped
+    assert bool(updates) is mapped and bool(prefetched) is mapped  # frames are matched only when mapped
     # every usable frame went to the navigator; only a map-less one logs its decisions' CPU time
     assert (len(runner.log.decision_ms) > 0) is (kind == "straight")
