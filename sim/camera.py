@@ -178,7 +178,8 @@ class StereoCamera:
         rgb1 = None
         if right:
             rgb1 = self._worker.collect() if self._worker is not None else self.render_right(T_world_body)
-        seg = np.asarray(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
+        seg = np.array(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
+        seg = self.world.segmentation_ids(seg)
         return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
 
     def render_depth(self, T_world_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

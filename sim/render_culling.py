@@ -4,10 +4,11 @@ TinyRenderer shades every triangle of every visual shape in the scene, in view o
 a part that grows with the whole world's triangles (a 120 m terrain of 1 m cells is 28,800 of them) beside
 the part that grows with the pixels. Two things cut the first part without changing an image:
 
-- the terrain is drawn as square tiles (links of the terrain body, visual only), each the very triangles,
-  flat normals and texture coordinates of pybullet's own heightfield visual over its cells, while the
-  heightfield itself (the base) stays the collision surface and is not drawn. Segmentation images still hold
-  the terrain's body id: every link reports its body's.
+- the terrain is drawn as square tiles (the links of one visual-only body, built at the first culled render,
+  so a world that never renders never builds them), each the very triangles, flat normals and texture
+  coordinates of pybullet's own heightfield visual over its cells, with the crop of the texture under it;
+  the heightfield stays the collision surface and is no longer drawn. ``World.segmentation_ids`` reads the
+  tiles' body id in a segmentation image as the terrain's.
 - before each render, :class:`ViewCuller` hides (alpha 0, which TinyRenderer skips) every tile and static
   object whose bounding sphere lies wholly outside the view frustum, and shows again what comes back in.
   The test is conservative (spheres from the collision AABBs, a margin on the radius and on the field of

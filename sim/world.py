@@ -75,7 +75,7 @@ class World:
         self.heights_m = np.zeros((0, 0))  # (ny, nx) grid heights, row j = y, column i = x
         self._textures: dict[str, int] = {}
         self._culler: ViewCuller | None = None
-        self._tile_spheres: list[tuple[np.ndarray, float]] = []  # ENU centre (m) and radius (m) per tile
+        self._tiles_id: int | None = None  # the terrain tiles' body, once built
 
     # ------------------------------------------------------------------------------------------ building
     @classmethod
@@ -137,49 +137,15 @@ class World:
             heightfieldTextureScaling=n - 1,
             physicsClientId=self.client_id,
         )
-        # Bullet centres the heightfield's height range on the body origin. The heightfield (the base) is
-        # the collision surface; its tiles (visual-only links) are what renders (sim.render_culling).
-        z_mid = 0.5 * (heights.min() + heights.max())
-        tiles = terrain_tiles(heights, cfg.cell_m, cfg.texture_px)
-        self._tile_spheres = [(t.centre_m, t.radius_m) for t in tiles]
-        cid = self.client_id
-        visuals = [
-            p.createVisualShape(
-                p.GEOM_MESH,
-                vertices=t.vertices_m.tolist(),
-                indices=list(range(len(t.vertices_m))),
-                uvs=t.uvs.tolist(),
-                normals=t.normals.tolist(),
-                physicsClientId=cid,
-            )
-            for t in tiles
-        ]
-        k = len(tiles)
+        # Bullet centres the heightfield's height range on the body origin.
+        self._terrain_origin_z_m = 0.5 * (heights.min() + heights.max())
         body = p.createMultiBody(
-            0,
-            shape,
-            -1,
-            [0.0, 0.0, z_mid],
-            [0, 0, 0, 1],
-            linkMasses=[0] * k,
-            linkCollisionShapeIndices=[-1] * k,
-            linkVisualShapeIndices=visuals,
-            linkPositions=[[0.0, 0.0, 0.0]] * k,
-            linkOrientations=[[0, 0, 0, 1]] * k,
-            linkInertialFramePositions=[[0, 0, 0]] * k,
-            linkInertialFrameOrientations=[[0, 0, 0, 1]] * k,
-            linkParentIndices=[0] * k,
-            linkJointTypes=[p.JOINT_FIXED] * k,
-            linkJointAxis=[[0, 0, 1]] * k,
-            physicsClientId=cid,
+            0, shape, -1, [0.0, 0.0, self._terrain_origin_z_m], [0, 0, 0, 1], physicsClientId=self.client_id
         )
-        p.changeVisualShape(body, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
-        for link, tile in enumerate(tiles):
-            crop = assets.terrain_texture_crop(self.seed, cfg.texture_px, tile.texture_crop_px)
-            texture = p.loadTexture(str(crop), physicsClientId=cid)
-            p.changeVisualShape(
-                body, link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
-            )
+        texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
+        p.changeVisualShape(
+            body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self.client_id
+        )
         self.terrain_id = body
         self._add(WorldObject(body, "terrain", None, np.zeros(3), self._half_m * np.sqrt(2.0), 0.0))
 
@@ -454,10 +420,63 @@ class World:
             near_m, far_m: the clip planes.
         """
         if self._culler is None:
-            tiles = [(((self.terrain_id, k),), c, r) for k, (c, r) in enumerate(self._tile_spheres)]
+            tiles = self._build_render_tiles()
             static = [o.object_id for o in self.obstacles()]
             self._culler = ViewCuller.of_bodies(self.client_id, static, tiles)
         self._culler.show_only_visible(T_world_cam, tan_half_h, tan_half_v, near_m, far_m)
+
+    def _build_render_tiles(self) -> list[tuple[tuple[tuple[int, int], ...], np.ndarray, float]]:
+        """Draws the terrain as tiles from now on (see :mod:`sim.render_culling`): one visual-only body whose
+        links are the tiles, built at the first culled render (a world that never renders never pays for
+        it), and the heightfield itself hidden. Returns the tiles as culling parts."""
+        cfg, cid = self.config.terrain, self.client_id
+        tiles = terrain_tiles(self.heights_m, cfg.cell_m, cfg.texture_px)
+        visuals = [
+            p.createVisualShape(
+                p.GEOM_MESH,
+                vertices=t.vertices_m.tolist(),
+                indices=list(range(len(t.vertices_m))),
+                uvs=t.uvs.tolist(),
+                normals=t.normals.tolist(),
+                physicsClientId=cid,
+            )
+            for t in tiles
+        ]
+        k = len(tiles)
+        body = p.createMultiBody(
+            0,
+            -1,
+            -1,
+            [0.0, 0.0, self._terrain_origin_z_m],
+            [0, 0, 0, 1],
+            linkMasses=[0] * k,
+            linkCollisionShapeIndices=[-1] * k,
+            linkVisualShapeIndices=visuals,
+            linkPositions=[[0.0, 0.0, 0.0]] * k,
+            linkOrientations=[[0, 0, 0, 1]] * k,
+            linkInertialFramePositions=[[0, 0, 0]] * k,
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * k,
+            linkParentIndices=[0] * k,
+            linkJointTypes=[p.JOINT_FIXED] * k,
+            linkJointAxis=[[0, 0, 1]] * k,
+            physicsClientId=cid,
+        )
+        for link, tile in enumerate(tiles):
+            crop = assets.terrain_texture_crop(self.seed, cfg.texture_px, tile.texture_crop_px)
+            texture = p.loadTexture(str(crop), physicsClientId=cid)
+            p.changeVisualShape(
+                body, link, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
+            )
+        p.changeVisualShape(self.terrain_id, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
+        self._tiles_id = body
+        return [(((body, link),), t.centre_m, t.radius_m) for link, t in enumerate(tiles)]
+
+    def segmentation_ids(self, segmentation: np.ndarray) -> np.ndarray:
+        """A segmentation image (int32 body ids) with the terrain tiles' body read as the terrain's id, in
+        place; returns it."""
+        if self._tiles_id is not None:
+            segmentation[segmentation == self._tiles_id] = self.terrain_id
+        return segmentation
 
     def show_all(self) -> None:
         """Shows everything :meth:`show_only_visible` hid (before a render from elsewhere that does not

@@ -219,7 +219,7 @@ class ViewRenderer:
             **light,
         )
         rgb = np.asarray(rgba, np.uint8).reshape(c.height_px, c.width_px, 4)[:, :, :3].copy()
-        seg = np.asarray(seg, np.int32).reshape(c.height_px, c.width_px)
+        seg = self.world.segmentation_ids(np.array(seg, np.int32).reshape(c.height_px, c.width_px))
         d = np.asarray(depth, np.float64).reshape(c.height_px, c.width_px)
         z = self._far * self._near / (self._far - (self._far - self._near) * d)
         z[(z >= self._far * (1 - 1e-3)) | (seg < 0)] = np.inf

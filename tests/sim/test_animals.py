@@ -22,9 +22,11 @@ from sim.world import World
 from sim.world_config import WorldConfig
 
 # Digests of suite_world(3) at 160x120 (objects, and a stereo frame from a low view) on main before animals
-# existed: a world without animals must stay exactly that world.
+# existed: a world without animals must stay exactly that world. The frame's was taken again when the terrain
+# came to be drawn in tiles with crops of its texture (sim/render_culling.py: the same depth and
+# segmentation, colours changed by texture-coordinate rounding only, tests/sim/test_render_culling.py).
 SUITE3_OBJECTS_SHA256 = "1bcc29aa6aef6967ddde5fc3b4798cb9523600a4aaa0a9eba2da1d259fdce475"
-SUITE3_FRAME_SHA256 = "1dc3e7dab0cd47642077443640c1868e918a0249d453b18322b04b242c7c9123"
+SUITE3_FRAME_SHA256 = "e8f9a20a24f19d5a9850ed4f59f3fd5367b85bc3f51d5c7a51a811b48a53e226"
 
 
 def with_animals(scenario, **animals):

@@ -62,7 +62,7 @@ def _render_everything(camera: StereoCamera, T_world_body: np.ndarray):
         physicsClientId=camera.world.client_id,
     )
     rgb = np.asarray(rgba, np.uint8).reshape(H, W, 4)[:, :, :3]
-    seg = np.asarray(seg, np.int32).reshape(H, W)
+    seg = camera.world.segmentation_ids(np.array(seg, np.int32).reshape(H, W))
     return rgb, camera.linearise_depth(np.asarray(depth, np.float32).reshape(H, W), seg), seg
 
 
@@ -98,9 +98,10 @@ def test_tiles_draw_pybullets_heightfield(world, camera):
     poses = _poses(world, 8, seed=2)
     tiles = [camera.render(T, right=False) for T in poses]
     world.show_all()
-    links = range(p.getNumJoints(world.terrain_id, physicsClientId=cid))
+    tiles_body = world._tiles_id
+    links = range(p.getNumJoints(tiles_body, physicsClientId=cid))
     for link in links:
-        p.changeVisualShape(world.terrain_id, link, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
+        p.changeVisualShape(tiles_body, link, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
     p.changeVisualShape(
         world.terrain_id, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=cid
     )
@@ -114,7 +115,7 @@ def test_tiles_draw_pybullets_heightfield(world, camera):
     finally:
         p.changeVisualShape(world.terrain_id, -1, rgbaColor=[1, 1, 1, 0], physicsClientId=cid)
         for link in links:
-            p.changeVisualShape(world.terrain_id, link, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
+            p.changeVisualShape(tiles_body, link, rgbaColor=[1, 1, 1, 1], physicsClientId=cid)
 
 
 def test_tiles_cover_the_grid_once_and_their_crops_the_texture():
