@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import open3d as o3d
 import pytest
 
 from mapping.messages import StereoFrame
 from mapping.obstacle_map import ObstacleMapper
+from mission.simulated.determinism import deterministic_numerics
 from sim.world import World
 
 from ._sim_frames import camera, pose, world_config
@@ -204,19 +204,15 @@ def test_the_flight_band_maps_what_is_at_the_vehicle_height_when_the_ground_segm
 
 def test_prefetched_matching_maps_what_matching_in_the_update_does(scene):
     """Frames matched in the mapper's thread (prefetched; one not; one after another frame's prefetch) build
-    the very grid of frames matched in the update, with OpenCV on one thread as flights run it (SGBM's
-    stripes follow the thread count)."""
+    the very grid of frames matched in the update, with the numeric libraries on one thread as flights run
+    them (SGBM's stripes follow OpenCV's thread count, open3d's RANSAC draws follow its threads' timing)."""
     _, cam, poses, frames = scene
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
-    try:
+    with deterministic_numerics():
         synchronous, prefetched = ObstacleMapper(cam.rig), ObstacleMapper(cam.rig)
         for k, (frame, T) in enumerate(zip(frames, poses, strict=True)):
             synchronous.update(frame, T)
             if k != 2:
                 prefetched.prefetch(frames[(k + 1) % len(frames)] if k == 4 else frame)  # 4: another's
             prefetched.update(frame, T)
-    finally:
-        cv2.setNumThreads(threads)
     np.testing.assert_array_equal(_snapshot(prefetched)[0], _snapshot(synchronous)[0])
     assert _snapshot(prefetched)[1] == _snapshot(synchronous)[1] > 0
