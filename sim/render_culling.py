@@ -199,16 +199,16 @@ class ViewCuller:
             # Distance beyond each side plane x = +-z tan (or y), outward positive.
             beyond = (np.abs(c[:, axis]) - slope * c[:, 2]) / np.hypot(1.0, slope)
             visible &= beyond < r
-        for k in np.flatnonzero(visible != self._shown):
-            show = bool(visible[k])
-            for (body, link), rgba in zip(self._links[k], self._rgba[k], strict=True):
-                colour = rgba if show else [*rgba[:3], 0.0]
-                p.changeVisualShape(body, link, rgbaColor=colour, physicsClientId=self._client)
-        self._shown = visible
+        self._show(visible)
 
     def show_all(self) -> None:
         """Shows every part (for renders from outside :meth:`show_only_visible`'s views)."""
-        for k in np.flatnonzero(~self._shown):
+        self._show(np.ones_like(self._shown))
+
+    def _show(self, shown: np.ndarray) -> None:
+        """Gives each part whose state changes its colour back (shown) or alpha 0 (hidden)."""
+        for k in np.flatnonzero(shown != self._shown):
             for (body, link), rgba in zip(self._links[k], self._rgba[k], strict=True):
-                p.changeVisualShape(body, link, rgbaColor=rgba, physicsClientId=self._client)
-        self._shown[:] = True
+                colour = rgba if shown[k] else [*rgba[:3], 0.0]
+                p.changeVisualShape(body, link, rgbaColor=colour, physicsClientId=self._client)
+        self._shown = shown
