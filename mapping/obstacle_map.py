@@ -150,17 +150,13 @@ class ObstacleMapper:
         self._matching = (int(frame.t_ns), future)
 
     def _match(self, frame: StereoFrame) -> tuple[np.ndarray, int]:
-        matching, self._matching = self._matching, None
-        if matching is None or matching[0] != frame.t_ns:
-            if self._matcher_thread is None:
-                return self.matcher.compute_native(frame.image_left, frame.image_right)
-            # One matcher, one thread: never two matchings at once.
-            future = self._matcher_thread.submit(
-                self.matcher.compute_native, frame.image_left, frame.image_right
-            )
-            matching = (int(frame.t_ns), future)
+        if self._matcher_thread is None:
+            return self.matcher.compute_native(frame.image_left, frame.image_right)
+        if self._matching is None or self._matching[0] != frame.t_ns:
+            self.prefetch(frame)  # one matcher, one thread: never two matchings at once
+        (_, future), self._matching = self._matching, None
         try:
-            return matching[1].result(timeout=MATCH_TIMEOUT_S)
+            return future.result(timeout=MATCH_TIMEOUT_S)
         except FutureTimeout as error:
             raise EstimationError(f"stereo matching took over {MATCH_TIMEOUT_S:g} s on one frame") from error
 

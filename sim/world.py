@@ -138,9 +138,9 @@ class World:
             physicsClientId=self.client_id,
         )
         # Bullet centres the heightfield's height range on the body origin.
-        self._terrain_origin_z_m = 0.5 * (heights.min() + heights.max())
+        z_mid = 0.5 * (heights.min() + heights.max())
         body = p.createMultiBody(
-            0, shape, -1, [0.0, 0.0, self._terrain_origin_z_m], [0, 0, 0, 1], physicsClientId=self.client_id
+            0, shape, -1, [0.0, 0.0, z_mid], [0, 0, 0, 1], physicsClientId=self.client_id
         )
         texture = self._texture("terrain", assets.terrain_texture(self.seed, cfg.texture_px))
         p.changeVisualShape(
@@ -443,11 +443,12 @@ class World:
             for t in tiles
         ]
         k = len(tiles)
+        terrain_origin, _ = p.getBasePositionAndOrientation(self.terrain_id, physicsClientId=cid)
         body = p.createMultiBody(
             0,
             -1,
             -1,
-            [0.0, 0.0, self._terrain_origin_z_m],
+            terrain_origin,  # the tiles' vertices are in the heightfield's frame
             [0, 0, 0, 1],
             linkMasses=[0] * k,
             linkCollisionShapeIndices=[-1] * k,

@@ -185,7 +185,6 @@ def run(
     seed: int | None = None,
     mission: str | Path | MissionConfig | None = None,
     camera_width_px: int | None = 320,
-    parallel_render: bool = False,
     **flight_options,
 ) -> FlightSummary:
     """Flies one simulated survey and writes the report (``sylvan fly``'s headless function).
@@ -196,9 +195,8 @@ def run(
         seed: overrides the scenario's seed.
         mission: mission YAML (or a MissionConfig); None = the world's survey area with default settings.
         camera_width_px: render width (aspect kept); None keeps the scenario's.
-        parallel_render: the in-process simulator renders the right image in a second process (one core
-            more; the same images). A served simulator (``pipeline``, ``vehicle_url``) renders as it is.
-        **flight_options: the keyword arguments of :func:`fly_mission` (``known_map``, ``progress``,
+        **flight_options: the keyword arguments of :func:`fly_mission` (``known_map``, ``parallel_render``,
+            ``progress``,
             ``runner_config``, ``link_loss_s``, ``vehicle_url``, ``camera_url``, ``station``,
             ``station_http``, ``detect_every_n_frames``, ``drain_timeout_s``, ...).
 
@@ -207,10 +205,6 @@ def run(
         ValueError: a bad ``station_http`` or ``detect_every_n_frames``.
     """
     scenario = flight_scenario(world, seed, camera_width_px)
-    served = flight_options.get("pipeline") or flight_options.get("vehicle_url") is not None
-    if parallel_render and not served:
-        camera = scenario.camera.model_copy(update={"parallel_right_image": True})
-        scenario = scenario.model_copy(update={"camera": camera})
     return fly_mission(report_dir, scenario, flight_mission(mission, scenario), **flight_options).summary
 
 
@@ -235,6 +229,7 @@ def fly_mission(
     vehicle_url: str | None = None,
     camera_url: str | None = None,
     pipeline: bool = False,
+    parallel_render: bool = False,
     station: bool = True,
     station_http: str = "127.0.0.1:0",
     detect_every_n_frames: int = 1,
@@ -257,6 +252,8 @@ def fly_mission(
         load_map: relocalise against this survey map (a refused one is logged and left out).
         fault: inject this fault (in-process simulator only); None flies without one.
         figures: draw the report's PNGs (False: report.json and report.md only, for benches).
+        parallel_render: the in-process simulator renders the right image in a second process (one core
+            more; the same images); a served simulator renders as it is.
         pipeline: fly through the vehicle served by a child process (:mod:`mission.simulated.sim_process`,
             its log in ``report_dir/served``) instead of the in-process simulator.
         known_map, progress, runner_config, link_loss_s, vehicle_url, camera_url, station, station_http,
@@ -289,6 +286,9 @@ def fly_mission(
     runner_config = runner_config or RunnerConfig()
 
     served = vehicle_url is not None or pipeline
+    if parallel_render and not served:
+        camera = scenario.camera.model_copy(update={"parallel_right_image": True})
+        scenario = scenario.model_copy(update={"camera": camera})
     if served and link_loss_s is not None:
         raise ValueError("link_loss_s simulates an outage of the in-process vehicle; not with vehicle_url")
     if served and fault is not None:
