@@ -144,8 +144,10 @@ def test_the_login_rate_limit_answers_429_per_address(tmp_path):
 
 
 def test_refusing_an_unknown_name_takes_as_long_as_a_wrong_password(tmp_path):
-    """Medians of what a refusal costs in this thread's CPU seconds: what its wall time is made of, without
-    the noise of other processes on a shared machine (before the dummy hash, an unknown name cost twice)."""
+    """What a refusal costs in this thread's CPU seconds (what its wall time is made of, without the time
+    other processes take), as the median over rounds of each name's cost over the known name's in the same
+    round: a burst of load elsewhere (memory traffic slows even this thread's CPU seconds) then falls on both
+    sides of a ratio, not on one name's median (before the dummy hash, an unknown name cost twice)."""
     with StationStore(tmp_path / "station.db") as store:
         auth.add_user(store, "ana", PASSWORD)
         auth.add_user(store, "old", PASSWORD)
@@ -154,7 +156,7 @@ def test_refusing_an_unknown_name_takes_as_long_as_a_wrong_password(tmp_path):
         client = _client(create_app(store, throttle=never_locks, login_rate="1000 per minute"), ATTACKER)
         token = _login_token(client)
         times: dict[str, list[float]] = {"ana": [], "nobody": [], "old": []}
-        for _ in range(15):  # interleaved, so whatever else runs hits all alike
+        for _ in range(25):  # interleaved, so whatever else runs hits all alike
             for name, samples in times.items():
                 start = time.thread_time()
                 response = client.post(
@@ -162,9 +164,8 @@ def test_refusing_an_unknown_name_takes_as_long_as_a_wrong_password(tmp_path):
                 )
                 samples.append(time.thread_time() - start)
                 assert response.status_code == 401
-    known = statistics.median(times["ana"])
     for name in ("nobody", "old"):
-        ratio = statistics.median(times[name]) / known
+        ratio = statistics.median(cost / known for cost, known in zip(times[name], times["ana"]))
         assert 0.9 < ratio < 1.1, f"{name}: {ratio:.3f} of a known name's refusal"
 
 
