@@ -18,12 +18,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from mapping.calibration import PinholeCamera, StereoRig
 from mapping.frames import R_FLU_OPTICAL, make_transform
 from sim.render_worker import RightImageWorker
+from sim.view_render import render_view
 from sim.world import World
 from sim.world_config import WorldConfig
 
@@ -103,10 +103,6 @@ class StereoCamera:
         self.config = config
         self.world = world
         self._rig = rig_from_config(config)
-        vfov_deg = math.degrees(2.0 * math.atan((config.height_px / 2.0) / self._rig.cam0.fy_px))
-        self._projection = p.computeProjectionMatrixFOV(
-            vfov_deg, config.width_px / config.height_px, config.near_m, config.far_m
-        )
         self._worker = None
         if config.parallel_right_image:
             self._worker = RightImageWorker(
@@ -121,45 +117,11 @@ class StereoCamera:
         """The calibration of the rendered images."""
         return self._rig
 
-    def _view(self, T_world_cam: np.ndarray) -> list[float]:
-        eye = T_world_cam[:3, 3]
-        target = eye + T_world_cam[:3, 2]
-        up = -T_world_cam[:3, 1]
-        return p.computeViewMatrix(eye.tolist(), target.tolist(), up.tolist())
-
     def _render(self, T_world_cam: np.ndarray, segmentation: bool):
         c = self.config
-        flags = 0 if segmentation else p.ER_NO_SEGMENTATION_MASK
-        cam0 = self._rig.cam0
-        self.world.show_only_visible(
-            T_world_cam, (c.width_px / 2.0) / cam0.fx_px, (c.height_px / 2.0) / cam0.fy_px, c.near_m, c.far_m
+        return render_view(
+            self.world, T_world_cam, self._rig.cam0, c.near_m, c.far_m, segmentation=segmentation
         )
-        _, _, rgba, depth, seg = p.getCameraImage(
-            c.width_px,
-            c.height_px,
-            self._view(T_world_cam),
-            self._projection,
-            shadow=0,
-            renderer=p.ER_TINY_RENDERER,
-            flags=flags,
-            physicsClientId=self.world.client_id,
-        )
-        rgb = np.asarray(rgba, dtype=np.uint8).reshape(c.height_px, c.width_px, 4)[:, :, :3].copy()
-        return rgb, np.asarray(depth, dtype=np.float32).reshape(c.height_px, c.width_px), seg
-
-    def linearise_depth(self, depth_buffer: np.ndarray, segmentation: np.ndarray | None = None) -> np.ndarray:
-        """OpenGL depth buffer values in [0, 1] -> optical z, metres.
-
-        Sky (segmentation -1, or depth at the far plane: TinyRenderer clears to just below it) is inf.
-        """
-        near, far = self.config.near_m, self.config.far_m
-        d = depth_buffer.astype(np.float64)
-        z = far * near / (far - (far - near) * d)
-        sky = z >= far * (1.0 - 1e-3)
-        if segmentation is not None:
-            sky |= segmentation < 0
-        z[sky] = np.inf
-        return z.astype(np.float32)
 
     def render(self, T_world_body: np.ndarray, right: bool = True) -> RenderedStereo:
         """Renders the pair from the body pose.
@@ -174,13 +136,11 @@ class StereoCamera:
         T_world_body = np.asarray(T_world_body, dtype=float)
         if right and self._worker is not None:
             self._worker.submit(T_world_body, self.world.animals_t_ns)
-        rgb0, depth0, seg0 = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
+        rgb0, z0_m, seg = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
         rgb1 = None
         if right:
             rgb1 = self._worker.collect() if self._worker is not None else self.render_right(T_world_body)
-        seg = np.array(seg0, dtype=np.int32).reshape(self.config.height_px, self.config.width_px)
-        seg = self.world.segmentation_ids(seg)
-        return RenderedStereo(rgb0, rgb1, self.linearise_depth(depth0, seg), seg)
+        return RenderedStereo(rgb0, rgb1, z0_m.astype(np.float32), seg)
 
     def render_depth(self, T_world_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The left camera alone, without the right image or the segmentation (the cheapest render).
@@ -193,8 +153,8 @@ class StereoCamera:
             plane), and the left RGB uint8 (H, W, 3).
         """
         T_world_cam = np.asarray(T_world_body, dtype=float) @ self._rig.cam0.T_body_cam
-        rgb, depth, _ = self._render(T_world_cam, segmentation=False)
-        return self.linearise_depth(depth), rgb
+        rgb, z_m, _ = self._render(T_world_cam, segmentation=False)
+        return z_m.astype(np.float32), rgb
 
     def render_right(self, T_world_body: np.ndarray) -> np.ndarray:
         """The right (cam1) image alone from the body pose: RGB uint8 HxWx3."""

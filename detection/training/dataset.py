@@ -35,6 +35,7 @@ from mapping.config import read_yaml
 from mapping.tasks import TaskRunner
 from sim import assets
 from sim.camera import StereoCameraConfig, boxes_from_segmentation, rig_from_config
+from sim.view_render import render_view
 from sim.world import World
 from sim.world_config import (
     ScatterConfig,
@@ -175,18 +176,10 @@ class ViewRenderer:
         )
         self.camera: PinholeCamera = rig_from_config(cam).cam0
         self._near, self._far = cam.near_m, cam.far_m
-        vfov = math.degrees(2.0 * math.atan((config.height_px / 2.0) / self.camera.fy_px))
-        self._projection = p.computeProjectionMatrixFOV(
-            vfov, config.width_px / config.height_px, self._near, self._far
-        )
 
     def render(self, T_world_cam: np.ndarray, rng: np.random.Generator | None = None) -> View:
         """Renders the view from an optical camera pose; ``rng`` varies the light (None: default light)."""
         c = self.config
-        eye = T_world_cam[:3, 3]
-        view = p.computeViewMatrix(
-            eye.tolist(), (eye + T_world_cam[:3, 2]).tolist(), (-T_world_cam[:3, 1]).tolist()
-        )
         light = {}
         if rng is not None:
             elevation, azimuth = rng.uniform(0.25, 1.45), rng.uniform(0.0, 2.0 * math.pi)
@@ -201,29 +194,9 @@ class ViewRenderer:
                 "lightDiffuseCoeff": float(rng.uniform(0.3, 0.7)),
                 "lightSpecularCoeff": float(rng.uniform(0.0, 0.2)),
             }
-        self.world.show_only_visible(
-            T_world_cam,
-            (c.width_px / 2.0) / self.camera.fx_px,
-            (c.height_px / 2.0) / self.camera.fy_px,
-            self._near,
-            self._far,
-        )
-        _, _, rgba, depth, seg = p.getCameraImage(
-            c.width_px,
-            c.height_px,
-            view,
-            self._projection,
-            shadow=0,
-            renderer=p.ER_TINY_RENDERER,
-            physicsClientId=self.world.client_id,
-            **light,
-        )
-        rgb = np.asarray(rgba, np.uint8).reshape(c.height_px, c.width_px, 4)[:, :, :3].copy()
-        seg = self.world.segmentation_ids(np.array(seg, np.int32).reshape(c.height_px, c.width_px))
-        d = np.asarray(depth, np.float64).reshape(c.height_px, c.width_px)
-        z = self._far * self._near / (self._far - (self._far - self._near) * d)
-        z[(z >= self._far * (1 - 1e-3)) | (seg < 0)] = np.inf
+        rgb, z, seg = render_view(self.world, T_world_cam, self.camera, self._near, self._far, **light)
         boxes, species, ranges, vis, ignore = [], [], [], [], []
+        eye = T_world_cam[:3, 3]
         T_cam_world = np.linalg.inv(T_world_cam)
         for body_id, species_id, x0, y0, x1, y1, count in boxes_from_segmentation(
             seg, self.world, c.min_pixels

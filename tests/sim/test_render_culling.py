@@ -11,6 +11,7 @@ from mapping.frames import make_transform, rotation_from_rpy
 from sim.assets import terrain_texture
 from sim.camera import StereoCamera, StereoCameraConfig
 from sim.render_culling import ViewCuller, terrain_tiles
+from sim.view_render import render_view
 from sim.world import World
 from sim.world_config import WorldConfig
 
@@ -49,21 +50,11 @@ def _poses(world: World, count: int, seed: int = 1) -> list[np.ndarray]:
 
 
 def _render_everything(camera: StereoCamera, T_world_body: np.ndarray):
-    """The left image, depth buffer and segmentation with every part of the world shown."""
-    camera.world.show_all()
+    """The left image, depth (metres) and segmentation with every part of the world shown."""
+    c = camera.config
     T_world_cam = T_world_body @ camera.rig.cam0.T_body_cam
-    _, _, rgba, depth, seg = p.getCameraImage(
-        W,
-        H,
-        camera._view(T_world_cam),
-        camera._projection,
-        shadow=0,
-        renderer=p.ER_TINY_RENDERER,
-        physicsClientId=camera.world.client_id,
-    )
-    rgb = np.asarray(rgba, np.uint8).reshape(H, W, 4)[:, :, :3]
-    seg = camera.world.segmentation_ids(np.array(seg, np.int32).reshape(H, W))
-    return rgb, camera.linearise_depth(np.asarray(depth, np.float32).reshape(H, W), seg), seg
+    rgb, z_m, seg = render_view(camera.world, T_world_cam, camera.rig.cam0, c.near_m, c.far_m, cull=False)
+    return rgb, z_m.astype(np.float32), seg
 
 
 def test_culled_renders_are_the_whole_scenes_renders(world, camera):
