@@ -65,7 +65,7 @@ class SimProcess:
     def __init__(
         self, scenario: Scenario, folder: str | Path, frames_ahead: int = 1, start_timeout_s: float = 120.0
     ) -> None:
-        self.folder = Path(folder)
+        self.folder = Path(folder).resolve()  # the child runs in the repository root: no relative paths
         self.folder.mkdir(parents=True, exist_ok=True)
         world = self.folder / "served_world.yaml"
         world.write_text(yaml.safe_dump(scenario.model_dump(mode="json")))

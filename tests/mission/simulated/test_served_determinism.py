@@ -8,6 +8,7 @@ simulation one frame ahead of the companion (``frames_ahead=1``, the child proce
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -70,9 +71,10 @@ def _fly_served(folder, pipeline: bool) -> tuple[dict, dict]:
 
 
 @pytest.mark.parametrize("pipeline", [False, True], ids=["frames_ahead_0", "pipeline_frames_ahead_1"])
-def test_the_same_world_served_twice_in_lockstep_is_bit_identical(tmp_path, pipeline):
+def test_the_same_world_served_twice_in_lockstep_is_bit_identical(tmp_path, monkeypatch, pipeline):
     a, served_a = _fly_served(tmp_path / "a", pipeline)
-    b, served_b = _fly_served(tmp_path / "b", pipeline)
+    monkeypatch.chdir(tmp_path)  # the second from a relative folder, as `sylvan fly --report DIR` gets it
+    b, served_b = _fly_served(Path("b"), pipeline)
     for served in (served_a, served_b):  # really in lockstep: every frame waited for, none given up on
         assert served.get("camera_ack_timeouts", 0) == 0 and served["camera_frames_sent"] > 50
         assert served.get("mavlink_wait_timeouts", 0) == 0 and served.get("camera_connect_timeouts", 0) == 0

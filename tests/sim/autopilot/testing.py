@@ -59,7 +59,7 @@ class ServedProcess:
     """
 
     def __init__(self, scenario: Scenario, folder: Path, camera_width_px: int | None = None) -> None:
-        folder = Path(folder)
+        folder = Path(folder).resolve()  # the server runs in the repository root
         world = folder / "served_world.yaml"
         world.write_text(yaml.safe_dump(scenario.model_dump(mode="json")))
         self.vehicle_url, self.camera_url = f"tcp:127.0.0.1:{free_port()}", f"tcp:127.0.0.1:{free_port()}"
