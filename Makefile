@@ -44,7 +44,7 @@ setup: system $(STAMP)
 
 # The main job: a closed-loop survey of the default world on the estimated pose and map, with its report.
 demo: setup
-	$(VENV)/bin/sylvan fly --report $(OUT)/demo
+	$(VENV)/bin/sylvan fly --pipeline --report $(OUT)/demo
 
 # Two test workers (pytest-xdist): most tests fly a simulated world on one core.
 TEST_WORKERS ?= 2
