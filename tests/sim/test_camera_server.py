@@ -161,6 +161,12 @@ def test_lockstep_start_gives_up_on_a_client_that_never_connects():
     config = CameraStreamConfig(listen=f"tcp:127.0.0.1:{free_port()}", connect_timeout_s=0.5)
     with SimAutopilot(scenario, f"tcp:127.0.0.1:{free_port()}", speedup=math.inf, camera=config) as ap:
         ap.start()
-        time.sleep(1.5)
+        # Given up on after 0.5 s, then the simulation runs on: waited for with a deadline, not a fixed
+        # sleep (on a loaded 2-core machine its first steps took longer than the 1 s once allowed).
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and not (
+            ap.sim.t_ns > 0 and ap.camera.counters["frames_dropped"] > 0
+        ):
+            time.sleep(0.05)
         assert ap.camera.counters["connect_timeouts"] == 1 and ap.sim.t_ns > 0
         assert ap.camera.counters["frames_dropped"] > 0
