@@ -1,6 +1,7 @@
 """Flying an ArduCopter by RC override, as a transmitter would, and the same flights in GUIDED mode.
 
-The RC routines fly in ALT_HOLD: :func:`rc_takeoff` ramps the throttle up until 95 % of the target height,
+The RC routines fly in ALT_HOLD: :func:`rc_takeoff` ramps the throttle up, easing off as the height nears
+the target, until 95 % of it,
 :class:`AltitudeHold` keeps the height in a thread with small throttle corrections, :func:`rc_move` nudges
 roll (ch1), pitch (ch2) or yaw (ch4) for a time, and :func:`rc_land` ramps the throttle down to 13 cm above
 home before switching to LAND. What keeps them safe:
@@ -125,9 +126,16 @@ def rc_takeoff(
     step_pwm: int = 10,
     step_period_s: float = 0.05,
     max_throttle_pwm: int = 1800,
+    deadzone_pwm: int = 100,
+    approach_pwm_per_m: float = 80.0,
+    min_climb_pwm: int = 20,
     timeout_s: float = 60.0,
 ) -> float:
     """ALT_HOLD take-off: arm, ramp the throttle up until 95 % of the target height, then centre it.
+
+    The throttle never exceeds ``1500 + deadzone_pwm + approach_pwm_per_m`` per metre still to climb (at
+    least ``min_climb_pwm`` above the deadzone), so the vehicle arrives slowly: centring the stick at full
+    climb rate overshoots by as much as the link and this loop are late, a metre or more on a busy machine.
 
     Returns:
         the height above home when the ramp stopped, m.
@@ -142,7 +150,9 @@ def rc_takeoff(
             raise VehicleTimeoutError(
                 f"RC take-off: {altitude:.2f} m of {target_altitude_m} m after {timeout_s} s"
             )
-        throttle = min(throttle + step_pwm, max_throttle_pwm)
+        remaining_m = target_altitude_m - altitude
+        approach = CENTRE_PWM + deadzone_pwm + max(min_climb_pwm, int(approach_pwm_per_m * remaining_m))
+        throttle = min(throttle + step_pwm, max_throttle_pwm, approach)
         rc.set(throttle=throttle)
         time.sleep(step_period_s)
     rc.set(throttle=CENTRE_PWM)

@@ -70,10 +70,12 @@ def test_rc_takeoff_hold_move_land_ends_on_the_ground_released(pair):
         assert _eventually(lambda: ap.logic.active_overrides().get(3) == 1500)
         heights = []
         with AltitudeHold(v, rc, target_m, tolerance_m=0.3):
-            end = time.monotonic() + 10.0 / SPEEDUP  # 10 simulated seconds
-            while time.monotonic() < end:
+            # 10 simulated seconds: a busy machine runs the simulation slower than SPEEDUP
+            end_sim_s, deadline = ap.sim.t_s + 10.0, time.monotonic() + 30.0
+            while ap.sim.t_s < end_sim_s and time.monotonic() < deadline:
                 heights.append(v.telemetry.snapshot().relative_altitude_m)
                 time.sleep(0.02)
+            assert ap.sim.t_s >= end_sim_s, "the simulation did not run 10 s within 30 s"
             for channel in (1, 2, 4):
                 for delta in (5, -5):
                     rc_move(rc, channel, delta, duration_s=0.1)
