@@ -13,15 +13,11 @@ import argparse
 import json
 import logging
 import resource
-import sys
 import time
 from pathlib import Path
 
-from mission.simulated.fly import run
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for the test helpers
-from sim.scenario import load_scenario
-from tests.sim.autopilot.testing import ServedProcess  # noqa: E402
+from mission.simulated.fly import flight_scenario, run
+from mission.simulated.sim_process import SimProcess
 
 
 def main() -> None:
@@ -33,11 +29,13 @@ def main() -> None:
     logging.basicConfig(level=logging.WARNING)
     args.out.mkdir(parents=True, exist_ok=True)
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    server = ServedProcess(load_scenario(seed=args.seed), args.out, args.camera_width)
+    scenario = flight_scenario(seed=args.seed, camera_width_px=args.camera_width)
+    server = SimProcess(scenario, args.out, frames_ahead=0)
     try:
         summary = run(
             args.out / "report",
-            seed=args.seed,
+            scenario,
+            camera_width_px=None,  # the scenario's, as served
             progress=True,
             vehicle_url=server.vehicle_url,
             camera_url=server.camera_url,

@@ -62,12 +62,13 @@ class RenderedStereo:
         image_left, image_right: RGB uint8 (H, W, 3).
         depth_left_m: float32 (H, W), z along cam0's optical axis, metres; inf where nothing was hit (sky).
         segmentation_left: int32 (H, W), pybullet body id per pixel of the left image, -1 for sky.
+        (Both None when rendered without the truth images.)
     """
 
     image_left: np.ndarray
     image_right: np.ndarray | None
-    depth_left_m: np.ndarray
-    segmentation_left: np.ndarray
+    depth_left_m: np.ndarray | None
+    segmentation_left: np.ndarray | None
 
 
 def rig_from_config(config: StereoCameraConfig) -> StereoRig:
@@ -123,12 +124,13 @@ class StereoCamera:
             self.world, T_world_cam, self._rig.cam0, c.near_m, c.far_m, segmentation=segmentation
         )
 
-    def render(self, T_world_body: np.ndarray, right: bool = True) -> RenderedStereo:
+    def render(self, T_world_body: np.ndarray, right: bool = True, truth: bool = True) -> RenderedStereo:
         """Renders the pair from the body pose.
 
         Args:
             T_world_body: 4x4 pose of the body (FLU) in the world (ENU).
             right: also render the right image (False leaves ``image_right`` None, halving the cost).
+            truth: also return the left depth and segmentation (False leaves them None, ~5 % cheaper).
 
         Returns:
             The images, the left depth (metres) and the left segmentation (body ids).
@@ -136,11 +138,11 @@ class StereoCamera:
         T_world_body = np.asarray(T_world_body, dtype=float)
         if right and self._worker is not None:
             self._worker.submit(T_world_body, self.world.animals_t_ns)
-        rgb0, z0_m, seg = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=True)
+        rgb0, z0_m, seg = self._render(T_world_body @ self._rig.cam0.T_body_cam, segmentation=truth)
         rgb1 = None
         if right:
             rgb1 = self._worker.collect() if self._worker is not None else self.render_right(T_world_body)
-        return RenderedStereo(rgb0, rgb1, z0_m.astype(np.float32), seg)
+        return RenderedStereo(rgb0, rgb1, z0_m.astype(np.float32) if truth else None, seg)
 
     def render_depth(self, T_world_body: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The left camera alone, without the right image or the segmentation (the cheapest render).

@@ -41,7 +41,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from mapping.frames import rotation_from_rpy, wrap_angle
 from mapping.messages import VelocitySetpoint
-from sim.quadrotor import GRAVITY_MPS2, QuadrotorConfig, QuadrotorState
+from sim.quadrotor import GRAVITY_MPS2, QuadrotorConfig, QuadrotorState, clamp
 
 logger = logging.getLogger(__name__)
 
@@ -217,13 +217,8 @@ class GuidedController:
             if setpoint.yaw_rad is not None:
                 self._yaw_target = wrap_angle(setpoint.yaw_rad)
             else:
-                yaw_rate_ff = float(
-                    np.clip(
-                        setpoint.yaw_rate_radps,
-                        -self.config.max_yaw_rate_radps,
-                        self.config.max_yaw_rate_radps,
-                    )
-                )
+                limit = self.config.max_yaw_rate_radps
+                yaw_rate_ff = float(clamp(setpoint.yaw_rate_radps, -limit, limit))
                 self._yaw_target = wrap_angle(self._yaw_target + yaw_rate_ff * dt_s)
         else:
             raise TypeError(f"unsupported setpoint {type(setpoint).__name__}")
@@ -241,7 +236,7 @@ class GuidedController:
         speed_xy = np.hypot(out[0], out[1])
         if speed_xy > cfg.max_speed_xy_mps:
             out[:2] *= cfg.max_speed_xy_mps / speed_xy
-        out[2] = np.clip(out[2], -cfg.max_speed_down_mps, cfg.max_speed_up_mps)
+        out[2] = clamp(out[2], -cfg.max_speed_down_mps, cfg.max_speed_up_mps)
         return out
 
     def _position_to_velocity(self, state: QuadrotorState, setpoint: PositionSetpoint) -> np.ndarray:
@@ -287,7 +282,7 @@ class GuidedController:
         norm_xy = np.hypot(accel[0], accel[1])
         if norm_xy > cfg.max_accel_xy_mps2:
             accel[:2] *= cfg.max_accel_xy_mps2 / norm_xy
-        accel[2] = np.clip(accel[2], -cfg.max_accel_z_mps2, cfg.max_accel_z_mps2)
+        accel[2] = clamp(accel[2], -cfg.max_accel_z_mps2, cfg.max_accel_z_mps2)
         # Integrate only while the command is not saturated (conditional-integration anti-windup).
         saturated_xy = norm_xy > cfg.max_accel_xy_mps2
         saturated_z = abs(raw[2]) > cfg.max_accel_z_mps2
@@ -297,9 +292,8 @@ class GuidedController:
             step[:2] = 0.0
         if saturated_z or abs(error[2]) > cfg.integrator_band_mps:
             step[2] = 0.0
-        self._vel_integral = np.clip(
-            self._vel_integral + step, -cfg.integrator_limit_mps2, cfg.integrator_limit_mps2
-        )
+        limit = cfg.integrator_limit_mps2
+        self._vel_integral = np.minimum(np.maximum(self._vel_integral + step, -limit), limit)
         return accel
 
     def _thrust_vector(self, state: QuadrotorState, accel_sp: np.ndarray) -> np.ndarray:
@@ -307,7 +301,7 @@ class GuidedController:
         m = self.vehicle.mass_kg
         force = m * (accel_sp + np.array([0.0, 0.0, GRAVITY_MPS2]) - self._drag_accel_world(state))
         t_min, t_max = self.vehicle.min_thrust_n, self.vehicle.max_thrust_n
-        force[2] = np.clip(force[2], max(t_min, 1e-3), t_max)
+        force[2] = clamp(force[2], max(t_min, 1e-3), t_max)
         max_horizontal = min(
             force[2] * np.tan(self._max_tilt_rad), np.sqrt(max(t_max**2 - force[2] ** 2, 0.0))
         )
@@ -335,12 +329,12 @@ class GuidedController:
         b2_des /= np.linalg.norm(b2_des)
         b1_des = _cross(b2_des, b3_des)
         yaw_error = float(np.arctan2(_cross(tilted_x, b1_des) @ b3_des, tilted_x @ b1_des))
-        yaw_rate = np.clip(
+        yaw_rate = clamp(
             cfg.kp_yaw * yaw_error + yaw_rate_ff, -cfg.max_yaw_rate_radps, cfg.max_yaw_rate_radps
         )
         rate_body += R.T @ (b3_des * yaw_rate)
         limit = self.vehicle.max_body_rate_radps
-        return np.clip(rate_body, -limit, limit)
+        return np.minimum(np.maximum(rate_body, -limit), limit)
 
     # ------------------------------------------------------------------------------------ sticks
     def _update_sticks(
@@ -353,7 +347,7 @@ class GuidedController:
         self._yaw_target = wrap_angle(self._yaw_target + yaw_rate * dt_s)
 
         b3_des = rotation_from_rpy(roll, pitch, self._yaw_target)[:, 2]
-        tilt = np.arccos(np.clip(b3_des[2], -1.0, 1.0))
+        tilt = np.arccos(clamp(b3_des[2], -1.0, 1.0))
         if tilt > self._max_tilt_rad:  # both sticks in a corner: keep the direction, cap the lean
             horizontal = b3_des[:2] / np.linalg.norm(b3_des[:2])
             b3_des = np.array([*(np.sin(self._max_tilt_rad) * horizontal), np.cos(self._max_tilt_rad)])
@@ -374,13 +368,13 @@ class GuidedController:
             vz_sp = sqrt_controller(
                 self._z_hold - state.position_world_m[2], cfg.kp_pos_z, cfg.position_accel_mps2
             )
-            vz_sp = float(np.clip(vz_sp, -cfg.max_speed_down_mps, cfg.max_speed_up_mps))
+            vz_sp = float(clamp(vz_sp, -cfg.max_speed_down_mps, cfg.max_speed_up_mps))
         accel = self._velocity_to_accel(state, np.array([0.0, 0.0, vz_sp]), dt_s, horizontal=False)
         m = self.vehicle.mass_kg
         force_z = m * (accel[2] + GRAVITY_MPS2 - self._drag_accel_world(state)[2])
         # Angle boost: keep the vertical force whatever the lean (altitude priority), within the limits.
         thrust = force_z / max(state.R_world_body[2, 2], np.cos(self._max_tilt_rad))
-        return float(np.clip(thrust, self.vehicle.min_thrust_n, self.vehicle.max_thrust_n)), rates
+        return float(clamp(thrust, self.vehicle.min_thrust_n, self.vehicle.max_thrust_n)), rates
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -40,6 +40,12 @@ GRAVITY_WORLD_MPS2 = np.array([0.0, 0.0, -GRAVITY_MPS2])  # ENU
 REORTHONORMALISE_EVERY = 200
 
 
+def clamp(value: float, low: float, high: float) -> float:
+    """``value`` limited to [low, high] (NaN stays NaN): ``np.clip``'s result for one number at a tenth of
+    its cost, which matters in the 200 Hz physics and control loops."""
+    return low if value < low else high if value > high else value
+
+
 class QuadrotorConfig(BaseModel):
     """Physical parameters of the simulated quadrotor.
 
@@ -224,10 +230,9 @@ class Quadrotor:
             raise ValueError(f"dt_s must be positive, got {dt_s}")
         cfg = self.config
         s = self.state
-        thrust_cmd = float(np.clip(thrust_cmd_n, cfg.min_thrust_n, cfg.max_thrust_n))
-        rate_cmd = np.clip(
-            np.asarray(body_rate_cmd_radps, dtype=float), -cfg.max_body_rate_radps, cfg.max_body_rate_radps
-        )
+        thrust_cmd = float(clamp(thrust_cmd_n, cfg.min_thrust_n, cfg.max_thrust_n))
+        limit = cfg.max_body_rate_radps
+        rate_cmd = np.minimum(np.maximum(np.asarray(body_rate_cmd_radps, dtype=float), -limit), limit)
 
         self.last_R_world_body = s.R_world_body.copy()
         if self.landed:
@@ -252,10 +257,8 @@ class Quadrotor:
         if self._steps % REORTHONORMALISE_EVERY == 0:
             s.R_world_body = _project_to_so3(s.R_world_body)
 
-        s.angular_velocity_body_radps = np.clip(
-            self._lag(w_k, rate_cmd, dt_s, cfg.rate_time_constant_s),
-            -cfg.max_body_rate_radps,
-            cfg.max_body_rate_radps,
+        s.angular_velocity_body_radps = np.minimum(
+            np.maximum(self._lag(w_k, rate_cmd, dt_s, cfg.rate_time_constant_s), -limit), limit
         )
         s.thrust_n = self._lag(s.thrust_n, thrust_cmd, dt_s, cfg.thrust_time_constant_s)
 

@@ -48,9 +48,11 @@ class Simulator:
     Args:
         scenario: the validated scenario.
         render_stereo: when False, no stereo frames are rendered (fast runs that only need IMU/GPS).
+        truth_images: the frames carry the left depth and segmentation (False: images only, as a camera
+            served over a link sends).
     """
 
-    def __init__(self, scenario: Scenario, render_stereo: bool = True) -> None:
+    def __init__(self, scenario: Scenario, render_stereo: bool = True, truth_images: bool = True) -> None:
         self.scenario = scenario
         # Independent, reproducible streams: adding a sensor does not change another sensor's noise.
         imu_seed, gps_seed = np.random.SeedSequence(scenario.seed).spawn(2)
@@ -58,6 +60,7 @@ class Simulator:
         home = scenario.world.home
         self.tangent_plane = LocalTangentPlane(home.lat_deg, home.lon_deg, home.alt_m)
         self.camera = StereoCamera(scenario.camera, self.world) if render_stereo else None
+        self.truth_images = truth_images
         self.quadrotor = Quadrotor(scenario.vehicle)
         self.controller = GuidedController(scenario.controller, scenario.vehicle)
         self.imu = ImuModel(scenario.imu, np.random.default_rng(imu_seed))
@@ -188,7 +191,7 @@ class Simulator:
         return self.quadrotor.last_acceleration_world_mps2, self.quadrotor.last_angular_velocity_body_radps
 
     def _render_frame(self, T_world_body: np.ndarray) -> StereoFrame:
-        rendered = self.camera.render(T_world_body)
+        rendered = self.camera.render(T_world_body, truth=self.truth_images)
         return StereoFrame(
             self.t_ns,
             rendered.image_left,

@@ -16,6 +16,7 @@ origin is 0), z up.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -508,6 +509,8 @@ class World:
             float for scalar input, else an array of the input shape.
         """
         cell = self.config.terrain.cell_m
+        if np.ndim(x_m) == 0 and np.ndim(y_m) == 0:
+            return self._terrain_height_at(float(x_m), float(y_m))
         fx = (np.clip(np.asarray(x_m, dtype=float), -self._half_m, self._half_m) + self._half_m) / cell
         fy = (np.clip(np.asarray(y_m, dtype=float), -self._half_m, self._half_m) + self._half_m) / cell
         i = np.clip(np.floor(fx).astype(int), 0, self._n - 2)
@@ -521,7 +524,22 @@ class World:
             h00 + u * (h10 - h00) + v * (h01 - h00),
             h11 + (1.0 - u) * (h01 - h11) + (1.0 - v) * (h10 - h11),
         )
-        return float(z) if z.ndim == 0 else z
+        return z
+
+    def _terrain_height_at(self, x_m: float, y_m: float) -> float:
+        """:meth:`terrain_height_m` of one point, the same operations in Python floats (the physics asks
+        for one point each step, where numpy's per-call overhead was most of the cost)."""
+        half, cell, last = self._half_m, self.config.terrain.cell_m, self._n - 2
+        fx = (min(max(x_m, -half), half) + half) / cell
+        fy = (min(max(y_m, -half), half) + half) / cell
+        i = min(max(math.floor(fx), 0), last)
+        j = min(max(math.floor(fy), 0), last)
+        u, v = fx - i, fy - j
+        h = self.heights_m
+        h00, h10, h01, h11 = float(h[j, i]), float(h[j, i + 1]), float(h[j + 1, i]), float(h[j + 1, i + 1])
+        if u + v <= 1.0:
+            return h00 + u * (h10 - h00) + v * (h01 - h00)
+        return h11 + (1.0 - u) * (h01 - h11) + (1.0 - v) * (h10 - h11)
 
     def close(self) -> None:
         """Disconnects the pybullet client (idempotent)."""

@@ -122,7 +122,10 @@ class SimAutopilot(LockstepMixin, TelemetryMixin):
         self.listen = listen
         self.speedup = float(speedup)
         self.conn = open_vehicle_link(listen, self.config)
-        self.sim = Simulator(scenario, render_stereo=render_stereo or camera is not None)
+        # The camera stream carries the images alone: no truth depth or segmentation to render for it.
+        self.sim = Simulator(
+            scenario, render_stereo=render_stereo or camera is not None, truth_images=camera is None
+        )
         self.camera: CameraStreamServer | None = None
         if camera is not None:
             try:

@@ -11,12 +11,13 @@ import pytest
 from mapping.contracts import StateEstimator, check_vehicle_link
 from mapping.estimator import Estimator
 from mapping.messages import NavState
+from mission.simulated.sim_process import SimProcess
 from mission.simulated.sim_vehicle import SimVehicle
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.simulator import Simulator
 from tests.mission.onboard.test_runner import ProtocolOnly
 from tests.mission.onboard.test_runner_logic import EstimateOf, KinematicVehicle, OdometryAndFused
-from tests.sim.autopilot.testing import ServedProcess, light_scenario
+from tests.sim.autopilot.testing import light_scenario
 
 
 @contextlib.contextmanager
@@ -38,12 +39,9 @@ def _kinematic(tmp_path):
 
 @contextlib.contextmanager
 def _mavlink_served(tmp_path):
-    server = ServedProcess(light_scenario(camera_px=(64, 48)), tmp_path)
-    try:
+    with SimProcess(light_scenario(camera_px=(64, 48)), tmp_path, frames_ahead=0) as server:
         with MavlinkVehicleLink.connect(server.vehicle_url, server.camera_url, timeout_s=30.0) as link:
             yield link
-    finally:
-        server.stop()
 
 
 @pytest.mark.parametrize(

@@ -13,6 +13,7 @@ import pytest
 from mapping.messages import GpsFix, ImuSample, StereoFrame
 from mission.onboard.mission_config import MissionConfig
 from mission.simulated.fly import run
+from mission.simulated.sim_process import SimProcess
 from mission.vehicle.connection import VehicleTimeoutError
 from mission.vehicle.vehicle_link import MavlinkVehicleLink
 from sim.autopilot.config import AutopilotConfig
@@ -20,7 +21,7 @@ from sim.autopilot.server import SimAutopilot
 from sim.camera_server import CameraStreamConfig
 from sim.simulator import Simulator
 from tests.mission.onboard.test_runner import small_forest
-from tests.sim.autopilot.testing import ServedProcess, free_port, light_scenario
+from tests.sim.autopilot.testing import free_port, light_scenario
 
 pytestmark = pytest.mark.sim
 
@@ -30,7 +31,7 @@ def test_survey_flown_through_mavlink_with_the_vehicle_in_another_process(tmp_pa
     mission = MissionConfig(
         area={"vertices": [(-8, -1), (-3, -1), (-3, 1), (-8, 1)]}, line_spacing_m=4.0, inset_m=0.5
     )
-    server = ServedProcess(scenario, tmp_path)
+    server = SimProcess(scenario, tmp_path, frames_ahead=0)
     try:
         summary = run(
             tmp_path / "report",

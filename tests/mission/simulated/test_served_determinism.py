@@ -17,9 +17,9 @@ from mission.onboard.runner import RunnerConfig
 from mission.onboard.survey import Route
 from mission.simulated.determinism import deterministic_numerics
 from mission.simulated.fly import flight_scenario, fly_mission
+from mission.simulated.sim_process import SimProcess
 from mission.simulated.suite_world import WALL_CLOCK_FIELDS, grid_digest, trajectory_digest
 from tests.mission.onboard.test_runner import small_forest
-from tests.sim.autopilot.testing import ServedProcess
 
 pytestmark = pytest.mark.sim
 SUMMARY = "server_summary.json"  # what the served vehicle writes at exit
@@ -38,7 +38,7 @@ def _fly_served(folder, pipeline: bool) -> tuple[dict, dict]:
         area={"vertices": [(-8, -1), (-3, -1), (-3, 1), (-8, 1)]}, altitude_agl_m=1.0, end="land"
     )
     folder.mkdir()
-    server = None if pipeline else ServedProcess(scenario, folder)
+    server = None if pipeline else SimProcess(scenario, folder, frames_ahead=0)
     urls = {} if pipeline else {"vehicle_url": server.vehicle_url, "camera_url": server.camera_url}
     try:
         with deterministic_numerics():
