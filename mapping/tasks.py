@@ -11,7 +11,10 @@ The commands that render datasets and run training sweeps take ``--workers N`` a
   its workers started with the same environment; a task whose worker died runs once more.
 
 :meth:`TaskRunner.map` yields the results in the order of the items, whichever executor ran them, so a
-caller that writes them as they come writes the same files in the same order as a serial run. The function
+caller that writes them as they come writes the same files in the same order as a serial run.
+:meth:`TaskRunner.as_completed` is for items that must each run apart from this process and from each
+other's failures (a suite's flights): every item in a worker process (serial: one), ``(index, result)`` as
+items finish, an exception as the result, and an item whose worker died run again. The function
 and the items travel by pickle: a module-level function (or a ``functools.partial`` of one) and plain data.
 Every wait has a deadline (``task_deadline_s`` per item). Within :meth:`TaskRunner.session` the maps share
 one pool (its processes import the code once) or one Ray connection. ``ADDRESS`` is a running cluster's GCS
@@ -30,7 +33,7 @@ import os
 import socket
 import time
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -253,6 +256,28 @@ class TaskRunner:
             return _pool_map(fn, items, self.workers, deadline_s, return_exceptions)
         return _serial_map(fn, items, return_exceptions)
 
+    def as_completed(
+        self, fn: Callable[[Any], Any], items: Iterable[Any], *, retries: int = 1
+    ) -> Iterator[tuple[int, Any]]:
+        """``fn(item)`` for every item in worker processes (``workers`` of them, at least one: never in this
+        process) or Ray tasks -> a generator of ``(index in items, result)`` as items finish.
+
+        An exception ``fn`` raised is the item's result. An item whose worker process died runs again, up to
+        ``retries`` times (on Ray: once, Ray's own retry), then a :class:`TaskError` is its result; so is it
+        for every item left when none finished for ``task_deadline_s`` (locally; on Ray: the whole map's
+        deadline of :meth:`map` passed), whose workers are then killed.
+
+        Raises:
+            ConfigError, SimulationError: as :meth:`check` (at once, before anything runs).
+        """
+        items = list(items)
+        self.check()
+        if not items:
+            return iter(())
+        if self.ray is not None:
+            return _ray_as_completed(fn, items, self.ray, self.task_deadline_s * len(items))
+        return _pool_as_completed(fn, items, self.workers, self.task_deadline_s, retries)
+
 
 def _serial_map(fn, items: list, return_exceptions: bool) -> Iterator[Any]:
     for item in items:
@@ -328,6 +353,50 @@ def _pool_map(fn, items: list, workers: int, deadline_s: float, return_exception
             pool.shutdown(wait=True, cancel_futures=True)
 
 
+def _pool_as_completed(
+    fn, items: list, workers: int, idle_s: float, retries: int
+) -> Iterator[tuple[int, Any]]:
+    attempts = [0] * len(items)
+    pending = list(range(len(items)))
+    while pending:  # a dead worker breaks the whole pool: the items it took down run in a new one
+        pool = _new_pool(min(workers, len(pending)))
+        futures, finished = {}, False
+        try:
+            with single_thread_environment():  # the pool starts its processes as work is submitted
+                futures = {pool.submit(fn, items[k]): k for k in pending}
+            pending = []
+            while futures:
+                done, _ = wait(futures, timeout=idle_s, return_when=FIRST_COMPLETED)
+                if not done:
+                    for k in futures.values():
+                        yield k, TaskError(f"no item finished within {idle_s:.0f} s", origin="tasks")
+                    return
+                for future in done:
+                    k = futures.pop(future)
+                    try:
+                        result = future.result()
+                    except BrokenProcessPool as error:
+                        attempts[k] += 1
+                        if attempts[k] <= retries:
+                            logger.warning("the worker of item %d died; running it again", k)
+                            pending.append(k)
+                            continue
+                        result = TaskError(
+                            f"a worker process died running item {k}, {attempts[k]} times ({error})",
+                            origin="tasks",
+                        )
+                    except Exception as error:  # noqa: BLE001 - the item's result
+                        result = error
+                    yield k, result
+            finished = True
+        finally:
+            if not finished:  # a deadline or a caller that stopped: do not wait for the rest
+                for future in futures:
+                    future.cancel()
+                _kill(pool)
+            pool.shutdown(wait=True, cancel_futures=True)
+
+
 def _call(fn, item):
     return fn(item)
 
@@ -363,6 +432,37 @@ def _ray_map(fn, items: list, address: str, deadline_s: float, return_exceptions
             for ref in refs[done:]:
                 if ref is not None:
                     ray.cancel(ref, force=True)
+
+
+def _ray_as_completed(fn, items: list, address: str, deadline_s: float) -> Iterator[tuple[int, Any]]:
+    with ray_session(address) as ray:
+        from ray.exceptions import RayError, RayTaskError
+
+        remote = ray.remote(num_cpus=1, max_retries=1)(_call)
+        refs = {remote.remote(fn, item): k for k, item in enumerate(items)}
+        deadline = time.monotonic() + deadline_s
+        try:
+            while refs:
+                left = deadline - time.monotonic()
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=max(1.0, min(left, 60.0)))
+                if not done and left <= 0:
+                    for k in sorted(refs.values()):
+                        yield k, TaskError(f"no result within {deadline_s:.0f} s", origin="tasks")
+                    return
+                for ref in done:
+                    k = refs.pop(ref)
+                    try:
+                        result = ray.get(ref, timeout=_FETCH_TIMEOUT_S)
+                    except RayTaskError as error:  # fn raised: its own exception
+                        result = error.cause if isinstance(error.cause, BaseException) else error
+                    except RayError as error:  # the worker died twice, its node was lost, ...
+                        result = TaskError(
+                            f"Ray task of item {k} failed: {type(error).__name__}: {error}", origin="tasks"
+                        )
+                    yield k, result
+        finally:
+            for ref in refs:
+                ray.cancel(ref, force=True)
 
 
 def add_arguments(parser: argparse.ArgumentParser, what: str = "items") -> None:

@@ -8,7 +8,7 @@ trees, on the world's flattest line from home that a blind straight flight would
 :data:`mission.simulated.learning.dataset.FLIGHT_ALTITUDE_AGL_M` above the terrain (low, between the trunks)
 at 2 m/s. A collision ends the flight (the simulator's crash). Each flight is
 :func:`mission.simulated.suite_world.fly_world` (worker processes of
-:func:`mission.simulated.suite_pool.fly_worlds_local`, so a world flies the same bit for bit serially and in
+:func:`mission.simulated.suite_pool.fly_worlds`, so a world flies the same bit for bit serially and in
 a pool) and its row carries :func:`mission.simulated.navigator_metrics.traverse_figures`.
 
 Each avoid-only learned policy (:data:`mission.onboard.navigators.AVOID_ONLY_NAVIGATORS`; the DQN is
@@ -217,7 +217,7 @@ def run_bench(
     Raises:
         ConfigError: an unknown navigator or world type, no seed, or ``workers`` < 1 (before any world flies).
     """
-    from mission.simulated.suite_pool import fly_worlds_local
+    from mission.simulated.suite_pool import fly_worlds
 
     parse_navigators(",".join(navigators))
     for world_type in world_types:
@@ -239,7 +239,7 @@ def run_bench(
 
         bar = tqdm(total=len(specs), initial=len(rows), desc="flights", unit="flight")
     try:
-        for spec, row in fly_worlds_local(todo, out, workers) if todo else ():
+        for spec, row in fly_worlds(todo, out, workers) if todo else ():
             if row.get("failed"):  # a failed row names the world only: count it in its world type's table
                 row = {**row, "world_type": spec.world_type, "goal_term": spec.goal_term}
             row = {**row, "spec": spec_json(spec)}

@@ -175,14 +175,9 @@ def run_suite(
     todo = [s for s in specs if not (out / "rows" / f"{s.key}.json").exists()]
     if len(todo) < len(specs):
         logger.info("resuming: %d of %d worlds already flown", len(specs) - len(todo), len(specs))
-    if ray is not None:
-        from mission.simulated.suite_ray import fly_worlds_ray
+    from mission.simulated.suite_pool import fly_worlds
 
-        flights = fly_worlds_ray(todo, out, ray) if todo else iter(())
-    else:
-        from mission.simulated.suite_pool import fly_worlds_local
-
-        flights = fly_worlds_local(todo, out, max(1, workers)) if todo else iter(())
+    flights = fly_worlds(todo, out, max(1, workers), ray) if todo else iter(())
     bar = None
     if progress:
         from tqdm import tqdm

@@ -1,5 +1,6 @@
 """The task runner: serial and local-pool maps give the same results in the items' order, errors come back as
-the function's own, a dead worker and a missed deadline are TaskErrors, a bad Ray address fails in seconds."""
+the function's own, a dead worker and a missed deadline are TaskErrors, a bad Ray address fails in seconds;
+``as_completed`` runs every item in a worker, yields as items finish and runs a dead worker's item again."""
 
 from __future__ import annotations
 
@@ -87,6 +88,37 @@ def test_a_dead_worker_and_a_missed_deadline_are_task_errors():
     started = time.monotonic()
     with pytest.raises(TaskError, match="no result within"):
         list(TaskRunner(workers=2, task_deadline_s=1.0).map(_sleeps, [60.0, 60.0]))
+    assert time.monotonic() - started < 20.0  # the sleeping workers were killed, not waited for
+
+
+def _dies_once(marker: str) -> int:
+    """Dies the first time it runs for ``marker`` (a file path), then returns its worker's pid."""
+    if not os.path.exists(marker):
+        open(marker, "w").close()
+        os._exit(3)
+    return os.getpid()
+
+
+def test_as_completed_runs_every_item_in_a_worker_and_yields_as_items_finish():
+    pairs = list(TaskRunner(workers=2).as_completed(_sleeps, [3.0, 0.0, 0.0]))
+    assert sorted(pairs) == [(0, 3.0), (1, 0.0), (2, 0.0)]
+    assert pairs[-1][0] == 0  # the first item sleeps longest: the other worker runs the rest before it ends
+    ((_, pid),) = TaskRunner(workers=1).as_completed(_pid, [0])
+    assert pid != os.getpid()  # serial too: a worker process, never this one
+    results = dict(TaskRunner(workers=1).as_completed(_fails_on_two, [1, 2]))
+    assert results[0] == 1 and isinstance(results[1], ValueError)  # by index: item 2 raised
+
+
+def test_as_completed_runs_a_dead_worker_s_item_again_then_reports_it(tmp_path):
+    ((k, pid),) = TaskRunner(workers=1).as_completed(_dies_once, [str(tmp_path / "died")])
+    assert k == 0 and isinstance(pid, int) and pid != os.getpid()
+    ((_, error),) = TaskRunner(workers=1).as_completed(_dies, [0], retries=1)
+    assert isinstance(error, TaskError) and "died running item 0, 2 times" in str(error)
+    started = time.monotonic()
+    results = list(TaskRunner(workers=2, task_deadline_s=1.0).as_completed(_sleeps, [60.0, 60.0]))
+    assert [type(r) for _, r in results] == [TaskError, TaskError] and "no item finished" in str(
+        results[0][1]
+    )
     assert time.monotonic() - started < 20.0  # the sleeping workers were killed, not waited for
 
 

@@ -148,13 +148,13 @@ def test_a_ray_address_that_does_not_answer_is_a_clear_error_within_30_s(tmp_pat
 
 
 def test_a_world_that_fails_is_reported_with_the_reason_and_the_suite_goes_on(tmp_path):
-    from mission.simulated.suite_pool import fly_worlds_local
+    from mission.simulated.suite_pool import fly_worlds
     from mission.simulated.suite_run import write_junit
     from mission.simulated.suite_world import WorldSpec
 
     # A scenario file that is not there: the worker's flight raises before take-off.
     bad = WorldSpec("missing_world", 3, scenario_file=str(tmp_path / "absent.yaml"))
-    rows = [row for _, row in fly_worlds_local([bad], tmp_path, workers=1)]
+    rows = [row for _, row in fly_worlds([bad], tmp_path, workers=1)]
     assert len(rows) == 1 and not rows[0]["success"]
     assert "absent.yaml" in rows[0]["failed"]
     write_junit(tmp_path / "junit.xml", "s", rows)
@@ -219,7 +219,7 @@ def test_the_page_names_why_a_world_failed_or_did_not_fly(tmp_path):
 @pytest.mark.slow  # two flights of the world (~30 s): make test is over its ~10 min
 def test_a_world_whose_worker_is_killed_mid_flight_flies_again_to_the_same_result(two_runs, tmp_path):
     from mission.simulated.suite_config import suite_worlds
-    from mission.simulated.suite_pool import fly_worlds_local
+    from mission.simulated.suite_pool import fly_worlds
 
     killed: list[int] = []
 
@@ -235,7 +235,7 @@ def test_a_world_whose_worker_is_killed_mid_flight_flies_again_to_the_same_resul
 
     killer = threading.Thread(target=kill_the_first_worker, daemon=True)
     killer.start()
-    rows = [row for _, row in fly_worlds_local(suite_worlds(tiny_suite()), tmp_path, workers=1)]
+    rows = [row for _, row in fly_worlds(suite_worlds(tiny_suite()), tmp_path, workers=1)]
     killer.join(timeout=5.0)
     assert killed, "no worker was killed"
     assert len(rows) == 1 and "failed" not in rows[0], rows[0].get("failed")
