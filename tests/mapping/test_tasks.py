@@ -100,9 +100,11 @@ def _dies_once(marker: str) -> int:
 
 
 def test_as_completed_runs_every_item_in_a_worker_and_yields_as_items_finish():
-    pairs = list(TaskRunner(workers=2).as_completed(_sleeps, [3.0, 0.0, 0.0]))
-    assert sorted(pairs) == [(0, 3.0), (1, 0.0), (2, 0.0)]
-    assert pairs[-1][0] == 0  # the first item sleeps longest: the other worker runs the rest before it ends
+    # The first item sleeps longest: the other worker (started with the first, so at most a few seconds
+    # later on a loaded machine) runs the rest before it ends.
+    pairs = list(TaskRunner(workers=2).as_completed(_sleeps, [6.0, 0.0, 0.0]))
+    assert sorted(pairs) == [(0, 6.0), (1, 0.0), (2, 0.0)]
+    assert pairs[-1][0] == 0
     ((_, pid),) = TaskRunner(workers=1).as_completed(_pid, [0])
     assert pid != os.getpid()  # serial too: a worker process, never this one
     results = dict(TaskRunner(workers=1).as_completed(_fails_on_two, [1, 2]))
