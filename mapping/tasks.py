@@ -402,39 +402,30 @@ def _call(fn, item):
 
 
 def _ray_map(fn, items: list, address: str, deadline_s: float, return_exceptions: bool) -> Iterator[Any]:
-    with ray_session(address) as ray:
-        from ray.exceptions import RayError, RayTaskError
-
-        remote = ray.remote(num_cpus=1, max_retries=1)(_call)
-        refs = [remote.remote(fn, item) for item in items]
-        deadline = time.monotonic() + deadline_s
-        done = 0
-        try:
-            for k, ref in enumerate(refs):
-                ready, _ = ray.wait([ref], timeout=max(0.0, deadline - time.monotonic()))
-                if not ready:
-                    raise TaskError(f"no result within {deadline_s:.0f} s (item {k})", origin="tasks")
-                try:
-                    result = ray.get(ref, timeout=_FETCH_TIMEOUT_S)
-                except RayTaskError as error:  # fn raised: its own exception
-                    cause = error.cause if isinstance(error.cause, BaseException) else error
-                    if not return_exceptions:
-                        raise cause from None
-                    result = cause
-                except RayError as error:  # the worker died twice, its node was lost, ...
-                    raise TaskError(
-                        f"Ray task of item {k} failed: {type(error).__name__}: {error}", origin="tasks"
-                    ) from None
-                refs[k] = None  # its object can go
-                done = k + 1
-                yield result
-        finally:
-            for ref in refs[done:]:
-                if ref is not None:
-                    ray.cancel(ref, force=True)
+    """:func:`_ray_results` in the items' order: an error raised at its item's turn (``fn``'s own, unless
+    ``return_exceptions``; a :class:`TaskError` always), which cancels the rest."""
+    finished: dict[int, tuple[bool, Any]] = {}
+    turn = 0
+    with contextlib.closing(_ray_results(fn, items, address, deadline_s)) as results:
+        for k, raised, value in results:
+            finished[k] = (raised, value)
+            while turn in finished:
+                raised, value = finished.pop(turn)
+                turn += 1
+                if raised and (not return_exceptions or isinstance(value, TaskError)):
+                    raise value
+                yield value
 
 
 def _ray_as_completed(fn, items: list, address: str, deadline_s: float) -> Iterator[tuple[int, Any]]:
+    for k, _, value in _ray_results(fn, items, address, deadline_s):
+        yield k, value
+
+
+def _ray_results(fn, items: list, address: str, deadline_s: float) -> Iterator[tuple[int, bool, Any]]:
+    """One Ray task per item -> ``(index, raised, result or exception)`` as tasks finish: ``fn``'s own
+    exception, or a :class:`TaskError` when the worker died twice, its node was lost or ``deadline_s``
+    passed (then for every item left). Closing the generator cancels the tasks still running."""
     with ray_session(address) as ray:
         from ray.exceptions import RayError, RayTaskError
 
@@ -444,22 +435,24 @@ def _ray_as_completed(fn, items: list, address: str, deadline_s: float) -> Itera
         try:
             while refs:
                 left = deadline - time.monotonic()
-                done, _ = ray.wait(list(refs), num_returns=1, timeout=max(1.0, min(left, 60.0)))
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=max(0.0, min(left, 60.0)))
                 if not done and left <= 0:
                     for k in sorted(refs.values()):
-                        yield k, TaskError(f"no result within {deadline_s:.0f} s", origin="tasks")
+                        yield (
+                            k,
+                            True,
+                            TaskError(f"no result within {deadline_s:.0f} s (item {k})", origin="tasks"),
+                        )
                     return
                 for ref in done:
-                    k = refs.pop(ref)
+                    k = refs.pop(ref)  # its object can go once fetched
                     try:
-                        result = ray.get(ref, timeout=_FETCH_TIMEOUT_S)
+                        yield k, False, ray.get(ref, timeout=_FETCH_TIMEOUT_S)
                     except RayTaskError as error:  # fn raised: its own exception
-                        result = error.cause if isinstance(error.cause, BaseException) else error
+                        yield k, True, error.cause if isinstance(error.cause, BaseException) else error
                     except RayError as error:  # the worker died twice, its node was lost, ...
-                        result = TaskError(
-                            f"Ray task of item {k} failed: {type(error).__name__}: {error}", origin="tasks"
-                        )
-                    yield k, result
+                        message = f"Ray task of item {k} failed: {type(error).__name__}: {error}"
+                        yield k, True, TaskError(message, origin="tasks")
         finally:
             for ref in refs:
                 ray.cancel(ref, force=True)

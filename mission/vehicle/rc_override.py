@@ -1,10 +1,9 @@
 """Flying an ArduCopter by RC override, as a transmitter would, and the same flights in GUIDED mode.
 
-The RC routines fly in ALT_HOLD: :func:`rc_takeoff` ramps the throttle up, easing off as the height nears
-the target, until 95 % of it,
-:class:`AltitudeHold` keeps the height in a thread with small throttle corrections, :func:`rc_move` nudges
-roll (ch1), pitch (ch2) or yaw (ch4) for a time, and :func:`rc_land` ramps the throttle down to 13 cm above
-home before switching to LAND. What keeps them safe:
+The RC routines fly in ALT_HOLD: :func:`rc_takeoff` ramps the throttle up to 95 % of the target height,
+easing off as it nears it, :class:`AltitudeHold` keeps the height in a thread with small throttle
+corrections, :func:`rc_move` nudges roll (ch1), pitch (ch2) or yaw (ch4) for a time, and :func:`rc_land`
+ramps the throttle down to 13 cm above home before switching to LAND. What keeps them safe:
 
 * :class:`RcOverride` re-sends the overrides at ``rate_hz`` (ArduPilot drops an override after
   RC_OVERRIDE_TIME, 3 s by default, so a single message is not enough), and on leaving its ``with`` block,
@@ -39,6 +38,7 @@ CENTRE_PWM = 1500
 ROLL, PITCH, THROTTLE, YAW = 1, 2, 3, 4
 TAKEOFF_FRACTION = 0.95
 LANDING_FLOOR_M = 0.13
+THROTTLE_DEADZONE_PWM = 100  # ArduCopter's THR_DZ default: a stick within it holds the height
 
 
 class RcOverride:
@@ -126,7 +126,7 @@ def rc_takeoff(
     step_pwm: int = 10,
     step_period_s: float = 0.05,
     max_throttle_pwm: int = 1800,
-    deadzone_pwm: int = 100,
+    deadzone_pwm: int = THROTTLE_DEADZONE_PWM,
     approach_pwm_per_m: float = 80.0,
     min_climb_pwm: int = 20,
     timeout_s: float = 60.0,
@@ -173,7 +173,7 @@ class AltitudeHold:
         rc: RcOverride,
         target_altitude_m: float,
         tolerance_m: float = 0.3,
-        deadzone_pwm: int = 100,
+        deadzone_pwm: int = THROTTLE_DEADZONE_PWM,
         gain_pwm_per_m: float = 40.0,
         max_correction_pwm: int = 100,
         period_s: float = 0.1,
