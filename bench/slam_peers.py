@@ -4,10 +4,12 @@ For each dataset — KITTI seq1 (stereo) and the EuRoC MH_01 clip (stereo, and w
 ``replay`` (VO, and VO + IMU where there is one) and ORB-SLAM3 (PyPI ``orbslam3-python`` 2.0.0, stereo and
 stereo-inertial, through ``bench/orbslam3_peer.py`` in the dev-only ``.venv-peers``: GPLv3, never a
 dependency), ``--runs`` times each, and prints the ATE of each (SE3 alignment of positions, rmse, body frame)
-and the median time per frame. ORB-SLAM3's settings are made from the dataset's own calibration (as Sylvan
-reads it); its vocabulary is the one trained here on non-test images (``../shared/data/orb-vocabulary``),
-because the official ORBvoc.txt cannot be fetched. With ``--evo``, evo (dev-only) recomputes every ATE from
-the same files as a cross-check.
+and the median time per frame; on EuRoC also the ATE with the ground truth's clock shifted to fit best
+(:func:`mapping.evaluation.time_offset_ate`, +-20 ms: the clip's ground-truth positions lag its camera and
+IMU by a few milliseconds, ``bench/ground_truth_clock.py``). ORB-SLAM3's settings are made from the dataset's
+own calibration (as Sylvan reads it); its vocabulary is the one trained here on non-test images
+(``../shared/data/orb-vocabulary``), because the official ORBvoc.txt cannot be fetched. With ``--evo``, evo
+(dev-only) recomputes every ATE from the same files as a cross-check.
 
     make bench-slam            # sets up .venv-peers, then runs this
     .venv/bin/python bench/slam_peers.py [--runs 3] [--peer-python .venv-peers/bin/python] [--evo]
@@ -27,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from mapping.datasets import open_dataset, read_tum_states, write_tum
-from mapping.evaluation import evaluate
+from mapping.evaluation import evaluate, time_offset_ate
 from mapping.frames import invert_transform
 from mapping.messages import NavState
 from mapping.paths import shared_data_dir
@@ -164,12 +166,13 @@ def main() -> None:
     parser.add_argument("--evo", action="store_true", help="cross-check every ATE with evo")
     args = parser.parse_args()
     data = shared_data_dir()
-    datasets = [("kitti-seq1", True, [False]), ("euroc-mh01-7s", False, [False, True])]
+    # (folder, rectified, IMU modes, real clock: KITTI's frame times are a 10 Hz count, not stamps)
+    datasets = [("kitti-seq1", True, [False], False), ("euroc-mh01-7s", False, [False, True], True)]
     rows = []
     with tempfile.TemporaryDirectory() as folder:
         work = Path(folder)
         vocabulary = vocabulary_file(work)
-        for name, rectified, imu_modes in datasets:
+        for name, rectified, imu_modes, clock in datasets:
             path = data / name
             tum = path / "groundtruth_tum.txt"  # the EuRoC clip's ground truth is a TUM file beside mav0/
             dataset = open_dataset(path, ground_truth_tum=tum) if tum.exists() else open_dataset(path)
@@ -182,10 +185,12 @@ def main() -> None:
                 for run in range(args.runs):
                     out = work / f"{name}-sylvan-{use_imu}-{run}.txt"
                     summary = replay(path, out, use_imu=use_imu, progress=False)
-                    ate = evaluate(read_tum_states(out), truth).ate_se3.translation_m.rmse
+                    states = read_tum_states(out)
+                    ate = evaluate(states, truth).ate_se3.translation_m.rmse
                     check = evo_ate(out, truth_file) if args.evo else None
-                    rows.append((name, "Sylvan VO + IMU" if use_imu else "Sylvan VO", run, ate,
-                                 summary.ms_per_frame_median, check))  # fmt: skip
+                    system = "Sylvan VO + IMU" if use_imu else "Sylvan VO"
+                    fitted = time_offset_ate(states, truth) if clock else None
+                    rows.append((name, system, run, ate, fitted, summary.ms_per_frame_median, check))
                     sensor = "stereo-inertial" if use_imu else "stereo"
                     states, ms = peer_trajectory(
                         args.peer_python,
@@ -200,15 +205,17 @@ def main() -> None:
                     peer_file = work / f"{name}-orb-{sensor}-{run}.txt"
                     write_tum(peer_file, states)
                     check = evo_ate(peer_file, truth_file) if args.evo else None
-                    rows.append(
-                        (name, f"ORB-SLAM3 {sensor}", run, result.ate_se3.translation_m.rmse, ms, check)
-                    )
+                    rows.append((name, f"ORB-SLAM3 {sensor}", run, result.ate_se3.translation_m.rmse,
+                                 time_offset_ate(states, truth) if clock else None, ms, check))  # fmt: skip
                     print(f"{name} run {run}: done", flush=True)
-    print(f"\n| dataset | system | run | ATE rmse (m) | ms / frame |{' evo ATE (m) |' if args.evo else ''}")
-    print(f"|---|---|---|---|---|{'---|' if args.evo else ''}")
-    for name, system, run, ate, ms, check in rows:
+    evo_column = " evo ATE (m) |" if args.evo else ""
+    fitted_column = "ATE, truth's clock fitted (m, at ms)"
+    print(f"\n| dataset | system | run | ATE rmse (m) | {fitted_column} | ms / frame |{evo_column}")
+    print(f"|---|---|---|---|---|---|{'---|' if args.evo else ''}")
+    for name, system, run, ate, fitted, ms, check in rows:
         extra = f" {check:.4f} |" if check is not None else ""
-        print(f"| {name} | {system} | {run} | {ate:.4f} | {ms:.1f} |{extra}")
+        shifted = f"{fitted.translation_m.rmse:.4f} at {1e3 * fitted.offset_s:+.1f}" if fitted else "–"
+        print(f"| {name} | {system} | {run} | {ate:.4f} | {shifted} | {ms:.1f} |{extra}")
 
 
 if __name__ == "__main__":

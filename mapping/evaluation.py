@@ -219,6 +219,56 @@ def end_point_drift_percent(
 
 
 @dataclass(frozen=True)
+class TimeOffsetAte:
+    """The SE3-aligned position ATE with the reference's clock shifted to fit best.
+
+    Attributes:
+        offset_s: the shift: the reference sample stamped ``t + offset_s`` is compared with the estimate at
+            ``t`` (positive: the reference's stamps run late).
+        translation_m: statistics of the position errors at that shift.
+    """
+
+    offset_s: float
+    translation_m: TrajectoryError
+
+
+def time_offset_ate(
+    estimate: Sequence[NavState],
+    reference: Sequence[NavState],
+    max_offset_s: float = 0.02,
+    step_s: float = 0.0005,
+) -> TimeOffsetAte:
+    """The ATE (SE3 alignment of positions) at the shift of the reference's clock, within
+    ``+-max_offset_s`` in ``step_s`` steps, that gives the least rmse; reference positions are interpolated
+    linearly at the shifted times (estimate poses outside the reference's span at a shift are left out).
+
+    A reference recorded on its own clock (a motion-capture or laser tracker's positions) may run a few
+    milliseconds off the sensors': at 0.5 m/s, 5 ms is 2.5 mm of error, as much as a good estimator's on a
+    short clip. The fitted shift says how much of an ATE is that, for every system compared alike.
+    """
+    t_est = np.array([s.t_ns for s in estimate], dtype=np.int64)
+    t_ref = np.array([s.t_ns for s in reference], dtype=np.int64)
+    order = np.argsort(t_ref)
+    t_ref, xyz_ref = t_ref[order], _poses(reference)[order, :3, 3]
+    xyz_est = _poses(estimate)[:, :3, 3]
+    best: TimeOffsetAte | None = None
+    for offset_s in np.arange(-max_offset_s, max_offset_s + step_s / 2, step_s):
+        t = t_est + int(round(offset_s * 1e9))
+        inside = (t >= t_ref[0]) & (t <= t_ref[-1])
+        if inside.sum() < 3:
+            continue
+        truth = np.stack([np.interp(t[inside], t_ref, xyz_ref[:, k]) for k in range(3)], axis=1)
+        T = umeyama_alignment(xyz_est[inside], truth)
+        errors = np.linalg.norm(xyz_est[inside] @ T[:3, :3].T + T[:3, 3] - truth, axis=1)
+        result = TimeOffsetAte(float(offset_s), TrajectoryError.of(errors))
+        if best is None or result.translation_m.rmse < best.translation_m.rmse:
+            best = result
+    if best is None:
+        raise ValueError("fewer than 3 poses within the reference's time span at every shift")
+    return best
+
+
+@dataclass(frozen=True)
 class Evaluation:
     """Everything :func:`evaluate` measures for one run."""
 

@@ -14,6 +14,7 @@ from mapping.evaluation import (
     evaluate,
     path_length_m,
     relative_pose_error,
+    time_offset_ate,
     umeyama_alignment,
 )
 from mapping.frames import make_transform, so3_exp
@@ -84,6 +85,28 @@ def test_association_and_evaluate_on_nav_states():
     assert result.matched == 15 and result.ate_se3.translation_m.rmse < 1e-9 and result.drift_percent < 1e-9
     with pytest.raises(ValueError, match="matched"):
         evaluate(states_est, states_ref, max_difference_ns=1)
+
+
+def test_time_offset_ate_finds_the_shift_of_a_reference_whose_clock_runs_late():
+    # A swinging motion sampled at 200 Hz; the reference's stamps run 7 ms late, the estimate is exact.
+    t_ns = np.arange(0, 3_000_000_000, 5_000_000, dtype=np.int64)
+    t_s = t_ns * 1e-9
+
+    def positions(t):
+        return np.c_[0.3 * np.sin(2.0 * t), 0.2 * np.cos(3.0 * t), 0.1 * np.sin(5.0 * t)]
+
+    def states(stamps, xyz):
+        pairs = zip(stamps, xyz, strict=True)
+        return [NavState(int(t), make_transform(np.eye(3), p), np.zeros(3)) for t, p in pairs]
+
+    estimate = states(t_ns[20:-20:4], positions(t_s[20:-20:4]))
+    reference = states(t_ns + 7_000_000, positions(t_s))
+    plain = evaluate(estimate, reference).ate_se3.translation_m.rmse
+    fitted = time_offset_ate(estimate, reference)
+    assert fitted.offset_s == pytest.approx(0.007, abs=2.5e-4)
+    assert fitted.translation_m.rmse < 1e-4 < 2e-3 < plain
+    with pytest.raises(ValueError, match="span"):
+        time_offset_ate(estimate[:2], reference)
 
 
 def test_ate_agrees_with_evo():
