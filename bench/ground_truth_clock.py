@@ -29,17 +29,19 @@ from mapping.paths import shared_data_dir
 
 
 def best_shift(t_s: np.ndarray, reference: np.ndarray, imu_t_s: np.ndarray, imu: np.ndarray, shifts_s):
-    """(shift s, rms) minimising the rms of ``reference`` (at ``t_s + shift``) against ``imu`` (at ``t_s``),
-    both (N, 3); the residual's mean is taken out (a constant bias is not a clock error)."""
+    """(shift s, its rms, the rms at no shift) of the shift minimising the rms of ``reference`` (at
+    ``t_s + shift``) against ``imu`` (at ``t_s``), both (N, 3); the residual's mean is taken out (a constant
+    bias is not a clock error)."""
     at_imu = np.stack([np.interp(t_s, imu_t_s, imu[:, k]) for k in range(3)], axis=1)
-    results = []
-    for shift in shifts_s:
+
+    def rms(shift: float) -> float:
         shifted = np.stack([np.interp(t_s + shift, t_s, reference[:, k]) for k in range(3)], axis=1)
         residual = shifted - at_imu
         residual -= residual.mean(axis=0)
-        results.append((float(np.sqrt(np.mean(np.sum(residual**2, axis=1)))), float(shift)))
-    rms, shift = min(results)
-    return shift, rms, dict((s, r) for r, s in results)[0.0]
+        return float(np.sqrt(np.mean(np.sum(residual**2, axis=1))))
+
+    best = min(shifts_s, key=rms)
+    return float(best), rms(best), rms(0.0)
 
 
 def main() -> None:
